@@ -1,0 +1,438 @@
+"""LSMPS kernels: moment-matrix assembly, coefficient vectors and their application (METHOD.md §1, §2).
+
+For a point i with neighbours j (compact CSR lists from ``neighbors.py``), the type-A scheme
+(METHOD.md §1.2) minimises ``sum_j w_ij (p_ij . c_i - (phi_j - phi_i))^2`` and stores, per CSR
+slot, the coefficient vector
+
+    alpha_ij = w_ij H M_i^-1 p_ij        so that   [D phi]_i = sum_j alpha_ij (phi_j - phi_i),
+
+with ``D = (d_x, d_y, d_xx, d_xy, d_yy)`` in 2D and the nine first and second derivatives in 3D.
+Neumann points b (known ``g_b = n_b . grad phi``) enter as the rows of METHOD.md §1.4 and their
+slot holds ``beta_ib = w_ib r_s H M_i^-1 q_ib`` instead, so ``[D phi]_i += beta_ib g_b``.
+The type-B scheme (METHOD.md §1.3) fits the value too, at arbitrary query points, with the basis
+``(1, p)``: ``[phi, D phi]_q = sum_j alpha_qj phi_j + sum_b beta_qb g_b``.
+
+Every derivative of every field is then a sparse product with the stored coefficients, and the
+pressure matrix of METHOD.md §1.7 can be assembled from the same numbers.
+
+Roles of the source points (per stencil "flavour", METHOD.md §1.5): ``ROLE_VALUE`` (carries a
+value), ``ROLE_NEUMANN`` (carries normal-derivative data), ``ROLE_EXCLUDED`` (not in the fit).
+Mirror ghosts (axisymmetric, METHOD.md §2.4) are ordinary sources whose value is
+``parity * phi[source]``.
+"""
+
+import warp as wp
+
+from .linalg import make_moment_solver
+
+wp.set_module_options({"enable_backward": False})
+
+ROLE_VALUE = wp.constant(0)
+ROLE_NEUMANN = wp.constant(1)
+ROLE_EXCLUDED = wp.constant(2)
+
+mat55, vec5, inverse5 = make_moment_solver(5)
+mat66, vec6, inverse6 = make_moment_solver(6)
+mat99, vec9, inverse9 = make_moment_solver(9)
+mat1010, vec10, inverse10 = make_moment_solver(10)
+
+
+@wp.func
+def lsmps_weight(r: wp.float64, re: wp.float64):
+    """w(r) = (1 - r/r_e)^2 for r < r_e (seed eq. 21; METHOD.md §1.1)."""
+    if r >= re:
+        return wp.float64(0.0)
+    s = wp.float64(1.0) - r / re
+    return s * s
+
+
+# ----------------------------------------------------------------------------- 2D basis (§1.1)
+
+
+@wp.func
+def basis_2d(d: wp.vec3d, rs: wp.float64):
+    """p_ij = [x, y, x^2, xy, y^2] scaled by r_s (seed eq. 16; METHOD.md §1.1)."""
+    x = d[0] / rs
+    y = d[1] / rs
+    return vec5(x, y, x * x, x * y, y * y)
+
+
+@wp.func
+def neumann_row_2d(d: wp.vec3d, n: wp.vec3d, rs: wp.float64):
+    """q_ib = r_s n_b . grad p at x_b (METHOD.md §1.4)."""
+    x = d[0] / rs
+    y = d[1] / rs
+    return vec5(n[0], n[1], wp.float64(2.0) * x * n[0], y * n[0] + x * n[1], wp.float64(2.0) * y * n[1])
+
+
+@wp.func
+def scale_2d(rs: wp.float64):
+    """Diagonal of H = diag(1/r_s, 1/r_s, 2/r_s^2, 1/r_s^2, 2/r_s^2) (seed eq. 18)."""
+    a = wp.float64(1.0) / rs
+    b = a * a
+    return vec5(a, a, wp.float64(2.0) * b, b, wp.float64(2.0) * b)
+
+
+@wp.func
+def hat_2d(p: vec5, c0: wp.float64):
+    """Type-B basis (c0, p): c0 = 1 for a value row, 0 for a Neumann row (METHOD.md §1.3)."""
+    return vec6(c0, p[0], p[1], p[2], p[3], p[4])
+
+
+# ----------------------------------------------------------------------------- 3D basis (§1.1)
+
+
+@wp.func
+def basis_3d(d: wp.vec3d, rs: wp.float64):
+    """p_ij = [x, y, z, x^2, xy, xz, y^2, yz, z^2] scaled by r_s (METHOD.md §1.1)."""
+    x = d[0] / rs
+    y = d[1] / rs
+    z = d[2] / rs
+    return vec9(x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
+
+
+@wp.func
+def neumann_row_3d(d: wp.vec3d, n: wp.vec3d, rs: wp.float64):
+    """q_ib = r_s n_b . grad p at x_b, 3D basis (METHOD.md §1.4)."""
+    x = d[0] / rs
+    y = d[1] / rs
+    z = d[2] / rs
+    two = wp.float64(2.0)
+    return vec9(
+        n[0], n[1], n[2],
+        two * x * n[0], y * n[0] + x * n[1], z * n[0] + x * n[2],
+        two * y * n[1], z * n[1] + y * n[2], two * z * n[2],
+    )  # fmt: skip
+
+
+@wp.func
+def scale_3d(rs: wp.float64):
+    """Diagonal of H in 3D: 1/r_s on first-order terms, 2/r_s^2 squares, 1/r_s^2 mixed."""
+    a = wp.float64(1.0) / rs
+    b = a * a
+    two = wp.float64(2.0)
+    return vec9(a, a, a, two * b, b, b, two * b, b, two * b)
+
+
+@wp.func
+def hat_3d(p: vec9, c0: wp.float64):
+    """Type-B basis (c0, p) in 3D."""
+    return vec10(c0, p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8])
+
+
+# ----------------------------------------------------------------------------- assembly
+
+
+@wp.kernel
+def assemble_type_a_2d(
+    x: wp.array[wp.vec3d],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    normal: wp.array[wp.vec3d],
+    re: wp.float64,
+    rs: wp.float64,
+    alpha: wp.array[vec5],
+    flags: wp.array[wp.int32],
+    rows_out: wp.array[wp.int32],
+):
+    """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij."""
+    i = wp.tid()
+    xi = x[i]
+    M = mat55()
+    rows = int(0)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        rj = role[j]
+        if rj != ROLE_EXCLUDED:
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis_2d(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row_2d(d, normal[j], rs)
+            M += w * wp.outer(p, p)
+            rows += 1
+    Minv, flag = inverse5(M, 5, 2, rows, 6, 3)
+    h = scale_2d(rs)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        rj = role[j]
+        coeff = vec5()
+        if rj != ROLE_EXCLUDED:
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis_2d(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row_2d(d, normal[j], rs) * rs
+            coeff = w * wp.cw_mul(h, Minv @ p)
+        alpha[k] = coeff
+    flags[i] = wp.int32(flag)
+    rows_out[i] = wp.int32(rows)
+
+
+@wp.kernel
+def assemble_type_b_2d(
+    s_x: wp.array[wp.vec3d],
+    d_x: wp.array[wp.vec3d],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    normal: wp.array[wp.vec3d],
+    re: wp.float64,
+    rs: wp.float64,
+    alpha: wp.array[vec6],
+    flags: wp.array[wp.int32],
+    rows_out: wp.array[wp.int32],
+):
+    """Type-B moment matrix at query point q (METHOD.md §1.3) and its coefficients alpha_qj."""
+    q = wp.tid()
+    yq = d_x[q]
+    M = mat66()
+    rows = int(0)
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        rj = role[j]
+        if rj != ROLE_EXCLUDED:
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat_2d(basis_2d(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat_2d(neumann_row_2d(d, normal[j], rs), wp.float64(0.0))
+            M += w * wp.outer(p, p)
+            rows += 1
+    Minv, flag = inverse6(M, 6, 3, rows, 7, 3)
+    h = hat_2d(scale_2d(rs), wp.float64(1.0))
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        rj = role[j]
+        coeff = vec6()
+        if rj != ROLE_EXCLUDED:
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat_2d(basis_2d(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat_2d(neumann_row_2d(d, normal[j], rs), wp.float64(0.0)) * rs
+            coeff = w * wp.cw_mul(h, Minv @ p)
+        alpha[k] = coeff
+    flags[q] = wp.int32(flag)
+    rows_out[q] = wp.int32(rows)
+
+
+@wp.kernel
+def assemble_type_a_3d(
+    x: wp.array[wp.vec3d],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    normal: wp.array[wp.vec3d],
+    re: wp.float64,
+    rs: wp.float64,
+    alpha: wp.array[vec9],
+    flags: wp.array[wp.int32],
+    rows_out: wp.array[wp.int32],
+):
+    """3D type-A moment matrix (9x9), inverse and alpha_ij (METHOD.md §1.1, §1.2, §1.4)."""
+    i = wp.tid()
+    xi = x[i]
+    M = mat99()
+    rows = int(0)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        rj = role[j]
+        if rj != ROLE_EXCLUDED:
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis_3d(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row_3d(d, normal[j], rs)
+            M += w * wp.outer(p, p)
+            rows += 1
+    Minv, flag = inverse9(M, 9, 3, rows, 10, 4)
+    h = scale_3d(rs)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        rj = role[j]
+        coeff = vec9()
+        if rj != ROLE_EXCLUDED:
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis_3d(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row_3d(d, normal[j], rs) * rs
+            coeff = w * wp.cw_mul(h, Minv @ p)
+        alpha[k] = coeff
+    flags[i] = wp.int32(flag)
+    rows_out[i] = wp.int32(rows)
+
+
+@wp.kernel
+def assemble_type_b_3d(
+    s_x: wp.array[wp.vec3d],
+    d_x: wp.array[wp.vec3d],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    normal: wp.array[wp.vec3d],
+    re: wp.float64,
+    rs: wp.float64,
+    alpha: wp.array[vec10],
+    flags: wp.array[wp.int32],
+    rows_out: wp.array[wp.int32],
+):
+    """3D type-B moment matrix (10x10) at query point q and its coefficients (METHOD.md §1.3)."""
+    q = wp.tid()
+    yq = d_x[q]
+    M = mat1010()
+    rows = int(0)
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        rj = role[j]
+        if rj != ROLE_EXCLUDED:
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat_3d(basis_3d(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat_3d(neumann_row_3d(d, normal[j], rs), wp.float64(0.0))
+            M += w * wp.outer(p, p)
+            rows += 1
+    Minv, flag = inverse10(M, 10, 4, rows, 11, 4)
+    h = hat_3d(scale_3d(rs), wp.float64(1.0))
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        rj = role[j]
+        coeff = vec10()
+        if rj != ROLE_EXCLUDED:
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat_3d(basis_3d(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat_3d(neumann_row_3d(d, normal[j], rs), wp.float64(0.0)) * rs
+            coeff = w * wp.cw_mul(h, Minv @ p)
+        alpha[k] = coeff
+    flags[q] = wp.int32(flag)
+    rows_out[q] = wp.int32(rows)
+
+
+# ----------------------------------------------------------------------------- application
+
+
+@wp.func
+def source_value(
+    j: int, f: wp.array[wp.float64], source: wp.array[wp.int32], n_real: int, parity: wp.float64
+):
+    """Value carried by source point j: phi_j, or parity * phi_source for a mirror ghost (§2.4)."""
+    v = f[source[j]]
+    if j >= n_real:
+        v = parity * v
+    return v
+
+
+def _make_apply(vec_t, centred: bool):
+    @wp.kernel
+    def apply(
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        source: wp.array[wp.int32],
+        n_real: int,
+        parity: wp.float64,
+        alpha: wp.array[vec_t],
+        f: wp.array[wp.float64],
+        g: wp.array[wp.float64],
+        out: wp.array[vec_t],
+    ):
+        """[D phi]_i = sum_j alpha_ij (phi_j - phi_i) + sum_b beta_ib g_b (seed eq. 25, §1.4)."""
+        i = wp.tid()
+        fi = wp.float64(0.0)
+        if wp.static(centred):
+            fi = f[i]
+        acc = vec_t()
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            rj = role[j]
+            if rj == ROLE_VALUE:
+                acc += alpha[k] * (source_value(j, f, source, n_real, parity) - fi)
+            elif rj == ROLE_NEUMANN:
+                acc += alpha[k] * source_value(j, g, source, n_real, parity)
+        out[i] = acc
+
+    return apply
+
+
+apply_type_a_2d = _make_apply(vec5, True)
+apply_type_b_2d = _make_apply(vec6, False)
+apply_type_a_3d = _make_apply(vec9, True)
+apply_type_b_3d = _make_apply(vec10, False)
+
+
+# ----------------------------------------------------------------------------- compositions
+
+
+@wp.kernel
+def planar_laplacian(D: wp.array[vec5], out: wp.array[wp.float64]):
+    """Planar Laplacian phi_xx + phi_yy (METHOD.md §1.2)."""
+    i = wp.tid()
+    out[i] = D[i][2] + D[i][4]
+
+
+@wp.kernel
+def volume_laplacian(D: wp.array[vec9], out: wp.array[wp.float64]):
+    """3D Laplacian phi_xx + phi_yy + phi_zz."""
+    i = wp.tid()
+    out[i] = D[i][3] + D[i][6] + D[i][8]
+
+
+@wp.func
+def axisymmetric_scalar_laplacian(D: vec5, r: wp.float64):
+    """f_rr + f_r/r + f_zz (METHOD.md §2.1)."""
+    return D[2] + D[0] / r + D[4]
+
+
+@wp.kernel
+def axisymmetric_laplacian(D: wp.array[vec5], x: wp.array[wp.vec3d], out: wp.array[wp.float64]):
+    """Scalar Laplacian of an axisymmetric field at every point (METHOD.md §2.1)."""
+    i = wp.tid()
+    out[i] = axisymmetric_scalar_laplacian(D[i], x[i][0])
+
+
+@wp.func
+def regularised_vector_laplacian(D_phi: vec5, r: wp.float64):
+    """nabla^2 u - u/r^2 = r (phi_rr + 3 phi_r / r + phi_zz) with phi = u/r even (METHOD.md §2.4)."""
+    return r * (D_phi[2] + wp.float64(3.0) * D_phi[0] / r + D_phi[4])
+
+
+@wp.kernel
+def axisymmetric_vector_laplacian(
+    D_u: wp.array[vec5],
+    D_phi: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    u: wp.array[wp.float64],
+    re: wp.float64,
+    out: wp.array[wp.float64],
+):
+    """(nabla^2 u)_c = nabla^2 u_c - u_c/r^2 for c = r, theta (METHOD.md §2.1), regularised for r < r_e (§2.4)."""
+    i = wp.tid()
+    r = x[i][0]
+    if r < re:
+        out[i] = regularised_vector_laplacian(D_phi[i], r)
+    else:
+        out[i] = axisymmetric_scalar_laplacian(D_u[i], r) - u[i] / (r * r)
+
+
+@wp.kernel
+def axisymmetric_divergence(
+    D_ur: wp.array[vec5],
+    D_phi: wp.array[vec5],
+    D_uz: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    ur: wp.array[wp.float64],
+    re: wp.float64,
+    out: wp.array[wp.float64],
+):
+    """d_r u_r + u_r/r + d_z u_z (METHOD.md §2.1); for r < r_e, 2 phi + r d_r phi with phi = u_r/r (§2.4)."""
+    i = wp.tid()
+    r = x[i][0]
+    if r < re:
+        out[i] = wp.float64(2.0) * ur[i] / r + r * D_phi[i][0] + D_uz[i][1]
+    else:
+        out[i] = D_ur[i][0] + ur[i] / r + D_uz[i][1]

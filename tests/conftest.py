@@ -1,0 +1,28 @@
+"""Shared fixtures. Tests pin the CPU device (CI has no GPU)."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING
+wp.init()
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests.reference
+
+DEVICE = "cpu"
+
+
+def jittered_lattice(n_per_axis, l0, dim=2, jitter=0.2, seed=0, offset=0.0):
+    """Cell-centred lattice ``(i + 1/2) l0`` with uniform jitter of +-``jitter`` l0 per coordinate."""
+    rng = np.random.default_rng(seed)
+    g = (np.arange(n_per_axis) + 0.5) * l0
+    pts = np.stack(np.meshgrid(*([g] * dim), indexing="ij"), -1).reshape(-1, dim)
+    return pts + rng.uniform(-jitter, jitter, pts.shape) * l0 + offset
+
+
+@pytest.fixture
+def device():
+    return DEVICE

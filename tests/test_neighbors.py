@@ -1,0 +1,105 @@
+"""Hash-grid CSR neighbour lists agree pair for pair with scipy's cKDTree."""
+
+import numpy as np
+import pytest
+import warp as wp
+from scipy.spatial import cKDTree
+
+from warp_lsmps.cloud import PointKind, make_cloud
+from warp_lsmps.neighbors import NeighborSearch
+
+from conftest import DEVICE
+
+
+def _embed(p):
+    x = np.zeros((len(p), 3))
+    x[:, : p.shape[1]] = p
+    return wp.array(x, dtype=wp.vec3d, device=DEVICE)
+
+
+def _reference_lists(src, qry, re, exclude_self):
+    tree = cKDTree(src)
+    # query_ball_point includes r <= re; the LSMPS support is r < re, so drop exact-distance ties.
+    out = []
+    for q, cand in enumerate(tree.query_ball_point(qry, re)):
+        cand = [j for j in cand if np.linalg.norm(src[j] - qry[q]) < re and not (exclude_self and j == q)]
+        out.append(sorted(cand))
+    return out
+
+
+def _assert_same(nl, ref):
+    got = nl.to_lists()
+    assert len(got) == len(ref)
+    assert nl.nnz == sum(len(r) for r in ref)
+    for q, (g, r) in enumerate(zip(got, ref)):
+        assert sorted(g.tolist()) == r, f"query {q}"
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("offset", [0.0, -0.5, -1000.0])
+def test_self_neighbors_match_kdtree(dim, offset):
+    """Given a random cloud (centred at the origin, shifted negative or far away), the CSR lists
+    equal cKDTree's ball queries, self excluded."""
+    rng = np.random.default_rng(dim)
+    n = 3000 if dim == 2 else 2000
+    pts = rng.uniform(-0.5, 0.5, (n, dim)) + offset
+    re = 0.05 if dim == 2 else 0.12
+    nl = NeighborSearch(re, dim, device=DEVICE).build(_embed(pts))
+    _assert_same(nl, _reference_lists(pts, pts, re, True))
+
+
+def test_cloud_straddling_origin_with_cells_cut_by_zero():
+    """Points within one cell width on both sides of x = 0 and y = 0 (the case of Warp issue
+    #1256, where truncation towards zero merges cells) are all found."""
+    rng = np.random.default_rng(5)
+    re = 0.1
+    pts = rng.uniform(-1.5 * re, 1.5 * re, (800, 2))
+    nl = NeighborSearch(re, 2, device=DEVICE).build(_embed(pts))
+    _assert_same(nl, _reference_lists(pts, pts, re, True))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_query_points_match_kdtree_including_coincident(dim):
+    """Type-B style queries among sources, a query coinciding with a source included."""
+    rng = np.random.default_rng(10 + dim)
+    src = rng.uniform(-1, 1, (1500, dim))
+    qry = np.vstack([rng.uniform(-1.2, 1.2, (300, dim)), src[:20]])
+    re = 0.15 if dim == 2 else 0.3
+    nl = NeighborSearch(re, dim, device=DEVICE).build(_embed(src), _embed(qry))
+    ref = _reference_lists(src, qry, re, False)
+    _assert_same(nl, ref)
+    for q in range(300, 320):  # a coincident source is its own neighbour at distance 0
+        assert (q - 300) in nl.to_lists()[q]
+
+
+def test_mixed_tagged_cloud_with_mirror_ghosts():
+    """Fluid, wall and surface points plus axis ghosts: one search over the union, queries are
+    the real points only, and ghosts appear as neighbours exactly where cKDTree puts them."""
+    rng = np.random.default_rng(3)
+    l0, re = 0.01, 0.031
+    pts = np.column_stack([rng.uniform(0.25 * l0, 0.2, 1500), rng.uniform(0, 0.2, 1500)])
+    kinds = rng.choice([PointKind.FLUID, PointKind.WALL, PointKind.SURFACE], 1500).astype(np.int32)
+    cloud = make_cloud(pts, "axisymmetric", re, device=DEVICE, kinds=kinds)
+    allx = cloud.x.numpy()[:, :2]
+    kind = cloud.kind.numpy()
+    src = cloud.source.numpy()
+    assert cloud.n_ghosts == np.count_nonzero(pts[:, 0] < re)
+    assert np.all(kind[cloud.n_real :] == PointKind.GHOST)
+    np.testing.assert_array_equal(allx[cloud.n_real :, 0], -pts[src[cloud.n_real :], 0])
+    nl = NeighborSearch(re, 2, device=DEVICE).build(cloud.x, n_queries=cloud.n_real)
+    _assert_same(nl, _reference_lists(allx, allx[: cloud.n_real], re, True))
+
+
+def test_isolated_point_and_empty_lists():
+    """A lone point has an empty list; zero queries give an empty structure."""
+    pts = np.array([[0.0, 0.0], [10.0, 10.0], [10.0, 10.05]])
+    nl = NeighborSearch(0.1, 2, device=DEVICE).build(_embed(pts))
+    assert nl.counts().tolist() == [0, 1, 1]
+    empty = NeighborSearch(0.1, 2, device=DEVICE).build(_embed(pts), _embed(np.zeros((0, 2))))
+    assert empty.nnz == 0 and empty.n_queries == 0
+
+
+@pytest.mark.parametrize("re", [0.0, -1.0, float("nan")])
+def test_bad_radius_is_rejected(re):
+    with pytest.raises(ValueError, match="re must be"):
+        NeighborSearch(re, 2, device=DEVICE)

@@ -1,0 +1,136 @@
+"""Compact CSR neighbour lists from ``wp.HashGrid`` (METHOD.md §10).
+
+``NeighborSearch(re).build(sources, queries)`` returns a :class:`NeighborList` with
+``offsets[n_queries + 1]`` and ``indices[nnz]``: the sources strictly within ``re`` of each query,
+found by count -> exclusive scan -> fill. Positions are shifted to non-negative coordinates before
+hashing (see ``kernels/neighbors.py``), so clouds that straddle the origin are searched correctly.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .device import resolve_device
+from .kernels import neighbors as kn
+
+__all__ = ["NeighborList", "NeighborSearch"]
+
+#: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
+_CELLS_PER_POINT = 4
+
+
+@dataclass
+class NeighborList:
+    """CSR neighbour lists of ``n_queries`` query points into a source cloud.
+
+    Attributes:
+        offsets: ``wp.array[int32]`` of length ``n_queries + 1``.
+        indices: ``wp.array[int32]`` of length >= ``nnz``; source indices, grouped per query.
+        nnz: number of (query, source) pairs.
+    """
+
+    offsets: wp.array
+    indices: wp.array
+    nnz: int
+
+    @property
+    def n_queries(self) -> int:
+        return self.offsets.shape[0] - 1
+
+    def counts(self) -> np.ndarray:
+        """Number of neighbours of every query point (host copy)."""
+        return np.diff(self.offsets.numpy())
+
+    def to_lists(self) -> list[np.ndarray]:
+        """Per-query neighbour index arrays (host copy; for tests and small clouds)."""
+        off = self.offsets.numpy()
+        idx = self.indices.numpy()[: self.nnz]
+        return [idx[off[q] : off[q + 1]] for q in range(self.n_queries)]
+
+
+class NeighborSearch:
+    """Hash-grid neighbour search with cell width ``re`` (NOTES §1.3: cell = re is fastest).
+
+    Args:
+        re: influence radius r_e [m], > 0.
+        dim: 2 (points stored as (x, y, 0)) or 3.
+        device: Warp device (see :func:`warp_lsmps.device.resolve_device`).
+    """
+
+    def __init__(self, re: float, dim: int, *, device=None):
+        if not (np.isfinite(re) and re > 0):
+            raise ValueError(f"re must be a finite length > 0 m; got {re!r}")
+        if dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3; got {dim!r}")
+        self.re = float(re)
+        self.dim = dim
+        self.device = resolve_device(device)
+        self._grid = None
+        self._grid_dims = None
+
+    def _bounds(self, points: wp.array) -> tuple[np.ndarray, np.ndarray]:
+        lower = wp.full(3, 1.0e300, dtype=wp.float64, device=self.device)
+        upper = wp.full(3, -1.0e300, dtype=wp.float64, device=self.device)
+        wp.launch(kn.update_bounds, points.shape[0], inputs=[points, lower, upper], device=self.device)
+        return lower.numpy(), upper.numpy()
+
+    def _grid_for(self, extent: np.ndarray, n_points: int) -> wp.HashGrid:
+        cells = np.maximum(1, np.ceil(extent / self.re).astype(np.int64) + 1)
+        if self.dim == 2:
+            cells[2] = 1
+        budget = max(64, _CELLS_PER_POINT * n_points)
+        while np.prod(cells) > budget:  # very sparse clouds: alias cells rather than memset a huge table
+            cells = np.maximum(1, cells // 2)
+        dims = tuple(int(c) for c in cells)
+        if self._grid is None or self._grid_dims != dims:
+            self._grid = wp.HashGrid(*dims, device=self.device, dtype=wp.float64)
+            self._grid_dims = dims
+        return self._grid
+
+    def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None) -> NeighborList:
+        """Neighbour lists of ``queries`` among ``sources``.
+
+        Args:
+            sources: ``wp.array[wp.vec3d]`` source positions [m].
+            queries: ``wp.array[wp.vec3d]`` query positions [m]; ``None`` means the first
+                ``n_queries`` sources themselves, each excluded from its own list (type A).
+            n_queries: with ``queries=None``, how many leading sources are queries (default all).
+        """
+        n_src = sources.shape[0]
+        exclude_self = queries is None
+        if exclude_self:
+            n_q = n_src if n_queries is None else int(n_queries)
+        else:
+            n_q = queries.shape[0]
+        offsets = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
+        if n_q == 0 or n_src == 0:
+            return NeighborList(offsets, wp.zeros(1, dtype=wp.int32, device=self.device), 0)
+
+        lo, hi = self._bounds(sources)
+        if not exclude_self:
+            qlo, qhi = self._bounds(queries)
+            lo, hi = np.minimum(lo, qlo), np.maximum(hi, qhi)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("point coordinates must be finite")
+        origin = wp.vec3d(*(lo - self.re))
+        s_x = wp.empty(n_src, dtype=wp.vec3d, device=self.device)
+        wp.launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
+        if exclude_self:
+            d_x = s_x
+        else:
+            d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
+            wp.launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
+
+        grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
+        grid.build(s_x, self.re)
+        re = wp.float64(self.re)
+        counts = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
+        wp.launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
+        wp.utils.array_scan(counts, offsets, inclusive=False)
+        nnz = int(offsets[n_q : n_q + 1].numpy()[0])
+        indices = wp.empty(max(nnz, 1), dtype=wp.int32, device=self.device)
+        wp.launch(
+            kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), offsets, indices], device=self.device
+        )
+        return NeighborList(offsets, indices, nnz)

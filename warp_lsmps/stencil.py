@@ -1,0 +1,174 @@
+"""LSMPS stencils: per-neighbour coefficient vectors on a frozen cloud (METHOD.md §1.2–§1.6).
+
+A stencil owns the coefficients ``alpha`` aligned with a CSR neighbour list and applies them to
+any field as a sparse product. ``TypeAStencil`` evaluates derivatives at the cloud's real points
+(centre value known); ``TypeBStencil`` fits value and derivatives at arbitrary query points.
+The ``role`` of each real point (value, Neumann, excluded) selects the stencil flavour (§1.5).
+"""
+
+import numpy as np
+import warp as wp
+
+from .cloud import Cloud
+from .kernels import linalg as kl
+from .kernels import lsmps as kls
+from .neighbors import NeighborList
+
+__all__ = ["Role", "TypeAStencil", "TypeBStencil", "derivative_names"]
+
+
+class Role:
+    """Role of a source point in a least-squares fit (METHOD.md §1.4, §1.5)."""
+
+    VALUE = 0  #: carries a value phi_j (ordinary or Dirichlet point)
+    NEUMANN = 1  #: carries normal-derivative data g_b = n_b . grad phi
+    EXCLUDED = 2  #: not part of the fit
+
+
+_A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls.vec9, kls.assemble_type_a_3d, kls.apply_type_a_3d)}
+_B = {2: (kls.vec6, kls.assemble_type_b_2d, kls.apply_type_b_2d), 3: (kls.vec10, kls.assemble_type_b_3d, kls.apply_type_b_3d)}
+
+
+def derivative_names(dim: int) -> tuple[str, ...]:
+    """Names of the components of the derivative vector D (METHOD.md §1.1)."""
+    if dim == 2:
+        return ("x", "y", "xx", "xy", "yy")
+    return ("x", "y", "z", "xx", "xy", "xz", "yy", "yz", "zz")
+
+
+def _cloud_roles(cloud: Cloud, role: np.ndarray | None, device) -> wp.array:
+    src = cloud.source.numpy()
+    r = np.zeros(cloud.n_real, dtype=np.int32) if role is None else np.asarray(role, dtype=np.int32)
+    return wp.array(r[src], dtype=wp.int32, device=device)
+
+
+def fallback_counts(flags: np.ndarray) -> dict[str, int]:
+    """How often each fallback of METHOD.md §1.6 fired."""
+    return {
+        "regularised": int(np.count_nonzero(flags & kl.FLAG_REGULARISED)),
+        "linear": int(np.count_nonzero(flags & kl.FLAG_LINEAR)),
+        "isolated": int(np.count_nonzero(flags & kl.FLAG_ISOLATED)),
+    }
+
+
+class _Stencil:
+    device: wp.Device
+
+    def _field(self, f, name: str) -> wp.array:
+        if isinstance(f, wp.array):
+            return f
+        return wp.array(np.ascontiguousarray(f, dtype=np.float64), dtype=wp.float64, device=self.device)
+
+    @property
+    def flags(self) -> np.ndarray:
+        """Fallback flag bits per evaluation point (``FLAG_*`` of ``kernels/linalg.py``)."""
+        return self._flags.numpy()
+
+    @property
+    def rows(self) -> np.ndarray:
+        """Number of least-squares rows (value plus Neumann neighbours) per evaluation point."""
+        return self._rows.numpy()
+
+    def fallback_counts(self) -> dict[str, int]:
+        return fallback_counts(self.flags)
+
+
+class TypeAStencil(_Stencil):
+    """Type-A LSMPS coefficients alpha_ij at the real points of ``cloud`` (METHOD.md §1.2).
+
+    Args:
+        cloud: the point cloud (positions frozen for the stencil's lifetime).
+        neighbors: CSR lists of the real points into the cloud, self excluded.
+        re: influence radius [m]. rs: LS scale r_s [m].
+        role: :class:`Role` per real point (default: all values).
+    """
+
+    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None):
+        self.device = cloud.x.device
+        self.cloud, self.neighbors = cloud, neighbors
+        vec_t, assemble, self._apply = _A[cloud.dim]
+        self.width = vec_t._length_
+        n = cloud.n_real
+        self.role = _cloud_roles(cloud, role, self.device)
+        self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
+        self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
+        self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
+        self._vec_t = vec_t
+        wp.launch(
+            assemble,
+            n,
+            inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs)],
+            outputs=[self.alpha, self._flags, self._rows],
+            device=self.device,
+        )
+
+    def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
+        """[D phi] at every real point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
+
+        Args:
+            f: values at the real points (``(n_real,)`` numpy or ``wp.array[float64]``).
+            g: normal-derivative data at the Neumann points (ignored elsewhere).
+            parity: +1 (even) or -1 (odd) value of the field on mirror ghosts (METHOD.md §2.4).
+        """
+        n = self.cloud.n_real
+        fw = self._field(f, "f")
+        gw = fw if g is None else self._field(g, "g")
+        if out is None:
+            out = wp.empty(n, dtype=self._vec_t, device=self.device)
+        nl = self.neighbors
+        wp.launch(
+            self._apply,
+            n,
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, n, wp.float64(parity), self.alpha, fw, gw],
+            outputs=[out],
+            device=self.device,
+        )
+        return out
+
+
+class TypeBStencil(_Stencil):
+    """Type-B LSMPS coefficients at query points: value and derivatives (METHOD.md §1.3).
+
+    Args:
+        cloud: the source cloud. queries: ``wp.array[wp.vec3d]`` query positions [m].
+        neighbors: CSR lists of the queries into the cloud (a coincident point included).
+        re, rs: influence radius and LS scale [m]. role: :class:`Role` per real point.
+    """
+
+    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None):
+        self.device = cloud.x.device
+        self.cloud, self.queries, self.neighbors = cloud, queries, neighbors
+        vec_t, assemble, self._apply = _B[cloud.dim]
+        self.width = vec_t._length_
+        nq = queries.shape[0]
+        self.role = _cloud_roles(cloud, role, self.device)
+        self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
+        self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
+        self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
+        self._vec_t = vec_t
+        wp.launch(
+            assemble,
+            nq,
+            inputs=[
+                cloud.x, queries, neighbors.offsets, neighbors.indices, self.role, cloud.normal,
+                wp.float64(re), wp.float64(rs),
+            ],
+            outputs=[self.alpha, self._flags, self._rows],
+            device=self.device,
+        )  # fmt: skip
+
+    def apply(self, f, g=None, *, parity: float = 1.0) -> wp.array:
+        """[phi, D phi] at every query point: vectors of width 6 (2D) or 10 (3D)."""
+        nq = self.queries.shape[0]
+        fw = self._field(f, "f")
+        gw = fw if g is None else self._field(g, "g")
+        out = wp.empty(nq, dtype=self._vec_t, device=self.device)
+        nl = self.neighbors
+        wp.launch(
+            self._apply,
+            nq,
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],
+            outputs=[out],
+            device=self.device,
+        )
+        return out
