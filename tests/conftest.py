@@ -12,7 +12,7 @@ wp.init()
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests.reference
 
-DEVICE = "cpu"
+DEVICE = os.environ.get("WARP_LSMPS_TEST_DEVICE", "cpu")  # CI: cpu; set cuda:0 to run the suite on a GPU
 
 
 def jittered_lattice(n_per_axis, l0, dim=2, jitter=0.2, seed=0, offset=0.0):
