@@ -9,12 +9,12 @@ The ``role`` of each real point (value, Neumann, excluded) selects the stencil f
 import numpy as np
 import warp as wp
 
-from .cloud import Cloud
+from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
 from .kernels import lsmps as kls
 from .neighbors import NeighborList
 
-__all__ = ["Role", "TypeAStencil", "TypeBStencil", "derivative_names"]
+__all__ = ["Role", "TypeAStencil", "TypeBStencil", "derivative_names", "flavour_roles"]
 
 
 class Role:
@@ -23,6 +23,24 @@ class Role:
     VALUE = 0  #: carries a value phi_j (ordinary or Dirichlet point)
     NEUMANN = 1  #: carries normal-derivative data g_b = n_b . grad phi
     EXCLUDED = 2  #: not part of the fit
+
+
+def flavour_roles(kind: np.ndarray, flavour: str) -> np.ndarray:
+    """Roles of the real points for one stencil flavour (METHOD.md §1.5).
+
+    * ``"vel"``: every point carries a value (wall nodes: Dirichlet velocity);
+    * ``"pres"``: wall nodes carry Neumann data g_w, surface nodes their Dirichlet P_s;
+    * ``"free"``: wall nodes excluded (hyperbolic fields such as the stress; shifting).
+    """
+    kind = np.asarray(kind)
+    role = np.full(kind.shape, Role.VALUE, dtype=np.int32)
+    if flavour == "pres":
+        role[kind == PointKind.WALL] = Role.NEUMANN
+    elif flavour == "free":
+        role[kind == PointKind.WALL] = Role.EXCLUDED
+    elif flavour != "vel":
+        raise ValueError(f"flavour must be 'vel', 'pres' or 'free'; got {flavour!r}")
+    return role
 
 
 _A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls.vec9, kls.assemble_type_a_3d, kls.apply_type_a_3d)}

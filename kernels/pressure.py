@@ -1,0 +1,129 @@
+"""Pressure Poisson rows assembled from the LSMPS coefficients of the "pres" stencil (METHOD.md §1.7).
+
+With a_ij = s_lap . alpha_ij and b_ib = s_lap . beta_ib, where s_lap selects the Laplacian
+(planar d_xx + d_yy; axisymmetric d_rr + d_zz + d_r / r_i; 3D the trace), row i reads
+
+    -(sum_j a_ij) P_i + sum_{j unknown} a_ij P_j
+        = s_i - sum_{j Dirichlet} a_ij P_j - sum_b b_ib g_b .
+
+Mirror ghosts carry the (even) pressure of their source, so their coefficient is added onto the
+source's column; a row's own ghost lands on its diagonal. Rows are written straight into a padded
+CSR matrix (fixed ``capacity`` per row, diagonal first, duplicates coalesced afterwards by
+``bsr_compress``); a row that would overflow sets ``overflow[0]``.
+"""
+
+import warp as wp
+
+from .lsmps import ROLE_NEUMANN, ROLE_VALUE, vec5, vec9
+
+wp.set_module_options({"enable_backward": False})
+
+GEOMETRY_PLANAR = wp.constant(0)
+GEOMETRY_AXISYMMETRIC = wp.constant(1)
+
+
+@wp.func
+def laplacian_weight_2d(alpha: vec5, r: wp.float64, geometry: int):
+    """s_lap . alpha: planar alpha_xx + alpha_yy; axisymmetric adds alpha_r / r (METHOD.md §1.7, §2.1)."""
+    a = alpha[2] + alpha[4]
+    if geometry == GEOMETRY_AXISYMMETRIC:
+        a += alpha[0] / r
+    return a
+
+
+@wp.func
+def laplacian_weight_3d(alpha: vec9, r: wp.float64, geometry: int):
+    """s_lap . alpha in 3D: alpha_xx + alpha_yy + alpha_zz."""
+    return alpha[3] + alpha[6] + alpha[8]
+
+
+def _make_pressure_kernels(vec_t, laplacian_weight):
+    @wp.kernel
+    def assemble_rows(
+        row_point: wp.array[wp.int32],
+        unknown_index: wp.array[wp.int32],
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        source: wp.array[wp.int32],
+        alpha: wp.array[vec_t],
+        x: wp.array[wp.vec3d],
+        geometry: int,
+        capacity: int,
+        row_counts: wp.array[wp.int32],
+        columns: wp.array[wp.int32],
+        values: wp.array[wp.float64],
+        overflow: wp.array[wp.int32],
+    ):
+        """Matrix row of unknown ``row`` (point ``row_point[row]``), seed eq. 7 / METHOD.md §1.7."""
+        row = wp.tid()
+        i = row_point[row]
+        r = x[i][0]
+        base = row * capacity
+        n = int(1)
+        diag = wp.float64(0.0)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if role[j] == ROLE_VALUE:
+                a = laplacian_weight(alpha[k], r, geometry)
+                diag -= a
+                col = unknown_index[source[j]]
+                if col >= 0:
+                    if n < capacity:
+                        columns[base + n] = col
+                        values[base + n] = a
+                        n += 1
+                    else:
+                        overflow[0] = 1
+        columns[base] = row
+        values[base] = diag
+        row_counts[row] = wp.int32(n)
+
+    @wp.kernel
+    def boundary_rhs(
+        row_point: wp.array[wp.int32],
+        unknown_index: wp.array[wp.int32],
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        source: wp.array[wp.int32],
+        alpha: wp.array[vec_t],
+        x: wp.array[wp.vec3d],
+        geometry: int,
+        source_term: wp.array[wp.float64],
+        dirichlet: wp.array[wp.float64],
+        neumann: wp.array[wp.float64],
+        rhs: wp.array[wp.float64],
+    ):
+        """rhs_i = s_i - sum_Dirichlet a_ij P_j - sum_b b_ib g_b (METHOD.md §1.7)."""
+        row = wp.tid()
+        i = row_point[row]
+        r = x[i][0]
+        acc = source_term[row]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            s = source[j]
+            rj = role[j]
+            if rj == ROLE_VALUE:
+                if unknown_index[s] < 0:
+                    acc -= laplacian_weight(alpha[k], r, geometry) * dirichlet[s]
+            elif rj == ROLE_NEUMANN:
+                acc -= laplacian_weight(alpha[k], r, geometry) * neumann[s]
+        rhs[row] = acc
+
+    return assemble_rows, boundary_rhs
+
+
+assemble_rows_2d, boundary_rhs_2d = _make_pressure_kernels(vec5, laplacian_weight_2d)
+assemble_rows_3d, boundary_rhs_3d = _make_pressure_kernels(vec9, laplacian_weight_3d)
+
+
+@wp.kernel
+def scatter_unknowns(
+    row_point: wp.array[wp.int32],
+    solution: wp.array[wp.float64],
+    field: wp.array[wp.float64],
+):
+    """field[row_point[row]] = solution[row]: unknowns back onto the points."""
+    row = wp.tid()
+    field[row_point[row]] = solution[row]

@@ -1,0 +1,95 @@
+"""The LSMPS pressure Poisson system (METHOD.md §1.7) reproduces quadratic pressures exactly.
+
+LSMPS reproduces quadratics, so with exact Dirichlet data on the surface nodes, exact Neumann data
+g = n . grad P on the wall nodes and the exact (constant) source nabla^2 P, the discrete solution
+is the quadratic itself; the only error left is the solver's (relative residual 1e-10 here,
+amplified by the condition number, ~1e3 for these small systems: hence 1e-6 relative).
+All solver backends must agree to the same bound.
+"""
+
+import numpy as np
+import pytest
+
+from warp_lsmps.cloud import PointKind, make_cloud
+from warp_lsmps.neighbors import NeighborSearch
+from warp_lsmps.pressure import PressureSystem
+from warp_lsmps.stencil import TypeAStencil, flavour_roles
+
+from conftest import DEVICE
+
+L0 = 0.01
+
+
+def tank(nx, ny, *, axis=False, seed=0):
+    """Fluid lattice in (0, nx l0) x (0, ny l0); walls at y = 0 and x = nx l0 (and x = 0 unless the
+    left edge is the axis); surface nodes on y = ny l0. Returns points, kinds, normals."""
+    rng = np.random.default_rng(seed)
+    gx, gy = (np.arange(nx) + 0.5) * L0, (np.arange(ny) + 0.5) * L0
+    fluid = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+    fluid += rng.uniform(-0.15, 0.15, fluid.shape) * L0
+    fluid[:, 0] = np.abs(fluid[:, 0])
+    W, H = nx * L0, ny * L0
+    parts = [(fluid, PointKind.FLUID, (0.0, 0.0))]
+    parts.append((np.column_stack([gx, np.zeros(nx)]), PointKind.WALL, (0.0, -1.0)))
+    parts.append((np.column_stack([np.full(ny, W), gy]), PointKind.WALL, (1.0, 0.0)))
+    if not axis:
+        parts.append((np.column_stack([np.zeros(ny), gy]), PointKind.WALL, (-1.0, 0.0)))
+    parts.append((np.column_stack([gx, np.full(nx, H)]), PointKind.SURFACE, (0.0, 1.0)))
+    pts = np.vstack([p for p, _, _ in parts])
+    kind = np.concatenate([np.full(len(p), k, dtype=np.int32) for p, k, _ in parts])
+    nrm = np.vstack([np.tile(n, (len(p), 1)) for p, _, n in parts])
+    return pts, kind, nrm
+
+
+def build(pts, kind, nrm, geometry, backend):
+    re = 3.1 * L0
+    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kind, normals=nrm)
+    nl = NeighborSearch(re, 2, device=DEVICE).build(cloud.x, n_queries=cloud.n_real)
+    st = TypeAStencil(cloud, nl, re=re, rs=L0, role=flavour_roles(kind, "pres"))
+    return PressureSystem(st, kind == PointKind.FLUID, axisymmetric=geometry == "axisymmetric", backend=backend, tol=1e-10)
+
+
+@pytest.mark.parametrize("backend", ["scipy", "direct", "warp"])
+def test_planar_quadratic_pressure_is_exact(backend):
+    pts, kind, nrm = tank(12, 10)
+    x, y = pts.T
+    rho_g = 9810.0
+    P = rho_g * (0.1 - y) + 3e4 * (x - 0.05) ** 2 - 2e4 * x * y  # hydrostatic plus a quadratic
+    grad = np.column_stack([6e4 * (x - 0.05) - 2e4 * y, -rho_g - 2e4 * x])
+    lap = 6e4
+    sys_ = build(pts, kind, nrm, "planar", backend)
+    assert sys_.bad_rows() == 0
+    fluid = kind == PointKind.FLUID
+    got, rep = sys_.solve(np.full(sys_.n_unknowns, lap), dirichlet=P, neumann=np.einsum("ni,ni->n", nrm, grad))
+    assert rep.converged and rep.residual <= 1e-10 * 1.01
+    assert np.max(np.abs(got[fluid] - P[fluid])) / np.max(np.abs(P)) < 1e-6
+
+
+def test_axisymmetric_quadratic_pressure_is_exact_with_axis_in_the_domain():
+    """Axis ghosts fold their coefficients onto the source columns; the bottom wall reaches the axis."""
+    pts, kind, nrm = tank(10, 10, axis=True)
+    r, z = pts.T
+    P = 9810.0 * (0.1 - z) + 5e4 * r * r + 1e4 * z * z  # even in r
+    grad = np.column_stack([1e5 * r, -9810.0 + 2e4 * z])
+    lap = 2 * 5e4 + 2 * 5e4 + 2e4  # P_rr + P_r/r + P_zz
+    sys_ = build(pts, kind, nrm, "axisymmetric", "scipy")
+    assert sys_.bad_rows() == 0
+    fluid = kind == PointKind.FLUID
+    got, rep = sys_.solve(np.full(sys_.n_unknowns, lap), dirichlet=P, neumann=np.einsum("ni,ni->n", nrm, grad))
+    assert rep.converged
+    assert np.max(np.abs(got[fluid] - P[fluid])) / np.max(np.abs(P)) < 1e-6
+
+
+def test_backends_agree_on_a_generic_right_hand_side():
+    pts, kind, nrm = tank(10, 8, seed=3)
+    rng = np.random.default_rng(0)
+    out = {}
+    for backend in ("scipy", "direct", "warp"):
+        sys_ = build(pts, kind, nrm, "planar", backend)
+        s = rng.normal(size=sys_.n_unknowns) if not out else out["s"]
+        out["s"] = s
+        out[backend], rep = sys_.solve(s)
+        assert rep.converged, (backend, rep)
+    scale = np.max(np.abs(out["direct"]))
+    for backend in ("scipy", "warp"):
+        assert np.max(np.abs(out[backend] - out["direct"])) / scale < 1e-7

@@ -1,0 +1,97 @@
+"""Krylov solves of the (non-symmetric) LSMPS systems: Warp BiCGSTAB on CUDA, SciPy on the CPU.
+
+``warp.optim.linear`` is fast on CUDA but 50-500x too slow on the Warp CPU device (its tiled dot
+products do 512x redundant work there, NOTES §3.4), so on the CPU the same ``warp.sparse`` matrix
+is handed to SciPy as a zero-copy CSR view. Every backend uses Jacobi preconditioning, starts
+from the given ``x`` (warm start) and stops at ``||b - A x|| <= tol ||b||``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import warp as wp
+import warp.optim.linear as wpl
+import warp.sparse as wps
+
+__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
+
+BACKENDS = ("auto", "warp", "scipy", "direct")
+
+
+@dataclass
+class SolveReport:
+    """Outcome of one linear solve."""
+
+    backend: str
+    iterations: int
+    residual: float  #: true relative residual ||b - A x|| / ||b|| (0 if b = 0)
+    converged: bool
+
+
+def scipy_view(A: wps.BsrMatrix) -> sp.csr_matrix:
+    """CSR view of a compact CPU ``warp.sparse`` matrix of 1x1 float64 blocks (zero-copy on the CPU)."""
+    nnz = A.nnz_sync()
+    n = A.nrow
+    return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
+
+
+def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
+    nb = np.linalg.norm(b)
+    return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
+
+
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None) -> SolveReport:
+    """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
+
+    Args:
+        A: compact ``warp.sparse`` matrix, 1x1 float64 blocks, rows sorted.
+        b, x: ``wp.array[float64]`` on A's device.
+        backend: ``"warp"`` (``warp.optim.linear.bicgstab``), ``"scipy"`` (SciPy BiCGSTAB, CPU only),
+            ``"direct"`` (SciPy SuperLU, CPU only; small systems and tests), or ``"auto"``
+            (warp on CUDA, scipy on the CPU).
+        tol: relative residual tolerance, > 0.
+        maxiter: iteration cap (default 10 * n).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
+    if not (tol > 0):
+        raise ValueError(f"tol must be > 0; got {tol!r}")
+    n = A.nrow
+    maxiter = 10 * n if maxiter is None else int(maxiter)
+    if backend == "auto":
+        backend = "warp" if A.device.is_cuda else "scipy"
+    if backend != "warp" and A.device.is_cuda:
+        raise ValueError(f"backend {backend!r} runs on the CPU only; use 'warp' or 'auto' on {A.device}")
+    if backend == "warp":
+        M = wpl.preconditioner(A, "diag")
+        iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=0.0, maxiter=maxiter, M=M)
+        r = wp.clone(b)
+        wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
+        bn = float(np.sqrt(wp.utils.array_inner(b, b)))
+        rn = float(np.sqrt(wp.utils.array_inner(r, r)))
+        res = rn / bn if bn > 0 else rn
+        return SolveReport("warp", int(iters), res, res <= tol * 1.01)
+    S = scipy_view(A)
+    bb = b.numpy()
+    xx = x.numpy()
+    if not np.any(bb):
+        xx[:] = 0.0
+        return SolveReport(backend, 0, 0.0, True)
+    if backend == "direct":
+        xx[:] = spla.spsolve(S.tocsc(), bb)
+        res = _relative_residual(S, bb, xx)
+        return SolveReport("direct", 1, res, res <= tol)
+    d = S.diagonal()
+    dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 1.0)
+    Mj = spla.LinearOperator(S.shape, matvec=lambda v: dinv * v, dtype=np.float64)
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    sol, _ = spla.bicgstab(S, bb, x0=xx.copy(), rtol=tol, atol=0.0, maxiter=maxiter, M=Mj, callback=cb)
+    xx[:] = sol
+    res = _relative_residual(S, bb, xx)
+    return SolveReport("scipy", count[0], res, res <= tol * 1.01)

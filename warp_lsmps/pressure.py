@@ -1,0 +1,107 @@
+"""The pressure Poisson equation as a ``warp.sparse`` matrix built from LSMPS coefficients (METHOD.md §1.7).
+
+``PressureSystem(stencil, unknown)`` takes a type-A stencil of the "pres" flavour (wall nodes with
+``Role.NEUMANN``, surface nodes with ``Role.VALUE`` but known pressure) and the mask of points whose
+pressure is unknown, and assembles the matrix rows in one kernel. ``solve(source_term, dirichlet,
+neumann)`` then builds the right-hand side and solves. The matrix is non-symmetric.
+"""
+
+import numpy as np
+import warp as wp
+import warp.sparse as wps
+
+from .kernels import pressure as kp
+from .linear_solvers import SolveReport, solve
+from .stencil import TypeAStencil
+
+__all__ = ["PressureSystem"]
+
+
+class PressureSystem:
+    """LSMPS pressure Poisson system on a frozen cloud.
+
+    Args:
+        stencil: type-A stencil whose roles are the pres flavour (METHOD.md §1.5).
+        unknown: boolean mask over the real points, True where P is unknown (fluid particles).
+        axisymmetric: add the d_r / r term to the Laplacian (METHOD.md §2.1).
+        backend: linear-solver backend (see :func:`warp_lsmps.linear_solvers.solve`).
+        tol: relative residual tolerance of the solve (METHOD.md §10: 1e-8).
+    """
+
+    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8):
+        self.stencil = stencil
+        self.device = stencil.device
+        cloud = stencil.cloud
+        unknown = np.asarray(unknown, dtype=bool)
+        if unknown.shape != (cloud.n_real,):
+            raise ValueError(f"unknown must be a boolean mask of shape ({cloud.n_real},); got {unknown.shape}")
+        rows = np.flatnonzero(unknown).astype(np.int32)
+        index = np.full(cloud.n_real, -1, dtype=np.int32)
+        index[rows] = np.arange(rows.size, dtype=np.int32)
+        self.n_unknowns = rows.size
+        self.row_point = wp.array(rows, dtype=wp.int32, device=self.device)
+        self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
+        self.geometry = kp.GEOMETRY_AXISYMMETRIC if axisymmetric else kp.GEOMETRY_PLANAR
+        self.backend, self.tol = backend, tol
+        counts = stencil.neighbors.counts()
+        self.capacity = int(counts[rows].max(initial=0)) + 1
+        self._assemble_kernel, self._rhs_kernel = (
+            (kp.assemble_rows_2d, kp.boundary_rhs_2d) if cloud.dim == 2 else (kp.assemble_rows_3d, kp.boundary_rhs_3d)
+        )
+        self.matrix = self._assemble()
+        self.solution = wp.zeros(self.n_unknowns, dtype=wp.float64, device=self.device)
+        self.rhs = wp.zeros(self.n_unknowns, dtype=wp.float64, device=self.device)
+
+    def _inputs(self):
+        st, nl = self.stencil, self.stencil.neighbors
+        return [self.row_point, self.unknown_index, nl.offsets, nl.indices, st.role, st.cloud.source, st.alpha, st.cloud.x, self.geometry]
+
+    def _assemble(self) -> wps.BsrMatrix:
+        n = self.n_unknowns
+        A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
+        overflow = wp.zeros(1, dtype=wp.int32, device=self.device)
+        wp.launch(
+            self._assemble_kernel,
+            n,
+            inputs=[*self._inputs(), self.capacity],
+            outputs=[A.row_counts, A.columns, A.values, overflow],
+            device=self.device,
+        )
+        if overflow.numpy()[0]:
+            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
+        A.notify_nnz_changed()
+        wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
+        return A
+
+    def diagonal(self) -> np.ndarray:
+        """Matrix diagonal per unknown; rows with a non-negative diagonal mean a degraded cloud (§1.7)."""
+        return wps.bsr_get_diag(self.matrix).numpy()
+
+    def bad_rows(self) -> int:
+        """Number of rows whose diagonal is not negative (METHOD.md §1.7)."""
+        return int(np.count_nonzero(self.diagonal() >= 0.0))
+
+    def solve(self, source_term, dirichlet=None, neumann=None) -> tuple[np.ndarray, SolveReport]:
+        """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
+
+        Args:
+            source_term: s at the unknown points, ``(n_unknowns,)`` [Pa/m^2].
+            dirichlet: P at every real point ``(n_real,)`` [Pa]; used where P is known.
+            neumann: g = n . grad P at every real point ``(n_real,)`` [Pa/m]; used at Neumann points.
+        Returns:
+            P at every real point (Dirichlet values kept where P is known) and the solve report.
+        """
+        cloud = self.stencil.cloud
+        zeros = np.zeros(cloud.n_real)
+        d = np.asarray(zeros if dirichlet is None else dirichlet, dtype=np.float64)
+        g = np.asarray(zeros if neumann is None else neumann, dtype=np.float64)
+        s = np.asarray(source_term, dtype=np.float64)
+        if s.shape != (self.n_unknowns,):
+            raise ValueError(f"source_term must have shape ({self.n_unknowns},); got {s.shape}")
+        dw = wp.array(d, dtype=wp.float64, device=self.device)
+        gw = wp.array(g, dtype=wp.float64, device=self.device)
+        sw = wp.array(s, dtype=wp.float64, device=self.device)
+        wp.launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
+        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol)
+        wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
+        return dw.numpy(), report
