@@ -1,0 +1,83 @@
+"""Surface-mesh geometry: curvature by the area gradient, normals and enclosed volume (METHOD.md §4.2, §4.5)."""
+
+import numpy as np
+import pytest
+
+from warp_lsmps.surface import NodeTag, curvature_normal, enclosed_volume
+
+
+def arc(n, theta0, theta1, a=1.0, c=1.0, power=1.0):
+    t = np.linspace(0.0, 1.0, n) ** power
+    th = theta0 + (theta1 - theta0) * t
+    return np.column_stack([a * np.sin(th), c * np.cos(th)]), th
+
+
+@pytest.mark.parametrize("power", [1.0, 1.3])
+def test_sphere_curvature_exact_at_any_spacing_including_axis_nodes(power):
+    """A polyline inscribed in a sphere, from the south pole to the north pole (liquid on the left,
+    counter-clockwise), gives kappa = 2/R to round-off, uniform or not (§4.2, curv.py)."""
+    R = 0.01
+    nodes, th = arc(41, np.pi, 0.0, power=power)
+    nodes *= R
+    tags = np.full(41, NodeTag.FREE)
+    tags[[0, -1]] = NodeTag.AXIS
+    nrm, kappa = curvature_normal(nodes, tags, axisymmetric=True)
+    np.testing.assert_allclose(kappa, 2.0 / R, rtol=1e-12)
+    np.testing.assert_allclose(nrm, nodes / R, atol=1e-12)
+
+
+def test_spheroid_curvature_converges_at_second_order():
+    a, c = 1.2, 0.8
+    errs = []
+    for n in (21, 41, 81, 161):
+        nodes, th = arc(n, np.pi, 0.0, a=a, c=c)
+        tags = np.full(n, NodeTag.FREE)
+        tags[[0, -1]] = NodeTag.AXIS
+        _, kappa = curvature_normal(nodes, tags, axisymmetric=True)
+        nn = np.column_stack([c * np.sin(th), a * np.cos(th)])
+        nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+        k1 = a * c / (a**2 * np.cos(th) ** 2 + c**2 * np.sin(th) ** 2) ** 1.5
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k2 = np.where(nodes[:, 0] > 0, nn[:, 0] / nodes[:, 0], k1)
+        errs.append(np.max(np.abs(kappa - (k1 + k2))))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 1.9), orders  # measured 2.0 (METHOD.md §4.2: 1.75e-2 ... 2.8e-4)
+
+
+def test_cylinder_side_has_azimuthal_curvature_only():
+    """The mantle r = R of a liquid column: kappa = 1/R, normal e_r (liquid inside, going up)."""
+    R = 0.05
+    z = np.linspace(0.0, 0.1, 21)
+    nodes = np.column_stack([np.full_like(z, R), z])
+    nrm, kappa = curvature_normal(nodes, np.full(21, NodeTag.FREE), axisymmetric=True)
+    np.testing.assert_allclose(kappa[1:-1], 1.0 / R, rtol=1e-12)
+    np.testing.assert_allclose(nrm[1:-1], np.tile([1.0, 0.0], (19, 1)), atol=1e-12)
+
+
+def test_planar_circle_closed_polyline():
+    """Closed counter-clockwise polygon inscribed in a circle: kappa = 1/R, outward normals."""
+    R = 0.02
+    th = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    nodes = R * np.column_stack([np.cos(th), np.sin(th)])
+    nrm, kappa = curvature_normal(nodes, np.full(64, NodeTag.FREE), axisymmetric=False, closed=True)
+    np.testing.assert_allclose(kappa, 1.0 / R, rtol=1e-12)
+    np.testing.assert_allclose(nrm, nodes / R, atol=1e-12)
+
+
+def test_flat_surface_between_walls_has_zero_curvature_and_upward_normal():
+    """A flat free surface z = H from the outer wall (r = b) to the axis, as in a tank at rest."""
+    r = np.linspace(0.1, 0.0, 21)
+    nodes = np.column_stack([r, np.full_like(r, 0.2)])
+    tags = np.full(21, NodeTag.FREE)
+    tags[0], tags[-1] = NodeTag.CONTACT, NodeTag.AXIS
+    for axi in (True, False):
+        nrm, kappa = curvature_normal(nodes, tags, axisymmetric=axi, wall_normals=((1.0, 0.0), (0.0, 0.0)))
+        np.testing.assert_allclose(kappa, 0.0, atol=1e-9)
+        np.testing.assert_allclose(nrm, np.tile([0.0, 1.0], (21, 1)), atol=1e-12)
+
+
+def test_enclosed_volume_of_rectangle_and_disc():
+    R, H = 0.1, 0.2
+    rect = np.array([[0, 0], [R, 0], [R, H], [0, H]], dtype=float)  # counter-clockwise in (r, z)
+    assert enclosed_volume(rect, axisymmetric=True) == pytest.approx(np.pi * R**2 * H, rel=1e-14)
+    assert enclosed_volume(rect, axisymmetric=False) == pytest.approx(R * H, rel=1e-14)

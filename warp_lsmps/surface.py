@@ -1,0 +1,168 @@
+"""The moving surface mesh: an ordered polyline of surface nodes in the (x, y) or (r, z) plane (METHOD.md §4).
+
+Orientation: the liquid lies on the left of the polyline (counter-clockwise around the liquid),
+so the outward normal of a segment with unit tangent t is n = (t_y, -t_x). End nodes are tagged
+``AXIS`` (on r = 0), ``CONTACT`` (on a wall line) or ``PINNED``; interior nodes ``FREE``.
+A closed polyline (a droplet in planar geometry) has no end nodes.
+
+Surface geometry is computed on the host: N_s is small (<= 10^3) next to the particle count.
+"""
+
+from enum import IntEnum
+
+import numpy as np
+
+__all__ = ["NodeTag", "area_gradient", "curvature_normal", "enclosed_volume"]
+
+
+class NodeTag(IntEnum):
+    """Tag of a surface node (METHOD.md §4.1)."""
+
+    FREE = 0
+    AXIS = 1  #: lies on r = 0, slides in z
+    CONTACT = 2  #: lies on a wall line, slides along it
+    PINNED = 3
+
+
+def area_gradient(nodes: np.ndarray, *, axisymmetric: bool, closed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient of the surface area with respect to each node, and the nodes' dual areas (METHOD.md §4.2).
+
+    Planar: A = sum_e l_e (per unit depth), dA_e/dx_a = d / l_e with d = x_a - x_b, dual area
+    (l_- + l_+)/2. Axisymmetric: frustum areas A_e = pi (r_a + r_b) l_e,
+    dA_e/dx_a = pi [l_e e_r + (r_a + r_b) d / l_e], dual area sum_e pi l_e (3 r_s + r_o) / 4
+    (midpoint lumping; linear lumping is wrong at the axis).
+
+    Returns:
+        ``(grad (Ns, 2), dual (Ns,))``.
+    """
+    n = len(nodes)
+    grad = np.zeros((n, 2))
+    dual = np.zeros(n)
+    ia = np.arange(n) if closed else np.arange(n - 1)
+    ib = (ia + 1) % n
+    a, b = nodes[ia], nodes[ib]
+    d = a - b
+    length = np.linalg.norm(d, axis=1)
+    if np.any(length <= 0.0):
+        raise ValueError("surface mesh has a zero-length segment")
+    if axisymmetric:
+        ra, rb = a[:, 0], b[:, 0]
+        er = np.column_stack([length, np.zeros_like(length)])
+        tang = ((ra + rb) / length)[:, None] * d
+        np.add.at(grad, ia, np.pi * (er + tang))
+        np.add.at(grad, ib, np.pi * (er - tang))
+        np.add.at(dual, ia, np.pi * length * (3 * ra + rb) / 4)
+        np.add.at(dual, ib, np.pi * length * (3 * rb + ra) / 4)
+    else:
+        u = d / length[:, None]
+        np.add.at(grad, ia, u)
+        np.add.at(grad, ib, -u)
+        np.add.at(dual, ia, length / 2)
+        np.add.at(dual, ib, length / 2)
+    return grad, dual
+
+
+def _mirror_ends(nodes, tags, wall_normals, closed, axisymmetric):
+    """Ghost nodes beyond each end: mirror across a wall (90 degree contact angle) or, in planar
+    geometry, across a symmetry line. An axisymmetric surface closes itself on the axis (the
+    frustum of its last segment is a cone), so axis ends get no ghost there."""
+    if closed:
+        return nodes, 0
+    ext = [nodes]
+    lead = 0
+    for end, nb in ((0, 1), (-1, -2)):
+        tag = tags[end]
+        if tag == NodeTag.AXIS and not axisymmetric:
+            g = nodes[nb].copy()
+            g[0] = -g[0]
+        elif tag == NodeTag.CONTACT:
+            nw = np.asarray(wall_normals[0 if end == 0 else 1], dtype=float)
+            g = nodes[nb] - 2.0 * np.dot(nodes[nb] - nodes[end], nw) * nw
+        else:
+            continue
+        if end == 0:
+            ext.insert(0, g[None])
+            lead = 1
+        else:
+            ext.append(g[None])
+    return np.vstack(ext), lead
+
+
+def _circle_normals(prv: np.ndarray, node: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """Outward unit normals from the circle through (prev, node, next): exact on circles and
+    spheres at any spacing; the chord normal (t_y, -t_x) where the three points are collinear."""
+    chord = nxt - prv
+    outward = np.column_stack([chord[:, 1], -chord[:, 0]])
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    a, c = prv - node, nxt - node
+    cross = a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0]
+    a2, c2 = np.sum(a * a, 1), np.sum(c * c, 1)
+    scale = np.sqrt(a2 * c2)
+    curved = np.abs(cross) > 1e-12 * scale
+    safe = np.where(curved, cross, 1.0)
+    # circumcentre relative to the node
+    cx = (c[:, 1] * a2 - a[:, 1] * c2) / (2 * safe)
+    cy = (a[:, 0] * c2 - c[:, 0] * a2) / (2 * safe)
+    radial = -np.column_stack([cx, cy])
+    radial /= np.where(curved, np.linalg.norm(radial, axis=1), 1.0)[:, None]
+    radial *= np.where(np.einsum("ni,ni->n", radial, outward) >= 0.0, 1.0, -1.0)[:, None]
+    return np.where(curved[:, None], radial, outward)
+
+
+def curvature_normal(
+    nodes: np.ndarray,
+    tags: np.ndarray,
+    *,
+    axisymmetric: bool,
+    closed: bool = False,
+    wall_normals=((0.0, 0.0), (0.0, 0.0)),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals n_s and curvatures kappa_s = n_s . grad A / A_s (METHOD.md §4.2).
+
+    The area gradient contains the meridional and (axisymmetric) azimuthal curvature n_r / r.
+    The normal is that of the circle through the node and its two neighbours; with it, kappa is
+    exact on polylines inscribed in a circle (planar) or a sphere (axisymmetric) at any spacing,
+    axis nodes included. (The lumped area gradient itself has an O(h^2) tangential part, so
+    ``grad A / |grad A|`` would not be exact.) End nodes on a wall are closed with a mirror ghost
+    (90 degree contact angle); axis nodes use the mirrored neighbour for their normal.
+
+    Args:
+        nodes: ``(Ns, 2)`` positions [m], liquid on the left.
+        tags: :class:`NodeTag` per node.
+        wall_normals: outward wall normals at the first and last node (for ``CONTACT`` ends).
+    Returns:
+        ``(normals (Ns, 2), kappa (Ns,) [1/m])``; kappa > 0 for a convex liquid.
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    tags = np.asarray(tags)
+    n = len(nodes)
+    ext, lead = _mirror_ends(nodes, tags, wall_normals, closed, axisymmetric)
+    grad, dual = area_gradient(ext, axisymmetric=axisymmetric, closed=closed)
+    grad, dual = grad[lead : lead + n], dual[lead : lead + n]
+    if closed:
+        prv, nxt = np.roll(nodes, 1, axis=0), np.roll(nodes, -1, axis=0)
+    else:
+        prv = np.vstack([nodes[:1], nodes[:-1]])
+        nxt = np.vstack([nodes[1:], nodes[-1:]])
+        # close the ends for the normal: mirrored neighbours on the axis / a wall, else one-sided
+        full, lead2 = _mirror_ends(nodes, tags, wall_normals, closed, False)
+        if lead2:
+            prv[0] = full[0]
+        if len(full) > lead2 + n:
+            nxt[-1] = full[-1]
+    normals = _circle_normals(prv, nodes, nxt)
+    kappa = np.einsum("ni,ni->n", grad, normals) / dual
+    return normals, kappa
+
+
+def enclosed_volume(polygon: np.ndarray, *, axisymmetric: bool) -> float:
+    """Area (planar, per unit depth) or volume (axisymmetric) of a closed counter-clockwise polygon (METHOD.md §4.5).
+
+    Planar A = 1/2 sum (x_a y_b - x_b y_a); axisymmetric V = pi/3 sum (r_a + r_b)(r_a z_b - r_b z_a).
+    """
+    a = np.asarray(polygon, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    cross = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
+    if axisymmetric:
+        return float(np.pi / 3.0 * np.sum((a[:, 0] + b[:, 0]) * cross))
+    return float(0.5 * np.sum(cross))
