@@ -92,11 +92,12 @@ class _Stencil:
 
 
 class TypeAStencil(_Stencil):
-    """Type-A LSMPS coefficients alpha_ij at the real points of ``cloud`` (METHOD.md §1.2).
+    """Type-A LSMPS coefficients alpha_ij at the leading real points of ``cloud`` (METHOD.md §1.2).
 
     Args:
         cloud: the point cloud (positions frozen for the stencil's lifetime).
-        neighbors: CSR lists of the real points into the cloud, self excluded.
+        neighbors: CSR lists of the first ``neighbors.n_queries`` real points into the cloud, self
+            excluded; those points are the stencil's evaluation points.
         re: influence radius [m]. rs: LS scale r_s [m].
         role: :class:`Role` per real point (default: all values).
     """
@@ -106,7 +107,10 @@ class TypeAStencil(_Stencil):
         self.cloud, self.neighbors = cloud, neighbors
         vec_t, assemble, self._apply = _A[cloud.dim]
         self.width = vec_t._length_
-        n = cloud.n_real
+        n = neighbors.n_queries
+        if n > cloud.n_real:
+            raise ValueError(f"neighbour lists cover {n} points but the cloud has {cloud.n_real} real points")
+        self.n_eval = n
         self.role = _cloud_roles(cloud, role, self.device)
         self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
         self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
@@ -121,14 +125,14 @@ class TypeAStencil(_Stencil):
         )
 
     def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
-        """[D phi] at every real point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
+        """[D phi] at every evaluation point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
 
         Args:
             f: values at the real points (``(n_real,)`` numpy or ``wp.array[float64]``).
             g: normal-derivative data at the Neumann points (ignored elsewhere).
             parity: +1 (even) or -1 (odd) value of the field on mirror ghosts (METHOD.md §2.4).
         """
-        n = self.cloud.n_real
+        n = self.n_eval
         fw = self._field(f, "f")
         gw = fw if g is None else self._field(g, "g")
         if out is None:
@@ -137,7 +141,7 @@ class TypeAStencil(_Stencil):
         wp.launch(
             self._apply,
             n,
-            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, n, wp.float64(parity), self.alpha, fw, gw],
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],
             outputs=[out],
             device=self.device,
         )

@@ -166,3 +166,73 @@ def enclosed_volume(polygon: np.ndarray, *, axisymmetric: bool) -> float:
     if axisymmetric:
         return float(np.pi / 3.0 * np.sum((a[:, 0] + b[:, 0]) * cross))
     return float(0.5 * np.sum(cross))
+
+
+def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance of points to the polyline (negative on the liquid side) and the outward
+    normal of the closest segment (liquid on the left of each segment).
+
+    Returns:
+        ``(distance (N,) [m], normal (N, 2))``.
+    """
+    a = nodes if closed else nodes[:-1]
+    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
+    t = b - a
+    length2 = np.sum(t * t, axis=1)
+    seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
+    rel = points[:, None, :] - a[None, :, :]
+    s = np.clip(np.einsum("nsi,si->ns", rel, t) / length2[None, :], 0.0, 1.0)
+    d = rel - s[:, :, None] * t[None, :, :]
+    dist = np.linalg.norm(d, axis=2)
+    k = np.argmin(dist, axis=1)
+    idx = np.arange(len(points))
+    sign = np.where(np.einsum("ni,ni->n", d[idx, k], seg_n[k]) > 0.0, 1.0, -1.0)
+    return sign * dist[idx, k], seg_n[k]
+
+
+def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, closed: bool = False) -> np.ndarray:
+    """Displacements that put every point at least ``clearance`` inside the polyline (METHOD.md §4.7).
+
+    Points closer than ``clearance`` to the surface on the liquid side, or on the gas side, are moved
+    along the closest segment's normal to a distance ``clearance`` inside; the others do not move.
+    """
+    out = np.zeros_like(points)
+    if len(points) == 0:
+        return out
+    dist, normal = signed_distance(points, nodes, closed=closed)
+    close = dist > -clearance
+    out[close] = -(dist[close] + clearance)[:, None] * normal[close]
+    return out
+
+
+def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.ndarray:
+    """Tangential redistribution of free nodes towards the arc-length midpoint of their neighbours (METHOD.md §4.6).
+
+    Each free interior node moves along the chord of its neighbours by ``relax`` times its offset
+    from their midpoint, then back onto the circle through (prev, node, next), so the enclosed
+    volume changes only at O(l^3). End nodes (axis, contact, pinned) do not move.
+    """
+    out = nodes.copy()
+    for s in range(1, len(nodes) - 1):
+        if tags[s] != NodeTag.FREE:
+            continue
+        a, p, b = nodes[s - 1], nodes[s], nodes[s + 1]
+        chord = b - a
+        t = chord / np.linalg.norm(chord)
+        q = p + relax * np.dot(0.5 * (a + b) - p, t) * t
+        n = np.array([t[1], -t[0]])
+        u, v = a - p, b - p
+        cross = u[0] * v[1] - u[1] * v[0]
+        if abs(cross) > 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
+            uu, vv = u @ u, v @ v
+            centre = p + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
+            radius = np.linalg.norm(p - centre)
+            # the point of the circle on the line through q along n, on the node's side of the centre
+            w = q - centre
+            along = np.dot(w, n)
+            perp = w - along * n
+            h2 = radius**2 - perp @ perp
+            if h2 > 0:
+                q = centre + perp + np.sign(np.dot(p - centre, n) or 1.0) * np.sqrt(h2) * n
+        out[s] = q
+    return out

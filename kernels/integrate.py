@@ -1,0 +1,113 @@
+"""Time-integration kernels of the projection step (seed eqs. 6-12; METHOD.md §3.1).
+
+Velocity components are separate float64 arrays over the real points of the step's cloud; D
+arrays are the LSMPS derivative vectors (d_x, d_y, d_xx, d_xy, d_yy) of one component at every
+real point. Evaluation points (fluid particles and surface nodes) come first in the cloud.
+"""
+
+import warp as wp
+
+from .lsmps import vec5
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def convective_rate(D: vec5, u0: wp.float64, u1: wp.float64):
+    """(u . grad) phi in the plane (seed eq. 6)."""
+    return u0 * D[0] + u1 * D[1]
+
+
+@wp.kernel
+def predict_planar(
+    u0: wp.array[wp.float64],
+    u1: wp.array[wp.float64],
+    D0: wp.array[vec5],
+    D1: wp.array[vec5],
+    nu: wp.float64,
+    gravity: wp.vec3d,
+    dt: wp.float64,
+    convect: wp.float64,
+    u0_star: wp.array[wp.float64],
+    u1_star: wp.array[wp.float64],
+):
+    """u* = u + dt [-c (u . grad) u + nu nabla^2 u + g] (seed eq. 6 with the 1/rho fix, METHOD.md §0.2).
+
+    ``convect`` c = 1 is the Eulerian predictor of the seed; c = 0 drops the convective term for
+    the material form, whose remap then covers only the displacement relative to the flow.
+    """
+    i = wp.tid()
+    a = u0[i]
+    b = u1[i]
+    u0_star[i] = a + dt * (-convect * convective_rate(D0[i], a, b) + nu * (D0[i][2] + D0[i][4]) + gravity[0])
+    u1_star[i] = b + dt * (-convect * convective_rate(D1[i], a, b) + nu * (D1[i][2] + D1[i][4]) + gravity[1])
+
+
+@wp.kernel
+def pressure_source_planar(
+    D0: wp.array[vec5],
+    D1: wp.array[vec5],
+    rho_over_dt: wp.float64,
+    source: wp.array[wp.float64],
+):
+    """PPE right-hand side (rho/dt) div u* at the unknown points (seed eq. 7)."""
+    i = wp.tid()
+    source[i] = rho_over_dt * (D0[i][0] + D1[i][1])
+
+
+@wp.kernel
+def project_planar(
+    u0_star: wp.array[wp.float64],
+    u1_star: wp.array[wp.float64],
+    Dp: wp.array[vec5],
+    dt_over_rho: wp.float64,
+    u0: wp.array[wp.float64],
+    u1: wp.array[wp.float64],
+):
+    """u~ = u* - (dt/rho) grad P at the evaluation points (seed eq. 8)."""
+    i = wp.tid()
+    u0[i] = u0_star[i] - dt_over_rho * Dp[i][0]
+    u1[i] = u1_star[i] - dt_over_rho * Dp[i][1]
+
+
+@wp.func
+def taylor_increment(D: vec5, dr: wp.vec3d):
+    """dr . grad phi + 1/2 dr^T (grad grad phi) dr (seed eqs. 11-12, p = 2)."""
+    x = dr[0]
+    y = dr[1]
+    half = wp.float64(0.5)
+    return x * D[0] + y * D[1] + half * (x * x * D[2] + wp.float64(2.0) * x * y * D[3] + y * y * D[4])
+
+
+@wp.kernel
+def taylor_remap(
+    phi: wp.array[wp.float64],
+    D: wp.array[vec5],
+    dr: wp.array[wp.vec3d],
+    out: wp.array[wp.float64],
+):
+    """phi^{k+1} = phi~ + Taylor increment along the displacement dr (seed eq. 11)."""
+    i = wp.tid()
+    out[i] = phi[i] + taylor_increment(D[i], dr[i])
+
+
+@wp.kernel
+def concentration_gradient(
+    x: wp.array[wp.vec3d],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    re: wp.float64,
+    inv_n0: wp.float64,
+    grad_c: wp.array[wp.vec3d],
+):
+    """grad C_i = (1/n0) sum_j w'(r_ij) (x_i - x_j) / r_ij with the LSMPS weight (METHOD.md §3.3)."""
+    i = wp.tid()
+    xi = x[i]
+    acc = wp.vec3d()
+    for k in range(offsets[i], offsets[i + 1]):
+        d = xi - x[indices[k]]
+        r = wp.length(d)
+        if r > wp.float64(0.0) and r < re:
+            dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
+            acc += (dw / r) * d
+    grad_c[i] = inv_n0 * acc

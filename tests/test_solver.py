@@ -1,0 +1,107 @@
+"""The planar projection step (seed eqs. 6-12) with walls and a surface mesh, on coarse tanks.
+
+All runs use the hydrostatic tank of cases/hydrostatic.py at l0 = H/10 (100 particles), so each
+test takes seconds on one CPU core.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from warp_lsmps.cases import hydrostatic
+from warp_lsmps.solver import Simulation
+
+from conftest import DEVICE
+
+W = H = 0.1
+G = 9.81
+
+
+def test_hydrostatic_tank_stays_at_rest():
+    """u = 0, P = rho g (H - y) is a discrete steady state: LSMPS reproduces the linear pressure,
+    so what is left is the 1e-8 relative tolerance of each pressure solve (P error ~1e-8 rho g H
+    per step, accumulating in u through dt/rho grad P) and the shifting of a lattice that is
+    uniform except at the walls (mirror ghosts) and the surface (normal part removed).
+    Bounds: CASES.md asks P within 0.5 %, |u| <= 1e-4 sqrt(gH), drift <= 0.05 l0 after 10 s; after
+    0.5 s at l0 = H/10 we hold 1e-5, 5e-5 sqrt(gH) and 1e-3 l0 (measured 2e-6, 7e-6, 6e-5 l0; the
+    surface nodes move by 2e-5 l0, which changes the area by 1.4e-6)."""
+    case = hydrostatic.make(coarse=True)
+    sim = Simulation(case, device=DEVICE)
+    sim.run(0.5)
+    err = case.report(sim)
+    d = sim.diagnostics()
+    assert err["pressure_error"] < 1e-5
+    assert err["max_speed"] < 5e-5
+    assert err["drift"] < 1e-3
+    assert err["surface_drift"] < 1e-3
+    assert abs(d.volume_error) < 1e-5
+    assert d.bad_pressure_rows == 0 and d.fallbacks == {"regularised": 0, "linear": 0, "isolated": 0}
+
+
+def test_projection_removes_most_of_the_divergence_in_one_step():
+    """u = (U sin(pi x / W), 0) is tangent to every wall but has div u = U pi/W cos(pi x/W).
+    One projection on the fixed cloud must remove it up to the mismatch between the LSMPS
+    Laplacian and div(grad) (an O(l0) operator error at this resolution): we require the
+    maximum divergence to drop by at least 3x (measured 4.9x)."""
+    case = hydrostatic.make(coarse=True)
+    x = case.particles[:, 0]
+    U = 0.05
+    case.velocity = np.column_stack([U * np.sin(np.pi * x / W), np.zeros_like(x)])
+    sim = Simulation(case, device=DEVICE, displacement="eulerian")
+    d = sim.step()
+    assert d.max_divergence < (U * np.pi / W) / 3
+
+
+def _sloshing_case():
+    case = hydrostatic.make(coarse=True)
+    case.walls = [dataclasses.replace(w, slip="full") for w in case.walls]
+    x, y = case.particles.T
+    k, U = np.pi / W, 0.02
+    # first sloshing mode of potential flow, phi = cos(kx) cosh(ky): divergence-free, tangent at walls
+    case.velocity = U * np.column_stack([-np.sin(k * x) * np.cosh(k * y), np.cos(k * x) * np.sinh(k * y)]) / np.cosh(k * H)
+    return case, 2 * np.pi / np.sqrt(G * k * np.tanh(k * H))
+
+
+def test_sloshing_half_period_and_volume():
+    """First sloshing mode in a tank with free-slip walls: the contact line at the right wall
+    crosses its rest level after a half and a full period of linear theory,
+    T = 2 pi / sqrt(g k tanh(k H)) = 0.359 s. At 10 particles per depth the measured crossings are
+    within 2 % (0.179 s, 0.351 s); we allow 5 %. The surface mesh keeps the liquid area to 0.1 %
+    over that time (measured 1e-3 relative drift after 1 s)."""
+    case, period = _sloshing_case()
+    sim = Simulation(case, device=DEVICE)
+    times, heights = [], []
+    while sim.time < 1.1 * period:
+        sim.step()
+        times.append(sim.time)
+        heights.append(sim.xs[0, 1] - H)
+    t, h = np.array(times), np.array(heights)
+    k = np.flatnonzero(np.diff(np.sign(h)) != 0)
+    crossings = t[k] - h[k] * (t[k + 1] - t[k]) / (h[k + 1] - h[k])
+    assert len(crossings) >= 2, crossings
+    np.testing.assert_allclose(crossings[:2], [0.5 * period, period], rtol=0.05)
+    assert abs(sim.diagnostics().volume_error) < 1e-3
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(displacement="teleport"), "displacement must be one of"),
+        (dict(cfl=0.0), r"cfl must lie in \(0, 1\]"),
+        (dict(dt_max=-1.0), "dt_max must be"),
+        (dict(convection="upwind"), "convection must be"),
+    ],
+)
+def test_bad_solver_options_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Simulation(hydrostatic.make(coarse=True), device=DEVICE, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [(dict(l0=0.05), r"l0 must lie in \(0, "), (dict(depth=-1.0), "depth must be > 0"), (dict(rho=0.0), "rho must be")],
+)
+def test_bad_case_parameters_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        hydrostatic.make(**kwargs)

@@ -1,0 +1,82 @@
+"""What a case hands to the solver: geometry, fluid, initial particles, walls, surface mesh."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .surface import NodeTag
+from .walls import WallLine
+
+__all__ = ["Fluid", "CaseSetup"]
+
+
+@dataclass(frozen=True)
+class Fluid:
+    """Fluid properties (SI).
+
+    Attributes:
+        rho: density [kg/m^3], > 0.
+        mu: (solvent) dynamic viscosity [Pa s], >= 0.
+        sigma: surface tension [N/m], >= 0.
+    """
+
+    rho: float
+    mu: float = 0.0
+    sigma: float = 0.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.rho) and self.rho > 0):
+            raise ValueError(f"rho must be a finite density > 0 kg/m^3; got {self.rho!r}")
+        if not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ValueError(f"mu must be a finite viscosity >= 0 Pa s; got {self.mu!r}")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma must be a finite surface tension >= 0 N/m; got {self.sigma!r}")
+
+
+@dataclass
+class CaseSetup:
+    """Initial state and boundaries of a run, built by a case's ``make()``.
+
+    Attributes:
+        name: case name. geometry: ``"planar"`` (axisymmetric arrives with the swirl solver).
+        l0: particle spacing [m]. fluid: :class:`Fluid`. gravity: (g_x, g_y) [m/s^2].
+        particles: ``(N, 2)`` fluid particle positions [m]. velocity: ``(N, 2)`` [m/s].
+        surface: ``(Ns, 2)`` surface nodes, liquid on the left [m]. surface_tags: :class:`NodeTag`.
+        surface_walls: index into ``walls`` of the wall each end node slides on (or None).
+        closure: corner points that close the liquid polygon after the last surface node [m].
+        walls: the :class:`WallLine` list. t_end: default end time [s]. params: the case's
+        parameters (for metadata). report: ``report(sim) -> dict`` of errors against theory.
+    """
+
+    name: str
+    geometry: str
+    l0: float
+    fluid: Fluid
+    gravity: tuple[float, float]
+    particles: np.ndarray
+    velocity: np.ndarray
+    surface: np.ndarray
+    surface_tags: np.ndarray
+    surface_walls: tuple
+    closure: np.ndarray
+    walls: list[WallLine]
+    t_end: float
+    params: dict = field(default_factory=dict)
+    report: object = None
+
+    def __post_init__(self):
+        if self.geometry != "planar":
+            raise ValueError(f"geometry must be 'planar' (axisymmetric swirl runs arrive with issue #3); got {self.geometry!r}")
+        if not (np.isfinite(self.l0) and self.l0 > 0):
+            raise ValueError(f"l0 must be a finite spacing > 0 m; got {self.l0!r}")
+        self.particles = np.asarray(self.particles, dtype=float)
+        self.velocity = np.asarray(self.velocity, dtype=float)
+        self.surface = np.asarray(self.surface, dtype=float)
+        self.surface_tags = np.asarray(self.surface_tags, dtype=np.int32)
+        if self.velocity.shape != self.particles.shape:
+            raise ValueError("velocity must have the shape of particles")
+        if len(self.surface_tags) != len(self.surface):
+            raise ValueError("surface_tags must have one tag per surface node")
+        for end, w in zip((0, -1), self.surface_walls):
+            if (self.surface_tags[end] == NodeTag.CONTACT) != (w is not None):
+                raise ValueError("surface_walls must name a wall exactly for CONTACT end nodes")

@@ -1,0 +1,85 @@
+"""Walls as one layer of wall nodes inside the least squares (METHOD.md §5.1 option 3).
+
+Every wall is a straight line in the planar or meridional plane. Its nodes sit at
+``p0 + (k + 1/2) l0 t`` (so none lands on a corner), carry the outward normal (from the fluid
+into the wall), the wall velocity as Dirichlet data for the velocity stencils, and Neumann
+pressure data g_w for the pressure stencil (§5.2). Nodes past the contact point of the free
+surface (in the gas) are inactive.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["WallLine", "WallNodes", "wall_nodes", "SLIP_MODES", "SLIP_BAND"]
+
+SLIP_MODES = ("none", "band", "full")
+#: Width of the free-slip band below a contact point, in l0 (METHOD.md §5.3).
+SLIP_BAND = 3.0
+
+
+@dataclass(frozen=True)
+class WallLine:
+    """A straight wall from ``p0`` to ``p1`` [m].
+
+    Attributes:
+        p0, p1: end points in the (x, y) or (r, z) plane [m].
+        normal: outward unit normal (pointing from the fluid into the wall).
+        velocity: in-plane wall velocity [m/s] (tangential motion of a lid, 0 for fixed walls).
+        name: label used in diagnostics.
+        slip: ``"none"`` (no-slip), ``"band"`` (free-slip for the tangential velocity within
+            ``SLIP_BAND`` l0 below a contact point, so the contact line can slide; METHOD.md §5.3)
+            or ``"full"`` (free-slip everywhere).
+    """
+
+    p0: tuple[float, float]
+    p1: tuple[float, float]
+    normal: tuple[float, float]
+    velocity: tuple[float, float] = (0.0, 0.0)
+    name: str = "wall"
+    slip: str = "band"
+
+    def __post_init__(self):
+        if self.slip not in SLIP_MODES:
+            raise ValueError(f"wall {self.name!r}: slip must be one of {SLIP_MODES}; got {self.slip!r}")
+        t = np.subtract(self.p1, self.p0)
+        if np.linalg.norm(t) <= 0:
+            raise ValueError(f"wall {self.name!r}: p0 and p1 must differ")
+        if abs(np.linalg.norm(self.normal) - 1.0) > 1e-9 or abs(np.dot(t, self.normal)) > 1e-9 * np.linalg.norm(t):
+            raise ValueError(f"wall {self.name!r}: normal must be a unit vector perpendicular to p1 - p0")
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(np.subtract(self.p1, self.p0)))
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return np.subtract(self.p1, self.p0) / self.length
+
+
+@dataclass
+class WallNodes:
+    """Host arrays of all wall nodes: positions, normals, in-plane velocity, owning wall, arclength."""
+
+    x: np.ndarray
+    normal: np.ndarray
+    velocity: np.ndarray
+    wall: np.ndarray
+    s: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
+    """Discretise the walls at spacing ``l0`` (nodes at (k + 1/2) l0 along each wall)."""
+    xs, ns, vs, ws, ss = [], [], [], [], []
+    for k, w in enumerate(walls):
+        m = max(1, int(round(w.length / l0)))
+        s = (np.arange(m) + 0.5) * (w.length / m)
+        xs.append(np.asarray(w.p0) + s[:, None] * w.tangent)
+        ns.append(np.tile(w.normal, (m, 1)))
+        vs.append(np.tile(w.velocity, (m, 1)))
+        ws.append(np.full(m, k))
+        ss.append(s)
+    return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(ws), np.concatenate(ss))
