@@ -7,7 +7,7 @@ real point. Evaluation points (fluid particles and surface nodes) come first in 
 
 import warp as wp
 
-from .lsmps import vec5
+from .lsmps import axisymmetric_scalar_laplacian, regularised_vector_laplacian, vec5
 
 wp.set_module_options({"enable_backward": False})
 
@@ -16,31 +16,6 @@ wp.set_module_options({"enable_backward": False})
 def convective_rate(D: vec5, u0: wp.float64, u1: wp.float64):
     """(u . grad) phi in the plane (seed eq. 6)."""
     return u0 * D[0] + u1 * D[1]
-
-
-@wp.kernel
-def predict_planar(
-    u0: wp.array[wp.float64],
-    u1: wp.array[wp.float64],
-    D0: wp.array[vec5],
-    D1: wp.array[vec5],
-    nu: wp.float64,
-    gravity: wp.vec3d,
-    dt: wp.float64,
-    convect: wp.float64,
-    u0_star: wp.array[wp.float64],
-    u1_star: wp.array[wp.float64],
-):
-    """u* = u + dt [-c (u . grad) u + nu nabla^2 u + g] (seed eq. 6 with the 1/rho fix, METHOD.md §0.2).
-
-    ``convect`` c = 1 is the Eulerian predictor of the seed; c = 0 drops the convective term for
-    the material form, whose remap then covers only the displacement relative to the flow.
-    """
-    i = wp.tid()
-    a = u0[i]
-    b = u1[i]
-    u0_star[i] = a + dt * (-convect * convective_rate(D0[i], a, b) + nu * (D0[i][2] + D0[i][4]) + gravity[0])
-    u1_star[i] = b + dt * (-convect * convective_rate(D1[i], a, b) + nu * (D1[i][2] + D1[i][4]) + gravity[1])
 
 
 @wp.kernel
@@ -111,3 +86,78 @@ def concentration_gradient(
             dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
             acc += (dw / r) * d
     grad_c[i] = inv_n0 * acc
+
+
+@wp.kernel
+def acceleration_planar(
+    u0: wp.array[wp.float64],
+    u1: wp.array[wp.float64],
+    D0: wp.array[vec5],
+    D1: wp.array[vec5],
+    nu: wp.float64,
+    gravity: wp.vec3d,
+    convect: wp.float64,
+    a0: wp.array[wp.float64],
+    a1: wp.array[wp.float64],
+):
+    """F = -c (u . grad) u + nu nabla^2 u + g, planar (seed eq. 6; METHOD.md §0.2 1/rho fix)."""
+    i = wp.tid()
+    a = u0[i]
+    b = u1[i]
+    a0[i] = -convect * convective_rate(D0[i], a, b) + nu * (D0[i][2] + D0[i][4]) + gravity[0]
+    a1[i] = -convect * convective_rate(D1[i], a, b) + nu * (D1[i][2] + D1[i][4]) + gravity[1]
+
+
+@wp.func
+def vector_laplacian_axisymmetric(D: vec5, D_phi: vec5, u: wp.float64, r: wp.float64, re: wp.float64):
+    """nabla^2 u - u / r^2 for u_r, u_theta (METHOD.md §2.1), regularised for r < r_e (§2.4)."""
+    if r < re:
+        return regularised_vector_laplacian(D_phi, r)
+    return axisymmetric_scalar_laplacian(D, r) - u / (r * r)
+
+
+@wp.kernel
+def acceleration_axisymmetric(
+    x: wp.array[wp.vec3d],
+    ur: wp.array[wp.float64],
+    uz: wp.array[wp.float64],
+    ut: wp.array[wp.float64],
+    D_r: wp.array[vec5],
+    D_z: wp.array[vec5],
+    D_t: wp.array[vec5],
+    Dphi_r: wp.array[vec5],
+    Dphi_t: wp.array[vec5],
+    nu: wp.float64,
+    gravity: wp.vec3d,
+    convect: wp.float64,
+    re: wp.float64,
+    a_r: wp.array[wp.float64],
+    a_z: wp.array[wp.float64],
+    a_t: wp.array[wp.float64],
+):
+    """Right-hand sides of METHOD.md §2.2 without the pressure: convection in the meridional
+    plane, centrifugal u_theta^2 / r and Coriolis -u_r u_theta / r terms, viscous terms with the
+    -u/r^2 parts, gravity. u_theta / r is taken pointwise (r_i > 0 at every particle)."""
+    i = wp.tid()
+    r = x[i][0]
+    a = ur[i]
+    b = uz[i]
+    w = ut[i]
+    omega = w / r
+    a_r[i] = -convect * convective_rate(D_r[i], a, b) + w * omega + nu * vector_laplacian_axisymmetric(D_r[i], Dphi_r[i], a, r, re) + gravity[0]
+    a_t[i] = -convect * convective_rate(D_t[i], a, b) - a * omega + nu * vector_laplacian_axisymmetric(D_t[i], Dphi_t[i], w, r, re)
+    a_z[i] = -convect * convective_rate(D_z[i], a, b) + nu * axisymmetric_scalar_laplacian(D_z[i], r) + gravity[1]
+
+
+@wp.kernel
+def euler_update(u: wp.array[wp.float64], a: wp.array[wp.float64], dt: wp.float64, out: wp.array[wp.float64]):
+    """out = u + dt a (explicit Euler predictor, seed eq. 6)."""
+    i = wp.tid()
+    out[i] = u[i] + dt * a[i]
+
+
+@wp.kernel
+def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64], dt: wp.float64, out: wp.array[wp.float64]):
+    """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
+    i = wp.tid()
+    out[i] = u[i] + wp.float64(0.5) * dt * (a1[i] + a2[i])

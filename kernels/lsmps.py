@@ -180,11 +180,15 @@ def assemble_type_b_2d(
     normal: wp.array[wp.vec3d],
     re: wp.float64,
     rs: wp.float64,
+    order: int,
     alpha: wp.array[vec6],
     flags: wp.array[wp.int32],
     rows_out: wp.array[wp.int32],
 ):
-    """Type-B moment matrix at query point q (METHOD.md §1.3) and its coefficients alpha_qj."""
+    """Type-B moment matrix at query point q (METHOD.md §1.3) and its coefficients alpha_qj.
+
+    ``order`` 2 fits the full p = 2 basis; 1 fits value and gradient only (second derivatives 0),
+    which extrapolates more robustly to points outside the cloud (surface nodes)."""
     q = wp.tid()
     yq = d_x[q]
     M = mat66()
@@ -200,7 +204,10 @@ def assemble_type_b_2d(
                 p = hat_2d(neumann_row_2d(d, normal[j], rs), wp.float64(0.0))
             M += w * wp.outer(p, p)
             rows += 1
-    Minv, flag = inverse6(M, 6, 3, rows, 7, 3)
+    k_full = 6
+    if order == 1:
+        k_full = 3
+    Minv, flag = inverse6(M, k_full, 3, rows, k_full + 1, 3)
     h = hat_2d(scale_2d(rs), wp.float64(1.0))
     for k in range(offsets[q], offsets[q + 1]):
         j = indices[k]
@@ -275,11 +282,13 @@ def assemble_type_b_3d(
     normal: wp.array[wp.vec3d],
     re: wp.float64,
     rs: wp.float64,
+    order: int,
     alpha: wp.array[vec10],
     flags: wp.array[wp.int32],
     rows_out: wp.array[wp.int32],
 ):
-    """3D type-B moment matrix (10x10) at query point q and its coefficients (METHOD.md §1.3)."""
+    """3D type-B moment matrix (10x10) at query point q and its coefficients (METHOD.md §1.3);
+    ``order`` as in the 2D kernel."""
     q = wp.tid()
     yq = d_x[q]
     M = mat1010()
@@ -295,7 +304,10 @@ def assemble_type_b_3d(
                 p = hat_3d(neumann_row_3d(d, normal[j], rs), wp.float64(0.0))
             M += w * wp.outer(p, p)
             rows += 1
-    Minv, flag = inverse10(M, 10, 4, rows, 11, 4)
+    k_full = 10
+    if order == 1:
+        k_full = 4
+    Minv, flag = inverse10(M, k_full, 4, rows, k_full + 1, 4)
     h = hat_3d(scale_3d(rs), wp.float64(1.0))
     for k in range(offsets[q], offsets[q + 1]):
         j = indices[k]

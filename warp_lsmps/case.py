@@ -38,9 +38,10 @@ class CaseSetup:
     """Initial state and boundaries of a run, built by a case's ``make()``.
 
     Attributes:
-        name: case name. geometry: ``"planar"`` (axisymmetric arrives with the swirl solver).
+        name: case name. geometry: ``"planar"`` (x, y) or ``"axisymmetric"`` (r, z) with swirl.
         l0: particle spacing [m]. fluid: :class:`Fluid`. gravity: (g_x, g_y) [m/s^2].
-        particles: ``(N, 2)`` fluid particle positions [m]. velocity: ``(N, 2)`` [m/s].
+        particles: ``(N, 2)`` fluid particle positions [m]. velocity: ``(N, 2)`` in-plane
+        velocity [m/s] ((u_x, u_y) or (u_r, u_z)). swirl: ``(N,)`` u_theta [m/s] (axisymmetric).
         surface: ``(Ns, 2)`` surface nodes, liquid on the left [m]. surface_tags: :class:`NodeTag`.
         surface_walls: index into ``walls`` of the wall each end node slides on (or None).
         closure: corner points that close the liquid polygon after the last surface node [m].
@@ -63,10 +64,11 @@ class CaseSetup:
     t_end: float
     params: dict = field(default_factory=dict)
     report: object = None
+    swirl: np.ndarray | None = None
 
     def __post_init__(self):
-        if self.geometry != "planar":
-            raise ValueError(f"geometry must be 'planar' (axisymmetric swirl runs arrive with issue #3); got {self.geometry!r}")
+        if self.geometry not in ("planar", "axisymmetric"):
+            raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {self.geometry!r}")
         if not (np.isfinite(self.l0) and self.l0 > 0):
             raise ValueError(f"l0 must be a finite spacing > 0 m; got {self.l0!r}")
         self.particles = np.asarray(self.particles, dtype=float)
@@ -75,6 +77,13 @@ class CaseSetup:
         self.surface_tags = np.asarray(self.surface_tags, dtype=np.int32)
         if self.velocity.shape != self.particles.shape:
             raise ValueError("velocity must have the shape of particles")
+        self.swirl = np.zeros(len(self.particles)) if self.swirl is None else np.asarray(self.swirl, dtype=float)
+        if self.swirl.shape != (len(self.particles),):
+            raise ValueError("swirl must have one value per particle")
+        if self.geometry == "planar" and np.any(self.swirl):
+            raise ValueError("swirl (u_theta) is only defined in axisymmetric geometry")
+        if self.geometry == "axisymmetric" and np.min(self.particles[:, 0]) <= 0:
+            raise ValueError("axisymmetric particles must have r > 0 (METHOD.md §2.4)")
         if len(self.surface_tags) != len(self.surface):
             raise ValueError("surface_tags must have one tag per surface node")
         for end, w in zip((0, -1), self.surface_walls):

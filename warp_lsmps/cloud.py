@@ -56,8 +56,11 @@ class Cloud:
 
 
 def mirror_ghosts(points: np.ndarray, re: float) -> np.ndarray:
-    """Indices of the points with ``r < re`` that get a mirror ghost at ``(-r, z)`` (METHOD.md §2.4)."""
-    return np.flatnonzero(points[:, 0] < re)
+    """Indices of the points with ``0 < r < re`` that get a mirror ghost at ``(-r, z)`` (METHOD.md §2.4).
+
+    A point on the axis (a surface node tagged ``AXIS``) is its own mirror image and gets none.
+    """
+    return np.flatnonzero((points[:, 0] > 0.0) & (points[:, 0] < re))
 
 
 def make_cloud(

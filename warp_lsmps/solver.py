@@ -8,8 +8,9 @@
 6. displacement dr (eq. 10; §3.2); 7. Taylor remap of the velocity to r^{k+1} (eqs. 11-12);
 8. move, volume and diagnostics.
 
-This version covers planar flows with fixed walls and Newtonian fluid, lagrangian or eulerian
-displacement; swirl, shifting, remeshing and viscoelastic stress arrive with issues #3 and #4.
+Planar (x, y) and axisymmetric (r, z) flows with swirl u_theta, fixed or rotating straight walls,
+Newtonian fluid. Viscoelastic stress (issue #4), surface remeshing by splitting and merging and
+particle insertion (§4.6-4.7) are not in this version.
 """
 
 from dataclasses import dataclass
@@ -21,12 +22,13 @@ from .case import CaseSetup
 from .cloud import PointKind, make_cloud
 from .device import resolve_device
 from .kernels import integrate as ki
+from .kernels import lsmps as kls
 from .neighbors import NeighborSearch
 from .pressure import PressureSystem
 from .stencil import TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, curvature_normal, enclosed_volume, keep_inside, redistribute, signed_distance
 from .stencil import Role
-from .walls import SLIP_BAND, wall_nodes
+from .walls import SLIP_BAND, WallLine, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 
@@ -36,6 +38,9 @@ SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI d
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
+AXIS_CLEARANCE = 0.25  #: particles closer to the axis are reflected (METHOD.md §2.4: r_min = l0/4)
+PARITY = (-1.0, 1.0, -1.0)  #: axis parity of (u_r, u_z, u_theta) (METHOD.md §2.4)
+PREDICTORS = ("euler", "heun")
 CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node are inactive
 
 
@@ -74,11 +79,12 @@ class Simulation:
         cfl: C_u of the convective limit dt <= C_u l0 / max(|u|, sqrt(g l0)), in (0, 1].
         dt_max: upper bound on dt [s] (default: none).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
+        predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4).
         convection: ``"eulerian"`` (the seed's predictor with -(u . grad) u, remap by dr) or
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian"):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler"):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         if not (0 < cfl <= 1):
@@ -90,6 +96,10 @@ class Simulation:
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
         self.convection = convection
+        if predictor not in PREDICTORS:
+            raise ValueError(f"predictor must be one of {PREDICTORS}; got {predictor!r}")
+        self.predictor = predictor
+        self.axisymmetric = case.geometry == "axisymmetric"
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, cfl, dt_max, backend
         self.l0 = case.l0
         self.re = RE_FACTOR * case.l0
@@ -97,6 +107,7 @@ class Simulation:
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
         self.u = case.velocity.copy()
+        self.w = case.swirl.copy()
         self.xs = case.surface.copy()
         self.us = np.zeros_like(self.xs)
         self.p = np.zeros(len(self.x))
@@ -112,8 +123,9 @@ class Simulation:
     # ------------------------------------------------------------------ geometry
 
     def volume(self) -> float:
-        """Liquid area (planar, per unit depth) enclosed by the surface mesh and the closure [m^2]."""
-        return enclosed_volume(np.vstack([self.xs, self.case.closure]), axisymmetric=False)
+        """Liquid area (planar, per unit depth, m^2) or volume (axisymmetric, m^3) enclosed by the
+        surface mesh and the closure (METHOD.md §4.5)."""
+        return enclosed_volume(np.vstack([self.xs, self.case.closure]), axisymmetric=self.axisymmetric)
 
     def _active_walls(self) -> tuple[np.ndarray, np.ndarray]:
         """Wall nodes at least l0/2 below the contact points of the surface (the rest lie in the gas or
@@ -136,7 +148,7 @@ class Simulation:
 
     def _surface_geometry(self):
         wn = [self.case.walls[w].normal if w is not None else (0.0, 0.0) for w in self.case.surface_walls]
-        return curvature_normal(self.xs, self.case.surface_tags, axisymmetric=False, wall_normals=wn)
+        return curvature_normal(self.xs, self.case.surface_tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
     def _dt(self) -> float:
         umax = float(np.max(np.linalg.norm(self.u, axis=1), initial=0.0))
@@ -156,98 +168,119 @@ class Simulation:
     def step(self) -> Diagnostics:
         """Advance one time step (seed eqs. 6-12)."""
         dt = self._dt()
+        axi = self.axisymmetric
         nf, ns = len(self.x), len(self.xs)
         ne = nf + ns
         active, slip = self._active_walls()
-        xw, nw, vw = self.walls.x[active], self.walls.normal[active], self.walls.velocity[active]
+        xw, nw = self.walls.x[active], self.walls.normal[active]
+        vw = np.column_stack([self.walls.velocity[active], self.walls.swirl[active]])  # (u_a, u_b, u_theta)
         slip = slip[active]
+        nwall = len(xw)
         pts = np.vstack([self.x, self.xs, xw])
-        kind = np.concatenate([np.full(nf, PointKind.FLUID), np.full(ns, PointKind.SURFACE), np.full(len(xw), PointKind.WALL)]).astype(np.int32)
+        kind = np.concatenate([np.full(nf, PointKind.FLUID), np.full(ns, PointKind.SURFACE), np.full(nwall, PointKind.WALL)]).astype(np.int32)
         normals = np.vstack([np.zeros((ne, 2)), nw])
+        comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
 
         # 1. neighbours and stencils on the frozen configuration r^k
-        cloud = make_cloud(pts, "planar", self.re, device=self.device, kinds=kind, normals=normals)
+        cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals)
+        self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
-        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c)) for c in range(2)]
+        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c)) for c in comps]
         pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"))
-        zero = self._array(np.zeros(len(pts)))
-
-        # 2. boundary data: P_s = n . (2 mu D) . n + sigma kappa (§4.3), g_w = rho n_w . (g - a_w) (§5.2)
-        u_all = np.vstack([self.u, np.zeros((ns, 2)), vw])
-        u_k = [self._array(u_all[:, c]) for c in range(2)]
         fit = self._surface_fit(cloud, kind)
-        Ds = [fit.apply(u_k[c]).numpy() for c in range(2)]  # (value, d_x, d_y, ...) at the nodes
+        zero = self._array(np.zeros(len(pts)))
+        r_all = pts[:, 0]
+
+        # 2. boundary data: P_s = n . (2 mu D) . n + sigma kappa (§4.3); g_w = rho n_w . (g - a_w) (§5.2)
+        u_k = np.column_stack([self.u, self.w]) if axi else self.u.copy()
+        U = [self._array(np.concatenate([u_k[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
+        Ds = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0).numpy() for c in range(2)]
         sn, kappa = self._surface_geometry()
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = 2.0 * self.mu * nDn + self.sigma * kappa
-        g_w = self.rho * nw @ self.gravity
+        wall_accel = np.zeros((nwall, 2))
+        if axi:
+            wall_accel[:, 0] = -vw[:, 2] ** 2 / xw[:, 0]  # a_w = -(u_theta^2 / r) e_r for rotating walls
+        g_w = self.rho * np.einsum("ni,ni->n", nw, self.gravity - wall_accel)
 
-        # 3. predictor u* (seed eq. 6) at the particles; walls carry u_w^{k+1} + dt (g - a_w)
-        D = [vel[c].apply(u_k[c], zero) for c in range(2)]
-        u_star = [self._array(np.concatenate([u_all[:nf, c], np.zeros(ns), vw[:, c] + dt * self.gravity[c]])) for c in range(2)]
-        wp.launch(
-            ki.predict_planar, nf,
-            inputs=[u_k[0], u_k[1], D[0], D[1], wp.float64(self.mu / self.rho), wp.vec3d(*self.gravity, 0.0), wp.float64(dt),
-                    wp.float64(1.0 if self.convection == "eulerian" else 0.0)],
-            outputs=u_star, device=self.device,
-        )  # fmt: skip
+        # 3. predictor u* (seed eq. 6; Heun option, METHOD.md §3.4); walls carry u_w^{k+1} + dt (g - a_w)
+        A1 = self._acceleration(vel, U, r_all, nf, zero)
+        u_star = [wp.clone(U[c]) for c in comps]
+        for c in comps:
+            wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+        if self.predictor == "heun":
+            A2 = self._acceleration(vel, u_star, r_all, nf, zero)
+            for c in comps:
+                wp.launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+        us_host = [a.numpy() for a in u_star]
+        for c in range(2):
+            us_host[c][ne:] = vw[:, c] + dt * (self.gravity[c] - wall_accel[:, c])
+        u_star = [self._array(a) for a in us_host]
 
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
-        D_star = [vel[c].apply(u_star[c], zero) for c in range(2)]
-        source = wp.empty(nf, dtype=wp.float64, device=self.device)
-        wp.launch(ki.pressure_source_planar, nf, inputs=[D_star[0], D_star[1], wp.float64(self.rho / dt)], outputs=[source], device=self.device)
-        system = PressureSystem(pres, kind == PointKind.FLUID, backend=self.backend)
-        dirichlet = np.concatenate([self.p, p_surface, np.zeros(len(xw))])
+        div_star = self._divergence(vel, u_star, r_all, nf, zero)
+        system = PressureSystem(pres, kind == PointKind.FLUID, axisymmetric=axi, backend=self.backend)
+        dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
         neumann = np.concatenate([np.zeros(ne), g_w])
-        p_all, report = system.solve(source.numpy(), dirichlet=dirichlet, neumann=neumann, initial=dirichlet)
+        p_all, report = system.solve(self.rho / dt * div_star, dirichlet=dirichlet, neumann=neumann, initial=dirichlet)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
-        # 5. projection u~ = u* - (dt/rho) grad P (seed eq. 8); walls carry u_w^{k+1} afterwards
-        Dp = pres.apply(self._array(p_all), self._array(neumann))
-        u_tilde = [wp.clone(a) for a in u_star]
-        wp.launch(ki.project_planar, nf, inputs=[u_star[0], u_star[1], Dp, wp.float64(dt / self.rho)], outputs=u_tilde, device=self.device)
-        ut = [a.numpy() for a in u_tilde]
+        # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
+        Dp = pres.apply(self._array(p_all), self._array(neumann)).numpy()
+        ut = [a.numpy() for a in u_star]
         for c in range(2):
+            ut[c][:nf] -= dt / self.rho * Dp[:, c]
+        for c in comps:
             ut[c][ne:] = vw[:, c]
         u_tilde = [self._array(a) for a in ut]
-        us_tilde = np.column_stack([fit.apply(u_tilde[c]).numpy()[:, 0] for c in range(2)])
+        us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0).numpy()[:, 0] for c in comps])
 
-        # 6. displacement dr (seed eq. 10; §3.2, §4.4)
-        u_plane = np.column_stack(ut)[:nf]
+        # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
+        u_plane = np.column_stack(ut[:2])[:nf]
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
         dr = dt * u_plane if moving else np.zeros((nf, 2))
-        drs = dt * us_tilde if self.displacement != "eulerian" else np.zeros((ns, 2))
+        drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
         if self.displacement in ("quasi-lagrangian", "ale"):
             dr += self._shift(u_plane, dt, active)
-        for end, w in zip((0, -1), self.case.surface_walls):
-            if self.case.surface_tags[end] == NodeTag.CONTACT:
-                t = self.case.walls[w].tangent
+        for end in (0, -1):
+            tag = self.case.surface_tags[end]
+            if tag == NodeTag.CONTACT:
+                t = self.case.walls[self.case.surface_walls[end]].tangent
                 drs[end] = np.dot(drs[end], t) * t
-            elif self.case.surface_tags[end] == NodeTag.PINNED:
+            elif tag == NodeTag.AXIS:
+                drs[end, 0] = 0.0
+            elif tag == NodeTag.PINNED:
                 drs[end] = 0.0
-        # particles stay at least l0/2 inside the moved surface mesh (§4.7) and off the walls;
-        # the remap absorbs these pushes like any other displacement (§3.2)
+        # particles stay at least l0/2 inside the moved surface mesh (§4.7), off the walls and off
+        # the axis; the remap absorbs these pushes like any other displacement (§3.2)
         dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0)
         dr += self._wall_clearance(self.x + dr)
+        if axi:
+            r_new = self.x[:, 0] + dr[:, 0]
+            rmin = AXIS_CLEARANCE * self.l0
+            dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
 
         # 7. Taylor remap to r^{k+1} (seed eqs. 11-12)
-        Dt = [vel[c].apply(u_tilde[c], zero) for c in range(2)]
         dr_remap = dr if self.convection == "eulerian" else dr - dt * u_plane
         drw = wp.array(np.column_stack([dr_remap, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
+        Dt = [vel[c].apply(u_tilde[c], zero, parity=PARITY[c] if axi else 1.0) for c in comps]
         new = []
-        for c in range(2):
+        for c in comps:
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
             wp.launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
             new.append(out.numpy())
         unew = np.column_stack(new)
-        div = Dt[0].numpy()[:, 0] + Dt[1].numpy()[:, 1]
+        div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
         if not (np.all(np.isfinite(unew)) and np.all(np.isfinite(p_all)) and np.all(np.isfinite(drs))):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
 
         # 8. move, redistribute the surface nodes (§4.6), record
         self.x = self.x + dr
-        self.u, self.us = unew, us_tilde
+        self.u = unew[:, :2]
+        if axi:
+            self.w = unew[:, 2]
+        self.us = us_tilde
         self._move_surface(self.xs + drs)
         self.p, self.ps = p_all[:nf], p_all[nf:ne]
         self.time += dt
@@ -261,12 +294,50 @@ class Simulation:
         )  # fmt: skip
         return self._diag
 
+    def _acceleration(self, vel, U, r_all, nf, zero) -> list:
+        """F(u) of the predictor at the particles (METHOD.md §2.2 / seed eq. 6 without grad P)."""
+        dev = self.device
+        g3 = wp.vec3d(self.gravity[0], self.gravity[1], 0.0)
+        convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
+        nu = wp.float64(self.mu / self.rho)
+        out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
+        if not self.axisymmetric:
+            D = [vel[c].apply(U[c], zero) for c in range(2)]
+            wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], nu, g3, convect], outputs=out, device=dev)
+            return out
+        D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
+        phi = [vel[c].apply(self._reduced(U[c], r_all), zero, parity=1.0) for c in (0, 2)]  # u_r / r, u_theta / r
+        wp.launch(
+            ki.acceleration_axisymmetric, nf,
+            inputs=[self._cloud_x, U[0], U[1], U[2], D[0], D[1], D[2], phi[0], phi[1], nu, g3, convect, wp.float64(self.re)],
+            outputs=[out[0], out[1], out[2]], device=dev,
+        )  # fmt: skip
+        return out
+
+    def _divergence(self, vel, U, r_all, nf, zero, D=None) -> np.ndarray:
+        """div u at the particles; axisymmetric with u_r / r, regularised near the axis (§2.1, §2.4)."""
+        if D is None:
+            D = [vel[c].apply(U[c], zero, parity=PARITY[c] if self.axisymmetric else 1.0) for c in range(2)]
+        if not self.axisymmetric:
+            return D[0].numpy()[:, 0] + D[1].numpy()[:, 1]
+        phi = vel[0].apply(self._reduced(U[0], r_all), zero, parity=1.0)
+        out = wp.empty(nf, dtype=wp.float64, device=self.device)
+        wp.launch(kls.axisymmetric_divergence, nf, inputs=[D[0], phi, D[1], self._cloud_x, U[0], wp.float64(self.re)], outputs=[out], device=self.device)
+        return out.numpy()
+
+    def _reduced(self, u: wp.array, r_all: np.ndarray) -> wp.array:
+        """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
+        v = u.numpy()
+        return self._array(np.divide(v, r_all, out=np.zeros_like(v), where=r_all > 0))
+
     def _shift(self, u: np.ndarray, dt: float, active: np.ndarray) -> np.ndarray:
         """Fickian shifting delta r = -D grad C (METHOD.md §3.3), with concentration-only mirror
         ghosts across the walls, the normal part removed within r_e of the surface, |dr| <= 0.1 l0."""
         nf = len(self.x)
         walls = [w for k, w in enumerate(self.case.walls) if np.any(active[self.walls.wall == k])]
         src = np.vstack([self.x, self.xs])  # surface nodes too, so corners at a contact line stay uniform
+        if self.axisymmetric:  # the axis is a mirror line for the concentration too (§3.3)
+            walls.append(WallLine((0.0, 0.0), (0.0, 1.0e3), (-1.0, 0.0), name="axis"))
         first = [self._mirror(src, w) for w in walls]
         # a second generation across the later walls fills each corner between two walls once
         second = [self._mirror(g, w) for k, g in enumerate(first) for m, w in enumerate(walls) if m > k]
@@ -308,16 +379,22 @@ class Simulation:
         """
         role = flavour_roles(kind, "vel")
         role[kind == PointKind.SURFACE] = Role.EXCLUDED
-        wall = np.flatnonzero(kind == PointKind.WALL)
-        role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
+        if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3)
+            wall = np.flatnonzero(kind == PointKind.WALL)
+            role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
         return role
 
     def _surface_fit(self, cloud, kind) -> TypeBStencil:
-        """Type-B fit at the surface nodes from the fluid particles only (METHOD.md §1.3, §4.4)."""
+        """Type-B fit at the surface nodes from the fluid particles only (METHOD.md §1.3, §4.4).
+
+        Linear (value and gradient): the nodes lie outside the particle cloud, and a p = 2 fit
+        extrapolated there amplifies particle noise into the surface motion (seen as a runaway
+        near-surface mode in the rotating cylinder); the stress balance needs first derivatives only.
+        """
         ns = len(self.xs)
         q = wp.array(np.column_stack([self.xs, np.zeros(ns)]), dtype=wp.vec3d, device=self.device)
         role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
-        return TypeBStencil(cloud, q, self._search.build(cloud.x, q), re=self.re, rs=self.l0, role=role)
+        return TypeBStencil(cloud, q, self._search.build(cloud.x, q), re=self.re, rs=self.l0, role=role, order=1)
 
     def _wall_clearance(self, x: np.ndarray) -> np.ndarray:
         """Pushes that keep particles at least WALL_CLEARANCE l0 inside every wall line."""
@@ -347,11 +424,15 @@ class Simulation:
         return self._diag
 
     def state(self) -> dict:
-        """Numpy copies of the particle and surface-node fields (SI)."""
+        """Numpy copies of the particle and surface-node fields (SI).
+
+        ``position`` and ``velocity`` are in-plane ((x, y) or (r, z)); ``swirl`` is u_theta.
+        """
         return {
             "time": self.time,
             "position": self.x.copy(),
             "velocity": self.u.copy(),
+            "swirl": self.w.copy(),
             "pressure": self.p.copy(),
             "surface_position": self.xs.copy(),
             "surface_velocity": self.us.copy(),

@@ -155,9 +155,12 @@ class TypeBStencil(_Stencil):
         cloud: the source cloud. queries: ``wp.array[wp.vec3d]`` query positions [m].
         neighbors: CSR lists of the queries into the cloud (a coincident point included).
         re, rs: influence radius and LS scale [m]. role: :class:`Role` per real point.
+        order: 2 (p = 2 fit) or 1 (value and gradient only; second derivatives returned as 0).
     """
 
-    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None):
+    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None, order: int = 2):
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 (value and gradient) or 2 (p = 2); got {order!r}")
         self.device = cloud.x.device
         self.cloud, self.queries, self.neighbors = cloud, queries, neighbors
         vec_t, assemble, self._apply = _B[cloud.dim]
@@ -173,7 +176,7 @@ class TypeBStencil(_Stencil):
             nq,
             inputs=[
                 cloud.x, queries, neighbors.offsets, neighbors.indices, self.role, cloud.normal,
-                wp.float64(re), wp.float64(rs),
+                wp.float64(re), wp.float64(rs), int(order),
             ],
             outputs=[self.alpha, self._flags, self._rows],
             device=self.device,

@@ -27,6 +27,7 @@ class WallLine:
         normal: outward unit normal (pointing from the fluid into the wall).
         velocity: in-plane wall velocity [m/s] (tangential motion of a lid, 0 for fixed walls).
         name: label used in diagnostics.
+        omega: rotation rate about the z axis [rad/s] (axisymmetric): swirl u_theta = omega r.
         slip: ``"none"`` (no-slip), ``"band"`` (free-slip for the tangential velocity within
             ``SLIP_BAND`` l0 below a contact point, so the contact line can slide; METHOD.md §5.3)
             or ``"full"`` (free-slip everywhere).
@@ -38,8 +39,11 @@ class WallLine:
     velocity: tuple[float, float] = (0.0, 0.0)
     name: str = "wall"
     slip: str = "band"
+    omega: float = 0.0
 
     def __post_init__(self):
+        if not np.isfinite(self.omega):
+            raise ValueError(f"wall {self.name!r}: omega must be a finite rotation rate in rad/s; got {self.omega!r}")
         if self.slip not in SLIP_MODES:
             raise ValueError(f"wall {self.name!r}: slip must be one of {SLIP_MODES}; got {self.slip!r}")
         t = np.subtract(self.p1, self.p0)
@@ -59,11 +63,12 @@ class WallLine:
 
 @dataclass
 class WallNodes:
-    """Host arrays of all wall nodes: positions, normals, in-plane velocity, owning wall, arclength."""
+    """Host arrays of all wall nodes: positions, normals, in-plane velocity, swirl, owning wall, arclength."""
 
     x: np.ndarray
     normal: np.ndarray
     velocity: np.ndarray
+    swirl: np.ndarray
     wall: np.ndarray
     s: np.ndarray
 
@@ -73,13 +78,15 @@ class WallNodes:
 
 def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
     """Discretise the walls at spacing ``l0`` (nodes at (k + 1/2) l0 along each wall)."""
-    xs, ns, vs, ws, ss = [], [], [], [], []
+    xs, ns, vs, ws, ss, sw = [], [], [], [], [], []
     for k, w in enumerate(walls):
         m = max(1, int(round(w.length / l0)))
         s = (np.arange(m) + 0.5) * (w.length / m)
-        xs.append(np.asarray(w.p0) + s[:, None] * w.tangent)
+        x = np.asarray(w.p0) + s[:, None] * w.tangent
+        xs.append(x)
+        sw.append(w.omega * x[:, 0])
         ns.append(np.tile(w.normal, (m, 1)))
         vs.append(np.tile(w.velocity, (m, 1)))
         ws.append(np.full(m, k))
         ss.append(s)
-    return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(ws), np.concatenate(ss))
+    return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(sw), np.concatenate(ws), np.concatenate(ss))

@@ -1,0 +1,111 @@
+"""Rotating cylinder of Newtonian liquid (the paper's §3.1; CASES.md `rotating_cylinder`; METHOD.md §8).
+
+Physics: water (rho = 1000 kg/m^3, eta = 1e-3 Pa s) in a cylinder of radius r0 = 0.1 m, filled to
+h0 = 0.2 m, bottom and side wall rotating at Omega about the z axis, g = 10 m/s^2, no surface
+tension. At steady state the liquid rotates rigidly, u_theta = Omega r, and its surface is the
+paraboloid of seed eq. (27), z(r) = h0 + Omega^2 (2 r^2 - r0^2) / (4 g), with P = rho g (z_s(r) - z).
+2D axisymmetric (r, z) with swirl; the axis lies inside the domain (mirror ghosts, §2.4).
+
+Starts: ``start="rigid"`` (the paper's: rigid rotation with a flat surface, which then sloshes
+towards the paraboloid) or ``start="paraboloid"`` (the exact steady state: a well-balancedness
+check, the surface must stay within 0.05 l0 over 5 s).
+
+Acceptance (CASES.md): steady surface within 0.1 l0 (L-infinity) of eq. (27) in all four runs
+(Omega = 5, 10 rad/s; l0 = 2.5e-3, 1.25e-3 m); P within 1 % of rho g (z_s(r) - z).
+Run time: l0 = 2.5e-3 has 3.2k particles (about 0.1 s per step on one CPU core, ~3 ms steps).
+"""
+
+import numpy as np
+
+from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.surface import NodeTag
+from warp_lsmps.theory import paraboloid_height, rigid_rotation_pressure
+from warp_lsmps.walls import WallLine
+
+PARAMETERS = {
+    "r0": (0.1, "m", "cylinder radius"),
+    "h0": (0.2, "m", "initial liquid depth"),
+    "omega": (5.0, "rad/s", "rotation rate of the cylinder"),
+    "l0": (2.5e-3, "m", "particle spacing"),
+    "rho": (1000.0, "kg/m^3", "density"),
+    "mu": (1.0e-3, "Pa s", "dynamic viscosity"),
+    "g": (10.0, "m/s^2", "gravity"),
+    "start": ("rigid", "-", "'rigid' (flat surface) or 'paraboloid' (exact steady state)"),
+    "t_end": (10.0, "s", "end time"),
+}
+
+
+def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0, start="rigid", t_end=10.0) -> CaseSetup:
+    """Build the rotating-cylinder case (SI units; see PARAMETERS)."""
+    for name, v in (("r0", r0), ("h0", h0), ("g", g), ("t_end", t_end)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    if not np.isfinite(omega):
+        raise ValueError(f"omega must be a finite rotation rate in rad/s; got {omega!r}")
+    if start not in ("rigid", "paraboloid"):
+        raise ValueError(f"start must be 'rigid' or 'paraboloid'; got {start!r}")
+    if not (np.isfinite(l0) and 0 < l0 <= r0 / 8):
+        raise ValueError(f"l0 must lie in (0, r0/8] = (0, {r0 / 8:g}] m; got {l0!r}")
+    z_axis = paraboloid_height(0.0, h0=h0, omega=omega, r0=r0, g=g)
+    if start == "paraboloid" and z_axis < 4 * l0:
+        raise ValueError(f"omega = {omega} rad/s uncovers the bottom: the paraboloid reaches z = {z_axis:.4g} m < 4 l0 on the axis")
+    nr = int(round(r0 / l0))
+    dr = r0 / nr
+
+    def surface_height(r):
+        return paraboloid_height(r, h0=h0, omega=omega, r0=r0, g=g) if start == "paraboloid" else np.full_like(np.asarray(r, float), h0)
+
+    rc = (np.arange(nr) + 0.5) * dr
+    cols = []
+    for r in rc:
+        # each column's spacing is stretched slightly so its top particle sits half a spacing
+        # below the surface (no gap wider than l0 between the particles and the surface mesh)
+        zs = float(surface_height(r))
+        m = max(1, int(round(zs / dr)))
+        z = (np.arange(m) + 0.5) * (zs / m)
+        cols.append(np.column_stack([np.full_like(z, r), z]))
+    particles = np.vstack(cols)
+    rs = np.linspace(r0, 0.0, nr + 1)  # wall -> axis: liquid on the left (below)
+    surface = np.column_stack([rs, surface_height(rs)])
+    tags = np.full(len(rs), NodeTag.FREE, dtype=np.int32)
+    tags[0], tags[-1] = NodeTag.CONTACT, NodeTag.AXIS
+    top = 2.0 * h0
+    walls = [
+        WallLine((0.0, 0.0), (r0, 0.0), (0.0, -1.0), name="bottom", omega=omega, slip="none"),
+        WallLine((r0, 0.0), (r0, top), (1.0, 0.0), name="side", omega=omega, slip="band"),
+    ]
+    theory = dict(h0=h0, omega=omega, r0=r0, g=g)
+    params = dict(r0=r0, h0=h0, omega=omega, l0=l0, rho=rho, mu=mu, g=g, start=start, t_end=t_end)
+
+    def report(sim) -> dict:
+        """Surface error against eq. (27) in units of l0; pressure error against rho g (z_s - z)."""
+        s = sim.state()
+        xs = s["surface_position"]
+        z_exact = paraboloid_height(xs[:, 0], **theory)
+        p_exact = rigid_rotation_pressure(s["position"][:, 0], s["position"][:, 1], rho=rho, **theory)
+        return {
+            "surface_error_l0": float(np.max(np.abs(xs[:, 1] - z_exact)) / l0),
+            "pressure_error": float(np.max(np.abs(s["pressure"] - p_exact)) / (rho * g * h0)),
+            "swirl_error": float(np.max(np.abs(s["swirl"] - omega * s["position"][:, 0])) / max(abs(omega) * r0, 1e-30)),
+            "contact_height": float(xs[0, 1]),
+            "axis_height": float(xs[-1, 1]),
+        }
+
+    return CaseSetup(
+        name="rotating_cylinder",
+        geometry="axisymmetric",
+        l0=l0,
+        fluid=Fluid(rho=rho, mu=mu),
+        gravity=(0.0, -g),
+        particles=particles,
+        velocity=np.zeros_like(particles),
+        swirl=omega * particles[:, 0],
+        surface=surface,
+        surface_tags=tags,
+        surface_walls=(1, None),
+        closure=np.array([[0.0, 0.0], [r0, 0.0]]),
+        walls=walls,
+        t_end=t_end,
+        params=params,
+        report=report,
+    )
