@@ -71,6 +71,7 @@ def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=
         gravity=(0.0, -g),
         particles=particles,
         velocity=np.zeros_like(particles),
+        pressure=rho * g * (depth - particles[:, 1]),
         surface=surface,
         surface_tags=tags,
         surface_walls=(1, 2),

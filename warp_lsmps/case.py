@@ -47,6 +47,8 @@ class CaseSetup:
         closure: corner points that close the liquid polygon after the last surface node [m].
         walls: the :class:`WallLine` list. t_end: default end time [s]. params: the case's
         parameters (for metadata). report: ``report(sim) -> dict`` of errors against theory.
+        pressure: ``(N,)`` initial particle pressure [Pa] (default 0): the warm start of the first
+        solve and the pressure of the first Heun stage.
     """
 
     name: str
@@ -65,6 +67,7 @@ class CaseSetup:
     params: dict = field(default_factory=dict)
     report: object = None
     swirl: np.ndarray | None = None
+    pressure: np.ndarray | None = None
 
     def __post_init__(self):
         if self.geometry not in ("planar", "axisymmetric"):
@@ -80,6 +83,8 @@ class CaseSetup:
         self.swirl = np.zeros(len(self.particles)) if self.swirl is None else np.asarray(self.swirl, dtype=float)
         if self.swirl.shape != (len(self.particles),):
             raise ValueError("swirl must have one value per particle")
+        if self.pressure is not None and np.shape(self.pressure) != (len(self.particles),):
+            raise ValueError("pressure must have one value per particle")
         if self.geometry == "planar" and np.any(self.swirl):
             raise ValueError("swirl (u_theta) is only defined in axisymmetric geometry")
         if self.geometry == "axisymmetric" and np.min(self.particles[:, 0]) <= 0:

@@ -79,7 +79,8 @@ class Simulation:
         cfl: C_u of the convective limit dt <= C_u l0 / max(|u|, sqrt(g l0)), in (0, 1].
         dt_max: upper bound on dt [s] (default: none).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
-        predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4).
+        predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4). The
+            Heun stage includes the previous pressure gradient so that balanced states stay balanced.
         convection: ``"eulerian"`` (the seed's predictor with -(u . grad) u, remap by dr) or
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
@@ -110,7 +111,7 @@ class Simulation:
         self.w = case.swirl.copy()
         self.xs = case.surface.copy()
         self.us = np.zeros_like(self.xs)
-        self.p = np.zeros(len(self.x))
+        self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
         self.ps = np.zeros(len(self.xs))
         self.walls = wall_nodes(case.walls, case.l0)
         self.time = 0.0
@@ -208,8 +209,16 @@ class Simulation:
         u_star = [wp.clone(U[c]) for c in comps]
         for c in comps:
             wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+        dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
+        neumann = np.concatenate([np.zeros(ne), g_w])
         if self.predictor == "heun":
-            A2 = self._acceleration(vel, u_star, r_all, nf, zero)
+            # the intermediate stage carries the last pressure gradient, so that a balanced state
+            # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
+            Dp_k = pres.apply(self._array(dirichlet), self._array(neumann)).numpy()
+            stage = [a.numpy() for a in u_star]
+            for c in range(2):
+                stage[c][:nf] -= dt / self.rho * Dp_k[:, c]
+            A2 = self._acceleration(vel, [self._array(a) for a in stage], r_all, nf, zero)
             for c in comps:
                 wp.launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         us_host = [a.numpy() for a in u_star]
@@ -220,14 +229,13 @@ class Simulation:
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero)
         system = PressureSystem(pres, kind == PointKind.FLUID, axisymmetric=axi, backend=self.backend)
-        dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
-        neumann = np.concatenate([np.zeros(ne), g_w])
         p_all, report = system.solve(self.rho / dt * div_star, dirichlet=dirichlet, neumann=neumann, initial=dirichlet)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
-        Dp = pres.apply(self._array(p_all), self._array(neumann)).numpy()
+        Dp_w = pres.apply(self._array(p_all), self._array(neumann))
+        Dp = Dp_w.numpy()
         ut = [a.numpy() for a in u_star]
         for c in range(2):
             ut[c][:nf] -= dt / self.rho * Dp[:, c]
@@ -271,6 +279,9 @@ class Simulation:
             wp.launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
             new.append(out.numpy())
         unew = np.column_stack(new)
+        # the pressure follows the particles too (warm start of the next solve, Heun stage)
+        p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
+        wp.launch(ki.taylor_remap, nf, inputs=[self._array(p_all[:nf]), Dp_w, wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
         if not (np.all(np.isfinite(unew)) and np.all(np.isfinite(p_all)) and np.all(np.isfinite(drs))):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
@@ -282,7 +293,7 @@ class Simulation:
             self.w = unew[:, 2]
         self.us = us_tilde
         self._move_surface(self.xs + drs)
-        self.p, self.ps = p_all[:nf], p_all[nf:ne]
+        self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
         self.time += dt
         self.steps += 1
         self._diag = Diagnostics(
