@@ -48,7 +48,8 @@ class CaseSetup:
         walls: the :class:`WallLine` list. t_end: default end time [s]. params: the case's
         parameters (for metadata). report: ``report(sim) -> dict`` of errors against theory.
         pressure: ``(N,)`` initial particle pressure [Pa] (default 0): the warm start of the first
-        solve and the pressure of the first Heun stage.
+        solve and the pressure of the first Heun stage. damping: ``(rate [1/s], until [s])`` of
+        in-plane velocity damping for start-up transients (METHOD.md §8 option (b)), or None.
     """
 
     name: str
@@ -68,6 +69,7 @@ class CaseSetup:
     report: object = None
     swirl: np.ndarray | None = None
     pressure: np.ndarray | None = None
+    damping: tuple | None = None
 
     def __post_init__(self):
         if self.geometry not in ("planar", "axisymmetric"):

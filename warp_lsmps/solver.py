@@ -81,11 +81,13 @@ class Simulation:
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4). The
             Heun stage includes the previous pressure gradient so that balanced states stay balanced.
+        damping: ``(rate [1/s], until [s])``: damp the in-plane velocity (not the swirl) by
+            1 / (1 + rate dt) per step while t < until (METHOD.md §8 option (b)); default the case's.
         convection: ``"eulerian"`` (the seed's predictor with -(u . grad) u, remap by dr) or
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler"):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler", damping=None):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         if not (0 < cfl <= 1):
@@ -101,6 +103,11 @@ class Simulation:
             raise ValueError(f"predictor must be one of {PREDICTORS}; got {predictor!r}")
         self.predictor = predictor
         self.axisymmetric = case.geometry == "axisymmetric"
+        self.damping = case.damping if damping is None else damping
+        if self.damping is not None:
+            rate, until = self.damping
+            if not (np.isfinite(rate) and rate >= 0 and np.isfinite(until) and until >= 0):
+                raise ValueError(f"damping must be (rate >= 0 1/s, until >= 0 s); got {self.damping!r}")
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, cfl, dt_max, backend
         self.l0 = case.l0
         self.re = RE_FACTOR * case.l0
@@ -116,6 +123,8 @@ class Simulation:
         self.walls = wall_nodes(case.walls, case.l0)
         self.time = 0.0
         self.steps = 0
+        self.inserted = 0  #: particles inserted next to the surface so far (§4.7)
+        self.deleted = 0  #: particles deleted where the spacing fell below l0/2 (§4.7)
         self._search = NeighborSearch(self.re, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density()
         self.volume0 = self.volume()
@@ -279,6 +288,8 @@ class Simulation:
             wp.launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
             new.append(out.numpy())
         unew = np.column_stack(new)
+        if self.damping is not None and self.time < self.damping[1]:
+            unew[:, :2] /= 1.0 + self.damping[0] * dt  # METHOD.md §8 (b): damp u_r, u_z only
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
         wp.launch(ki.taylor_remap, nf, inputs=[self._array(p_all[:nf]), Dp_w, wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)], outputs=[p_moved], device=self.device)
@@ -294,6 +305,7 @@ class Simulation:
         self.us = us_tilde
         self._move_surface(self.xs + drs)
         self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
+        self._reseed()
         self.time += dt
         self.steps += 1
         self._diag = Diagnostics(
@@ -418,6 +430,61 @@ class Simulation:
             bad = (d < WALL_CLEARANCE * self.l0) & (s > 0) & (s < w.length)
             push[bad] -= (WALL_CLEARANCE * self.l0 - d[bad])[:, None] * n
         return push
+
+    def _reseed(self):
+        """Particle deletion and insertion next to the surface (METHOD.md §4.7).
+
+        Particles closer than l0/2 to another particle are deleted (the surface moved inward);
+        where a hole wider than the spacing opens between the surface mesh and the particles (the
+        surface rose), a particle is inserted at l0 below the surface node, its velocity and
+        pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
+        so this changes no conservation law: the volume is that of the surface mesh.
+        """
+        from scipy.spatial import cKDTree
+
+        l0 = self.l0
+        pairs = cKDTree(self.x).query_pairs(0.5 * l0, output_type="ndarray")
+        if len(pairs):
+            drop = np.unique(pairs.max(axis=1))
+            keep = np.ones(len(self.x), dtype=bool)
+            keep[drop] = False
+            self.x, self.u, self.w, self.p = self.x[keep], self.u[keep], self.w[keep], self.p[keep]
+            self.deleted += int(drop.size)
+        normals, _ = self._surface_geometry()
+        free = np.flatnonzero(self.case.surface_tags == NodeTag.FREE)
+        cand = self.xs[free] - l0 * normals[free]
+        if self.axisymmetric:
+            cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
+        if len(cand) == 0:
+            return
+        dist, _ = cKDTree(self.x).query(cand)
+        cand = cand[dist > 1.0 * l0]
+        if len(cand) == 0:
+            return
+        inside = keep_inside(cand, self.xs, 0.5 * l0)
+        cand = cand[np.linalg.norm(inside, axis=1) == 0.0]
+        added = []
+        for c in cand:  # one at a time, so two candidates never fill the same hole
+            if not added or np.min(np.linalg.norm(np.array(added) - c, axis=1)) > l0:
+                added.append(c)
+        if not added:
+            return
+        new = np.array(added)
+        fields = np.column_stack([self.u, self.w, self.p])
+        vals = self._interpolate(new, fields)
+        self.x = np.vstack([self.x, new])
+        self.u = np.vstack([self.u, vals[:, :2]])
+        self.w = np.concatenate([self.w, vals[:, 2]])
+        self.p = np.concatenate([self.p, vals[:, 3]])
+        self.inserted += len(new)
+
+    def _interpolate(self, at: np.ndarray, fields: np.ndarray) -> np.ndarray:
+        """Linear type-B fit of particle fields at new points (METHOD.md §1.3); axis parities apply."""
+        cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device)
+        q = wp.array(np.column_stack([at, np.zeros(len(at))]), dtype=wp.vec3d, device=self.device)
+        fit = TypeBStencil(cloud, q, self._search.build(cloud.x, q), re=self.re, rs=self.l0, order=1)
+        parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
+        return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k]).numpy()[:, 0] for k in range(fields.shape[1])])
 
     def _move_surface(self, moved: np.ndarray):
         """New node positions, tangentially redistributed (§4.6). Node velocities are refitted
