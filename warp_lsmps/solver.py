@@ -33,7 +33,11 @@ from .walls import SLIP_BAND, WallLine, wall_nodes
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 
 DISPLACEMENTS = ("quasi-lagrangian", "lagrangian", "eulerian", "ale")
-RE_FACTOR = 3.1
+#: Default r_e / l0 of the solver's stencils. METHOD.md §1.1 suggests 3.1; measured here, the
+#: one-step map of a tank at rest (fixed cloud, surface mesh 0.5 l0 above the top row) has spectral
+#: radius 1.0069 at 3.1 l0, 1.0015 at 2.8 l0 and 1.000000 at 2.5 l0 (l0 = H/8 and H/12): with
+#: 3.1 l0 a near-surface mode grows by 0.7 % per step. 2.5 l0 leaves 20 lattice neighbours.
+RE_FACTOR = 2.5
 SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI default)
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
@@ -78,6 +82,7 @@ class Simulation:
             (dr = dt u), ``"eulerian"`` (dr = 0) or ``"ale"`` (shift only) (METHOD.md §3.2).
         cfl: C_u of the convective limit dt <= C_u l0 / max(|u|, sqrt(g l0)), in (0, 1].
         dt_max: upper bound on dt [s] (default: none).
+        re_factor: r_e / l0 of every stencil, in [2.0, 5.0] (default :data:`RE_FACTOR` = 2.5).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4). The
             Heun stage includes the previous pressure gradient so that balanced states stay balanced.
@@ -87,7 +92,7 @@ class Simulation:
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler", damping=None):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler", damping=None, re_factor: float = RE_FACTOR):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         if not (0 < cfl <= 1):
@@ -110,7 +115,9 @@ class Simulation:
                 raise ValueError(f"damping must be (rate >= 0 1/s, until >= 0 s); got {self.damping!r}")
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, cfl, dt_max, backend
         self.l0 = case.l0
-        self.re = RE_FACTOR * case.l0
+        if not (np.isfinite(re_factor) and 2.0 <= re_factor <= 5.0):
+            raise ValueError(f"re_factor must lie in [2.0, 5.0]; got {re_factor!r}")
+        self.re = re_factor * case.l0
         self.rho, self.mu, self.sigma = case.fluid.rho, case.fluid.mu, case.fluid.sigma
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
@@ -126,7 +133,7 @@ class Simulation:
         self.inserted = 0  #: particles inserted next to the surface so far (§4.7)
         self.deleted = 0  #: particles deleted where the spacing fell below l0/2 (§4.7)
         self._search = NeighborSearch(self.re, 2, device=self.device)
-        self._inv_n0 = 1.0 / lattice_number_density()
+        self._inv_n0 = 1.0 / lattice_number_density(re_factor)
         self.volume0 = self.volume()
         self._diag = Diagnostics()
 
