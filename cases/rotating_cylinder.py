@@ -7,8 +7,11 @@ paraboloid of seed eq. (27), z(r) = h0 + Omega^2 (2 r^2 - r0^2) / (4 g), with P 
 2D axisymmetric (r, z) with swirl; the axis lies inside the domain (mirror ghosts, §2.4).
 
 Starts: ``start="rigid"`` (the paper's: rigid rotation with a flat surface, which then sloshes
-towards the paraboloid; the in-plane velocity is damped at ``damping`` 1/s until ``damping_until``,
-METHOD.md §8 option (b), because water's own damping of the ~0.3 s sloshing is slow) or ``start="paraboloid"`` (the exact steady state: a well-balancedness
+towards the paraboloid; the in-plane velocity u_r, u_z is damped at ``damping`` 1/s until
+``damping_until``, METHOD.md §8 option (b), because water's own damping of the ~0.3 s sloshing is
+slow. The steady state does not depend on it: u_r = u_z = 0 there. By default the damping lasts
+the whole run, because without it an inertial (2 Omega) mode of the discrete projection grows by
+0.5-0.9 % per step (measured, see docs/validation.md) and ends the run after a few seconds) or ``start="paraboloid"`` (the exact steady state: a well-balancedness
 check, the surface must stay within 0.05 l0 over 5 s).
 
 Acceptance (CASES.md): steady surface within 0.1 l0 (L-infinity) of eq. (27) in all four runs
@@ -33,19 +36,19 @@ PARAMETERS = {
     "g": (10.0, "m/s^2", "gravity"),
     "start": ("rigid", "-", "'rigid' (flat surface) or 'paraboloid' (exact steady state)"),
     "damping": (5.0, "1/s", "damping rate of u_r, u_z during the start-up (0: none)"),
-    "damping_until": (2.0, "s", "end of the start-up damping"),
+    "damping_until": (float("inf"), "s", "end of the damping (default: the whole run)"),
     "t_end": (10.0, "s", "end time"),
 }
 
 
-def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0, start="rigid", t_end=10.0, damping=5.0, damping_until=2.0) -> CaseSetup:
+def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0, start="rigid", t_end=10.0, damping=5.0, damping_until=float("inf")) -> CaseSetup:
     """Build the rotating-cylinder case (SI units; see PARAMETERS)."""
     for name, v in (("r0", r0), ("h0", h0), ("g", g), ("t_end", t_end)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
     if not np.isfinite(omega):
         raise ValueError(f"omega must be a finite rotation rate in rad/s; got {omega!r}")
-    if not (np.isfinite(damping) and damping >= 0 and np.isfinite(damping_until) and damping_until >= 0):
+    if not (np.isfinite(damping) and damping >= 0 and damping_until >= 0):
         raise ValueError(f"damping (1/s) and damping_until (s) must be >= 0; got {damping!r}, {damping_until!r}")
     if start not in ("rigid", "paraboloid"):
         raise ValueError(f"start must be 'rigid' or 'paraboloid'; got {start!r}")

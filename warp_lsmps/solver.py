@@ -111,7 +111,7 @@ class Simulation:
         self.damping = case.damping if damping is None else damping
         if self.damping is not None:
             rate, until = self.damping
-            if not (np.isfinite(rate) and rate >= 0 and np.isfinite(until) and until >= 0):
+            if not (np.isfinite(rate) and rate >= 0 and until >= 0):
                 raise ValueError(f"damping must be (rate >= 0 1/s, until >= 0 s); got {self.damping!r}")
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, cfl, dt_max, backend
         self.l0 = case.l0

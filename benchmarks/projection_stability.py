@@ -1,0 +1,93 @@
+"""Spectral radius of the linearised one-step map of the solver around a steady state.
+
+A steady state (tank at rest; rigid rotation under the paraboloid) is perturbed by eps in each
+velocity component of each particle in turn; one step is taken on the frozen geometry and the
+response gives the columns of the one-step map M. |lambda|max(M) > 1 means a mode that grows by
+that factor per step, whatever the physics (no viscosity needed to see it). Prints one JSON line
+per configuration (device, case, l0, stencil radius, predictor, spectral radius, growth per second,
+frequency of the leading mode, where it lives).
+
+Usage: python benchmarks/projection_stability.py [--cases tank cylinder] [--re 2.5 3.1]
+Cost: 2-3 N steps per configuration (N ~ 100-200 particles): seconds to a minute on one CPU core.
+"""
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING
+
+from warp_lsmps.cases import hydrostatic, rotating_cylinder  # noqa: E402
+from warp_lsmps.solver import Simulation  # noqa: E402
+
+
+def one_step_map(sim: Simulation, swirl: bool, eps: float = 1e-7) -> np.ndarray:
+    n = len(sim.x)
+    base = {k: getattr(sim, k).copy() for k in ("x", "xs", "u", "w", "p", "ps", "us")}
+
+    def step_from(v):
+        for k, a in base.items():
+            setattr(sim, k, a.copy())
+        sim.u = sim.u + v[: 2 * n].reshape(n, 2)
+        if swirl:
+            sim.w = sim.w + v[2 * n :]
+        sim.time = 0.0
+        sim.step()
+        return np.concatenate([sim.u.reshape(-1), sim.w]) if swirl else sim.u.reshape(-1)
+
+    dim = 3 * n if swirl else 2 * n
+    s0 = step_from(np.zeros(dim))
+    M = np.empty((dim, dim))
+    for k in range(dim):
+        v = np.zeros(dim)
+        v[k] = eps
+        M[:, k] = (step_from(v) - s0) / eps
+    for k, a in base.items():
+        setattr(sim, k, a)
+    return M
+
+
+def analyse(case_name: str, re_factor: float, predictor: str, l0: float) -> dict:
+    if case_name == "tank":
+        case = hydrostatic.make(l0=l0, g=1e-12, mu=0.0)
+        case.walls = [dataclasses.replace(w, slip="full") for w in case.walls]
+        swirl = False
+    else:
+        case = rotating_cylinder.make(l0=l0, start="paraboloid", omega=5.0, damping=0.0)
+        swirl = True
+    sim = Simulation(case, device="cpu", displacement="eulerian", dt_max=1e-3 if case_name == "tank" else None,
+                     backend="direct", predictor=predictor, re_factor=re_factor)  # fmt: skip
+    M = one_step_map(sim, swirl)
+    ev, V = np.linalg.eig(M)
+    k = int(np.argmax(np.abs(ev)))
+    dt = sim.diagnostics().dt
+    n = len(sim.x)
+    mode = np.abs(V[:, k])
+    amp = np.sqrt(mode[: 2 * n].reshape(n, 2)[:, 0] ** 2 + mode[: 2 * n].reshape(n, 2)[:, 1] ** 2 + (mode[2 * n :] ** 2 if swirl else 0))
+    where = sim.x[int(np.argmax(amp))]
+    return {
+        "device": str(sim.device), "case": case_name, "l0": l0, "re_factor": re_factor, "predictor": predictor,
+        "particles": n, "dt": dt, "spectral_radius": float(np.abs(ev[k])),
+        "growth_per_s": float(np.log(np.abs(ev[k])) / dt), "frequency_rad_s": float(abs(np.angle(ev[k])) / dt),
+        "mode_peak_at": [round(float(c), 5) for c in where],
+    }  # fmt: skip
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cases", nargs="+", default=["tank", "cylinder"])
+    p.add_argument("--re", nargs="+", type=float, default=[2.5, 3.1])
+    p.add_argument("--predictors", nargs="+", default=["euler"])
+    args = p.parse_args()
+    for case in args.cases:
+        l0 = 0.1 / 8 if case == "tank" else 0.01
+        for re_factor in args.re:
+            for pred in args.predictors:
+                print(json.dumps(analyse(case, re_factor, pred, l0)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
