@@ -81,3 +81,20 @@ def test_enclosed_volume_of_rectangle_and_disc():
     rect = np.array([[0, 0], [R, 0], [R, H], [0, H]], dtype=float)  # counter-clockwise in (r, z)
     assert enclosed_volume(rect, axisymmetric=True) == pytest.approx(np.pi * R**2 * H, rel=1e-14)
     assert enclosed_volume(rect, axisymmetric=False) == pytest.approx(R * H, rel=1e-14)
+
+
+def test_remesh_splits_long_and_merges_short_segments_keeping_ends():
+    """Target spacing 1: a 3.2-long segment is split on the arc, a 0.3-long one merged; the end
+    nodes (contact, axis) stay where they are (METHOD.md §4.6)."""
+    from warp_lsmps.surface import remesh
+
+    th = np.array([0.0, 0.3, 1.3, 2.3, 5.5]) / 5.5 * (np.pi / 2)
+    R = 5.5 / (np.pi / 2)
+    nodes = R * np.column_stack([np.cos(th), np.sin(th)])
+    tags = np.array([NodeTag.CONTACT, 0, 0, 0, NodeTag.AXIS])
+    new, new_tags = remesh(nodes, tags, 1.0)
+    seg = np.linalg.norm(np.diff(new, axis=0), axis=1)
+    assert np.all(seg <= 1.5) and np.all(seg >= 0.5)
+    np.testing.assert_allclose(new[[0, -1]], nodes[[0, -1]])
+    assert new_tags[0] == NodeTag.CONTACT and new_tags[-1] == NodeTag.AXIS
+    np.testing.assert_allclose(np.linalg.norm(new, axis=1), R, rtol=1e-12)  # inserted nodes lie on the circle

@@ -26,7 +26,7 @@ from .kernels import lsmps as kls
 from .neighbors import NeighborSearch
 from .pressure import PressureSystem
 from .stencil import TypeAStencil, TypeBStencil, flavour_roles
-from .surface import NodeTag, curvature_normal, enclosed_volume, keep_inside, redistribute, signed_distance
+from .surface import NodeTag, curvature_normal, enclosed_volume, keep_inside, redistribute, remesh, signed_distance
 from .stencil import Role
 from .walls import SLIP_BAND, WallLine, wall_nodes
 
@@ -124,6 +124,7 @@ class Simulation:
         self.u = case.velocity.copy()
         self.w = case.swirl.copy()
         self.xs = case.surface.copy()
+        self.tags = case.surface_tags.copy()  #: surface-node tags (the node count changes on remeshing)
         self.us = np.zeros_like(self.xs)
         self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
         self.ps = np.zeros(len(self.xs))
@@ -165,7 +166,7 @@ class Simulation:
 
     def _surface_geometry(self):
         wn = [self.case.walls[w].normal if w is not None else (0.0, 0.0) for w in self.case.surface_walls]
-        return curvature_normal(self.xs, self.case.surface_tags, axisymmetric=self.axisymmetric, wall_normals=wn)
+        return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
     def _dt(self) -> float:
         umax = float(np.max(np.linalg.norm(self.u, axis=1), initial=0.0))
@@ -268,7 +269,7 @@ class Simulation:
         if self.displacement in ("quasi-lagrangian", "ale"):
             dr += self._shift(u_plane, dt, active)
         for end in (0, -1):
-            tag = self.case.surface_tags[end]
+            tag = self.tags[end]
             if tag == NodeTag.CONTACT:
                 t = self.case.walls[self.case.surface_walls[end]].tangent
                 drs[end] = np.dot(drs[end], t) * t
@@ -310,8 +311,8 @@ class Simulation:
         if axi:
             self.w = unew[:, 2]
         self.us = us_tilde
-        self._move_surface(self.xs + drs)
         self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
+        self._move_surface(self.xs + drs)
         self._reseed()
         self.time += dt
         self.steps += 1
@@ -458,7 +459,7 @@ class Simulation:
             self.x, self.u, self.w, self.p = self.x[keep], self.u[keep], self.w[keep], self.p[keep]
             self.deleted += int(drop.size)
         normals, _ = self._surface_geometry()
-        free = np.flatnonzero(self.case.surface_tags == NodeTag.FREE)
+        free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
         if self.axisymmetric:
             cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
@@ -494,9 +495,15 @@ class Simulation:
         return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k]).numpy()[:, 0] for k in range(fields.shape[1])])
 
     def _move_surface(self, moved: np.ndarray):
-        """New node positions, tangentially redistributed (§4.6). Node velocities are refitted
-        from the particles every step, so they need no interpolation here."""
-        self.xs = redistribute(moved, self.case.surface_tags)
+        """New node positions, tangentially redistributed, split and merged to spacing l0 (§4.6).
+        Node velocities are refitted from the particles every step, so they need no transfer."""
+        nodes, tags = remesh(redistribute(moved, self.tags), self.tags, self.l0)
+        if len(nodes) != len(moved):  # node fields for output: from the nearest old node
+            from scipy.spatial import cKDTree
+
+            _, near = cKDTree(moved).query(nodes)
+            self.us, self.ps = self.us[near], self.ps[near]
+        self.xs, self.tags = nodes, tags
 
     def run(self, t_end: float, callback=None) -> Diagnostics:
         """Step until ``t_end`` [s]; ``callback(sim)`` after every step."""
@@ -522,7 +529,7 @@ class Simulation:
             "surface_position": self.xs.copy(),
             "surface_velocity": self.us.copy(),
             "surface_pressure": self.ps.copy(),
-            "surface_tags": self.case.surface_tags.copy(),
+            "surface_tags": self.tags.copy(),
         }
 
     def diagnostics(self) -> Diagnostics:

@@ -236,3 +236,56 @@ def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.
                 q = centre + perp + np.sign(np.dot(p - centre, n) or 1.0) * np.sqrt(h2) * n
         out[s] = q
     return out
+
+
+def _arc_midpoint(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Midpoint of chord (a, b) lifted onto the minor arc of the circle through (a, b, c)
+    (the chord midpoint if the three points are collinear)."""
+    m = 0.5 * (a + b)
+    u, v = b - a, c - a
+    cross = u[0] * v[1] - u[1] * v[0]
+    if abs(cross) <= 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
+        return m
+    uu, vv = u @ u, v @ v
+    centre = a + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
+    radius = np.linalg.norm(a - centre)
+    d = m - centre
+    nd = np.linalg.norm(d)
+    if nd == 0.0:
+        return m
+    return centre + radius * d / nd  # midpoint of the minor arc (segments are short next to R)
+
+
+def remesh(nodes: np.ndarray, tags: np.ndarray, target: float) -> tuple[np.ndarray, np.ndarray]:
+    """Split segments longer than 1.5 target at the arc midpoint; merge those shorter than
+    0.5 target by deleting an interior free node (METHOD.md §4.6). End nodes are never removed.
+
+    Node fields need no transfer: surface-node velocities are refitted from the particles and the
+    surface pressure is recomputed from the stress balance every step.
+    """
+    pts = [p for p in np.asarray(nodes, dtype=float)]
+    tg = list(np.asarray(tags))
+    changed = True
+    for _ in range(10 * len(pts) + 100):  # each pass splits or merges once; bounded for safety
+        if not changed:
+            break
+        changed = False
+        for s in range(len(pts) - 1):
+            if np.linalg.norm(pts[s + 1] - pts[s]) > 1.5 * target:
+                third = pts[s + 2] if s + 2 < len(pts) else pts[s - 1]
+                pts.insert(s + 1, _arc_midpoint(pts[s], pts[s + 1], third))
+                tg.insert(s + 1, NodeTag.FREE)
+                changed = True
+                break
+        if changed:
+            continue
+        for s in range(len(pts) - 1):
+            if np.linalg.norm(pts[s + 1] - pts[s]) < 0.5 * target and len(pts) > 3:
+                k = s + 1 if tg[s + 1] == NodeTag.FREE and s + 1 < len(pts) - 1 else s
+                if tg[k] != NodeTag.FREE or k in (0, len(pts) - 1):
+                    continue
+                del pts[k]
+                del tg[k]
+                changed = True
+                break
+    return np.array(pts), np.array(tg, dtype=np.int32)
