@@ -123,206 +123,122 @@ def hat_3d(p: vec9, c0: wp.float64):
 # ----------------------------------------------------------------------------- assembly
 
 
-@wp.kernel
-def assemble_type_a_2d(
-    x: wp.array[wp.vec3d],
-    offsets: wp.array[wp.int32],
-    indices: wp.array[wp.int32],
-    role: wp.array[wp.int32],
-    normal: wp.array[wp.vec3d],
-    re: wp.float64,
-    rs: wp.float64,
-    alpha: wp.array[vec5],
-    flags: wp.array[wp.int32],
-    rows_out: wp.array[wp.int32],
-):
-    """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij."""
-    i = wp.tid()
-    xi = x[i]
-    M = mat55()
-    rows = int(0)
-    for k in range(offsets[i], offsets[i + 1]):
-        j = indices[k]
-        rj = role[j]
-        if rj != ROLE_EXCLUDED:
-            d = x[j] - xi
-            w = lsmps_weight(wp.length(d), re)
-            p = basis_2d(d, rs)
-            if rj == ROLE_NEUMANN:
-                p = neumann_row_2d(d, normal[j], rs)
-            M += w * wp.outer(p, p)
-            rows += 1
-    Minv, flag = inverse5(M, 5, 2, rows, 6, 3)
-    h = scale_2d(rs)
-    for k in range(offsets[i], offsets[i + 1]):
-        j = indices[k]
-        rj = role[j]
-        coeff = vec5()
-        if rj != ROLE_EXCLUDED:
-            d = x[j] - xi
-            w = lsmps_weight(wp.length(d), re)
-            p = basis_2d(d, rs)
-            if rj == ROLE_NEUMANN:
-                p = neumann_row_2d(d, normal[j], rs) * rs
-            coeff = w * wp.cw_mul(h, Minv @ p)
-        alpha[k] = coeff
-    flags[i] = wp.int32(flag)
-    rows_out[i] = wp.int32(rows)
+def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_full: int, k_linear: int):
+    rows_min = k_linear + 1
+
+    @wp.kernel
+    def assemble(
+        x: wp.array[wp.vec3d],
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        normal: wp.array[wp.vec3d],
+        re: wp.float64,
+        rs: wp.float64,
+        alpha: wp.array[vec_t],
+        flags: wp.array[wp.int32],
+        rows_out: wp.array[wp.int32],
+    ):
+        """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij."""
+        i = wp.tid()
+        xi = x[i]
+        M = mat_t()
+        rows = int(0)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            rj = role[j]
+            if rj != ROLE_EXCLUDED:
+                d = x[j] - xi
+                w = lsmps_weight(wp.length(d), re)
+                p = basis(d, rs)
+                if rj == ROLE_NEUMANN:
+                    p = neumann_row(d, normal[j], rs)
+                M += w * wp.outer(p, p)
+                rows += 1
+        Minv, flag = inverse(M, k_full, k_linear, rows, k_full + 1, rows_min)
+        h = scale(rs)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            rj = role[j]
+            coeff = vec_t()
+            if rj != ROLE_EXCLUDED:
+                d = x[j] - xi
+                w = lsmps_weight(wp.length(d), re)
+                p = basis(d, rs)
+                if rj == ROLE_NEUMANN:
+                    p = neumann_row(d, normal[j], rs) * rs
+                coeff = w * wp.cw_mul(h, Minv @ p)
+            alpha[k] = coeff
+        flags[i] = wp.int32(flag)
+        rows_out[i] = wp.int32(rows)
+
+    return assemble
 
 
-@wp.kernel
-def assemble_type_b_2d(
-    s_x: wp.array[wp.vec3d],
-    d_x: wp.array[wp.vec3d],
-    offsets: wp.array[wp.int32],
-    indices: wp.array[wp.int32],
-    role: wp.array[wp.int32],
-    normal: wp.array[wp.vec3d],
-    re: wp.float64,
-    rs: wp.float64,
-    order: int,
-    alpha: wp.array[vec6],
-    flags: wp.array[wp.int32],
-    rows_out: wp.array[wp.int32],
-):
-    """Type-B moment matrix at query point q (METHOD.md §1.3) and its coefficients alpha_qj.
+def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse, k_full: int, k_linear: int):
+    rows_min = k_linear
 
-    ``order`` 2 fits the full p = 2 basis; 1 fits value and gradient only (second derivatives 0),
-    which extrapolates more robustly to points outside the cloud (surface nodes)."""
-    q = wp.tid()
-    yq = d_x[q]
-    M = mat66()
-    rows = int(0)
-    for k in range(offsets[q], offsets[q + 1]):
-        j = indices[k]
-        rj = role[j]
-        if rj != ROLE_EXCLUDED:
-            d = s_x[j] - yq
-            w = lsmps_weight(wp.length(d), re)
-            p = hat_2d(basis_2d(d, rs), wp.float64(1.0))
-            if rj == ROLE_NEUMANN:
-                p = hat_2d(neumann_row_2d(d, normal[j], rs), wp.float64(0.0))
-            M += w * wp.outer(p, p)
-            rows += 1
-    k_full = 6
-    if order == 1:
-        k_full = 3
-    Minv, flag = inverse6(M, k_full, 3, rows, k_full + 1, 3)
-    h = hat_2d(scale_2d(rs), wp.float64(1.0))
-    for k in range(offsets[q], offsets[q + 1]):
-        j = indices[k]
-        rj = role[j]
-        coeff = vec6()
-        if rj != ROLE_EXCLUDED:
-            d = s_x[j] - yq
-            w = lsmps_weight(wp.length(d), re)
-            p = hat_2d(basis_2d(d, rs), wp.float64(1.0))
-            if rj == ROLE_NEUMANN:
-                p = hat_2d(neumann_row_2d(d, normal[j], rs), wp.float64(0.0)) * rs
-            coeff = w * wp.cw_mul(h, Minv @ p)
-        alpha[k] = coeff
-    flags[q] = wp.int32(flag)
-    rows_out[q] = wp.int32(rows)
+    @wp.kernel
+    def assemble(
+        s_x: wp.array[wp.vec3d],
+        d_x: wp.array[wp.vec3d],
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        normal: wp.array[wp.vec3d],
+        re: wp.float64,
+        rs: wp.float64,
+        order: int,
+        alpha: wp.array[vec_t],
+        flags: wp.array[wp.int32],
+        rows_out: wp.array[wp.int32],
+    ):
+        """Type-B moment matrix at query point q (METHOD.md §1.3) and its coefficients alpha_qj.
 
+        ``order`` 2 fits the full p = 2 basis; 1 fits value and gradient only (second derivatives 0),
+        which extrapolates more robustly to points outside the cloud (surface nodes)."""
+        q = wp.tid()
+        yq = d_x[q]
+        M = mat_t()
+        rows = int(0)
+        for k in range(offsets[q], offsets[q + 1]):
+            j = indices[k]
+            rj = role[j]
+            if rj != ROLE_EXCLUDED:
+                d = s_x[j] - yq
+                w = lsmps_weight(wp.length(d), re)
+                p = hat(basis(d, rs), wp.float64(1.0))
+                if rj == ROLE_NEUMANN:
+                    p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0))
+                M += w * wp.outer(p, p)
+                rows += 1
+        k_fit = k_full
+        if order == 1:
+            k_fit = k_linear
+        Minv, flag = inverse(M, k_fit, k_linear, rows, k_fit + 1, rows_min)
+        h = hat(scale(rs), wp.float64(1.0))
+        for k in range(offsets[q], offsets[q + 1]):
+            j = indices[k]
+            rj = role[j]
+            coeff = vec_t()
+            if rj != ROLE_EXCLUDED:
+                d = s_x[j] - yq
+                w = lsmps_weight(wp.length(d), re)
+                p = hat(basis(d, rs), wp.float64(1.0))
+                if rj == ROLE_NEUMANN:
+                    p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0)) * rs
+                coeff = w * wp.cw_mul(h, Minv @ p)
+            alpha[k] = coeff
+        flags[q] = wp.int32(flag)
+        rows_out[q] = wp.int32(rows)
 
-@wp.kernel
-def assemble_type_a_3d(
-    x: wp.array[wp.vec3d],
-    offsets: wp.array[wp.int32],
-    indices: wp.array[wp.int32],
-    role: wp.array[wp.int32],
-    normal: wp.array[wp.vec3d],
-    re: wp.float64,
-    rs: wp.float64,
-    alpha: wp.array[vec9],
-    flags: wp.array[wp.int32],
-    rows_out: wp.array[wp.int32],
-):
-    """3D type-A moment matrix (9x9), inverse and alpha_ij (METHOD.md §1.1, §1.2, §1.4)."""
-    i = wp.tid()
-    xi = x[i]
-    M = mat99()
-    rows = int(0)
-    for k in range(offsets[i], offsets[i + 1]):
-        j = indices[k]
-        rj = role[j]
-        if rj != ROLE_EXCLUDED:
-            d = x[j] - xi
-            w = lsmps_weight(wp.length(d), re)
-            p = basis_3d(d, rs)
-            if rj == ROLE_NEUMANN:
-                p = neumann_row_3d(d, normal[j], rs)
-            M += w * wp.outer(p, p)
-            rows += 1
-    Minv, flag = inverse9(M, 9, 3, rows, 10, 4)
-    h = scale_3d(rs)
-    for k in range(offsets[i], offsets[i + 1]):
-        j = indices[k]
-        rj = role[j]
-        coeff = vec9()
-        if rj != ROLE_EXCLUDED:
-            d = x[j] - xi
-            w = lsmps_weight(wp.length(d), re)
-            p = basis_3d(d, rs)
-            if rj == ROLE_NEUMANN:
-                p = neumann_row_3d(d, normal[j], rs) * rs
-            coeff = w * wp.cw_mul(h, Minv @ p)
-        alpha[k] = coeff
-    flags[i] = wp.int32(flag)
-    rows_out[i] = wp.int32(rows)
+    return assemble
 
 
-@wp.kernel
-def assemble_type_b_3d(
-    s_x: wp.array[wp.vec3d],
-    d_x: wp.array[wp.vec3d],
-    offsets: wp.array[wp.int32],
-    indices: wp.array[wp.int32],
-    role: wp.array[wp.int32],
-    normal: wp.array[wp.vec3d],
-    re: wp.float64,
-    rs: wp.float64,
-    order: int,
-    alpha: wp.array[vec10],
-    flags: wp.array[wp.int32],
-    rows_out: wp.array[wp.int32],
-):
-    """3D type-B moment matrix (10x10) at query point q and its coefficients (METHOD.md §1.3);
-    ``order`` as in the 2D kernel."""
-    q = wp.tid()
-    yq = d_x[q]
-    M = mat1010()
-    rows = int(0)
-    for k in range(offsets[q], offsets[q + 1]):
-        j = indices[k]
-        rj = role[j]
-        if rj != ROLE_EXCLUDED:
-            d = s_x[j] - yq
-            w = lsmps_weight(wp.length(d), re)
-            p = hat_3d(basis_3d(d, rs), wp.float64(1.0))
-            if rj == ROLE_NEUMANN:
-                p = hat_3d(neumann_row_3d(d, normal[j], rs), wp.float64(0.0))
-            M += w * wp.outer(p, p)
-            rows += 1
-    k_full = 10
-    if order == 1:
-        k_full = 4
-    Minv, flag = inverse10(M, k_full, 4, rows, k_full + 1, 4)
-    h = hat_3d(scale_3d(rs), wp.float64(1.0))
-    for k in range(offsets[q], offsets[q + 1]):
-        j = indices[k]
-        rj = role[j]
-        coeff = vec10()
-        if rj != ROLE_EXCLUDED:
-            d = s_x[j] - yq
-            w = lsmps_weight(wp.length(d), re)
-            p = hat_3d(basis_3d(d, rs), wp.float64(1.0))
-            if rj == ROLE_NEUMANN:
-                p = hat_3d(neumann_row_3d(d, normal[j], rs), wp.float64(0.0)) * rs
-            coeff = w * wp.cw_mul(h, Minv @ p)
-        alpha[k] = coeff
-    flags[q] = wp.int32(flag)
-    rows_out[q] = wp.int32(rows)
+assemble_type_a_2d = _make_assemble_type_a(mat55, vec5, basis_2d, neumann_row_2d, scale_2d, inverse5, 5, 2)
+assemble_type_a_3d = _make_assemble_type_a(mat99, vec9, basis_3d, neumann_row_3d, scale_3d, inverse9, 9, 3)
+assemble_type_b_2d = _make_assemble_type_b(mat66, vec6, basis_2d, neumann_row_2d, scale_2d, hat_2d, inverse6, 6, 3)
+assemble_type_b_3d = _make_assemble_type_b(mat1010, vec10, basis_3d, neumann_row_3d, scale_3d, hat_3d, inverse10, 10, 4)
 
 
 # ----------------------------------------------------------------------------- application
