@@ -1,0 +1,85 @@
+"""Planar dam break (CASES.md `dam_break`; METHOD.md §9.6): collapse of a water column.
+
+Physics: a column of water L wide and 2L high (n^2 = 2) stands against the left wall of a tank
+4L wide and is released at t = 0 under gravity; the front runs along the floor. Martin & Moyce
+(1952) measured the front position Z = z/L against T = t sqrt(2g/L) (for n^2 = 2 this is their
+n t sqrt(g/a)); data in :data:`MARTIN_MOYCE` (PySPH ``db_exp_data.py``). The surface mesh carries the
+free surface; its end nodes are contact nodes on the floor (the front) and on the left wall.
+Compare up to the first impact on the right wall (Z = 4); the mesh has no topology changes.
+
+Acceptance (CASES.md, L = 0.146 m, l0 = L/40): front within 5 % of Martin-Moyce up to impact.
+Run time: L/40 has 3.2k particles; L/10 (200 particles) runs in seconds.
+"""
+
+import numpy as np
+
+from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.surface import NodeTag
+from warp_lsmps.walls import WallLine
+
+#: Martin & Moyce (1952), a = 2.25 in: (T, Z) with T = t sqrt(2 g / a), Z = front / a.
+MARTIN_MOYCE = np.array([
+    [0.832, 1.217], [1.219, 1.474], [1.997, 2.292], [2.547, 2.995], [3.345, 4.134], [4.034, 4.944],
+    [4.418, 5.881], [5.091, 6.980], [5.685, 7.945], [6.306, 8.966], [6.822, 9.986], [7.439, 10.963],
+])  # fmt: skip
+
+PARAMETERS = {
+    "L": (0.146, "m", "column width (height 2L, tank 4L)"),
+    "l0": (0.146 / 40, "m", "particle spacing (default L/40)"),
+    "rho": (1000.0, "kg/m^3", "density"),
+    "mu": (1.0e-3, "Pa s", "dynamic viscosity"),
+    "g": (9.81, "m/s^2", "gravity"),
+    "t_end": (0.4, "s", "end time (about the first impact for L = 0.146 m)"),
+}
+
+
+def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=False) -> CaseSetup:
+    """Planar dam break. ``coarse=True`` sets l0 = L/10 unless ``l0`` is given."""
+    for name, v in (("L", L), ("g", g), ("t_end", t_end)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    if l0 is None:
+        l0 = L / (10 if coarse else 40)
+    if not (np.isfinite(l0) and 0 < l0 <= L / 6):
+        raise ValueError(f"l0 must lie in (0, L/6] = (0, {L / 6:g}] m; got {l0!r}")
+    n = int(round(L / l0))
+    h = L / n
+    gx, gy = (np.arange(n) + 0.5) * h, (np.arange(2 * n) + 0.5) * h
+    particles = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+    up = np.column_stack([np.full(2 * n + 1, L), np.linspace(0.0, 2 * L, 2 * n + 1)])  # front face, upwards
+    top = np.column_stack([np.linspace(L, 0.0, n + 1), np.full(n + 1, 2 * L)])[1:]  # top, to the left wall
+    surface = np.vstack([up, top])
+    tags = np.full(len(surface), NodeTag.FREE, dtype=np.int32)
+    tags[[0, -1]] = NodeTag.CONTACT
+    walls = [
+        WallLine((0.0, 0.0), (4 * L, 0.0), (0.0, -1.0), name="floor"),
+        WallLine((0.0, 0.0), (0.0, 3 * L), (-1.0, 0.0), name="left"),
+        WallLine((4 * L, 0.0), (4 * L, 3 * L), (1.0, 0.0), name="right"),
+    ]
+    params = dict(L=L, l0=l0, rho=rho, mu=mu, g=g, t_end=t_end)
+
+    def report(sim) -> dict:
+        """Front position Z = x_front / L at T = t sqrt(2 g / L), and its error against Martin-Moyce."""
+        T = sim.time * np.sqrt(2 * g / L)
+        Z = sim.xs[0, 0] / L
+        z_mm = float(np.interp(T, MARTIN_MOYCE[:, 0], MARTIN_MOYCE[:, 1])) if T >= MARTIN_MOYCE[0, 0] else float("nan")
+        return {"T": float(T), "Z": float(Z), "Z_martin_moyce": z_mm, "front_error": float(Z / z_mm - 1) if z_mm == z_mm else float("nan")}
+
+    return CaseSetup(
+        name="dam_break",
+        geometry="planar",
+        l0=l0,
+        fluid=Fluid(rho=rho, mu=mu),
+        gravity=(0.0, -g),
+        particles=particles,
+        velocity=np.zeros_like(particles),
+        pressure=rho * g * (2 * L - particles[:, 1]),
+        surface=surface,
+        surface_tags=tags,
+        surface_walls=(0, 1),
+        closure=np.array([[0.0, 0.0]]),
+        walls=walls,
+        t_end=t_end,
+        params=params,
+        report=report,
+    )

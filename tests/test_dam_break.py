@@ -1,0 +1,35 @@
+"""Planar dam break at coarse resolution (CASES.md `dam_break`; METHOD.md §9.6)."""
+
+import numpy as np
+import pytest
+
+from warp_lsmps.cases import dam_break
+from warp_lsmps.solver import Simulation
+
+from conftest import DEVICE
+
+
+def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
+    """Column of L = 0.146 m at l0 = L/10 (200 particles). The front (the floor contact node of the
+    surface mesh) must follow Martin & Moyce's Z(T) up to T = 2.3, before the impact on the far
+    wall at Z = 4. Measured: 7-14 % ahead (the front leads the experiment, as numerical fronts
+    usually do, and more so at this resolution); bound 20 %. The liquid area drifts by 1.4 % by
+    then (particles crowd and are deleted in the thin front); bound 3 %."""
+    case = dam_break.make(coarse=True)
+    sim = Simulation(case, device=DEVICE)
+    errors = []
+    while case.report(sim)["T"] < 2.3:
+        sim.step()
+        r = case.report(sim)
+        if r["T"] > 0.9:
+            errors.append(r["front_error"])
+    assert np.all(np.abs(errors) < 0.20), max(errors)
+    assert np.mean(errors) > 0.0  # the front runs ahead of the experiment, not behind it
+    assert abs(sim.diagnostics().volume_error) < 0.03
+
+
+def test_bad_parameters_are_rejected():
+    with pytest.raises(ValueError, match=r"l0 must lie in \(0, L/6\]"):
+        dam_break.make(l0=0.1)
+    with pytest.raises(ValueError, match="L must be > 0"):
+        dam_break.make(L=0.0)
