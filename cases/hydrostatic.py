@@ -1,7 +1,8 @@
 """Hydrostatic tank (CASES.md `hydrostatic`; METHOD.md §9.2): liquid at rest under gravity.
 
 Physics: a rectangular tank of width W filled to depth H, walls on the bottom and both sides, a
-flat free surface carried by the surface mesh, no surface tension. The exact solution is u = 0,
+flat free surface carried by the surface mesh, no surface tension. ``geometry="axisymmetric"``
+makes it a cylinder of radius W about the z axis (no left wall: the axis, with mirror ghosts). The exact solution is u = 0,
 P = rho g (H - y). LSMPS reproduces a linear pressure exactly, so the errors measure round-off,
 the pressure solver tolerance and particle disorder only.
 
@@ -24,11 +25,15 @@ PARAMETERS = {
     "mu": (1.0e-3, "Pa s", "dynamic viscosity"),
     "g": (9.81, "m/s^2", "gravity"),
     "t_end": (10.0, "s", "end time"),
+    "geometry": ("planar", "-", "'planar' tank or 'axisymmetric' cylinder of radius W"),
 }
 
 
-def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=10.0, coarse=False) -> CaseSetup:
-    """Planar hydrostatic tank. ``coarse=True`` sets l0 = H/10 unless ``l0`` is given."""
+def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=10.0, coarse=False, geometry="planar") -> CaseSetup:
+    """Hydrostatic tank (planar) or cylinder (axisymmetric). ``coarse=True`` sets l0 = H/10 unless ``l0`` is given."""
+    if geometry not in ("planar", "axisymmetric"):
+        raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {geometry!r}")
+    axi = geometry == "axisymmetric"
     for name, v in (("width", width), ("depth", depth), ("g", g), ("t_end", t_end)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
@@ -43,14 +48,16 @@ def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=
     xs = np.linspace(width, 0.0, nx + 1)  # right wall -> left wall: liquid on the left (below)
     surface = np.column_stack([xs, np.full_like(xs, depth)])
     tags = np.full(len(xs), NodeTag.FREE, dtype=np.int32)
-    tags[[0, -1]] = NodeTag.CONTACT
+    tags[0] = NodeTag.CONTACT
+    tags[-1] = NodeTag.AXIS if axi else NodeTag.CONTACT
     top = 1.5 * depth
     walls = [
         WallLine((0.0, 0.0), (width, 0.0), (0.0, -1.0), name="bottom"),
         WallLine((width, 0.0), (width, top), (1.0, 0.0), name="right"),
-        WallLine((0.0, 0.0), (0.0, top), (-1.0, 0.0), name="left"),
     ]
-    params = dict(width=width, depth=depth, l0=l0, rho=rho, mu=mu, g=g, t_end=t_end)
+    if not axi:
+        walls.append(WallLine((0.0, 0.0), (0.0, top), (-1.0, 0.0), name="left"))
+    params = dict(width=width, depth=depth, l0=l0, rho=rho, mu=mu, g=g, t_end=t_end, geometry=geometry)
 
     def report(sim) -> dict:
         """Errors against u = 0, P = rho g (H - y) and the initial positions."""
@@ -65,7 +72,7 @@ def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=
 
     return CaseSetup(
         name="hydrostatic",
-        geometry="planar",
+        geometry=geometry,
         l0=l0,
         fluid=Fluid(rho=rho, mu=mu),
         gravity=(0.0, -g),
@@ -74,7 +81,7 @@ def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=
         pressure=rho * g * (depth - particles[:, 1]),
         surface=surface,
         surface_tags=tags,
-        surface_walls=(1, 2),
+        surface_walls=(1, None if axi else 2),
         closure=np.array([[0.0, 0.0], [width, 0.0]]),
         walls=walls,
         t_end=t_end,

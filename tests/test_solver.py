@@ -18,25 +18,40 @@ W = H = 0.1
 G = 9.81
 
 
-def test_hydrostatic_tank_stays_at_rest():
-    """u = 0, P = rho g (H - y) is a discrete steady state: LSMPS reproduces the linear pressure,
-    so what is left is the 1e-8 relative tolerance of each pressure solve (P error ~1e-8 rho g H
-    per step, accumulating in u through dt/rho grad P) and the shifting of a lattice that is
-    uniform except at the walls (mirror ghosts) and the surface (normal part removed).
-    Bounds: CASES.md asks P within 0.5 %, |u| <= 1e-4 sqrt(gH), drift <= 0.05 l0 after 10 s; after
-    0.5 s at l0 = H/10 we hold 1e-5, 5e-5 sqrt(gH) and 1e-3 l0 (measured 2e-6, 7e-6, 6e-5 l0; the
-    surface nodes move by 2e-5 l0, which changes the area by 1.4e-6)."""
-    case = hydrostatic.make(coarse=True)
+@pytest.mark.parametrize("geometry", ["planar", "axisymmetric"])
+def test_hydrostatic_tank_stays_at_rest(geometry):
+    """u = 0, P = rho g (H - y) is a discrete steady state: LSMPS reproduces the linear pressure
+    exactly (axis ghosts included), the case starts from that pressure, so the first solve is
+    already converged and every step returns the same state up to round-off; the shifting of the
+    uniform lattice vanishes (mirror ghosts at walls, corners and the axis; normal part removed at
+    the surface). Measured after 0.5 s at l0 = H/10: P error 3e-15 rho g H, |u| 2e-14 sqrt(gH),
+    drift 3e-13 l0. CASES.md asks 0.5 %, 1e-4 sqrt(gH), 0.05 l0 after 10 s; we bound the
+    round-off level at 1e-9."""
+    case = hydrostatic.make(coarse=True, geometry=geometry)
     sim = Simulation(case, device=DEVICE)
     sim.run(0.5)
     err = case.report(sim)
     d = sim.diagnostics()
+    assert err["pressure_error"] < 1e-9
+    assert err["max_speed"] < 1e-9
+    assert err["drift"] < 1e-9
+    assert err["surface_drift"] < 1e-9
+    assert abs(d.volume_error) < 1e-9
+    assert d.bad_pressure_rows == 0 and d.fallbacks == {"regularised": 0, "linear": 0, "isolated": 0}
+
+
+def test_hydrostatic_recovers_from_a_zero_initial_pressure():
+    """Started with P = 0 (the solver must find rho g (H - y) itself), the tank stays at rest to
+    the pressure-solver tolerance (1e-8 relative per solve): measured P error 2e-6 rho g H,
+    |u| 7e-6 sqrt(gH) and drift 6e-5 l0 after 0.5 s; bounds 1e-5, 5e-5 and 1e-3."""
+    case = hydrostatic.make(coarse=True)
+    case.pressure = None
+    sim = Simulation(case, device=DEVICE)
+    sim.run(0.5)
+    err = case.report(sim)
     assert err["pressure_error"] < 1e-5
     assert err["max_speed"] < 5e-5
     assert err["drift"] < 1e-3
-    assert err["surface_drift"] < 1e-3
-    assert abs(d.volume_error) < 1e-5
-    assert d.bad_pressure_rows == 0 and d.fallbacks == {"regularised": 0, "linear": 0, "isolated": 0}
 
 
 def test_projection_removes_most_of_the_divergence_in_one_step():
