@@ -9,14 +9,17 @@
 8. move, volume and diagnostics.
 
 Planar (x, y) and axisymmetric (r, z) flows with swirl u_theta, fixed or rotating straight walls,
-Newtonian fluid. Viscoelastic stress (issue #4), surface remeshing by splitting and merging and
-particle insertion (§4.6-4.7) are not in this version.
+Newtonian fluid, an open surface polyline with contact / axis end nodes (remeshed, §4.6; particles
+inserted and deleted beside it, §4.7). Not in this version: viscoelastic stress (issue #4),
+closed polylines (droplets), periodic boundaries, the tangential stress balance at the surface.
+Between kernels the step still passes through host numpy arrays (issue #6 moves it on device).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+from scipy.spatial import cKDTree
 
 from .case import CaseSetup
 from .cloud import PointKind, make_cloud
@@ -25,9 +28,8 @@ from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .neighbors import NeighborSearch
 from .pressure import PressureSystem
-from .stencil import TypeAStencil, TypeBStencil, flavour_roles
+from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, curvature_normal, enclosed_volume, keep_inside, redistribute, remesh, signed_distance
-from .stencil import Role
 from .walls import SLIP_BAND, WallLine, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -448,8 +450,6 @@ class Simulation:
         pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
         so this changes no conservation law: the volume is that of the surface mesh.
         """
-        from scipy.spatial import cKDTree
-
         l0 = self.l0
         pairs = cKDTree(self.x).query_pairs(0.5 * l0, output_type="ndarray")
         if len(pairs):
@@ -499,8 +499,6 @@ class Simulation:
         Node velocities are refitted from the particles every step, so they need no transfer."""
         nodes, tags = remesh(redistribute(moved, self.tags), self.tags, self.l0)
         if len(nodes) != len(moved):  # node fields for output: from the nearest old node
-            from scipy.spatial import cKDTree
-
             _, near = cKDTree(moved).query(nodes)
             self.us, self.ps = self.us[near], self.ps[near]
         self.xs, self.tags = nodes, tags
