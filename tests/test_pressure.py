@@ -18,6 +18,9 @@ from warp_lsmps.stencil import TypeAStencil, flavour_roles
 from conftest import DEVICE
 
 L0 = 0.01
+CPU_ONLY = ("scipy", "direct")  # SciPy backends refuse CUDA arrays (a clear ValueError)
+ON_CPU = DEVICE == "cpu"
+BACKENDS = ["scipy", "direct", "warp"] if ON_CPU else ["warp"]
 
 
 def tank(nx, ny, *, axis=False, seed=0):
@@ -49,7 +52,7 @@ def build(pts, kind, nrm, geometry, backend):
     return PressureSystem(st, kind == PointKind.FLUID, axisymmetric=geometry == "axisymmetric", backend=backend, tol=1e-10)
 
 
-@pytest.mark.parametrize("backend", ["scipy", "direct", "warp"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_planar_quadratic_pressure_is_exact(backend):
     pts, kind, nrm = tank(12, 10)
     x, y = pts.T
@@ -72,7 +75,7 @@ def test_axisymmetric_quadratic_pressure_is_exact_with_axis_in_the_domain():
     P = 9810.0 * (0.1 - z) + 5e4 * r * r + 1e4 * z * z  # even in r
     grad = np.column_stack([1e5 * r, -9810.0 + 2e4 * z])
     lap = 2 * 5e4 + 2 * 5e4 + 2e4  # P_rr + P_r/r + P_zz
-    sys_ = build(pts, kind, nrm, "axisymmetric", "scipy")
+    sys_ = build(pts, kind, nrm, "axisymmetric", "auto")
     assert sys_.bad_rows() == 0
     fluid = kind == PointKind.FLUID
     got, rep = sys_.solve(np.full(sys_.n_unknowns, lap), dirichlet=P, neumann=np.einsum("ni,ni->n", nrm, grad))
@@ -80,6 +83,7 @@ def test_axisymmetric_quadratic_pressure_is_exact_with_axis_in_the_domain():
     assert np.max(np.abs(got[fluid] - P[fluid])) / np.max(np.abs(P)) < 1e-6
 
 
+@pytest.mark.skipif(not ON_CPU, reason="compares the CPU-only SciPy backends with Warp's")
 def test_backends_agree_on_a_generic_right_hand_side():
     pts, kind, nrm = tank(10, 8, seed=3)
     rng = np.random.default_rng(0)
@@ -93,3 +97,10 @@ def test_backends_agree_on_a_generic_right_hand_side():
     scale = np.max(np.abs(out["direct"]))
     for backend in ("scipy", "warp"):
         assert np.max(np.abs(out[backend] - out["direct"])) / scale < 1e-7
+
+
+@pytest.mark.skipif(ON_CPU, reason="on CUDA only")
+def test_cpu_only_backends_refuse_cuda_arrays():
+    pts, kind, nrm = tank(6, 6)
+    with pytest.raises(ValueError, match="runs on the CPU only"):
+        build(pts, kind, nrm, "planar", "scipy").solve(np.zeros(36))
