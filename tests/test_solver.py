@@ -120,3 +120,10 @@ def test_bad_solver_options_are_rejected(kwargs, match):
 def test_bad_case_parameters_are_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         hydrostatic.make(**kwargs)
+
+
+def test_a_case_without_walls_discretises_to_no_wall_nodes():
+    from warp_lsmps.walls import wall_nodes
+
+    nodes = wall_nodes([], 0.01)
+    assert len(nodes) == 0 and nodes.x.shape == (0, 2)

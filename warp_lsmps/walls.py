@@ -78,6 +78,9 @@ class WallNodes:
 
 def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
     """Discretise the walls at spacing ``l0`` (nodes at (k + 1/2) l0 along each wall)."""
+    if not walls:
+        empty = np.zeros((0, 2))
+        return WallNodes(empty, empty.copy(), empty.copy(), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0))
     xs, ns, vs, ws, ss, sw = [], [], [], [], [], []
     for k, w in enumerate(walls):
         m = max(1, int(round(w.length / l0)))
