@@ -44,10 +44,13 @@ SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI d
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
-AXIS_CLEARANCE = 0.25  #: particles closer to the axis are reflected (METHOD.md §2.4: r_min = l0/4)
+AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; METHOD.md §2.4 says l0/4, but at
+#: 0.3 l0 a particle and its own ghost 0.6 l0 apart drove a runaway mode in the oscillating drop
 PARITY = (-1.0, 1.0, -1.0)  #: axis parity of (u_r, u_z, u_theta) (METHOD.md §2.4)
 PREDICTORS = ("euler", "heun")
 CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node are inactive
+SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
+FIT_MAX_LEBESGUE = 4.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider
 
 
 def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
@@ -57,6 +60,36 @@ def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
     r = np.hypot(*np.meshgrid(g, g))
     r = r[(r > 0) & (r < re_factor)]
     return float(np.sum((1 - r / re_factor) ** 2))
+
+
+class _WidenedFit:
+    """Linear type-B fit at query points over r_e, retried over SURFACE_FIT_RE l0 where it is ill
+    conditioned: its Lebesgue constant sum_j |alpha_qj[0]| (how much it can amplify particle noise)
+    exceeds FIT_MAX_LEBESGUE (METHOD.md §1.3, §1.6)."""
+
+    def __init__(self, sim, cloud, at: np.ndarray, role):
+        dev = sim.device
+        self.n = len(at)
+        q = wp.array(np.column_stack([at, np.zeros(self.n)]), dtype=wp.vec3d, device=dev)
+        self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1)
+        # Lebesgue constant of the value row, sum_j |alpha_qj[0]|: about 1 for a well-posed fit
+        nl = self.near.neighbors
+        a0 = np.abs(self.near.alpha.numpy()[: nl.nnz, 0])
+        off = nl.offsets.numpy()
+        lebesgue = np.add.reduceat(a0, off[:-1]) if nl.nnz else np.zeros(self.n)
+        lebesgue[np.diff(off) == 0] = np.inf
+        self.retry = np.flatnonzero(lebesgue > FIT_MAX_LEBESGUE)
+        self.wide = None
+        if self.retry.size:
+            qw = wp.array(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), dtype=wp.vec3d, device=dev)
+            self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1)
+
+    def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
+        """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
+        out = self.near.apply(f, g, parity=parity).numpy().reshape(self.n, -1)
+        if self.wide is not None:
+            out[self.retry] = self.wide.apply(f, g, parity=parity).numpy().reshape(self.retry.size, -1)
+        return out
 
 
 @dataclass
@@ -136,6 +169,8 @@ class Simulation:
         self.inserted = 0  #: particles inserted next to the surface so far (§4.7)
         self.deleted = 0  #: particles deleted where the spacing fell below l0/2 (§4.7)
         self._search = NeighborSearch(self.re, 2, device=self.device)
+        self._fit_re = max(SURFACE_FIT_RE, re_factor) * case.l0
+        self._fit_search = NeighborSearch(self._fit_re, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
         self.volume0 = self.volume()
         self._diag = Diagnostics()
@@ -214,7 +249,7 @@ class Simulation:
         # 2. boundary data: P_s = n . (2 mu D) . n + sigma kappa (§4.3); g_w = rho n_w . (g - a_w) (§5.2)
         u_k = np.column_stack([self.u, self.w]) if axi else self.u.copy()
         U = [self._array(np.concatenate([u_k[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
-        Ds = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0).numpy() for c in range(2)]
+        Ds = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0) for c in range(2)]
         sn, kappa = self._surface_geometry()
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = 2.0 * self.mu * nDn + self.sigma * kappa
@@ -261,7 +296,7 @@ class Simulation:
         for c in comps:
             ut[c][ne:] = vw[:, c]
         u_tilde = [self._array(a) for a in ut]
-        us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0).numpy()[:, 0] for c in comps])
+        us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0)[:, 0] for c in comps])
 
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
         u_plane = np.column_stack(ut[:2])[:nf]
@@ -417,17 +452,17 @@ class Simulation:
             role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
         return role
 
-    def _surface_fit(self, cloud, kind) -> TypeBStencil:
+    def _surface_fit(self, cloud, kind) -> "_WidenedFit":
         """Type-B fit at the surface nodes from the fluid particles only (METHOD.md §1.3, §4.4).
 
         Linear (value and gradient): the nodes lie outside the particle cloud, and a p = 2 fit
         extrapolated there amplifies particle noise into the surface motion (seen as a runaway
         near-surface mode in the rotating cylinder); the stress balance needs first derivatives only.
+        Ill-conditioned fits are refitted over SURFACE_FIT_RE l0 (:class:`_WidenedFit`): at a drop's
+        pole a 2.5 l0 fit had 4 nearly coplanar rows and amplified noise 7e4-fold.
         """
-        ns = len(self.xs)
-        q = wp.array(np.column_stack([self.xs, np.zeros(ns)]), dtype=wp.vec3d, device=self.device)
         role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
-        return TypeBStencil(cloud, q, self._search.build(cloud.x, q), re=self.re, rs=self.l0, role=role, order=1)
+        return _WidenedFit(self, cloud, self.xs, role)
 
     def _wall_clearance(self, x: np.ndarray) -> np.ndarray:
         """Pushes that keep particles at least WALL_CLEARANCE l0 inside every wall line."""
@@ -490,9 +525,9 @@ class Simulation:
         """Linear type-B fit of particle fields at new points (METHOD.md §1.3); axis parities apply."""
         cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device)
         q = wp.array(np.column_stack([at, np.zeros(len(at))]), dtype=wp.vec3d, device=self.device)
-        fit = TypeBStencil(cloud, q, self._search.build(cloud.x, q), re=self.re, rs=self.l0, order=1)
+        fit = _WidenedFit(self, cloud, at, None)
         parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
-        return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k]).numpy()[:, 0] for k in range(fields.shape[1])])
+        return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k])[:, 0] for k in range(fields.shape[1])])
 
     def _move_surface(self, moved: np.ndarray):
         """New node positions, tangentially redistributed, split and merged to spacing l0 (§4.6).

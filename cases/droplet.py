@@ -1,0 +1,98 @@
+"""Oscillating droplet, axisymmetric l = 2 mode (CASES.md `droplet`; METHOD.md §9.5).
+
+Physics: a free liquid drop of radius R without gravity, surface tension sigma, gas pressure 0,
+released from the l = 2 shape r(theta) = R_eq (1 + eps P_2(cos theta)) (volume of the sphere of
+radius R). Rayleigh (1879) / Lamb: omega^2 = l (l - 1)(l + 2) sigma / (rho R^3) = 8 sigma / (rho R^3),
+so T = 0.2655 s for R = 0.01 m, sigma = 0.07 N/m, rho = 1000 kg/m^3; viscous decay rate
+(l - 1)(2 l + 1) nu / R^2 = 5 nu / R^2 = 0.5 1/s for mu = 0.01 Pa s (Lamb, written from memory,
+METHOD.md §9.5 [P]). The surface mesh runs from the south pole to the north pole (both axis
+nodes), the liquid on its left; there are no walls.
+
+Acceptance (CASES.md, l0 = R/20): period within 2 %, decay rate within 10 %; static drop
+P = 2 sigma / R within 1 %. Run time: R/20 has about 630 particles, ~500 steps per period.
+"""
+
+import numpy as np
+
+from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.surface import NodeTag
+
+PARAMETERS = {
+    "R": (0.01, "m", "radius of the equivalent sphere"),
+    "sigma": (0.07, "N/m", "surface tension"),
+    "rho": (1000.0, "kg/m^3", "density"),
+    "mu": (0.01, "Pa s", "dynamic viscosity"),
+    "amplitude": (0.05, "-", "initial l = 2 amplitude eps (0: static drop)"),
+    "l0": (0.01 / 20, "m", "particle spacing (default R/20)"),
+    "t_end": (0.6, "s", "end time (about two periods)"),
+}
+
+
+def rayleigh_period(R: float, sigma: float, rho: float, l: int = 2) -> float:
+    """Period of the l-th Rayleigh mode of a free drop, 2 pi / sqrt(l (l-1)(l+2) sigma / (rho R^3)) [s]."""
+    return float(2 * np.pi / np.sqrt(l * (l - 1) * (l + 2) * sigma / (rho * R**3)))
+
+
+def make(*, R=0.01, sigma=0.07, rho=1000.0, mu=0.01, amplitude=0.05, l0=None, t_end=0.6, coarse=False) -> CaseSetup:
+    """Axisymmetric droplet. ``coarse=True`` sets l0 = R/10 unless ``l0`` is given."""
+    for name, v in (("R", R), ("sigma", sigma), ("t_end", t_end)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    if not (np.isfinite(amplitude) and 0 <= amplitude <= 0.3):
+        raise ValueError(f"amplitude must lie in [0, 0.3]; got {amplitude!r}")
+    if l0 is None:
+        l0 = R / (10 if coarse else 20)
+    if not (np.isfinite(l0) and 0 < l0 <= R / 6):
+        raise ValueError(f"l0 must lie in (0, R/6] = (0, {R / 6:g}] m; got {l0!r}")
+
+    def radius(theta):
+        p2 = 0.5 * (3 * np.cos(theta) ** 2 - 1)
+        return 1.0 + amplitude * p2
+
+    # volume of r(theta) = R_eq f(theta): (2 pi / 3) R_eq^3 int f^3 sin; choose R_eq for 4/3 pi R^3
+    th = np.linspace(0, np.pi, 4001)
+    vol = (2 * np.pi / 3) * np.trapezoid(radius(th) ** 3 * np.sin(th), th)
+    r_eq = R * (4 * np.pi / 3 / vol) ** (1 / 3)
+    n_nodes = max(8, int(round(np.pi * R / l0)))
+    theta = np.linspace(np.pi, 0.0, n_nodes + 1)  # south pole -> north pole: liquid on the left
+    surface = np.column_stack([r_eq * radius(theta) * np.sin(theta), r_eq * radius(theta) * np.cos(theta)])
+    surface[[0, -1], 0] = 0.0
+    tags = np.full(len(surface), NodeTag.FREE, dtype=np.int32)
+    tags[[0, -1]] = NodeTag.AXIS
+    # particles on (m + 1/2) l0 columns inside the shape, at least l0/2 from the surface
+    g = (np.arange(int(np.ceil(2 * R / l0)) + 1) + 0.5) * l0
+    zz = np.arange(-2 * R, 2 * R, l0) + 0.5 * l0
+    cand = np.stack(np.meshgrid(g, zz, indexing="ij"), -1).reshape(-1, 2)
+    rho_c = np.hypot(cand[:, 0], cand[:, 1])
+    th_c = np.arctan2(cand[:, 0], cand[:, 1])
+    particles = cand[rho_c <= r_eq * radius(th_c) - 0.5 * l0]
+    params = dict(R=R, sigma=sigma, rho=rho, mu=mu, amplitude=amplitude, l0=l0, t_end=t_end)
+
+    def report(sim) -> dict:
+        """Pole deflection (north pole height minus R) and the mean pressure against 2 sigma / R."""
+        z_top = float(sim.xs[-1, 1])
+        return {
+            "pole_deflection": z_top - R,
+            "mean_pressure": float(np.mean(sim.p)),
+            "laplace_pressure": 2 * sigma / R,
+            "rayleigh_period": rayleigh_period(R, sigma, rho),
+        }
+
+    return CaseSetup(
+        name="droplet",
+        geometry="axisymmetric",
+        l0=l0,
+        fluid=Fluid(rho=rho, mu=mu, sigma=sigma),
+        gravity=(0.0, 0.0),
+        particles=particles,
+        velocity=np.zeros_like(particles),
+        pressure=np.full(len(particles), 2 * sigma / R),
+        surface=surface,
+        surface_tags=tags,
+        surface_walls=(None, None),
+        closure=np.zeros((0, 2)),
+        walls=[],
+        t_end=t_end,
+        params=params,
+        report=report,
+    )

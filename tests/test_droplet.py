@@ -1,0 +1,53 @@
+"""Axisymmetric droplet (CASES.md `droplet`; METHOD.md §9.5): surface tension on the surface mesh."""
+
+import numpy as np
+import pytest
+
+from warp_lsmps.cases import droplet
+from warp_lsmps.solver import Simulation
+
+from conftest import DEVICE
+
+
+def test_rayleigh_period_formula():
+    """omega^2 = 8 sigma / (rho R^3) for l = 2: T = 0.2655 s for the CASES.md drop (METHOD.md §9.5)."""
+    assert droplet.rayleigh_period(0.01, 0.07, 1000.0) == pytest.approx(2 * np.pi / np.sqrt(560.0), rel=1e-12)
+    assert droplet.rayleigh_period(0.01, 0.07, 1000.0) == pytest.approx(0.26551, rel=1e-4)
+
+
+def test_static_drop_holds_the_laplace_pressure():
+    """A spherical drop at rest: the curvature of the surface mesh is exact on a sphere, so P = 2 sigma/R
+    (14 Pa) everywhere and nothing moves; measured after 0.05 s at l0 = R/10: mean P within 1e-9 and
+    speeds of 1e-10 m/s. Bounds: P within 1e-6 relative (CASES.md asks 1 %), |u| below 1e-6 m/s."""
+    case = droplet.make(coarse=True, amplitude=0.0)
+    sim = Simulation(case, device=DEVICE)
+    sim.run(0.05)
+    assert np.mean(sim.p) == pytest.approx(2 * 0.07 / 0.01, rel=1e-6)
+    assert np.max(np.abs(sim.u)) < 1e-6
+
+
+def test_l2_oscillation_period():
+    """5 % l = 2 perturbation at l0 = R/10 (146 particles): the north pole crosses its rest height
+    every half period. Measured period from three crossings: 0.2643 s against 0.2655 s (0.5 %);
+    bound 3 % (CASES.md asks 2 % at l0 = R/20). Volume drift < 0.5 % (measured 0.1 %)."""
+    case = droplet.make(coarse=True, amplitude=0.05)
+    sim = Simulation(case, device=DEVICE)
+    t, z = [], []
+    while sim.time < 0.48:
+        sim.step()
+        t.append(sim.time)
+        z.append(case.report(sim)["pole_deflection"])
+    t, z = np.array(t), np.array(z)
+    k = np.flatnonzero(np.diff(np.sign(z)) != 0)
+    crossings = t[k] - z[k] * (t[k + 1] - t[k]) / (z[k + 1] - z[k])
+    assert len(crossings) >= 3, crossings
+    period = 2 * (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    assert period == pytest.approx(droplet.rayleigh_period(0.01, 0.07, 1000.0), rel=0.03)
+    assert abs(sim.diagnostics().volume_error) < 5e-3
+
+
+def test_bad_parameters_are_rejected():
+    with pytest.raises(ValueError, match=r"amplitude must lie in \[0, 0.3\]"):
+        droplet.make(amplitude=0.5)
+    with pytest.raises(ValueError, match="sigma must be > 0"):
+        droplet.make(sigma=0.0)
