@@ -13,7 +13,7 @@ Run time: L/40 has 3.2k particles; L/10 (200 particles) runs in seconds.
 
 import numpy as np
 
-from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.walls import WallLine
 
@@ -35,9 +35,7 @@ PARAMETERS = {
 
 def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=False) -> CaseSetup:
     """Planar dam break. ``coarse=True`` sets l0 = L/10 unless ``l0`` is given."""
-    for name, v in (("L", L), ("g", g), ("t_end", t_end)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    require_positive(PARAMETERS, {"L": L, "g": g, "t_end": t_end})
     if l0 is None:
         l0 = L / (10 if coarse else 40)
     if not (np.isfinite(l0) and 0 < l0 <= L / 6):

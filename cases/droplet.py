@@ -14,7 +14,7 @@ P = 2 sigma / R within 1 %. Run time: R/20 has about 630 particles, ~500 steps p
 
 import numpy as np
 
-from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.surface import NodeTag
 
 PARAMETERS = {
@@ -35,9 +35,7 @@ def rayleigh_period(R: float, sigma: float, rho: float, l: int = 2) -> float:
 
 def make(*, R=0.01, sigma=0.07, rho=1000.0, mu=0.01, amplitude=0.05, l0=None, t_end=0.6, coarse=False) -> CaseSetup:
     """Axisymmetric droplet. ``coarse=True`` sets l0 = R/10 unless ``l0`` is given."""
-    for name, v in (("R", R), ("sigma", sigma), ("t_end", t_end)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    require_positive(PARAMETERS, {"R": R, "sigma": sigma, "t_end": t_end})
     if not (np.isfinite(amplitude) and 0 <= amplitude <= 0.3):
         raise ValueError(f"amplitude must lie in [0, 0.3]; got {amplitude!r}")
     if l0 is None:

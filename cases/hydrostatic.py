@@ -13,7 +13,7 @@ the coarse default of ``make(coarse=True)`` (l0 = H/10) runs in seconds.
 
 import numpy as np
 
-from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.walls import WallLine
 
@@ -34,9 +34,7 @@ def make(*, width=0.1, depth=0.1, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=
     if geometry not in ("planar", "axisymmetric"):
         raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {geometry!r}")
     axi = geometry == "axisymmetric"
-    for name, v in (("width", width), ("depth", depth), ("g", g), ("t_end", t_end)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    require_positive(PARAMETERS, {"width": width, "depth": depth, "g": g, "t_end": t_end})
     if l0 is None:
         l0 = depth / (10 if coarse else 40)
     if not (np.isfinite(l0) and 0 < l0 <= min(width, depth) / 6):

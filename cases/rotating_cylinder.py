@@ -21,7 +21,7 @@ Run time: l0 = 2.5e-3 has 3.2k particles (about 0.1 s per step on one CPU core, 
 
 import numpy as np
 
-from warp_lsmps.case import CaseSetup, Fluid
+from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import paraboloid_height, rigid_rotation_pressure
 from warp_lsmps.walls import WallLine
@@ -43,9 +43,7 @@ PARAMETERS = {
 
 def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0, start="rigid", t_end=10.0, damping=5.0, damping_until=float("inf")) -> CaseSetup:
     """Build the rotating-cylinder case (SI units; see PARAMETERS)."""
-    for name, v in (("r0", r0), ("h0", h0), ("g", g), ("t_end", t_end)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be > 0 ({PARAMETERS[name][1]}); got {v!r}")
+    require_positive(PARAMETERS, {"r0": r0, "h0": h0, "g": g, "t_end": t_end})
     if not np.isfinite(omega):
         raise ValueError(f"omega must be a finite rotation rate in rad/s; got {omega!r}")
     if not (np.isfinite(damping) and damping >= 0 and damping_until >= 0):

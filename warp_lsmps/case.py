@@ -7,7 +7,19 @@ import numpy as np
 from .surface import NodeTag
 from .walls import WallLine
 
-__all__ = ["Fluid", "CaseSetup"]
+__all__ = ["Fluid", "CaseSetup", "require_positive"]
+
+
+def require_positive(parameters: dict, values: dict) -> None:
+    """Raise ValueError naming the first of ``values`` that is not a finite number > 0.
+
+    Args:
+        parameters: a case's PARAMETERS table, ``name -> (default, unit, description)``.
+        values: ``name -> value`` to check.
+    """
+    for name, v in values.items():
+        if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be > 0 ({parameters[name][1]}); got {v!r}")
 
 
 @dataclass(frozen=True)
