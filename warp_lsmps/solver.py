@@ -50,7 +50,8 @@ PARITY = (-1.0, 1.0, -1.0)  #: axis parity of (u_r, u_z, u_theta) (METHOD.md §2
 PREDICTORS = ("euler", "heun")
 CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node are inactive
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
-FIT_MAX_LEBESGUE = 4.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider
+FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
+#: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
 
 
 def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
@@ -76,8 +77,9 @@ class _WidenedFit:
         nl = self.near.neighbors
         a0 = np.abs(self.near.alpha.numpy()[: nl.nnz, 0])
         off = nl.offsets.numpy()
-        lebesgue = np.add.reduceat(a0, off[:-1]) if nl.nnz else np.zeros(self.n)
-        lebesgue[np.diff(off) == 0] = np.inf
+        counts = np.diff(off)
+        lebesgue = np.bincount(np.repeat(np.arange(self.n), counts), weights=a0, minlength=self.n)
+        lebesgue[counts == 0] = np.inf
         self.retry = np.flatnonzero(lebesgue > FIT_MAX_LEBESGUE)
         self.wide = None
         if self.retry.size:
