@@ -28,8 +28,8 @@ def test_static_drop_holds_the_laplace_pressure():
 
 def test_l2_oscillation_period():
     """5 % l = 2 perturbation at l0 = R/10 (146 particles): the north pole crosses its rest height
-    every half period. Measured period from three crossings: 0.2643 s against 0.2655 s (0.5 %);
-    bound 3 % (CASES.md asks 2 % at l0 = R/20). Volume drift < 0.5 % (measured 0.1 %)."""
+    every half period. Measured period from four crossings: 0.2704 s against 0.2655 s (+1.8 %);
+    bound 3 % (CASES.md asks 2 % at l0 = R/20). Volume drift < 0.5 % (measured 0.2 %)."""
     case = droplet.make(coarse=True, amplitude=0.05)
     sim = Simulation(case, device=DEVICE)
     t, z = [], []
