@@ -18,33 +18,6 @@ def convective_rate(D: vec5, u0: wp.float64, u1: wp.float64):
     return u0 * D[0] + u1 * D[1]
 
 
-@wp.kernel
-def pressure_source_planar(
-    D0: wp.array[vec5],
-    D1: wp.array[vec5],
-    rho_over_dt: wp.float64,
-    source: wp.array[wp.float64],
-):
-    """PPE right-hand side (rho/dt) div u* at the unknown points (seed eq. 7)."""
-    i = wp.tid()
-    source[i] = rho_over_dt * (D0[i][0] + D1[i][1])
-
-
-@wp.kernel
-def project_planar(
-    u0_star: wp.array[wp.float64],
-    u1_star: wp.array[wp.float64],
-    Dp: wp.array[vec5],
-    dt_over_rho: wp.float64,
-    u0: wp.array[wp.float64],
-    u1: wp.array[wp.float64],
-):
-    """u~ = u* - (dt/rho) grad P at the evaluation points (seed eq. 8)."""
-    i = wp.tid()
-    u0[i] = u0_star[i] - dt_over_rho * Dp[i][0]
-    u1[i] = u1_star[i] - dt_over_rho * Dp[i][1]
-
-
 @wp.func
 def taylor_increment(D: vec5, dr: wp.vec3d):
     """dr . grad phi + 1/2 dr^T (grad grad phi) dr (seed eqs. 11-12, p = 2)."""
