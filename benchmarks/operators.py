@@ -60,7 +60,7 @@ def run_case(device: str, geometry: str, n: int, repeat: int) -> dict:
     t_mom = timed(lambda: TypeAStencil(cloud, nl, re=re, rs=l0), dev, repeat)
     st = TypeAStencil(cloud, nl, re=re, rs=l0)
     f = wp.array(np.sin(pts[:, 0] / (10 * l0)) + pts[:, 1] / l0, dtype=wp.float64, device=dev)
-    D = wp.empty(cloud.n_real, dtype=st._vec_t, device=dev)
+    D = wp.empty(cloud.n_real, dtype=st.vec_type, device=dev)
     lap = wp.empty(cloud.n_real, dtype=wp.float64, device=dev)
     compose = {"planar": kls.planar_laplacian, "3d": kls.volume_laplacian, "axisymmetric": kls.axisymmetric_laplacian}[geometry]
     extra = [] if geometry != "axisymmetric" else [cloud.x]

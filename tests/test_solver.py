@@ -11,6 +11,7 @@ import pytest
 
 from warp_lsmps.cases import hydrostatic
 from warp_lsmps.solver import Simulation
+from warp_lsmps.theory import sloshing_period
 
 from conftest import DEVICE
 
@@ -75,7 +76,7 @@ def _sloshing_case():
     k, U = np.pi / W, 0.02
     # first sloshing mode of potential flow, phi = cos(kx) cosh(ky): divergence-free, tangent at walls
     case.velocity = U * np.column_stack([-np.sin(k * x) * np.cosh(k * y), np.cos(k * x) * np.sinh(k * y)]) / np.cosh(k * H)
-    return case, 2 * np.pi / np.sqrt(G * k * np.tanh(k * H))
+    return case, sloshing_period(W, H, G)
 
 
 def test_sloshing_half_period_and_volume():

@@ -175,7 +175,7 @@ class Operators:
         a, b, idx = self._neumann_parts()
         D = a.apply(f, g, parity=parity).numpy()
         D[idx] = b.apply(f, g, parity=parity).numpy()[:, 1:]
-        return wp.array(D, dtype=a._vec_t, device=self.device)
+        return wp.array(D, dtype=a.vec_type, device=self.device)
 
     # ------------------------------------------------------------------ public operators
 

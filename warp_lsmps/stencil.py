@@ -72,7 +72,7 @@ def fallback_counts(flags: np.ndarray) -> dict[str, int]:
 class _Stencil:
     device: wp.Device
 
-    def _field(self, f, name: str) -> wp.array:
+    def _field(self, f) -> wp.array:
         if isinstance(f, wp.array):
             return f
         return wp.array(np.ascontiguousarray(f, dtype=np.float64), dtype=wp.float64, device=self.device)
@@ -106,7 +106,6 @@ class TypeAStencil(_Stencil):
         self.device = cloud.x.device
         self.cloud, self.neighbors = cloud, neighbors
         vec_t, assemble, self._apply = _A[cloud.dim]
-        self.width = vec_t._length_
         n = neighbors.n_queries
         if n > cloud.n_real:
             raise ValueError(f"neighbour lists cover {n} points but the cloud has {cloud.n_real} real points")
@@ -115,7 +114,7 @@ class TypeAStencil(_Stencil):
         self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
         self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
         self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
-        self._vec_t = vec_t
+        self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         wp.launch(
             assemble,
             n,
@@ -133,10 +132,10 @@ class TypeAStencil(_Stencil):
             parity: +1 (even) or -1 (odd) value of the field on mirror ghosts (METHOD.md §2.4).
         """
         n = self.n_eval
-        fw = self._field(f, "f")
-        gw = fw if g is None else self._field(g, "g")
+        fw = self._field(f)
+        gw = fw if g is None else self._field(g)
         if out is None:
-            out = wp.empty(n, dtype=self._vec_t, device=self.device)
+            out = wp.empty(n, dtype=self.vec_type, device=self.device)
         nl = self.neighbors
         wp.launch(
             self._apply,
@@ -164,13 +163,12 @@ class TypeBStencil(_Stencil):
         self.device = cloud.x.device
         self.cloud, self.queries, self.neighbors = cloud, queries, neighbors
         vec_t, assemble, self._apply = _B[cloud.dim]
-        self.width = vec_t._length_
         nq = queries.shape[0]
         self.role = _cloud_roles(cloud, role, self.device)
         self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
         self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
         self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
-        self._vec_t = vec_t
+        self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         wp.launch(
             assemble,
             nq,
@@ -185,9 +183,9 @@ class TypeBStencil(_Stencil):
     def apply(self, f, g=None, *, parity: float = 1.0) -> wp.array:
         """[phi, D phi] at every query point: vectors of width 6 (2D) or 10 (3D)."""
         nq = self.queries.shape[0]
-        fw = self._field(f, "f")
-        gw = fw if g is None else self._field(g, "g")
-        out = wp.empty(nq, dtype=self._vec_t, device=self.device)
+        fw = self._field(f)
+        gw = fw if g is None else self._field(g)
+        out = wp.empty(nq, dtype=self.vec_type, device=self.device)
         nl = self.neighbors
         wp.launch(
             self._apply,
