@@ -364,3 +364,15 @@ def axisymmetric_divergence(
         out[i] = wp.float64(2.0) * ur[i] / r + r * D_phi[i][0] + D_uz[i][1]
     else:
         out[i] = D_ur[i][0] + ur[i] / r + D_uz[i][1]
+
+
+@wp.kernel
+def conservative_divergence(
+    D_psi: wp.array[vec5],
+    D_uz: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    out: wp.array[wp.float64],
+):
+    """(1/r) d_r (r u_r) + d_z u_z (METHOD.md §2.1, conservative form) from the derivatives of psi = r u_r."""
+    i = wp.tid()
+    out[i] = D_psi[i][0] / x[i][0] + D_uz[i][1]

@@ -12,9 +12,11 @@ from conftest import DEVICE
 def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
     """Column of L = 0.146 m at l0 = L/10 (200 particles). The front (the floor contact node of the
     surface mesh) must follow Martin & Moyce's Z(T) up to T = 2.3, before the impact on the far
-    wall at Z = 4. Measured: 7-14 % ahead (the front leads the experiment, as numerical fronts
-    usually do, and more so at this resolution); bound 20 %. The liquid area drifts by 1.4 % by
-    then (particles crowd and are deleted in the thin front); bound 3 %."""
+    wall at Z = 4. Measured: 16-22 % ahead (the front leads the experiment, as numerical fronts
+    usually do, and more so at this resolution: the tongue is one particle thick); bound 25 %.
+    (Until the isolated-fit fallback of the surface nodes, the front node sometimes had no fit and
+    stood still, which read as 7-14 %.) The liquid area drifts by 1.1 % by then (particles crowd
+    and are deleted in the thin front); bound 3 %."""
     case = dam_break.make(coarse=True)
     sim = Simulation(case, device=DEVICE)
     errors = []
@@ -23,7 +25,7 @@ def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
         r = case.report(sim)
         if r["T"] > 0.9:
             errors.append(r["front_error"])
-    assert np.all(np.abs(errors) < 0.20), max(errors)
+    assert np.all(np.abs(errors) < 0.25), max(errors)
     assert np.mean(errors) > 0.0  # the front runs ahead of the experiment, not behind it
     assert abs(sim.diagnostics().volume_error) < 0.03
 

@@ -44,6 +44,7 @@ SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI d
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
+SURFACE_WALL_MARGIN = 0.1  #: smallest distance of a free surface node to a wall line, in l0
 AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; METHOD.md §2.4 says l0/4, but at
 #: 0.3 l0 a particle and its own ghost 0.6 l0 apart drove a runaway mode in the oscillating drop
 PARITY = (-1.0, 1.0, -1.0)  #: axis parity of (u_r, u_z, u_theta) (METHOD.md §2.4)
@@ -66,31 +67,66 @@ def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
 class _WidenedFit:
     """Linear type-B fit at query points over r_e, retried over SURFACE_FIT_RE l0 where it is ill
     conditioned: its Lebesgue constant sum_j |alpha_qj[0]| (how much it can amplify particle noise)
-    exceeds FIT_MAX_LEBESGUE (METHOD.md §1.3, §1.6)."""
+    exceeds FIT_MAX_LEBESGUE (METHOD.md §1.3, §1.6). Where the wide fit is ill conditioned too (a
+    contact node in a thin liquid wedge at a wall can have 2-4 particles within 3.5 l0), the value
+    is a Shepard average of the particles within the wide radius (weights (1 - r/r_e)^2, or the
+    nearest particle) with zero gradient: an isolated fit would return a zero velocity and stop the node."""
 
     def __init__(self, sim, cloud, at: np.ndarray, role):
         dev = sim.device
         self.n = len(at)
         q = wp.array(np.column_stack([at, np.zeros(self.n)]), dtype=wp.vec3d, device=dev)
         self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1)
-        # Lebesgue constant of the value row, sum_j |alpha_qj[0]|: about 1 for a well-posed fit
-        nl = self.near.neighbors
-        a0 = np.abs(self.near.alpha.numpy()[: nl.nnz, 0])
-        off = nl.offsets.numpy()
-        counts = np.diff(off)
-        lebesgue = np.bincount(np.repeat(np.arange(self.n), counts), weights=a0, minlength=self.n)
-        lebesgue[counts == 0] = np.inf
-        self.retry = np.flatnonzero(lebesgue > FIT_MAX_LEBESGUE)
+        self.retry = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
         self.wide = None
+        self.shepard = None
         if self.retry.size:
             qw = wp.array(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), dtype=wp.vec3d, device=dev)
             self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1)
+            bad = np.flatnonzero(self._lebesgue(self.wide) > FIT_MAX_LEBESGUE)
+            if bad.size:
+                self._shepard_weights(cloud, at[self.retry[bad]], role, sim._fit_re)
+                self.shepard_rows = bad
+
+    @staticmethod
+    def _lebesgue(st) -> np.ndarray:
+        """sum_j |alpha_qj[0]| per query point; inf where the fit is isolated (no neighbours or
+        all-zero weights: a value fit that reproduces constants has sum_j |alpha_qj[0]| >= 1)."""
+        nl = st.neighbors
+        a0 = np.abs(st.alpha.numpy()[: nl.nnz, 0])
+        counts = np.diff(nl.offsets.numpy())
+        leb = np.bincount(np.repeat(np.arange(len(counts)), counts), weights=a0, minlength=len(counts)).astype(float)
+        leb[(counts == 0) | (leb < 0.5)] = np.inf
+        return leb
+
+    def _shepard_weights(self, cloud, at, role, radius):
+        n_real = cloud.n_real
+        x = cloud.x.numpy()[:n_real, :2]
+        ok = np.ones(n_real, dtype=bool) if role is None else np.asarray(role)[:n_real] == Role.VALUE
+        src = np.flatnonzero(ok)
+        tree = cKDTree(x[src])
+        rows = []
+        for a in at:
+            idx = tree.query_ball_point(a, radius)
+            if idx:
+                d = np.linalg.norm(x[src[idx]] - a, axis=1)
+                w = (1.0 - d / radius) ** 2
+                rows.append((src[idx], w / w.sum()))
+            else:
+                rows.append((src[[tree.query(a)[1]]], np.ones(1)))
+        self.shepard = rows
 
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
         out = self.near.apply(f, g, parity=parity).numpy().reshape(self.n, -1)
         if self.wide is not None:
-            out[self.retry] = self.wide.apply(f, g, parity=parity).numpy().reshape(self.retry.size, -1)
+            wide = self.wide.apply(f, g, parity=parity).numpy().reshape(self.retry.size, -1)
+            if self.shepard is not None:
+                fv = f.numpy() if isinstance(f, wp.array) else np.asarray(f)
+                for row, (idx, w) in zip(self.shepard_rows, self.shepard):
+                    wide[row] = 0.0
+                    wide[row, 0] = w @ fv[idx]
+            out[self.retry] = wide
         return out
 
 
@@ -121,15 +157,20 @@ class Simulation:
         dt_max: upper bound on dt [s] (default: none).
         re_factor: r_e / l0 of every stencil, in [2.0, 5.0] (default :data:`RE_FACTOR` = 2.5).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
-        predictor: ``"euler"`` (seed eq. 6) or ``"heun"`` (RK2; lifts the Coriolis bound, §3.4). The
-            Heun stage includes the previous pressure gradient so that balanced states stay balanced.
+        predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: Heun where
+            the flow rotates, i.e. with swirl or rotating walls, Euler otherwise). Explicit Euler
+            amplifies the inertial (Coriolis) oscillation by sqrt(1 + (2 Omega dt)^2) per step
+            (METHOD.md §3.4; measured: exactly that on the rotating cylinder), Heun does not
+            (spectral radius 0.99998 at Omega = 10). The Heun stage includes the previous pressure
+            gradient so that balanced states stay balanced; without rotation Euler is kept, because
+            a tank started from P = 0 drifts 30x more with Heun (6e-3 l0 against 2e-4 l0 in 0.5 s).
         damping: ``(rate [1/s], until [s])``: damp the in-plane velocity (not the swirl) by
             1 / (1 + rate dt) per step while t < until (METHOD.md §8 option (b)); default the case's.
         convection: ``"eulerian"`` (the seed's predictor with -(u . grad) u, remap by dr) or
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "euler", damping=None, re_factor: float = RE_FACTOR):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         if not (0 < cfl <= 1):
@@ -141,8 +182,11 @@ class Simulation:
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
         self.convection = convection
-        if predictor not in PREDICTORS:
-            raise ValueError(f"predictor must be one of {PREDICTORS}; got {predictor!r}")
+        if predictor not in PREDICTORS + ("auto",):
+            raise ValueError(f"predictor must be one of {PREDICTORS + ('auto',)}; got {predictor!r}")
+        if predictor == "auto":
+            rotating = np.any(case.swirl) or any(w.omega for w in case.walls)
+            predictor = "heun" if rotating else "euler"
         self.predictor = predictor
         self.axisymmetric = case.geometry == "axisymmetric"
         self.damping = case.damping if damping is None else damping
@@ -164,6 +208,10 @@ class Simulation:
         self.tags = case.surface_tags.copy()  #: surface-node tags (the node count changes on remeshing)
         self.us = np.zeros_like(self.xs)
         self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
+        #: the Heun stage uses grad P^k with the wall data g_w, so it needs a P^k that matches them:
+        #: without an initial pressure the first step is Euler (measured in a tank started at P = 0:
+        #: a Heun first step leaves 20x the drift of Euler after 0.5 s)
+        self._pressure_known = case.pressure is not None
         self.ps = np.zeros(len(self.xs))
         self.walls = wall_nodes(case.walls, case.l0)
         self.time = 0.0
@@ -267,7 +315,7 @@ class Simulation:
             wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
         neumann = np.concatenate([np.zeros(ne), g_w])
-        if self.predictor == "heun":
+        if self.predictor == "heun" and self._pressure_known:
             # the intermediate stage carries the last pressure gradient, so that a balanced state
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
             Dp_k = pres.apply(self._array(dirichlet), self._array(neumann)).numpy()
@@ -351,7 +399,8 @@ class Simulation:
             self.w = unew[:, 2]
         self.us = us_tilde
         self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
-        self._move_surface(self.xs + drs)
+        self._pressure_known = True
+        self._move_surface(self._clip_to_walls(self.xs + drs))
         self._reseed()
         self.time += dt
         self.steps += 1
@@ -385,14 +434,26 @@ class Simulation:
         return out
 
     def _divergence(self, vel, U, r_all, nf, zero, D=None) -> np.ndarray:
-        """div u at the particles; axisymmetric with u_r / r, regularised near the axis (§2.1, §2.4)."""
-        if D is None:
-            D = [vel[c].apply(U[c], zero, parity=PARITY[c] if self.axisymmetric else 1.0) for c in range(2)]
+        """div u at the particles (seed eq. 7 source, METHOD.md §2.1).
+
+        Axisymmetric: the conservative form (1/r) d_r (r u_r) + d_z u_z, with psi = r u_r (even
+        across the axis) differentiated by the velocity stencil. Deviation from METHOD.md §2.4
+        (measured, ``benchmarks/projection_stability.py``): with d_r u_r + u_r / r (regularised
+        near the axis or not) the approximate projection I - G L^-1 D of a tank at rest had
+        eigenvalues up to 1.0071 (l0 = H/8) and 1.0118 (H/12), growing modes at the axis-floor
+        corner; the conservative form is the r-weighted adjoint of the gradient to the extent that
+        the LSMPS d_r is antisymmetric (as in the planar case), and brings it to 1.000000. It is
+        exact wherever r u_r is quadratic, e.g. the rigid-rotation predictor u*_r = dt Omega^2 r.
+        """
         if not self.axisymmetric:
+            if D is None:
+                D = [vel[c].apply(U[c], zero) for c in range(2)]
             return D[0].numpy()[:, 0] + D[1].numpy()[:, 1]
-        phi = vel[0].apply(self._reduced(U[0], r_all), zero, parity=1.0)
+        psi = self._array(U[0].numpy() * r_all)
+        D_psi = vel[0].apply(psi, zero, parity=1.0)
+        D_z = D[1] if D is not None else vel[1].apply(U[1], zero, parity=PARITY[1])
         out = wp.empty(nf, dtype=wp.float64, device=self.device)
-        wp.launch(kls.axisymmetric_divergence, nf, inputs=[D[0], phi, D[1], self._cloud_x, U[0], wp.float64(self.re)], outputs=[out], device=self.device)
+        wp.launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out.numpy()
 
     def _reduced(self, u: wp.array, r_all: np.ndarray) -> wp.array:
@@ -478,13 +539,32 @@ class Simulation:
             push[bad] -= (WALL_CLEARANCE * self.l0 - d[bad])[:, None] * n
         return push
 
+    def _clip_to_walls(self, xs: np.ndarray) -> np.ndarray:
+        """Free surface nodes that crossed a wall line are put back SURFACE_WALL_MARGIN l0 inside it.
+
+        Below a steep surface next to a wall (the rotating cylinder at Omega = 10: slope 45 degrees
+        at the wall) the node next to the contact node can overtake it; left outside, it folds the
+        polyline and the run diverges (measured at t = 0.94 s, l0 = 5 mm).
+        """
+        xs = xs.copy()
+        free = self.tags == NodeTag.FREE
+        for w in self.case.walls:
+            n = np.asarray(w.normal)
+            rel = xs - np.asarray(w.p0)
+            d = -rel @ n
+            s = rel @ w.tangent
+            bad = free & (d < SURFACE_WALL_MARGIN * self.l0) & (s > 0) & (s < w.length)
+            xs[bad] -= (SURFACE_WALL_MARGIN * self.l0 - d[bad])[:, None] * n
+        return xs
+
     def _reseed(self):
         """Particle deletion and insertion next to the surface (METHOD.md §4.7).
 
         Particles closer than l0/2 to another particle are deleted (the surface moved inward);
         where a hole wider than the spacing opens between the surface mesh and the particles (the
-        surface rose), a particle is inserted at l0 below the surface node, its velocity and
-        pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
+        surface rose), a particle is inserted at l0 below the surface node (never closer than
+        WALL_CLEARANCE l0 to a wall: below a steep surface at a wall, l0 along the normal can
+        cross the wall), its velocity and pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
         so this changes no conservation law: the volume is that of the surface mesh.
         """
         l0 = self.l0
@@ -507,7 +587,7 @@ class Simulation:
         if len(cand) == 0:
             return
         inside = keep_inside(cand, self.xs, 0.5 * l0)
-        cand = cand[np.linalg.norm(inside, axis=1) == 0.0]
+        cand = cand[(np.linalg.norm(inside, axis=1) == 0.0) & ~np.any(self._wall_clearance(cand), axis=1)]
         added = []
         for c in cand:  # one at a time, so two candidates never fill the same hole
             if not added or np.min(np.linalg.norm(np.array(added) - c, axis=1)) > l0:
