@@ -1,13 +1,15 @@
 """Spectral radius of the linearised one-step map of the solver around a steady state.
 
-A steady state (tank at rest; rigid rotation under the paraboloid) is perturbed by eps in each
+A steady state (tank at rest, planar or axisymmetric; rigid rotation under the paraboloid; a
+static drop) is perturbed by eps in each
 velocity component of each particle in turn; one step is taken on the frozen geometry and the
 response gives the columns of the one-step map M. |lambda|max(M) > 1 means a mode that grows by
 that factor per step, whatever the physics (no viscosity needed to see it). Prints one JSON line
 per configuration (device, case, l0, stencil radius, predictor, spectral radius, growth per second,
 frequency of the leading mode, where it lives).
 
-Usage: python benchmarks/projection_stability.py [--cases tank cylinder] [--re 2.5 3.1]
+Usage: python benchmarks/projection_stability.py [--cases tank axitank cylinder drop] [--re 2.5 3.1]
+       [--predictors euler heun] [--omegas 0 5 10] [--dt 0 1.5e-3]
 Cost: 2-3 N steps per configuration (N ~ 100-200 particles): seconds to a minute on one CPU core.
 """
 
@@ -20,7 +22,7 @@ import warp as wp
 
 wp.config.log_level = wp.LOG_WARNING
 
-from warp_lsmps.cases import hydrostatic, rotating_cylinder  # noqa: E402
+from warp_lsmps.cases import droplet, hydrostatic, rotating_cylinder  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
 
 
@@ -50,16 +52,24 @@ def one_step_map(sim: Simulation, swirl: bool, eps: float = 1e-7) -> np.ndarray:
     return M
 
 
-def analyse(case_name: str, re_factor: float, predictor: str, l0: float) -> dict:
-    if case_name == "tank":
-        case = hydrostatic.make(l0=l0, g=1e-12, mu=0.0)
+def make_sim(case_name: str, re_factor: float, predictor: str, l0: float, omega: float, dt_max) -> tuple:
+    """The frozen-cloud simulation of one configuration, and whether it carries swirl."""
+    if case_name in ("tank", "axitank"):
+        case = hydrostatic.make(l0=l0, g=1e-12, mu=0.0, geometry="planar" if case_name == "tank" else "axisymmetric")
         case.walls = [dataclasses.replace(w, slip="full") for w in case.walls]
-        swirl = False
-    else:
-        case = rotating_cylinder.make(l0=l0, start="paraboloid", omega=5.0, damping=0.0)
+        swirl, dt_max = case_name == "axitank", dt_max or 1e-3
+    elif case_name == "drop":
+        case = droplet.make(coarse=True, amplitude=0.0)
         swirl = True
-    sim = Simulation(case, device="cpu", displacement="eulerian", dt_max=1e-3 if case_name == "tank" else None,
-                     backend="direct", predictor=predictor, re_factor=re_factor)  # fmt: skip
+    else:
+        case = rotating_cylinder.make(l0=l0, start="paraboloid", omega=omega, damping=0.0)
+        swirl = True
+    sim = Simulation(case, device="cpu", displacement="eulerian", dt_max=dt_max, backend="direct", predictor=predictor, re_factor=re_factor)
+    return sim, swirl
+
+
+def analyse(case_name: str, re_factor: float, predictor: str, l0: float, omega: float = 5.0, dt_max=None) -> dict:
+    sim, swirl = make_sim(case_name, re_factor, predictor, l0, omega, dt_max)
     M = one_step_map(sim, swirl)
     ev, V = np.linalg.eig(M)
     k = int(np.argmax(np.abs(ev)))
@@ -69,8 +79,9 @@ def analyse(case_name: str, re_factor: float, predictor: str, l0: float) -> dict
     amp = np.sqrt(mode[: 2 * n].reshape(n, 2)[:, 0] ** 2 + mode[: 2 * n].reshape(n, 2)[:, 1] ** 2 + (mode[2 * n :] ** 2 if swirl else 0))
     where = sim.x[int(np.argmax(amp))]
     return {
-        "device": str(sim.device), "case": case_name, "l0": l0, "re_factor": re_factor, "predictor": predictor,
-        "particles": n, "dt": dt, "spectral_radius": float(np.abs(ev[k])),
+        "device": str(sim.device), "case": case_name, "l0": sim.l0, "omega": omega if case_name == "cylinder" else 0.0,
+        "re_factor": re_factor, "predictor": sim.predictor, "particles": n, "dt": dt,
+        "spectral_radius": float(np.abs(ev[k])), "growth_per_step": float(np.abs(ev[k]) - 1.0),
         "growth_per_s": float(np.log(np.abs(ev[k])) / dt), "frequency_rad_s": float(abs(np.angle(ev[k])) / dt),
         "mode_peak_at": [round(float(c), 5) for c in where],
     }  # fmt: skip
@@ -78,15 +89,19 @@ def analyse(case_name: str, re_factor: float, predictor: str, l0: float) -> dict
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--cases", nargs="+", default=["tank", "cylinder"])
-    p.add_argument("--re", nargs="+", type=float, default=[2.5, 3.1])
-    p.add_argument("--predictors", nargs="+", default=["euler"])
+    p.add_argument("--cases", nargs="+", default=["tank", "axitank", "cylinder", "drop"], help="tank, axitank, cylinder, drop")
+    p.add_argument("--re", nargs="+", type=float, default=[2.5])
+    p.add_argument("--predictors", nargs="+", default=["euler", "heun"])
+    p.add_argument("--omegas", nargs="+", type=float, default=[0.0, 5.0, 10.0], help="cylinder rotation rates [rad/s]")
+    p.add_argument("--dt", nargs="+", type=float, default=[0.0], help="dt_max values [s] (0: the solver's own dt)")
     args = p.parse_args()
     for case in args.cases:
-        l0 = 0.1 / 8 if case == "tank" else 0.01
+        l0 = {"tank": 0.1 / 8, "axitank": 0.1 / 8, "cylinder": 0.01, "drop": 1e-3}[case]
         for re_factor in args.re:
             for pred in args.predictors:
-                print(json.dumps(analyse(case, re_factor, pred, l0)), flush=True)
+                for omega in args.omegas if case == "cylinder" else [0.0]:
+                    for dt in args.dt:
+                        print(json.dumps(analyse(case, re_factor, pred, l0, omega, dt or None)), flush=True)
 
 
 if __name__ == "__main__":

@@ -98,3 +98,26 @@ def test_remesh_splits_long_and_merges_short_segments_keeping_ends():
     np.testing.assert_allclose(new[[0, -1]], nodes[[0, -1]])
     assert new_tags[0] == NodeTag.CONTACT and new_tags[-1] == NodeTag.AXIS
     np.testing.assert_allclose(np.linalg.norm(new, axis=1), R, rtol=1e-12)  # inserted nodes lie on the circle
+
+
+def test_zigzag_filter_removes_the_two_node_mode_and_passes_quadratics():
+    """filter_zigzag at strength 1/16: the response 1 - (2 - 2 cos k)^2 / 16 is 0 for the two-node
+    zigzag (k = pi) and 1 for displacements quadratic in the node index (D4 = 0, with quadratic
+    extrapolation at a contact end and mirror images at an axis end); exact to round-off."""
+    from warp_lsmps.surface import filter_zigzag
+
+    n = 21
+    r = np.linspace(0.1, 0.0, n)
+    tags = np.full(n, NodeTag.FREE, dtype=np.int32)
+    tags[0], tags[-1] = NodeTag.CONTACT, NodeTag.AXIS
+    normals = np.tile([0.0, 1.0], (n, 1))
+    k = np.arange(n)
+    quad = np.column_stack([np.zeros(n), 1e-3 * (1.0 + 0.3 * k + 0.02 * k**2)])
+    # even about the axis end (index n - 1) so that the mirror continuation is quadratic too
+    quad[:, 1] = 1e-3 * (1.0 + 0.02 * (k - (n - 1)) ** 2)
+    np.testing.assert_allclose(filter_zigzag(quad, tags, normals, 1 / 16), quad, rtol=0, atol=1e-15)
+    zig = np.column_stack([np.zeros(n), 1e-3 * (-1.0) ** k])
+    out = filter_zigzag(zig, tags, normals, 1 / 16)
+    assert np.max(np.abs(out[2:-2, 1])) < 1e-15  # interior: removed exactly
+    assert np.all(out[[0, -1]] == zig[[0, -1]])  # end nodes are never filtered
+    assert np.all(filter_zigzag(np.zeros((n, 2)), tags, normals, 1 / 16) == 0.0)

@@ -29,7 +29,7 @@ from .kernels import lsmps as kls
 from .neighbors import NeighborSearch
 from .pressure import PressureSystem
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
-from .surface import NodeTag, curvature_normal, enclosed_volume, keep_inside, redistribute, remesh, signed_distance
+from .surface import NodeTag, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .walls import SLIP_BAND, WallLine, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -44,6 +44,7 @@ SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI d
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
+SURFACE_FILTER = 1.0 / 16  #: default zigzag filter strength without surface tension (removes the two-node mode)
 SURFACE_WALL_MARGIN = 0.1  #: smallest distance of a free surface node to a wall line, in l0
 AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; METHOD.md §2.4 says l0/4, but at
 #: 0.3 l0 a particle and its own ghost 0.6 l0 apart drove a runaway mode in the oscillating drop
@@ -156,6 +157,11 @@ class Simulation:
         cfl: C_u of the convective limit dt <= C_u l0 / max(|u|, sqrt(g l0)), in (0, 1].
         dt_max: upper bound on dt [s] (default: none).
         re_factor: r_e / l0 of every stencil, in [2.0, 5.0] (default :data:`RE_FACTOR` = 2.5).
+        surface_filter: strength of the fourth-difference filter of the surface nodes' normal
+            displacement per step, in [0, 1/16] (:func:`warp_lsmps.surface.filter_zigzag`;
+            default :data:`SURFACE_FILTER` without surface tension, 0 with it). It passes smooth
+            motions and removes the two-node zigzag that, without surface tension, grew on the
+            steep surface of the Omega = 10 rotating cylinder and folded it at the contact line.
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: Heun where
             the flow rotates, i.e. with swirl or rotating walls, Euler otherwise). Explicit Euler
@@ -170,7 +176,7 @@ class Simulation:
             ``"material"`` (no convective term, remap by dr - dt u; identical to leading order, §3.2).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         if not (0 < cfl <= 1):
@@ -199,6 +205,11 @@ class Simulation:
         if not (np.isfinite(re_factor) and 2.0 <= re_factor <= 5.0):
             raise ValueError(f"re_factor must lie in [2.0, 5.0]; got {re_factor!r}")
         self.re = re_factor * case.l0
+        if surface_filter is None:
+            surface_filter = SURFACE_FILTER if case.fluid.sigma == 0 else 0.0
+        if not (np.isfinite(surface_filter) and 0.0 <= surface_filter <= 1.0 / 16):
+            raise ValueError(f"surface_filter must lie in [0, 1/16]; got {surface_filter!r}")
+        self.surface_filter = float(surface_filter)
         self.rho, self.mu, self.sigma = case.fluid.rho, case.fluid.mu, case.fluid.sigma
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
@@ -400,6 +411,7 @@ class Simulation:
         self.us = us_tilde
         self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
         self._pressure_known = True
+        drs = filter_zigzag(drs, self.tags, sn, self.surface_filter)
         self._move_surface(self._clip_to_walls(self.xs + drs))
         self._reseed()
         self.time += dt

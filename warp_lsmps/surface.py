@@ -12,7 +12,8 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = ["NodeTag", "area_gradient", "curvature_normal", "enclosed_volume"]
+__all__ = [
+    "filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume"]
 
 
 class NodeTag(IntEnum):
@@ -254,6 +255,39 @@ def _arc_midpoint(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     if nd == 0.0:
         return m
     return centre + radius * d / nd  # midpoint of the minor arc (segments are short next to R)
+
+
+def filter_zigzag(displacement: np.ndarray, tags: np.ndarray, normals: np.ndarray, strength: float) -> np.ndarray:
+    """Fourth-difference (biharmonic) filter of the normal part of the surface nodes' displacement.
+
+    d_s <- d_s - strength (n_s . D4 d_s) n_s at FREE nodes, with D4 the fourth difference along the
+    node sequence. The response to a mode of wavenumber k (per node) is 1 - strength (2 - 2 cos k)^2:
+    with strength = 1/16 the two-node zigzag is removed from every step's motion, smooth motions
+    (and any displacement quadratic in the node index) pass unchanged, and a surface at rest stays
+    at rest, so balanced states stay balanced. Beyond the ends the sequence is continued by mirror
+    images across the axis (AXIS ends: (d_r, d_z) -> (-d_r, d_z)) or by quadratic extrapolation
+    (other ends). A numerical surface stiffness for flows without surface tension, not a physical
+    model; METHOD.md §4.6 has no such term (deviation, documented in docs/validation.md).
+    """
+    n = len(displacement)
+    if n < 5 or strength == 0.0:
+        return displacement
+    x = np.asarray(displacement, dtype=float)
+
+    def ghosts(end):
+        a, b, c = (x[0], x[1], x[2]) if end == 0 else (x[-1], x[-2], x[-3])
+        if (tags[0] if end == 0 else tags[-1]) == NodeTag.AXIS:  # mirror images across r = 0
+            return np.array([[-b[0], b[1]], [-c[0], c[1]]])
+        g1 = 3 * a - 3 * b + c  # quadratic extrapolation, one and two nodes beyond the end
+        return np.array([g1, 3 * g1 - 3 * a + b])
+
+    ext = np.vstack([ghosts(0)[::-1], x, ghosts(1)])
+    d4 = ext[:-4] - 4 * ext[1:-3] + 6 * ext[2:-2] - 4 * ext[3:-1] + ext[4:]
+    free = (tags == NodeTag.FREE) & np.all(np.isfinite(normals), axis=1)
+    dn = np.einsum("ni,ni->n", d4, np.nan_to_num(normals))
+    out = x.copy()
+    out[free] -= strength * dn[free, None] * normals[free]
+    return out
 
 
 def remesh(nodes: np.ndarray, tags: np.ndarray, target: float) -> tuple[np.ndarray, np.ndarray]:
