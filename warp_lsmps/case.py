@@ -62,6 +62,12 @@ class CaseSetup:
         pressure: ``(N,)`` initial particle pressure [Pa] (default 0): the warm start of the first
         solve and the pressure of the first Heun stage. damping: ``(rate [1/s], until [s])`` of
         in-plane velocity damping for start-up transients (METHOD.md §8 option (b)), or None.
+        periodic: per axis ``None`` or ``(lo, hi)`` [m]: the box is periodic along that axis
+            (planar only; METHOD.md §9.3). Particles must lie in ``[lo, hi)``.
+
+    A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
+    ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),
+    so the enclosed volume stays constant. The solver then pins the pressure gauge.
     """
 
     name: str
@@ -82,6 +88,7 @@ class CaseSetup:
     swirl: np.ndarray | None = None
     pressure: np.ndarray | None = None
     damping: tuple | None = None
+    periodic: tuple | None = None
 
     def __post_init__(self):
         if self.geometry not in ("planar", "axisymmetric"):
@@ -90,7 +97,7 @@ class CaseSetup:
             raise ValueError(f"l0 must be a finite spacing > 0 m; got {self.l0!r}")
         self.particles = np.asarray(self.particles, dtype=float)
         self.velocity = np.asarray(self.velocity, dtype=float)
-        self.surface = np.asarray(self.surface, dtype=float)
+        self.surface = np.asarray(self.surface, dtype=float).reshape(-1, 2)
         self.surface_tags = np.asarray(self.surface_tags, dtype=np.int32)
         if self.velocity.shape != self.particles.shape:
             raise ValueError("velocity must have the shape of particles")
@@ -106,5 +113,27 @@ class CaseSetup:
         if len(self.surface_tags) != len(self.surface):
             raise ValueError("surface_tags must have one tag per surface node")
         for end, w in zip((0, -1), self.surface_walls):
-            if (self.surface_tags[end] == NodeTag.CONTACT) != (w is not None):
+            tagged = len(self.surface) > 0 and self.surface_tags[end] == NodeTag.CONTACT
+            if tagged != (w is not None):
                 raise ValueError("surface_walls must name a wall exactly for CONTACT end nodes")
+        if len(self.surface) == 1:
+            raise ValueError("a surface mesh needs at least 2 nodes (or none for a closed domain)")
+        if self.periodic is not None:
+            self._check_periodic()
+
+    def _check_periodic(self):
+        if self.geometry != "planar":
+            raise ValueError("periodic boxes are planar only (periodic images carry parity +1; METHOD.md §2.4)")
+        if len(self.surface):
+            raise ValueError("periodic boxes with a surface mesh are not supported")
+        if len(self.periodic) != 2:
+            raise ValueError(f"periodic must give one entry per axis (x, y); got {self.periodic!r}")
+        for axis, box in enumerate(self.periodic):
+            if box is None:
+                continue
+            lo, hi = (float(v) for v in box)
+            if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+                raise ValueError(f"periodic box of axis {axis} must be (lo, hi) in m with hi > lo; got {box!r}")
+            c = self.particles[:, axis]
+            if np.any((c < lo) | (c >= hi)):
+                raise ValueError(f"particles must lie in the periodic interval [{lo}, {hi}) m of axis {axis}")

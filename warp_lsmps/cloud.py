@@ -1,8 +1,11 @@
-"""Point clouds: tagged point sets (fluid, wall, surface) plus axisymmetric mirror ghosts.
+"""Point clouds: tagged point sets (fluid, wall, surface) plus mirror and periodic ghosts.
 
 All kinds of points live in one array so that one neighbour search serves every stencil
-(METHOD.md §10). Real points come first (indices ``0 .. n_real-1``); mirror ghosts follow and
-carry the values of their ``source`` point with a field-dependent parity (METHOD.md §2.4).
+(METHOD.md §10). Real points come first (indices ``0 .. n_real-1``); ghosts follow and carry the
+values of their ``source`` point: axis mirror ghosts with a field-dependent parity (METHOD.md
+§2.4), periodic images (translated copies, METHOD.md §9.3) with parity +1. Every ghost
+multiplies its source value by the ``parity`` the caller passes, so periodic images are only
+allowed where that parity is always +1: in planar clouds, which have no axis ghosts.
 2D positions are embedded as ``(x, y, 0)``; axisymmetric positions as ``(r, z, 0)``.
 """
 
@@ -12,7 +15,7 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
-__all__ = ["PointKind", "Cloud", "make_cloud", "GEOMETRIES"]
+__all__ = ["PointKind", "Cloud", "make_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
 
 GEOMETRIES = ("planar", "axisymmetric", "3d")
 
@@ -23,7 +26,7 @@ class PointKind(IntEnum):
     FLUID = 0  #: fluid particle (unknown pressure)
     WALL = 1  #: wall node (Dirichlet velocity, Neumann pressure)
     SURFACE = 2  #: free-surface node (Dirichlet pressure)
-    GHOST = 3  #: mirror ghost across the axis (stencil member only)
+    GHOST = 3  #: mirror ghost across the axis or periodic image (stencil member only)
 
 
 @dataclass
@@ -63,6 +66,50 @@ def mirror_ghosts(points: np.ndarray, re: float) -> np.ndarray:
     return np.flatnonzero((points[:, 0] > 0.0) & (points[:, 0] < re))
 
 
+def periodic_images(points: np.ndarray, periodic, re: float) -> tuple[np.ndarray, np.ndarray]:
+    """Translated copies of the points within ``re`` of each periodic side, and their sources.
+
+    A HashGrid is not periodic, so every point with ``x_a < lo_a + re`` gets an image at
+    ``x_a + L_a`` and every point with ``x_a >= hi_a - re`` one at ``x_a - L_a``. Axes are treated
+    one after the other, the images of the earlier axes included, so the corners of a doubly
+    periodic box are filled once. Requires ``L_a > 2 re`` (checked by the solver) so that no
+    point meets two copies of the same neighbour.
+
+    Args:
+        points: ``(N, dim)`` positions inside the box [m].
+        periodic: per axis ``None`` or ``(lo, hi)`` [m]; ``None`` or all-None means no images.
+        re: influence radius [m].
+    Returns:
+        ``(images (M, dim), source (M,))``: image positions and the index of the real point each copies.
+    """
+    points = np.asarray(points, dtype=float)
+    pos, src = points, np.arange(len(points))
+    for axis, box in enumerate(periodic or ()):
+        if box is None:
+            continue
+        lo, hi = box
+        length = hi - lo
+        low = pos[:, axis] < lo + re
+        high = pos[:, axis] >= hi - re
+        up, down = pos[low].copy(), pos[high].copy()
+        up[:, axis] += length
+        down[:, axis] -= length
+        pos = np.vstack([pos, up, down])
+        src = np.concatenate([src, src[low], src[high]])
+    return pos[len(points) :], src[len(points) :].astype(np.int32)
+
+
+def wrap_periodic(points: np.ndarray, periodic) -> np.ndarray:
+    """Points leaving a periodic box re-enter on the opposite side: ``lo + (x - lo) mod L``."""
+    out = np.array(points, dtype=float)
+    for axis, box in enumerate(periodic or ()):
+        if box is not None:
+            lo, hi = box
+            out[:, axis] = lo + np.mod(out[:, axis] - lo, hi - lo)
+            out[out[:, axis] >= hi, axis] = lo  # mod can round up to exactly L
+    return out
+
+
 def make_cloud(
     points: np.ndarray,
     geometry: str,
@@ -71,6 +118,7 @@ def make_cloud(
     device,
     kinds: np.ndarray | None = None,
     normals: np.ndarray | None = None,
+    periodic=None,
 ) -> Cloud:
     """Build a :class:`Cloud` from host arrays (validated by the caller).
 
@@ -80,6 +128,8 @@ def make_cloud(
         re: influence radius [m]; points with ``r < re`` are mirrored.
         kinds: :class:`PointKind` per point (default fluid).
         normals: unit normals ``(N, dim)`` (default zero).
+        periodic: per axis ``None`` or ``(lo, hi)`` [m] of a periodic box: appends the periodic
+            images of :func:`periodic_images` (planar and 3D only).
     """
     n, dim = points.shape
     x = np.zeros((n, 3))
@@ -89,6 +139,16 @@ def make_cloud(
         nrm[:, :dim] = normals
     kind = np.full(n, PointKind.FLUID, dtype=np.int32) if kinds is None else np.asarray(kinds, dtype=np.int32)
     source = np.arange(n, dtype=np.int32)
+    if periodic is not None and any(b is not None for b in periodic):
+        if geometry == "axisymmetric":
+            raise ValueError("periodic images need parity +1 for every field, so they are not available in axisymmetric clouds")
+        img, isrc = periodic_images(points, periodic, re)
+        gx = np.zeros((len(img), 3))
+        gx[:, :dim] = img
+        x = np.vstack([x, gx])
+        nrm = np.vstack([nrm, nrm[isrc]])
+        kind = np.concatenate([kind, np.full(isrc.size, PointKind.GHOST, dtype=np.int32)])
+        source = np.concatenate([source, isrc])
     if geometry == "axisymmetric":
         g = mirror_ghosts(points, re)
         gx = x[g].copy()

@@ -10,8 +10,10 @@
 
 Planar (x, y) and axisymmetric (r, z) flows with swirl u_theta, fixed or rotating straight walls,
 Newtonian fluid, an open surface polyline with contact / axis end nodes (remeshed, §4.6; particles
-inserted and deleted beside it, §4.7). Not in this version: viscoelastic stress (issue #4),
-closed polylines (droplets), periodic boundaries, the tangential stress balance at the surface.
+inserted and deleted beside it, §4.7), or no surface at all (a closed domain: the pressure gauge
+is pinned, see :meth:`Simulation._pressure_unknowns`); planar periodic boxes (periodic images in
+the cloud, particles wrap around; §9.3). Not in this version: viscoelastic stress (issue #4),
+closed polylines (droplets), the tangential stress balance at the surface.
 Between kernels the step still passes through host numpy arrays (issue #6 moves it on device).
 """
 
@@ -22,7 +24,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from .case import CaseSetup
-from .cloud import PointKind, make_cloud
+from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
@@ -78,7 +80,7 @@ class _WidenedFit:
         a0 = np.abs(self.near.alpha.numpy()[: nl.nnz, 0])
         off = nl.offsets.numpy()
         counts = np.diff(off)
-        lebesgue = np.bincount(np.repeat(np.arange(self.n), counts), weights=a0, minlength=self.n)
+        lebesgue = np.bincount(np.repeat(np.arange(self.n), counts), weights=a0, minlength=self.n).astype(float)  # float when empty too
         lebesgue[counts == 0] = np.inf
         self.retry = np.flatnonzero(lebesgue > FIT_MAX_LEBESGUE)
         self.wide = None
@@ -88,7 +90,7 @@ class _WidenedFit:
 
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
-        out = self.near.apply(f, g, parity=parity).numpy().reshape(self.n, -1)
+        out = self.near.apply(f, g, parity=parity).numpy().reshape(self.n, self.near.vec_type._length_)
         if self.wide is not None:
             out[self.retry] = self.wide.apply(f, g, parity=parity).numpy().reshape(self.retry.size, -1)
         return out
@@ -155,6 +157,10 @@ class Simulation:
         if not (np.isfinite(re_factor) and 2.0 <= re_factor <= 5.0):
             raise ValueError(f"re_factor must lie in [2.0, 5.0]; got {re_factor!r}")
         self.re = re_factor * case.l0
+        self.periodic = case.periodic
+        for axis, box in enumerate(self.periodic or ()):
+            if box is not None and box[1] - box[0] <= 2.0 * self.re:
+                raise ValueError(f"periodic length of axis {axis} must exceed 2 r_e = {2 * self.re:g} m; got {box[1] - box[0]:g} m")
         self.rho, self.mu, self.sigma = case.fluid.rho, case.fluid.mu, case.fluid.sigma
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
@@ -166,6 +172,7 @@ class Simulation:
         self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
         self.ps = np.zeros(len(self.xs))
         self.walls = wall_nodes(case.walls, case.l0)
+        self._swirl_slip = np.array([case.walls[w].swirl_slip for w in self.walls.wall], dtype=bool)
         self.time = 0.0
         self.steps = 0
         self.inserted = 0  #: particles inserted next to the surface so far (§4.7)
@@ -204,6 +211,8 @@ class Simulation:
         return active, slip
 
     def _surface_geometry(self):
+        if len(self.xs) == 0:  # closed domain
+            return np.zeros((0, 2)), np.zeros(0)
         wn = [self.case.walls[w].normal if w is not None else (0.0, 0.0) for w in self.case.surface_walls]
         return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
@@ -239,10 +248,10 @@ class Simulation:
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
 
         # 1. neighbours and stencils on the frozen configuration r^k
-        cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals)
+        cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
         self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
-        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c)) for c in comps]
+        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
         pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"))
         fit = self._surface_fit(cloud, kind)
         zero = self._array(np.zeros(len(pts)))
@@ -284,8 +293,9 @@ class Simulation:
 
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero)
-        system = PressureSystem(pres, kind == PointKind.FLUID, axisymmetric=axi, backend=self.backend)
-        p_all, report = system.solve(self.rho / dt * div_star, dirichlet=dirichlet, neumann=neumann, initial=dirichlet)
+        unknown = self._pressure_unknowns(kind, ns)
+        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend)
+        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
@@ -307,7 +317,7 @@ class Simulation:
         drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
         if self.displacement in ("quasi-lagrangian", "ale"):
             dr += self._shift(u_plane, dt, active)
-        for end in (0, -1):
+        for end in (0, -1) if ns else ():
             tag = self.tags[end]
             if tag == NodeTag.CONTACT:
                 t = self.case.walls[self.case.surface_walls[end]].tangent
@@ -345,7 +355,7 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
 
         # 8. move, redistribute the surface nodes (§4.6), record
-        self.x = self.x + dr
+        self.x = wrap_periodic(self.x + dr, self.periodic)
         self.u = unew[:, :2]
         if axi:
             self.w = unew[:, 2]
@@ -413,6 +423,7 @@ class Simulation:
         second = [self._mirror(g, w) for k, g in enumerate(first) for m, w in enumerate(walls) if m > k]
         ghosts = first + second
         pts = np.vstack([self.x, self.xs, *ghosts])
+        pts = np.vstack([pts, periodic_images(pts, self.periodic, self.re)[0]])
         x3 = wp.array(np.column_stack([pts, np.zeros(len(pts))]), dtype=wp.vec3d, device=self.device)
         nl = self._search.build(x3, n_queries=nf)
         grad = wp.empty(nf, dtype=wp.vec3d, device=self.device)
@@ -437,7 +448,7 @@ class Simulation:
         near = (d > 0) & (d < self.re) & (s > -self.re) & (s < wall.length + self.re)
         return points[near] + 2.0 * d[near, None] * n
 
-    def _velocity_roles(self, kind, slip, nw, c) -> np.ndarray:
+    def _velocity_roles(self, kind, slip, nw, c, swirl_slip=None) -> np.ndarray:
         """Roles in the stencil of velocity component c.
 
         Deviation from METHOD.md §1.5 (measured): surface nodes are *excluded* from the velocity
@@ -445,14 +456,34 @@ class Simulation:
         the Dirichlet surface in a way that amplifies a near-surface mode by ~15 % per step (the
         one-step map of a tank at rest had spectral radius 1.149 with them, 1.007 without).
         Their velocity is a type-B fit of the particles' (:meth:`_surface_fit`). On free-slip wall
-        nodes the tangential component carries the Neumann row d u_t / d n = 0 (§5.3).
+        nodes the tangential component carries the Neumann row d u_t / d n = 0 (§5.3); on
+        ``swirl_slip`` wall nodes (free-slip lids, §6.5(3)) the swirl carries d u_theta / d z = 0.
         """
         role = flavour_roles(kind, "vel")
         role[kind == PointKind.SURFACE] = Role.EXCLUDED
         if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3)
             wall = np.flatnonzero(kind == PointKind.WALL)
             role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
+        elif swirl_slip is not None:
+            role[np.flatnonzero(kind == PointKind.WALL)[swirl_slip]] = Role.NEUMANN
         return role
+
+    def _pressure_unknowns(self, kind, ns) -> np.ndarray:
+        """Points whose pressure the PPE solves for: the fluid particles.
+
+        Without surface nodes no point carries Dirichlet pressure (closed or periodic domain):
+        the Neumann / periodic PPE is singular, since its rows sum to zero and constants are in
+        its kernel. The gauge is then pinned at particle 0, which becomes a Dirichlet point at its
+        own previous (remapped) pressure. Its PPE row is dropped, so the divergence constraint is
+        not imposed there; the dropped equation carries the discrete incompatibility of the
+        source term (zero on a uniform periodic lattice, truncation-sized on a disordered cloud).
+        Keeping the previous value (instead of 0) keeps the warm start free of a constant offset,
+        the slowest mode of a Krylov solve. Pressures are therefore known up to a constant.
+        """
+        unknown = kind == PointKind.FLUID
+        if ns == 0 and np.any(unknown):
+            unknown[0] = False
+        return unknown
 
     def _surface_fit(self, cloud, kind) -> "_WidenedFit":
         """Type-B fit at the surface nodes from the fluid particles only (METHOD.md §1.3, §4.4).
@@ -487,6 +518,11 @@ class Simulation:
         pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
         so this changes no conservation law: the volume is that of the surface mesh.
         """
+        if len(self.xs) == 0:
+            # closed or periodic domain: nothing moves a surface inward, and no insertion could
+            # refill the holes a deletion leaves (close pairs come from the flow, e.g. the strain
+            # at the stagnation points of a Taylor-Green vortex; LSMPS copes with them)
+            return
         l0 = self.l0
         pairs = cKDTree(self.x).query_pairs(0.5 * l0, output_type="ndarray")
         if len(pairs):
@@ -525,7 +561,7 @@ class Simulation:
 
     def _interpolate(self, at: np.ndarray, fields: np.ndarray) -> np.ndarray:
         """Linear type-B fit of particle fields at new points (METHOD.md §1.3); axis parities apply."""
-        cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device)
+        cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device, periodic=self.periodic)
         q = wp.array(np.column_stack([at, np.zeros(len(at))]), dtype=wp.vec3d, device=self.device)
         fit = _WidenedFit(self, cloud, at, None)
         parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
@@ -534,6 +570,8 @@ class Simulation:
     def _move_surface(self, moved: np.ndarray):
         """New node positions, tangentially redistributed, split and merged to spacing l0 (§4.6).
         Node velocities are refitted from the particles every step, so they need no transfer."""
+        if len(moved) == 0:  # closed domain: no surface mesh
+            return
         nodes, tags = remesh(redistribute(moved, self.tags), self.tags, self.l0)
         if len(nodes) != len(moved):  # node fields for output: from the nearest old node
             _, near = cKDTree(moved).query(nodes)

@@ -173,8 +173,11 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     normal of the closest segment (liquid on the left of each segment).
 
     Returns:
-        ``(distance (N,) [m], normal (N, 2))``.
+        ``(distance (N,) [m], normal (N, 2))``. Without a polyline (fewer than 2 nodes: a closed
+        domain) every point lies infinitely deep in the liquid: ``(-inf, 0)``.
     """
+    if len(nodes) < 2:
+        return np.full(len(points), -np.inf), np.zeros((len(points), 2))
     a = nodes if closed else nodes[:-1]
     b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
     t = b - a

@@ -28,6 +28,10 @@ class WallLine:
         velocity: in-plane wall velocity [m/s] (tangential motion of a lid, 0 for fixed walls).
         name: label used in diagnostics.
         omega: rotation rate about the z axis [rad/s] (axisymmetric): swirl u_theta = omega r.
+        swirl_slip: free-slip for the swirl too, d u_theta / d n = 0 instead of u_theta = omega r:
+            the free-slip lids of Taylor-Couette (METHOD.md §6.5(3)). Only for fixed walls normal
+            to z, where d u_theta / d z = 0 is the zero-shear condition (on a wall normal to r it
+            would be d (u_theta / r) / d r = 0, which this Neumann row does not impose).
         slip: ``"none"`` (no-slip), ``"band"`` (free-slip for the tangential velocity within
             ``SLIP_BAND`` l0 below a contact point, so the contact line can slide; METHOD.md §5.3)
             or ``"full"`` (free-slip everywhere).
@@ -40,12 +44,15 @@ class WallLine:
     name: str = "wall"
     slip: str = "band"
     omega: float = 0.0
+    swirl_slip: bool = False
 
     def __post_init__(self):
         if not np.isfinite(self.omega):
             raise ValueError(f"wall {self.name!r}: omega must be a finite rotation rate in rad/s; got {self.omega!r}")
         if self.slip not in SLIP_MODES:
             raise ValueError(f"wall {self.name!r}: slip must be one of {SLIP_MODES}; got {self.slip!r}")
+        if self.swirl_slip and (self.omega != 0.0 or abs(self.normal[0]) > 1e-12):
+            raise ValueError(f"wall {self.name!r}: swirl_slip needs a fixed wall (omega = 0) with a normal along z; got omega = {self.omega!r}, normal = {self.normal!r}")
         t = np.subtract(self.p1, self.p0)
         if np.linalg.norm(t) <= 0:
             raise ValueError(f"wall {self.name!r}: p0 and p1 must differ")
