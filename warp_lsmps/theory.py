@@ -2,7 +2,20 @@
 
 import numpy as np
 
-__all__ = ["paraboloid_height", "rigid_rotation_pressure", "sloshing_period"]
+__all__ = [
+    "paraboloid_height",
+    "rigid_rotation_pressure",
+    "sloshing_period",
+    "taylor_green_velocity",
+    "taylor_green_pressure",
+    "taylor_green_energy_decay_rate",
+    "couette_coefficients",
+    "couette_velocity",
+    "couette_shear_rate",
+    "couette_pressure_gradient",
+    "couette_pressure",
+    "couette_torque",
+]
 
 
 def paraboloid_height(r, *, h0: float, omega: float, r0: float, g: float):
@@ -21,3 +34,67 @@ def sloshing_period(width: float, depth: float, g: float, mode: int = 1) -> floa
     """Linear sloshing period of mode n in a rectangular tank: 2 pi / sqrt(g k tanh(k H)), k = n pi / W [s]."""
     k = mode * np.pi / width
     return float(2.0 * np.pi / np.sqrt(g * k * np.tanh(k * depth)))
+
+
+def taylor_green_velocity(x, y, t, *, U: float, L: float, nu: float) -> np.ndarray:
+    """Taylor-Green vortex of a periodic box of side L (METHOD.md §9.3): ``(N, 2)`` [m/s]
+    u = -U cos kx sin ky F, v = U sin kx cos ky F, F = exp(-2 nu k^2 t), k = 2 pi / L."""
+    k = 2.0 * np.pi / L
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    F = np.exp(-2.0 * nu * k**2 * t)
+    return np.stack([-U * np.cos(k * x) * np.sin(k * y) * F, U * np.sin(k * x) * np.cos(k * y) * F], axis=-1)
+
+
+def taylor_green_pressure(x, y, t, *, U: float, L: float, nu: float, rho: float):
+    """P = -(rho U^2 / 4)(cos 2kx + cos 2ky) F^2 [Pa] (zero mean over the box)."""
+    k = 2.0 * np.pi / L
+    F = np.exp(-2.0 * nu * k**2 * t)
+    return -0.25 * rho * U**2 * (np.cos(2 * k * np.asarray(x, float)) + np.cos(2 * k * np.asarray(y, float))) * F**2
+
+
+def taylor_green_energy_decay_rate(*, L: float, nu: float) -> float:
+    """-d ln(E) / dt = 4 nu k^2 [1/s] of the kinetic energy E ~ F^2 (CASES.md `taylor_green`)."""
+    return float(4.0 * nu * (2.0 * np.pi / L) ** 2)
+
+
+def couette_coefficients(*, a: float, b: float, omega: float) -> tuple[float, float]:
+    """(A [1/s], B [m^2/s]) of u_theta = A r + B / r between an inner cylinder r = a rotating at
+    omega and a fixed outer one r = b (METHOD.md §6.5(3)): A = -omega a^2/(b^2-a^2), B = omega a^2 b^2/(b^2-a^2)."""
+    d = b**2 - a**2
+    return -omega * a**2 / d, omega * a**2 * b**2 / d
+
+
+def couette_velocity(r, *, a: float, b: float, omega: float):
+    """u_theta(r) = A r + B / r [m/s] of steady Taylor-Couette flow (Newtonian and Oldroyd-B alike)."""
+    A, B = couette_coefficients(a=a, b=b, omega=omega)
+    r = np.asarray(r, dtype=float)
+    return A * r + B / r
+
+
+def couette_shear_rate(r, *, a: float, b: float, omega: float):
+    """gamma_dot = r d(u_theta / r)/dr = -2 B / r^2 [1/s]; tau_r_theta = eta0 gamma_dot (Newtonian part)."""
+    _, B = couette_coefficients(a=a, b=b, omega=omega)
+    return -2.0 * B / np.asarray(r, dtype=float) ** 2
+
+
+def couette_pressure_gradient(r, *, a: float, b: float, omega: float, rho: float, mu_p: float = 0.0, lam: float = 0.0):
+    """dP/dr = rho u_theta^2 / r - tau_theta_theta / r [Pa/m], tau_theta_theta = 2 lam mu_p gamma_dot^2
+    (Oldroyd-B, METHOD.md §6.5(3)); lam = 0 is the Newtonian rho u_theta^2 / r."""
+    r = np.asarray(r, dtype=float)
+    u = couette_velocity(r, a=a, b=b, omega=omega)
+    tau_tt = 2.0 * lam * mu_p * couette_shear_rate(r, a=a, b=b, omega=omega) ** 2
+    return (rho * u**2 - tau_tt) / r
+
+
+def couette_pressure(r, *, a: float, b: float, omega: float, rho: float):
+    """Newtonian P(r) - P(a) [Pa]: the integral of rho u_theta^2 / r,
+    rho [A^2 (r^2 - a^2)/2 + 2 A B ln(r/a) - B^2 (1/r^2 - 1/a^2)/2]."""
+    A, B = couette_coefficients(a=a, b=b, omega=omega)
+    r = np.asarray(r, dtype=float)
+    return rho * (0.5 * A**2 * (r**2 - a**2) + 2.0 * A * B * np.log(r / a) - 0.5 * B**2 * (1.0 / r**2 - 1.0 / a**2))
+
+
+def couette_torque(*, a: float, b: float, omega: float, eta0: float) -> float:
+    """Torque per unit length [N m / m] that drives the inner cylinder, 4 pi eta0 omega a^2 b^2/(b^2-a^2)
+    = -2 pi a^2 tau_r_theta(a) (METHOD.md §6.5(3))."""
+    return float(4.0 * np.pi * eta0 * omega * a**2 * b**2 / (b**2 - a**2))

@@ -1,0 +1,156 @@
+"""Taylor-Couette flow in an annulus, Newtonian (CASES.md `couette`; METHOD.md §6.5(3)).
+
+Physics: liquid between an inner cylinder r = a rotating at Omega and a fixed outer cylinder
+r = b, closed by free-slip lids at z = 0 and z = H (u_z = 0, d u_r / d z = d u_theta / d z = 0),
+no gravity, no free surface. Axisymmetric (r, z) with swirl. The steady state is exact with
+free-slip lids and independent of z:
+
+    u_theta = A r + B / r,  A = -Omega a^2 / (b^2 - a^2),  B = Omega a^2 b^2 / (b^2 - a^2),
+    dP/dr = rho u_theta^2 / r,  torque per unit length 4 pi eta0 Omega a^2 b^2 / (b^2 - a^2),
+
+with eta0 = mu_s + mu_p. The Oldroyd-B variant (lambda > 0; tau_r_theta, tau_theta_theta of
+§6.5(3)) needs the stress update of issue #4; until then ``make`` accepts lambda = 0 only and runs
+the fluid as Newtonian with mu = mu_s + mu_p.
+
+The domain is closed (walls only): the pressure gauge is pinned by the solver, and the pressure is
+compared after removing its mean. ``start="rest"`` spins the liquid up from rest (the slowest
+mode decays at about nu (pi / (b - a))^2 = 3.2 1/s, so t = 3 s leaves 1e-4 of it);
+``start="exact"`` starts from the exact profile plus ``perturbation`` Omega a sin(pi (r - a) / (b - a)).
+
+Acceptance (CASES.md): u_theta within 2 %, torque within 1 %. The torque is the integral over
+the inner wall of the wall shear stress tau_r_theta = eta0 r d(u_theta / r)/dr = eta0 (d u_theta /
+d r - Omega) at r = a, with d u_theta / d r from a p = 2 type-B LSMPS fit at the inner wall nodes
+(particles and the wall's own Dirichlet values).
+
+Run time on one CPU core (explicit viscous step 0.1 rho l0^2 / eta0): coarse l0 = (b - a)/10,
+H = 5 l0, about 1000 steps to t = 3 s in ~10 s; l0 = (b - a)/20 about 4000 steps per 3 s.
+"""
+
+import numpy as np
+import warp as wp
+
+from warp_lsmps.case import CaseSetup, Fluid, require_positive
+from warp_lsmps.cloud import make_cloud
+from warp_lsmps.stencil import Role, TypeBStencil
+from warp_lsmps.theory import couette_pressure, couette_torque, couette_velocity
+from warp_lsmps.walls import WallLine
+
+PARAMETERS = {
+    "a": (0.05, "m", "inner (rotating) cylinder radius"),
+    "b": (0.15, "m", "outer (fixed) cylinder radius"),
+    "height": (None, "m", "annulus height H between the free-slip lids (default (b - a)/2)"),
+    "omega": (5.0, "rad/s", "rotation rate of the inner cylinder"),
+    "mu_s": (1.63, "Pa s", "solvent viscosity"),
+    "mu_p": (1.63, "Pa s", "polymer viscosity (Newtonian here: adds to mu_s)"),
+    "lam": (0.0, "s", "relaxation time lambda; only 0 (Newtonian) until issue #4"),
+    "rho": (1000.0, "kg/m^3", "density"),
+    "l0": (0.1 / 20, "m", "particle spacing (default (b - a)/20; coarse (b - a)/10)"),
+    "start": ("rest", "-", "'rest' (spin-up) or 'exact' (steady profile plus perturbation)"),
+    "perturbation": (0.0, "-", "amplitude of the sine perturbation of start='exact', in Omega a, |.| <= 0.5"),
+    "t_end": (3.0, "s", "end time"),
+}
+
+
+def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.0, rho=1000.0, l0=None, start="rest", perturbation=0.0, t_end=3.0, coarse=False) -> CaseSetup:
+    """Newtonian Taylor-Couette annulus (SI units; see PARAMETERS). ``coarse=True`` sets l0 = (b - a)/10."""
+    require_positive(PARAMETERS, {"a": a, "b": b, "rho": rho, "t_end": t_end})
+    if not b > a:
+        raise ValueError(f"b must exceed a (m); got a = {a!r}, b = {b!r}")
+    if not (isinstance(omega, (int, float)) and np.isfinite(omega)):
+        raise ValueError(f"omega must be a finite rotation rate in rad/s; got {omega!r}")
+    for name, v in (("mu_s", mu_s), ("mu_p", mu_p)):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a viscosity >= 0 Pa s; got {v!r}")
+    if not mu_s + mu_p > 0:
+        raise ValueError("mu_s + mu_p (Pa s) must be > 0")
+    if not (isinstance(lam, (int, float)) and np.isfinite(lam) and lam >= 0):
+        raise ValueError(f"lam must be a relaxation time >= 0 s; got {lam!r}")
+    if lam != 0:
+        raise ValueError(f"lam = {lam!r} s: the Oldroyd-B Couette variant needs the viscoelastic stress update (issue #4); only lam = 0 (Newtonian, mu = mu_s + mu_p) is available")
+    if start not in ("rest", "exact"):
+        raise ValueError(f"start must be 'rest' or 'exact'; got {start!r}")
+    if not (np.isfinite(perturbation) and abs(perturbation) <= 0.5):
+        raise ValueError(f"perturbation must lie in [-0.5, 0.5] (in Omega a); got {perturbation!r}")
+    gap = b - a
+    if l0 is None:
+        l0 = gap / (10 if coarse else 20)
+    if not (np.isfinite(l0) and 0 < l0 <= gap / 8):
+        raise ValueError(f"l0 must lie in (0, (b - a)/8] = (0, {gap / 8:g}] m; got {l0!r}")
+    if height is None:
+        height = gap / 2
+    require_positive({"height": PARAMETERS["height"]}, {"height": height})
+    nr, nz = int(round(gap / l0)), int(round(height / l0))
+    if nz < 3:
+        raise ValueError(f"height must hold at least 3 spacings l0; got height / l0 = {height / l0:g}")
+    dr, dz = gap / nr, height / nz
+    rc, zc = a + (np.arange(nr) + 0.5) * dr, (np.arange(nz) + 0.5) * dz
+    particles = np.stack(np.meshgrid(rc, zc, indexing="ij"), -1).reshape(-1, 2)
+    r = particles[:, 0]
+    eta0 = mu_s + mu_p
+    theory = dict(a=a, b=b, omega=omega)
+    if start == "rest":
+        swirl = np.zeros(len(r))
+    else:
+        swirl = couette_velocity(r, **theory) + perturbation * omega * a * np.sin(np.pi * (r - a) / gap)
+    walls = [
+        WallLine((a, height), (a, 0.0), (-1.0, 0.0), name="inner", omega=omega, slip="none"),
+        WallLine((b, 0.0), (b, height), (1.0, 0.0), name="outer", slip="none"),
+        WallLine((a, 0.0), (b, 0.0), (0.0, -1.0), name="bottom", slip="full", swirl_slip=True),
+        WallLine((b, height), (a, height), (0.0, 1.0), name="top", slip="full", swirl_slip=True),
+    ]
+    params = dict(a=a, b=b, height=height, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, rho=rho, l0=l0, start=start, perturbation=perturbation, t_end=t_end)
+    torque_theory = couette_torque(eta0=eta0, **theory)
+
+    def wall_shear_stress(sim) -> np.ndarray:
+        """tau_r_theta = eta0 (d u_theta / d r - Omega) at the inner wall nodes [Pa]: d u_theta / d r from
+        a p = 2 type-B fit over the particles and the inner and outer wall nodes (their Dirichlet
+        u_theta; the lids carry a Neumann swirl and are left out)."""
+        wn = sim.walls
+        side = (wn.wall == 0) | (wn.wall == 1)
+        pts = np.vstack([sim.x, wn.x[side]])
+        values = np.concatenate([sim.w, wn.swirl[side]])
+        cloud = make_cloud(pts, "axisymmetric", sim.re, device=sim.device)
+        inner = wn.x[wn.wall == 0]
+        q = wp.array(np.column_stack([inner, np.zeros(len(inner))]), dtype=wp.vec3d, device=sim.device)
+        fit = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=np.full(len(pts), Role.VALUE), order=2)
+        dudr = fit.apply(values, parity=-1.0).numpy()[:, 1]  # u_theta is odd across the axis
+        return eta0 * (dudr - omega)
+
+    def report(sim) -> dict:
+        """u_theta error against A r + B / r; torque from the wall shear stress; pressure error."""
+        s = sim.state()
+        rr = s["position"][:, 0]
+        u_ex = couette_velocity(rr, **theory)
+        tau = wall_shear_stress(sim)
+        torque = float(-2.0 * np.pi * a**2 * np.mean(tau))  # per unit length: -(2 pi a) a tau_r_theta(a)
+        p_ex = couette_pressure(rr, rho=rho, **theory)
+        p = s["pressure"] - np.mean(s["pressure"])
+        return {
+            "swirl_max_error": float(np.max(np.abs(s["swirl"] - u_ex)) / abs(omega * a)),
+            "swirl_l2_error": float(np.sqrt(np.sum((s["swirl"] - u_ex) ** 2) / np.sum(u_ex**2))),
+            "torque": torque,
+            "torque_theory": torque_theory,
+            "torque_error": (torque - torque_theory) / torque_theory,
+            "pressure_error": float(np.max(np.abs(p - (p_ex - np.mean(p_ex)))) / np.ptp(p_ex)),
+            "max_meridional_speed": float(np.max(np.linalg.norm(s["velocity"], axis=1)) / abs(omega * a)),
+        }
+
+    return CaseSetup(
+        name="couette",
+        geometry="axisymmetric",
+        l0=l0,
+        fluid=Fluid(rho=rho, mu=eta0),
+        gravity=(0.0, 0.0),
+        particles=particles,
+        velocity=np.zeros_like(particles),
+        swirl=swirl,
+        pressure=couette_pressure(r, rho=rho, **theory) if start == "exact" else None,
+        surface=np.zeros((0, 2)),
+        surface_tags=np.zeros(0, dtype=np.int32),
+        surface_walls=(None, None),
+        closure=np.array([[a, 0.0], [b, 0.0], [b, height], [a, height]]),
+        walls=walls,
+        t_end=t_end,
+        params=params,
+        report=report,
+    )
