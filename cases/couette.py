@@ -22,8 +22,10 @@ the inner wall of the wall shear stress tau_r_theta = eta0 r d(u_theta / r)/dr =
 d r - Omega) at r = a, with d u_theta / d r from a p = 2 type-B LSMPS fit at the inner wall nodes
 (particles and the wall's own Dirichlet values).
 
-Run time on one CPU core (explicit viscous step 0.1 rho l0^2 / eta0): coarse l0 = (b - a)/10,
-H = 5 l0, about 1000 steps to t = 3 s in ~10 s; l0 = (b - a)/20 about 4000 steps per 3 s.
+Run time on one CPU core (explicit viscous step 0.1 rho l0^2 / eta0 = 3.1e-3 s at the coarse
+l0 = (b - a)/10, H = 5 l0, 50 particles): about 1000 steps and 12 s to t = 3 s; (b - a)/20 (200
+particles) 3900 steps and about 1 min; (b - a)/40 (800 particles) 5200 steps and about
+2.5 min per simulated second.
 """
 
 import numpy as np

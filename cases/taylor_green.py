@@ -15,9 +15,9 @@ singular periodic PPE has its gauge pinned (``Simulation._pressure_unknowns``). 
 is compared after removing its mean.
 
 Acceptance (CASES.md, l0 = L/64): kinetic-energy decay rate within 2 % of 4 nu k^2. Run time on
-one CPU core to t = 1 s: about 1.5 min at L/32 (1024 particles, 160 steps) and 8 min at L/64
-(4096 particles, 410 steps, dt set by the explicit viscous bound 0.1 l0^2 / nu); the coarse
-variant (L/16, 256 particles, 80 steps) takes a few seconds.
+one CPU core to t = 1 s: about 1 s at L/16 (256 particles, 55 steps), 3 s at L/32 (1024
+particles, 118 steps) and 1 min at L/64 (4096 particles, 410 steps, dt set by the explicit
+viscous bound 0.1 l0^2 / nu).
 """
 
 import numpy as np

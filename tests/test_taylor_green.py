@@ -124,16 +124,17 @@ def test_energy_decays_at_four_nu_k_squared(displacement):
 
 
 def test_the_pinned_gauge_keeps_the_pressure_of_particle_zero():
-    """Without surface nodes the PPE is singular; the solver pins particle 0 at its previous
-    pressure (Simulation._pressure_unknowns). One eulerian step from the exact initial pressure
-    keeps P_0 exactly, and the field agrees with the exact P up to a constant and the p = 2
+    """Without surface nodes the PPE is singular; the solver pins the particle nearest the
+    centroid at its previous pressure (Simulation._pressure_unknowns). One eulerian step from the
+    exact initial pressure keeps that particle's P exactly, and the field agrees with the exact P up to a constant and the p = 2
     operator error on the pressure mode cos 2kx: (2k l0)^2 / 12 = 5 % at L/16 (measured 5.9 %
     rms of rho U^2 / 2 after removing the means; bounded at 10 %)."""
     case = taylor_green.make(coarse=True)
     sim = Simulation(case, device=DEVICE, displacement="eulerian")
-    p0 = case.pressure[0]
     sim.step()
-    assert sim.p[0] == p0
+    pin = sim.gauge_particle
+    assert np.linalg.norm(case.particles[pin] - 0.5 * L) < case.l0
+    assert sim.p[pin] == case.pressure[pin]
     x, y = sim.x.T
     exact = taylor_green_pressure(x, y, sim.time, U=1.0, L=L, nu=0.01, rho=1.0)
     dev = (sim.p - np.mean(sim.p)) - (exact - np.mean(exact))

@@ -172,6 +172,7 @@ class Simulation:
         self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
         self.ps = np.zeros(len(self.xs))
         self.walls = wall_nodes(case.walls, case.l0)
+        self.gauge_particle = None  #: particle whose pressure fixes the gauge of a closed domain (or None)
         self._swirl_slip = np.array([case.walls[w].swirl_slip for w in self.walls.wall], dtype=bool)
         self.time = 0.0
         self.steps = 0
@@ -473,16 +474,21 @@ class Simulation:
 
         Without surface nodes no point carries Dirichlet pressure (closed or periodic domain):
         the Neumann / periodic PPE is singular, since its rows sum to zero and constants are in
-        its kernel. The gauge is then pinned at particle 0, which becomes a Dirichlet point at its
-        own previous (remapped) pressure. Its PPE row is dropped, so the divergence constraint is
-        not imposed there; the dropped equation carries the discrete incompatibility of the
-        source term (zero on a uniform periodic lattice, truncation-sized on a disordered cloud).
+        its kernel. The gauge is then pinned at one particle (``self.gauge_particle``, the one
+        nearest the centroid of the particles), which becomes a Dirichlet point at its own
+        previous (remapped) pressure. Its PPE row is dropped, so the divergence constraint is not
+        imposed there: the dropped equation carries the discrete incompatibility of the source
+        term (zero on a uniform periodic lattice, truncation-sized otherwise). Measured on the
+        coarse Couette annulus, pinning the corner particle next to the rotating wall left
+        |div u| = 0.22 1/s there; the central particle 0.028 1/s, and 5x less meridional velocity.
         Keeping the previous value (instead of 0) keeps the warm start free of a constant offset,
         the slowest mode of a Krylov solve. Pressures are therefore known up to a constant.
         """
         unknown = kind == PointKind.FLUID
-        if ns == 0 and np.any(unknown):
-            unknown[0] = False
+        self.gauge_particle = None
+        if ns == 0 and len(self.x):
+            self.gauge_particle = int(np.argmin(np.linalg.norm(self.x - self.x.mean(axis=0), axis=1)))
+            unknown[self.gauge_particle] = False
         return unknown
 
     def _surface_fit(self, cloud, kind) -> "_WidenedFit":
