@@ -62,12 +62,13 @@ def test_spin_up_from_rest_reaches_the_couette_profile_and_torque():
     """Given the coarse annulus at rest (l0 = (b - a)/10), when the inner wall spins for 3 s
     (~10 e-folds of the slowest viscous mode, rate ~ nu (pi/(b-a))^2 = 3.2 1/s), then
     u_theta = A r + B/r within 1.5 % of Omega a (CASES.md: 2 %), the torque from the wall shear
-    stress within 4 %, and the meridional velocity stays below 2 % of Omega a.
+    stress within 4 %, and the meridional velocity stays below 0.5 % of Omega a (it is 0 exactly;
+    measured 0.13 %, and 0.6 % when the gauge was pinned at the corner next to the rotating wall).
 
     Why these bounds: the p = 2 LSMPS operators reproduce A r exactly, and B / r with a relative
-    error O((l0 / a)^2) = 4 % of its curvature terms; measured swirl error 0.52 % (max) and
-    0.41 % (L2). The torque uses a one-sided p = 2 fit of u_theta at the wall, whose derivative
-    error is ~ u''' l0^2 / u' ~ 3 (l0 / a)^2 c; measured +2.2 % here, +0.72 % at (b - a)/20 and
+    error O((l0 / a)^2) = 4 % of its curvature terms; measured swirl error 0.51 % (max) and
+    0.42 % (L2), meridional speed 0.13 %. The torque uses a one-sided p = 2 fit of u_theta at the wall, whose derivative
+    error is ~ u''' l0^2 / u' ~ 3 (l0 / a)^2 c; measured +2.2 % here, +0.73 % at (b - a)/20 and
     +0.22 % at (b - a)/40 (second order, see docs/validation.md). The CASES.md 1 % torque figure
     is therefore met from (b - a)/20 on, not at this coarse test resolution. Started from rest the
     initial torque error is +537 % and the swirl error 89 %, so the bounds test the spin-up."""
@@ -78,14 +79,14 @@ def test_spin_up_from_rest_reaches_the_couette_profile_and_torque():
     assert err["swirl_max_error"] < 0.015
     assert err["swirl_l2_error"] < 0.015
     assert abs(err["torque_error"]) < 0.04
-    assert err["max_meridional_speed"] < 0.02
+    assert err["max_meridional_speed"] < 0.005
     assert abs(sim.diagnostics().volume_error) < 1e-12  # closed domain: the closure polygon is fixed
 
 
 def test_free_slip_lids_keep_the_swirl_independent_of_height():
     """d u_theta / d z = 0 on the lids (Neumann swirl rows): started from the exact profile and
     run 0.5 s, every column of particles carries the same u_theta to 2e-3 Omega a (measured
-    5.6e-4, the corner effect where the Dirichlet inner wall meets the Neumann lid). With lids
+    4.6e-4, the corner effect where the Dirichlet inner wall meets the Neumann lid). With lids
     that are no-slip for the swirl (u_theta = 0 there, the solver's default for walls) the columns
     spread by 32 % of Omega a (measured), which this test also checks, so it can fail."""
     spreads = {}
