@@ -123,7 +123,7 @@ def test_energy_decays_at_four_nu_k_squared(displacement):
         assert np.max(np.abs(sim.x - case.particles)) > 0.5 * L
 
 
-def test_the_pinned_gauge_keeps_the_pressure_of_particle_zero():
+def test_the_pinned_gauge_keeps_the_pressure_of_the_central_particle():
     """Without surface nodes the PPE is singular; the solver pins the particle nearest the
     centroid at its previous pressure (Simulation._pressure_unknowns). One eulerian step from the
     exact initial pressure keeps that particle's P exactly, and the field agrees with the exact P up to a constant and the p = 2
