@@ -157,14 +157,17 @@ def test_bad_parameters_are_rejected_before_any_compute(kwargs, match):
 
 
 def test_periodic_boxes_are_validated():
-    """Periodic boxes: planar only, particles inside, the period longer than 2 r_e."""
+    """Periodic boxes: planar only, particles inside, the period longer than 2 r_e; a domain
+    without surface mesh needs its boundary polygon as closure (the volume diagnostic)."""
     pts = np.array([[0.25, 0.25], [0.75, 0.75]])
     common = dict(name="p", l0=0.1, fluid=Fluid(rho=1.0), gravity=(0.0, 0.0), particles=pts, velocity=np.zeros_like(pts),
-                  surface=np.zeros((0, 2)), surface_tags=np.zeros(0), surface_walls=(None, None), closure=np.zeros((0, 2)), walls=[], t_end=1.0)  # fmt: skip
+                  surface=np.zeros((0, 2)), surface_tags=np.zeros(0), surface_walls=(None, None), closure=np.array([[0.0, 0.0], [L, 0.0], [L, L], [0.0, L]]), walls=[], t_end=1.0)  # fmt: skip
     with pytest.raises(ValueError, match="planar only"):
         CaseSetup(geometry="axisymmetric", periodic=BOX, **common)
     with pytest.raises(ValueError, match="must lie in the periodic interval"):
         CaseSetup(geometry="planar", periodic=((0.0, 0.5), None), **common)
+    with pytest.raises(ValueError, match="counter-clockwise boundary polygon"):
+        CaseSetup(geometry="planar", periodic=BOX, **{**common, "closure": np.zeros((0, 2))})
     case = CaseSetup(geometry="planar", periodic=BOX, **common)
     with pytest.raises(ValueError, match="must exceed 2 r_e"):
         Simulation(case, device=DEVICE, re_factor=5.0)

@@ -118,6 +118,11 @@ class CaseSetup:
                 raise ValueError("surface_walls must name a wall exactly for CONTACT end nodes")
         if len(self.surface) == 1:
             raise ValueError("a surface mesh needs at least 2 nodes (or none for a closed domain)")
+        if len(self.surface) == 0:
+            c = np.asarray(self.closure, dtype=float).reshape(-1, 2)
+            area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+            if not area > 0:
+                raise ValueError("without a surface mesh, closure must be the counter-clockwise boundary polygon of the closed domain (m)")
         if self.periodic is not None:
             self._check_periodic()
 

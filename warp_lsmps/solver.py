@@ -462,7 +462,7 @@ class Simulation:
         """
         role = flavour_roles(kind, "vel")
         role[kind == PointKind.SURFACE] = Role.EXCLUDED
-        if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3)
+        if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3) but swirl_slip lids
             wall = np.flatnonzero(kind == PointKind.WALL)
             role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
         elif swirl_slip is not None:
@@ -526,8 +526,8 @@ class Simulation:
         """
         if len(self.xs) == 0:
             # closed or periodic domain: nothing moves a surface inward, and no insertion could
-            # refill the holes a deletion leaves (close pairs come from the flow, e.g. the strain
-            # at the stagnation points of a Taylor-Green vortex; LSMPS copes with them)
+            # refill the holes a deletion leaves (close pairs there come from the flow, e.g. the
+            # strain at the stagnation points of a Taylor-Green vortex: shifting must part them)
             return
         l0 = self.l0
         pairs = cKDTree(self.x).query_pairs(0.5 * l0, output_type="ndarray")
