@@ -10,13 +10,14 @@ Starts: ``start="rigid"`` (the paper's: rigid rotation with a flat surface, whic
 towards the paraboloid; the in-plane velocity u_r, u_z is damped at ``damping`` 1/s until
 ``damping_until``, METHOD.md §8 option (b), because water's own damping of the ~0.3 s sloshing is
 slow. The steady state does not depend on it: u_r = u_z = 0 there. By default the damping lasts
-the whole run, because without it an inertial (2 Omega) mode of the discrete projection grows by
-0.5-0.9 % per step (measured, see docs/validation.md) and ends the run after a few seconds) or ``start="paraboloid"`` (the exact steady state: a well-balancedness
+the whole run: without it, the Omega = 5, l0 = 5 mm run diverged at 6.2 s from a mode near the
+axis below the surface (measured, see docs/validation.md)) or ``start="paraboloid"`` (the exact steady state: a well-balancedness
 check, the surface must stay within 0.05 l0 over 5 s).
 
 Acceptance (CASES.md): steady surface within 0.1 l0 (L-infinity) of eq. (27) in all four runs
 (Omega = 5, 10 rad/s; l0 = 2.5e-3, 1.25e-3 m); P within 1 % of rho g (z_s(r) - z).
-Run time: l0 = 2.5e-3 has 3.2k particles (about 0.1 s per step on one CPU core, ~3 ms steps).
+Run time: l0 = 2.5e-3 has 3.2k particles: 6 s simulated = 1898 steps (dt 3.2 ms) in 527 s on one CPU core
+(`benchmarks/rotating_cylinder.py`).
 """
 
 import numpy as np
