@@ -58,8 +58,8 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
     require_positive(PARAMETERS, {"a": a, "b": b, "rho": rho, "t_end": t_end})
     if not b > a:
         raise ValueError(f"b must exceed a (m); got a = {a!r}, b = {b!r}")
-    if not (isinstance(omega, (int, float)) and np.isfinite(omega)):
-        raise ValueError(f"omega must be a finite rotation rate in rad/s; got {omega!r}")
+    if not (isinstance(omega, (int, float)) and np.isfinite(omega) and omega != 0):
+        raise ValueError(f"omega must be a finite, non-zero rotation rate in rad/s (errors are relative to Omega a); got {omega!r}")
     for name, v in (("mu_s", mu_s), ("mu_p", mu_p)):
         if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
             raise ValueError(f"{name} must be a viscosity >= 0 Pa s; got {v!r}")
