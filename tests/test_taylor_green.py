@@ -126,9 +126,9 @@ def test_energy_decays_at_four_nu_k_squared(displacement):
 def test_the_pinned_gauge_keeps_the_pressure_of_the_central_particle():
     """Without surface nodes the PPE is singular; the solver pins the particle nearest the
     centroid at its previous pressure (Simulation._pressure_unknowns). One eulerian step from the
-    exact initial pressure keeps that particle's P exactly, and the field agrees with the exact P up to a constant and the p = 2
-    operator error on the pressure mode cos 2kx: (2k l0)^2 / 12 = 5 % at L/16 (measured 5.9 %
-    rms of rho U^2 / 2 after removing the means; bounded at 10 %)."""
+    exact initial pressure keeps that particle's P exactly, and the field agrees with the exact P
+    up to a constant and the p = 2 operator error on the pressure mode cos 2kx: (2k l0)^2 / 12 =
+    5 % at L/16 (measured 5.9 % rms of rho U^2 / 2 after removing the means; bounded at 10 %)."""
     case = taylor_green.make(coarse=True)
     sim = Simulation(case, device=DEVICE, displacement="eulerian")
     sim.step()
