@@ -107,14 +107,12 @@ def test_zigzag_filter_removes_the_two_node_mode_and_passes_quadratics():
     from warp_lsmps.surface import filter_zigzag
 
     n = 21
-    r = np.linspace(0.1, 0.0, n)
     tags = np.full(n, NodeTag.FREE, dtype=np.int32)
     tags[0], tags[-1] = NodeTag.CONTACT, NodeTag.AXIS
     normals = np.tile([0.0, 1.0], (n, 1))
     k = np.arange(n)
-    quad = np.column_stack([np.zeros(n), 1e-3 * (1.0 + 0.3 * k + 0.02 * k**2)])
     # even about the axis end (index n - 1) so that the mirror continuation is quadratic too
-    quad[:, 1] = 1e-3 * (1.0 + 0.02 * (k - (n - 1)) ** 2)
+    quad = np.column_stack([np.zeros(n), 1e-3 * (1.0 + 0.02 * (k - (n - 1)) ** 2)])
     np.testing.assert_allclose(filter_zigzag(quad, tags, normals, 1 / 16), quad, rtol=0, atol=1e-15)
     zig = np.column_stack([np.zeros(n), 1e-3 * (-1.0) ** k])
     out = filter_zigzag(zig, tags, normals, 1 / 16)

@@ -82,7 +82,8 @@ class _WidenedFit:
         self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1)
         self.retry = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
         self.wide = None
-        self.shepard = None
+        self.shepard = None  #: (indices, weights) per Shepard fallback row, or None
+        self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
         if self.retry.size:
             qw = wp.array(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), dtype=wp.vec3d, device=dev)
             self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1)
@@ -576,16 +577,17 @@ class Simulation:
         role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
         return _WidenedFit(self, cloud, self.xs, role)
 
-    def _wall_clearance(self, x: np.ndarray) -> np.ndarray:
-        """Pushes that keep particles at least WALL_CLEARANCE l0 inside every wall line."""
+    def _wall_clearance(self, x: np.ndarray, clearance: float = WALL_CLEARANCE) -> np.ndarray:
+        """Pushes that keep points at least ``clearance`` l0 inside every wall line (default
+        WALL_CLEARANCE, for particles)."""
         push = np.zeros_like(x)
         for w in self.case.walls:
             n = np.asarray(w.normal)
             rel = x + push - np.asarray(w.p0)
             d = -rel @ n
             s = rel @ w.tangent
-            bad = (d < WALL_CLEARANCE * self.l0) & (s > 0) & (s < w.length)
-            push[bad] -= (WALL_CLEARANCE * self.l0 - d[bad])[:, None] * n
+            bad = (d < clearance * self.l0) & (s > 0) & (s < w.length)
+            push[bad] -= (clearance * self.l0 - d[bad])[:, None] * n
         return push
 
     def _clip_to_walls(self, xs: np.ndarray) -> np.ndarray:
@@ -597,13 +599,7 @@ class Simulation:
         """
         xs = xs.copy()
         free = self.tags == NodeTag.FREE
-        for w in self.case.walls:
-            n = np.asarray(w.normal)
-            rel = xs - np.asarray(w.p0)
-            d = -rel @ n
-            s = rel @ w.tangent
-            bad = free & (d < SURFACE_WALL_MARGIN * self.l0) & (s > 0) & (s < w.length)
-            xs[bad] -= (SURFACE_WALL_MARGIN * self.l0 - d[bad])[:, None] * n
+        xs[free] += self._wall_clearance(xs[free], SURFACE_WALL_MARGIN)
         return xs
 
     def _reseed(self):
@@ -613,8 +609,9 @@ class Simulation:
         where a hole wider than the spacing opens between the surface mesh and the particles (the
         surface rose), a particle is inserted at l0 below the surface node (never closer than
         WALL_CLEARANCE l0 to a wall: below a steep surface at a wall, l0 along the normal can
-        cross the wall), its velocity and pressure taken from a linear type-B fit of its neighbours. Particles carry no mass (§2.5),
-        so this changes no conservation law: the volume is that of the surface mesh.
+        cross the wall), its velocity and pressure taken from a linear type-B fit of its
+        neighbours. Particles carry no mass (§2.5), so this changes no conservation law: the
+        volume is that of the surface mesh.
         """
         if len(self.xs) == 0:
             # closed or periodic domain: nothing moves a surface inward, and no insertion could
@@ -660,7 +657,6 @@ class Simulation:
     def _interpolate(self, at: np.ndarray, fields: np.ndarray) -> np.ndarray:
         """Linear type-B fit of particle fields at new points (METHOD.md §1.3); axis parities apply."""
         cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device, periodic=self.periodic)
-        q = wp.array(np.column_stack([at, np.zeros(len(at))]), dtype=wp.vec3d, device=self.device)
         fit = _WidenedFit(self, cloud, at, None)
         parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
         return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k])[:, 0] for k in range(fields.shape[1])])

@@ -12,8 +12,7 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = [
-    "filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume"]
+__all__ = ["filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume"]
 
 
 class NodeTag(IntEnum):
