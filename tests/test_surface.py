@@ -165,3 +165,39 @@ def test_signed_distance_candidate_search_equals_the_dense_one():
         d1, n1 = signed_distance(pts, nodes, closed=closed)
         np.testing.assert_array_equal(d0, d1)
         np.testing.assert_array_equal(n0, n1)
+
+
+@pytest.mark.parametrize("radius", [0.05, 1.0, 1e3])
+def test_redistribute_keeps_nodes_on_their_circle_down_to_nearly_straight_arcs(radius):
+    """Unevenly spaced nodes on a circle move towards even spacing and stay on the circle (METHOD.md
+    §4.6) for radii from 5 to 1e5 spacings: the error is round-off of the coordinates (rtol 1e-15
+    of R), not R eps^(1/2)."""
+    from warp_lsmps.surface import redistribute
+
+    rng = np.random.default_rng(3)
+    ang = np.cumsum(rng.uniform(0.5, 1.5, 12)) * 0.01 / radius
+    nodes = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    tags = np.array([NodeTag.CONTACT] + [NodeTag.FREE] * 10 + [NodeTag.CONTACT])
+    out = redistribute(nodes, tags)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), radius, rtol=1e-15 * max(1.0, radius / 10.0) + 1e-15)
+    spread = lambda p: np.ptp(np.linalg.norm(np.diff(p, axis=0), axis=1))  # noqa: E731
+    assert spread(out) < spread(nodes)  # spacing evened out
+    np.testing.assert_array_equal(out[[0, -1]], nodes[[0, -1]])
+
+
+def test_redistribute_leaves_a_flat_surface_with_round_off_noise_flat():
+    """A surface at rest, straight to round-off (1e-14 to 1e-12 m on l0 = 1e-2 m), stays straight:
+    the circle through three nearly collinear nodes has a radius of up to ~1e10 m, and the
+    centre-and-radius form of the lift moved a node by ~R eps ~ 4e-7 m in one step, which started the
+    soak's instability (issue #7, docs/robustness.md §6). Bound: 1.5 times the noise plus 1e-15 m
+    (the arc through three noisy nodes bulges by at most h/8 beyond the chord for the midpoint of
+    the next segment, and by D(s_q)/D(s_p) <= 1.25 times for a node within a quarter chord of the centre)."""
+    from warp_lsmps.surface import _arc_midpoint, redistribute
+
+    rng = np.random.default_rng(0)
+    for noise in np.repeat([1e-14, 1e-13, 1e-12], 10):
+        nodes = np.column_stack([np.linspace(0.1, 0.0, 11), 0.1 + rng.normal(0.0, noise, 11)])
+        tags = np.array([NodeTag.CONTACT] + [NodeTag.FREE] * 9 + [NodeTag.CONTACT])
+        out = redistribute(nodes, tags)
+        assert np.max(np.abs(out[:, 1] - 0.1)) <= 1.5 * np.max(np.abs(nodes[:, 1] - 0.1)) + 1e-15
+        assert abs(_arc_midpoint(nodes[4], nodes[5], nodes[6])[1] - 0.1) <= 1.5 * np.max(np.abs(nodes[4:7, 1] - 0.1)) + 1e-15

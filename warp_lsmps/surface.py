@@ -278,12 +278,38 @@ def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, clos
     return out
 
 
+def _arc_height(s: float, half: float, s_p: float, h_p: float) -> float:
+    """Height above a chord of the circle through the chord's ends (-half, 0), (half, 0) and a
+    point (s_p, h_p), at the chord coordinate s: the arc on the point's side, or h_p where the
+    circle does not reach s.
+
+    Written in the chord frame with the curvature-like k = 1/c (c the centre's height), so that a
+    nearly straight arc loses no digits: the centre-and-radius form subtracts two numbers of the
+    size of the radius (l0^2 / h_p, up to 1e11 m on a flat surface), and on a tank at rest it
+    lifted a node by ~R eps = 4e-7 m in one step (the soak of issue #7). With D = half^2 - s^2,
+    the minor arc is y = -D k / (1 + sqrt(1 + D k^2)), which tends to h_p D(s) / D(s_p) as
+    h_p -> 0 and is exactly 0 on a straight line.
+    """
+    d_p = half * half - s_p * s_p
+    d = half * half - s * s
+    if h_p == 0.0:
+        return 0.0
+    if h_p * h_p < d_p:  # the point lies on the minor arc (inside the circle on the chord as diameter)
+        k = 2.0 * h_p / (h_p * h_p - d_p)
+        disc = 1.0 + d * k * k
+        return -d * k / (1.0 + np.sqrt(disc)) if disc >= 0.0 else h_p
+    c = (h_p * h_p - d_p) / (2.0 * h_p)  # major arc (a fold): the centre lies on the point's side
+    disc = c * c + d
+    return c + np.sign(c) * np.sqrt(disc) if disc >= 0.0 else h_p
+
+
 def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.ndarray:
     """Tangential redistribution of free nodes towards the arc-length midpoint of their neighbours (METHOD.md §4.6).
 
     Each free interior node moves along the chord of its neighbours by ``relax`` times its offset
-    from their midpoint, then back onto the circle through (prev, node, next), so the enclosed
-    volume changes only at O(l^3). End nodes (axis, contact, pinned) do not move.
+    from their midpoint, then back onto the circle through (prev, node, next) (:func:`_arc_height`),
+    so the enclosed volume changes only at O(l^3) and a straight surface stays exactly straight.
+    End nodes (axis, contact, pinned) do not move.
     """
     out = nodes.copy()
     for s in range(1, len(nodes) - 1):
@@ -295,41 +321,31 @@ def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.
         if not length > 0.0:  # coincident neighbours (a fold): leave the node; remesh merges them
             continue
         t = chord / length
-        q = p + relax * np.dot(0.5 * (a + b) - p, t) * t
         n = np.array([t[1], -t[0]])
-        u, v = a - p, b - p
-        cross = u[0] * v[1] - u[1] * v[0]
-        if abs(cross) > 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
-            uu, vv = u @ u, v @ v
-            centre = p + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
-            radius = np.linalg.norm(p - centre)
-            # the point of the circle on the line through q along n, on the node's side of the centre
-            w = q - centre
-            along = np.dot(w, n)
-            perp = w - along * n
-            h2 = radius**2 - perp @ perp
-            if h2 > 0:
-                q = centre + perp + np.sign(np.dot(p - centre, n) or 1.0) * np.sqrt(h2) * n
-        out[s] = q
+        m = 0.5 * (a + b)
+        s_p, h_p = float(np.dot(p - m, t)), float(np.dot(p - m, n))
+        s_q = (1.0 - relax) * s_p
+        out[s] = m + s_q * t + _arc_height(s_q, 0.5 * length, s_p, h_p) * n
     return out
 
 
 def _arc_midpoint(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Midpoint of chord (a, b) lifted onto the minor arc of the circle through (a, b, c)
-    (the chord midpoint if the three points are collinear)."""
+    (the chord midpoint if the three points are collinear; :func:`_arc_height`)."""
     m = 0.5 * (a + b)
-    u, v = b - a, c - a
-    cross = u[0] * v[1] - u[1] * v[0]
-    if abs(cross) <= 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
+    chord = b - a
+    length = np.linalg.norm(chord)
+    if not length > 0.0:
         return m
-    uu, vv = u @ u, v @ v
-    centre = a + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
-    radius = np.linalg.norm(a - centre)
-    d = m - centre
-    nd = np.linalg.norm(d)
-    if nd == 0.0:
+    t = chord / length
+    n = np.array([t[1], -t[0]])
+    s_c, h_c = float(np.dot(c - m, t)), float(np.dot(c - m, n))
+    half = 0.5 * length
+    d_c = half * half - s_c * s_c
+    if h_c == 0.0 or h_c * h_c == d_c:
         return m
-    return centre + radius * d / nd  # midpoint of the minor arc (segments are short next to R)
+    k = 2.0 * h_c / (h_c * h_c - d_c)  # 1 / (the centre's height above the chord)
+    return m + (-half * half * k / (1.0 + np.sqrt(1.0 + half * half * k * k))) * n  # the minor arc at s = 0
 
 
 def filter_zigzag(displacement: np.ndarray, tags: np.ndarray, normals: np.ndarray, strength: float) -> np.ndarray:
