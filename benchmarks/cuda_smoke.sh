@@ -8,18 +8,24 @@ pip install -q --no-deps --no-build-isolation --no-index --target /tmp/site . > 
 nvidia-smi --query-gpu=name --format=csv > $OUT/gpu.txt
 cd /tmp && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout 300 python -m pytest -q -p no:cacheprovider $OLDPWD/tests/test_viscosity.py $OLDPWD/tests/test_poiseuille_startup.py $OLDPWD/tests/test_pressure.py -x 2>&1 | tail -15 > $OUT/tests.txt
 cd $OLDPWD
-timeout 180 python - > $OUT/timing.jsonl 2>$OUT/timing.err <<'PY'
+timeout 240 python - > $OUT/timing.jsonl 2>$OUT/timing.err <<'PY'
 import time, json, warp as wp
 wp.config.quiet = True
 from warp_lsmps.cases import rod_climbing
 from warp_lsmps.solver import Simulation
-for dev in ("cuda:0",):
-    case = rod_climbing.make(variant="W-B", coarse=True, omega=5.0)
+import cProfile, pstats, io
+for dev, coarse, l0 in (("cuda:0", True, None), ("cuda:0", False, 6.25e-4)):
+    case = rod_climbing.make(variant="W-B", coarse=coarse, omega=5.0, l0=l0)
     sim = Simulation(case, device=dev)
     for _ in range(3): sim.step()
-    t0 = time.perf_counter(); n = 20
+    t0 = time.perf_counter(); n = 10
+    prof = cProfile.Profile(); prof.enable()
     for _ in range(n): d = sim.step()
+    prof.disable(); wp.synchronize()
     dt = (time.perf_counter() - t0) / n
-    print(json.dumps({"case": "rod_climbing W-B coarse", "device": wp.get_device(dev).name, "particles": len(sim.x), "s_per_step": dt, "ppe_iterations": d.ppe_iterations, "viscous_iterations": d.viscous_iterations, **{k: v for k, v in case.report(sim).items() if isinstance(v, float)}}), flush=True)
+    s = io.StringIO(); pstats.Stats(prof, stream=s).sort_stats("cumulative").print_stats(35)
+    open(f"/tmp/prof_{len(sim.x)}.txt", "w").write(s.getvalue())
+    import os, shutil; shutil.copy(f"/tmp/prof_{len(sim.x)}.txt", os.environ["OUT"])
+    print(json.dumps({"case": f"rod_climbing W-B l0={case.l0}", "device": wp.get_device(dev).name, "particles": len(sim.x), "s_per_step": dt, "ppe_iterations": d.ppe_iterations, "viscous_iterations": d.viscous_iterations, **{k: v for k, v in case.report(sim).items() if isinstance(v, float)}}), flush=True)
 PY
 cat $OUT/tests.txt $OUT/timing.jsonl

@@ -201,3 +201,40 @@ def test_redistribute_leaves_a_flat_surface_with_round_off_noise_flat():
         out = redistribute(nodes, tags)
         assert np.max(np.abs(out[:, 1] - 0.1)) <= 1.5 * np.max(np.abs(nodes[:, 1] - 0.1)) + 1e-15
         assert abs(_arc_midpoint(nodes[4], nodes[5], nodes[6])[1] - 0.1) <= 1.5 * np.max(np.abs(nodes[4:7, 1] - 0.1)) + 1e-15
+
+
+def _redistribute_centre_radius(nodes, relax=0.5):
+    """Reference: the centre-and-radius form of the lift (accurate where the radius is of the size
+    of the segments), for free interior nodes."""
+    out = nodes.copy()
+    for s in range(1, len(nodes) - 1):
+        a, p, b = nodes[s - 1], nodes[s], nodes[s + 1]
+        t = (b - a) / np.linalg.norm(b - a)
+        q = p + relax * np.dot(0.5 * (a + b) - p, t) * t
+        n = np.array([t[1], -t[0]])
+        u, v = a - p, b - p
+        cross = u[0] * v[1] - u[1] * v[0]
+        uu, vv = u @ u, v @ v
+        centre = p + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
+        w = q - centre
+        perp = w - np.dot(w, n) * n
+        h2 = np.linalg.norm(p - centre) ** 2 - perp @ perp
+        if h2 > 0:
+            q = centre + perp + np.sign(np.dot(p - centre, n)) * np.sqrt(h2) * n
+        out[s] = q
+    return out
+
+
+def test_redistribute_matches_the_centre_and_radius_form_on_curved_and_folded_polylines():
+    """On polylines whose turning per node is O(1) (curved, and folded: a node beyond the circle on
+    its neighbours' chord as diameter) the chord-frame lift equals the centre-and-radius form,
+    which is accurate there, to 1e-9 of the spacing (2000 random polylines; round-off of the
+    reference grows like R / l where the polyline is nearly straight)."""
+    from warp_lsmps.surface import redistribute
+
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        m = 8
+        nodes = np.column_stack([np.cumsum(rng.uniform(0.3, 1.7, m)), rng.normal(0.0, rng.choice([0.1, 0.3, 1.0]), m)])
+        tags = np.array([NodeTag.CONTACT] + [NodeTag.FREE] * (m - 2) + [NodeTag.CONTACT])
+        np.testing.assert_allclose(redistribute(nodes, tags), _redistribute_centre_radius(nodes), atol=1e-9, rtol=0)

@@ -278,12 +278,12 @@ def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, clos
     return out
 
 
-def _arc_height(s: float, half: float, s_p: float, h_p: float) -> float:
+def _arc_height(s: float, half: float, s_p: float, h_p: float) -> float | None:
     """Height above a chord of the circle through the chord's ends (-half, 0), (half, 0) and a
-    point (s_p, h_p), at the chord coordinate s: the arc on the point's side, or h_p where the
-    circle does not reach s.
+    point (s_p, h_p) on its minor arc, at the chord coordinate s; None where the point is not on
+    the minor arc (h_p^2 >= half^2 - s_p^2: a fold) or the arc does not reach s.
 
-    Written in the chord frame with the curvature-like k = 1/c (c the centre's height), so that a
+    Written in the chord frame with k = 1/c (c the centre's height above the chord), so that a
     nearly straight arc loses no digits: the centre-and-radius form subtracts two numbers of the
     size of the radius (l0^2 / h_p, up to 1e11 m on a flat surface), and on a tank at rest it
     lifted a node by ~R eps = 4e-7 m in one step (the soak of issue #7). With D = half^2 - s^2,
@@ -291,16 +291,14 @@ def _arc_height(s: float, half: float, s_p: float, h_p: float) -> float:
     h_p -> 0 and is exactly 0 on a straight line.
     """
     d_p = half * half - s_p * s_p
-    d = half * half - s * s
     if h_p == 0.0:
         return 0.0
-    if h_p * h_p < d_p:  # the point lies on the minor arc (inside the circle on the chord as diameter)
-        k = 2.0 * h_p / (h_p * h_p - d_p)
-        disc = 1.0 + d * k * k
-        return -d * k / (1.0 + np.sqrt(disc)) if disc >= 0.0 else h_p
-    c = (h_p * h_p - d_p) / (2.0 * h_p)  # major arc (a fold): the centre lies on the point's side
-    disc = c * c + d
-    return c + np.sign(c) * np.sqrt(disc) if disc >= 0.0 else h_p
+    if not h_p * h_p < d_p:
+        return None
+    d = half * half - s * s
+    k = 2.0 * h_p / (h_p * h_p - d_p)
+    disc = 1.0 + d * k * k
+    return -d * k / (1.0 + np.sqrt(disc)) if disc >= 0.0 else None
 
 
 def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.ndarray:
@@ -325,7 +323,25 @@ def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.
         m = 0.5 * (a + b)
         s_p, h_p = float(np.dot(p - m, t)), float(np.dot(p - m, n))
         s_q = (1.0 - relax) * s_p
-        out[s] = m + s_q * t + _arc_height(s_q, 0.5 * length, s_p, h_p) * n
+        y = _arc_height(s_q, 0.5 * length, s_p, h_p)
+        if y is not None:
+            out[s] = m + s_q * t + y * n
+            continue
+        # a fold (the node off the minor arc between its neighbours): the radius is of the size of
+        # the segments, so the centre-and-radius form is accurate here
+        q = p + relax * np.dot(m - p, t) * t
+        u, v = a - p, b - p
+        cross = u[0] * v[1] - u[1] * v[0]
+        if abs(cross) > 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
+            uu, vv = u @ u, v @ v
+            centre = p + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
+            radius = np.linalg.norm(p - centre)
+            w = q - centre  # the point of the circle on the line through q along n, on the node's side of the centre
+            perp = w - np.dot(w, n) * n
+            h2 = radius**2 - perp @ perp
+            if h2 > 0:
+                q = centre + perp + np.sign(np.dot(p - centre, n) or 1.0) * np.sqrt(h2) * n
+        out[s] = q
     return out
 
 
