@@ -27,7 +27,7 @@ Usage::
 
 Cost, measured with ``--steps 1000``: 10.2 s for 1e3 steps of the default (100 particles) on one
 CPU core of the (shared, 2-core) development machine, 98 steps/s, so about 17 min for the 1e5
-steps; the figures grew from 1.4e-13 to 8.5e-13 sqrt(g H) (speed) and 2.6e-14 to 1.3e-13 l0
+steps (the full run took 750 s, 133 steps/s); the figures grew from 1.4e-13 to 8.5e-13 sqrt(g H) (speed) and 2.6e-14 to 1.3e-13 l0
 (surface) over the 1e3 steps (docs/robustness.md). SIGINT / SIGTERM stop after the current step
 with the final line (exit status 130 / 143).
 """
