@@ -52,8 +52,8 @@ def droplet_figures(t, z, case) -> dict:
     p = case.params
     planar = p.get("geometry") == "planar"
     out = {"theory_period": (droplet.planar_period if planar else droplet.rayleigh_period)(p["R"], p["sigma"], p["rho"])}
-    if not planar:  # Lamb's (l - 1)(2 l + 1) nu / R^2; METHOD.md gives no planar decay rate
-        out["lamb_decay_rate"] = 5.0 * p["mu"] / p["rho"] / p["R"] ** 2
+    # Lamb's (l - 1)(2 l + 1) nu / R^2; planar: 2 n (n - 1) nu / R^2 (droplet.planar_decay_rate)
+    out["lamb_decay_rate"] = (droplet.planar_decay_rate if planar else droplet.lamb_decay_rate)(p["R"], p["mu"], p["rho"])
     z = np.asarray(z) - np.mean(z)
     k = np.flatnonzero(np.diff(np.sign(z)) != 0)
     crossings = [t[i] - z[i] * (t[i + 1] - t[i]) / (z[i + 1] - z[i]) for i in k]

@@ -50,6 +50,20 @@ def planar_period(R: float, sigma: float, rho: float, n: int = 2) -> float:
     return float(2 * np.pi / np.sqrt(n * (n**2 - 1) * sigma / (rho * R**3)))
 
 
+def lamb_decay_rate(R: float, mu: float, rho: float, l: int = 2) -> float:
+    """Amplitude decay rate of the l-th mode of a weakly viscous drop, (l - 1)(2 l + 1) mu / (rho R^2)
+    [1/s] (Lamb 1932, §355; METHOD.md §9.5)."""
+    return float((l - 1) * (2 * l + 1) * mu / (rho * R**2))
+
+
+def planar_decay_rate(R: float, mu: float, rho: float, n: int = 2) -> float:
+    """Amplitude decay rate of the n-th mode of a weakly viscous planar drop (liquid cylinder),
+    2 n (n - 1) mu / (rho R^2) [1/s]: the dissipation 2 mu int e:e dA = mu oint d_r |grad phi|^2 ds
+    of the potential flow phi = A r^n cos(n theta), 4 pi mu A^2 n^2 (n - 1) R^(2n-2), over twice its
+    energy rho pi n A^2 R^(2n) (the 2D analogue of Lamb's dissipation method; not in METHOD.md)."""
+    return float(2 * n * (n - 1) * mu / (rho * R**2))
+
+
 @checked_parameters(PARAMETERS)
 def make(*, R=0.01, sigma=0.07, rho=1000.0, mu=0.01, amplitude=0.05, l0=None, t_end=0.6, coarse=False, geometry="axisymmetric") -> CaseSetup:
     """Droplet (SI units; see PARAMETERS). ``coarse=True`` sets l0 = R/10 unless ``l0`` is given."""

@@ -53,7 +53,8 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
     A u_f + K u_known equals the viscous term of ``Simulation._acceleration`` (the difference of
     its evaluations with and without viscosity, divided by nu) to round-off (measured <= 5e-13;
     bound 1e-10), in every component: surface-node fits eliminated exactly, walls as data, the
-    swirl's stress-free Neumann data at the surface through the fitted u_theta."""
+    swirl's stress-free Neumann data at the surface through the fitted u_theta, the in-plane
+    components' tangential-stress Neumann data (``_tangential_neumann``) as the solve's ``extra``."""
     sim = Simulation(make(), device=DEVICE)
     for _ in range(2):
         sim.step()
@@ -63,6 +64,7 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
     uf = np.random.default_rng(1).normal(size=(nf, len(comps)))
     U = [sim._array(np.concatenate([uf[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
     zero = sim._array(np.zeros(len(pts)))
+    g_t, g_t_phi = sim._tangential_neumann(fit, U, nf, len(pts))
     with_nu = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=True)
     without = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=False)
     nu = sim.mu_laplacian / sim.rho
@@ -78,6 +80,10 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
         if c == 2:  # the swirl's stress-free Neumann data at the surface nodes: n_r u_theta / r (Newtonian)
             inv_r = np.divide(1.0, sim.xs[:, 0], out=np.zeros(ns), where=sim.xs[:, 0] > 0)
             got = got + op.N[:, nf : nf + ns] @ (sim._step_normals[:, 0] * inv_r * (fm @ uf[:, c]))
+        else:  # the tangential stress balance: d_n u at the surface nodes, explicit data
+            got = got + op.N[:, nf : nf + ns] @ g_t[c].numpy()[nf : nf + ns]
+            if mode == "vector":
+                got = got + op.N_phi[:, nf : nf + ns] @ g_t_phi.numpy()[nf : nf + ns]
         assert np.max(np.abs(got - expected)) <= 1e-10 * np.max(np.abs(expected)), c
 
 

@@ -293,13 +293,21 @@ class Simulation:
             it (and within 0.008 s when D was taken from the implicit u* instead), and ran
             without it. In a viscometric flow (Couette, rod climbing at steady state) the term is
             zero; without it the transients of the surface lose that part of their damping.
+        surface_tangential_stress: impose the tangential stress balance 2 mu D_nt + tau_nt = 0 at
+            the surface nodes (METHOD.md §4.3) as Neumann data of the in-plane components' viscous
+            stencils (:meth:`_tangential_neumann`; default True). False: the nodes carry the
+            fitted velocity as Dirichlet data, which imposes no stress condition. Measured on the
+            droplets at R/10: decay rate 0.41 against Lamb's 0.5 1/s (axisymmetric l = 2; 0.19
+            without) and 0.413 against 0.4 1/s (planar n = 2; 0.26 without); the price is a
+            larger near-surface divergence after the approximate projection at coarse resolution
+            (planar drop area drift 1.6e-3 against 4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress: bool = True):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
-        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress)
+        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress)
         check_case(case)
         if not (0 < cfl <= 1):
             raise ValueError(f"cfl must lie in (0, 1]; got {cfl!r}")
@@ -360,6 +368,7 @@ class Simulation:
         self.viscosity = viscosity
         self.volume_correction = bool(case.volume_correction if volume_correction is None else volume_correction)
         self.surface_viscous_stress = bool(viscosity == "explicit" if surface_viscous_stress is None else surface_viscous_stress)
+        self.surface_tangential_stress = bool(surface_tangential_stress)
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
         self.u = case.velocity.copy()
@@ -388,6 +397,8 @@ class Simulation:
         self._diag = Diagnostics()
         self._step_normals = None  #: outward surface normals of the current step's configuration
         self._swirl_traction = None  #: (tau . n)_theta at the surface nodes of the current step (Oldroyd-B)
+        self._surface_plane_stress = None  #: in-plane block of tau at the surface nodes of the current step (Oldroyd-B)
+        self._step_tangential = None  #: the implicit viscous solves' tangential-stress Neumann data of the current step
 
     # ------------------------------------------------------------------ geometry
 
@@ -468,7 +479,7 @@ class Simulation:
         pts = np.vstack([self.x, self.xs, xw])
         kind = np.concatenate([np.full(nf, PointKind.FLUID), np.full(ns, PointKind.SURFACE), np.full(nwall, PointKind.WALL)]).astype(np.int32)
         sn, kappa = self._surface_geometry()
-        self._step_normals, self._swirl_traction = sn, None
+        self._step_normals, self._swirl_traction, self._surface_plane_stress = sn, None, None
         # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
         normals = np.vstack([np.zeros((nf, 2)), sn.reshape(ns, 2), nw])
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
@@ -500,6 +511,7 @@ class Simulation:
         if self.polymer is not None:
             poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero)
             p_surface += np.einsum("ni,nij,nj->n", sn, poly["surface_stress"], sn)
+            self._surface_plane_stress = poly["surface_stress"]
             if axi:  # (tau . n)_theta at the surface nodes, for the swirl's stress-free condition
                 full = poly["surface_full"]
                 self._swirl_traction = full[:, 0, 1] * sn[:, 0] + full[:, 1, 2] * sn[:, 1]
@@ -544,6 +556,9 @@ class Simulation:
             # the solve sees the incremental form of the projection, so that its steady state is
             # the steady Stokes balance for any dt (without it, it is off by dt nu L_h grad P / rho)
             known = [np.concatenate([np.zeros(ne), vw[:, c]]) for c in comps]
+            # the tangential stress balance's Neumann data from u^E (explicit; _tangential_neumann)
+            g_t, g_t_phi = self._tangential_neumann(fit, [us_host[c] for c in range(2)], nf, len(pts))
+            self._step_tangential = ([a.numpy()[nf:ne] for a in g_t], g_t_phi.numpy()[nf:ne])
             for c in comps:
                 lag = dt / self.rho * Dp_k[:, c] if (Dp_k is not None and c < 2) else 0.0
                 us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lag, known[c], nf, ns, dt)
@@ -671,16 +686,17 @@ class Simulation:
         convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
         out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
+        g_t, g_t_phi = self._tangential_neumann(fit, U, nf, len(r_all))
         if not self.axisymmetric:
             D = [vel[c].apply(U[c], zero) for c in range(2)]
-            V = [visc[c].apply(Us[c], zero) for c in range(2)]
+            V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
             wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
         D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
         g_u, g_phi = self._swirl_neumann(Us[2].numpy()[nf:ne], nf, len(r_all))
-        V = [visc[c].apply(Us[c], g_u if c == 2 else zero, parity=PARITY[c]) for c in range(3)]
+        V = [visc[c].apply(Us[c], g_u if c == 2 else g_t[c], parity=PARITY[c]) for c in range(3)]
         reduced = self._with_surface_velocity(fit, [self._reduced(U[c], r_all) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
-        phi = [visc[c].apply(reduced[k], g_phi if c == 2 else zero, parity=1.0) for k, c in enumerate((0, 2))]  # u_r / r, u_theta / r
+        phi = [visc[c].apply(reduced[k], g_phi if c == 2 else g_t_phi, parity=1.0) for k, c in enumerate((0, 2))]  # u_r / r, u_theta / r
         wp.launch(
             ki.acceleration_axisymmetric, nf,
             inputs=[self._cloud_x, U[0], U[1], U[2], D[0], D[1], D[2], V[0], V[1], V[2], phi[0], phi[1], nu, g3, convect, wp.float64(self.re)],
@@ -711,6 +727,47 @@ class Simulation:
             g_phi[nf : nf + ns] = offset_phi
         return self._array(g_u), self._array(g_phi)
 
+    def _tangential_neumann(self, fit, U, nf: int, npts: int) -> tuple:
+        """Neumann data of the in-plane components' viscous stencils at the surface nodes (METHOD.md
+        §4.3, tangential part): the normal derivative of the velocity d_n u at each node, from
+
+            t . d_n u = -n . d_t u - (t . tau . n) / mu      (zero tangential stress, 2 mu D_nt + tau_nt = 0)
+            n . d_n u = -t . d_t u - u_r / r                 (continuity; no u_r / r in planar geometry)
+
+        with d_t u = t . grad u and u_r taken from the type-B fit of the particles' velocities U,
+        tau from the fit of their stress (0 for a Newtonian fluid), t = (-n_b, n_a). The data are
+        explicit (from U) while the stencil's Neumann rows are implicit in the particles' values.
+        Without it the surface nodes carried the fitted velocity as Dirichlet data, which imposes
+        no stress condition at all (the droplet was under-damped by 62 %). Returns
+        ([g_a, g_b], g_phi) over the step's real points (zero off the surface nodes); g_phi is the
+        normal derivative of u_r / r (axisymmetric; 0 on an axis node)."""
+        ns = len(self.xs)
+        g = [np.zeros(npts), np.zeros(npts)]
+        g_phi = np.zeros(npts)
+        if ns and self.surface_tangential_stress:
+            axi = self.axisymmetric
+            fits = [fit.apply(U[c] if isinstance(U[c], wp.array) else self._array(U[c]), parity=PARITY[c] if axi else 1.0) for c in range(2)]
+            fits = [f.numpy() if isinstance(f, wp.array) else np.asarray(f) for f in fits]
+            grad = np.stack([fits[0][:, 1:3], fits[1][:, 1:3]], axis=1)  # grad[s, c, d] = d u_c / d x_d
+            n = self._step_normals
+            t = np.column_stack([-n[:, 1], n[:, 0]])
+            d_t = np.einsum("scd,sd->sc", grad, t)
+            dn_t = -np.einsum("sc,sc->s", d_t, n)
+            if self._surface_plane_stress is not None:
+                dn_t -= np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
+            dn_n = -np.einsum("sc,sc->s", d_t, t)
+            if axi:
+                r = self.xs[:, 0]
+                dn_n -= np.where(r > 0, fits[0][:, 0] / np.where(r > 0, r, 1.0), grad[:, 0, 0])  # u_r / r -> d u_r / d r on the axis
+            d_n = dn_n[:, None] * n + dn_t[:, None] * t
+            for c in range(2):
+                g[c][nf : nf + ns] = d_n[:, c]
+            if axi:
+                r = self.xs[:, 0]
+                inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
+                g_phi[nf : nf + ns] = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
+        return [self._array(a) for a in g], self._array(g_phi)
+
     def _swirl_neumann_terms(self) -> tuple:
         """The surface nodes' swirl Neumann data as g_u = gain u_theta + offset_u and
         g_phi = offset_phi (:meth:`_swirl_neumann`): gain = n_r / r, offset_u = -(tau . n)_theta / mu,
@@ -739,6 +796,10 @@ class Simulation:
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
             A = op.A + op.N[:, surf] @ sp.diags(gain) @ fit_matrix
             extra = op.N[:, surf] @ offset_u + op.N_phi[:, surf] @ offset_phi
+        elif c < 2 and ns and self.surface_tangential_stress:  # the in-plane tangential stress balance (_tangential_neumann)
+            surf = slice(nf, nf + ns)
+            g_s, g_phi_s = self._step_tangential
+            extra = op.N[:, surf] @ g_s[c] + (op.N_phi[:, surf] @ g_phi_s if (axi and c == 0) else 0.0)
         # issue #7 (found by fuzzing the solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no
         # relative tolerance can meet; as for the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off
         speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
@@ -969,6 +1030,8 @@ class Simulation:
         if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3) but swirl_slip lids
             wall = np.flatnonzero(kind == PointKind.WALL)
             role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
+            if surface and self.surface_tangential_stress:  # the tangential stress balance (§4.3): see _tangential_neumann
+                role[kind == PointKind.SURFACE] = Role.NEUMANN
         else:
             if swirl_slip is not None:
                 role[np.flatnonzero(kind == PointKind.WALL)[swirl_slip]] = Role.NEUMANN
