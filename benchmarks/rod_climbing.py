@@ -31,11 +31,12 @@ def main() -> None:
     ap.add_argument("--report-every", type=float, default=0.5, help="progress interval [s]")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default=None, help="directory for the surface-profile CSV files")
-    ap.add_argument("--checkpoint-dir", default=None, help="write each run's final state there (continue with --restart)")
+    ap.add_argument("--checkpoint-dir", default=None, help="write each run's state there at every report and at the end (continue with --restart); SIGINT / SIGTERM finish the step and write it")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
     args = ap.parse_args()
     wp.config.quiet = True
     from warp_lsmps.cases import rod_climbing
+    from warp_lsmps.interrupt import deferred_signals
     from warp_lsmps.solver import Simulation
     from warp_lsmps.viscoelastic_theory import annulus_surface
 
@@ -55,23 +56,32 @@ def main() -> None:
             t0 = time.perf_counter()
             nxt = sim.time + args.report_every
             status = "ok"
-            try:
-                while sim.time < args.t_end - 1e-12:
-                    sim.step()
-                    if sim.time >= nxt - 1e-12:
-                        nxt += args.report_every
-                        print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **case.report(sim)}), flush=True)
-            except FloatingPointError as exc:
-                status = f"diverged: {exc}"
+            p = case.params
+            tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
+            ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
+            if ck_path:
+                os.makedirs(args.checkpoint_dir, exist_ok=True)
+            with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
+                try:
+                    while sim.time < args.t_end - 1e-12 and stop.signal is None:
+                        sim.step()
+                        if sim.time >= nxt - 1e-12:
+                            nxt += args.report_every
+                            print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **case.report(sim)}), flush=True)
+                            if ck_path:  # the last good state, written atomically
+                                sim.checkpoint(ck_path)
+                except FloatingPointError as exc:
+                    status = f"diverged: {exc}"
+            if stop.signal is not None:
+                status = f"stopped by {stop.name}"
             rep = case.report(sim)
             d = sim.diagnostics()
             print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
                               "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, **rep}), flush=True)  # fmt: skip
-            p = case.params
-            tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
-            if args.checkpoint_dir and status == "ok":
-                os.makedirs(args.checkpoint_dir, exist_ok=True)
-                sim.checkpoint(os.path.join(args.checkpoint_dir, tag + ".h5"))
+            if ck_path and not status.startswith("diverged"):
+                sim.checkpoint(ck_path)
+            if stop.signal is not None:
+                return
             if args.out and status == "ok":  # no profile of a diverged run
                 os.makedirs(args.out, exist_ok=True)
                 xs = sim.state()["surface_position"]
