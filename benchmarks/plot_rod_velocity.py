@@ -6,7 +6,7 @@ Reads the final states that ``benchmarks/rod_climbing.py --checkpoint-dir`` writ
 run, the meridional velocity (u_r, u_z) as arrows over the swirl u_theta / (Omega a) in colour,
 with the surface mesh: ``rod_climbing_velocity.png`` (one panel per checkpoint). It writes the
 particle fields of each run as CSV (r, z [m]; u_r, u_z, u_theta [m/s]) to
-``--data/rod_climbing_<variant>_lam<lam>_velocity.csv`` and prints one JSON line per run with the
+``--data/rod_climbing_velocity_<variant>_lam<lam>.csv`` and prints one JSON line per run with the
 secondary-flow figures: the mean u_z of the particles within 3 l0 of the rod in the upper half of
 the liquid (the climbing flow: up the rod for an Oldroyd-B fluid, down for a Newtonian one, whose
 centrifugal force throws the liquid outward at the top) and the largest meridional speed, both
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
         print(json.dumps(fig_row), flush=True)
         os.makedirs(args.data, exist_ok=True)
         x, u, w = np.asarray(st["x"]), np.asarray(st["u"]), np.asarray(st["w"])
-        name = os.path.join(args.data, f"rod_climbing_{params['variant']}_lam{params['lam']:g}_velocity.csv")
+        name = os.path.join(args.data, f"rod_climbing_velocity_{params['variant']}_lam{params['lam']:g}.csv")
         tmp = name + ".tmp"
         np.savetxt(tmp, np.column_stack([x, u, w]), delimiter=",", header="r_m,z_m,u_r_m_s,u_z_m_s,u_theta_m_s", comments="", fmt="%.6e")
         os.replace(tmp, name)
