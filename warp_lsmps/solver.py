@@ -295,15 +295,19 @@ class Simulation:
             zero; without it the transients of the surface lose that part of their damping.
         surface_tangential_stress: impose the tangential stress balance 2 mu D_nt + tau_nt = 0 at
             the surface nodes (METHOD.md §4.3) as Neumann data of the in-plane components' viscous
-            stencils (:meth:`_tangential_neumann`; default True). False: the nodes carry the
-            fitted velocity as Dirichlet data, which imposes no stress condition. Measured on the
-            droplets at R/10: decay rate 0.41 against Lamb's 0.5 1/s (axisymmetric l = 2; 0.19
-            without) and 0.413 against 0.4 1/s (planar n = 2; 0.26 without); the price is a
-            larger near-surface divergence after the approximate projection at coarse resolution
-            (planar drop area drift 1.6e-3 against 4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
+            stencils (:meth:`_tangential_neumann`). Default: True with explicit viscosity, False
+            with implicit viscosity, where the data (explicit, from u^E) meet a stiff solve: on
+            rod climbing W-B (nu dt / l0^2 = 13) the rod heights fell to 40-50 % below the
+            theory by 1.5 s and kept falling, while W-A (nu dt / l0^2 = 0.5) ran as before. False:
+            the nodes carry the fitted velocity as Dirichlet data, which imposes no stress
+            condition. Measured on the droplets at R/10 (explicit viscosity): decay rate 0.41
+            against Lamb's 0.5 1/s (axisymmetric l = 2; 0.19 without) and 0.413 against 0.4 1/s
+            (planar n = 2; 0.26 without); the price is a larger near-surface divergence after the
+            approximate projection at coarse resolution (planar drop area drift 1.6e-3 against
+            4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress: bool = True):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
@@ -368,7 +372,7 @@ class Simulation:
         self.viscosity = viscosity
         self.volume_correction = bool(case.volume_correction if volume_correction is None else volume_correction)
         self.surface_viscous_stress = bool(viscosity == "explicit" if surface_viscous_stress is None else surface_viscous_stress)
-        self.surface_tangential_stress = bool(surface_tangential_stress)
+        self.surface_tangential_stress = bool(viscosity == "explicit" if surface_tangential_stress is None else surface_tangential_stress)
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
         self.u = case.velocity.copy()

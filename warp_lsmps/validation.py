@@ -115,7 +115,7 @@ def checked_parameters(parameters: dict):
     return wrap
 
 
-def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=True) -> None:
+def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None) -> None:
     """Kind checks of :class:`~warp_lsmps.solver.Simulation`'s numeric options (finite real
     numbers, not strings or None; their ranges, the string options and the device are checked
     where Simulation resolves them), the damping pair, the backend and the flags; ValueError names the option."""
