@@ -11,6 +11,15 @@ frequency of the leading mode, where it lives).
 Usage: python benchmarks/projection_stability.py [--cases tank axitank cylinder drop] [--re 2.5 3.1]
        [--predictors euler heun] [--omegas 0 5 10] [--dt 0 1.5e-3]
 Cost: 2-3 N steps per configuration (N ~ 100-200 particles): seconds to a minute on one CPU core.
+
+``--full-state`` instead linearises the whole step of the planar tank at rest with gravity (the
+soak's and the sloshing tank's configuration, docs/robustness.md §6, docs/sloshing_notes.md):
+the state is the particle positions and velocities and the surface nodes (the contact nodes'
+wall-normal coordinate left out: the walls fix it), perturbed one at a time by +-1e-8 (central
+differences, ``backend="direct"``), and the step is the solver's own (quasi-lagrangian, shifting,
+surface motion, filter, redistribution). The map is not smooth at the rest state (a wall node
+sits on the contact-gap switch, the top row on the keep-inside clearance), so the one-sided
+Jacobians are printed too. Options: ``--n`` (H / l0), ``--cfl``. Cost: 4 (4 N + 2 Ns) steps, ~15 s at H/10.
 """
 
 import argparse
@@ -87,14 +96,59 @@ def analyse(case_name: str, re_factor: float, predictor: str, l0: float, omega: 
     }  # fmt: skip
 
 
+def full_state_jacobians(n: int = 10, cfl: float = 0.2, eps: float = 1e-8) -> dict:
+    """Central and one-sided Jacobians of one step of the planar tank at rest (see the module doc)."""
+    case = hydrostatic.make(l0=0.1 / n, geometry="planar", t_end=1e9)
+    sim = Simulation(case, device="cpu", backend="direct", cfl=cfl)
+    keys = ("x", "u", "w", "p", "xs", "us", "ps", "tags")
+    base = {k: getattr(sim, k).copy() for k in keys}
+    nf, ns = len(sim.x), len(sim.xs)
+
+    def step_from(v):
+        for k, a in base.items():
+            setattr(sim, k, a.copy())
+        sim.time, sim.steps = 0.0, 0
+        sim.x = sim.x + v[: 2 * nf].reshape(nf, 2)
+        sim.u = sim.u + v[2 * nf : 4 * nf].reshape(nf, 2)
+        sim.xs = sim.xs + v[4 * nf :].reshape(ns, 2)
+        sim.step()
+        if len(sim.x) != nf or len(sim.xs) != ns:
+            raise RuntimeError("a perturbed step inserted or deleted a point; use a smaller eps")
+        return np.concatenate([sim.x.ravel(), sim.u.ravel(), sim.xs.ravel()])
+
+    dim = 4 * nf + 2 * ns
+    keep = np.setdiff1d(np.arange(dim), [4 * nf, 4 * nf + 2 * (ns - 1)])  # the contact nodes' x (on their walls)
+    f0 = step_from(np.zeros(dim))
+    plus, minus = np.empty((dim, len(keep))), np.empty((dim, len(keep)))
+    for j, k in enumerate(keep):
+        v = np.zeros(dim)
+        v[k] = eps
+        plus[:, j], minus[:, j] = step_from(v), step_from(-v)
+    dt = sim.diagnostics().dt
+    out = {"device": str(sim.device), "case": "tank (full state)", "l0": sim.l0, "cfl": cfl, "dt": dt, "dimension": len(keep)}
+    for name, J in (("central", (plus - minus) / (2 * eps)), ("plus", (plus - f0[:, None]) / eps), ("minus", (f0[:, None] - minus) / eps)):
+        ev = np.linalg.eigvals(J[keep])
+        o = np.argsort(-np.abs(ev))[:4]
+        out[name] = [{"growth_per_step": float(abs(ev[k]) - 1.0), "frequency_rad_s": float(abs(np.angle(ev[k])) / dt)} for k in o]
+    for k, a in base.items():
+        setattr(sim, k, a)
+    return out
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--full-state", action="store_true", help="the whole step's Jacobian of the tank at rest with gravity (see the module doc)")
+    p.add_argument("--n", type=int, default=10, help="--full-state: H / l0")
+    p.add_argument("--cfl", type=float, default=0.2, help="--full-state: the solver's cfl")
     p.add_argument("--cases", nargs="+", default=["tank", "axitank", "cylinder", "drop"], help="tank, axitank, cylinder, drop")
     p.add_argument("--re", nargs="+", type=float, default=[2.5])
     p.add_argument("--predictors", nargs="+", default=["euler", "heun"])
     p.add_argument("--omegas", nargs="+", type=float, default=[0.0, 5.0, 10.0], help="cylinder rotation rates [rad/s]")
     p.add_argument("--dt", nargs="+", type=float, default=[0.0], help="dt_max values [s] (0: the solver's own dt)")
     args = p.parse_args()
+    if args.full_state:
+        print(json.dumps(full_state_jacobians(args.n, args.cfl)), flush=True)
+        return
     for case in args.cases:
         l0 = {"tank": 0.1 / 8, "axitank": 0.1 / 8, "cylinder": 0.01, "drop": 1e-3}[case]
         for re_factor in args.re:
