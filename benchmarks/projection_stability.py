@@ -35,17 +35,22 @@ from warp_lsmps.cases import droplet, hydrostatic, rotating_cylinder  # noqa: E4
 from warp_lsmps.solver import Simulation  # noqa: E402
 
 
+def _restore(sim: Simulation, base: dict) -> None:
+    """Put the saved fields back (copies, so that a step cannot alter the base) and the clock at 0."""
+    for k, a in base.items():
+        setattr(sim, k, a.copy())
+    sim.time = 0.0
+
+
 def one_step_map(sim: Simulation, swirl: bool, eps: float = 1e-7) -> np.ndarray:
     n = len(sim.x)
     base = {k: getattr(sim, k).copy() for k in ("x", "xs", "u", "w", "p", "ps", "us")}
 
     def step_from(v):
-        for k, a in base.items():
-            setattr(sim, k, a.copy())
+        _restore(sim, base)
         sim.u = sim.u + v[: 2 * n].reshape(n, 2)
         if swirl:
             sim.w = sim.w + v[2 * n :]
-        sim.time = 0.0
         sim.step()
         return np.concatenate([sim.u.reshape(-1), sim.w]) if swirl else sim.u.reshape(-1)
 
@@ -105,9 +110,8 @@ def full_state_jacobians(n: int = 10, cfl: float = 0.2, eps: float = 1e-8) -> di
     nf, ns = len(sim.x), len(sim.xs)
 
     def step_from(v):
-        for k, a in base.items():
-            setattr(sim, k, a.copy())
-        sim.time, sim.steps = 0.0, 0
+        _restore(sim, base)
+        sim.steps = 0
         sim.x = sim.x + v[: 2 * nf].reshape(nf, 2)
         sim.u = sim.u + v[2 * nf : 4 * nf].reshape(nf, 2)
         sim.xs = sim.xs + v[4 * nf :].reshape(ns, 2)

@@ -6,8 +6,9 @@
 Each run prints progress lines (``"progress": true``) every ``--report-every`` s and a final line
 with the case report (rod and outer heights against the annulus theory and eq. (28)), the steps,
 the wall time and the device name; ``--out DIR`` also writes the final surface profile and its
-theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the final state
-(``--restart FILE --t-end T`` continues one run from it).
+theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the state at
+every report, at the end and on SIGINT / SIGTERM (``--restart FILE --t-end T`` continues one run
+from it).
 """
 
 import argparse

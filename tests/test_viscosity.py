@@ -64,7 +64,7 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
     uf = np.random.default_rng(1).normal(size=(nf, len(comps)))
     U = [sim._array(np.concatenate([uf[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
     zero = sim._array(np.zeros(len(pts)))
-    g_t, g_t_phi = sim._tangential_neumann(fit, U, nf, len(pts))
+    d_n, g_phi = sim._tangential_neumann(fit, U)
     with_nu = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=True)
     without = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=False)
     nu = sim.mu_laplacian / sim.rho
@@ -81,9 +81,9 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
             inv_r = np.divide(1.0, sim.xs[:, 0], out=np.zeros(ns), where=sim.xs[:, 0] > 0)
             got = got + op.N[:, nf : nf + ns] @ (sim._step_normals[:, 0] * inv_r * (fm @ uf[:, c]))
         else:  # the tangential stress balance: d_n u at the surface nodes, explicit data
-            got = got + op.N[:, nf : nf + ns] @ g_t[c].numpy()[nf : nf + ns]
+            got = got + op.N[:, nf : nf + ns] @ d_n[:, c]
             if mode == "vector":
-                got = got + op.N_phi[:, nf : nf + ns] @ g_t_phi.numpy()[nf : nf + ns]
+                got = got + op.N_phi[:, nf : nf + ns] @ g_phi
         assert np.max(np.abs(got - expected)) <= 1e-10 * np.max(np.abs(expected)), c
 
 

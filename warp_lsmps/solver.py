@@ -14,8 +14,9 @@ see :meth:`Simulation._polymer_forces`, :meth:`Simulation._stress_predictor`,
 :meth:`Simulation._remap_stress`), an open surface polyline with contact / axis end nodes (remeshed, §4.6; particles
 inserted and deleted beside it, §4.7), or no surface at all (a closed domain: the pressure gauge
 is pinned, see :meth:`Simulation._pressure_unknowns`); planar periodic boxes (periodic images in
-the cloud, particles wrap around; §9.3). Not in this version: closed polylines (droplets), the
-tangential stress balance at the surface, log-conformation (§6.3). The solvent viscosity is
+the cloud, particles wrap around; §9.3). The surface carries the stress balance of §4.3: the
+pressure, the swirl's and (with ``surface_tangential_stress``) the in-plane tangential stress.
+Not in this version: closed polylines (droplets), log-conformation (§6.3). The solvent viscosity is
 explicit or, with ``viscosity="implicit"``, backward Euler after the explicit predictor
 (:mod:`warp_lsmps.viscosity`, §3.4); the surface volume can be corrected each step (§4.5).
 Between kernels the step still passes through host numpy arrays (issue #6 moves it on device).
@@ -402,7 +403,6 @@ class Simulation:
         self._step_normals = None  #: outward surface normals of the current step's configuration
         self._swirl_traction = None  #: (tau . n)_theta at the surface nodes of the current step (Oldroyd-B)
         self._surface_plane_stress = None  #: in-plane block of tau at the surface nodes of the current step (Oldroyd-B)
-        self._step_tangential = None  #: the implicit viscous solves' tangential-stress Neumann data of the current step
 
     # ------------------------------------------------------------------ geometry
 
@@ -561,11 +561,10 @@ class Simulation:
             # the steady Stokes balance for any dt (without it, it is off by dt nu L_h grad P / rho)
             known = [np.concatenate([np.zeros(ne), vw[:, c]]) for c in comps]
             # the tangential stress balance's Neumann data from u^E (explicit; _tangential_neumann)
-            g_t, g_t_phi = self._tangential_neumann(fit, [us_host[c] for c in range(2)], nf, len(pts))
-            self._step_tangential = ([a.numpy()[nf:ne] for a in g_t], g_t_phi.numpy()[nf:ne])
+            tangential = self._tangential_neumann(fit, us_host[:2])
             for c in comps:
                 lag = dt / self.rho * Dp_k[:, c] if (Dp_k is not None and c < 2) else 0.0
-                us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lag, known[c], nf, ns, dt)
+                us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lag, known[c], nf, ns, dt, tangential=tangential)
                 us_host[c][:nf] += lag
                 viscous_iterations += rep_c.iterations
         for c in range(2):
@@ -690,7 +689,7 @@ class Simulation:
         convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
         out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
-        g_t, g_t_phi = self._tangential_neumann(fit, U, nf, len(r_all))
+        g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U) if viscous else None, nf, len(r_all), zero)
         if not self.axisymmetric:
             D = [vel[c].apply(U[c], zero) for c in range(2)]
             V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
@@ -731,46 +730,54 @@ class Simulation:
             g_phi[nf : nf + ns] = offset_phi
         return self._array(g_u), self._array(g_phi)
 
-    def _tangential_neumann(self, fit, U, nf: int, npts: int) -> tuple:
+    def _tangential_neumann(self, fit, U) -> tuple | None:
         """Neumann data of the in-plane components' viscous stencils at the surface nodes (METHOD.md
         §4.3, tangential part): the normal derivative of the velocity d_n u at each node, from
 
             t . d_n u = -n . d_t u - (t . tau . n) / mu      (zero tangential stress, 2 mu D_nt + tau_nt = 0)
             n . d_n u = -t . d_t u - u_r / r                 (continuity; no u_r / r in planar geometry)
 
-        with d_t u = t . grad u and u_r taken from the type-B fit of the particles' velocities U,
-        tau from the fit of their stress (0 for a Newtonian fluid), t = (-n_b, n_a). The data are
-        explicit (from U) while the stencil's Neumann rows are implicit in the particles' values.
-        Without it the surface nodes carried the fitted velocity as Dirichlet data, which imposes
-        no stress condition at all (the droplet was under-damped by 62 %). Returns
-        ([g_a, g_b], g_phi) over the step's real points (zero off the surface nodes); g_phi is the
-        normal derivative of u_r / r (axisymmetric; 0 on an axis node)."""
+        with d_t u = t . grad u and u_r taken from the type-B fit of the particles' velocities U
+        (the in-plane components over the step's real points), tau from the fit of their stress
+        (0 for a Newtonian fluid), t = (-n_b, n_a). The data are explicit (from U) while the
+        stencil's Neumann rows are implicit in the particles' values. Without it the surface nodes
+        carried the fitted velocity as Dirichlet data, which imposes no stress condition at all
+        (the droplet was under-damped by 62 %). Returns (d_n u (ns, 2), g_phi (ns,)) on the host,
+        g_phi the normal derivative of u_r / r (axisymmetric; 0 on an axis node), or None without
+        surface nodes or with the balance off."""
         ns = len(self.xs)
-        g = [np.zeros(npts), np.zeros(npts)]
-        g_phi = np.zeros(npts)
-        if ns and self.surface_tangential_stress:
-            axi = self.axisymmetric
-            fits = [fit.apply(U[c] if isinstance(U[c], wp.array) else self._array(U[c]), parity=PARITY[c] if axi else 1.0) for c in range(2)]
-            fits = [f.numpy() if isinstance(f, wp.array) else np.asarray(f) for f in fits]
-            grad = np.stack([fits[0][:, 1:3], fits[1][:, 1:3]], axis=1)  # grad[s, c, d] = d u_c / d x_d
-            n = self._step_normals
-            t = np.column_stack([-n[:, 1], n[:, 0]])
-            d_t = np.einsum("scd,sd->sc", grad, t)
-            dn_t = -np.einsum("sc,sc->s", d_t, n)
-            if self._surface_plane_stress is not None:
-                dn_t -= np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
-            dn_n = -np.einsum("sc,sc->s", d_t, t)
-            if axi:
-                r = self.xs[:, 0]
-                dn_n -= np.where(r > 0, fits[0][:, 0] / np.where(r > 0, r, 1.0), grad[:, 0, 0])  # u_r / r -> d u_r / d r on the axis
-            d_n = dn_n[:, None] * n + dn_t[:, None] * t
-            for c in range(2):
-                g[c][nf : nf + ns] = d_n[:, c]
-            if axi:
-                r = self.xs[:, 0]
-                inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
-                g_phi[nf : nf + ns] = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
-        return [self._array(a) for a in g], self._array(g_phi)
+        if not (ns and self.surface_tangential_stress):
+            return None
+        axi = self.axisymmetric
+        fits = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0) for c in range(2)]
+        grad = np.stack([fits[0][:, 1:3], fits[1][:, 1:3]], axis=1)  # grad[s, c, d] = d u_c / d x_d
+        n = self._step_normals
+        t = np.column_stack([-n[:, 1], n[:, 0]])
+        d_t = np.einsum("scd,sd->sc", grad, t)
+        dn_t = -np.einsum("sc,sc->s", d_t, n)
+        if self._surface_plane_stress is not None:
+            dn_t -= np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
+        dn_n = -np.einsum("sc,sc->s", d_t, t)
+        g_phi = np.zeros(ns)
+        if axi:
+            r = self.xs[:, 0]
+            inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
+            dn_n -= np.where(r > 0, fits[0][:, 0] * inv_r, grad[:, 0, 0])  # u_r / r -> d u_r / d r on the axis
+        d_n = dn_n[:, None] * n + dn_t[:, None] * t
+        if axi:
+            g_phi = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
+        return d_n, g_phi
+
+    def _scatter_surface(self, data, nf: int, npts: int, zero) -> tuple:
+        """``_tangential_neumann``'s surface-node data as device arrays over the step's real points
+        (zero elsewhere): ([g_a, g_b], g_phi); ``zero`` for all three where ``data`` is None."""
+        if data is None:
+            return [zero, zero], zero
+        d_n, g_phi = data
+        ns = len(g_phi)
+        out = np.zeros((3, npts))
+        out[0, nf : nf + ns], out[1, nf : nf + ns], out[2, nf : nf + ns] = d_n[:, 0], d_n[:, 1], g_phi
+        return [self._array(out[0]), self._array(out[1])], self._array(out[2])
 
     def _swirl_neumann_terms(self) -> tuple:
         """The surface nodes' swirl Neumann data as g_u = gain u_theta + offset_u and
@@ -783,9 +790,10 @@ class Simulation:
         offset_u = -traction / max(self.mu_laplacian, 1e-300)
         return self._step_normals[:, 0] * inv_r, offset_u, offset_u * inv_r
 
-    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
-        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4).
-        Raises FloatingPointError if the solve does not converge."""
+    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt, tangential=None):
+        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4);
+        ``tangential``: the surface nodes' Neumann data of the in-plane components
+        (:meth:`_tangential_neumann`, or None). Raises FloatingPointError if the solve does not converge."""
         axi = self.axisymmetric
         parity = PARITY[c] if axi else 1.0
         mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
@@ -800,10 +808,10 @@ class Simulation:
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
             A = op.A + op.N[:, surf] @ sp.diags(gain) @ fit_matrix
             extra = op.N[:, surf] @ offset_u + op.N_phi[:, surf] @ offset_phi
-        elif c < 2 and ns and self.surface_tangential_stress:  # the in-plane tangential stress balance (_tangential_neumann)
+        elif c < 2 and tangential is not None:  # the in-plane tangential stress balance (_tangential_neumann)
             surf = slice(nf, nf + ns)
-            g_s, g_phi_s = self._step_tangential
-            extra = op.N[:, surf] @ g_s[c] + (op.N_phi[:, surf] @ g_phi_s if (axi and c == 0) else 0.0)
+            d_n, g_phi = tangential
+            extra = op.N[:, surf] @ d_n[:, c] + (op.N_phi[:, surf] @ g_phi if mode == "vector" else 0.0)
         # issue #7 (found by fuzzing the solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no
         # relative tolerance can meet; as for the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off
         speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
