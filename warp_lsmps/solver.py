@@ -37,6 +37,7 @@ from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
 from .neighbors import NeighborSearch
+from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
@@ -306,13 +307,17 @@ class Simulation:
             (planar n = 2; 0.26 without); the price is a larger near-surface divergence after the
             approximate projection at coarse resolution (planar drop area drift 1.6e-3 against
             4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
+        profile_phases: record the wall time [s] of each phase of :meth:`step` (neighbours, lsmps,
+            predictor, ppe_assembly, ppe_solve, ..., :data:`warp_lsmps.phases.PHASES`), read by
+            :meth:`phase_times`; default False. When on, the device is synchronised at each phase
+            boundary (a few per step, so CUDA time lands in its phase); results are unchanged.
     """
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
-        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress)
+        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress, profile_phases=profile_phases)
         check_case(case)
         if not (0 < cfl <= 1):
             raise ValueError(f"cfl must lie in (0, 1]; got {cfl!r}")
@@ -320,6 +325,7 @@ class Simulation:
             raise ValueError(f"dt_max must be a time > 0 s; got {dt_max!r}")
         self.case = case
         self.device = resolve_device(device)
+        self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
         self.convection = convection
@@ -470,6 +476,7 @@ class Simulation:
 
     def step(self) -> Diagnostics:
         """Advance one time step (seed eqs. 6-12)."""
+        self._clock.start()
         check_state(self)  # guard (issue #7): the carried fields are finite
         dt = self._dt()
         axi = self.axisymmetric
@@ -488,10 +495,12 @@ class Simulation:
         normals = np.vstack([np.zeros((nf, 2)), sn.reshape(ns, 2), nw])
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
 
+        self._clock.mark("setup")
         # 1. neighbours and stencils on the frozen configuration r^k
         cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
         self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
+        self._clock.mark("neighbours")
         vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
         visc = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
         pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"))
@@ -501,6 +510,7 @@ class Simulation:
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
         free = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "free")) if self.polymer is not None else None
 
+        self._clock.mark("lsmps")
         # 2. boundary data: P_s = n . (2 mu D + tau) . n + sigma kappa (§4.3, corrected seed eq. 5);
         #    g_w = n_w . [rho (g - a_w) + div tau] (§5.2)
         u_k = np.column_stack([self.u, self.w]) if axi else self.u.copy()
@@ -513,7 +523,9 @@ class Simulation:
             wall_accel[:, 0] = -vw[:, 2] ** 2 / xw[:, 0]  # a_w = -(u_theta^2 / r) e_r for rotating walls
         wall_star = self.gravity - wall_accel  # the acceleration u*_w carries (§3.1 step 4)
         if self.polymer is not None:
+            self._clock.mark("boundary_data")
             poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero)
+            self._clock.mark("polymer")
             p_surface += np.einsum("ni,nij,nj->n", sn, poly["surface_stress"], sn)
             self._surface_plane_stress = poly["surface_stress"]
             if axi:  # (tau . n)_theta at the surface nodes, for the swirl's stress-free condition
@@ -525,6 +537,7 @@ class Simulation:
             wall_star += np.einsum("ni,ni->n", nw, poly["wall_force"])[:, None] * nw / self.rho
         g_w = self.rho * np.einsum("ni,ni->n", nw, wall_star)
 
+        self._clock.mark("boundary_data")
         # 3. predictor u* (seed eq. 6; Heun option, METHOD.md §3.4) with the polymer force div tau^k / rho;
         #    walls carry u_w^{k+1} + dt (g - a_w + n_w-part of div tau / rho); tau* = tau^k + dt rate (§3.1 step 3)
         explicit_viscosity = self.viscosity == "explicit"
@@ -571,10 +584,12 @@ class Simulation:
             us_host[c][ne:] = vw[:, c] + dt * wall_star[:, c]
         u_star = [self._array(a) for a in us_host]
 
+        self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
         system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend)
+        self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         speed = max(float(np.max(np.abs(np.concatenate([a.numpy()[:nf] for a in u_star])), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
@@ -583,6 +598,7 @@ class Simulation:
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
+        self._clock.mark("ppe_solve")
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
         Dp_w = pres.apply(self._array(p_all), self._array(neumann))
         Dp = Dp_w.numpy()
@@ -594,6 +610,7 @@ class Simulation:
         u_tilde = [self._array(a) for a in ut]
         us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0)[:, 0] for c in comps])
 
+        self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
         u_plane = np.column_stack(ut[:2])[:nf]
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
@@ -619,6 +636,7 @@ class Simulation:
             rmin = AXIS_CLEARANCE * self.l0
             dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
 
+        self._clock.mark("displacement")
         # 7. Taylor remap to r^{k+1} (seed eqs. 11-12)
         dr_remap = dr if self.convection == "eulerian" else dr - dt * u_plane
         drw = wp.array(np.column_stack([dr_remap, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
@@ -640,6 +658,7 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         check_step(self, dt, unew, dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
 
+        self._clock.mark("remap")
         # 8. move, redistribute the surface nodes (§4.6), record
         xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
         if not np.all(np.isfinite(xs_new)):
@@ -662,6 +681,7 @@ class Simulation:
             tangents = [self.case.walls[w].tangent if w is not None else None for w in self.case.surface_walls]
             self.xs = self._clip_to_walls(correct_volume(self.xs, self.tags, self.case.closure, self.volume0, axisymmetric=axi, wall_tangents=tangents))
         self._reseed()
+        self._clock.mark("surface_mesh")
         self.time += dt
         self.steps += 1
         self._diag = Diagnostics(
@@ -673,7 +693,15 @@ class Simulation:
             min_conformation_eigenvalue=min_eig, viscous_iterations=viscous_iterations, volume_corrected=volume_corrected,
             escaped=escaped_particles(self),
         )  # fmt: skip
+        self._clock.mark("diagnostics")
         return self._diag
+
+    def phase_times(self) -> dict:
+        """``{"steps": n, "seconds": {phase: total wall time [s]}}`` over the steps since the
+        clock's last reset (``sim._clock.reset()``), with ``profile_phases=True``; with it off,
+        ``{"steps": 0, "seconds": {}}``. The phases are :data:`warp_lsmps.phases.PHASES` (polymer only
+        for viscoelastic fluids) and partition the step: their sum is its wall time."""
+        return {"steps": self._clock.steps, "seconds": self._clock.totals()}
 
     def _acceleration(self, vel, visc, fit, U, r_all, nf, zero, viscous: bool = True) -> list:
         """F(u) of the predictor at the particles (METHOD.md §2.2 / seed eq. 6 without grad P).

@@ -115,7 +115,7 @@ def checked_parameters(parameters: dict):
     return wrap
 
 
-def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None) -> None:
+def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases=False) -> None:
     """Kind checks of :class:`~warp_lsmps.solver.Simulation`'s numeric options (finite real
     numbers, not strings or None; their ranges, the string options and the device are checked
     where Simulation resolves them), the damping pair, the backend and the flags; ValueError names the option."""
@@ -137,6 +137,8 @@ def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping,
     for name, flag in (("volume_correction", volume_correction), ("both_sides_diffusion", both_sides_diffusion), ("surface_viscous_stress", surface_viscous_stress), ("surface_tangential_stress", surface_tangential_stress)):
         if flag is not None and not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"{name} must be True or False; got {flag!r}")
+    if not isinstance(profile_phases, (bool, np.bool_)):  # no case default: None is not a choice
+        raise ValueError(f"profile_phases must be True or False; got {profile_phases!r}")
 
 
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
