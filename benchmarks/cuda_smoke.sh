@@ -1,5 +1,5 @@
 #!/bin/bash
-# CUDA smoke test of the implicit viscosity, the swirl Neumann rows and the Poiseuille case, and one W-B step timing, on the device machine (call 2 of ../shared/device/README.md, after part00 is in /tmp/wp). Writes to $OUT.
+# CUDA smoke test of the implicit viscosity, the swirl Neumann rows and the Poiseuille case, one W-B step timing and the per-phase step profile (benchmarks/step_phases.py), on the device machine (call 2 of ../shared/device/README.md, after part00 is in /tmp/wp). Writes to $OUT.
 set -x
 mkdir -p /tmp/site
 cat /tmp/wp/warp.tar.xz.part00 .device/warp.tar.xz.part01 | xz -d | tar x -C /tmp/site
@@ -28,4 +28,7 @@ for dev, coarse, l0 in (("cuda:0", True, None), ("cuda:0", False, 6.25e-4)):
     import os, shutil; shutil.copy(f"/tmp/prof_{len(sim.x)}.txt", os.environ["OUT"])
     print(json.dumps({"case": f"rod_climbing W-B l0={case.l0}", "device": wp.get_device(dev).name, "particles": len(sim.x), "s_per_step": dt, "ppe_iterations": d.ppe_iterations, "viscous_iterations": d.viscous_iterations, **{k: v for k, v in case.report(sim).items() if isinstance(v, float)}}), flush=True)
 PY
-cat $OUT/tests.txt $OUT/timing.jsonl
+# per-phase step profile (issue #6), small cases first; it gets the time left of ~9 minutes (at most 240 s), and a case cut off by the timeout loses only itself and the larger ones
+left=$((530 - SECONDS)); [ $left -gt 240 ] && left=240
+[ $left -gt 30 ] && timeout $left python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 15 > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
+cat $OUT/tests.txt $OUT/timing.jsonl $OUT/step_phases_cuda.jsonl

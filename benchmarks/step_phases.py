@@ -1,0 +1,278 @@
+"""Per-phase wall time of ``Simulation.step()`` (issue #6 item 2), one JSON line per case.
+
+Each case runs ``--warmup`` steps (Warp compiles and loads its modules, the first PPE starts cold),
+then ``--steps`` timed steps with ``Simulation(profile_phases=True)`` (:mod:`warp_lsmps.phases`:
+the device is synchronised at each phase boundary, so CUDA time lands in its phase). A line holds:
+
+* ``case``, ``device`` (Warp's name, with the CPU model or the ``nvidia-smi`` name), ``particles``
+  (fluid particles at the end), ``surface_nodes``, ``steps``, ``s_per_step`` (wall time of the timed
+  steps), ``particle_steps_per_s``;
+* ``phases_ms_per_step``: {phase: ms per step} (:data:`warp_lsmps.phases.PHASES`; they sum to
+  ``s_per_step`` less the loop overhead, see ``phases_sum_ms_per_step``);
+* ``ppe_iterations`` (mean over the timed steps), ``ppe_unknowns``, ``ppe_nnz`` (of the last step's
+  matrix), ``viscous_iterations`` (mean; implicit viscosity only);
+* ``launch_ms_per_step``: {phase: ms per step spent inside ``wp.launch`` calls}: on the CPU the
+  kernels run inside the call, so this is their run time and the rest of the phase is host code
+  (numpy, SciPy, Python); on CUDA launches are asynchronous and it is the launch overhead only;
+  ``launches_per_step``, ``to_device_per_step`` (``wp.array`` built from host data) and
+  ``to_host_per_step`` (``array.numpy()`` calls) per phase: the counts that moving the step onto the
+  device has to bring down (the benchmark wraps these three Warp entry points; results unchanged);
+* ``load_average``: the host's 1-minute load average after the case (the CPU timings of a shared
+  machine are only as good as it is idle);
+* ``ppe_ms_per_iteration``: ppe_solve time / iterations (an upper bound: it includes the
+  right-hand-side kernel and the host copies of the solve), ``ppe_bytes_per_iteration``: the
+  memory traffic of one Jacobi-preconditioned BiCGSTAB iteration, modelled as 2 SpMV
+  (12 B per non-zero: value and column; 20 B per row: offset, x, y) plus 2 preconditioner
+  applications (24 B per row), 5 dot products (16 B per row) and 6 axpy-type updates (24 B per row):
+  24 nnz + 312 n bytes; ``ppe_effective_GBps`` = bytes / time per iteration; ``peak_GBps`` of the
+  device where known (HBM of the H100 SXM 3350 GB/s, H200 4800 GB/s; null for the CPU).
+
+Cases (``--cases``, default all, small to large): rotating_cylinder_coarse (l0 = 5 mm),
+dam_break_1e4, rod_climbing_wb_coarse (W-B, Omega = 5, l0 = 1.25 mm), rotating_cylinder
+(l0 = 1.25 mm), dam_break_1e5, rod_climbing_wb (l0 = 0.625 mm), dam_break_1e6 (planar,
+l0 = L / sqrt(N / 2); ``require_particle_count`` caps N at 2e7, far above these).
+``--max-case-seconds`` shortens the timed steps of a case whose warm-up step shows they would
+take longer (at least one step is timed), so that a run under a time limit still gets every line.
+
+``--ratio CPU.jsonl CUDA.jsonl`` instead prints, per case in both files, the CPU/CUDA ratio of
+s_per_step and of each phase (how many times faster the second file's device is).
+
+Usage: python benchmarks/step_phases.py [--device cpu|cuda:0] [--cases a,b,...] [--steps N] [--warmup K]
+"""
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import warp as wp  # noqa: E402
+
+wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
+
+import warp_lsmps.solver as solver_module  # noqa: E402
+from warp_lsmps.cases import dam_break, rod_climbing, rotating_cylinder  # noqa: E402
+from warp_lsmps.phases import PhaseClock  # noqa: E402
+from warp_lsmps.pressure import PressureSystem  # noqa: E402
+from warp_lsmps.solver import Simulation  # noqa: E402
+
+DAM_L = 0.146  #: dam_break.make's default L [m]
+
+CASES = {
+    "rotating_cylinder_coarse": lambda: rotating_cylinder.make(l0=5e-3),
+    "dam_break_1e4": lambda: dam_break.make(l0=DAM_L / math.sqrt(1e4 / 2)),
+    "rod_climbing_wb_coarse": lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0),
+    "rotating_cylinder": lambda: rotating_cylinder.make(l0=1.25e-3),
+    "dam_break_1e5": lambda: dam_break.make(l0=DAM_L / math.sqrt(1e5 / 2)),
+    "rod_climbing_wb": lambda: rod_climbing.make(variant="W-B", l0=6.25e-4, omega=5.0),
+    "dam_break_1e6": lambda: dam_break.make(l0=DAM_L / math.sqrt(1e6 / 2)),
+}
+#: peak memory bandwidth [GB/s] by a substring of the device name (HBM3 / HBM3e, vendor figures)
+PEAK_GBPS = {"H100 80GB HBM3": 3350.0, "H100 NVL": 3900.0, "H200": 4800.0, "A100-SXM4-80GB": 2039.0}
+
+
+class _Counters:
+    """Launches (and the time inside them), host-to-device arrays and device-to-host copies since
+    the last phase mark; :class:`_CountingClock` files them under the phase that ends."""
+
+    launch_s, launches, to_device, to_host = 0.0, 0, 0, 0
+
+    @classmethod
+    def install(cls) -> None:
+        import warp._src.context as context
+        import warp._src.types as types
+
+        launch, init, numpy = context.launch, types.array.__init__, types.array.numpy
+
+        def counted_launch(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return launch(*args, **kwargs)
+            finally:
+                cls.launch_s += time.perf_counter() - t0
+                cls.launches += 1
+
+        def counted_init(self, data=None, *args, **kwargs):
+            if data is not None:
+                cls.to_device += 1
+            init(self, data, *args, **kwargs)
+
+        def counted_numpy(self):
+            cls.to_host += 1
+            return numpy(self)
+
+        context.launch = wp.launch = counted_launch
+        types.array.__init__, types.array.numpy = counted_init, counted_numpy
+
+    @classmethod
+    def take(cls) -> tuple:
+        out = (cls.launch_s, cls.launches, cls.to_device, cls.to_host)
+        cls.launch_s, cls.launches, cls.to_device, cls.to_host = 0.0, 0, 0, 0
+        return out
+
+
+class _CountingClock(PhaseClock):
+    """PhaseClock that also files the :class:`_Counters` of each phase."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.counts = {}
+
+    def start(self) -> None:
+        super().start()
+        _Counters.take()
+
+    def mark(self, name: str) -> None:
+        super().mark(name)
+        c = self.counts.setdefault(name, [0.0, 0, 0, 0])
+        for i, v in enumerate(_Counters.take()):
+            c[i] += v
+
+
+class _LastSystem(PressureSystem):
+    """PressureSystem that keeps the last instance (for its unknowns and non-zeros); nothing else changes."""
+
+    last = None
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _LastSystem.last = self
+
+
+def device_name(dev: str) -> str:
+    name = wp.get_device(dev).name
+    extra = None
+    if wp.get_device(dev).is_cuda:
+        try:
+            out = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True, text=True, timeout=20)
+            extra = out.stdout.strip().splitlines()[0] if out.returncode == 0 and out.stdout.strip() else None
+        except (OSError, subprocess.SubprocessError):
+            extra = None
+    else:
+        try:
+            with open("/proc/cpuinfo") as f:
+                extra = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
+        except OSError:
+            extra = platform.processor() or None
+        extra = f"{extra}, {os.cpu_count()} logical cores" if extra else None
+    return f"{name} ({extra})" if extra and extra != name else name
+
+
+def peak_gbps(name: str):
+    return next((v for k, v in PEAK_GBPS.items() if k in name), None)
+
+
+def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds) -> dict:
+    case = CASES[name]()
+    sim = Simulation(case, device=dev, profile_phases=True)
+    t_warm = 0.0
+    for _ in range(warmup):
+        t0 = time.perf_counter()
+        sim.step()
+        t_warm = time.perf_counter() - t0
+    if max_seconds and warmup and t_warm * steps > max_seconds:
+        steps = max(1, int(max_seconds / t_warm))
+    sim._clock = _CountingClock(True, sim.device)
+    sim._clock.reset()
+    ppe, visc = [], []
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        d = sim.step()
+        ppe.append(d.ppe_iterations)
+        visc.append(d.viscous_iterations)
+    wall = time.perf_counter() - t0
+    times = sim.phase_times()
+    n = times["steps"]
+    phases = {k: 1e3 * v / n for k, v in times["seconds"].items()}
+    system = _LastSystem.last
+    unknowns = int(system.n_unknowns)
+    nnz = int(system.matrix.nnz_sync())
+    iters = float(np.mean(ppe))
+    per_iter = times["seconds"]["ppe_solve"] / n / iters if iters > 0 else None
+    bytes_iter = 24 * nnz + 312 * unknowns
+    dname = device_name(dev)
+    return {
+        "case": name,
+        "l0": case.l0,
+        "device": dname,
+        "particles": len(sim.x),
+        "surface_nodes": len(sim.xs),
+        "steps": n,
+        "warmup_steps": warmup,
+        "s_per_step": wall / n,
+        "particle_steps_per_s": len(sim.x) * n / wall,
+        "phases_ms_per_step": {k: round(v, 4) for k, v in phases.items()},
+        "phases_sum_ms_per_step": round(sum(phases.values()), 4),
+        "launch_ms_per_step": {k: round(1e3 * c[0] / n, 4) for k, c in sim._clock.counts.items()},
+        "launches_per_step": {k: c[1] / n for k, c in sim._clock.counts.items()},
+        "to_device_per_step": {k: c[2] / n for k, c in sim._clock.counts.items()},
+        "to_host_per_step": {k: c[3] / n for k, c in sim._clock.counts.items()},
+        "ppe_iterations": iters,
+        "ppe_unknowns": unknowns,
+        "ppe_nnz": nnz,
+        "viscous_iterations": float(np.mean(visc)),
+        "ppe_ms_per_iteration": None if per_iter is None else 1e3 * per_iter,
+        "ppe_bytes_per_iteration": bytes_iter,
+        "ppe_effective_GBps": None if per_iter is None else bytes_iter / per_iter / 1e9,
+        "peak_GBps": peak_gbps(dname),
+        "backend": "warp" if wp.get_device(dev).is_cuda else "scipy",
+        "warp": wp.config.version,
+        "load_average": os.getloadavg()[0],
+    }
+
+
+def ratio(cpu_path: str, gpu_path: str) -> None:
+    def load(path):
+        with open(path) as f:
+            return {d["case"]: d for d in map(json.loads, filter(str.strip, f))}
+
+    a, b = load(cpu_path), load(gpu_path)
+    for case in (c for c in a if c in b):
+        pa, pb = a[case]["phases_ms_per_step"], b[case]["phases_ms_per_step"]
+        print(json.dumps({
+            "case": case, "devices": [a[case]["device"], b[case]["device"]],
+            "step_ratio": a[case]["s_per_step"] / b[case]["s_per_step"],
+            "phase_ratio": {k: pa[k] / pb[k] for k in pa if k in pb and pb[k] > 0},
+        }))  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--cases", default="all", help=f"comma-separated, of {', '.join(CASES)} (default all)")
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--max-case-seconds", type=float, default=None, help="cap on the timed steps' wall time per case, from the last warm-up step")
+    ap.add_argument("--ratio", nargs=2, metavar=("CPU_JSONL", "CUDA_JSONL"))
+    args = ap.parse_args(argv)
+    if args.ratio:
+        ratio(*args.ratio)
+        return 0
+    names = list(CASES) if args.cases == "all" else [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        ap.error(f"unknown cases {unknown}; choose from {list(CASES)}")
+    if args.steps < 1 or args.warmup < 0:
+        ap.error("--steps must be >= 1 and --warmup >= 0")
+    solver_module.PressureSystem = _LastSystem  # the step looks the name up in its module
+    _Counters.install()
+    status = 0
+    for name in names:
+        try:
+            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds)
+        except Exception as exc:  # a failing case still leaves the others' lines
+            line, status = {"case": name, "device": args.device, "error": f"{type(exc).__name__}: {exc}"}, 1
+        print(json.dumps(line), flush=True)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
