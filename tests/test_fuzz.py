@@ -308,6 +308,7 @@ SIM_BAD = {
     "backend": ("x", None, 3, "cuda"),
     "volume_correction": ("yes", 2, "False"),
     "both_sides_diffusion": ("yes", 1.0, True),  # True: the fluid is Newtonian
+    "profile_phases": ("yes", 1, None, 0.0),
 }
 
 
