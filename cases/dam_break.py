@@ -74,7 +74,7 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
         gravity=(0.0, -g),
         particles=particles,
         velocity=np.zeros_like(particles),
-        pressure=rho * g * (2 * L - particles[:, 1]),
+        pressure=None,  # the hydrostatic column is not the pressure after the release (P = 0 on the front face): the first step solves it
         surface=surface,
         surface_tags=tags,
         surface_walls=(0, 1),

@@ -30,6 +30,22 @@ def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
     assert abs(sim.diagnostics().volume_error) < 0.03
 
 
+def test_heun_predictor_starts_from_the_released_column():
+    """The Heun stage carries the last pressure gradient (METHOD.md §3.4). The case used to hand
+    the solver the hydrostatic column rho g (2L - y) as that pressure, which is not the pressure
+    after the release (P = 0 on the front face, half an l0 from particles at up to 2 rho g L):
+    the first Heun stage then accelerated the front particles to 6 m/s and the step stopped on the
+    Courant guard. Now the first step solves the pressure. Bound: no speed above Ritter's front
+    speed 2 sqrt(g 2L) = 3.4 m/s, the largest a dam-break release of height 2L reaches."""
+    case = dam_break.make(l0=0.146 / 40)  # at L/10 the first stage stayed below the guard
+    assert case.pressure is None
+    sim = Simulation(case, device=DEVICE, predictor="heun")
+    for _ in range(3):
+        sim.step()
+    ritter = 2.0 * np.sqrt(case.params["g"] * 2.0 * case.params["L"])
+    assert np.max(np.linalg.norm(sim.u, axis=1)) < ritter
+
+
 def test_bad_parameters_are_rejected():
     with pytest.raises(ValueError, match=r"l0 must lie in \(0, L/6\]"):
         dam_break.make(l0=0.1)
