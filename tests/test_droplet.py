@@ -109,6 +109,29 @@ def test_planar_n2_decay_rate_with_the_tangential_stress_balance():
     assert rates[False] < 0.8 * theory, rates  # the Dirichlet surface under-damps the drop
 
 
+def test_planar_n2_decay_rate_with_implicit_viscosity_and_the_coupled_tangential_stress():
+    """The same drop with backward-Euler viscosity: the tangential stress balance then enters the
+    coupled solve of both in-plane components (``Simulation._implicit_viscosity_coupled``) and the
+    normal viscous stress the surface pressure (``surface_viscous_stress=True``). The decay must
+    match the explicit scheme's: measured 0.412 1/s (explicit 0.413) against 0.4. Bound 10 %
+    (CASES.md). With the normal stress off as well the drop hardly decays (0.004 1/s measured):
+    the pair carries the surface's viscous dissipation."""
+    case = droplet.make(coarse=True, amplitude=0.05, geometry="planar")
+    sim = Simulation(case, device=DEVICE, viscosity="implicit", surface_tangential_stress=True, surface_viscous_stress=True)
+    t, z = [], []
+    while sim.time < 1.2:
+        sim.step()
+        t.append(sim.time)
+        z.append(case.report(sim)["pole_deflection"])
+    assert sim.diagnostics().viscous_iterations > 0
+    t, z = np.array(t), np.array(z) - np.mean(z)
+    k = np.flatnonzero(np.diff(np.sign(z)) != 0)
+    ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]
+    assert len(ext) >= 4, ext
+    rate = -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
+    assert rate == pytest.approx(droplet.planar_decay_rate(0.01, 0.01, 1000.0), rel=0.1)
+
+
 def test_planar_static_drop_holds_the_laplace_pressure():
     """Planar static drop: P = sigma / R (7 Pa), at rest (the symmetry wall must not disturb it)."""
     case = droplet.make(coarse=True, amplitude=0.0, geometry="planar")

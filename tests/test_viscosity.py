@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from warp_lsmps.cases import couette, dam_break, droplet, rotating_cylinder, taylor_green
+from warp_lsmps.cases import couette, dam_break, droplet, rod_climbing, rotating_cylinder, taylor_green
 from warp_lsmps.cloud import PointKind, make_cloud
 from warp_lsmps.solver import PARITY, Simulation
 from warp_lsmps.stencil import TypeAStencil
@@ -85,6 +85,76 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
             if mode == "vector":
                 got = got + op.N_phi[:, nf : nf + ns] @ g_phi
         assert np.max(np.abs(got - expected)) <= 1e-10 * np.max(np.abs(expected)), c
+
+
+TANGENTIAL_CASES = pytest.mark.parametrize(
+    "make",
+    [
+        lambda: dam_break.make(coarse=True),  # planar, contact nodes
+        lambda: droplet.make(coarse=True),  # axisymmetric: axis nodes (d u_r / d r there), wide and Shepard fits, g_phi
+        lambda: rod_climbing.make(variant="W-A", l0=1e-2),  # axisymmetric Oldroyd-B: the polymer's t . tau . n offset
+    ],
+    ids=["dam_break", "droplet", "rod_climbing"],
+)
+
+
+@TANGENTIAL_CASES
+def test_tangential_matrices_are_the_linear_form_of_the_neumann_data(make):
+    """The coupled implicit solve needs the tangential stress balance's Neumann data as a linear
+    map of the particles' velocities (``Simulation._tangential_matrices``: the fit's gradient
+    weights). Given a case after two steps and a random particle velocity, that map must give
+    ``_tangential_neumann``'s d_n u and g_phi to round-off (measured <= 1e-13 relative; bound 1e-10):
+    a wrong sign, a missing axis-node row or a Shepard row with a gradient would show as O(1)."""
+    sim = Simulation(make(), device=DEVICE, surface_tangential_stress=True)
+    for _ in range(2):
+        sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    _, vw, _, _, fit = _frozen_step_operators(sim)
+    uf = np.random.default_rng(2).normal(size=(nf, 2))
+    U = [sim._array(np.concatenate([uf[:, c], np.zeros(ns), vw[:, c]])) for c in range(2)]
+    d_n, g_phi = sim._tangential_neumann(fit, U)
+    M, m0, P, p0 = sim._tangential_matrices(fit, nf)
+    got = np.stack([M[c][0] @ uf[:, 0] + M[c][1] @ uf[:, 1] + m0[c] for c in range(2)], axis=1)
+    assert np.max(np.abs(got - d_n)) <= 1e-10 * np.max(np.abs(d_n))
+    if sim.axisymmetric:
+        got_phi = P[0] @ uf[:, 0] + P[1] @ uf[:, 1] + p0
+        assert np.max(np.abs(got_phi - g_phi)) <= 1e-10 * np.max(np.abs(g_phi))
+
+
+@TANGENTIAL_CASES
+def test_coupled_implicit_solve_imposes_the_tangential_stress_of_its_own_solution(make):
+    """Backward Euler with the tangential stress balance implicit: u* must satisfy, per in-plane
+    component, u*_c - nu dt (A_c u*_c + K_c u_w + N_c d_n u*_c [+ N_phi g_phi(u*)]) = u^E_c with
+    d_n u* from ``_tangential_neumann`` applied to u* itself (the data of the solution, not of
+    u^E). Checked at nu dt / l0^2 = 10 (stiff, as W-B's 13), where lagged data would differ by
+    O(1): residual measured ~1e-11 of |u^E|; bound 1e-7 (the solve's relative tolerance is 1e-10,
+    times the conditioning of 1 + nu dt L at this nu dt)."""
+    sim = Simulation(make(), device=DEVICE, surface_tangential_stress=True)
+    for _ in range(2):
+        sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    pts, vw, _, visc, fit = _frozen_step_operators(sim)
+    dt = 10.0 * sim.l0**2 * sim.rho / sim.mu_laplacian
+    nu_dt = sim.mu_laplacian / sim.rho * dt
+    ue = [np.random.default_rng(3).normal(size=nf) for _ in range(2)]
+    known = [np.concatenate([np.zeros(nf + ns), vw[:, c]]) for c in range(2)]
+    u, report = sim._implicit_viscosity_coupled(visc, fit, ue, known, nf, ns, dt)
+    assert report.converged
+    U = [sim._array(np.concatenate([u[c], np.zeros(ns), vw[:, c]])) for c in range(2)]
+    d_n, g_phi = sim._tangential_neumann(fit, U)
+    surf = slice(nf, nf + ns)
+    for c in range(2):
+        parity = PARITY[c] if sim.axisymmetric else 1.0
+        mode = "planar" if not sim.axisymmetric else ("scalar" if c == 1 else "vector")
+        reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / sim.x[:, 0]) if mode == "vector" else None
+        op = viscous_operator(visc[c], nf, ns, fit_matrix=fit.value_matrix(parity, nf), mode=mode, parity=parity, re=sim.re, reduced_fit=reduced)
+        L_u = op.A @ u[c] + op.K @ known[c] + op.N[:, surf] @ d_n[:, c]
+        if mode == "vector":
+            L_u = L_u + op.N_phi[:, surf] @ g_phi
+        residual = u[c] - nu_dt * L_u - ue[c]
+        assert np.max(np.abs(residual)) <= 1e-7 * np.max(np.abs(ue[c])), c
+        # the coupling matters here: the surface rows differ from the uncoupled solve's
+        assert np.max(np.abs(nu_dt * op.N[:, surf] @ d_n[:, c])) > 1e-3 * np.max(np.abs(ue[c]))
 
 
 def _mode_factor(viscosity, dt, n, L=1.0, nu=1.0):

@@ -43,7 +43,7 @@ from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
-from .viscosity import implicit_viscous_solve, viscous_operator
+from .viscosity import coupled_viscous_solve, implicit_viscous_solve, viscous_operator
 from .walls import SLIP_BAND, WallLine, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -150,22 +150,24 @@ class _WidenedFit:
                 rows.append((src[[tree.query(a)[1]]], np.ones(1)))
         self.shepard = rows
 
-    def value_matrix(self, parity: float, nf: int) -> sp.csr_matrix:
-        """``(n, nf)`` weights of the fitted value on the particles' values (ghosts folded onto
-        their sources with ``parity``): ``apply(f)[:, 0] == value_matrix(parity, nf) @ f[:nf]``
-        for any f that carries values at the particles only (the fit's roles). Cached per parity."""
-        key = (parity, nf)
+    def value_matrix(self, parity: float, nf: int, column: int = 0) -> sp.csr_matrix:
+        """``(n, nf)`` weights of the fitted value (``column`` 0) or of its derivative d_a, d_b
+        (``column`` 1, 2) on the particles' values (ghosts folded onto their sources with
+        ``parity``): ``apply(f)[:, column] == value_matrix(parity, nf, column) @ f[:nf]`` for any
+        f that carries values at the particles only (the fit's roles). Shepard rows have zero
+        gradient. Cached per (parity, nf, column)."""
+        key = (parity, nf, column)
         if key not in self._value_matrices:
-            self._value_matrices[key] = self._value_matrix(parity, nf)
+            self._value_matrices[key] = self._value_matrix(parity, nf, column)
         return self._value_matrices[key]
 
-    def _value_matrix(self, parity: float, nf: int) -> sp.csr_matrix:
+    def _value_matrix(self, parity: float, nf: int, column: int) -> sp.csr_matrix:
 
         def rows_of(st, which):
             nl = st.neighbors
             off = nl.offsets.numpy()
             idx = nl.indices.numpy()[: off[-1]]
-            a0 = st.alpha.numpy()[: off[-1], 0]
+            a0 = st.alpha.numpy()[: off[-1], column]
             cloud = st.cloud
             src = cloud.source.numpy()[idx]
             keep = st.role.numpy()[idx] == Role.VALUE
@@ -189,8 +191,9 @@ class _WidenedFit:
                 m = np.ones(len(r), dtype=bool)
             if self.shepard is not None:
                 m &= ~np.isin(r, self.retry[self.shepard_rows])
-                for row, (idx, w) in zip(self.shepard_rows, self.shepard):
-                    rows.append(np.full(len(idx), self.retry[row])), cols.append(np.asarray(idx)), vals.append(np.asarray(w))
+                if column == 0:
+                    for row, (idx, w) in zip(self.shepard_rows, self.shepard):
+                        rows.append(np.full(len(idx), self.retry[row])), cols.append(np.asarray(idx)), vals.append(np.asarray(w))
             rows.append(r[m]), cols.append(c[m]), vals.append(v[m])
         out = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(self.n, max(nf, 1)))
         return out[:, :nf].tocsr()
@@ -573,12 +576,18 @@ class Simulation:
             # the solve sees the incremental form of the projection, so that its steady state is
             # the steady Stokes balance for any dt (without it, it is off by dt nu L_h grad P / rho)
             known = [np.concatenate([np.zeros(ne), vw[:, c]]) for c in comps]
-            # the tangential stress balance's Neumann data from u^E (explicit; _tangential_neumann)
-            tangential = self._tangential_neumann(fit, us_host[:2])
+            lags = [dt / self.rho * Dp_k[:, c] if (Dp_k is not None and c < 2) else 0.0 for c in comps]
+            coupled = bool(ns and self.surface_tangential_stress)
+            if coupled:  # the tangential stress balance implicit: u_a and u_b in one solve
+                u_ab, rep_c = self._implicit_viscosity_coupled(visc, fit, [us_host[c][:nf] - lags[c] for c in range(2)], known[:2], nf, ns, dt)
+                for c in range(2):
+                    us_host[c][:nf] = u_ab[c] + lags[c]
+                viscous_iterations += rep_c.iterations
             for c in comps:
-                lag = dt / self.rho * Dp_k[:, c] if (Dp_k is not None and c < 2) else 0.0
-                us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lag, known[c], nf, ns, dt, tangential=tangential)
-                us_host[c][:nf] += lag
+                if coupled and c < 2:
+                    continue
+                us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lags[c], known[c], nf, ns, dt)
+                us_host[c][:nf] += lags[c]
                 viscous_iterations += rep_c.iterations
         for c in range(2):
             us_host[c][ne:] = vw[:, c] + dt * wall_star[:, c]
@@ -796,6 +805,79 @@ class Simulation:
             g_phi = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
         return d_n, g_phi
 
+    def _tangential_matrices(self, fit, nf: int) -> tuple:
+        """:meth:`_tangential_neumann` as a linear map of the particles' in-plane velocities:
+        d_n u_c = sum_c' M[c][c'] u_c' + m0[c] and g_phi = sum_c' P[c'] u_c' + p0 at the surface
+        nodes, M and P ``(ns, nf)`` sparse (the fit's value and gradient weights,
+        :meth:`_WidenedFit.value_matrix`), m0 (2, ns) and p0 (ns,) from the polymer stress. Feeds
+        the coupled implicit solve (:meth:`_implicit_viscosity_coupled`)."""
+        axi = self.axisymmetric
+        ns = len(self.xs)
+        n = self._step_normals
+        t = np.column_stack([-n[:, 1], n[:, 0]])
+        par = [PARITY[c] if axi else 1.0 for c in range(2)]
+        G = [[fit.value_matrix(par[c], nf, d) for d in (1, 2)] for c in range(2)]
+        Dt = [sp.diags(t[:, 0]) @ G[c][0] + sp.diags(t[:, 1]) @ G[c][1] for c in range(2)]
+        s_off = np.zeros(ns)
+        if self._surface_plane_stress is not None:
+            s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
+        inv_r = np.zeros(ns)
+        H = None
+        if axi:  # u_r / r in the continuity part (d u_r / d r on an axis node)
+            r = self.xs[:, 0]
+            inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
+            V0 = fit.value_matrix(par[0], nf)
+            H = sp.diags(inv_r) @ V0 + sp.diags((r <= 0).astype(float)) @ G[0][0]
+        M = [[None, None], [None, None]]
+        for c in range(2):
+            for k in range(2):
+                M[c][k] = -(sp.diags(n[:, c] * t[:, k] + t[:, c] * n[:, k]) @ Dt[k])
+                if axi and k == 0:
+                    M[c][k] = M[c][k] - sp.diags(n[:, c]) @ H
+        m0 = np.stack([t[:, 0] * s_off, t[:, 1] * s_off])
+        P, p0 = [None, None], np.zeros(ns)
+        if axi:
+            P = [sp.diags(inv_r) @ M[0][k] for k in range(2)]
+            P[0] = P[0] - sp.diags(n[:, 0] * inv_r**2) @ V0
+            p0 = inv_r * m0[0]
+        return M, m0, P, p0
+
+    def _implicit_viscosity_coupled(self, visc, fit, u_explicit: list, known: list, nf: int, ns: int, dt: float):
+        """u*_a, u*_b from one backward-Euler solve of both in-plane components, with the tangential
+        stress balance's Neumann data (:meth:`_tangential_neumann`) implicit: they depend on the
+        tangential derivatives of both components, so the rows of u_a carry u_b's surface fit and
+        the reverse (:func:`warp_lsmps.viscosity.coupled_viscous_solve`). With the data lagged
+        (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a fixed
+        boundary flux and brought the rod heights 40-50 % below the theory. Raises
+        FloatingPointError if the solve does not converge."""
+        axi = self.axisymmetric
+        modes = ["planar", "planar"] if not axi else ["vector", "scalar"]
+        par = [PARITY[c] if axi else 1.0 for c in range(2)]
+        M, m0, P, p0 = self._tangential_matrices(fit, nf)
+        surf = slice(nf, nf + ns)
+        blocks, extra = [[None, None], [None, None]], []
+        for c in range(2):
+            fit_matrix = fit.value_matrix(par[c], nf)
+            reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0]) if modes[c] == "vector" else None
+            op = viscous_operator(visc[c], nf, ns, fit_matrix=fit_matrix, mode=modes[c], parity=par[c], re=self.re, reduced_fit=reduced)
+            N = op.N[:, surf]
+            e = op.K @ known[c] + N @ m0[c]
+            for k in range(2):
+                blocks[c][k] = N @ M[c][k] + (op.A if k == c else 0.0)
+                if modes[c] == "vector":
+                    blocks[c][k] = blocks[c][k] + op.N_phi[:, surf] @ P[k]
+            if modes[c] == "vector":
+                e = e + op.N_phi[:, surf] @ p0
+            extra.append(e)
+        L = sp.bmat(blocks, format="csr")
+        ue = np.concatenate(u_explicit)
+        speed = max(float(np.max(np.abs(ue), initial=0.0)), float(np.max(np.abs(np.concatenate(known)), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
+        atol = PPE_ROUNDOFF * speed * np.sqrt(max(2 * nf, 1))
+        u, report = coupled_viscous_solve(L, np.concatenate(extra), ue, nu_dt=self.mu_laplacian / self.rho * dt, device=self.device, backend=self.backend, atol=atol)
+        if not report.converged:
+            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
+        return [u[:nf], u[nf:]], report
+
     def _scatter_surface(self, data, nf: int, npts: int, zero) -> tuple:
         """``_tangential_neumann``'s surface-node data as device arrays over the step's real points
         (zero elsewhere): ([g_a, g_b], g_phi); ``zero`` for all three where ``data`` is None."""
@@ -818,10 +900,10 @@ class Simulation:
         offset_u = -traction / max(self.mu_laplacian, 1e-300)
         return self._step_normals[:, 0] * inv_r, offset_u, offset_u * inv_r
 
-    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt, tangential=None):
-        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4);
-        ``tangential``: the surface nodes' Neumann data of the in-plane components
-        (:meth:`_tangential_neumann`, or None). Raises FloatingPointError if the solve does not converge."""
+    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
+        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
+        component; with the tangential stress balance the in-plane components go through
+        :meth:`_implicit_viscosity_coupled` instead. Raises FloatingPointError if the solve does not converge."""
         axi = self.axisymmetric
         parity = PARITY[c] if axi else 1.0
         mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
@@ -836,10 +918,6 @@ class Simulation:
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
             A = op.A + op.N[:, surf] @ sp.diags(gain) @ fit_matrix
             extra = op.N[:, surf] @ offset_u + op.N_phi[:, surf] @ offset_phi
-        elif c < 2 and tangential is not None:  # the in-plane tangential stress balance (_tangential_neumann)
-            surf = slice(nf, nf + ns)
-            d_n, g_phi = tangential
-            extra = op.N[:, surf] @ d_n[:, c] + (op.N_phi[:, surf] @ g_phi if mode == "vector" else 0.0)
         # issue #7 (found by fuzzing the solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no
         # relative tolerance can meet; as for the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off
         speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))

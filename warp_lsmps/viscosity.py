@@ -36,7 +36,7 @@ import warp.sparse as wps
 from .linear_solvers import SolveReport, solve
 from .stencil import Role, TypeAStencil
 
-__all__ = ["viscous_operator", "ViscousOperator", "implicit_viscous_solve", "VISCOUS_TOL"]
+__all__ = ["viscous_operator", "ViscousOperator", "implicit_viscous_solve", "coupled_viscous_solve", "VISCOUS_TOL"]
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
 
@@ -160,6 +160,32 @@ def implicit_viscous_solve(op: ViscousOperator, u_explicit: np.ndarray, known: n
     rhs = u_explicit + nu_dt * (op.K @ known + (0.0 if extra is None else extra))
     matrix = wps.bsr_from_triplets(nf, nf, *_triplets(M, device), prune_numerical_zeros=False)
     b = wp.array(rhs, dtype=wp.float64, device=device)
+    x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
+    report = solve(matrix, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol)
+    return x.numpy(), report
+
+
+def coupled_viscous_solve(L: sp.csr_matrix, extra: np.ndarray, u_explicit: np.ndarray, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0) -> tuple[np.ndarray, SolveReport]:
+    """u* with (1 - nu dt L) u* = u^E + nu dt extra for components solved together (METHOD.md §3.4, §4.3).
+
+    The tangential stress balance at the free surface makes the Neumann data d_n u of each
+    in-plane component depend on the tangential derivatives of both (``Simulation._tangential_matrices``),
+    so their backward-Euler solves couple; ``L`` is the block operator on the stacked particle
+    values [u_a; u_b] and ``extra`` its known part (walls, Neumann offsets) [m/s / m^2].
+
+    Args:
+        L: ``(m nf, m nf)`` operator on the stacked unknowns [1/m^2].
+        extra: ``(m nf,)`` constant part of L_h u.
+        u_explicit: ``(m nf,)`` u^E stacked [m/s]; also the initial guess.
+        nu_dt: nu dt [m^2] (> 0); atol: absolute residual floor [m/s] (:func:`implicit_viscous_solve`).
+    Returns:
+        u* stacked and the solve report.
+    """
+    n = L.shape[0]
+    M = (sp.identity(n, format="csr") - nu_dt * L).tocsr()
+    M.sort_indices()
+    matrix = wps.bsr_from_triplets(n, n, *_triplets(M, device), prune_numerical_zeros=False)
+    b = wp.array(u_explicit + nu_dt * extra, dtype=wp.float64, device=device)
     x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
     report = solve(matrix, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol)
     return x.numpy(), report
