@@ -7,8 +7,10 @@
 # Usage: bash benchmarks/peers/install_pysph.sh [VENV]      (default: $PYSPH_VENV or /tmp/venv-pysph)
 #
 # Idempotent: an existing venv is reused, and nothing is reinstalled when `import pysph` already
-# gives 1.0b2. The build of pysph from its source distribution takes about 8 minutes on one core
-# (Cython); MAKEFLAGS/-j1 keep it on one core. Needs a C/C++ compiler (gcc, g++) and PyPI.
+# gives 1.0b2. The build of pysph from its source distribution (Cython) took 170 s on one core of the
+# development machine (issue #6 says about 8 minutes); MAKEFLAGS=-j1 keeps it on one core. Needs a
+# C/C++ compiler (gcc, g++) and PyPI. PySPH also compiles each scheme's generated code on its first
+# run (~40 s, cached under ~/.pysph); pysph_dam_break.py keeps that out of its timing.
 set -euo pipefail
 
 VENV="${1:-${PYSPH_VENV:-/tmp/venv-pysph}}"
@@ -32,6 +34,9 @@ if [ "$have" = "$PYSPH_VERSION" ]; then
     say "pysph $have is already installed in $VENV; nothing to do"
 else
     [ -n "$have" ] && say "found pysph $have in $VENV; installing $PYSPH_VERSION over it"
+    for c in gcc g++; do
+        command -v "$c" >/dev/null || { say "error: $c not found (PySPH builds Cython extensions); e.g. apt-get install build-essential"; exit 1; }
+    done
     export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MAKEFLAGS=-j1
     say "installing the build requirements: ${BUILD_DEPS[*]}"
     "$PY" -m pip install --disable-pip-version-check -q "${BUILD_DEPS[@]}"

@@ -96,22 +96,30 @@ class DamBreakSISPH(Application):
     def post_step(self, solver):
         fluid = self.particles[0]
         self.iters.append(float(fluid.iters[0]))
-        T = solver.t * np.sqrt(2 * G / L)
+        T = (solver.t + solver.dt) * np.sqrt(2 * G / L)  # post-step callbacks run before solver.t advances
         while self.sample_T and T >= self.sample_T[0] - 1e-9:
             self.sample_T.pop(0)
             self.history.append([round(T, 4), round((float(fluid.x.max()) + self.dx / 2) / L, 4)])
 
 
-def run(n: int, T_end: float, sample_T) -> dict:
+def run(n: int, T_end: float, sample_T, profile: bool = False) -> dict:
     t_end = t_of_T(T_end)
     out_dir = tempfile.mkdtemp(prefix=f"pysph_db_n{n}_")
     app = DamBreakSISPH(fname=f"db_sisph_n{n}", output_dir=out_dir)
     app.setup_case(n, t_end, sample_T)
     with Timer() as ts:
-        app.setup(["--no-openmp", "--disable-output", "-q", "-d", out_dir])
+        app.setup(["--no-openmp", "--disable-output", "-q", "-d", out_dir] + (["--profile"] if profile else []))
     solver = app.solver
     with Timer() as tm:
         solver.solve(show_progress=False)
+    if profile:
+        import contextlib
+
+        from compyle.profile import print_profile
+
+        with contextlib.redirect_stdout(sys.stderr):
+            print(f"# PySPH/compyle profile of the run at l0 = L/{n} ({solver.count} steps, {tm.wall:.2f} s)")
+            print_profile()
     fluid, boundary = app.particles
     x_max = float(fluid.x.max())
     steps = solver.count
@@ -136,11 +144,14 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, action="append", help="l0 = L/n (repeatable; default 40)")
     p.add_argument("--T-end", type=float, default=1.0, help="end time in T = t sqrt(2g/L) (default 1.0)")
-    p.add_argument("--sample", type=float, action="append", help="T at which to record the front (repeatable; default 0.9, 1.0, 1.5, 2.0, 2.5, 3.0)")
+    p.add_argument("--sample", type=float, action="append", help="T at which to record the front (repeatable; default 0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0)")
+    p.add_argument("--profile", action="store_true", help="PySPH's own profiler (--profile): time per equation group, to stderr")
     a = p.parse_args()
-    sample = a.sample or [0.9, 1.0, 1.5, 2.0, 2.5, 3.0]
+    sample = a.sample or [0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0]
     for n in a.n or [40]:
-        d = run(n, a.T_end, [T for T in sample if T <= a.T_end + 1e-9])
+        d = run(n, a.T_end, [T for T in sample if T <= a.T_end + 1e-9], a.profile)
+        if a.profile:
+            d["timing"] += "; PROFILED RUN (--profile), not a timing figure"
         d["front_history_martin_moyce"] = [[T, Z, round(martin_moyce(T), 4) if T >= 0.832 else None] for T, Z in d.pop("front_history")]
         emit(d)
 

@@ -3,6 +3,8 @@
 Runs ``warp_lsmps.cases.dam_break.make(l0=L/n)`` with ``Simulation(case, device="cpu")`` from t = 0
 to T = t sqrt(2 g / L) = --T-end (default 1.0; L/40 diverges at T ~ 1.2, docs/validation.md) and
 prints one JSON line per resolution with the keys of pysph_dam_break.py (benchmarks/peers/_common.py).
+fluid_particles is the count at t = 0 (the solver may remove a few particles on the way;
+fluid_particles_end); total_particles adds the surface-mesh nodes (the walls are lines, no particles).
 
 Timing: a throw-away simulation of the same case first runs --warmup steps, which compiles (or loads
 from Warp's kernel cache) every kernel the step launches; then a fresh Simulation is built (not
@@ -38,7 +40,7 @@ except ImportError as e:  # pragma: no cover
     sys.exit(f"warp_lsmps_dam_break.py: cannot import warp-lsmps ({e}); run it with the project's venv (pip install -e .)")
 
 
-def run(n: int, T_end: float, warmup: int, profile: int) -> dict:
+def run(n: int, T_end: float, warmup: int, profile: int, sample=()) -> dict:
     l0 = L / n
     t_end = t_of_T(T_end)
     case = dam_break.make(l0=l0)
@@ -48,7 +50,8 @@ def run(n: int, T_end: float, warmup: int, profile: int) -> dict:
     del warm
     case = dam_break.make(l0=l0)
     sim = Simulation(case, device="cpu")
-    dts, ppe = [], []
+    n_fluid0 = len(sim.x)
+    dts, ppe, history, sample = [], [], [], sorted(T for T in sample if T <= T_end + 1e-9)
     status = "ok"
     with Timer() as tm:
         try:
@@ -60,15 +63,19 @@ def run(n: int, T_end: float, warmup: int, profile: int) -> dict:
                 d = sim.step()
                 dts.append(d.dt)
                 ppe.append(d.ppe_iterations)
+                if sample and sim.time * np.sqrt(2 * G / L) >= sample[0] - 1e-9:
+                    sample.pop(0)
+                    r = case.report(sim)
+                    history.append([round(r["T"], 4), round(r["Z"], 4), round(r["Z_martin_moyce"], 4) if r["Z_martin_moyce"] == r["Z_martin_moyce"] else None])
         except FloatingPointError as e:
             status = f"diverged: {e}"
     r = case.report(sim)
     out = record(
-        code="warp-lsmps", l0=l0, fluid=len(sim.x), total=len(sim.x) + len(sim.xs), steps=sim.steps,
+        code="warp-lsmps", l0=l0, fluid=n_fluid0, total=n_fluid0 + len(case.surface), steps=sim.steps,
         wall=tm.wall, cpu=tm.cpu, t_end=sim.time, dt_mean=float(np.mean(dts)), z_end=r["Z"],
         timing=f"step loop only, after a {warmup}-step warm-up on a throw-away Simulation (kernel compile excluded)",
-        status=status, dt_min=float(np.min(dts)), dt_max=float(np.max(dts)), ppe_iterations_mean=round(float(np.mean(ppe)), 1),
-        volume_error=float(d.volume_error) if sim.steps else None, front="floor contact node of the surface mesh",
+        status=status, fluid_particles_end=len(sim.x), surface_nodes_end=len(sim.xs), dt_min=float(np.min(dts)), dt_max=float(np.max(dts)), ppe_iterations_mean=round(float(np.mean(ppe)), 1),
+        volume_error=float(d.volume_error) if sim.steps else None, front_history_martin_moyce=history, front="floor contact node of the surface mesh",
         method="LSMPS, implicit pressure (PPE), explicit viscosity, quasi-Lagrangian", version=_version(), warp=wp.__version__,
     )
     if profile:
@@ -114,9 +121,10 @@ def main():
     p.add_argument("--T-end", type=float, default=1.0, help="end time in T = t sqrt(2g/L) (default 1.0)")
     p.add_argument("--warmup", type=int, default=3, help="warm-up steps on a throw-away simulation (default 3)")
     p.add_argument("--profile", type=int, default=0, help="cProfile this many steps after the timed run")
+    p.add_argument("--sample", type=float, action="append", help="T at which to record the front (repeatable; default 0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0)")
     a = p.parse_args()
     for n in a.n or [40]:
-        emit(run(n, a.T_end, a.warmup, a.profile))
+        emit(run(n, a.T_end, a.warmup, a.profile, a.sample or [0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0]))
 
 
 if __name__ == "__main__":
