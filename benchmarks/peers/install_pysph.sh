@@ -40,7 +40,7 @@ else
     export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MAKEFLAGS=-j1
     say "installing the build requirements: ${BUILD_DEPS[*]}"
     "$PY" -m pip install --disable-pip-version-check -q "${BUILD_DEPS[@]}"
-    say "building pysph==$PYSPH_VERSION from source with --no-build-isolation (about 8 minutes on one core)"
+    say "building pysph==$PYSPH_VERSION from source with --no-build-isolation (about 3 minutes on one core; seconds when pip has the wheel cached)"
     start=$(date +%s)
     nice "$PY" -m pip install --disable-pip-version-check -q --no-build-isolation "pysph==$PYSPH_VERSION"
     say "built and installed in $(( $(date +%s) - start )) s"
