@@ -13,6 +13,8 @@ CPU time. One thread: Warp's CPU kernels run serially; BLAS/OpenMP are pinned to
 The last two steps are capped (Simulation.dt_max) so that the run ends on t_end exactly, as
 PySPH's solver does. The front is the floor contact node of the surface mesh (case.report), Z = x_front / L.
 
+--phases: time the run with Simulation(profile_phases=True) (warp_lsmps.phases; the solver's own
+per-phase clock) and add phases_ms_per_step over the whole run to the line.
 --profile N: after the timed run, cProfile N more steps and print the top functions (to stderr).
 
 Usage (from outside the repository, so that the installed package is imported):
@@ -40,7 +42,7 @@ except ImportError as e:  # pragma: no cover
     sys.exit(f"warp_lsmps_dam_break.py: cannot import warp-lsmps ({e}); run it with the project's venv (pip install -e .)")
 
 
-def run(n: int, T_end: float, warmup: int, profile: int, sample=()) -> dict:
+def run(n: int, T_end: float, warmup: int, profile: int, sample=(), phases: bool = False) -> dict:
     l0 = L / n
     t_end = t_of_T(T_end)
     case = dam_break.make(l0=l0)
@@ -49,7 +51,7 @@ def run(n: int, T_end: float, warmup: int, profile: int, sample=()) -> dict:
         warm.step()
     del warm
     case = dam_break.make(l0=l0)
-    sim = Simulation(case, device="cpu")
+    sim = Simulation(case, device="cpu", **({"profile_phases": True} if phases else {}))
     n_fluid0 = len(sim.x)
     dts, ppe, history, sample = [], [], [], sorted(T for T in sample if T <= T_end + 1e-9)
     status = "ok"
@@ -78,6 +80,10 @@ def run(n: int, T_end: float, warmup: int, profile: int, sample=()) -> dict:
         volume_error=float(d.volume_error) if sim.steps else None, front_history_martin_moyce=history, front="floor contact node of the surface mesh",
         method="LSMPS, implicit pressure (PPE), explicit viscosity, quasi-Lagrangian", version=_version(), warp=wp.__version__,
     )
+    if phases:
+        pt = sim.phase_times()
+        out["phases_ms_per_step"] = {k: round(1e3 * v / max(pt["steps"], 1), 2) for k, v in pt["seconds"].items()}
+        out["timing"] += "; Simulation(profile_phases=True): phase times of the timed run"
     if profile:
         import cProfile
         import io
@@ -121,10 +127,11 @@ def main():
     p.add_argument("--T-end", type=float, default=1.0, help="end time in T = t sqrt(2g/L) (default 1.0)")
     p.add_argument("--warmup", type=int, default=3, help="warm-up steps on a throw-away simulation (default 3)")
     p.add_argument("--profile", type=int, default=0, help="cProfile this many steps after the timed run")
+    p.add_argument("--phases", action="store_true", help="time the run with Simulation(profile_phases=True) and add phases_ms_per_step")
     p.add_argument("--sample", type=float, action="append", help="T at which to record the front (repeatable; default 0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0)")
     a = p.parse_args()
     for n in a.n or [40]:
-        emit(run(n, a.T_end, a.warmup, a.profile, a.sample or [0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0]))
+        emit(run(n, a.T_end, a.warmup, a.profile, a.sample or [0.9, 1.0, 1.16, 1.5, 2.0, 2.55, 3.0], a.phases))
 
 
 if __name__ == "__main__":
