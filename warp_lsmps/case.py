@@ -95,6 +95,8 @@ class CaseSetup:
         viscosity: the solver's default treatment of the solvent viscosity, ``"explicit"`` or
             ``"implicit"`` (METHOD.md §3.4; ``Simulation(viscosity=...)`` overrides it).
         volume_correction: the solver's default for the surface volume correction (METHOD.md §4.5).
+        predictor: what ``Simulation(predictor="auto")`` picks: ``"euler"``, ``"heun"`` or
+            ``"auto"`` (default: the solver's rule, Heun where the flow rotates).
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),
@@ -123,8 +125,11 @@ class CaseSetup:
     stress: np.ndarray | None = None
     viscosity: str = "explicit"
     volume_correction: bool = False
+    predictor: str = "auto"
 
     def __post_init__(self):
+        if self.predictor not in ("auto", "euler", "heun"):
+            raise ValueError(f"predictor must be 'auto', 'euler' or 'heun'; got {self.predictor!r}")
         if self.geometry not in ("planar", "axisymmetric"):
             raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {self.geometry!r}")
         if not (np.isfinite(self.l0) and self.l0 > 0):

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import warp as wp
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 
 from .case import CaseSetup
 from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
@@ -76,6 +76,11 @@ CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node a
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
 FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
 #: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
+#: interior holes: a particle is inserted at the centre of every empty circle (a circumcircle of the
+#: Delaunay triangulation of particles, surface nodes and active wall nodes) of radius above this
+#: many l0, inside the liquid (see :meth:`Simulation._hole_candidates`); None: no interior insertion.
+#: A square lattice of spacing l0 has empty circles of radius l0 / sqrt(2) = 0.71 l0, so it never triggers.
+HOLE_RADIUS = 1.0
 
 
 def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
@@ -260,8 +265,9 @@ class Simulation:
             stably with the wide one. The planar dam break degenerates earlier with it (T = 2.2
             instead of 2.4).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
-        predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: Heun where
-            the flow rotates, i.e. with swirl or rotating walls, Euler otherwise). Explicit Euler
+        predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: the case's
+            ``CaseSetup.predictor`` if it names one, else Heun where the flow rotates, i.e. with
+            swirl or rotating walls, Euler otherwise). Explicit Euler
             amplifies the inertial (Coriolis) oscillation by sqrt(1 + (2 Omega dt)^2) per step
             (METHOD.md §3.4; measured: exactly that on the rotating cylinder), Heun does not
             (spectral radius 0.99998 at Omega = 10). The Heun stage includes the previous pressure
@@ -331,6 +337,8 @@ class Simulation:
         self.convection = convection
         if predictor not in PREDICTORS + ("auto",):
             raise ValueError(f"predictor must be one of {PREDICTORS + ('auto',)}; got {predictor!r}")
+        if predictor == "auto" and case.predictor != "auto":
+            predictor = case.predictor  # the case's choice (e.g. the dam break: Heun)
         if predictor == "auto":
             rotating = np.any(case.swirl) or any(w.omega for w in case.walls)
             predictor = "heun" if rotating else "euler"
@@ -1182,12 +1190,12 @@ class Simulation:
         normals, _ = self._surface_geometry()
         free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
-        if self.axisymmetric:
-            cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
-        if len(cand) == 0:
-            return
         dist, _ = cKDTree(self.x).query(cand)
         cand = cand[dist > 1.0 * l0]
+        if HOLE_RADIUS is not None:  # holes inside the liquid, largest first (after the surface candidates)
+            cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
+        if self.axisymmetric:
+            cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
         if len(cand) == 0:
             return
         inside = keep_inside(cand, self.xs, 0.5 * l0)
@@ -1211,6 +1219,36 @@ class Simulation:
         if self.tau is not None:
             self.tau = np.concatenate([self.tau, tau_new])
         self.inserted += len(new)
+
+    def _hole_candidates(self, radius: float) -> np.ndarray:
+        """Centres of the empty circles of radius > ``radius`` among the particles, surface nodes
+        and active wall nodes, largest first: the circumcentres of their Delaunay triangles.
+
+        Why (measured on the L/40 dam break): where the flow strains the particle lattice at
+        small speed, e.g. the stagnation corner of the collapsing column at the left wall and
+        the floor, the particles line up in columns 2-2.5 l0 apart and 0.6 l0 apart within a
+        column. That lattice is uniform, so the Fickian shift (grad C = 0) does not act on it,
+        and no pair is closer than l0 / 2, so none is deleted; the least squares across the
+        columns degenerate and the run diverged there (T = 2.38 with free-slip walls and Heun).
+        The insertion beside the surface only looks l0 below the surface nodes. The caller
+        keeps only candidates inside the liquid and off the walls."""
+        active, _ = self._active_walls()
+        pts = np.vstack([self.x, self.xs, self.walls.x[active]])
+        if len(pts) < 3:
+            return np.zeros((0, 2))
+        tri = Delaunay(pts)
+        a, b, c = (pts[tri.simplices[:, k]] for k in range(3))
+        d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+        ok = np.abs(d) > 1e-12 * radius**2
+        a2, b2, c2 = (np.sum(v * v, axis=1) for v in (a, b, c))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            centre = np.column_stack([
+                (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d,
+                (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d,
+            ])  # fmt: skip
+        r = np.linalg.norm(centre - a, axis=1)
+        big = np.flatnonzero(ok & np.isfinite(r) & (r > radius))
+        return centre[big[np.argsort(-r[big])]]
 
     def _shepard_stress(self, at: np.ndarray) -> np.ndarray:
         """The polymer stress of new particles (METHOD.md §4.7): the Shepard average, weights
