@@ -6,6 +6,7 @@ Physics: a column of water L wide and 2L high (n^2 = 2) stands against the left 
 n t sqrt(g/a)); data in :data:`MARTIN_MOYCE` (PySPH ``db_exp_data.py``). The surface mesh carries the
 free surface; its end nodes are contact nodes on the floor (the front) and on the left wall.
 Compare up to the first impact on the right wall (Z = 4); the mesh has no topology changes.
+The walls are free-slip and the predictor is Heun (see :func:`make`; docs/validation.md).
 
 Acceptance (CASES.md, L = 0.146 m, l0 = L/40): front within 5 % of Martin-Moyce up to impact.
 Run time: L/40 has 3.2k particles; L/10 (200 particles) runs in seconds.
@@ -52,10 +53,16 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
     surface = np.vstack([up, top])
     tags = np.full(len(surface), NodeTag.FREE, dtype=np.int32)
     tags[[0, -1]] = NodeTag.CONTACT
+    # free-slip walls (METHOD.md §9.6; slip="full"): at Re = sqrt(g L) L / nu ~ 2e5 the boundary
+    # layer (sqrt(nu t) ~ 0.4 mm by the impact) is far thinner than the first particle row (0.4 l0
+    # = 1.5 mm at L/40), so a no-slip wall node u = 0 under particles at 2 m/s is an unresolved
+    # jump, not a boundary layer. Measured at L/40 with the default no-slip-and-slip-band walls:
+    # the bottom row within 8 l0 of the front had a pressure noise of 370-2400 Pa rms (25 Pa
+    # far from it, and 21-45 Pa with free-slip walls) and the run diverged at T = 1.19.
     walls = [
-        WallLine((0.0, 0.0), (4 * L, 0.0), (0.0, -1.0), name="floor"),
-        WallLine((0.0, 0.0), (0.0, 3 * L), (-1.0, 0.0), name="left"),
-        WallLine((4 * L, 0.0), (4 * L, 3 * L), (1.0, 0.0), name="right"),
+        WallLine((0.0, 0.0), (4 * L, 0.0), (0.0, -1.0), name="floor", slip="full"),
+        WallLine((0.0, 0.0), (0.0, 3 * L), (-1.0, 0.0), name="left", slip="full"),
+        WallLine((4 * L, 0.0), (4 * L, 3 * L), (1.0, 0.0), name="right", slip="full"),
     ]
     params = dict(L=L, l0=l0, rho=rho, mu=mu, g=g, t_end=t_end)
 
@@ -83,4 +90,7 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
         t_end=t_end,
         params=params,
         report=report,
+        # Heun (METHOD.md §3.4): at L/40 with free-slip walls Euler diverged at T = 2.16 (a jet
+        # from the head behind the front), Heun reaches the impact (Z = 4 at T = 2.9)
+        predictor="heun",
     )
