@@ -1,7 +1,10 @@
 """Planar dam break at coarse resolution (CASES.md `dam_break`; METHOD.md §9.6)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from warp_lsmps.cases import dam_break
 from warp_lsmps.solver import Simulation
@@ -12,11 +15,12 @@ from conftest import DEVICE
 def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
     """Column of L = 0.146 m at l0 = L/10 (200 particles). The front (the floor contact node of the
     surface mesh) must follow Martin & Moyce's Z(T) up to T = 2.3, before the impact on the far
-    wall at Z = 4. Measured: 16-22 % ahead (the front leads the experiment, as numerical fronts
-    usually do, and more so at this resolution: the tongue is one particle thick); bound 25 %.
-    (Until the isolated-fit fallback of the surface nodes, the front node sometimes had no fit and
-    stood still, which read as 7-14 %.) The liquid area drifts by 1.1 % by then (particles crowd
-    and are deleted in the thin front); bound 3 %."""
+    wall at Z = 4. Measured: 18-23.4 % ahead, mean 20 % (free-slip walls and Heun, the case's
+    defaults since issue #3; 16-22 % with the no-slip walls and Euler before; the front leads the
+    experiment, as numerical fronts usually do, and more so at this resolution: the tongue is
+    one particle thick); bound 25 %. (Until the isolated-fit fallback of the surface nodes, the
+    front node sometimes had no fit and stood still, which read as 7-14 %.) The liquid area
+    drifts by 0.1 % by then (1.1 % before); bound 3 %."""
     case = dam_break.make(coarse=True)
     sim = Simulation(case, device=DEVICE)
     errors = []
@@ -44,6 +48,37 @@ def test_heun_predictor_starts_from_the_released_column():
         sim.step()
     ritter = 2.0 * np.sqrt(case.params["g"] * 2.0 * case.params["L"])
     assert np.max(np.linalg.norm(sim.u, axis=1)) < ritter
+
+
+def _front_pressure_noise(case, steps: int, **options) -> tuple[float, float]:
+    """rms of P minus the mean P of the 6 nearest particles over the bottom row (y < l0), within
+    8 l0 of the front and more than 20 l0 behind it, after ``steps`` steps at L/40 [Pa]."""
+    sim = Simulation(case, device=DEVICE, **options)
+    for _ in range(steps):
+        sim.step()
+    l0, x, p, front = case.l0, sim.x, sim.p, sim.xs[0, 0]
+    _, idx = cKDTree(x).query(x, k=7)
+    dev = p - p[idx[:, 1:]].mean(axis=1)
+    bottom = x[:, 1] < l0
+    near, far = bottom & (x[:, 0] > front - 8 * l0), bottom & (x[:, 0] < front - 20 * l0)
+    return float(np.sqrt(np.mean(dev[near] ** 2))), float(np.sqrt(np.mean(dev[far] ** 2)))
+
+
+def test_the_front_pressure_is_smooth_with_free_slip_walls():
+    """Issue #3: at L/40 with no-slip walls (free-slip only within the 3 l0 band behind the contact
+    node, WallLine slip="band") the bottom row near the front carries a pressure noise that grows
+    until the run diverges (Euler: 370-640 Pa rms at T = 0.9-1.0, 2400 Pa at T = 1.15, diverged
+    at T = 1.19), against ~25 Pa far behind the front: the wall node u = 0 under particles 0.4 l0
+    above it at 2 m/s is an unresolved jump (the boundary layer is ~0.4 mm thin), and the slip
+    band's edge follows the front. The case's walls are free-slip since, and the run reaches the
+    impact. Measured after 110 steps (T ~ 1, Heun): 21 Pa near the front and 23 Pa far from it;
+    with slip="band" walls 261 Pa and 26 Pa. Bounds 120 Pa near the front (the hydrostatic scale
+    of the 3 l0 thick nose is rho g 3 l0 = 107 Pa; half the slip-band figure) and 60 Pa far."""
+    case = dam_break.make(l0=0.146 / 40)
+    assert all(w.slip == "full" for w in case.walls) and case.predictor == "heun"
+    near, far = _front_pressure_noise(case, 110)
+    assert near < 120.0, near
+    assert far < 60.0, far
 
 
 def test_bad_parameters_are_rejected():

@@ -128,3 +128,28 @@ def test_a_case_without_walls_discretises_to_no_wall_nodes():
 
     nodes = wall_nodes([], 0.01)
     assert len(nodes) == 0 and nodes.x.shape == (0, 2)
+
+
+def test_reseed_fills_an_interior_hole_and_leaves_a_lattice_alone():
+    """Particle insertion inside the liquid (:meth:`Simulation._hole_candidates`, METHOD.md §4.7).
+    Four particles around the lattice vertex c = (5, 5) l0 of the H/10 tank are removed: the
+    empty circle there has radius sqrt(1.5^2 + 0.5^2) = 1.58 l0 > HOLE_RADIUS = 1 l0, so at least
+    one particle must come back, within that circle; the intact lattice (empty circles of
+    l0 / sqrt(2) = 0.71 l0) must get none. The new particle's pressure is the linear fit of its
+    neighbours, exact for the hydrostatic rho g (H - y) up to round-off (bound 1e-9 rho g H)."""
+    case = hydrostatic.make(coarse=True)
+    sim = Simulation(case, device=DEVICE)
+    n0 = len(sim.x)
+    sim._reseed()
+    assert len(sim.x) == n0 and sim.inserted == 0  # a lattice has no hole
+    l0 = case.l0
+    c = np.array([5.0, 5.0]) * l0
+    keep = np.linalg.norm(sim.x - c, axis=1) > 0.8 * l0
+    assert np.sum(~keep) == 4
+    sim.x, sim.u, sim.w, sim.p = sim.x[keep], sim.u[keep], sim.w[keep], sim.p[keep]
+    sim._reseed()
+    new = sim.x[n0 - 4 :]
+    assert 1 <= sim.inserted == len(new) <= 4
+    assert np.all(np.linalg.norm(new - c, axis=1) < 1.6 * l0)
+    p_exact = case.fluid.rho * G * (H - new[:, 1])
+    assert np.max(np.abs(sim.p[n0 - 4 :] - p_exact)) < 1e-9 * case.fluid.rho * G * H

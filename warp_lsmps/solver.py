@@ -1169,8 +1169,9 @@ class Simulation:
         surface rose), a particle is inserted at l0 below the surface node (never closer than
         WALL_CLEARANCE l0 to a wall: below a steep surface at a wall, l0 along the normal can
         cross the wall), its velocity and pressure taken from a linear type-B fit of its
-        neighbours. Particles carry no mass (§2.5), so this changes no conservation law: the
-        volume is that of the surface mesh.
+        neighbours. Inside the liquid a particle is inserted likewise at the centre of every empty
+        circle wider than HOLE_RADIUS l0 (:meth:`_hole_candidates`). Particles carry no mass
+        (§2.5), so this changes no conservation law: the volume is that of the surface mesh.
         """
         if len(self.xs) == 0:
             # closed or periodic domain: nothing moves a surface inward, and no insertion could
