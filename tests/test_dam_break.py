@@ -15,12 +15,12 @@ from conftest import DEVICE
 def test_front_follows_martin_moyce_until_impact_at_coarse_resolution():
     """Column of L = 0.146 m at l0 = L/10 (200 particles). The front (the floor contact node of the
     surface mesh) must follow Martin & Moyce's Z(T) up to T = 2.3, before the impact on the far
-    wall at Z = 4. Measured: 18-23.4 % ahead, mean 20 % (free-slip walls and Heun, the case's
+    wall at Z = 4. Measured: 18.2-23.4 % ahead, mean 20 % (free-slip walls and Heun, the case's
     defaults since issue #3; 16-22 % with the no-slip walls and Euler before; the front leads the
     experiment, as numerical fronts usually do, and more so at this resolution: the tongue is
     one particle thick); bound 25 %. (Until the isolated-fit fallback of the surface nodes, the
     front node sometimes had no fit and stood still, which read as 7-14 %.) The liquid area
-    drifts by 0.1 % by then (1.1 % before); bound 3 %."""
+    drifts by 1.1 % by then (as before); bound 3 %."""
     case = dam_break.make(coarse=True)
     sim = Simulation(case, device=DEVICE)
     errors = []

@@ -81,6 +81,9 @@ FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than th
 #: many l0, inside the liquid (see :meth:`Simulation._hole_candidates`); None: no interior insertion.
 #: A square lattice of spacing l0 has empty circles of radius l0 / sqrt(2) = 0.71 l0, so it never triggers.
 HOLE_RADIUS = 1.0
+#: the interior holes are looked for every this many steps: the Delaunay triangulation costs
+#: ~30 ms at 3.2k points and ~1 s at 50k on one CPU core, and the holes open over hundreds of steps
+HOLE_EVERY = 10
 
 
 def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
@@ -1170,7 +1173,7 @@ class Simulation:
         WALL_CLEARANCE l0 to a wall: below a steep surface at a wall, l0 along the normal can
         cross the wall), its velocity and pressure taken from a linear type-B fit of its
         neighbours. Inside the liquid a particle is inserted likewise at the centre of every empty
-        circle wider than HOLE_RADIUS l0 (:meth:`_hole_candidates`). Particles carry no mass
+        circle wider than HOLE_RADIUS l0 (:meth:`_hole_candidates`, every HOLE_EVERY steps). Particles carry no mass
         (§2.5), so this changes no conservation law: the volume is that of the surface mesh.
         """
         if len(self.xs) == 0:
@@ -1193,7 +1196,7 @@ class Simulation:
         cand = self.xs[free] - l0 * normals[free]
         dist, _ = cKDTree(self.x).query(cand)
         cand = cand[dist > 1.0 * l0]
-        if HOLE_RADIUS is not None:  # holes inside the liquid, largest first (after the surface candidates)
+        if HOLE_RADIUS is not None and self.steps % HOLE_EVERY == 0:  # holes inside the liquid, largest first
             cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
         if self.axisymmetric:
             cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
