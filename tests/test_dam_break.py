@@ -86,3 +86,14 @@ def test_bad_parameters_are_rejected():
         dam_break.make(l0=0.1)
     with pytest.raises(ValueError, match="L must be > 0"):
         dam_break.make(L=0.0)
+
+
+def test_the_case_predictor_is_what_auto_picks():
+    """CaseSetup.predictor (the dam break's: Heun) is what Simulation(predictor="auto") takes; an
+    explicit predictor overrides it; a name that is not a predictor is rejected by CaseSetup."""
+    case = dam_break.make(coarse=True)
+    assert Simulation(case, device=DEVICE).predictor == "heun"
+    assert Simulation(case, device=DEVICE, predictor="euler").predictor == "euler"
+    assert Simulation(dataclasses.replace(case, predictor="auto"), device=DEVICE).predictor == "euler"  # no rotation
+    with pytest.raises(ValueError, match="predictor must be"):
+        dataclasses.replace(case, predictor="rk4")
