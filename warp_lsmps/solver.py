@@ -309,16 +309,19 @@ class Simulation:
             zero; without it the transients of the surface lose that part of their damping.
         surface_tangential_stress: impose the tangential stress balance 2 mu D_nt + tau_nt = 0 at
             the surface nodes (METHOD.md §4.3) as Neumann data of the in-plane components' viscous
-            stencils (:meth:`_tangential_neumann`). Default: True with explicit viscosity, False
-            with implicit viscosity, where the data (explicit, from u^E) meet a stiff solve: on
-            rod climbing W-B (nu dt / l0^2 = 13) the rod heights fell to 40-50 % below the
-            theory by 1.5 s and kept falling, while W-A (nu dt / l0^2 = 0.5) ran as before. False:
-            the nodes carry the fitted velocity as Dirichlet data, which imposes no stress
-            condition. Measured on the droplets at R/10 (explicit viscosity): decay rate 0.41
-            against Lamb's 0.5 1/s (axisymmetric l = 2; 0.19 without) and 0.413 against 0.4 1/s
-            (planar n = 2; 0.26 without); the price is a larger near-surface divergence after the
-            approximate projection at coarse resolution (planar drop area drift 1.6e-3 against
-            4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
+            stencils (:meth:`_tangential_neumann`). Default True. With explicit viscosity the data
+            come from u^k; with implicit viscosity they are implicit, and both in-plane
+            components are solved together (:meth:`_implicit_viscosity_coupled`): lagged data
+            from u^E met W-B's stiff solve (nu dt / l0^2 = 13) as a fixed boundary flux and
+            brought the rod heights to 40-50 % below the theory by 1.5 s; coupled, the W-B
+            Omega = 3 rod height rises more slowly at first (-18 % against -15 % at 1.5 s) and
+            is the same as without the balance at 3 s (-6.0 %). False: the nodes carry the fitted
+            velocity as Dirichlet data, which imposes no stress condition. Measured on the
+            droplets at R/10: decay rate 0.41 against Lamb's 0.5 1/s (axisymmetric l = 2; 0.19
+            without) and 0.413 against 0.4 1/s (planar n = 2; 0.26 without; 0.412 with implicit
+            viscosity and ``surface_viscous_stress=True``); the price is a larger near-surface
+            divergence after the approximate projection at coarse resolution (planar drop area
+            drift 1.6e-3 against 4e-5 in 0.55 s at R/10, 1.4e-4 at R/20).
         profile_phases: record the wall time [s] of each phase of :meth:`step` (neighbours, lsmps,
             predictor, ppe_assembly, ppe_solve, ..., :data:`warp_lsmps.phases.PHASES`), read by
             :meth:`phase_times`; default False. When on, the device is synchronised at each phase
@@ -393,7 +396,7 @@ class Simulation:
         self.viscosity = viscosity
         self.volume_correction = bool(case.volume_correction if volume_correction is None else volume_correction)
         self.surface_viscous_stress = bool(viscosity == "explicit" if surface_viscous_stress is None else surface_viscous_stress)
-        self.surface_tangential_stress = bool(viscosity == "explicit" if surface_tangential_stress is None else surface_tangential_stress)
+        self.surface_tangential_stress = bool(True if surface_tangential_stress is None else surface_tangential_stress)
         self.gravity = np.asarray(case.gravity, dtype=float)
         self.x = case.particles.copy()
         self.u = case.velocity.copy()
