@@ -1,7 +1,7 @@
 """warp-lsmps's CPU path on the planar dam break, for the side-by-side with PySPH SISPH (issue #6, item 3).
 
 Runs ``warp_lsmps.cases.dam_break.make(l0=L/n)`` with ``Simulation(case, device="cpu")`` from t = 0
-to T = t sqrt(2 g / L) = --T-end (default 1.0; L/40 diverges at T ~ 1.2, docs/validation.md) and
+to T = t sqrt(2 g / L) = --T-end (default 1.0; the case runs to the impact at T ~ 2.9 since its free-slip walls and Heun predictor, docs/validation.md) and
 prints one JSON line per resolution with the keys of pysph_dam_break.py (benchmarks/peers/_common.py).
 fluid_particles is the count at t = 0 (the solver may remove a few particles on the way;
 fluid_particles_end); total_particles adds the surface-mesh nodes (the walls are lines, no particles).
