@@ -251,15 +251,19 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
         seg = np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
     else:
         seg = np.broadcast_to(np.arange(nseg), (len(points), nseg))
-    rel = points[:, None, :] - a[seg]
-    ts = t[seg]
-    s = np.clip(np.einsum("nsi,nsi->ns", rel, ts) / length2[seg], 0.0, 1.0)
-    d = rel - s[:, :, None] * ts
-    dist = np.linalg.norm(d, axis=2)
+    # per-component (N, k) arrays instead of (N, k, 2) ones and einsum: the same operations in
+    # the same order (bit-identical results, tests/test_surface_fast.py), about half the time
+    ax, ay, tx, ty = a[:, 0][seg], a[:, 1][seg], t[:, 0][seg], t[:, 1][seg]
+    rx = points[:, 0, None] - ax
+    ry = points[:, 1, None] - ay
+    s = np.clip((rx * tx + ry * ty) / length2[seg], 0.0, 1.0)
+    dx = rx - s * tx
+    dy = ry - s * ty
+    dist = np.sqrt(dx * dx + dy * dy)
     j = np.argmin(dist, axis=1)
     idx = np.arange(len(points))
     k = seg[idx, j]
-    sign = np.where(np.einsum("ni,ni->n", d[idx, j], seg_n[k]) > 0.0, 1.0, -1.0)
+    sign = np.where(dx[idx, j] * seg_n[k, 0] + dy[idx, j] * seg_n[k, 1] > 0.0, 1.0, -1.0)
     return sign * dist[idx, j], seg_n[k]
 
 

@@ -1,0 +1,108 @@
+"""The fast signed_distance / keep_inside against the formulas they replaced (kept here as slow references).
+
+The rewrite must not change any result: every comparison is bit-for-bit (``np.array_equal``), on
+random curved, folded, zigzag and closed polylines, with points on both sides, near segment ends
+and nodes, on the nodes themselves and far away.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from warp_lsmps.surface import keep_inside, signed_distance
+
+
+def _signed_distance_reference(points, nodes, *, closed=False, candidates=8):
+    """warp_lsmps.surface.signed_distance as of 3f08cf3 (before the CPU speed-ups)."""
+    if len(nodes) < 2:
+        return np.full(len(points), -np.inf), np.zeros((len(points), 2))
+    a = nodes if closed else nodes[:-1]
+    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
+    t = b - a
+    nseg = len(a)
+    length2 = np.sum(t * t, axis=1)
+    seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
+    points = np.asarray(points, dtype=float)
+    uniform = np.max(length2) <= 16.0 * np.median(length2)
+    if candidates and 2 * candidates < nseg and uniform:
+        _, near = cKDTree(nodes).query(points, k=candidates)
+        near = np.atleast_2d(near).reshape(len(points), -1)
+        seg = np.concatenate([near - 1, near], axis=1)
+        seg = np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
+    else:
+        seg = np.broadcast_to(np.arange(nseg), (len(points), nseg))
+    rel = points[:, None, :] - a[seg]
+    ts = t[seg]
+    s = np.clip(np.einsum("nsi,nsi->ns", rel, ts) / length2[seg], 0.0, 1.0)
+    d = rel - s[:, :, None] * ts
+    dist = np.linalg.norm(d, axis=2)
+    j = np.argmin(dist, axis=1)
+    idx = np.arange(len(points))
+    k = seg[idx, j]
+    sign = np.where(np.einsum("ni,ni->n", d[idx, j], seg_n[k]) > 0.0, 1.0, -1.0)
+    return sign * dist[idx, j], seg_n[k]
+
+
+def _keep_inside_reference(points, nodes, clearance, *, closed=False):
+    out = np.zeros_like(points)
+    if len(points) == 0:
+        return out
+    dist, normal = _signed_distance_reference(points, nodes, closed=closed)
+    close = dist > -clearance
+    out[close] = -(dist[close] + clearance)[:, None] * normal[close]
+    return out
+
+
+def _polyline(rng, kind, n):
+    s = np.linspace(0.0, 1.0, n)
+    if kind == "straight":
+        return np.column_stack([s, 0.3 + 0.0 * s])
+    if kind == "curved":
+        return np.column_stack([s, 0.5 + 0.2 * np.sin(3 * s + rng.uniform(0, 6)) + 0.01 * rng.standard_normal(n)])
+    if kind == "folded":  # an overturning wave: the polyline comes back over itself
+        th = np.linspace(0.0, 1.6 * np.pi, n)
+        return np.column_stack([s + 0.15 * np.sin(th), 0.5 + 0.15 * (1 - np.cos(th)) * s])
+    if kind == "zigzag":
+        return np.column_stack([s, 0.5 + 0.02 * (-1.0) ** np.arange(n) + 0.005 * rng.standard_normal(n)])
+    if kind == "closed":  # counter-clockwise, liquid inside
+        th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        r = 0.3 * (1 + 0.2 * np.cos(3 * th + rng.uniform(0, 6)))
+        return np.column_stack([0.5 + r * np.cos(th), 0.5 + r * np.sin(th)])
+    if kind == "nonuniform":  # one long segment: the all-segments path
+        x = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 0.2, n - 2)]))
+        return np.column_stack([x, 0.4 + 0.1 * x * x])
+    raise ValueError(kind)
+
+
+def _points(rng, nodes, m):
+    box = rng.uniform(-0.2, 1.2, (m, 2))
+    h = np.median(np.linalg.norm(np.diff(nodes, axis=0), axis=1))
+    near_nodes = nodes[rng.integers(0, len(nodes), m)] + h * rng.uniform(-0.6, 0.6, (m, 2))
+    mids = 0.5 * (nodes[:-1] + nodes[1:])
+    near_mid = mids[rng.integers(0, len(mids), m)] + 1e-9 * rng.standard_normal((m, 2))
+    return np.vstack([box, near_nodes, near_mid, nodes, nodes[:3] + 1e-15])
+
+
+@pytest.mark.parametrize("kind", ["straight", "curved", "folded", "zigzag", "closed", "nonuniform"])
+@pytest.mark.parametrize("seed", range(6))
+def test_signed_distance_and_keep_inside_unchanged(kind, seed):
+    rng = np.random.default_rng(seed)
+    nodes = _polyline(rng, kind, int(rng.integers(12, 80)))
+    closed = kind == "closed"
+    pts = _points(rng, nodes, 600)
+    for candidates in (8, 3, 0):
+        dist, normal = signed_distance(pts, nodes, closed=closed, candidates=candidates)
+        ref_d, ref_n = _signed_distance_reference(pts, nodes, closed=closed, candidates=candidates)
+        assert np.array_equal(dist, ref_d) and np.array_equal(normal, ref_n)
+    h = np.median(np.linalg.norm(np.diff(nodes, axis=0), axis=1))
+    for clearance in (0.5 * h, 3.0 * h):
+        assert np.array_equal(keep_inside(pts, nodes, clearance, closed=closed), _keep_inside_reference(pts, nodes, clearance, closed=closed))
+
+
+def test_degenerate_inputs_unchanged():
+    pts = np.array([[0.2, 0.1], [0.5, 0.7]])
+    for nodes in (np.zeros((0, 2)), np.array([[0.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])):
+        d, n = signed_distance(pts, nodes)
+        rd, rn = _signed_distance_reference(pts, nodes)
+        assert np.array_equal(d, rd) and np.array_equal(n, rn)
+    assert keep_inside(np.zeros((0, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]), 0.1).shape == (0, 2)
