@@ -135,12 +135,18 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
         normal: wp.array[wp.vec3d],
         re: wp.float64,
         rs: wp.float64,
+        subset: wp.array[wp.int32],
         alpha: wp.array[vec_t],
         flags: wp.array[wp.int32],
         rows_out: wp.array[wp.int32],
     ):
-        """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij."""
+        """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij.
+
+        Launched over every evaluation point (``subset`` empty) or over the points listed in
+        ``subset`` (the rows a stencil built from a base stencil recomputes, stencil.py)."""
         i = wp.tid()
+        if subset.shape[0] > 0:
+            i = subset[i]
         xi = x[i]
         M = mat_t()
         rows = int(0)

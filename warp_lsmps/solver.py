@@ -518,14 +518,23 @@ class Simulation:
         self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
         self._clock.mark("neighbours")
-        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
-        visc = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
-        pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"))
+        # the stencils differ only in the roles of the boundary points: each one after the first
+        # assembles only the rows that see a role differing from an earlier one's (TypeAStencil's
+        # base; identical to a fresh build) and copies the others
+        built = []
+
+        def stencil(role):
+            built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None))
+            return built[-1]
+
+        vel = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
+        visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
+        pres = stencil(flavour_roles(kind, "pres"))
         fit = self._surface_fit(cloud, kind)
         zero = self._array(np.zeros(len(pts)))
         r_all = pts[:, 0]
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
-        free = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "free")) if self.polymer is not None else None
+        free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
 
         self._clock.mark("lsmps")
         # 2. boundary data: P_s = n . (2 mu D + tau) . n + sigma kappa (§4.3, corrected seed eq. 5);

@@ -54,10 +54,14 @@ def derivative_names(dim: int) -> tuple[str, ...]:
     return ("x", "y", "z", "xx", "xy", "xz", "yy", "yz", "zz")
 
 
-def _cloud_roles(cloud: Cloud, role: np.ndarray | None, device) -> wp.array:
+def _cloud_role_host(cloud: Cloud, role: np.ndarray | None) -> np.ndarray:
     src = cloud.source.numpy()
     r = np.zeros(cloud.n_real, dtype=np.int32) if role is None else np.asarray(role, dtype=np.int32)
-    return wp.array(r[src], dtype=wp.int32, device=device)
+    return np.ascontiguousarray(r[src], dtype=np.int32)
+
+
+def _cloud_roles(cloud: Cloud, role: np.ndarray | None, device) -> wp.array:
+    return wp.array(_cloud_role_host(cloud, role), dtype=wp.int32, device=device)
 
 
 def fallback_counts(flags: np.ndarray) -> dict[str, int]:
@@ -100,28 +104,73 @@ class TypeAStencil(_Stencil):
             excluded; those points are the stencil's evaluation points.
         re: influence radius [m]. rs: LS scale r_s [m].
         role: :class:`Role` per real point (default: all values).
+        base: optional stencil, or sequence of stencils, on the same cloud and neighbour lists
+            with the same ``re`` and ``rs``: the coefficients of every evaluation point none of
+            whose neighbours has a role differing from the base's are copied from the base, and
+            only the other rows are assembled (from the base whose roles differ at the fewest
+            points). A row depends only on its neighbours' positions, normals and roles, so the
+            result is identical to a fresh build, fallback flags included.
     """
 
-    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None):
+    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None):
         self.device = cloud.x.device
         self.cloud, self.neighbors = cloud, neighbors
+        self.re, self.rs = float(re), float(rs)
         vec_t, assemble, self._apply = _A[cloud.dim]
         n = neighbors.n_queries
         if n > cloud.n_real:
             raise ValueError(f"neighbour lists cover {n} points but the cloud has {cloud.n_real} real points")
         self.n_eval = n
-        self.role = _cloud_roles(cloud, role, self.device)
-        self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
-        self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
-        self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
-        wp.launch(
-            assemble,
-            n,
-            inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs)],
-            outputs=[self.alpha, self._flags, self._rows],
-            device=self.device,
-        )
+        self._role_host = _cloud_role_host(cloud, role)
+        self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
+        self.rows_assembled = n  #: evaluation points whose moment matrices this stencil assembled
+        subset = None
+        if base is not None:
+            subset, src = self._rows_to_assemble(base)
+        if subset is None:
+            self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
+            self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
+            self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
+            subset, launch_n = wp.empty(0, dtype=wp.int32, device=self.device), n
+        else:
+            self.alpha, self._flags, self._rows = wp.clone(src.alpha), wp.clone(src._flags), wp.clone(src._rows)
+            self.rows_assembled = launch_n = len(subset)
+            subset = wp.array(subset, dtype=wp.int32, device=self.device)
+        if launch_n:
+            wp.launch(
+                assemble,
+                launch_n,
+                inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), subset],
+                outputs=[self.alpha, self._flags, self._rows],
+                device=self.device,
+            )
+
+    def _slot_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """(neighbour index, evaluation point) of every CSR slot (host copies, cached)."""
+        if getattr(self, "_slots", None) is None:
+            nl = self.neighbors
+            off = nl.offsets.numpy()
+            self._slots = (nl.indices.numpy()[: off[-1]], np.repeat(np.arange(self.n_eval, dtype=np.int32), np.diff(off)))
+        return self._slots
+
+    def _rows_to_assemble(self, base):
+        """The evaluation points that see a role differing from the base's, and that base (of
+        several, the one whose roles differ at the fewest points); ``(None, None)`` where no base
+        fits (other cloud, neighbour lists, re or rs)."""
+        bases = [base] if isinstance(base, TypeAStencil) else list(base)
+        fits = [b for b in bases if b.cloud is self.cloud and b.neighbors is self.neighbors and (b.re, b.rs) == (self.re, self.rs)]
+        if not fits:
+            return None, None
+        counts = [np.count_nonzero(self._role_host != b._role_host) for b in fits]
+        b = fits[int(np.argmin(counts))]
+        if min(counts) == 0:
+            return np.zeros(0, dtype=np.int32), b
+        self._slots = b._slot_rows()
+        idx, row = self._slots
+        mark = np.zeros(self.n_eval, dtype=bool)
+        mark[row[(self._role_host != b._role_host)[idx]]] = True
+        return np.flatnonzero(mark).astype(np.int32), b
 
     def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
         """[D phi] at every evaluation point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).

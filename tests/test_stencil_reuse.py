@@ -1,0 +1,90 @@
+"""A type-A stencil built from a base stencil (only the rows that see a differing role assembled)
+equals a fresh build bit for bit: coefficients, fallback flags and row counts."""
+
+import numpy as np
+import pytest
+
+import warp_lsmps.solver as solver_module
+from warp_lsmps.cases import dam_break, droplet, rotating_cylinder
+from warp_lsmps.cloud import PointKind, make_cloud
+from warp_lsmps.neighbors import NeighborSearch
+from warp_lsmps.solver import Simulation
+from warp_lsmps.stencil import Role, TypeAStencil
+
+from conftest import DEVICE, jittered_lattice
+
+L0 = 0.1
+
+
+def _same(a: TypeAStencil, b: TypeAStencil):
+    nnz = a.neighbors.nnz
+    assert np.array_equal(a.alpha.numpy()[:nnz], b.alpha.numpy()[:nnz])
+    assert np.array_equal(a.flags, b.flags) and np.array_equal(a.rows, b.rows)
+    assert np.array_equal(a.role.numpy(), b.role.numpy())
+    assert a.fallback_counts() == b.fallback_counts()
+
+
+@pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
+def test_partial_build_equals_fresh_build(geometry, dim):
+    rng = np.random.default_rng(1)
+    lattice = jittered_lattice(9 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    # sparse and degenerate corners: a pair, a trio and a collinear row (isolated, linear and
+    # regularised fallbacks), so that the flags are not all zero
+    far = np.full(dim, 5.0)
+    extra = [far, far + 0.4 * L0 * np.eye(dim)[0], far + 3 * L0 * np.eye(dim)[1], far + 3 * L0 * np.eye(dim)[1] + 0.5 * L0 * np.eye(dim)[0]]
+    line = [far + np.r_[k * 0.6 * L0, 8 * L0, np.zeros(dim - 2)] for k in range(8)]
+    pts = np.vstack([lattice, *extra, *line])
+    n = len(pts)
+    kinds = rng.choice([PointKind.FLUID, PointKind.SURFACE, PointKind.WALL], n, p=[0.7, 0.15, 0.15]).astype(np.int32)
+    normals = rng.standard_normal((n, dim))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    re = 3.1 * L0
+    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kinds, normals=normals)
+    nl = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
+    roles = [np.full(n, Role.VALUE, dtype=np.int32)]
+    for k in range(5):
+        r = roles[-1].copy()
+        pick = rng.random(n) < (0.05 if k < 3 else 0.5)
+        r[pick] = rng.integers(0, 3, pick.sum())
+        roles.append(r)
+    roles.append(roles[2].copy())  # a repeat: nothing to assemble
+    built = []
+    for r in roles:
+        st = TypeAStencil(cloud, nl, re=re, rs=L0, role=r, base=built or None)
+        fresh = TypeAStencil(cloud, nl, re=re, rs=L0, role=r)
+        _same(st, fresh)
+        built.append(st)
+    assert any(np.any(b.flags) for b in built)
+    assert built[-1].rows_assembled == 0
+    assert 0 < built[1].rows_assembled < n
+    # a base on other neighbour lists is not used: a full build
+    other = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
+    assert TypeAStencil(cloud, other, re=re, rs=L0, role=roles[1], base=built).rows_assembled == n
+
+
+class _Checked(TypeAStencil):
+    """A TypeAStencil that, when built from a base, compares itself with a fresh build."""
+
+    checked = 0
+    saved = 0
+
+    def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None):
+        super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base)
+        if base is not None:
+            _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=role))
+            _Checked.checked += 1
+            _Checked.saved += self.n_eval - self.rows_assembled
+
+
+@pytest.mark.parametrize(
+    "make",
+    [lambda: dam_break.make(coarse=True), lambda: rotating_cylinder.make(l0=0.01, start="paraboloid", omega=5.0), lambda: droplet.make(coarse=True)],
+    ids=["dam_break", "rotating_cylinder", "droplet"],
+)
+def test_solver_stencils_equal_fresh_builds(make, monkeypatch):
+    monkeypatch.setattr(solver_module, "TypeAStencil", _Checked)
+    _Checked.checked = _Checked.saved = 0
+    sim = Simulation(make(), device=DEVICE)
+    for _ in range(3):  # the third step's stencils are built on the state after two steps
+        sim.step()
+    assert _Checked.checked >= 3 * 3 and _Checked.saved > 0
