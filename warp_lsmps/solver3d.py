@@ -226,8 +226,12 @@ class Simulation3D:
         pts = np.vstack([self.x, xw])
         cloud = make_cloud(pts, "3d", self.re, device=dev, kinds=kind, normals=np.vstack([np.zeros((nf, 3)), nrm_w]))
         nl = self._search.build(cloud.x, n_queries=nf)
-        vel = [TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, c)) for c in range(3)]
-        pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"))
+        # each stencil after the first assembles only the rows that see a role differing from an
+        # earlier one's (TypeAStencil's base; identical to a fresh build)
+        vel = []
+        for c in range(3):
+            vel.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=self._velocity_roles(kind, c), base=vel or None))
+        pres = TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=flavour_roles(kind, "pres"), base=vel)
         zero = self._array(np.zeros(len(pts)))
 
         # 2. boundary data: P = 0 at surface particles; g_w = rho n_w . g at fixed walls (§5.2)
