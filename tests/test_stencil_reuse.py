@@ -55,7 +55,7 @@ def test_partial_build_equals_fresh_build(geometry, dim):
         _same(st, fresh)
         built.append(st)
     assert any(np.any(b.flags) for b in built)
-    assert built[-1].rows_assembled == 0
+    assert built[-1].rows_assembled == 0 and built[-1].alpha is built[2].alpha  # shared, not copied
     assert 0 < built[1].rows_assembled < n
     # a base on other neighbour lists is not used: a full build
     other = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)

@@ -109,7 +109,9 @@ class TypeAStencil(_Stencil):
             whose neighbours has a role differing from the base's are copied from the base, and
             only the other rows are assembled (from the base whose roles differ at the fewest
             points). A row depends only on its neighbours' positions, normals and roles, so the
-            result is identical to a fresh build, fallback flags included.
+            result is identical to a fresh build, fallback flags included. Where no row differs,
+            the stencil shares the base's coefficient arrays (no stencil writes its ``alpha``
+            after construction).
     """
 
     def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None):
@@ -133,6 +135,9 @@ class TypeAStencil(_Stencil):
             self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
             self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
             subset, launch_n = wp.empty(0, dtype=wp.int32, device=self.device), n
+        elif len(subset) == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
+            self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
+            self.rows_assembled = launch_n = 0
         else:
             self.alpha, self._flags, self._rows = wp.clone(src.alpha), wp.clone(src._flags), wp.clone(src._rows)
             self.rows_assembled = launch_n = len(subset)
