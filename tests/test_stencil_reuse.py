@@ -88,3 +88,16 @@ def test_solver_stencils_equal_fresh_builds(make, monkeypatch):
     for _ in range(3):  # the third step's stencils are built on the state after two steps
         sim.step()
     assert _Checked.checked >= 3 * 3 and _Checked.saved > 0
+
+
+def test_operators_neumann_stencil_equals_fresh_build():
+    from warp_lsmps.lsmps import Operators
+
+    pts = jittered_lattice(10, L0, jitter=0.2)
+    mask = pts[:, 1] < 1.5 * L0
+    nrm = np.tile([0.0, -1.0], (len(pts), 1))
+    ops = Operators(pts, L0, neumann=mask, normals=nrm, device=DEVICE)
+    a, _, _ = ops._neumann_parts()
+    role = np.where(mask, Role.NEUMANN, Role.VALUE).astype(np.int32)
+    _same(a, TypeAStencil(ops.cloud, ops.neighbors, re=ops.re, rs=ops.rs, role=role))
+    assert 0 < a.rows_assembled < len(pts)

@@ -163,7 +163,7 @@ class Operators:
         """Type-A stencil with Neumann rows, and type-B fits at the Neumann points themselves."""
         if self._neumann_stencils is None:
             role = np.where(self.neumann, Role.NEUMANN, Role.VALUE).astype(np.int32)
-            a = TypeAStencil(self.cloud, self.neighbors, re=self.re, rs=self.rs, role=role)
+            a = TypeAStencil(self.cloud, self.neighbors, re=self.re, rs=self.rs, role=role, base=self._value)  # only the rows next to a Neumann point reassembled
             idx = np.flatnonzero(self.neumann)
             q = wp.array(self.cloud.x.numpy()[idx], dtype=wp.vec3d, device=self.device)
             b = TypeBStencil(self.cloud, q, self._search.build(self.cloud.x, q), re=self.re, rs=self.rs, role=role)
