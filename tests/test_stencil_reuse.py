@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import warp_lsmps.solver as solver_module
-from warp_lsmps.cases import dam_break, droplet, rotating_cylinder
+from warp_lsmps.cases import dam_break, droplet, poiseuille_startup, rotating_cylinder
 from warp_lsmps.cloud import PointKind, make_cloud
 from warp_lsmps.neighbors import NeighborSearch
 from warp_lsmps.solver import Simulation
@@ -78,8 +78,13 @@ class _Checked(TypeAStencil):
 
 @pytest.mark.parametrize(
     "make",
-    [lambda: dam_break.make(coarse=True), lambda: rotating_cylinder.make(l0=0.01, start="paraboloid", omega=5.0), lambda: droplet.make(coarse=True)],
-    ids=["dam_break", "rotating_cylinder", "droplet"],
+    [
+        lambda: dam_break.make(coarse=True),
+        lambda: rotating_cylinder.make(l0=0.01, start="paraboloid", omega=5.0),
+        lambda: droplet.make(coarse=True),
+        lambda: poiseuille_startup.make(coarse=True),  # Oldroyd-B: the "free" stencil too
+    ],
+    ids=["dam_break", "rotating_cylinder", "droplet", "oldroyd_b_poiseuille"],
 )
 def test_solver_stencils_equal_fresh_builds(make, monkeypatch):
     monkeypatch.setattr(solver_module, "TypeAStencil", _Checked)
