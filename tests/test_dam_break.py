@@ -81,6 +81,27 @@ def test_the_front_pressure_is_smooth_with_free_slip_walls():
     assert far < 60.0, far
 
 
+def test_the_front_reaches_the_far_wall_at_l20():
+    """At L/20 (800 particles) the run must reach the impact: the front node within l0/2 of the
+    far wall (Z = 4) by T = 3.1 (Martin-Moyce's data reach Z = 4 at T = 3.1; PySPH SISPH at T = 3.0),
+    with no solver error on the way. Before the free-slip walls, the Heun predictor and the interior
+    hole insertion it diverged at T = 1.7. Measured: Z = 3.98 at T = 2.91 (306 steps), front
+    +13.5...+23.2 % ahead of Martin-Moyce from T = 0.9 (mean +16.6 %; PySPH +12...+16 % at this
+    resolution), area -0.6 %. Bounds: the front within 0...25 % (the coarse test's), area 1.5 %
+    (about 2.5x the measured drift, which is chaotic in small changes at this resolution)."""
+    case = dam_break.make(l0=0.146 / 20)
+    sim = Simulation(case, device=DEVICE)
+    errors = []
+    while sim.xs[0, 0] < 4 * case.params["L"] - 0.5 * case.l0:
+        assert case.report(sim)["T"] < 3.1, "the front did not reach the far wall by T = 3.1"
+        sim.step()
+        r = case.report(sim)
+        if r["T"] > 0.9:
+            errors.append(r["front_error"])
+    assert 0.0 < min(errors) and max(errors) < 0.25, (min(errors), max(errors))
+    assert abs(sim.diagnostics().volume_error) < 0.015
+
+
 def test_bad_parameters_are_rejected():
     with pytest.raises(ValueError, match=r"l0 must lie in \(0, L/6\]"):
         dam_break.make(l0=0.1)
