@@ -6,9 +6,9 @@ cat /tmp/wp/warp.tar.xz.part00 .device/warp.tar.xz.part01 | xz -d | tar x -C /tm
 export PYTHONPATH=/tmp/site OPENBLAS_NUM_THREADS=1
 pip install -q --no-deps --no-build-isolation --no-index --target /tmp/site . > $OUT/pip.log 2>&1
 nvidia-smi --query-gpu=name --format=csv > $OUT/gpu.txt
-cd /tmp && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout 300 python -m pytest -q -p no:cacheprovider $OLDPWD/tests/test_viscosity.py $OLDPWD/tests/test_poiseuille_startup.py $OLDPWD/tests/test_pressure.py $OLDPWD/tests/test_stencil_reuse.py -x 2>&1 | tail -15 > $OUT/tests.txt
-cd $OLDPWD
-timeout 240 python - > $OUT/timing.jsonl 2>$OUT/timing.err <<'PY'
+# the tests run from a copy: from the checkout, its warp_lsmps (without the kernels/ mapping) shadows the installed package
+rm -rf /tmp/t && mkdir -p /tmp/t && cp -r tests /tmp/t/ && (cd /tmp/t && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout 300 python -m pytest -q -p no:cacheprovider -c /dev/null --rootdir /tmp/t tests/test_viscosity.py tests/test_poiseuille_startup.py tests/test_pressure.py tests/test_stencil_reuse.py -x 2>&1 | tail -15 > $OUT/tests.txt)
+(cd /tmp && timeout 240 python - > $OUT/timing.jsonl 2>$OUT/timing.err) <<'PY'  # from /tmp: python - puts the cwd first on sys.path
 import time, json, warp as wp
 wp.config.quiet = True
 from warp_lsmps.cases import rod_climbing
