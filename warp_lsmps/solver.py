@@ -873,29 +873,24 @@ class Simulation:
         (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a fixed
         boundary flux and brought the rod heights 40-50 % below the theory. Raises
         FloatingPointError if the solve does not converge."""
-        axi = self.axisymmetric
-        modes = ["planar", "planar"] if not axi else ["vector", "scalar"]
-        par = [PARITY[c] if axi else 1.0 for c in range(2)]
+        vector = [self.axisymmetric and c == 0 for c in range(2)]  # u_r's rows: the vector Laplacian with its phi = u / r data
         M, m0, P, p0 = self._tangential_matrices(fit, nf)
         surf = slice(nf, nf + ns)
         blocks, extra = [[None, None], [None, None]], []
         for c in range(2):
-            fit_matrix = fit.value_matrix(par[c], nf)
-            reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0]) if modes[c] == "vector" else None
-            op = viscous_operator(visc[c], nf, ns, fit_matrix=fit_matrix, mode=modes[c], parity=par[c], re=self.re, reduced_fit=reduced)
+            op, _ = self._viscous_operator(visc[c], fit, c, nf, ns)
             N = op.N[:, surf]
             e = op.K @ known[c] + N @ m0[c]
             for k in range(2):
                 blocks[c][k] = N @ M[c][k] + (op.A if k == c else 0.0)
-                if modes[c] == "vector":
+                if vector[c]:
                     blocks[c][k] = blocks[c][k] + op.N_phi[:, surf] @ P[k]
-            if modes[c] == "vector":
+            if vector[c]:
                 e = e + op.N_phi[:, surf] @ p0
             extra.append(e)
         L = sp.bmat(blocks, format="csr")
         ue = np.concatenate(u_explicit)
-        speed = max(float(np.max(np.abs(ue), initial=0.0)), float(np.max(np.abs(np.concatenate(known)), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
-        atol = PPE_ROUNDOFF * speed * np.sqrt(max(2 * nf, 1))
+        atol = self._viscous_atol(ue, np.concatenate(known))
         u, report = coupled_viscous_solve(L, np.concatenate(extra), ue, nu_dt=self.mu_laplacian / self.rho * dt, device=self.device, backend=self.backend, atol=atol)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
@@ -923,10 +918,9 @@ class Simulation:
         offset_u = -traction / max(self.mu_laplacian, 1e-300)
         return self._step_normals[:, 0] * inv_r, offset_u, offset_u * inv_r
 
-    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
-        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
-        component; with the tangential stress balance the in-plane components go through
-        :meth:`_implicit_viscosity_coupled` instead. Raises FloatingPointError if the solve does not converge."""
+    def _viscous_operator(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
+        """Component c's viscous operator (:func:`warp_lsmps.viscosity.viscous_operator`) with the
+        surface nodes' fit eliminated, and that fit's value matrix (None without surface nodes)."""
         axi = self.axisymmetric
         parity = PARITY[c] if axi else 1.0
         mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
@@ -934,17 +928,27 @@ class Simulation:
         reduced = None
         if ns and mode == "vector":
             reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0])  # the fit of u / r
-        op = viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced)
+        return viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced), fit_matrix
+
+    def _viscous_atol(self, u_explicit: np.ndarray, known: np.ndarray) -> float:
+        """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
+        solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no relative tolerance can meet; as for
+        the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off."""
+        speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
+        return PPE_ROUNDOFF * speed * np.sqrt(max(len(u_explicit), 1))
+
+    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
+        """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
+        component; with the tangential stress balance the in-plane components go through
+        :meth:`_implicit_viscosity_coupled` instead. Raises FloatingPointError if the solve does not converge."""
+        op, fit_matrix = self._viscous_operator(stencil, fit, c, nf, ns)
         A, extra = op.A, None
-        if axi and c == 2 and ns:  # the swirl's stress-free Neumann data at the surface nodes (_swirl_neumann)
+        if self.axisymmetric and c == 2 and ns:  # the swirl's stress-free Neumann data at the surface nodes (_swirl_neumann)
             surf = slice(nf, nf + ns)
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
             A = op.A + op.N[:, surf] @ sp.diags(gain) @ fit_matrix
             extra = op.N[:, surf] @ offset_u + op.N_phi[:, surf] @ offset_phi
-        # issue #7 (found by fuzzing the solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no
-        # relative tolerance can meet; as for the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off
-        speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
-        atol = PPE_ROUNDOFF * speed * np.sqrt(max(nf, 1))
+        atol = self._viscous_atol(u_explicit, known)
         u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=self.mu_laplacian / self.rho * dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
