@@ -141,3 +141,56 @@ def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[
     """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
     i = wp.tid()
     out[i] = u[i] + wp.float64(0.5) * dt * (a1[i] + a2[i])
+
+
+# ---------------------------------------------------------------- displacement: distance to the surface mesh (METHOD.md §4.7)
+
+
+@wp.kernel
+def polyline_distance(
+    points: wp.array[wp.vec2d],
+    seg_a: wp.array[wp.vec2d],
+    seg_t: wp.array[wp.vec2d],
+    seg_n: wp.array[wp.vec2d],
+    length2: wp.array[wp.float64],
+    candidates: wp.array2d[wp.int32],
+    n_candidates: wp.int32,
+    distance: wp.array[wp.float64],
+    closest: wp.array[wp.int32],
+):
+    """Signed distance of point i to the closest segment k of a polyline (segment k from seg_a[k]
+    to seg_a[k] + seg_t[k], outward normal seg_n[k], |seg_t|^2 = length2[k]): positive on the
+    normal's side (gas), negative on the liquid side; closest[i] = k.
+
+    With n_candidates > 0 only the segments candidates[i, 0..n_candidates-1] are measured (in that
+    order, the first of equal distances wins), otherwise every segment: the exact closest one.
+    The arithmetic is that of ``warp_lsmps.surface.signed_distance``'s numpy path, in its order."""
+    i = wp.tid()
+    p = points[i]
+    count = n_candidates
+    if n_candidates <= 0:
+        count = seg_a.shape[0]
+    best = wp.float64(1.0e300)
+    best_k = wp.int32(-1)
+    best_side = wp.float64(0.0)
+    for c in range(count):
+        k = c
+        if n_candidates > 0:
+            k = candidates[i, c]
+        a = seg_a[k]
+        t = seg_t[k]
+        rx = p[0] - a[0]
+        ry = p[1] - a[1]
+        s = wp.clamp((rx * t[0] + ry * t[1]) / length2[k], wp.float64(0.0), wp.float64(1.0))
+        dx = rx - s * t[0]
+        dy = ry - s * t[1]
+        d = wp.sqrt(dx * dx + dy * dy)
+        if d < best:
+            best = d
+            best_k = wp.int32(k)
+            best_side = dx * seg_n[k][0] + dy * seg_n[k][1]
+    if best_side > wp.float64(0.0):
+        distance[i] = best
+    else:
+        distance[i] = -best
+    closest[i] = best_k

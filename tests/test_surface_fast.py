@@ -106,3 +106,50 @@ def test_degenerate_inputs_unchanged():
         rd, rn = _signed_distance_reference(pts, nodes)
         assert np.array_equal(d, rd) and np.array_equal(n, rn)
     assert keep_inside(np.zeros((0, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]), 0.1).shape == (0, 2)
+
+
+def _segment_distances(pts, nodes, closed):
+    """(N, nseg) unsigned distances of every point to every segment, and the segments' normals."""
+    a = nodes if closed else nodes[:-1]
+    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
+    t = b - a
+    rel = pts[:, None, :] - a[None]
+    s = np.clip(np.einsum("nsi,si->ns", rel, t) / np.sum(t * t, axis=1), 0.0, 1.0)
+    d = np.linalg.norm(rel - s[:, :, None] * t, axis=2)
+    return d, np.column_stack([t[:, 1], -t[:, 0]]) / np.linalg.norm(t, axis=1)[:, None]
+
+
+@pytest.mark.parametrize("kind", ["curved", "folded", "zigzag", "closed", "nonuniform"])
+def test_signed_distance_kernel_matches_numpy(kind, device):
+    """The Warp kernel ``polyline_distance`` (``device=``): on the CPU it measures the same k-d tree
+    candidates in the same order and arithmetic as the numpy path, so the results are bit-for-bit
+    equal; on CUDA it measures every segment (the exact closest one), so the distance equals the
+    all-segments numpy path to round-off (1e-12 of the unit box: a few ulps of a difference of
+    O(1) coordinates, more than CUDA's fused multiply-adds can change) and the normal is that of a
+    segment at that distance (which one of several equidistant segments wins, e.g. the two beside
+    a node the point is closest to, depends on the last bit)."""
+    rng = np.random.default_rng(11)
+    nodes = _polyline(rng, kind, 60)
+    closed = kind == "closed"
+    pts = _points(rng, nodes, 400)
+    dist, normal = signed_distance(pts, nodes, closed=closed, device=device)
+    if not device.startswith("cuda"):
+        ref_d, ref_n = signed_distance(pts, nodes, closed=closed)
+        assert np.array_equal(dist, ref_d) and np.array_equal(normal, ref_n)
+        h = np.median(np.linalg.norm(np.diff(nodes, axis=0), axis=1))
+        assert np.array_equal(keep_inside(pts, nodes, 0.5 * h, closed=closed, device=device), keep_inside(pts, nodes, 0.5 * h, closed=closed))
+        return
+    ref_d, _ = signed_distance(pts, nodes, closed=closed, candidates=0)
+    assert np.allclose(dist, ref_d, rtol=0.0, atol=1e-12)
+    d_all, n_all = _segment_distances(pts, nodes, closed)
+    tie = d_all <= d_all.min(axis=1, keepdims=True) + 1e-12
+    assert all(np.any(np.all(np.isclose(n_all[tie[i]], normal[i], rtol=0.0, atol=1e-12), axis=1)) for i in range(len(pts)))
+
+
+def test_signed_distance_kernel_reports_non_finite_points(device):
+    """A non-finite point gets a NaN distance and normal from the kernel path (never a silent
+    finite value: no distance compares smaller than the kernel's initial bound)."""
+    nodes = np.column_stack([np.linspace(0.0, 1.0, 40), np.full(40, 0.5)])
+    pts = np.array([[0.3, 0.2], [np.nan, 0.2], [0.5, np.inf]])  # the first 0.3 on the gas side (liquid left of +x: above)
+    dist, normal = signed_distance(pts, nodes, device=device)
+    assert np.isclose(dist[0], 0.3) and np.all(np.isnan(dist[1:])) and np.all(np.isnan(normal[1:]))

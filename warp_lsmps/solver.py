@@ -661,7 +661,7 @@ class Simulation:
                 drs[end] = 0.0
         # particles stay at least l0/2 inside the moved surface mesh (§4.7), off the walls and off
         # the axis; the remap absorbs these pushes like any other displacement (§3.2)
-        dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0)
+        dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0, device=self.device)
         dr += self._wall_clearance(self.x + dr)
         if axi:
             r_new = self.x[:, 0] + dr[:, 0]
@@ -1135,7 +1135,7 @@ class Simulation:
         gc = grad.numpy()[:, :2]
         D = np.maximum(SHIFT_A * self.l0 * np.linalg.norm(u, axis=1) * dt, SHIFT_D_MIN * self.l0**2)
         dr = -D[:, None] * gc
-        dist, normal = signed_distance(self.x, self.xs)
+        dist, normal = signed_distance(self.x, self.xs, device=self.device)
         near = dist > -self.re
         dr[near] -= np.einsum("ni,ni->n", dr[near], normal[near])[:, None] * normal[near]
         mag = np.linalg.norm(dr, axis=1)
@@ -1296,7 +1296,7 @@ class Simulation:
             cand = cand[cand[:, 0] > AXIS_CLEARANCE * l0]
         if len(cand) == 0:
             return
-        inside = keep_inside(cand, self.xs, 0.5 * l0)
+        inside = keep_inside(cand, self.xs, 0.5 * l0, device=self.device)
         cand = cand[(np.linalg.norm(inside, axis=1) == 0.0) & ~np.any(self._wall_clearance(cand), axis=1)]
         added = []
         for c in cand:  # one at a time, so two candidates never fill the same hole

@@ -11,7 +11,10 @@ Surface geometry is computed on the host: N_s is small (<= 10^3) next to the par
 from enum import IntEnum
 
 import numpy as np
+import warp as wp
 from scipy.spatial import cKDTree
+
+from .kernels import integrate as kint
 
 __all__ = ["filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume", "correct_volume"]
 
@@ -216,7 +219,7 @@ def correct_volume(nodes: np.ndarray, tags: np.ndarray, closure: np.ndarray, tar
     return x
 
 
-def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = False, candidates: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = False, candidates: int = 8, device=None) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance of points to the polyline (negative on the liquid side) and the outward
     normal of the closest segment (liquid on the left of each segment).
 
@@ -226,6 +229,12 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     point than its own closest part, i.e. always for points within a few spacings of a polyline
     of smooth curvature (the thresholds of the solver's uses: 0.5 l0 and r_e). ``candidates=0``,
     or segments more than 4x longer than the median, measure against every segment.
+
+    ``device`` (a Warp device) measures in the kernel ``polyline_distance`` instead of numpy: on
+    the CPU with the same k-d tree candidates (the same result, about twice as fast), on CUDA
+    against every segment (the exact closest one; O(N Ns) is a few ms there at 1e6 points and
+    2e3 segments, cheaper than a candidate search on the host). Points with a non-finite
+    coordinate get a NaN distance and normal (the step's guards then stop the run).
 
     Returns:
         ``(distance (N,) [m], normal (N, 2))``. Without a polyline (fewer than 2 nodes: a closed
@@ -240,16 +249,10 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     length2 = np.sum(t * t, axis=1)
     seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
     points = np.asarray(points, dtype=float)
-    # the candidate search assumes segments of comparable length (a remeshed polyline: within
-    # [0.5, 1.5] of the target); anything else is measured against every segment
-    uniform = np.max(length2) <= 16.0 * np.median(length2)
-    if candidates and 2 * candidates < nseg and uniform:
-        _, near = cKDTree(nodes).query(points, k=candidates)
-        near = np.atleast_2d(near).reshape(len(points), -1)
-        # the segments on both sides of each candidate node
-        seg = np.concatenate([near - 1, near], axis=1)
-        seg = np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
-    else:
+    if device is not None:
+        return _signed_distance_kernel(points, nodes, a, t, seg_n, length2, closed, candidates, wp.get_device(device))
+    seg = _candidate_segments(points, nodes, nseg, closed, candidates, length2)
+    if seg is None:
         seg = np.broadcast_to(np.arange(nseg), (len(points), nseg))
     # per-component (N, k) arrays instead of (N, k, 2) ones and einsum: the same operations in
     # the same order (bit-identical results, tests/test_surface_fast.py), about half the time
@@ -267,7 +270,47 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     return sign * dist[idx, j], seg_n[k]
 
 
-def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, closed: bool = False) -> np.ndarray:
+def _candidate_segments(points: np.ndarray, nodes: np.ndarray, nseg: int, closed: bool, candidates: int, length2: np.ndarray) -> np.ndarray | None:
+    """The segments on both sides of each point's ``candidates`` nearest nodes ``(N, 2 candidates)``,
+    or None where every segment must be measured (:func:`signed_distance`). The search assumes
+    segments of comparable length (a remeshed polyline: within [0.5, 1.5] of the target); anything
+    else is measured against every segment."""
+    uniform = np.max(length2) <= 16.0 * np.median(length2)
+    if not (candidates and 2 * candidates < nseg and uniform):
+        return None
+    _, near = cKDTree(nodes).query(points, k=candidates)
+    near = np.atleast_2d(near).reshape(len(points), -1)
+    seg = np.concatenate([near - 1, near], axis=1)
+    return np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
+
+
+def _signed_distance_kernel(points, nodes, a, t, seg_n, length2, closed, candidates, device) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`signed_distance` through the kernel ``polyline_distance`` on ``device``."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0), np.zeros((0, 2))
+    finite = np.all(np.isfinite(points), axis=1)
+    query = points if np.all(finite) else np.where(finite[:, None], points, 0.0)  # the k-d tree takes finite points only
+    seg = None if device.is_cuda else _candidate_segments(query, nodes, len(a), closed, candidates, length2)
+    cand = wp.array(np.ascontiguousarray(seg, dtype=np.int32), dtype=wp.int32, device=device) if seg is not None else wp.zeros((1, 1), dtype=wp.int32, device=device)
+    vec = lambda v: wp.array(np.ascontiguousarray(v, dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
+    dist = wp.empty(n, dtype=wp.float64, device=device)
+    closest = wp.empty(n, dtype=wp.int32, device=device)
+    wp.launch(
+        kint.polyline_distance, n,
+        inputs=[vec(points), vec(a), vec(t), vec(seg_n), wp.array(length2, dtype=wp.float64, device=device), cand, 0 if seg is None else seg.shape[1]],
+        outputs=[dist, closest], device=device,
+    )  # fmt: skip
+    d, k = dist.numpy(), closest.numpy()
+    lost = (k < 0) | ~finite  # a non-finite point: no distance compares smaller than the initial bound
+    normal = seg_n[np.maximum(k, 0)]
+    if np.any(lost):
+        d = np.where(lost, np.nan, d)
+        normal[lost] = np.nan
+    return d, normal
+
+
+def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, closed: bool = False, device=None) -> np.ndarray:
     """Displacements that put every point at least ``clearance`` inside the polyline (METHOD.md §4.7).
 
     Points closer than ``clearance`` to the surface on the liquid side, or on the gas side, are moved
@@ -276,7 +319,7 @@ def keep_inside(points: np.ndarray, nodes: np.ndarray, clearance: float, *, clos
     out = np.zeros_like(points)
     if len(points) == 0:
         return out
-    dist, normal = signed_distance(points, nodes, closed=closed)
+    dist, normal = signed_distance(points, nodes, closed=closed, device=device)
     close = dist > -clearance
     out[close] = -(dist[close] + clearance)[:, None] * normal[close]
     return out
