@@ -103,3 +103,23 @@ def test_isolated_point_and_empty_lists():
 def test_bad_radius_is_rejected(re):
     with pytest.raises(ValueError, match="re must be"):
         NeighborSearch(re, 2, device=DEVICE)
+
+
+def test_close_pairs_and_empty_discs_grid_equals_kdtree(device):
+    """The deletion / insertion proximity queries (METHOD.md §4.7) on the hash grid give the k-d
+    tree's answer: the later point of every close pair, and the query points with no point within
+    the radius. Random points (no pair at exactly the radius: the two differ only there, < vs <=)."""
+    from warp_lsmps.neighbors import close_pair_drops, empty_discs
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-0.3, 0.7, (3000, 2)) * 0.05  # straddles the origin: the shifted grid
+    r = 0.05 / np.sqrt(3000) * 0.5
+    grid = close_pair_drops(x, r, device, method="grid")
+    tree = close_pair_drops(x, r, device, method="kdtree")
+    assert len(tree) > 10 and np.array_equal(grid, tree)
+    at = rng.uniform(-0.3, 0.7, (500, 2)) * 0.05
+    m_grid = empty_discs(x, at, 2 * r, device, method="grid")
+    m_tree = empty_discs(x, at, 2 * r, device, method="kdtree")
+    assert 0 < m_tree.sum() < len(at) and np.array_equal(m_grid, m_tree)
+    with pytest.raises(ValueError, match="method"):
+        close_pair_drops(x, r, device, method="brute")

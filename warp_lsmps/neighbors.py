@@ -4,6 +4,8 @@
 ``offsets[n_queries + 1]`` and ``indices[nnz]``: the sources strictly within ``re`` of each query,
 found by count -> exclusive scan -> fill. Positions are shifted to non-negative coordinates before
 hashing (see ``kernels/neighbors.py``), so clouds that straddle the origin are searched correctly.
+:func:`close_pair_drops` and :func:`empty_discs` are the proximity queries of particle deletion
+and insertion (METHOD.md §4.7), on the device hash grid on CUDA.
 """
 
 import math
@@ -11,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+from scipy.spatial import cKDTree
 
 from .device import resolve_device
 from .kernels import neighbors as kn
 
-__all__ = ["NeighborList", "NeighborSearch"]
+__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs"]
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
@@ -137,3 +140,47 @@ class NeighborSearch:
             kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), offsets, indices], device=self.device
         )
         return NeighborList(offsets, indices, nnz)
+
+
+def _use_grid(device, method: str) -> bool:
+    if method not in ("auto", "grid", "kdtree"):
+        raise ValueError(f"method must be 'auto', 'grid' or 'kdtree'; got {method!r}")
+    return method == "grid" or (method == "auto" and resolve_device(device).is_cuda)
+
+
+def _vec3(x: np.ndarray, device) -> wp.array:
+    x = np.asarray(x, dtype=np.float64)
+    return wp.array(np.column_stack([x, np.zeros(len(x))]) if x.shape[1] == 2 else x, dtype=wp.vec3d, device=device)
+
+
+def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto") -> np.ndarray:
+    """Sorted indices of the later point of every pair closer than ``radius`` [m] (particle deletion,
+    METHOD.md §4.7): i is listed when some j < i lies within the radius.
+
+    ``method``: ``"grid"`` (the device hash grid, pairs with d < radius; the default on CUDA, no
+    host search), ``"kdtree"`` (SciPy, d <= radius; the default on the CPU, where it is faster), or
+    ``"auto"``. The two differ only for a pair at exactly the radius."""
+    if len(x) < 2:
+        return np.zeros(0, dtype=np.int64)
+    if not _use_grid(device, method):
+        pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
+        return np.unique(pairs.max(axis=1)) if len(pairs) else np.zeros(0, dtype=np.int64)
+    nl = NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device).build(_vec3(x, device))
+    if nl.nnz == 0:
+        return np.zeros(0, dtype=np.int64)
+    off, idx = nl.offsets.numpy(), nl.indices.numpy()[: nl.nnz]
+    row = np.repeat(np.arange(len(x)), np.diff(off))
+    return np.unique(row[idx < row])
+
+
+def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto") -> np.ndarray:
+    """Mask of the points ``at`` with no point of ``x`` within ``radius`` [m] (particle insertion,
+    METHOD.md §4.7). ``method`` as in :func:`close_pair_drops` (grid: none with d < radius;
+    k-d tree: nearest distance > radius)."""
+    if len(at) == 0 or len(x) == 0:
+        return np.ones(len(at), dtype=bool)
+    if not _use_grid(device, method):
+        dist, _ = cKDTree(x).query(at)
+        return dist > radius
+    nl = NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device).build(_vec3(x, device), _vec3(at, device))
+    return np.diff(nl.offsets.numpy()) == 0

@@ -36,7 +36,7 @@ from .guards import check_state, check_step, escaped_particles
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
-from .neighbors import NeighborSearch
+from .neighbors import NeighborSearch, close_pair_drops, empty_discs
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
@@ -1276,9 +1276,8 @@ class Simulation:
             # strain at the stagnation points of a Taylor-Green vortex: shifting must part them)
             return
         l0 = self.l0
-        pairs = cKDTree(self.x).query_pairs(0.5 * l0, output_type="ndarray")
-        if len(pairs):
-            drop = np.unique(pairs.max(axis=1))
+        drop = close_pair_drops(self.x, 0.5 * l0, self.device)
+        if len(drop):
             keep = np.ones(len(self.x), dtype=bool)
             keep[drop] = False
             self.x, self.u, self.w, self.p = self.x[keep], self.u[keep], self.w[keep], self.p[keep]
@@ -1288,8 +1287,7 @@ class Simulation:
         normals, _ = self._surface_geometry()
         free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
-        dist, _ = cKDTree(self.x).query(cand)
-        cand = cand[dist > 1.0 * l0]
+        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device)]
         if HOLE_RADIUS is not None and self.steps % HOLE_EVERY == 0:  # holes inside the liquid, largest first
             cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
         if self.axisymmetric:
