@@ -382,3 +382,20 @@ def conservative_divergence(
     """(1/r) d_r (r u_r) + d_z u_z (METHOD.md §2.1, conservative form) from the derivatives of psi = r u_r."""
     i = wp.tid()
     out[i] = D_psi[i][0] / x[i][0] + D_uz[i][1]
+
+
+@wp.kernel
+def rows_seeing(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    marked: wp.array[wp.int32],
+    seen: wp.array[wp.int32],
+):
+    """seen[i] = 1 where some neighbour j of evaluation point i has marked[j] != 0, else 0 (the rows
+    a stencil with other roles at the marked points must re-assemble; ``TypeAStencil(base=...)``)."""
+    i = wp.tid()
+    s = int(0)
+    for k in range(offsets[i], offsets[i + 1]):
+        if marked[indices[k]] != 0:
+            s = 1
+    seen[i] = s

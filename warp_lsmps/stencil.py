@@ -151,14 +151,6 @@ class TypeAStencil(_Stencil):
                 device=self.device,
             )
 
-    def _slot_rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """(neighbour index, evaluation point) of every CSR slot (host copies, cached)."""
-        if getattr(self, "_slots", None) is None:
-            nl = self.neighbors
-            off = nl.offsets.numpy()
-            self._slots = (nl.indices.numpy()[: off[-1]], np.repeat(np.arange(self.n_eval, dtype=np.int32), np.diff(off)))
-        return self._slots
-
     def _rows_to_assemble(self, base):
         """The evaluation points that see a role differing from the base's, and that base (of
         several, the one whose roles differ at the fewest points); ``(None, None)`` where no base
@@ -171,11 +163,11 @@ class TypeAStencil(_Stencil):
         b = fits[int(np.argmin(counts))]
         if min(counts) == 0:
             return np.zeros(0, dtype=np.int32), b
-        self._slots = b._slot_rows()
-        idx, row = self._slots
-        mark = np.zeros(self.n_eval, dtype=bool)
-        mark[row[(self._role_host != b._role_host)[idx]]] = True
-        return np.flatnonzero(mark).astype(np.int32), b
+        nl = self.neighbors
+        differ = wp.array((self._role_host != b._role_host).astype(np.int32), dtype=wp.int32, device=self.device)
+        seen = wp.empty(self.n_eval, dtype=wp.int32, device=self.device)
+        wp.launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
+        return np.flatnonzero(seen.numpy()).astype(np.int32), b
 
     def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
         """[D phi] at every evaluation point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
