@@ -194,3 +194,57 @@ def polyline_distance(
     else:
         distance[i] = -best
     closest[i] = best_k
+
+
+@wp.kernel
+def wall_bands(
+    x: wp.array[wp.vec2d],
+    p0: wp.array[wp.vec2d],
+    normal: wp.array[wp.vec2d],
+    tangent: wp.array[wp.vec2d],
+    length: wp.array[wp.float64],
+    d_lo: wp.float64,
+    d_hi: wp.float64,
+    s_pad: wp.float64,
+    bits: wp.array[wp.int32],
+):
+    """Bit k of bits[i] set where point i lies in wall line k's band d_lo < d < d_hi, -s_pad < s <
+    length_k + s_pad, with d = -(x - p0_k) . n_k the distance on the fluid side (n_k points into the
+    wall) and s = (x - p0_k) . t_k the arclength (at most 31 walls)."""
+    i = wp.tid()
+    p = x[i]
+    b = int(0)
+    for k in range(p0.shape[0]):
+        rx = p[0] - p0[k][0]
+        ry = p[1] - p0[k][1]
+        d = -(rx * normal[k][0] + ry * normal[k][1])
+        s = rx * tangent[k][0] + ry * tangent[k][1]
+        if d > d_lo and d < d_hi and s > -s_pad and s < length[k] + s_pad:
+            b = b | (1 << k)
+    bits[i] = b
+
+
+@wp.kernel
+def wall_clearance_push(
+    x: wp.array[wp.vec2d],
+    p0: wp.array[wp.vec2d],
+    normal: wp.array[wp.vec2d],
+    tangent: wp.array[wp.vec2d],
+    length: wp.array[wp.float64],
+    clearance: wp.float64,
+    push: wp.array[wp.vec2d],
+):
+    """The push that keeps point i at least ``clearance`` on the fluid side of every wall line it
+    faces (0 < s < length), the walls taken in order, each on the point already pushed by the
+    earlier ones (METHOD.md §5; ``Simulation._wall_clearance``)."""
+    i = wp.tid()
+    p = x[i]
+    q = wp.vec2d()
+    for k in range(p0.shape[0]):
+        rx = p[0] + q[0] - p0[k][0]
+        ry = p[1] + q[1] - p0[k][1]
+        d = -(rx * normal[k][0] + ry * normal[k][1])
+        s = rx * tangent[k][0] + ry * tangent[k][1]
+        if d < clearance and s > wp.float64(0.0) and s < length[k]:
+            q = q - (clearance - d) * normal[k]
+    push[i] = q

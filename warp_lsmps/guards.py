@@ -88,7 +88,7 @@ def escaped_particles(sim) -> int:
     if len(x) == 0:
         return 0
     margin = ESCAPE_MARGIN * sim.l0
-    out = behind_walls(x, sim.case.walls, margin)
+    out = behind_walls(x, sim.case.walls, margin, device=sim.device)
     box = np.vstack([np.asarray(sim.xs).reshape(-1, 2), np.asarray(sim.case.closure).reshape(-1, 2)])
     if len(box):
         lo, hi = box.min(axis=0) - margin, box.max(axis=0) + margin

@@ -44,7 +44,7 @@ from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
 from .viscosity import coupled_viscous_solve, implicit_viscous_solve, viscous_operator
-from .walls import SLIP_BAND, WallLine, wall_nodes
+from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 
@@ -1122,7 +1122,8 @@ class Simulation:
         src = np.vstack([self.x, self.xs])  # surface nodes too, so corners at a contact line stay uniform
         if self.axisymmetric:  # the axis is a mirror line for the concentration too (§3.3)
             walls.append(WallLine((0.0, 0.0), (0.0, 1.0e3), (-1.0, 0.0), name="axis"))
-        first = [self._mirror(src, w) for w in walls]
+        near = wall_bands(src, walls, 0.0, self.re, self.re, self.device)  # within r_e in front of each wall
+        first = [self._mirror(src[(near & (1 << k)) != 0], w) for k, w in enumerate(walls)]
         # a second generation across the later walls fills each corner between two walls once
         second = [self._mirror(g, w) for k, g in enumerate(first) for m, w in enumerate(walls) if m > k]
         ghosts = first + second
@@ -1235,16 +1236,8 @@ class Simulation:
 
     def _wall_clearance(self, x: np.ndarray, clearance: float = WALL_CLEARANCE) -> np.ndarray:
         """Pushes that keep points at least ``clearance`` l0 inside every wall line (default
-        WALL_CLEARANCE, for particles)."""
-        push = np.zeros_like(x)
-        for w in self.case.walls:
-            n = np.asarray(w.normal)
-            rel = x + push - np.asarray(w.p0)
-            d = -rel @ n
-            s = rel @ w.tangent
-            bad = (d < clearance * self.l0) & (s > 0) & (s < w.length)
-            push[bad] -= (clearance * self.l0 - d[bad])[:, None] * n
-        return push
+        WALL_CLEARANCE, for particles; :func:`warp_lsmps.walls.wall_clearance`)."""
+        return wall_clearance(x, self.case.walls, clearance * self.l0, self.device)
 
     def _clip_to_walls(self, xs: np.ndarray) -> np.ndarray:
         """Free surface nodes that crossed a wall line are put back SURFACE_WALL_MARGIN l0 inside it.

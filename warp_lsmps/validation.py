@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from .surface import signed_distance
+from .walls import wall_bands
 
 __all__ = [
     "MAX_PARTICLES",
@@ -168,10 +169,13 @@ def _densified(polygon: np.ndarray, spacing: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def behind_walls(points: np.ndarray, walls, depth: float) -> np.ndarray:
+def behind_walls(points: np.ndarray, walls, depth: float, device=None) -> np.ndarray:
     """Which points lie more than ``depth`` [m] behind a wall line (on its normal's side, within
     its length): outside the domain the wall bounds (the solver's wall clearance pushes any such
-    point back, METHOD.md §5)."""
+    point back, METHOD.md §5). With a Warp ``device``, by the kernel of
+    :func:`warp_lsmps.walls.wall_bands` (no host pass per wall)."""
+    if device is not None:
+        return wall_bands(np.asarray(points, dtype=float).reshape(-1, 2), list(walls), -np.inf, -depth, 0.0, device) != 0
     p = np.asarray(points, dtype=float)
     out = np.zeros(len(p), dtype=bool)
     for w in walls:

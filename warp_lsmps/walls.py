@@ -10,8 +10,11 @@ surface (in the gas) are inactive.
 from dataclasses import dataclass
 
 import numpy as np
+import warp as wp
 
-__all__ = ["WallLine", "WallNodes", "wall_nodes", "SLIP_MODES", "SLIP_BAND"]
+from .kernels import integrate as kint
+
+__all__ = ["WallLine", "WallNodes", "wall_nodes", "wall_bands", "wall_clearance", "SLIP_MODES", "SLIP_BAND"]
 
 SLIP_MODES = ("none", "band", "full")
 #: Width of the free-slip band below a contact point, in l0 (METHOD.md §5.3).
@@ -113,3 +116,39 @@ def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
         ws.append(np.full(m, k))
         ss.append(s)
     return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(sw), np.concatenate(ws), np.concatenate(ss))
+
+
+def _wall_arrays(walls: list[WallLine], device) -> list:
+    if len(walls) > 31:
+        raise ValueError(f"at most 31 wall lines are supported by the band kernels; got {len(walls)}")
+    vec = lambda v: wp.array(np.ascontiguousarray(np.reshape(v, (-1, 2)), dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
+    return [vec([w.p0 for w in walls]), vec([w.normal for w in walls]), vec([w.tangent for w in walls]), wp.array([w.length for w in walls], dtype=wp.float64, device=device)]
+
+
+def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: float, s_pad: float, device=None) -> np.ndarray:
+    """Per point, a bit mask of the wall lines k (bit k) in whose band it lies: d_lo < d < d_hi and
+    -s_pad < s < length + s_pad, d [m] the distance from the line on the fluid side (negative
+    behind the wall) and s [m] the arclength from p0 (kernel ``wall_bands``, on ``device``).
+    E.g. the points within r_e in front of a wall (its shifting ghosts, METHOD.md §3.3):
+    (0, r_e, r_e); more than a depth behind it: (-inf, -depth, 0)."""
+    n = len(points)
+    if n == 0 or not walls:
+        return np.zeros(n, dtype=np.int32)
+    device = wp.get_device(device)
+    x = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
+    bits = wp.empty(n, dtype=wp.int32, device=device)
+    wp.launch(kint.wall_bands, n, inputs=[x, *_wall_arrays(walls, device), float(d_lo), float(d_hi), float(s_pad)], outputs=[bits], device=device)
+    return bits.numpy()
+
+
+def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, device=None) -> np.ndarray:
+    """Pushes [m] that keep every point at least ``clearance`` [m] in front of each wall line it
+    faces (0 < s < length), the walls in order (kernel ``wall_clearance_push``, on ``device``)."""
+    n = len(points)
+    if n == 0 or not walls:
+        return np.zeros((n, 2))
+    device = wp.get_device(device)
+    x = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
+    push = wp.empty(n, dtype=wp.vec2d, device=device)
+    wp.launch(kint.wall_clearance_push, n, inputs=[x, *_wall_arrays(walls, device), float(clearance)], outputs=[push], device=device)
+    return push.numpy()
