@@ -164,7 +164,9 @@ def polyline_distance(
 
     With n_candidates > 0 only the segments candidates[i, 0..n_candidates-1] are measured (in that
     order, the first of equal distances wins), otherwise every segment: the exact closest one.
-    The arithmetic is that of ``warp_lsmps.surface.signed_distance``'s numpy path, in its order."""
+    The arithmetic is that of ``warp_lsmps.surface.signed_distance``'s numpy path, in its order,
+    (with every segment, squared distances are compared: the same closest segment up to ties
+    that the square root rounds together)."""
     i = wp.tid()
     p = points[i]
     count = n_candidates
@@ -184,11 +186,16 @@ def polyline_distance(
         s = wp.clamp((rx * t[0] + ry * t[1]) / length2[k], wp.float64(0.0), wp.float64(1.0))
         dx = rx - s * t[0]
         dy = ry - s * t[1]
-        d = wp.sqrt(dx * dx + dy * dy)
-        if d < best:
-            best = d
+        d2 = dx * dx + dy * dy
+        key = d2  # every segment: compare squares (one square root per point, not per segment)
+        if n_candidates > 0:
+            key = wp.sqrt(d2)  # candidates: the numpy path's comparison, ties included
+        if key < best:
+            best = key
             best_k = wp.int32(k)
             best_side = dx * seg_n[k][0] + dy * seg_n[k][1]
+    if n_candidates <= 0:
+        best = wp.sqrt(best)
     if best_side > wp.float64(0.0):
         distance[i] = best
     else:

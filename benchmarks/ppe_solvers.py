@@ -1,0 +1,111 @@
+"""The pressure Poisson solve on its own (issue #6): Warp BiCGSTAB on the PPE matrix of a running
+dam break, per preconditioner and convergence-check mode; one JSON line per variant.
+
+The matrix, right-hand side and warm start are those of the solver's own call at step ``--step``
+(captured by wrapping ``warp_lsmps.pressure.solve``), so the iteration counts are the production
+ones. Variants: Jacobi ("diag", the solver's choice; ``check_every`` 10 = a host check every ten
+iterations, 0 = Warp's device-side loop, a conditional CUDA graph), and Warp's adaptive FSAI
+(``warp.optim.linear.FSAI``, ``max_row_size`` 4 / 8 / 16) built on -A: FSAI assumes an SPD matrix,
+-A has a positive diagonal and is nearly symmetric (LSMPS), so the system solved is (-A) x = -b.
+A line holds: case, device, n, nnz, variant, iterations, setup_ms (preconditioner build),
+solve_ms, ms_per_iteration, rel_residual (true ||b - A x|| / ||b||, against the solver's tol),
+bytes_per_iteration (the model of benchmarks/step_phases.py: 24 nnz + 312 n for Jacobi; FSAI's two
+applications per iteration are two factor products each, 12 B per factor entry: + 48 m n for at most
+m entries per factor row, an upper bound) and effective_GBps.
+
+Usage: python benchmarks/ppe_solvers.py [--device cuda:0] [--particles 1e5,1e6] [--step 3]
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import warp as wp  # noqa: E402
+
+wp.config.quiet = True
+import warp.optim.linear as wpl  # noqa: E402
+import warp.sparse as wps  # noqa: E402
+
+import warp_lsmps.pressure as pressure_module  # noqa: E402
+from warp_lsmps.cases import dam_break  # noqa: E402
+from warp_lsmps.solver import Simulation  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from step_phases import device_name  # noqa: E402
+
+
+def capture(n_particles: float, device: str, step: int):
+    """(A, b, x0, tol, atol) of the PPE solve of step ``step`` of the planar dam break."""
+    cap = {}
+    original = pressure_module.solve
+
+    def grab(A, b, x, **kw):
+        cap.update(A=A, b=wp.clone(b), x=wp.clone(x), kw=kw)
+        return original(A, b, x, **kw)
+
+    pressure_module.solve = grab
+    try:
+        sim = Simulation(dam_break.make(l0=0.146 / math.sqrt(n_particles / 2)), device=device)
+        for _ in range(step):
+            sim.step()
+    finally:
+        pressure_module.solve = original
+    return cap["A"], cap["b"], cap["x"], cap["kw"]["tol"], cap["kw"].get("atol", 0.0)
+
+
+def run(A, b, x0, tol, atol, M, check_every):
+    x = wp.clone(x0)
+    wp.synchronize()
+    t = time.perf_counter()
+    out = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=20 * A.nrow, M=M, check_every=check_every)
+    wp.synchronize()
+    dt = time.perf_counter() - t
+    iters = int(out[0].numpy()[0]) if check_every == 0 else int(out[0])
+    r = wp.clone(b)
+    wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)
+    bn = float(np.sqrt(wp.utils.array_inner(b, b)))
+    return iters, dt, float(np.sqrt(wp.utils.array_inner(r, r))) / bn
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cuda:0" if wp.is_cuda_available() else "cpu")
+    ap.add_argument("--particles", default="1e5,1e6")
+    ap.add_argument("--step", type=int, default=3)
+    ap.add_argument("--fsai", default="4,8,16", help="FSAI max_row_size values ('' for none)")
+    args = ap.parse_args()
+    for n_p in (float(v) for v in args.particles.split(",")):
+        A, b, x0, tol, atol = capture(n_p, args.device, args.step)
+        n, nnz = A.nrow, A.nnz
+        An = wps.bsr_copy(A)
+        wps.bsr_scale(An, -1.0)
+        bn = wp.array(-b.numpy(), dtype=wp.float64, device=args.device)
+        variants = [("diag", A, b, lambda: wpl.preconditioner(A, "diag"), 10, 0), ("diag, check_every=0", A, b, lambda: wpl.preconditioner(A, "diag"), 0, 0)]
+        variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
+        for name, Amat, rhs, make_m, check_every, m in variants:
+            if check_every == 0 and not wp.get_device(args.device).is_cuda:
+                continue  # on the CPU the device-side loop always runs maxiter iterations
+            run(Amat, rhs, x0, tol, atol, make_m(), check_every)  # warm-up: kernels compiled and loaded
+            wp.synchronize()
+            t = time.perf_counter()
+            M = make_m()
+            wp.synchronize()
+            setup = time.perf_counter() - t
+            iters, dt, res = run(Amat, rhs, x0, tol, atol, M, check_every)
+            model = 24 * nnz + 312 * n + (48 * m * n if m else 0)
+            print(json.dumps({
+                "case": f"dam_break_{n_p:.0e}", "device": device_name(args.device), "n": n, "nnz": nnz, "variant": name,
+                "iterations": iters, "setup_ms": 1e3 * setup, "solve_ms": 1e3 * dt, "ms_per_iteration": 1e3 * dt / max(iters, 1),
+                "rel_residual": res, "tol": tol, "bytes_per_iteration": model, "effective_GBps": model / (dt / max(iters, 1)) / 1e9,
+            }), flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
