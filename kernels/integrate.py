@@ -3,11 +3,14 @@
 Velocity components are separate float64 arrays over the real points of the step's cloud; D
 arrays are the LSMPS derivative vectors (d_x, d_y, d_xx, d_xy, d_yy) of one component at every
 real point. Evaluation points (fluid particles and surface nodes) come first in the cloud.
+
+The implicit (backward-Euler) viscosity's rows of (1 - nu dt L_h) are written here too, straight
+into a padded CSR matrix from the ``visc`` stencils (METHOD.md §3.4; ``warp_lsmps.viscosity``).
 """
 
 import warp as wp
 
-from .lsmps import axisymmetric_scalar_laplacian, regularised_vector_laplacian, vec5
+from .lsmps import ROLE_EXCLUDED, ROLE_NEUMANN, ROLE_VALUE, axisymmetric_scalar_laplacian, regularised_vector_laplacian, vec5
 
 wp.set_module_options({"enable_backward": False})
 
@@ -141,3 +144,209 @@ def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[
     """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
     i = wp.tid()
     out[i] = u[i] + wp.float64(0.5) * dt * (a1[i] + a2[i])
+
+
+# ------------------------------------------------------------------ implicit viscosity (METHOD.md §3.4)
+
+VISCOUS_PLANAR = wp.constant(0)  #: d_xx + d_yy
+VISCOUS_SCALAR = wp.constant(1)  #: axisymmetric f_rr + f_r / r + f_zz
+VISCOUS_VECTOR = wp.constant(2)  #: axisymmetric nabla^2 u - u / r^2, regularised within r_e of the axis
+
+SURFACE_SLOT_VALUE = wp.constant(0)  #: a surface node's value, ordinary row (eliminated by its fit)
+SURFACE_SLOT_REDUCED = wp.constant(1)  #: a surface node's phi = u / r, regularised row (its reduced fit)
+SURFACE_SLOT_NEUMANN = wp.constant(2)  #: a surface node's Neumann data g, ordinary row
+SURFACE_SLOT_NEUMANN_PHI = wp.constant(3)  #: a surface node's Neumann data of phi, regularised row
+
+
+@wp.func
+def viscous_weight(alpha: vec5, r: wp.float64, mode: int):
+    """w_ij of the viscous operator's ordinary rows: alpha_xx + alpha_yy, plus alpha_r / r_i in
+    axisymmetric geometry (METHOD.md §2.1), so that L_h u_i = sum_j w_ij (u_j - u_i) [- u_i / r_i^2]."""
+    w = alpha[2] + alpha[4]
+    if mode != VISCOUS_PLANAR:
+        w = w + alpha[0] / r
+    return w
+
+
+@wp.func
+def regularised_viscous_weight(alpha: vec5, r: wp.float64):
+    """w_reg_ij = r_i (alpha_rr + 3 alpha_r / r_i + alpha_zz) of a regularised near-axis row,
+    L_h u_i = sum_j w_reg_ij (phi_j - u_i / r_i) with phi_j = u_j / r_j (METHOD.md §2.4)."""
+    return r * (alpha[2] + wp.float64(3.0) * alpha[0] / r + alpha[4])
+
+
+@wp.func
+def regularised_row(r: wp.float64, mode: int, re: wp.float64):
+    """True for a row of the vector Laplacian within r_e of the axis (METHOD.md §2.4)."""
+    return mode == VISCOUS_VECTOR and r < re
+
+
+@wp.func
+def is_surface_node(s: int, nf: int, ns: int):
+    """Points nf .. nf + ns - 1 of the step's cloud are the surface nodes."""
+    return s >= nf and s < nf + ns
+
+
+@wp.kernel
+def count_surface_slots(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    nf: int,
+    ns: int,
+    counts: wp.array[wp.int32],
+):
+    """Number of neighbour slots of particle i whose source is a surface node (value or Neumann):
+    the rows where the surface-node elimination of METHOD.md §3.4 acts."""
+    i = wp.tid()
+    n = int(0)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        if is_surface_node(source[j], nf, ns) and role[j] != ROLE_EXCLUDED:
+            n += 1
+    counts[i] = wp.int32(n)
+
+
+@wp.kernel
+def fill_surface_slots(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    alpha: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    n_real: int,
+    nf: int,
+    ns: int,
+    mode: int,
+    parity: wp.float64,
+    re: wp.float64,
+    slot_offsets: wp.array[wp.int32],
+    slot_row: wp.array[wp.int32],
+    slot_node: wp.array[wp.int32],
+    slot_kind: wp.array[wp.int32],
+    slot_weight: wp.array[wp.float64],
+):
+    """The surface slots of particle i (``count_surface_slots``), in neighbour order: row, surface
+    node (0..ns-1), kind (``SURFACE_SLOT_*``) and weight: w_ij times the ghost parity in an ordinary
+    row, w_reg_ij (phi is even) in a regularised one (METHOD.md §2.1, §2.4, §3.4)."""
+    i = wp.tid()
+    r = x[i][0]
+    reg = regularised_row(r, mode, re)
+    m = int(slot_offsets[i])
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        s = source[j]
+        rj = role[j]
+        if is_surface_node(s, nf, ns) and rj != ROLE_EXCLUDED:
+            slot_row[m] = wp.int32(i)
+            slot_node[m] = wp.int32(s - nf)
+            kind = int(SURFACE_SLOT_VALUE)
+            if reg:
+                kind = SURFACE_SLOT_REDUCED
+                slot_weight[m] = regularised_viscous_weight(alpha[k], r)
+            else:
+                par = wp.float64(1.0)
+                if j >= n_real:
+                    par = parity
+                slot_weight[m] = viscous_weight(alpha[k], r, mode) * par
+            if rj == ROLE_NEUMANN:
+                kind += SURFACE_SLOT_NEUMANN
+            slot_kind[m] = wp.int32(kind)
+            m += 1
+
+
+@wp.kernel
+def viscous_row_capacity(
+    offsets: wp.array[wp.int32],
+    extra_offsets: wp.array[wp.int32],
+    block: int,
+    capacity: wp.array[wp.int32],
+):
+    """Slots of matrix row ``block + i``: the diagonal, one per neighbour, and its host-side
+    surface entries (``extra_offsets``, CSR over the matrix rows)."""
+    i = wp.tid()
+    row = block + i
+    capacity[row] = offsets[i + 1] - offsets[i] + 1 + extra_offsets[row + 1] - extra_offsets[row]
+
+
+@wp.kernel
+def assemble_viscous_rows(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    alpha: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    n_real: int,
+    nf: int,
+    ns: int,
+    mode: int,
+    parity: wp.float64,
+    re: wp.float64,
+    nu_dt: wp.float64,
+    block: int,
+    known: wp.array[wp.float64],
+    u_explicit: wp.array[wp.float64],
+    extra_rhs: wp.array[wp.float64],
+    extra_offsets: wp.array[wp.int32],
+    extra_columns: wp.array[wp.int32],
+    extra_values: wp.array[wp.float64],
+    row_start: wp.array[wp.int32],
+    row_counts: wp.array[wp.int32],
+    columns: wp.array[wp.int32],
+    values: wp.array[wp.float64],
+    rhs: wp.array[wp.float64],
+):
+    """Row ``block + i`` of (1 - nu dt L_h) u* = u^E + nu dt (K u_known + extra) for particle i of
+    one velocity component (METHOD.md §3.4): L_h from the ``visc`` stencil (ordinary rows
+    sum_j w_ij (par_j u_src(j) - u_i), minus u_i / r_i^2 in the vector Laplacian; regularised rows
+    sum_j w_reg_ij (u_src(j) / r_src(j) - u_i / r_i), §2.1, §2.4), particles in the columns
+    ``block + src``, walls (known values) into the right-hand side, surface nodes left to the host
+    entries ``extra_*`` (already in L_h's units) and ``extra_rhs``. Written unsorted, one slot per
+    neighbour (a ghost lands on its source's column, a row's own ghost on the diagonal):
+    ``bsr_compress`` coalesces them afterwards."""
+    i = wp.tid()
+    row = block + i
+    r = x[i][0]
+    reg = regularised_row(r, mode, re)
+    base = int(row_start[row])
+    n = int(1)
+    diag = wp.float64(0.0)
+    known_part = wp.float64(0.0)
+    zero = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        if role[j] == ROLE_VALUE:
+            s = source[j]
+            c = zero
+            if reg:
+                w_reg = regularised_viscous_weight(alpha[k], r)
+                diag -= w_reg / r
+                r_s = x[s][0]
+                if r_s > zero:
+                    c = w_reg * (wp.float64(1.0) / r_s)
+            else:
+                w = viscous_weight(alpha[k], r, mode)
+                diag -= w
+                par = wp.float64(1.0)
+                if j >= n_real:
+                    par = parity
+                c = w * par
+            if s < nf:
+                columns[base + n] = wp.int32(block + s)
+                values[base + n] = -nu_dt * c
+                n += 1
+            elif s >= nf + ns:
+                known_part += c * known[s]
+    if mode == VISCOUS_VECTOR and not reg:
+        diag -= wp.float64(1.0) / (r * r)
+    columns[base] = wp.int32(row)
+    values[base] = wp.float64(1.0) - nu_dt * diag
+    for e in range(extra_offsets[row], extra_offsets[row + 1]):
+        columns[base + n] = extra_columns[e]
+        values[base + n] = -nu_dt * extra_values[e]
+        n += 1
+    row_counts[row] = wp.int32(n)
+    rhs[row] = u_explicit[row] + nu_dt * (known_part + extra_rhs[row])

@@ -43,7 +43,7 @@ from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
-from .viscosity import coupled_viscous_solve, implicit_viscous_solve, viscous_operator
+from .viscosity import coupled_viscous_solve, implicit_viscous_solve, solve_viscous_rows, viscous_operator, viscous_rows
 from .walls import SLIP_BAND, WallLine, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -327,6 +327,11 @@ class Simulation:
             :meth:`phase_times`; default False. When on, the device is synchronised at each phase
             boundary (a few per step, so CUDA time lands in its phase); results are unchanged.
     """
+
+    #: assemble the implicit viscous systems on the host over all rows (the pre-issue-#6 path:
+    #: :func:`warp_lsmps.viscosity.viscous_operator`, ``sp.bmat``) instead of on the device; the
+    #: same matrices to round-off, kept as the tests' reference
+    _viscous_reference = False
 
     def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False):
         if displacement not in DISPLACEMENTS:
@@ -869,11 +874,51 @@ class Simulation:
         """u*_a, u*_b from one backward-Euler solve of both in-plane components, with the tangential
         stress balance's Neumann data (:meth:`_tangential_neumann`) implicit: they depend on the
         tangential derivatives of both components, so the rows of u_a carry u_b's surface fit and
-        the reverse (:func:`warp_lsmps.viscosity.coupled_viscous_solve`). With the data lagged
-        (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a fixed
-        boundary flux and brought the rod heights 40-50 % below the theory. Raises
+        the reverse (:meth:`_coupled_rows`, :func:`warp_lsmps.viscosity.solve_viscous_rows`). With
+        the data lagged (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a
+        fixed boundary flux and brought the rod heights 40-50 % below the theory. Raises
         FloatingPointError if the solve does not converge."""
+        ue = np.concatenate(u_explicit)
+        atol = self._viscous_atol(ue, np.concatenate(known))
+        nu_dt = self.mu_laplacian / self.rho * dt
+        if self._viscous_reference:
+            L, extra = self._coupled_operator(visc, fit, known, nf, ns)
+            u, report = coupled_viscous_solve(L, extra, ue, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
+        else:
+            blocks, surface, surface_rhs = self._coupled_rows(visc, fit, nf, ns)
+            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
+        if not report.converged:
+            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
+        return [u[:nf], u[nf:]], report
+
+    def _coupled_rows(self, visc, fit, nf: int, ns: int) -> tuple:
+        """The coupled in-plane system of :meth:`_implicit_viscosity_coupled` for the device
+        assembly (:func:`warp_lsmps.viscosity.viscous_system`): the two components'
+        :class:`warp_lsmps.viscosity.ViscousRows`, and in their surface rows L's entries (the fits
+        eliminated, N M and N_phi P of the tangential data, :meth:`_tangential_matrices`) and
+        constant parts (N m0 + N_phi p0)."""
         vector = [self.axisymmetric and c == 0 for c in range(2)]  # u_r's rows: the vector Laplacian with its phi = u / r data
+        M, m0, P, p0 = self._tangential_matrices(fit, nf)
+        blocks, surface, surface_rhs = [], [[None, None], [None, None]], []
+        for c in range(2):
+            vr, eliminated, _ = self._viscous_rows(visc[c], fit, c, nf, ns)
+            sr = vr.surface
+            e = sr.N @ m0[c]
+            for k in range(2):
+                surface[c][k] = sr.N @ M[c][k] + (eliminated if k == c else 0.0)
+                if vector[c]:
+                    surface[c][k] = surface[c][k] + sr.N_phi @ P[k]
+            if vector[c]:
+                e = e + sr.N_phi @ p0
+            blocks.append(vr)
+            surface_rhs.append(e)
+        return blocks, surface, surface_rhs
+
+    def _coupled_operator(self, visc, fit, known: list, nf: int, ns: int) -> tuple:
+        """:meth:`_coupled_rows` assembled on the host over all rows: the block operator L
+        (``sp.bmat``, ``(2 nf, 2 nf)``) and its constant part (walls, Neumann offsets), the
+        reference of the device assembly (``Simulation._viscous_reference``)."""
+        vector = [self.axisymmetric and c == 0 for c in range(2)]
         M, m0, P, p0 = self._tangential_matrices(fit, nf)
         surf = slice(nf, nf + ns)
         blocks, extra = [[None, None], [None, None]], []
@@ -888,13 +933,7 @@ class Simulation:
             if vector[c]:
                 e = e + op.N_phi[:, surf] @ p0
             extra.append(e)
-        L = sp.bmat(blocks, format="csr")
-        ue = np.concatenate(u_explicit)
-        atol = self._viscous_atol(ue, np.concatenate(known))
-        u, report = coupled_viscous_solve(L, np.concatenate(extra), ue, nu_dt=self.mu_laplacian / self.rho * dt, device=self.device, backend=self.backend, atol=atol)
-        if not report.converged:
-            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
-        return [u[:nf], u[nf:]], report
+        return sp.bmat(blocks, format="csr"), np.concatenate(extra)
 
     def _scatter_surface(self, data, nf: int, npts: int, zero) -> tuple:
         """``_tangential_neumann``'s surface-node data as device arrays over the step's real points
@@ -919,8 +958,10 @@ class Simulation:
         return self._step_normals[:, 0] * inv_r, offset_u, offset_u * inv_r
 
     def _viscous_operator(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
-        """Component c's viscous operator (:func:`warp_lsmps.viscosity.viscous_operator`) with the
-        surface nodes' fit eliminated, and that fit's value matrix (None without surface nodes)."""
+        """Component c's viscous operator assembled on the host over all rows
+        (:func:`warp_lsmps.viscosity.viscous_operator`) with the surface nodes' fit eliminated,
+        and that fit's value matrix (None without surface nodes): the reference of
+        :meth:`_viscous_rows`."""
         axi = self.axisymmetric
         parity = PARITY[c] if axi else 1.0
         mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
@@ -929,6 +970,21 @@ class Simulation:
         if ns and mode == "vector":
             reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0])  # the fit of u / r
         return viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced), fit_matrix
+
+    def _viscous_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
+        """Component c's viscous operator for the device assembly
+        (:func:`warp_lsmps.viscosity.viscous_rows`), the surface nodes' fits eliminated into its
+        surface rows (``(R, nf)``, :meth:`warp_lsmps.viscosity.ViscousRows.eliminated`), and that
+        fit's value matrix (None without surface nodes)."""
+        axi = self.axisymmetric
+        parity = PARITY[c] if axi else 1.0
+        mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
+        vr = viscous_rows(stencil, nf, ns, mode=mode, parity=parity, re=self.re)
+        fit_matrix = fit.value_matrix(parity, nf) if ns else None
+        reduced = None
+        if ns and vr.surface.reduced.nnz:
+            reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0])  # the fit of u / r
+        return vr, vr.eliminated(fit_matrix, reduced), fit_matrix
 
     def _viscous_atol(self, u_explicit: np.ndarray, known: np.ndarray) -> float:
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
@@ -939,8 +995,40 @@ class Simulation:
 
     def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
         """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
-        component; with the tangential stress balance the in-plane components go through
-        :meth:`_implicit_viscosity_coupled` instead. Raises FloatingPointError if the solve does not converge."""
+        component (:meth:`_component_rows`); with the tangential stress balance the in-plane
+        components go through :meth:`_implicit_viscosity_coupled` instead. Raises
+        FloatingPointError if the solve does not converge."""
+        atol = self._viscous_atol(u_explicit, known)
+        nu_dt = self.mu_laplacian / self.rho * dt
+        if self._viscous_reference:
+            op, A, extra = self._component_operator(stencil, fit, c, nf, ns)
+            u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=nu_dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
+        else:
+            vr, surface, surface_rhs = self._component_rows(stencil, fit, c, nf, ns)
+            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
+        if not report.converged:
+            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
+        return u, report
+
+    def _component_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
+        """Component c's system of :meth:`_implicit_viscosity` for the device assembly
+        (:func:`warp_lsmps.viscosity.viscous_system`): its
+        :class:`warp_lsmps.viscosity.ViscousRows`, L's entries in its surface rows (the fit
+        eliminated; for the swirl also its stress-free Neumann data through the fitted u_theta,
+        :meth:`_swirl_neumann`) and their constant part (or None)."""
+        vr, surface, fit_matrix = self._viscous_rows(stencil, fit, c, nf, ns)
+        surface_rhs = None
+        if self.axisymmetric and c == 2 and ns:
+            gain, offset_u, offset_phi = self._swirl_neumann_terms()
+            surface = surface + vr.surface.N @ sp.diags(gain) @ fit_matrix
+            surface_rhs = vr.surface.N @ offset_u + vr.surface.N_phi @ offset_phi
+        return vr, surface, surface_rhs
+
+    def _component_operator(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
+        """:meth:`_component_rows` assembled on the host over all rows: (the
+        :class:`warp_lsmps.viscosity.ViscousOperator`, its A with the swirl's surface data folded
+        in, the constant part or None), the reference of the device assembly
+        (``Simulation._viscous_reference``)."""
         op, fit_matrix = self._viscous_operator(stencil, fit, c, nf, ns)
         A, extra = op.A, None
         if self.axisymmetric and c == 2 and ns:  # the swirl's stress-free Neumann data at the surface nodes (_swirl_neumann)
@@ -948,11 +1036,7 @@ class Simulation:
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
             A = op.A + op.N[:, surf] @ sp.diags(gain) @ fit_matrix
             extra = op.N[:, surf] @ offset_u + op.N_phi[:, surf] @ offset_phi
-        atol = self._viscous_atol(u_explicit, known)
-        u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=self.mu_laplacian / self.rho * dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
-        if not report.converged:
-            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
-        return u, report
+        return op, A, extra
 
     # ------------------------------------------------------------------ polymer stress (METHOD.md §6.1)
 

@@ -19,7 +19,16 @@ velocity (§4.4), which is linear in the unknowns: u_s = sum_j beta_sj u_j. It i
 the matrix (A_ff + A_fs B), so the surface coupling is implicit too; lagging it would leave the
 step bounded by an explicit boundary term.
 
-Assembly is host-side (numpy / SciPy sparse) from the stencil coefficients; the solve goes through
+Assembly (issue #6): the bulk of each row has the stencil's own pattern, and one kernel
+(``kernels/integrate.py``: ``assemble_viscous_rows``) writes the rows of (1 - nu dt L_h) straight
+into a padded CSR matrix on the device, from the stencil's coefficients in place, with the wall
+terms K u_known in the right-hand side; ``bsr_compress`` sorts and coalesces the rows. The surface
+nodes' elimination (A_fs B, the regularised rows' reduced fit, the tangential-stress coupling)
+touches only the few hundred rows whose stencil sees a surface node: their slots are gathered on
+the device (:func:`viscous_rows`, :class:`SurfaceRows`), the products are taken on the host
+(SciPy) over those rows only, and they join the matrix as extra entries of those rows
+(:func:`viscous_system`). :func:`viscous_operator` is the host assembly of the same operator over
+all rows (the reference of the tests). The solve goes through
 :func:`warp_lsmps.linear_solvers.solve` (SciPy BiCGSTAB on the CPU, Warp BiCGSTAB on CUDA), Jacobi
 preconditioned, warm-started from u^E, relative tolerance 1e-10. The matrix is an M-matrix-like
 shift of the viscous Laplacian, diagonally dominant for dt nu / l0^2 of order 1, so a few tens of
@@ -33,10 +42,16 @@ import scipy.sparse as sp
 import warp as wp
 import warp.sparse as wps
 
+from .kernels import integrate as ki
 from .linear_solvers import SolveReport, solve
 from .stencil import Role, TypeAStencil
 
-__all__ = ["viscous_operator", "ViscousOperator", "implicit_viscous_solve", "coupled_viscous_solve", "VISCOUS_TOL"]
+__all__ = [
+    "viscous_operator", "ViscousOperator", "implicit_viscous_solve", "coupled_viscous_solve", "VISCOUS_TOL",
+    "SurfaceRows", "ViscousRows", "viscous_rows", "viscous_system", "solve_viscous_rows",
+]  # fmt: skip
+
+_MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki.VISCOUS_VECTOR}
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
 
@@ -198,3 +213,166 @@ def _triplets(M: sp.csr_matrix, device):
         wp.array(coo.col.astype(np.int32), dtype=wp.int32, device=device),
         wp.array(coo.data.astype(np.float64), dtype=wp.float64, device=device),
     )
+
+
+# ------------------------------------------------------------------ device assembly (issue #6)
+
+
+@dataclass
+class SurfaceRows:
+    """The rows of one component's L_h whose stencil sees a surface node, on the host: the part of
+    the operator that the surface-node elimination changes (METHOD.md §3.4, §4.4). The matrices are
+    ``(R, ns)``, row r for particle ``rows[r]``, the columns the surface nodes; they are the
+    restrictions of :func:`viscous_operator`'s ``full[:, nf:nf+ns]``, its S_reg, ``N[:, surf]`` and
+    ``N_phi[:, surf]`` to those rows.
+
+    Attributes:
+        rows: ``(R,)`` particles, ascending.
+        value: w_ij par_j on the surface nodes' values (ordinary rows): A_fs.
+        reduced: w_reg_ij on the surface nodes' phi = u / r (regularised rows): S_reg.
+        N: w_ij par_j on the surface nodes' Neumann data g (ordinary rows).
+        N_phi: w_reg_ij on the surface nodes' Neumann data of phi (regularised rows).
+    """
+
+    rows: np.ndarray
+    value: sp.csr_matrix
+    reduced: sp.csr_matrix
+    N: sp.csr_matrix
+    N_phi: sp.csr_matrix
+
+
+@dataclass
+class ViscousRows:
+    """One velocity component's L_h for the device assembly (:func:`viscous_system`): its ``visc``
+    stencil, read in place by the kernel, the operator's mode and parity, and its
+    :class:`SurfaceRows`."""
+
+    stencil: TypeAStencil
+    nf: int
+    ns: int
+    mode: str
+    parity: float
+    re: float
+    surface: SurfaceRows
+
+    def eliminated(self, fit_matrix: sp.csr_matrix | None, reduced_fit: sp.csr_matrix | None = None) -> sp.csr_matrix:
+        """``(R, nf)`` A_fs B + S_reg B_phi on the surface rows: the surface nodes' fits eliminated
+        (the rows of :func:`viscous_operator`'s A that differ from the stencil's own pattern).
+        ``fit_matrix``, ``reduced_fit``: as for :func:`viscous_operator`."""
+        sr = self.surface
+        out = sp.csr_matrix((len(sr.rows), self.nf))
+        if self.ns and fit_matrix is not None:
+            out = out + sr.value @ fit_matrix
+            if sr.reduced.nnz:
+                out = out + sr.reduced @ reduced_fit
+        return sp.csr_matrix(out)
+
+
+def viscous_rows(stencil: TypeAStencil, nf: int, ns: int, *, mode: str, parity: float, re: float) -> ViscousRows:
+    """One component's L_h for :func:`viscous_system` (METHOD.md §2.1, §2.4, §3.4): gathers the
+    slots whose source is a surface node on the device (``count_surface_slots``, a scan,
+    ``fill_surface_slots``) and copies only those to the host. Arguments as for
+    :func:`viscous_operator`."""
+    if mode not in _MODES:
+        raise ValueError(f"mode must be 'planar', 'scalar' or 'vector'; got {mode!r}")
+    return ViscousRows(stencil, nf, ns, mode, parity, re, _surface_rows(stencil, nf, ns, mode, parity, re))
+
+
+def _surface_rows(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: float, re: float) -> SurfaceRows:
+    empty = sp.csr_matrix((0, ns))
+    if ns == 0 or nf == 0:
+        return SurfaceRows(np.zeros(0, dtype=np.int64), empty, empty, empty, empty)
+    cloud, nl, dev = stencil.cloud, stencil.neighbors, stencil.device
+    counts = wp.empty(nf, dtype=wp.int32, device=dev)
+    wp.launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
+    slot_offsets = wp.zeros(nf + 1, dtype=wp.int32, device=dev)
+    wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
+    total = int(slot_offsets[nf:].numpy()[0])
+    slots = [wp.empty(max(total, 1), dtype=t, device=dev) for t in (wp.int32, wp.int32, wp.int32, wp.float64)]
+    wp.launch(
+        ki.fill_surface_slots, nf,
+        inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
+        outputs=slots, device=dev,
+    )  # fmt: skip
+    row, node, kind, weight = (a.numpy()[:total] for a in slots)
+    rows, at = np.unique(row, return_inverse=True)
+
+    def part(k):
+        m = kind == k
+        return sp.csr_matrix((weight[m], (at[m], node[m])), shape=(len(rows), ns))
+
+    return SurfaceRows(rows, part(ki.SURFACE_SLOT_VALUE), part(ki.SURFACE_SLOT_REDUCED), part(ki.SURFACE_SLOT_NEUMANN), part(ki.SURFACE_SLOT_NEUMANN_PHI))
+
+
+def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device) -> tuple:
+    """(1 - nu dt L) u* = u^E + nu dt (K u_known + extra) on the device for m components solved
+    together (METHOD.md §3.4, §4.3): block row c is component c's :class:`ViscousRows`, whose stencil
+    part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the host parts join
+    the rows they touch as extra entries, and ``bsr_compress`` sorts and coalesces every row.
+
+    Args:
+        blocks: m :class:`ViscousRows` on the same neighbour lists (one per component).
+        surface: m x m grid: ``surface[c][k]`` the ``(R_c, nf)`` entries of L on component k's
+            particle values in component c's surface rows (``blocks[c].surface.rows``), or None
+            [1/m^2]; e.g. :meth:`ViscousRows.eliminated` on the diagonal, the tangential
+            coupling N M off it.
+        surface_rhs: m ``(R_c,)`` constant parts of L u in the surface rows, or None [m/s / m^2].
+        u_explicit: ``(m nf,)`` u^E stacked [m/s].
+        known: m arrays of the components' values at every real point (walls: u_w^{k+1}) [m/s].
+        nu_dt: nu dt [m^2] (> 0).
+    Returns:
+        (matrix: compact ``warp.sparse`` CSR, rows sorted and unique; right-hand side: ``wp.array``).
+    """
+    m = len(blocks)
+    nf, ns = blocks[0].nf, blocks[0].ns
+    n = m * nf
+    nl = blocks[0].stencil.neighbors
+    extra = _surface_entries(blocks, surface, n)
+    extra_rhs = np.zeros(n)
+    for c, b in enumerate(blocks):
+        if surface_rhs[c] is not None and len(b.surface.rows):
+            extra_rhs[c * nf + b.surface.rows] += surface_rhs[c]
+    arr = lambda a, t: wp.array(np.ascontiguousarray(a), dtype=t, device=device)  # noqa: E731
+    e_off, e_col, e_val = arr(extra.indptr.astype(np.int32), wp.int32), arr(extra.indices.astype(np.int32), wp.int32), arr(extra.data.astype(np.float64), wp.float64)
+    ue, e_rhs = arr(np.asarray(u_explicit, dtype=np.float64), wp.float64), arr(extra_rhs, wp.float64)
+    known_w = [arr(np.asarray(k, dtype=np.float64), wp.float64) for k in known]
+    capacity = wp.empty(n, dtype=wp.int32, device=device)
+    for c, b in enumerate(blocks):
+        wp.launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
+    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=m * (nl.nnz + nf) + extra.nnz)
+    rhs = wp.empty(n, dtype=wp.float64, device=device)
+    for c, b in enumerate(blocks):
+        st, cloud = b.stencil, b.stencil.cloud
+        wp.launch(
+            ki.assemble_viscous_rows, nf,
+            inputs=[st.neighbors.offsets, st.neighbors.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re), wp.float64(nu_dt), c * nf,
+                    known_w[c], ue, e_rhs, e_off, e_col, e_val, A.offsets],
+            outputs=[A.row_counts, A.columns, A.values, rhs], device=device,
+        )  # fmt: skip
+    A.notify_nnz_changed()
+    wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
+    return A, rhs
+
+
+def _surface_entries(blocks: list, surface: list, n: int) -> sp.csr_matrix:
+    """``surface``'s blocks as one ``(n, n)`` CSR over the stacked rows and columns (host; only the
+    surface rows have entries)."""
+    nf = blocks[0].nf
+    rows, cols, vals = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)], [np.zeros(0)]
+    for c, b in enumerate(blocks):
+        for k, S in enumerate(surface[c]):
+            if S is None or S.nnz == 0:
+                continue
+            coo = S.tocoo()
+            rows.append(c * nf + b.surface.rows[coo.row]), cols.append(k * nf + coo.col), vals.append(coo.data)
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+
+def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0) -> tuple[np.ndarray, SolveReport]:
+    """u* from the system of :func:`viscous_system` (arguments as there), solved as
+    :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
+    residual floor [m/s]). Returns u* stacked and the solve report."""
+    A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
+    x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
+    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol)
+    return x.numpy(), report
