@@ -15,7 +15,8 @@ from warp_lsmps.cloud import PointKind, make_cloud
 from warp_lsmps.solver import PARITY, Simulation
 from warp_lsmps.stencil import TypeAStencil
 from warp_lsmps.theory import taylor_green_velocity
-from warp_lsmps.viscosity import viscous_operator
+from warp_lsmps.linear_solvers import scipy_view
+from warp_lsmps.viscosity import viscous_operator, viscous_rows, viscous_system
 
 from conftest import DEVICE
 
@@ -210,3 +211,118 @@ def test_viscosity_option_is_checked():
     """An unknown viscosity mode is refused with the allowed values named."""
     with pytest.raises(ValueError, match="viscosity must be one of"):
         Simulation(couette.make(coarse=True), device=DEVICE, viscosity="semi")
+
+
+# ------------------------------------------------------------------ device assembly (issue #6)
+
+#: the device assembly sums each entry's ~30 stencil terms in another order than SciPy's COO -> CSR:
+#: entries agree to a few ulp of the largest (measured <= 4e-16 relative); bound 1e-13
+ASSEMBLY_RTOL = 1e-13
+
+ASSEMBLY_CASES = pytest.mark.parametrize(
+    "make, tangential, slots",
+    [
+        (lambda: rotating_cylinder.make(l0=0.0125, omega=5.0), True, {"N", "N_phi"}),  # regularised axis rows, Neumann surface data
+        (lambda: rotating_cylinder.make(l0=0.0125, omega=5.0), False, {"value", "reduced", "N", "N_phi"}),  # surface values eliminated, S_reg
+        (lambda: dam_break.make(coarse=True), False, {"value"}),  # planar, contact nodes on two walls
+        (lambda: droplet.make(coarse=True), False, {"value", "reduced", "N", "N_phi"}),  # axis nodes, wide fits
+        (lambda: couette.make(coarse=True), True, set()),  # closed annulus: no surface nodes
+    ],
+    ids=["rotating_cylinder", "rotating_cylinder_values", "dam_break_values", "droplet_values", "couette"],
+)
+
+
+def _relative_difference(S, R) -> float:
+    return abs(S - R).max() / abs(R).max()
+
+
+@ASSEMBLY_CASES
+def test_device_assembly_is_the_host_operator(make, tangential, slots):
+    """Given a case after two steps, each component's backward-Euler system assembled on the device
+    (``viscous_rows``, ``viscous_system``: stencil rows by a kernel, the surface fits eliminated on
+    the host over the surface rows) must be 1 - nu dt A of the host ``viscous_operator`` over all
+    rows, and its right-hand side u^E + nu dt K u_known, to round-off (ASSEMBLY_RTOL), at
+    nu dt / l0^2 = 10 (W-B's regime, where L dominates the identity); the surface rows must hold
+    the host operator's Neumann columns of the surface nodes, and no other row any. ``slots``:
+    the kinds of surface slots the case must reach (values, reduced values, Neumann data of u
+    and of phi)."""
+    sim = Simulation(make(), device=DEVICE, surface_tangential_stress=tangential)
+    for _ in range(2):
+        sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    _, vw, _, visc, fit = _frozen_step_operators(sim)
+    nu_dt = 10.0 * sim.l0**2
+    rng = np.random.default_rng(4)
+    surf = slice(nf, nf + ns)
+    reached = set()
+    for c in range(len(visc)):
+        parity = PARITY[c] if sim.axisymmetric else 1.0
+        mode = "planar" if not sim.axisymmetric else ("scalar" if c == 1 else "vector")
+        fm = fit.value_matrix(parity, nf) if ns else None
+        reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / sim.x[:, 0]) if (ns and mode == "vector") else None
+        op = viscous_operator(visc[c], nf, ns, fit_matrix=fm, mode=mode, parity=parity, re=sim.re, reduced_fit=reduced)
+        rows = viscous_rows(visc[c], nf, ns, mode=mode, parity=parity, re=sim.re)
+        known = np.concatenate([np.zeros(nf + ns), rng.normal(size=len(vw))])
+        ue = rng.normal(size=nf)
+        A, b = viscous_system([rows], [[rows.eliminated(fm, reduced)]], [None], ue, [known], nu_dt=nu_dt, device=DEVICE)
+        assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * op.A) <= ASSEMBLY_RTOL, c
+        expected = ue + nu_dt * (op.K @ known)
+        assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected)), c
+        sr = rows.surface
+        if ns:
+            for got, full in ((sr.N, op.N), (sr.N_phi, op.N_phi)):
+                assert abs(got - full[sr.rows][:, surf]).sum() <= ASSEMBLY_RTOL * abs(full).sum()
+                assert full[np.setdiff1d(np.arange(nf), sr.rows)][:, surf].nnz == 0
+        reached |= {name for name, m in (("value", sr.value), ("reduced", sr.reduced), ("N", sr.N), ("N_phi", sr.N_phi)) if m.nnz}
+    assert reached == slots
+
+
+@TANGENTIAL_CASES
+def test_coupled_device_assembly_is_the_host_block_operator(make):
+    """The coupled in-plane system (``Simulation._coupled_rows``: the tangential stress balance's
+    N M coupling added over the surface rows only) must be the host block operator
+    (``_coupled_operator``: ``sp.bmat`` of the full-row operators) to round-off (ASSEMBLY_RTOL),
+    right-hand side included, and so must the swirl's single-component system with its
+    stress-free Neumann data (``_component_rows`` against ``_component_operator``)."""
+    sim = Simulation(make(), device=DEVICE, surface_tangential_stress=True)
+    for _ in range(2):
+        sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    _, vw, _, visc, fit = _frozen_step_operators(sim)
+    nu_dt = 10.0 * sim.l0**2
+    rng = np.random.default_rng(5)
+    known = [np.concatenate([np.zeros(nf + ns), rng.normal(size=len(vw))]) for _ in range(2)]
+    ue = rng.normal(size=2 * nf)
+    A, b = viscous_system(*sim._coupled_rows(visc, fit, nf, ns), ue, known, nu_dt=nu_dt, device=DEVICE)
+    L, extra = sim._coupled_operator(visc, fit, known, nf, ns)
+    assert _relative_difference(scipy_view(A), sp.identity(2 * nf) - nu_dt * L) <= ASSEMBLY_RTOL
+    assert abs(L[:nf, nf:]).max() > 0.0  # the coupling is there
+    expected = ue + nu_dt * extra
+    assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
+    if sim.axisymmetric:
+        rows, surface, surface_rhs = sim._component_rows(visc[2], fit, 2, nf, ns)
+        op, A_host, extra_host = sim._component_operator(visc[2], fit, 2, nf, ns)
+        A, b = viscous_system([rows], [[surface]], [surface_rhs], ue[:nf], [known[0]], nu_dt=nu_dt, device=DEVICE)
+        assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * A_host) <= ASSEMBLY_RTOL
+        expected = ue[:nf] + nu_dt * (op.K @ known[0] + extra_host)
+        assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
+
+
+def test_device_and_host_assembly_give_the_same_steps():
+    """Given rod climbing W-A (Oldroyd-B, implicit viscosity, the coupled in-plane solve and the
+    swirl's stress-free surface) with the direct solver (so that the solves add only round-off
+    times the condition number), two steps with the device assembly and two with the host
+    reference (``Simulation._viscous_reference``) must end in the same state: measured 2e-15
+    relative; bound 1e-11. (With the iterative solvers both runs agree only to their tolerances:
+    a 1e-15 perturbation of the start moves W-B's velocity by 8e-8 after 4 steps.)"""
+    states = []
+    for reference in (True, False):
+        sim = Simulation(rod_climbing.make(variant="W-A", l0=1e-2), device=DEVICE, viscosity="implicit", backend="direct")
+        sim._viscous_reference = reference
+        for _ in range(2):
+            sim.step()
+        assert sim.diagnostics().viscous_iterations > 0
+        states.append(sim.state())
+    for key in ("position", "velocity", "swirl", "pressure", "surface_position", "stress"):
+        a, b = np.asarray(states[0][key]), np.asarray(states[1][key])
+        assert np.max(np.abs(a - b)) <= 1e-11 * np.max(np.abs(a)), key
