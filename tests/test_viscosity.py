@@ -310,19 +310,22 @@ def test_coupled_device_assembly_is_the_host_block_operator(make):
 
 def test_device_and_host_assembly_give_the_same_steps():
     """Given rod climbing W-A (Oldroyd-B, implicit viscosity, the coupled in-plane solve and the
-    swirl's stress-free surface) with the direct solver (so that the solves add only round-off
-    times the condition number), two steps with the device assembly and two with the host
-    reference (``Simulation._viscous_reference``) must end in the same state: measured 2e-15
-    relative; bound 1e-11. (With the iterative solvers both runs agree only to their tolerances:
-    a 1e-15 perturbation of the start moves W-B's velocity by 8e-8 after 4 steps.)"""
+    swirl's stress-free surface), two steps with the device assembly and two with the host
+    reference (``Simulation._viscous_reference``) must end in the same state. On the CPU with the
+    direct solver (the solves add only round-off times the condition number): measured 2e-15
+    relative, bound 1e-11. With the iterative solvers (CUDA: Warp BiCGSTAB) both runs agree only
+    to the solves' tolerances (PPE 1e-8, viscous 1e-10): a 1e-15 perturbation of the start moved
+    W-B's velocity by 8e-8 after 4 steps on the CPU; bound 1e-6."""
+    direct = DEVICE == "cpu"
     states = []
     for reference in (True, False):
-        sim = Simulation(rod_climbing.make(variant="W-A", l0=1e-2), device=DEVICE, viscosity="implicit", backend="direct")
+        sim = Simulation(rod_climbing.make(variant="W-A", l0=1e-2), device=DEVICE, viscosity="implicit", backend="direct" if direct else "auto")
         sim._viscous_reference = reference
         for _ in range(2):
             sim.step()
         assert sim.diagnostics().viscous_iterations > 0
         states.append(sim.state())
+    bound = 1e-11 if direct else 1e-6
     for key in ("position", "velocity", "swirl", "pressure", "surface_position", "stress"):
         a, b = np.asarray(states[0][key]), np.asarray(states[1][key])
-        assert np.max(np.abs(a - b)) <= 1e-11 * np.max(np.abs(a)), key
+        assert np.max(np.abs(a - b)) <= bound * np.max(np.abs(a)), key
