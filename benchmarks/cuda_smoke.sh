@@ -31,4 +31,9 @@ PY
 # per-phase step profile (issue #6), small cases first; it gets the time left of ~9 minutes (at most 240 s), and a case cut off by the timeout loses only itself and the larger ones
 left=$((530 - SECONDS)); [ $left -gt 240 ] && left=240
 [ $left -gt 30 ] && timeout $left python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 15 > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
-cat $OUT/tests.txt $OUT/timing.jsonl $OUT/step_phases_cuda.jsonl
+# the implicit viscous assembly, device path against the host reference (issue #6), with what is left
+left=$((575 - SECONDS))
+[ $left -gt 30 ] && timeout $left python benchmarks/viscous_assembly.py --device cuda:0 --case rod_climbing_wb_coarse > $OUT/viscous_assembly_cuda.jsonl 2>$OUT/viscous_assembly_cuda.err
+left=$((575 - SECONDS))
+[ $left -gt 40 ] && timeout $left python benchmarks/viscous_assembly.py --device cuda:0 --case rod_climbing_wb --steps 3 >> $OUT/viscous_assembly_cuda.jsonl 2>>$OUT/viscous_assembly_cuda.err
+cat $OUT/tests.txt $OUT/timing.jsonl $OUT/step_phases_cuda.jsonl $OUT/viscous_assembly_cuda.jsonl
