@@ -160,19 +160,20 @@ SURFACE_SLOT_NEUMANN_PHI = wp.constant(3)  #: a surface node's Neumann data of p
 
 @wp.func
 def viscous_weight(alpha: vec5, r: wp.float64, mode: int):
-    """w_ij of the viscous operator's ordinary rows: alpha_xx + alpha_yy, plus alpha_r / r_i in
-    axisymmetric geometry (METHOD.md §2.1), so that L_h u_i = sum_j w_ij (u_j - u_i) [- u_i / r_i^2]."""
-    w = alpha[2] + alpha[4]
-    if mode != VISCOUS_PLANAR:
-        w = w + alpha[0] / r
-    return w
+    """w_ij of the viscous operator's ordinary rows: the Laplacian applied to alpha_ij (it is
+    linear in D), alpha_xx + alpha_yy, or alpha_rr + alpha_r / r_i + alpha_zz in axisymmetric
+    geometry (METHOD.md §2.1), so that L_h u_i = sum_j w_ij (u_j - u_i) [- u_i / r_i^2]."""
+    if mode == VISCOUS_PLANAR:
+        return alpha[2] + alpha[4]
+    return axisymmetric_scalar_laplacian(alpha, r)
 
 
 @wp.func
 def regularised_viscous_weight(alpha: vec5, r: wp.float64):
-    """w_reg_ij = r_i (alpha_rr + 3 alpha_r / r_i + alpha_zz) of a regularised near-axis row,
-    L_h u_i = sum_j w_reg_ij (phi_j - u_i / r_i) with phi_j = u_j / r_j (METHOD.md §2.4)."""
-    return r * (alpha[2] + wp.float64(3.0) * alpha[0] / r + alpha[4])
+    """w_reg_ij = r_i (alpha_rr + 3 alpha_r / r_i + alpha_zz): the regularised vector Laplacian
+    applied to alpha_ij, so that L_h u_i = sum_j w_reg_ij (phi_j - u_i / r_i) with phi_j = u_j / r_j
+    (METHOD.md §2.4)."""
+    return regularised_vector_laplacian(alpha, r)
 
 
 @wp.func
