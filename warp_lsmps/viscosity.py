@@ -326,7 +326,6 @@ def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: n
     m = len(blocks)
     nf, ns = blocks[0].nf, blocks[0].ns
     n = m * nf
-    nl = blocks[0].stencil.neighbors
     extra = _surface_entries(blocks, surface, n)
     extra_rhs = np.zeros(n)
     for c, b in enumerate(blocks):
@@ -339,7 +338,7 @@ def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: n
     capacity = wp.empty(n, dtype=wp.int32, device=device)
     for c, b in enumerate(blocks):
         wp.launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
-    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=m * (nl.nnz + nf) + extra.nnz)
+    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra.nnz)
     rhs = wp.empty(n, dtype=wp.float64, device=device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
