@@ -140,6 +140,24 @@ def euler_update(u: wp.array[wp.float64], a: wp.array[wp.float64], dt: wp.float6
 
 
 @wp.kernel
+def reduced_field(u: wp.array[wp.float64], x: wp.array[wp.vec3d], out: wp.array[wp.float64]):
+    """phi = u / r at the real points (METHOD.md §2.4); 0 where r <= 0 (axis nodes, unused)."""
+    i = wp.tid()
+    r = x[i][0]
+    if r > wp.float64(0.0):
+        out[i] = u[i] / r
+    else:
+        out[i] = wp.float64(0.0)
+
+
+@wp.kernel
+def add_quotient(a: wp.array[wp.float64], f: wp.array[wp.float64], d: wp.float64, out: wp.array[wp.float64]):
+    """out = a + f / d (e.g. the polymer force (div tau) / rho added to an acceleration)."""
+    i = wp.tid()
+    out[i] = a[i] + f[i] / d
+
+
+@wp.kernel
 def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64], dt: wp.float64, out: wp.array[wp.float64]):
     """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
     i = wp.tid()

@@ -761,7 +761,7 @@ class Simulation:
             wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
         D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
-        g_u, g_phi = self._swirl_neumann(Us[2].numpy()[nf:ne], nf, len(r_all))
+        g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, len(r_all))
         V = [visc[c].apply(Us[c], g_u if c == 2 else g_t[c], parity=PARITY[c]) for c in range(3)]
         reduced = self._with_surface_velocity(fit, [self._reduced(U[c], r_all) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
         phi = [visc[c].apply(reduced[k], g_phi if c == 2 else g_t_phi, parity=1.0) for k, c in enumerate((0, 2))]  # u_r / r, u_theta / r
@@ -1134,7 +1134,10 @@ class Simulation:
 
     def _add_polymer_force(self, A: list, force: np.ndarray) -> list:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2)."""
-        return [self._array(A[c].numpy() + force[:, c] / self.rho) for c in range(len(A))]
+        out = [wp.empty_like(a) for a in A]
+        for c, a in enumerate(A):
+            wp.launch(ki.add_quotient, a.shape[0], inputs=[a, self._array(np.ascontiguousarray(force[:, c])), wp.float64(self.rho)], outputs=[out[c]], device=self.device)
+        return out
 
     def _stress_predictor(self, U, poly, nf, dt) -> np.ndarray:
         """tau* = tau^k + dt [S + (2 mu_p D - tau) / lambda - c (u_a d_a + u_b d_b) tau]^k at r^k
@@ -1195,8 +1198,9 @@ class Simulation:
 
     def _reduced(self, u: wp.array, r_all: np.ndarray) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
-        v = u.numpy()
-        return self._array(np.divide(v, r_all, out=np.zeros_like(v), where=r_all > 0))
+        out = wp.empty(u.shape[0], dtype=wp.float64, device=self.device)
+        wp.launch(ki.reduced_field, u.shape[0], inputs=[u, self._cloud_x], outputs=[out], device=self.device)
+        return out
 
     def _shift(self, u: np.ndarray, dt: float, active: np.ndarray) -> np.ndarray:
         """Fickian shifting delta r = -D grad C (METHOD.md §3.3), with concentration-only mirror
@@ -1277,7 +1281,13 @@ class Simulation:
             parity = PARITY if self.axisymmetric else (1.0, 1.0, 1.0)
         out = []
         for c, a in enumerate(U):
-            h = a.numpy().copy() if isinstance(a, wp.array) else np.array(a, dtype=np.float64)
+            if isinstance(a, wp.array):  # on the device: only the ns fitted values travel
+                d = wp.clone(a)
+                if ne > nf:
+                    wp.copy(d, self._array(fit.apply(a, parity=parity[c])[:, 0]), dest_offset=nf, count=ne - nf)
+                out.append(d)
+                continue
+            h = np.array(a, dtype=np.float64)
             if ne > nf:
                 h[nf:ne] = fit.apply(self._array(h), parity=parity[c])[:, 0]
             out.append(self._array(h))
