@@ -84,3 +84,285 @@ def fill_neighbors(
                 if k < end:
                     indices[k] = wp.int32(j)
                 k += 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Empty discs among the points (interior holes, METHOD.md §4.7; host side warp_lsmps/holes.py).
+# The probes form one global lattice of spacing h = c / m over the probe cells (width c) within
+# one cell of a point, which covers every place whose clearance (distance to the nearest point)
+# is at most c. Two grids over the same points: ``cell_grid`` with cells c (ownership of the probe
+# cells) and ``grid`` with cells of about the hole radius (the probes' queries).
+
+
+@wp.func
+def cell_of(p: wp.vec3d, c: wp.float64) -> wp.vec2i:
+    """Cell (ix, iy) of width ``c`` holding the (shifted, non-negative) position ``p``."""
+    return wp.vec2i(int(wp.floor(p[0] / c)), int(wp.floor(p[1] / c)))
+
+
+@wp.func
+def lowest_in_cells(
+    cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, i: int, cell: wp.vec2i, half_width: int
+) -> int:
+    """1 if no point of index below ``i`` lies in the (2 half_width + 1)^2 cells around ``cell``."""
+    centre = wp.vec3d((wp.float64(cell[0]) + wp.float64(0.5)) * c, (wp.float64(cell[1]) + wp.float64(0.5)) * c, wp.float64(0.0))
+    # a box half_width + 1/2 cells wide, less a margin, stays inside the block (candidates outside it: aliasing)
+    reach = (wp.float64(half_width) + wp.float64(0.49)) * c
+    for j in wp.hash_grid_query(cell_grid, centre, reach):
+        if j < i:
+            cj = cell_of(x[j], c)
+            if wp.abs(cj[0] - cell[0]) <= half_width and wp.abs(cj[1] - cell[1]) <= half_width:
+                return 0
+    return 1
+
+
+@wp.kernel
+def claim_probe_cells(
+    cell_grid: wp.uint64,
+    x: wp.array[wp.vec3d],
+    c: wp.float64,
+    owned: wp.array[wp.int32],
+):
+    """``owned[9 i + k] = 1`` where point ``i`` owns the k-th cell of the 3 x 3 block around its own:
+    the lowest-index point whose cell lies within one cell of it, so each probe cell is owned once.
+    Only the lowest-index point of its own cell can be that, which one query of that cell decides."""
+    i = wp.tid()
+    ci = cell_of(x[i], c)
+    if lowest_in_cells(cell_grid, x, c, i, ci, 0) == 0:
+        for k in range(9):
+            owned[9 * i + k] = wp.int32(0)
+        return
+    for k in range(9):
+        cell = wp.vec2i(ci[0] + k % 3 - 1, ci[1] + k / 3 - 1)
+        owned[9 * i + k] = wp.int32(lowest_in_cells(cell_grid, x, c, i, cell, 1))
+
+
+@wp.kernel
+def fill_probe_cells(
+    x: wp.array[wp.vec3d],
+    c: wp.float64,
+    owned: wp.array[wp.int32],
+    offsets: wp.array[wp.int32],
+    cells: wp.array[wp.vec2i],
+):
+    """Compact the owned cells of :func:`claim_probe_cells` (exclusive scan ``offsets``) into ``cells``."""
+    i = wp.tid()
+    ci = cell_of(x[i], c)
+    for k in range(9):
+        if owned[9 * i + k] != 0:
+            cells[offsets[9 * i + k]] = wp.vec2i(ci[0] + k % 3 - 1, ci[1] + k / 3 - 1)
+
+
+@wp.func
+def probe_position(cells: wp.array[wp.vec2i], t: int, m: int, h: wp.float64) -> wp.vec3d:
+    """Probe ``t``: lattice node (t mod m^2) of cell ``t / m^2``, at the centre of its h x h square."""
+    cell = cells[t / (m * m)]
+    a = t % (m * m)
+    return wp.vec3d(
+        (wp.float64(cell[0] * m + a % m) + wp.float64(0.5)) * h,
+        (wp.float64(cell[1] * m + a / m) + wp.float64(0.5)) * h,
+        wp.float64(0.0),
+    )
+
+
+@wp.func
+def clearance(
+    grid: wp.uint64, cell_grid: wp.uint64, x: wp.array[wp.vec3d], p: wp.vec3d, near: wp.float64, cap: wp.float64
+) -> wp.float64:
+    """Distance from ``p`` to the nearest point, or ``cap`` if none lies closer than ``cap``; looked
+    for within ``near`` first (``grid``), where most probes have their nearest point, then within
+    ``cap`` (``cell_grid``, whose wider cells make that query visit 9-16 cells instead of ~80)."""
+    d2 = near * near
+    for j in wp.hash_grid_query(grid, p, near):
+        d2 = wp.min(d2, wp.length_sq(x[j] - p))
+    if d2 < near * near or near >= cap:
+        return wp.sqrt(wp.min(d2, cap * cap))
+    d2 = cap * cap
+    for j in wp.hash_grid_query(cell_grid, p, cap):
+        d2 = wp.min(d2, wp.length_sq(x[j] - p))
+    return wp.sqrt(d2)
+
+
+@wp.kernel
+def flag_hole_probes(
+    grid: wp.uint64,
+    x: wp.array[wp.vec3d],
+    cells: wp.array[wp.vec2i],
+    m: int,
+    h: wp.float64,
+    tau: wp.float64,
+    flags: wp.array[wp.int32],
+):
+    """``flags[t] = 1`` where no point lies within ``tau`` of probe ``t`` (its clearance exceeds tau).
+    The query stops at the first point inside, which in the liquid comes after a few candidates."""
+    t = wp.tid()
+    p = probe_position(cells, t, m, h)
+    tau2 = tau * tau
+    hole = int(1)
+    for j in wp.hash_grid_query(grid, p, tau):
+        if wp.length_sq(x[j] - p) <= tau2:
+            hole = 0
+            break
+    flags[t] = wp.int32(hole)
+
+
+@wp.kernel
+def fill_hole_probes(
+    grid: wp.uint64,
+    cell_grid: wp.uint64,
+    x: wp.array[wp.vec3d],
+    cells: wp.array[wp.vec2i],
+    m: int,
+    h: wp.float64,
+    near: wp.float64,
+    cap: wp.float64,
+    flags: wp.array[wp.int32],
+    offsets: wp.array[wp.int32],
+    hole_x: wp.array[wp.vec3d],
+    hole_clearance: wp.array[wp.float64],
+):
+    """The flagged probes, compacted (exclusive scan ``offsets``), with their clearance (at most ``cap``)."""
+    t = wp.tid()
+    if flags[t] != 0:
+        p = probe_position(cells, t, m, h)
+        k = offsets[t]
+        hole_x[k] = p
+        hole_clearance[k] = clearance(grid, cell_grid, x, p, near, cap)
+
+
+@wp.kernel
+def mark_clearance_maxima(
+    probe_grid: wp.uint64,
+    hole_x: wp.array[wp.vec3d],
+    hole_clearance: wp.array[wp.float64],
+    reach: wp.float64,
+    is_max: wp.array[wp.int32],
+):
+    """``is_max[k] = 1`` where no flagged probe within ``reach`` (the 8 lattice neighbours) has a larger
+    clearance (ties: the lower index wins), i.e. probe k is a local maximum of the clearance: one per hole."""
+    k = wp.tid()
+    p = hole_x[k]
+    d = hole_clearance[k]
+    top = int(1)
+    for q in wp.hash_grid_query(probe_grid, p, reach):
+        if q != k and wp.length_sq(hole_x[q] - p) <= reach * reach:
+            dq = hole_clearance[q]
+            if dq > d or (dq == d and q < k):
+                top = 0
+                break
+    is_max[k] = wp.int32(top)
+
+
+@wp.func
+def circumcentre(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d) -> wp.vec3d:
+    """Centre of the circle through a, b, c (z = 0); z = 1 flags a degenerate (collinear) triple."""
+    bx = b[0] - a[0]
+    by = b[1] - a[1]
+    cx = c[0] - a[0]
+    cy = c[1] - a[1]
+    det = wp.float64(2.0) * (bx * cy - by * cx)
+    b2 = bx * bx + by * by
+    c2 = cx * cx + cy * cy
+    if wp.abs(det) <= wp.float64(1.0e-12) * (b2 + c2):
+        return wp.vec3d(a[0], a[1], wp.float64(1.0))
+    return wp.vec3d(a[0] + (cy * b2 - by * c2) / det, a[1] + (bx * c2 - cx * b2) / det, wp.float64(0.0))
+
+
+@wp.func
+def enclosed(cell_grid: wp.uint64, x: wp.array[wp.vec3d], p: wp.vec3d, reach: wp.float64) -> int:
+    """1 if each of the 8 sectors of 45 degrees around ``p`` holds a point within ``reach``: ``p`` lies
+    in a hole, not in the open beside the cloud (where the clearance has no maximum of its own)."""
+    seen = int(0)
+    for j in wp.hash_grid_query(cell_grid, p, reach):
+        v = x[j] - p
+        if wp.length_sq(v) < reach * reach:
+            # literals, not wp.pi / 4.0: an expression inside wp.float64() is evaluated in float32
+            sector = int(wp.floor((wp.atan2(v[1], v[0]) + wp.float64(3.141592653589793)) * wp.float64(1.2732395447351628)))
+            seen = seen | (1 << wp.clamp(sector, 0, 7))
+            if seen == 255:
+                return 1
+    return 0
+
+
+#: how many of a probe's nearest points the polish forms triples of (C(16, 3) = 560 circles)
+POLISH_POINTS = 16
+vec_polish_d = wp.types.vector(length=POLISH_POINTS, dtype=wp.float64)
+vec_polish_i = wp.types.vector(length=POLISH_POINTS, dtype=wp.int32)
+
+
+@wp.kernel
+def polish_hole_centres(
+    grid: wp.uint64,
+    cell_grid: wp.uint64,
+    x: wp.array[wp.vec3d],
+    hole_x: wp.array[wp.vec3d],
+    hole_clearance: wp.array[wp.float64],
+    is_max: wp.array[wp.int32],
+    reach: wp.float64,
+    radius: wp.float64,
+    cap: wp.float64,
+    centre: wp.array[wp.vec3d],
+    centre_clearance: wp.array[wp.float64],
+):
+    """Move each local-maximum probe to the exact centre of its empty disc, the Voronoi vertex
+    beside it: of the circles through three of its POLISH_POINTS nearest points, the widest one
+    that is wider than both the probe's clearance and ``radius``, has its centre within ``reach``
+    of the probe and holds none of those points (then checked against all points). Where none
+    qualifies (or the clearance reached ``cap``: the probe lies in a hole wider than the search)
+    the probe itself is kept with its clearance if points surround it within 2 ``cap``, else
+    (the open beside the cloud, at the edge of the probe cells) it gets a clearance of 0. A vertex within ``reach`` has its three points
+    within d + 2 reach of the probe (the clearance d is 1-Lipschitz), which is all the query visits."""
+    k = wp.tid()
+    if is_max[k] == 0:
+        return
+    p = hole_x[k]
+    d = hole_clearance[k]
+    best = p
+    best_r = d
+    found = int(0)
+    if d < cap:
+        near_d = vec_polish_d(wp.float64(1.0e300))
+        near_i = vec_polish_i(wp.int32(-1))
+        nk = int(0)
+        for j in wp.hash_grid_query(grid, p, d + wp.float64(2.0) * reach):
+            dj = wp.length(x[j] - p)
+            if dj < near_d[POLISH_POINTS - 1]:  # insertion into the sorted nearest points
+                s = int(POLISH_POINTS - 1)
+                while s > 0:  # (Warp's `and` is not short-circuit: no near_d[s - 1] test at s = 0)
+                    if near_d[s - 1] <= dj:
+                        break
+                    near_d[s] = near_d[s - 1]
+                    near_i[s] = near_i[s - 1]
+                    s -= 1
+                near_d[s] = dj
+                near_i[s] = wp.int32(j)
+                nk = wp.min(nk + 1, POLISH_POINTS)
+        floor_r = wp.max(d, radius)
+        for a in range(nk):
+            for b in range(a + 1, nk):
+                for c in range(b + 1, nk):
+                    xa = x[near_i[a]]
+                    o = circumcentre(xa, x[near_i[b]], x[near_i[c]])
+                    r = wp.length(o - xa)
+                    if o[2] == wp.float64(0.0) and r > floor_r and wp.length(o - p) <= reach:
+                        inner = r * (wp.float64(1.0) - wp.float64(1.0e-9))  # points on the circle, to round-off (not
+                        # wp.float64(1.0 - 1.0e-9): Warp evaluates that in float32, = 1)
+                        empty = int(1)
+                        for e in range(nk):
+                            if wp.length(x[near_i[e]] - o) < inner:
+                                empty = 0
+                                break
+                        if empty != 0:
+                            best = wp.vec3d(o[0], o[1], wp.float64(0.0))
+                            floor_r = r
+                            found = 1
+        if found != 0:
+            if clearance(grid, grid, x, best, floor_r, floor_r) >= floor_r * (wp.float64(1.0) - wp.float64(1.0e-9)):
+                best_r = floor_r
+            else:  # a point beyond the nearest POLISH_POINTS lies inside: keep the probe
+                best = p
+                found = 0
+    if found == 0 and enclosed(cell_grid, x, p, wp.float64(2.0) * cap) == 0:
+        best_r = wp.float64(0.0)  # the edge of the probe cells, in the open: no hole
+    centre[k] = best
+    centre_clearance[k] = best_r

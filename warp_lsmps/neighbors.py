@@ -24,6 +24,20 @@ __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs"]
 _CELLS_PER_POINT = 4
 
 
+def hash_grid_dims(extent, cell: float, n_points: int, dim: int) -> tuple[int, int, int]:
+    """Hash-grid dimensions for a cloud of ``extent`` (3 lengths [m]) and cells of width ``cell``:
+    one cell per ``cell`` of extent (NOTES §1.2), at most _CELLS_PER_POINT per point."""
+    # Python integers: extent / cell can reach 1e12 per axis (clusters far apart), whose product
+    # overflows int64 and wrapped to a small number, which left a grid beyond Warp's cell limit
+    cells = [max(1, math.ceil(e / cell) + 1) if math.isfinite(e / cell) else 2**62 for e in extent]
+    if dim == 2:
+        cells[2] = 1
+    budget = max(64, _CELLS_PER_POINT * n_points)
+    while math.prod(cells) > budget:  # very sparse clouds: alias cells rather than memset a huge table
+        cells = [max(1, c // 2) for c in cells]
+    return tuple(int(c) for c in cells)
+
+
 @dataclass
 class NeighborList:
     """CSR neighbour lists of ``n_queries`` query points into a source cloud.
@@ -80,15 +94,7 @@ class NeighborSearch:
         return lower.numpy(), upper.numpy()
 
     def _grid_for(self, extent: np.ndarray, n_points: int) -> wp.HashGrid:
-        # Python integers: extent / re can reach 1e12 per axis (clusters far apart), whose product
-        # overflows int64 and wrapped to a small number, which left a grid beyond Warp's cell limit
-        cells = [max(1, math.ceil(e / self.re) + 1) if math.isfinite(e / self.re) else 2**62 for e in extent]
-        if self.dim == 2:
-            cells[2] = 1
-        budget = max(64, _CELLS_PER_POINT * n_points)
-        while math.prod(cells) > budget:  # very sparse clouds: alias cells rather than memset a huge table
-            cells = [max(1, c // 2) for c in cells]
-        dims = tuple(int(c) for c in cells)
+        dims = hash_grid_dims(extent, self.re, n_points, self.dim)
         if self._grid is None or self._grid_dims != dims:
             self._grid = wp.HashGrid(*dims, device=self.device, dtype=wp.float64)
             self._grid_dims = dims

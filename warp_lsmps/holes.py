@@ -1,0 +1,161 @@
+"""Empty discs among planar points: where the solver inserts particles inside the liquid (METHOD.md §4.7).
+
+``HoleSearch().find(points, radius)`` returns the centres of the empty discs of radius > ``radius``
+among ``points``, one per local maximum of the clearance d(x) = min_j |x - x_j| (the distance to
+the nearest point), widest first, with their radii. It replaces a Delaunay triangulation of all
+the points (whose circumcentres of radius > ``radius`` are the same discs), which cost ~1.4 s at
+2e5 points on one core and grows faster than N, by an O(N) local search in Warp kernels
+(``kernels/neighbors.py``), the same source on the CPU and CUDA:
+
+1. probe cells: cells of width c = CELL_RADII ``radius`` within one cell of a point; they cover
+   every place with d <= c, so every hole centre with d <= c, and the rim of any wider hole;
+2. probes: a lattice of spacing h = ``radius`` / PROBES_PER_RADIUS over those cells; a probe is
+   kept where d > tau = ``radius`` - h / sqrt(2) (a query that stops at the first point inside);
+3. per hole the kept probe with the largest d among its 8 lattice neighbours (a local maximum);
+4. that probe is moved to the Voronoi vertex beside it: the widest empty circle through three of
+   its 16 nearest points with its centre within 2 h, which is the circumcircle of a Delaunay
+   triangle, i.e. the exact centre and radius the triangulation gave.
+
+Detection threshold. Every empty disc of radius r > ``radius`` + h / sqrt(2) (= 1.18 ``radius``)
+is found, polished or not: d is 1-Lipschitz and every place lies within h / sqrt(2) of a probe,
+so some probe near the disc's centre has d >= r - h / sqrt(2) > ``radius``, and the local
+maximum that the ascent from it ends on is at least as wide. Discs with ``radius`` < r <= 1.18
+``radius`` are found where the polish reaches their vertex (their probes have d > tau, which is
+what tau is for), i.e. where its three points are among the 16 nearest to the best probe: every
+disc in the tests, down to r = 1.02 ``radius``. Nothing narrower is ever returned: a returned
+radius is the exact clearance of the returned centre (so a lattice of spacing l0 with a jitter of
++-0.2 l0 per axis, whose largest empty disc is 0.71 + 0.28 = 0.99 l0, gives none at 1 l0). A
+hole wider than c has no probes at its centre (no point within c); its rim probes (d up to c)
+report it at a place c from its edge, and the search after an insertion there goes on inward.
+Unlike the triangulation, a hole gives one centre per local maximum of d, not every circumcentre
+wider than ``radius`` in it (the caller keeps one particle per l0 anyway).
+"""
+
+import numpy as np
+import warp as wp
+
+from .device import resolve_device
+from .kernels import neighbors as kn
+from .neighbors import hash_grid_dims
+
+__all__ = ["HoleSearch"]
+
+#: probe spacing h = radius / PROBES_PER_RADIUS: holes wider than (1 + 1 / (sqrt(2) PROBES_PER_RADIUS))
+#: radius are found whether or not the polish succeeds (module docstring); 4 gives 1.18 radius
+#: at 16 probes per radius^2 (~16 per particle at spacing radius); 8 would cost 4x the probes
+PROBES_PER_RADIUS = 4
+#: probe-cell width c = CELL_RADII radius, also the largest clearance looked for: holes up to
+#: that radius get their exact centre. 4: the punched holes of the tests (up to 3.3 radius) and
+#: any the dam break opens (filled at ~1 radius); the probes in the gas beside a free surface
+#: (one cell wide) cost ~5 % of the probes at 1e5 points
+CELL_RADII = 4
+#: the polished centre may lie this many probe spacings from its probe: the probe is within
+#: h / sqrt(2) of the centre of a local maximum, plus the lattice's own off-by-one maxima
+POLISH_REACH = 2.0
+#: a clearance is first looked for within this many radii (most probes have a point there), then
+#: up to c (fewer, wider cells)
+NEAR_RADII = 2.0
+
+
+class HoleSearch:
+    """Empty-disc search over hash grids that are kept between calls (the caller's points move).
+
+    Args:
+        device: Warp device (see :func:`warp_lsmps.device.resolve_device`).
+    """
+
+    def __init__(self, *, device=None):
+        self.device = resolve_device(device)
+        self._grids = {}
+
+    def find(self, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centres ``(n, 2)`` [m] and radii ``(n,)`` [m] of the empty discs wider than ``radius`` [m]
+        among ``points`` ``(N, 2)`` [m], widest first (ties by position, so the order is reproducible)."""
+        points = np.asarray(points, dtype=np.float64)
+        if not (np.isfinite(radius) and radius > 0):
+            raise ValueError(f"radius must be a finite length > 0 m; got {radius!r}")
+        if points.ndim != 2 or points.shape[1] != 2 or not np.all(np.isfinite(points)):
+            raise ValueError(f"points must be a finite (N, 2) array; got shape {points.shape}")
+        if len(points) < 3:
+            return np.zeros((0, 2)), np.zeros(0)
+        h = radius / PROBES_PER_RADIUS
+        c = CELL_RADII * radius
+        # non-negative coordinates with two cells to spare: the 3 x 3 probe block around a point's
+        # cell and its ownership query stay clear of Warp's truncation at 0 (kernels/neighbors.py)
+        origin = points.min(axis=0) - 2.0 * c
+        extent = np.append(points.max(axis=0) - origin + 2.0 * c, 0.0)
+        x = wp.array(np.column_stack([points - origin, np.zeros(len(points))]), dtype=wp.vec3d, device=self.device)
+        cell_grid = self._grid("cells", extent, c, x)
+        grid = self._grid("points", extent, radius, x)  # cell = the probes' query radius (NOTES §1.3)
+        cells = self._probe_cells(cell_grid, x, c)
+        hole_x, hole_d = self._hole_probes(grid, cell_grid, x, cells, radius)
+        if hole_x.shape[0] == 0:
+            return np.zeros((0, 2)), np.zeros(0)
+        centre, r = self._hole_centres(grid, cell_grid, x, hole_x, hole_d, radius, extent)
+        keep = r > radius
+        xy, first = np.unique(centre[keep] + origin, axis=0, return_index=True)  # probes polished to one vertex
+        r = r[keep][first]
+        order = np.lexsort((xy[:, 1], xy[:, 0], -r))
+        return xy[order], r[order]
+
+    def _grid(self, role: str, extent: np.ndarray, cell: float, x: wp.array) -> wp.HashGrid:
+        """The hash grid ``role`` with cells ``cell`` [m], built over ``x`` (reallocated when its size changes)."""
+        dims = hash_grid_dims(extent, cell, x.shape[0], 2)
+        grid = self._grids.get(role)
+        if grid is None or grid[0] != dims:
+            grid = (dims, wp.HashGrid(*dims, device=self.device, dtype=wp.float64))
+            self._grids[role] = grid
+        grid[1].build(x, cell)
+        return grid[1]
+
+    def _compact(self, flags: wp.array) -> tuple[wp.array, int]:
+        """Exclusive scan of the 0/1 ``flags`` (whose last entry is a 0 pad) and the number set."""
+        offsets = wp.empty_like(flags)
+        wp.utils.array_scan(flags, offsets, inclusive=False)
+        return offsets, int(offsets[-1:].numpy()[0])
+
+    def _probe_cells(self, cell_grid: wp.HashGrid, x: wp.array, c: float) -> wp.array:
+        """The cells (ix, iy) of width ``c`` within one cell of a point, each once."""
+        n, dev = x.shape[0], self.device
+        owned = wp.zeros(9 * n + 1, dtype=wp.int32, device=dev)
+        wp.launch(kn.claim_probe_cells, n, inputs=[cell_grid.id, x, wp.float64(c), owned], device=dev)
+        offsets, n_cells = self._compact(owned)
+        cells = wp.empty(n_cells, dtype=wp.vec2i, device=dev)
+        wp.launch(kn.fill_probe_cells, n, inputs=[x, wp.float64(c), owned, offsets, cells], device=dev)
+        return cells
+
+    def _hole_probes(self, grid, cell_grid, x, cells, radius: float) -> tuple[wp.array, wp.array]:
+        """Positions and clearances of the probes whose clearance exceeds tau = radius - h / sqrt(2):
+        every point lies within h / sqrt(2) of a probe, so every disc wider than ``radius`` holds one."""
+        dev = self.device
+        m = CELL_RADII * PROBES_PER_RADIUS
+        h = wp.float64(radius / PROBES_PER_RADIUS)
+        n_probes = cells.shape[0] * m * m
+        if n_probes >= 2**31 - 1:
+            raise ValueError(f"{n_probes} probes exceed the int32 index of the kernels; split the points")
+        tau = wp.float64(radius * (1.0 - 1.0 / (np.sqrt(2.0) * PROBES_PER_RADIUS)))
+        flags = wp.zeros(n_probes + 1, dtype=wp.int32, device=dev)
+        wp.launch(kn.flag_hole_probes, n_probes, inputs=[grid.id, x, cells, m, h, tau, flags], device=dev)
+        offsets, n_holes = self._compact(flags)
+        hole_x = wp.empty(n_holes, dtype=wp.vec3d, device=dev)
+        hole_d = wp.empty(n_holes, dtype=wp.float64, device=dev)
+        near, cap = wp.float64(NEAR_RADII * radius), wp.float64(CELL_RADII * radius)
+        inputs = [grid.id, cell_grid.id, x, cells, m, h, near, cap, flags, offsets, hole_x, hole_d]
+        wp.launch(kn.fill_hole_probes, n_probes, inputs=inputs, device=dev)
+        return hole_x, hole_d
+
+    def _hole_centres(self, grid, cell_grid, x, hole_x, hole_d, radius: float, extent) -> tuple[np.ndarray, np.ndarray]:
+        """Per local maximum of the probes' clearance, the polished centre (shifted) [m] and its clearance [m]."""
+        dev = self.device
+        n_holes = hole_x.shape[0]
+        h = radius / PROBES_PER_RADIUS
+        reach = 1.5 * h  # the 8 lattice neighbours (h sqrt 2 = 1.41 h), not the next ring (2 h)
+        probe_grid = self._grid("probes", extent, reach, hole_x)
+        is_max = wp.zeros(n_holes, dtype=wp.int32, device=dev)
+        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=[probe_grid.id, hole_x, hole_d, wp.float64(reach), is_max], device=dev)
+        centre = wp.zeros(n_holes, dtype=wp.vec3d, device=dev)
+        r = wp.zeros(n_holes, dtype=wp.float64, device=dev)
+        polish = [wp.float64(POLISH_REACH * h), wp.float64(radius), wp.float64(CELL_RADII * radius)]
+        wp.launch(kn.polish_hole_centres, n_holes, inputs=[grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r], device=dev)
+        top = is_max.numpy() != 0
+        return centre.numpy()[top, :2], r.numpy()[top]
