@@ -27,12 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import warp as wp
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import cKDTree
 
 from .case import CaseSetup
 from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import check_state, check_step, escaped_particles
+from .holes import HoleSearch
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
@@ -76,13 +77,15 @@ CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node a
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
 FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
 #: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
-#: interior holes: a particle is inserted at the centre of every empty circle (a circumcircle of the
-#: Delaunay triangulation of particles, surface nodes and active wall nodes) of radius above this
-#: many l0, inside the liquid (see :meth:`Simulation._hole_candidates`); None: no interior insertion.
-#: A square lattice of spacing l0 has empty circles of radius l0 / sqrt(2) = 0.71 l0, so it never triggers.
+#: interior holes: a particle is inserted at the centre of every empty circle (among particles,
+#: surface nodes and active wall nodes; one per local maximum of the distance to the nearest of
+#: them, :class:`warp_lsmps.holes.HoleSearch`) of radius above this many l0, inside the liquid (see
+#: :meth:`Simulation._hole_candidates`); None: no interior insertion. A square lattice of spacing
+#: l0 has empty circles of radius l0 / sqrt(2) = 0.71 l0, so it never triggers.
 HOLE_RADIUS = 1.0
-#: the interior holes are looked for every this many steps: the Delaunay triangulation costs
-#: ~30 ms at 3.2k points and ~1 s at 50k on one CPU core, and the holes open over hundreds of steps
+#: the interior holes are looked for every this many steps: the holes open over hundreds of steps
+#: (the search costs ~1.5 ms per 1e3 points on one CPU core; the Delaunay triangulation it
+#: replaced ~30 ms at 3.2k points and ~1 s at 50k)
 HOLE_EVERY = 10
 
 
@@ -425,6 +428,7 @@ class Simulation:
         self._search = NeighborSearch(self.re, 2, device=self.device)
         self._fit_re = max(SURFACE_FIT_RE, re_factor) * case.l0
         self._fit_search = NeighborSearch(self._fit_re, 2, device=self.device)
+        self._holes = HoleSearch(device=self.device)  # interior holes (§4.7); keeps its hash grids
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
         self.volume0 = self.volume()
         self._diag = Diagnostics()
@@ -1405,7 +1409,9 @@ class Simulation:
 
     def _hole_candidates(self, radius: float) -> np.ndarray:
         """Centres of the empty circles of radius > ``radius`` among the particles, surface nodes
-        and active wall nodes, largest first: the circumcentres of their Delaunay triangles.
+        and active wall nodes, largest first: one per local maximum of the distance to the nearest
+        of them (the Voronoi vertex there, i.e. the circumcentre of a Delaunay triangle), found
+        by the O(N) probe search of :class:`warp_lsmps.holes.HoleSearch` (METHOD.md §4.7).
 
         Why (measured on the L/40 dam break): where the flow strains the particle lattice at
         small speed, e.g. the stagnation corner of the collapsing column at the left wall and
@@ -1417,21 +1423,8 @@ class Simulation:
         keeps only candidates inside the liquid and off the walls."""
         active, _ = self._active_walls()
         pts = np.vstack([self.x, self.xs, self.walls.x[active]])
-        if len(pts) < 3:
-            return np.zeros((0, 2))
-        tri = Delaunay(pts)
-        a, b, c = (pts[tri.simplices[:, k]] for k in range(3))
-        d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
-        ok = np.abs(d) > 1e-12 * radius**2
-        a2, b2, c2 = (np.sum(v * v, axis=1) for v in (a, b, c))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            centre = np.column_stack([
-                (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d,
-                (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d,
-            ])  # fmt: skip
-        r = np.linalg.norm(centre - a, axis=1)
-        big = np.flatnonzero(ok & np.isfinite(r) & (r > radius))
-        return centre[big[np.argsort(-r[big])]]
+        centres, _ = self._holes.find(pts, radius)
+        return centres
 
     def _shepard_stress(self, at: np.ndarray) -> np.ndarray:
         """The polymer stress of new particles (METHOD.md §4.7): the Shepard average, weights
