@@ -230,27 +230,52 @@ def fill_hole_probes(
         hole_clearance[k] = clearance(grid, cell_grid, x, p, near, cap)
 
 
+#: is_max codes of :func:`mark_clearance_maxima`
+RIDGE_MAX = wp.constant(1)
+LOCAL_MAX = wp.constant(2)
+
+
 @wp.kernel
 def mark_clearance_maxima(
     probe_grid: wp.uint64,
     hole_x: wp.array[wp.vec3d],
     hole_clearance: wp.array[wp.float64],
-    reach: wp.float64,
+    h: wp.float64,
     is_max: wp.array[wp.int32],
 ):
-    """``is_max[k] = 1`` where no flagged probe within ``reach`` (the 8 lattice neighbours) has a larger
-    clearance (ties: the lower index wins), i.e. probe k is a local maximum of the clearance: one per hole."""
+    """``is_max[k]`` = LOCAL_MAX where none of the 8 lattice neighbours of flagged probe k has a
+    larger clearance (ties: the lower index wins), RIDGE_MAX where none does along one of the four
+    lattice lines through it (row, column, diagonals), else 0. A hole that is a channel (the strained
+    columns of the dam break's corner, 2 l0 apart) has a ridge of nearly even clearance whose
+    widest point the 8-neighbour maxima of the lattice can miss by more than the polish reaches;
+    the lattice line across the ridge has its maximum on it, next to every vertex of the ridge."""
     k = wp.tid()
     p = hole_x[k]
     d = hole_clearance[k]
-    top = int(1)
-    for q in wp.hash_grid_query(probe_grid, p, reach):
-        if q != k and wp.length_sq(hole_x[q] - p) <= reach * reach:
-            dq = hole_clearance[q]
-            if dq > d or (dq == d and q < k):
-                top = 0
-                break
-    is_max[k] = wp.int32(top)
+    beaten = wp.vec4i(0)  # per lattice line: a neighbour on it is wider
+    for q in wp.hash_grid_query(probe_grid, p, wp.float64(1.5) * h):
+        if q != k:
+            v = (hole_x[q] - p) / h
+            ix = int(wp.round(v[0]))
+            iy = int(wp.round(v[1]))
+            if wp.abs(ix) <= 1 and wp.abs(iy) <= 1 and (ix != 0 or iy != 0):
+                dq = hole_clearance[q]
+                if dq > d or (dq == d and q < k):
+                    line = int(3)  # the anti-diagonal (1, -1)
+                    if iy == 0:
+                        line = 0
+                    elif ix == 0:
+                        line = 1
+                    elif ix == iy:
+                        line = 2
+                    beaten[line] = 1
+    n_beaten = beaten[0] + beaten[1] + beaten[2] + beaten[3]
+    code = int(0)
+    if n_beaten == 0:
+        code = LOCAL_MAX
+    elif n_beaten < 4:
+        code = RIDGE_MAX
+    is_max[k] = wp.int32(code)
 
 
 @wp.func
@@ -304,19 +329,23 @@ def polish_hole_centres(
     centre: wp.array[wp.vec3d],
     centre_clearance: wp.array[wp.float64],
 ):
-    """Move each local-maximum probe to the exact centre of its empty disc, the Voronoi vertex
-    beside it: of the circles through three of its POLISH_POINTS nearest points, the widest one
+    """Move each local- or ridge-maximum probe (``is_max``) to the exact centre of its empty disc,
+    the Voronoi vertex beside it: of the circles through three of its POLISH_POINTS nearest points, the widest one
     that is wider than both the probe's clearance and ``radius``, has its centre within ``reach``
     of the probe and holds none of those points (then checked against all points). Where none
     qualifies (or the clearance reached ``cap``: the probe lies in a hole wider than the search)
-    the probe itself is kept with its clearance if points surround it within 2 ``cap``, else
-    (the open beside the cloud, at the edge of the probe cells) it gets a clearance of 0. A vertex within ``reach`` has its three points
+    a local maximum is kept itself with its clearance, a ridge probe gets a clearance of 0. A
+    centre that points do not surround within 2 ``cap`` (the open beside the cloud: circumcircles
+    of its hull, the edge of the probe cells) gets 0 as well. A vertex within ``reach`` has its three points
     within d + 2 reach of the probe (the clearance d is 1-Lipschitz), which is all the query visits."""
     k = wp.tid()
-    if is_max[k] == 0:
-        return
+    code = is_max[k]
     p = hole_x[k]
     d = hole_clearance[k]
+    if code == 0 or (code == RIDGE_MAX and d >= cap):
+        centre[k] = p
+        centre_clearance[k] = wp.float64(0.0)
+        return
     best = p
     best_r = d
     found = int(0)
@@ -338,9 +367,16 @@ def polish_hole_centres(
                 near_i[s] = wp.int32(j)
                 nk = wp.min(nk + 1, POLISH_POINTS)
         floor_r = wp.max(d, radius)
+        span = wp.float64(2.0) * reach  # the three points lie at r +- reach from the probe
         for a in range(nk):
+            if near_d[a] <= floor_r - reach:
+                continue
             for b in range(a + 1, nk):
+                if near_d[b] - near_d[a] > span:
+                    break
                 for c in range(b + 1, nk):
+                    if near_d[c] - near_d[a] > span:
+                        break
                     xa = x[near_i[a]]
                     o = circumcentre(xa, x[near_i[b]], x[near_i[c]])
                     r = wp.length(o - xa)
@@ -362,7 +398,9 @@ def polish_hole_centres(
             else:  # a point beyond the nearest POLISH_POINTS lies inside: keep the probe
                 best = p
                 found = 0
-    if found == 0 and enclosed(cell_grid, x, p, wp.float64(2.0) * cap) == 0:
-        best_r = wp.float64(0.0)  # the edge of the probe cells, in the open: no hole
+    if found == 0 and code == RIDGE_MAX:
+        best_r = wp.float64(0.0)  # a ridge probe stands for its vertex only
+    elif best_r > radius and enclosed(cell_grid, x, best, wp.float64(2.0) * cap) == 0:
+        best_r = wp.float64(0.0)  # in the open beside the cloud (a hull circumcircle, the probe cells' edge)
     centre[k] = best
     centre_clearance[k] = best_r

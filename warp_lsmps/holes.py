@@ -1,34 +1,40 @@
 """Empty discs among planar points: where the solver inserts particles inside the liquid (METHOD.md §4.7).
 
 ``HoleSearch().find(points, radius)`` returns the centres of the empty discs of radius > ``radius``
-among ``points``, one per local maximum of the clearance d(x) = min_j |x - x_j| (the distance to
-the nearest point), widest first, with their radii. It replaces a Delaunay triangulation of all
-the points (whose circumcentres of radius > ``radius`` are the same discs), which cost ~1.4 s at
-2e5 points on one core and grows faster than N, by an O(N) local search in Warp kernels
-(``kernels/neighbors.py``), the same source on the CPU and CUDA:
+among ``points`` that points surround, widest first, with their radii: the Voronoi vertices (the
+circumcentres of Delaunay triangles) at the local maxima and along the ridges of the clearance
+d(x) = min_j |x - x_j| (the distance to the nearest point). It replaces a Delaunay triangulation
+of all the points, which cost ~1.4 s at 2e5 points on one core and grows faster than N, by an O(N)
+local search in Warp kernels (``kernels/neighbors.py``), the same source on the CPU and CUDA:
 
 1. probe cells: cells of width c = CELL_RADII ``radius`` within one cell of a point; they cover
    every place with d <= c, so every hole centre with d <= c, and the rim of any wider hole;
 2. probes: a lattice of spacing h = ``radius`` / PROBES_PER_RADIUS over those cells; a probe is
    kept where d > tau = ``radius`` - h / sqrt(2) (a query that stops at the first point inside);
-3. per hole the kept probe with the largest d among its 8 lattice neighbours (a local maximum);
-4. that probe is moved to the Voronoi vertex beside it: the widest empty circle through three of
-   its 16 nearest points with its centre within 2 h, which is the circumcircle of a Delaunay
-   triangle, i.e. the exact centre and radius the triangulation gave.
+3. the kept probes with the largest d among their 8 lattice neighbours (local maxima), or along one
+   of the four lattice lines through them (ridges: channel-like holes);
+4. each is moved to the Voronoi vertex beside it: the widest empty circle through three of its 16
+   nearest points with its centre within POLISH_REACH h, i.e. the exact centre and radius that
+   the triangulation gave;
+5. a centre that points do not surround within 2 c (each 45-degree sector holds one) is dropped:
+   the open beside the cloud, where the triangulation's hull circumcircles lay (the caller
+   dropped those as outside the liquid).
 
 Detection threshold. Every empty disc of radius r > ``radius`` + h / sqrt(2) (= 1.18 ``radius``)
-is found, polished or not: d is 1-Lipschitz and every place lies within h / sqrt(2) of a probe,
-so some probe near the disc's centre has d >= r - h / sqrt(2) > ``radius``, and the local
-maximum that the ascent from it ends on is at least as wide. Discs with ``radius`` < r <= 1.18
-``radius`` are found where the polish reaches their vertex (their probes have d > tau, which is
-what tau is for), i.e. where its three points are among the 16 nearest to the best probe: every
-disc in the tests, down to r = 1.02 ``radius``. Nothing narrower is ever returned: a returned
-radius is the exact clearance of the returned centre (so a lattice of spacing l0 with a jitter of
-+-0.2 l0 per axis, whose largest empty disc is 0.71 + 0.28 = 0.99 l0, gives none at 1 l0). A
-hole wider than c has no probes at its centre (no point within c); its rim probes (d up to c)
-report it at a place c from its edge, and the search after an insertion there goes on inward.
-Unlike the triangulation, a hole gives one centre per local maximum of d, not every circumcentre
-wider than ``radius`` in it (the caller keeps one particle per l0 anyway).
+that points surround is found, polished or not: d is 1-Lipschitz and every place lies within
+h / sqrt(2) of a probe, so some probe near the disc's centre has d >= r - h / sqrt(2) > ``radius``,
+and the local maximum that the ascent from it ends on is at least as wide (kept as a centre
+itself if no vertex qualifies). Discs with ``radius`` < r <= 1.18 ``radius`` are found where the
+polish reaches their vertex from a maximum or a ridge probe (their probes have d > tau, which is
+what tau is for): every disc in the tests, down to r = 1.02 ``radius``, and every one the L/40
+dam break opened. Nothing narrower is ever returned: a returned radius is the exact clearance of
+the returned centre (so a lattice of spacing l0 with a jitter of +-0.2 l0 per axis, whose widest
+empty disc is 0.71 + 0.28 = 0.99 l0, gives none at 1 l0). A hole wider than c has no probes at
+its centre (no point within c); its rim probes (d up to c) report it at a place c from its edge,
+and the search after an insertion there goes on inward. Against the triangulation, a hole gives
+the vertices at its maxima and ridges, not every circumcentre wider than ``radius`` in it: the
+same particles after the caller's one-per-l0 filter, except now and then one in a hole wider than
+~2 ``radius`` (2 of 20 punched lattices with five holes of 1.05-3 l0).
 """
 
 import numpy as np
@@ -49,9 +55,12 @@ PROBES_PER_RADIUS = 4
 #: any the dam break opens (filled at ~1 radius); the probes in the gas beside a free surface
 #: (one cell wide) cost ~5 % of the probes at 1e5 points
 CELL_RADII = 4
-#: the polished centre may lie this many probe spacings from its probe: the probe is within
-#: h / sqrt(2) of the centre of a local maximum, plus the lattice's own off-by-one maxima
-POLISH_REACH = 2.0
+#: the polished centre may lie this many probe spacings from its probe: a local maximum of the
+#: probes lies within h / sqrt(2) of its vertex (0.71 h; more on a flat top), a ridge probe within
+#: ~1.1 h (h / 2 across the ridge, h along it); the polish costs ~(reach)^3 (its triples)
+POLISH_REACH = 1.5
+#: polished centres closer than this many radii are one vertex (round-off of its triples: ~1e-15)
+DISTINCT = 1e-9
 #: a clearance is first looked for within this many radii (most probes have a point there), then
 #: up to c (fewer, wider cells)
 NEAR_RADII = 2.0
@@ -93,8 +102,16 @@ class HoleSearch:
             return np.zeros((0, 2)), np.zeros(0)
         centre, r = self._hole_centres(grid, cell_grid, x, hole_x, hole_d, radius, extent)
         keep = r > radius
-        xy, first = np.unique(centre[keep] + origin, axis=0, return_index=True)  # probes polished to one vertex
-        r = r[keep][first]
+        return self._distinct(centre[keep] + origin, r[keep], radius)
+
+    @staticmethod
+    def _distinct(xy: np.ndarray, r: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """One entry per vertex (the probes beside a vertex polish to it from different triples of
+        its co-circular points: the same centre to round-off, 1e-9 ``radius``), widest first, ties
+        by position."""
+        key = np.round(xy / (DISTINCT * radius)).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        xy, r = xy[first], r[first]
         order = np.lexsort((xy[:, 1], xy[:, 0], -r))
         return xy[order], r[order]
 
@@ -149,13 +166,11 @@ class HoleSearch:
         dev = self.device
         n_holes = hole_x.shape[0]
         h = radius / PROBES_PER_RADIUS
-        reach = 1.5 * h  # the 8 lattice neighbours (h sqrt 2 = 1.41 h), not the next ring (2 h)
-        probe_grid = self._grid("probes", extent, reach, hole_x)
+        probe_grid = self._grid("probes", extent, 1.5 * h, hole_x)  # the 8 lattice neighbours (h sqrt 2), not 2 h
         is_max = wp.zeros(n_holes, dtype=wp.int32, device=dev)
-        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=[probe_grid.id, hole_x, hole_d, wp.float64(reach), is_max], device=dev)
+        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=[probe_grid.id, hole_x, hole_d, wp.float64(h), is_max], device=dev)
         centre = wp.zeros(n_holes, dtype=wp.vec3d, device=dev)
         r = wp.zeros(n_holes, dtype=wp.float64, device=dev)
         polish = [wp.float64(POLISH_REACH * h), wp.float64(radius), wp.float64(CELL_RADII * radius)]
         wp.launch(kn.polish_hole_centres, n_holes, inputs=[grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r], device=dev)
-        top = is_max.numpy() != 0
-        return centre.numpy()[top, :2], r.numpy()[top]
+        return centre.numpy()[:, :2], r.numpy()
