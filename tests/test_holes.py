@@ -116,6 +116,38 @@ def test_a_hole_wider_than_the_probe_cells_is_reported_inside_it():
     assert np.all(np.linalg.norm(found - c0, axis=1) < r0) and np.all(r > L0)
 
 
+def one_per_l0(candidates: np.ndarray) -> np.ndarray:
+    """Simulation._reseed's filter: the candidates in order, each kept if more than l0 from those kept."""
+    kept = []
+    for c in candidates:
+        if not kept or np.min(np.linalg.norm(np.array(kept) - c, axis=1)) > L0:
+            kept.append(c)
+    return np.array(kept).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("gap, seed", [(2.05, 0), (2.2, 3), (2.5, 4)])
+def test_strained_columns_get_the_particles_the_triangulation_gave(gap, seed):
+    """The lattice that made the L/40 dam break diverge (docs/validation.md): columns ``gap`` l0 apart,
+    0.6 l0 apart within a column (jitter +-0.05 l0), i.e. channels whose clearance is a ridge just
+    above 1 l0. Every candidate is a Delaunay circumcircle wider than l0 (centre to 1e-9 l0), and
+    after the caller's one-per-l0 filter the new list keeps at least 90 % of the particles the old
+    list did, inside the columns (measured 95.1-100 % over 25 lattices, gaps 2-2.5 l0; the rest
+    are circumcentres on a ridge that are no maximum of the clearance, which the search does not
+    return; the next search, HOLE_EVERY steps on, sees what is left of such a hole)."""
+    rng = np.random.default_rng(seed)
+    pts = np.stack(np.meshgrid(np.arange(10) * gap, np.arange(40) * 0.6, indexing="ij"), -1).reshape(-1, 2)
+    pts = (pts + rng.uniform(-0.05, 0.05, pts.shape)) * L0
+    found, r = HoleSearch(device=DEVICE).find(pts, L0)
+    ref_c, ref_r = delaunay_discs(pts, L0)
+    ref_c = ref_c[np.argsort(-ref_r)]
+    assert len(found) > 0
+    assert np.all(cKDTree(ref_c).query(found)[0] < 1e-9 * L0)
+    lo, hi = np.array([0.5, 1.0]) * L0, np.array([9 * gap - 0.5, 22.4]) * L0
+    inside = lambda c: c[np.all((c > lo) & (c < hi), axis=1)]  # noqa: E731
+    new, old = one_per_l0(inside(found)), one_per_l0(inside(ref_c))
+    assert np.sum(cKDTree(new).query(old)[0] < 1e-9 * L0) >= 0.9 * len(old)
+
+
 def test_bad_input_is_rejected():
     search = HoleSearch(device=DEVICE)
     with pytest.raises(ValueError, match="radius must be"):
