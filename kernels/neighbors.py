@@ -116,6 +116,32 @@ def lowest_in_cells(
     return 1
 
 
+@wp.func
+def surrounded_cell(cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, cell: wp.vec2i) -> int:
+    """1 if ``cell`` holds a point, or points lie within 3 cells of it on each of its four sides
+    (a point with ix >= the cell's, one with ix <= it, and so for iy): what a place in the cell
+    needs for points to surround it within 2 c in every 45-degree sector (``enclosed``), the only
+    hole centres returned. Empty cells in the open beside the cloud fail it and get no probes."""
+    centre = wp.vec3d((wp.float64(cell[0]) + wp.float64(0.5)) * c, (wp.float64(cell[1]) + wp.float64(0.5)) * c, wp.float64(0.0))
+    sides = int(0)
+    for j in wp.hash_grid_query(cell_grid, centre, wp.float64(3.49) * c):
+        cj = cell_of(x[j], c)
+        dx = cj[0] - cell[0]
+        dy = cj[1] - cell[1]
+        if wp.abs(dx) <= 3 and wp.abs(dy) <= 3:
+            if dx == 0 and dy == 0:
+                return 1
+            if dx >= 0:
+                sides = sides | 1
+            if dx <= 0:
+                sides = sides | 2
+            if dy >= 0:
+                sides = sides | 4
+            if dy <= 0:
+                sides = sides | 8
+    return wp.where(sides == 15, 1, 0)
+
+
 @wp.kernel
 def claim_probe_cells(
     cell_grid: wp.uint64,
@@ -124,8 +150,9 @@ def claim_probe_cells(
     owned: wp.array[wp.int32],
 ):
     """``owned[9 i + k] = 1`` where point ``i`` owns the k-th cell of the 3 x 3 block around its own:
-    the lowest-index point whose cell lies within one cell of it, so each probe cell is owned once.
-    Only the lowest-index point of its own cell can be that, which one query of that cell decides."""
+    the lowest-index point whose cell lies within one cell of it, so each probe cell is owned once
+    (an empty one only if :func:`surrounded_cell`). Only the lowest-index point of its own cell
+    can be that, which one query of that cell decides."""
     i = wp.tid()
     ci = cell_of(x[i], c)
     if lowest_in_cells(cell_grid, x, c, i, ci, 0) == 0:
@@ -134,7 +161,10 @@ def claim_probe_cells(
         return
     for k in range(9):
         cell = wp.vec2i(ci[0] + k % 3 - 1, ci[1] + k / 3 - 1)
-        owned[9 * i + k] = wp.int32(lowest_in_cells(cell_grid, x, c, i, cell, 1))
+        mine = lowest_in_cells(cell_grid, x, c, i, cell, 1)
+        if mine != 0 and k != 4:
+            mine = surrounded_cell(cell_grid, x, c, cell)
+        owned[9 * i + k] = wp.int32(mine)
 
 
 @wp.kernel
