@@ -7,8 +7,9 @@ d(x) = min_j |x - x_j| (the distance to the nearest point). It replaces a Delaun
 of all the points, which cost ~1.4 s at 2e5 points on one core and grows faster than N, by an O(N)
 local search in Warp kernels (``kernels/neighbors.py``), the same source on the CPU and CUDA:
 
-1. probe cells: cells of width c = CELL_RADII ``radius`` within one cell of a point; they cover
-   every place with d <= c, so every hole centre with d <= c, and the rim of any wider hole;
+1. probe cells: the cells of width c = CELL_RADII ``radius`` that hold a point, and the empty
+   ones next to them with points within 3 cells on each side (which step 5 needs); they cover
+   every such place with d <= c, so every hole centre with d <= c, and the rim of a wider hole;
 2. probes: a lattice of spacing h = ``radius`` / PROBES_PER_RADIUS over those cells; a probe is
    kept where d > tau = ``radius`` - h / sqrt(2) (a query that stops at the first point inside);
 3. the kept probes with the largest d among their 8 lattice neighbours (local maxima), or along one
