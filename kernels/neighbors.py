@@ -101,11 +101,18 @@ def cell_of(p: wp.vec3d, c: wp.float64) -> wp.vec2i:
 
 
 @wp.func
+def cell_centre(cell: wp.vec2i, c: wp.float64) -> wp.vec3d:
+    """Centre of cell (ix, iy) of width ``c``."""
+    half = wp.float64(0.5)
+    return wp.vec3d((wp.float64(cell[0]) + half) * c, (wp.float64(cell[1]) + half) * c, wp.float64(0.0))
+
+
+@wp.func
 def lowest_in_cells(
     cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, i: int, cell: wp.vec2i, half_width: int
 ) -> int:
     """1 if no point of index below ``i`` lies in the (2 half_width + 1)^2 cells around ``cell``."""
-    centre = wp.vec3d((wp.float64(cell[0]) + wp.float64(0.5)) * c, (wp.float64(cell[1]) + wp.float64(0.5)) * c, wp.float64(0.0))
+    centre = cell_centre(cell, c)
     # a box half_width + 1/2 cells wide, less a margin, stays inside the block (candidates outside it: aliasing)
     reach = (wp.float64(half_width) + wp.float64(0.49)) * c
     for j in wp.hash_grid_query(cell_grid, centre, reach):
@@ -122,7 +129,7 @@ def surrounded_cell(cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, 
     (a point with ix >= the cell's, one with ix <= it, and so for iy): what a place in the cell
     needs for points to surround it within 2 c in every 45-degree sector (``enclosed``), the only
     hole centres returned. Empty cells in the open beside the cloud fail it and get no probes."""
-    centre = wp.vec3d((wp.float64(cell[0]) + wp.float64(0.5)) * c, (wp.float64(cell[1]) + wp.float64(0.5)) * c, wp.float64(0.0))
+    centre = cell_centre(cell, c)
     sides = int(0)
     for j in wp.hash_grid_query(cell_grid, centre, wp.float64(3.49) * c):
         cj = cell_of(x[j], c)
@@ -332,7 +339,8 @@ def enclosed(cell_grid: wp.uint64, x: wp.array[wp.vec3d], p: wp.vec3d, reach: wp
         v = x[j] - p
         if wp.length_sq(v) < reach * reach:
             # literals, not wp.pi / 4.0: an expression inside wp.float64() is evaluated in float32
-            sector = int(wp.floor((wp.atan2(v[1], v[0]) + wp.float64(3.141592653589793)) * wp.float64(1.2732395447351628)))
+            turn = wp.atan2(v[1], v[0]) + wp.float64(3.141592653589793)
+            sector = int(wp.floor(turn * wp.float64(1.2732395447351628)))  # 4 / pi
             seen = seen | (1 << wp.clamp(sector, 0, 7))
             if seen == 255:
                 return 1

@@ -169,9 +169,11 @@ class HoleSearch:
         h = radius / PROBES_PER_RADIUS
         probe_grid = self._grid("probes", extent, 1.5 * h, hole_x)  # the 8 lattice neighbours (h sqrt 2), not 2 h
         is_max = wp.zeros(n_holes, dtype=wp.int32, device=dev)
-        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=[probe_grid.id, hole_x, hole_d, wp.float64(h), is_max], device=dev)
+        inputs = [probe_grid.id, hole_x, hole_d, wp.float64(h), is_max]
+        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=inputs, device=dev)
         centre = wp.zeros(n_holes, dtype=wp.vec3d, device=dev)
         r = wp.zeros(n_holes, dtype=wp.float64, device=dev)
         polish = [wp.float64(POLISH_REACH * h), wp.float64(radius), wp.float64(CELL_RADII * radius)]
-        wp.launch(kn.polish_hole_centres, n_holes, inputs=[grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r], device=dev)
+        inputs = [grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r]
+        wp.launch(kn.polish_hole_centres, n_holes, inputs=inputs, device=dev)
         return centre.numpy()[:, :2], r.numpy()
