@@ -130,14 +130,16 @@ def surrounded_cell(cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, 
     needs for points to surround it within 2 c in every 45-degree sector (``enclosed``), the only
     hole centres returned. Empty cells in the open beside the cloud fail it and get no probes."""
     centre = cell_centre(cell, c)
+    for j in wp.hash_grid_query(cell_grid, centre, wp.float64(0.49) * c):  # the cell alone, first
+        cj = cell_of(x[j], c)
+        if cj[0] == cell[0] and cj[1] == cell[1]:
+            return 1
     sides = int(0)
     for j in wp.hash_grid_query(cell_grid, centre, wp.float64(3.49) * c):
         cj = cell_of(x[j], c)
         dx = cj[0] - cell[0]
         dy = cj[1] - cell[1]
         if wp.abs(dx) <= 3 and wp.abs(dy) <= 3:
-            if dx == 0 and dy == 0:
-                return 1
             if dx >= 0:
                 sides = sides | 1
             if dx <= 0:
@@ -146,7 +148,9 @@ def surrounded_cell(cell_grid: wp.uint64, x: wp.array[wp.vec3d], c: wp.float64, 
                 sides = sides | 4
             if dy <= 0:
                 sides = sides | 8
-    return wp.where(sides == 15, 1, 0)
+            if sides == 15:
+                return 1
+    return 0
 
 
 @wp.kernel
@@ -220,27 +224,68 @@ def clearance(
     return wp.sqrt(d2)
 
 
+#: points a block of probes keeps for its probes' tests; more fall back to a query per probe
+BLOCK_POINTS = 32
+vec_block_d = wp.types.vector(length=BLOCK_POINTS, dtype=wp.float64)
+
+
 @wp.kernel
 def flag_hole_probes(
     grid: wp.uint64,
     x: wp.array[wp.vec3d],
     cells: wp.array[wp.vec2i],
     m: int,
+    b: int,
     h: wp.float64,
     tau: wp.float64,
     flags: wp.array[wp.int32],
 ):
-    """``flags[t] = 1`` where no point lies within ``tau`` of probe ``t`` (its clearance exceeds tau).
-    The query stops at the first point inside, which in the liquid comes after a few candidates."""
+    """``flags[t] = 1`` where no point lies within ``tau`` of probe ``t`` (its clearance exceeds tau),
+    for the b x b probes of one block (thread): one query gathers the points within tau of any
+    of them (within tau + (b - 1) h / sqrt(2) of the block's centre), and each probe's test stops at
+    the first one inside, which in the liquid comes after a few."""
     t = wp.tid()
-    p = probe_position(cells, t, m, h)
+    per_side = m / b
+    cell = cells[t / (per_side * per_side)]
+    blk = t % (per_side * per_side)
+    ax0 = (blk % per_side) * b  # the block's first lattice node in its cell
+    ay0 = (blk / per_side) * b
+    half = wp.float64(0.5) * wp.float64(b)
+    centre = wp.vec3d(
+        (wp.float64(cell[0] * m + ax0) + half) * h, (wp.float64(cell[1] * m + ay0) + half) * h, wp.float64(0.0)
+    )
+    reach = tau + wp.float64(0.7072) * wp.float64(b - 1) * h
+    px = vec_block_d(wp.float64(0.0))
+    py = vec_block_d(wp.float64(0.0))
+    n = int(0)
+    for j in wp.hash_grid_query(grid, centre, reach):
+        v = x[j] - centre
+        if wp.length_sq(v) <= reach * reach:
+            if n < BLOCK_POINTS:
+                px[n] = v[0]
+                py[n] = v[1]
+            n += 1
     tau2 = tau * tau
-    hole = int(1)
-    for j in wp.hash_grid_query(grid, p, tau):
-        if wp.length_sq(x[j] - p) <= tau2:
-            hole = 0
-            break
-    flags[t] = wp.int32(hole)
+    base = (t / (per_side * per_side)) * m * m
+    for jy in range(b):
+        for jx in range(b):
+            ox = (wp.float64(jx) + wp.float64(0.5) - half) * h  # the probe, from the block's centre
+            oy = (wp.float64(jy) + wp.float64(0.5) - half) * h
+            hole = int(1)
+            if n <= BLOCK_POINTS:
+                for e in range(n):
+                    dx = px[e] - ox
+                    dy = py[e] - oy
+                    if dx * dx + dy * dy <= tau2:
+                        hole = 0
+                        break
+            else:  # a crowded block: query per probe
+                p = centre + wp.vec3d(ox, oy, wp.float64(0.0))
+                for j in wp.hash_grid_query(grid, p, tau):
+                    if wp.length_sq(x[j] - p) <= tau2:
+                        hole = 0
+                        break
+            flags[base + (ay0 + jy) * m + ax0 + jx] = wp.int32(hole)
 
 
 @wp.kernel

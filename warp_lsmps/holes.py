@@ -153,7 +153,9 @@ class HoleSearch:
             raise ValueError(f"{n_probes} probes exceed the int32 index of the kernels; split the points")
         tau = wp.float64(radius * (1.0 - 1.0 / (np.sqrt(2.0) * PROBES_PER_RADIUS)))
         flags = wp.zeros(n_probes + 1, dtype=wp.int32, device=dev)
-        wp.launch(kn.flag_hole_probes, n_probes, inputs=[grid.id, x, cells, m, h, tau, flags], device=dev)
+        b = PROBES_PER_RADIUS  # blocks of b x b probes, one radius wide: one query each
+        n_blocks = cells.shape[0] * (m // b) ** 2
+        wp.launch(kn.flag_hole_probes, n_blocks, inputs=[grid.id, x, cells, m, b, h, tau, flags], device=dev)
         offsets, n_holes = self._compact(flags)
         hole_x = wp.empty(n_holes, dtype=wp.vec3d, device=dev)
         hole_d = wp.empty(n_holes, dtype=wp.float64, device=dev)
