@@ -11,7 +11,8 @@ local search in Warp kernels (``kernels/neighbors.py``), the same source on the 
    ones next to them with points within 3 cells on each side (which step 5 needs); they cover
    every such place with d <= c, so every hole centre with d <= c, and the rim of a wider hole;
 2. probes: a lattice of spacing h = ``radius`` / PROBES_PER_RADIUS over those cells; a probe is
-   kept where d > tau = ``radius`` - h / sqrt(2) (a query that stops at the first point inside);
+   kept where d > tau = ``radius`` - h / sqrt(2) (one query per block of PROBES_PER_RADIUS^2
+   probes, each probe's test stopping at the first point inside);
 3. the kept probes with the largest d among their 8 lattice neighbours (local maxima), or along one
    of the four lattice lines through them (ridges: channel-like holes);
 4. each is moved to the Voronoi vertex beside it: the widest empty circle through three of its 16
