@@ -34,9 +34,10 @@ the returned centre (so a lattice of spacing l0 with a jitter of +-0.2 l0 per ax
 empty disc is 0.71 + 0.28 = 0.99 l0, gives none at 1 l0). A hole wider than c has no probes at
 its centre (no point within c); its rim probes (d up to c) report it at a place c from its edge,
 and the search after an insertion there goes on inward. Against the triangulation, a hole gives
-the vertices at its maxima and ridges, not every circumcentre wider than ``radius`` in it: the
-same particles after the caller's one-per-l0 filter, except now and then one in a hole wider than
-~2 ``radius`` (2 of 20 punched lattices with five holes of 1.05-3 l0).
+the vertices at its maxima and ridges, not every circumcentre wider than ``radius`` in it: after
+the caller's one-per-l0 filter the same particles at every search of the L/40 dam break, in 17
+of 20 punched lattices with five holes of 1.05-3 l0 (one fewer in a 3 l0 hole in the others)
+and 95-100 % of them on lattices of columns 2-2.5 l0 apart (``tests/test_holes.py``).
 """
 
 import numpy as np
