@@ -398,29 +398,6 @@ vec_polish_d = wp.types.vector(length=POLISH_POINTS, dtype=wp.float64)
 vec_polish_i = wp.types.vector(length=POLISH_POINTS, dtype=wp.int32)
 
 
-@wp.func
-def largest_gap(x: wp.array[wp.vec3d], near_i: vec_polish_i, nk: int, p: wp.vec3d) -> wp.float64:
-    """Largest angle [rad] between the directions from ``p`` to consecutive ones of its ``nk``
-    nearest points: above pi, ``p`` lies outside their convex hull (beside them, in the open)."""
-    theta = vec_polish_d(wp.float64(0.0))
-    for e in range(nk):  # insertion into the sorted angles
-        v = x[near_i[e]] - p
-        t = wp.atan2(v[1], v[0])
-        s = e
-        while s > 0:
-            if theta[s - 1] <= t:
-                break
-            theta[s] = theta[s - 1]
-            s -= 1
-        theta[s] = t
-    gap = wp.float64(0.0)
-    if nk > 0:
-        gap = theta[0] + wp.float64(6.283185307179586) - theta[nk - 1]  # across +-pi
-    for e in range(1, nk):
-        gap = wp.max(gap, theta[e] - theta[e - 1])
-    return gap
-
-
 @wp.kernel
 def polish_hole_centres(
     grid: wp.uint64,
@@ -473,8 +450,6 @@ def polish_hole_centres(
                 near_i[s] = wp.int32(j)
                 nk = wp.min(nk + 1, POLISH_POINTS)
         floor_r = wp.max(d, radius)
-        if code == RIDGE_MAX and largest_gap(x, near_i, nk, p) >= wp.float64(3.141592653589793):
-            nk = 0  # a ridge beside the cloud, in the open (the bumps along a wall or surface): no vertex
         span = wp.float64(2.0) * reach  # the three points lie at r +- reach from the probe
         for a in range(nk):
             if near_d[a] <= floor_r - reach:

@@ -36,8 +36,9 @@ its centre (no point within c); its rim probes (d up to c) report it at a place 
 and the search after an insertion there goes on inward. Against the triangulation, a hole gives
 the vertices at its maxima and ridges, not every circumcentre wider than ``radius`` in it: after
 the caller's one-per-l0 filter the same particles at every search of the L/40 dam break, in 17
-of 20 punched lattices with five holes of 1.05-3 l0 (one fewer in a 3 l0 hole in the others)
-and 95-100 % of them on lattices of columns 2-2.5 l0 apart (``tests/test_holes.py``).
+of 20 punched lattices with five holes of 1.05-3 l0 (in the other 3, one particle fewer in the
+3 l0 hole, or one placed elsewhere in its hole) and 95-100 % of them on lattices of columns
+2-2.5 l0 apart (``tests/test_holes.py``).
 """
 
 import numpy as np
