@@ -440,7 +440,7 @@ def polish_hole_centres(
             dj = wp.length(x[j] - p)
             if dj < near_d[POLISH_POINTS - 1]:  # insertion into the sorted nearest points
                 s = int(POLISH_POINTS - 1)
-                while s > 0:  # (Warp's `and` is not short-circuit: no near_d[s - 1] test at s = 0)
+                while s > 0:
                     if near_d[s - 1] <= dj:
                         break
                     near_d[s] = near_d[s - 1]
