@@ -11,9 +11,14 @@ export PYTHONPATH=/tmp/site OPENBLAS_NUM_THREADS=1
 pip install -q --no-deps --no-build-isolation --no-index --upgrade --target /tmp/site . > $OUT/pip.log 2>&1
 nvidia-smi --query-gpu=name --format=csv > $OUT/gpu.txt
 tests=${@:-tests/test_surface_fast.py tests/test_neighbors.py}
-rm -rf /tmp/t && mkdir -p /tmp/t && cp -r tests /tmp/t/ && (cd /tmp/t && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout 150 python -m pytest -q -p no:cacheprovider -c /dev/null --rootdir /tmp/t $tests 2>&1 | tail -15 > $OUT/tests.txt)
-left=$((560 - SECONDS))
+rm -rf /tmp/t && mkdir -p /tmp/t && cp -r tests /tmp/t/ && (cd /tmp/t && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout 170 python -m pytest -q -p no:cacheprovider -c /dev/null --rootdir /tmp/t $tests 2>&1 | tail -15 > $OUT/tests.txt)
+left=$((450 - SECONDS)); [ $left -gt 280 ] && left=280
 timeout $left python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 20 > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
+# the implicit viscous assembly, device path against the host reference, and the hole search, with what is left
+left=$((530 - SECONDS))
+[ $left -gt 40 ] && timeout $left python benchmarks/viscous_assembly.py --device cuda:0 --case rod_climbing_wb --steps 3 > $OUT/viscous_assembly_cuda.jsonl 2>$OUT/viscous_assembly_cuda.err
+left=$((575 - SECONDS))
+[ $left -gt 20 ] && (repo=$PWD && cd /tmp && timeout $left python $repo/benchmarks/hole_search.py --devices cuda:0 --sizes 1e4 1e5 1e6 --delaunay-max 1e5 > $OUT/hole_search_cuda.jsonl 2>$OUT/hole_search_cuda.err)
 cat $OUT/tests.txt; python - <<'PY'
 import json, os
 for line in open(os.environ["OUT"] + "/step_phases_cuda.jsonl"):
@@ -21,4 +26,4 @@ for line in open(os.environ["OUT"] + "/step_phases_cuda.jsonl"):
     top = sorted(ph.items(), key=lambda kv: -kv[1])[:4]
     print(d["case"], d["particles"], round(1e3 * d["s_per_step"], 1), "ms/step", round(d["particle_steps_per_s"]), "p-s/s", " ".join(f"{k}={v:.1f}" for k, v in top), "ppe GB/s", round(d["ppe_effective_GBps"]))
 PY
-tail -5 $OUT/step_phases_cuda.err
+tail -3 $OUT/step_phases_cuda.err; cat $OUT/viscous_assembly_cuda.jsonl $OUT/hole_search_cuda.jsonl
