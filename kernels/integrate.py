@@ -224,6 +224,15 @@ def polyline_distance(
     closest[i] = best_k
 
 
+@wp.func
+def wall_frame(p: wp.vec2d, p0: wp.vec2d, n: wp.vec2d, t: wp.vec2d):
+    """(d, s) of point p in a wall line's frame: d = -(p - p0) . n the distance on the fluid side
+    (n points into the wall), s = (p - p0) . t the arclength from p0."""
+    rx = p[0] - p0[0]
+    ry = p[1] - p0[1]
+    return wp.vec2d(-(rx * n[0] + ry * n[1]), rx * t[0] + ry * t[1])
+
+
 @wp.kernel
 def wall_bands(
     x: wp.array[wp.vec2d],
@@ -243,10 +252,9 @@ def wall_bands(
     p = x[i]
     b = int(0)
     for k in range(p0.shape[0]):
-        rx = p[0] - p0[k][0]
-        ry = p[1] - p0[k][1]
-        d = -(rx * normal[k][0] + ry * normal[k][1])
-        s = rx * tangent[k][0] + ry * tangent[k][1]
+        ds = wall_frame(p, p0[k], normal[k], tangent[k])
+        d = ds[0]
+        s = ds[1]
         if d > d_lo and d < d_hi and s > -s_pad and s < length[k] + s_pad:
             b = b | (1 << k)
     bits[i] = b
@@ -269,10 +277,9 @@ def wall_clearance_push(
     p = x[i]
     q = wp.vec2d()
     for k in range(p0.shape[0]):
-        rx = p[0] + q[0] - p0[k][0]
-        ry = p[1] + q[1] - p0[k][1]
-        d = -(rx * normal[k][0] + ry * normal[k][1])
-        s = rx * tangent[k][0] + ry * tangent[k][1]
+        ds = wall_frame(p + q, p0[k], normal[k], tangent[k])
+        d = ds[0]
+        s = ds[1]
         if d < clearance and s > wp.float64(0.0) and s < length[k]:
             q = q - (clearance - d) * normal[k]
     push[i] = q

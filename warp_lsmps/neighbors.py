@@ -154,24 +154,33 @@ def _use_grid(device, method: str) -> bool:
     return method == "grid" or (method == "auto" and resolve_device(device).is_cuda)
 
 
+def _search_for(search, radius: float, x: np.ndarray, device) -> "NeighborSearch":
+    if search is not None:
+        if search.re != float(radius):
+            raise ValueError(f"search has radius {search.re!r} m; the query asks for {radius!r} m")
+        return search
+    return NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device)
+
+
 def _vec3(x: np.ndarray, device) -> wp.array:
     x = np.asarray(x, dtype=np.float64)
     return wp.array(np.column_stack([x, np.zeros(len(x))]) if x.shape[1] == 2 else x, dtype=wp.vec3d, device=device)
 
 
-def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto") -> np.ndarray:
+def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None) -> np.ndarray:
     """Sorted indices of the later point of every pair closer than ``radius`` [m] (particle deletion,
     METHOD.md §4.7): i is listed when some j < i lies within the radius.
 
     ``method``: ``"grid"`` (the device hash grid, pairs with d < radius; the default on CUDA, no
     host search), ``"kdtree"`` (SciPy, d <= radius; the default on the CPU, where it is faster), or
-    ``"auto"``. The two differ only for a pair at exactly the radius."""
+    ``"auto"``. The two differ only for a pair at exactly the radius. ``search``: a
+    :class:`NeighborSearch` of this radius to reuse (its hash grid is kept between calls)."""
     if len(x) < 2:
         return np.zeros(0, dtype=np.int64)
     if not _use_grid(device, method):
         pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
         return np.unique(pairs.max(axis=1)) if len(pairs) else np.zeros(0, dtype=np.int64)
-    nl = NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device).build(_vec3(x, device))
+    nl = _search_for(search, radius, x, device).build(_vec3(x, device))
     if nl.nnz == 0:
         return np.zeros(0, dtype=np.int64)
     off, idx = nl.offsets.numpy(), nl.indices.numpy()[: nl.nnz]
@@ -179,14 +188,14 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     return np.unique(row[idx < row])
 
 
-def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto") -> np.ndarray:
+def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None) -> np.ndarray:
     """Mask of the points ``at`` with no point of ``x`` within ``radius`` [m] (particle insertion,
-    METHOD.md §4.7). ``method`` as in :func:`close_pair_drops` (grid: none with d < radius;
-    k-d tree: nearest distance > radius)."""
+    METHOD.md §4.7). ``method`` and ``search`` as in :func:`close_pair_drops` (grid: none with
+    d < radius; k-d tree: nearest distance > radius)."""
     if len(at) == 0 or len(x) == 0:
         return np.ones(len(at), dtype=bool)
     if not _use_grid(device, method):
         dist, _ = cKDTree(x).query(at)
         return dist > radius
-    nl = NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device).build(_vec3(x, device), _vec3(at, device))
+    nl = _search_for(search, radius, x, device).build(_vec3(x, device), _vec3(at, device))
     return np.diff(nl.offsets.numpy()) == 0

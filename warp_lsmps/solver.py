@@ -429,6 +429,9 @@ class Simulation:
         self._fit_re = max(SURFACE_FIT_RE, re_factor) * case.l0
         self._fit_search = NeighborSearch(self._fit_re, 2, device=self.device)
         self._holes = HoleSearch(device=self.device)  # interior holes (§4.7); keeps its hash grids
+        # the deletion / insertion proximity queries (§4.7; used on CUDA), reused so that their hash grids are kept
+        self._pair_search = NeighborSearch(0.5 * self.l0, 2, device=self.device)
+        self._disc_search = NeighborSearch(1.0 * self.l0, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
         self.volume0 = self.volume()
         self._diag = Diagnostics()
@@ -767,7 +770,7 @@ class Simulation:
         D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
         g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, len(r_all))
         V = [visc[c].apply(Us[c], g_u if c == 2 else g_t[c], parity=PARITY[c]) for c in range(3)]
-        reduced = self._with_surface_velocity(fit, [self._reduced(U[c], r_all) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
+        reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
         phi = [visc[c].apply(reduced[k], g_phi if c == 2 else g_t_phi, parity=1.0) for k, c in enumerate((0, 2))]  # u_r / r, u_theta / r
         wp.launch(
             ki.acceleration_axisymmetric, nf,
@@ -1200,7 +1203,7 @@ class Simulation:
         wp.launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out.numpy()
 
-    def _reduced(self, u: wp.array, r_all: np.ndarray) -> wp.array:
+    def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
         out = wp.empty(u.shape[0], dtype=wp.float64, device=self.device)
         wp.launch(ki.reduced_field, u.shape[0], inputs=[u, self._cloud_x], outputs=[out], device=self.device)
@@ -1367,7 +1370,7 @@ class Simulation:
             # strain at the stagnation points of a Taylor-Green vortex: shifting must part them)
             return
         l0 = self.l0
-        drop = close_pair_drops(self.x, 0.5 * l0, self.device)
+        drop = close_pair_drops(self.x, 0.5 * l0, self.device, search=self._pair_search)
         if len(drop):
             keep = np.ones(len(self.x), dtype=bool)
             keep[drop] = False
@@ -1378,7 +1381,7 @@ class Simulation:
         normals, _ = self._surface_geometry()
         free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
-        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device)]
+        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device, search=self._disc_search)]
         if HOLE_RADIUS is not None and self.steps % HOLE_EVERY == 0:  # holes inside the liquid, largest first
             cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
         if self.axisymmetric:
