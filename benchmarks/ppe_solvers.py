@@ -34,6 +34,7 @@ import warp.optim.linear as wpl  # noqa: E402
 import warp.sparse as wps  # noqa: E402
 
 import warp_lsmps.pressure as pressure_module  # noqa: E402
+from warp_lsmps.multigrid import AggregationAMG  # noqa: E402
 from warp_lsmps.cases import dam_break  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
 
@@ -44,20 +45,25 @@ from step_phases import device_name  # noqa: E402
 def capture(n_particles: float, device: str, step: int):
     """(A, b, x0, tol, atol) of the PPE solve of step ``step`` of the planar dam break."""
     cap = {}
-    original = pressure_module.solve
+    original, original_system_solve = pressure_module.solve, pressure_module.PressureSystem.solve
 
     def grab(A, b, x, **kw):
         cap.update(A=A, b=wp.clone(b), x=wp.clone(x), kw=kw)
         return original(A, b, x, **kw)
 
-    pressure_module.solve = grab
+    def grab_system(system, *a, **kw):  # the geometry that the multigrid hierarchy is built from
+        cap.update(points=system.stencil.cloud.x, rows=system.row_point, spacing=system.stencil.rs)
+        return original_system_solve(system, *a, **kw)
+
+    pressure_module.solve, pressure_module.PressureSystem.solve = grab, grab_system
     try:
         sim = Simulation(dam_break.make(l0=0.146 / math.sqrt(n_particles / 2)), device=device)
         for _ in range(step):
             sim.step()
     finally:
-        pressure_module.solve = original
-    return cap["A"], cap["b"], cap["x"], cap["kw"]["tol"], cap["kw"].get("atol", 0.0)
+        pressure_module.solve, pressure_module.PressureSystem.solve = original, original_system_solve
+    geometry = (cap["points"], cap["rows"], cap["spacing"])
+    return cap["A"], cap["b"], cap["x"], cap["kw"]["tol"], cap["kw"].get("atol", 0.0), geometry
 
 
 def run(A, b, x0, tol, atol, M, check_every):
@@ -82,12 +88,14 @@ def main():
     ap.add_argument("--fsai", default="4,8,16", help="FSAI max_row_size values ('' for none)")
     args = ap.parse_args()
     for n_p in (float(v) for v in args.particles.split(",")):
-        A, b, x0, tol, atol = capture(n_p, args.device, args.step)
+        A, b, x0, tol, atol, (points, rows, spacing) = capture(n_p, args.device, args.step)
         n, nnz = A.nrow, A.nnz
         An = wps.bsr_copy(A)
         wps.bsr_scale(An, -1.0)
         bn = wp.array(-b.numpy(), dtype=wp.float64, device=args.device)
         variants = [("diag", A, b, lambda: wpl.preconditioner(A, "diag"), 10, 0), ("diag, check_every=0", A, b, lambda: wpl.preconditioner(A, "diag"), 0, 0)]
+        # the aggregation multigrid V-cycle of warp_lsmps.multigrid (the solver's default from 2000 unknowns)
+        variants.append(("amg (aggregation V(2,2))", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 1, -1))
         variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
         for name, Amat, rhs, make_m, check_every, m in variants:
             if check_every == 0 and not wp.get_device(args.device).is_cuda:
@@ -99,11 +107,11 @@ def main():
             wp.synchronize()
             setup = time.perf_counter() - t
             iters, dt, res = run(Amat, rhs, x0, tol, atol, M, check_every)
-            model = 24 * nnz + 312 * n + (48 * m * n if m else 0)
+            model = 24 * nnz + 312 * n + (48 * m * n if m > 0 else 0) if m >= 0 else None  # no byte model for the cycle
             print(json.dumps({
                 "case": f"dam_break_{n_p:.0e}", "device": device_name(args.device), "n": n, "nnz": nnz, "variant": name,
                 "iterations": iters, "setup_ms": 1e3 * setup, "solve_ms": 1e3 * dt, "ms_per_iteration": 1e3 * dt / max(iters, 1),
-                "rel_residual": res, "tol": tol, "bytes_per_iteration": model, "effective_GBps": model / (dt / max(iters, 1)) / 1e9,
+                "rel_residual": res, "tol": tol, "bytes_per_iteration": model, "effective_GBps": None if model is None else model / (dt / max(iters, 1)) / 1e9,
             }), flush=True)  # fmt: skip
 
 

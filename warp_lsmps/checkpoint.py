@@ -71,6 +71,7 @@ SOLVER_OPTIONS = {
     "cfl": lambda sim: sim.cfl,
     "dt_max": lambda sim: sim.dt_max,
     "backend": lambda sim: sim.backend,
+    "preconditioner": lambda sim: sim.preconditioner,  # of the PPE Krylov solve: "auto", "amg", "jacobi"
     "convection": lambda sim: sim.convection,
     "predictor": lambda sim: sim.predictor,
     "damping": lambda sim: None if sim.damping is None else list(sim.damping),
@@ -87,7 +88,7 @@ SOLVER_OPTIONS = {
 #: Attributes that Simulation.__init__ derives again from the case and the options (not saved).
 DERIVED_ATTRIBUTES = frozenset(
     {
-        "case", "device", "displacement", "cfl", "dt_max", "backend", "convection", "predictor", "axisymmetric",
+        "case", "device", "displacement", "cfl", "dt_max", "backend", "preconditioner", "convection", "predictor", "axisymmetric",
         "damping", "l0", "re", "surface_filter", "surface_fit", "periodic", "rho", "mu", "sigma", "polymer",
         "both_sides_diffusion", "mu_laplacian", "gravity", "walls", "gauge_particle", "_swirl_slip", "_search",
         "_fit_re", "_fit_search", "_holes", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock",

@@ -2,7 +2,8 @@
 
 ``warp.optim.linear`` is fast on CUDA but 50-500x too slow on the Warp CPU device (its tiled dot
 products do 512x redundant work there, NOTES §3.4), so on the CPU the same ``warp.sparse`` matrix
-is handed to SciPy as a zero-copy CSR view. Every backend uses Jacobi preconditioning, starts
+is handed to SciPy as a zero-copy CSR view. Every backend uses Jacobi preconditioning or the
+aggregation multigrid cycle of :mod:`warp_lsmps.multigrid` (``preconditioner=``), starts
 from the given ``x`` (warm start) and stops at ``||b - A x|| <= tol ||b||``.
 """
 
@@ -43,7 +44,7 @@ def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0) -> SolveReport:
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None) -> SolveReport:
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
@@ -58,6 +59,8 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             ||b - A x|| <= max(tol ||b||, atol). A right-hand side that is itself round-off (an
             exactly divergence-free predictor) cannot be met to a relative tol; the caller states
             what residual is round-off for its equation.
+        preconditioner: None (Jacobi) or a :class:`warp_lsmps.multigrid.AggregationAMG` built on
+            A (its V-cycle is the ``M`` of either BiCGSTAB); ignored by ``"direct"``.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
@@ -71,13 +74,18 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         backend = "warp" if A.device.is_cuda else "scipy"
     if backend != "warp" and A.device.is_cuda:
         raise ValueError(f"backend {backend!r} runs on the CPU only; use 'warp' or 'auto' on {A.device}")
+    if preconditioner is not None and preconditioner.shape != A.shape:
+        raise ValueError(f"preconditioner is built for a {preconditioner.shape} matrix; A is {A.shape}")
     if backend == "warp":
-        M = wpl.preconditioner(A, "diag")
+        amg = preconditioner is not None
+        M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
+        # a multigrid iteration costs ~10 Jacobi ones and ~5-10 of them converge: check every one
+        check_every = 1 if amg else 10
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         goal = max(tol * bn, atol)
         total = 0
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
-            iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M)
+            iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
             total += int(iters)
             r = wp.clone(b)
             wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
@@ -98,9 +106,12 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         xx[:] = spla.spsolve(S.tocsc(), bb)
         res = _relative_residual(S, bb, xx)
         return SolveReport("direct", 1, res, bool(res * bn <= max(goal, tol * bn)))
-    d = S.diagonal()
-    dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 1.0)
-    Mj = spla.LinearOperator(S.shape, matvec=lambda v: dinv * v, dtype=np.float64)
+    if preconditioner is not None:
+        Mj = preconditioner.scipy_operator()
+    else:
+        d = S.diagonal()
+        dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 1.0)
+        Mj = spla.LinearOperator(S.shape, matvec=lambda v: dinv * v, dtype=np.float64)
     count = [0]
 
     def cb(_):

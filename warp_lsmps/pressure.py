@@ -12,9 +12,15 @@ import warp.sparse as wps
 
 from .kernels import pressure as kp
 from .linear_solvers import SolveReport, solve
+from .multigrid import AggregationAMG
 from .stencil import TypeAStencil
+from .validation import PRECONDITIONERS
 
-__all__ = ["PressureSystem"]
+__all__ = ["PressureSystem", "PRECONDITIONERS", "AMG_MIN_UNKNOWNS"]
+
+#: "auto" uses the multigrid cycle from this many unknowns on (below it Jacobi-BiCGSTAB converges
+#: in a few dozen cheap iterations and the hierarchy's setup would dominate)
+AMG_MIN_UNKNOWNS = 2000
 
 
 class PressureSystem:
@@ -26,9 +32,14 @@ class PressureSystem:
         axisymmetric: add the d_r / r term to the Laplacian (METHOD.md §2.1).
         backend: linear-solver backend (see :func:`warp_lsmps.linear_solvers.solve`).
         tol: relative residual tolerance of the solve (METHOD.md §10: 1e-8).
+        preconditioner: ``"jacobi"``, ``"amg"`` (the aggregation multigrid V-cycle of
+            :mod:`warp_lsmps.multigrid`, built from the particle positions with cells of 2 l0,
+            l0 = the stencil's ``rs``) or ``"auto"`` (amg from AMG_MIN_UNKNOWNS unknowns on).
     """
 
-    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8):
+    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto"):
+        if preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
         self.stencil = stencil
         self.device = stencil.device
         cloud = stencil.cloud
@@ -43,6 +54,10 @@ class PressureSystem:
         self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
         self.geometry = kp.GEOMETRY_AXISYMMETRIC if axisymmetric else kp.GEOMETRY_PLANAR
         self.backend, self.tol = backend, tol
+        if preconditioner == "auto":
+            preconditioner = "amg" if self.n_unknowns >= AMG_MIN_UNKNOWNS else "jacobi"
+        self.preconditioner = preconditioner
+        self._amg = None  #: the multigrid hierarchy, built at the first solve
         counts = stencil.neighbors.counts()
         self.capacity = int(counts[rows].max(initial=0)) + 1
         self._assemble_kernel, self._rhs_kernel = (
@@ -108,6 +123,11 @@ class PressureSystem:
         wp.launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
         if initial is not None:
             self.solution = wp.array(np.asarray(initial, dtype=np.float64)[self.row_point.numpy()], dtype=wp.float64, device=self.device)
-        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol)
+        amg = None
+        if self.preconditioner == "amg" and self.backend != "direct":
+            if self._amg is None:
+                self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
+            amg = self._amg
+        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg)
         wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         return dw.numpy(), report

@@ -274,6 +274,9 @@ class Simulation:
             stably with the wide one. The planar dam break degenerates earlier with it (T = 2.2
             instead of 2.4).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
+        preconditioner: of the pressure BiCGSTAB: ``"amg"`` (the aggregation multigrid V-cycle of
+            :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at 1e5 unknowns on the dam break),
+            ``"jacobi"``, or ``"auto"`` (default: amg from 2000 unknowns on, Jacobi below).
         predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: the case's
             ``CaseSetup.predictor`` if it names one, else Heun where the flow rotates, i.e. with
             swirl or rotating walls, Euler otherwise). Explicit Euler
@@ -336,11 +339,11 @@ class Simulation:
     #: same matrices to round-off, kept as the tests' reference
     _viscous_reference = False
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False, preconditioner: str = "auto"):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
-        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress, profile_phases=profile_phases)
+        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress, profile_phases=profile_phases, preconditioner=preconditioner)
         check_case(case)
         if not (0 < cfl <= 1):
             raise ValueError(f"cfl must lie in (0, 1]; got {cfl!r}")
@@ -367,6 +370,7 @@ class Simulation:
             if not (np.isfinite(rate) and rate >= 0 and until >= 0):
                 raise ValueError(f"damping must be (rate >= 0 1/s, until >= 0 s); got {self.damping!r}")
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, cfl, dt_max, backend
+        self.preconditioner = preconditioner
         self.l0 = case.l0
         if not (np.isfinite(re_factor) and 2.0 <= re_factor <= 5.0):
             raise ValueError(f"re_factor must lie in [2.0, 5.0]; got {re_factor!r}")
@@ -632,7 +636,7 @@ class Simulation:
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
-        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend)
+        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner)
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)

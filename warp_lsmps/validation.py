@@ -42,6 +42,8 @@ OUTSIDE_TOLERANCE = 0.5
 MAGNITUDE = (1e-30, 1e30)
 #: Pressure-solver backends of :func:`warp_lsmps.linear_solvers.solve`.
 BACKENDS = ("auto", "warp", "scipy", "direct")
+#: Preconditioners of the pressure Krylov solve (:class:`warp_lsmps.pressure.PressureSystem`).
+PRECONDITIONERS = ("auto", "amg", "jacobi")
 
 
 def is_real(value) -> bool:
@@ -116,7 +118,7 @@ def checked_parameters(parameters: dict):
     return wrap
 
 
-def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases=False) -> None:
+def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases=False, preconditioner="auto") -> None:
     """Kind checks of :class:`~warp_lsmps.solver.Simulation`'s numeric options (finite real
     numbers, not strings or None; their ranges, the string options and the device are checked
     where Simulation resolves them), the damping pair, the backend and the flags; ValueError names the option."""
@@ -135,6 +137,8 @@ def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping,
             raise ValueError(f"damping until must be a time >= 0 s (inf: the whole run); got {damping[1]!r}")
     if not (isinstance(backend, str) and backend in BACKENDS):
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
+    if not (isinstance(preconditioner, str) and preconditioner in PRECONDITIONERS):
+        raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
     for name, flag in (("volume_correction", volume_correction), ("both_sides_diffusion", both_sides_diffusion), ("surface_viscous_stress", surface_viscous_stress), ("surface_tangential_stress", surface_tangential_stress)):
         if flag is not None and not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"{name} must be True or False; got {flag!r}")

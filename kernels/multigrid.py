@@ -1,0 +1,119 @@
+"""Kernels of the aggregation multigrid preconditioner (warp_lsmps.multigrid).
+
+Geometric aggregation: the unknowns of level 0 are particles, binned into square (cubic) cells of
+side h; each occupied cell is one unknown of level 1, whose cell coordinates halved give the
+aggregates of level 2, and so on. Everything is integer arithmetic on cell coordinates after the
+first binning, so the hierarchy is the same on every run and device (no float atomics: the only
+atomics are min / max of the bounding box, which do not depend on the order).
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def bounding_box(x: wp.array(dtype=wp.vec3d), rows: wp.array(dtype=wp.int32), box: wp.array(dtype=wp.float64)):
+    """box[0:3] = min, box[3:6] = max over the points x[rows] (box initialised to +-inf by the caller)."""
+    i = wp.tid()
+    p = x[rows[i]]
+    for d in range(3):
+        wp.atomic_min(box, d, p[d])
+        wp.atomic_max(box, 3 + d, p[d])
+
+
+@wp.kernel
+def bin_points(x: wp.array(dtype=wp.vec3d), rows: wp.array(dtype=wp.int32), origin: wp.vec3d, inv_h: wp.float64, cell: wp.array(dtype=wp.vec3i)):
+    """Integer cell coordinates floor((x - origin) / h) of the points x[rows] (all >= 0)."""
+    i = wp.tid()
+    q = (x[rows[i]] - origin) * inv_h
+    cell[i] = wp.vec3i(int(wp.floor(q[0])), int(wp.floor(q[1])), int(wp.floor(q[2])))
+
+
+@wp.kernel
+def halve_cells(cell: wp.array(dtype=wp.vec3i), out: wp.array(dtype=wp.vec3i)):
+    """Cell coordinates of the next level: c // 2 (c >= 0)."""
+    i = wp.tid()
+    c = cell[i]
+    out[i] = wp.vec3i(c[0] / 2, c[1] / 2, c[2] / 2)
+
+
+@wp.kernel
+def mark_cells(cell: wp.array(dtype=wp.vec3i), dims: wp.vec3i, key: wp.array(dtype=wp.int32), occupied: wp.array(dtype=wp.int32)):
+    """Linear cell index of each unknown and the occupancy flag of each cell of the dense grid."""
+    i = wp.tid()
+    c = cell[i]
+    k = c[0] + dims[0] * (c[1] + dims[1] * c[2])
+    key[i] = k
+    occupied[k] = 1
+
+
+@wp.kernel
+def assign_aggregates(key: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), cell: wp.array(dtype=wp.vec3i), agg: wp.array(dtype=wp.int32), coarse_cell: wp.array(dtype=wp.vec3i)):
+    """Aggregate of each unknown (the rank of its cell among the occupied ones, from the exclusive
+    scan ``first``) and the cell of each aggregate (every member writes the same value)."""
+    i = wp.tid()
+    a = first[key[i]]
+    agg[i] = a
+    coarse_cell[a] = cell[i]
+
+
+@wp.kernel
+def index_range(out: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    out[i] = i
+
+
+@wp.kernel
+def coarse_entries(rows: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), agg: wp.array(dtype=wp.int32), out_rows: wp.array(dtype=wp.int32), out_columns: wp.array(dtype=wp.int32)):
+    """Triplet indices (agg[i], agg[j]) of each stored entry a_ij: summed, they give P^T A P."""
+    e = wp.tid()
+    out_rows[e] = agg[rows[e]]
+    out_columns[e] = agg[columns[e]]
+
+
+@wp.kernel
+def safe_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+    """1 / d, and 0 where d = 0 (such a row is left to the coarse correction)."""
+    i = wp.tid()
+    out[i] = wp.float64(0.0)
+    if d[i] != wp.float64(0.0):
+        out[i] = wp.float64(1.0) / d[i]
+
+
+@wp.kernel
+def jacobi_start(r: wp.array(dtype=wp.float64), dinv: wp.array(dtype=wp.float64), weight: wp.float64, x: wp.array(dtype=wp.float64)):
+    """x = w D^-1 r (the first damped-Jacobi sweep from x = 0)."""
+    i = wp.tid()
+    x[i] = weight * dinv[i] * r[i]
+
+
+@wp.kernel
+def jacobi_correct(t: wp.array(dtype=wp.float64), dinv: wp.array(dtype=wp.float64), weight: wp.float64, x: wp.array(dtype=wp.float64)):
+    """x += w D^-1 t, t = r - A x the current residual (one damped-Jacobi sweep)."""
+    i = wp.tid()
+    x[i] = x[i] + weight * dinv[i] * t[i]
+
+
+@wp.kernel
+def prolong_add(xc: wp.array(dtype=wp.float64), agg: wp.array(dtype=wp.int32), scale: wp.float64, x: wp.array(dtype=wp.float64)):
+    """x += s P xc with P the piecewise-constant prolongation of the aggregates."""
+    i = wp.tid()
+    x[i] = x[i] + scale * xc[agg[i]]
+
+
+@wp.kernel
+def dense_matvec(M: wp.array2d(dtype=wp.float64), r: wp.array(dtype=wp.float64), z: wp.array(dtype=wp.float64)):
+    """z = M r for the dense inverse of the coarsest level."""
+    i = wp.tid()
+    s = wp.float64(0.0)
+    for j in range(r.shape[0]):
+        s += M[i, j] * r[j]
+    z[i] = s
+
+
+@wp.kernel
+def combine(u: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64), alpha: wp.float64, beta: wp.float64, z: wp.array(dtype=wp.float64)):
+    """z = alpha u + beta y (the generalised product of warp.optim.linear.LinearOperator)."""
+    i = wp.tid()
+    z[i] = alpha * u[i] + beta * y[i]

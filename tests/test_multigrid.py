@@ -1,0 +1,137 @@
+"""The aggregation multigrid preconditioner of the pressure solve (warp_lsmps.multigrid).
+
+What can fail: the hierarchy (every aggregate a non-empty set of unknowns inside one cell of its
+level; the Galerkin identity P^T A P 1 = P^T (A 1)), the two implementations (SciPy on the CPU,
+Warp kernels on CUDA) giving different operators, a preconditioned solve converging to a wrong
+answer or not faster than Jacobi, and the dense coarsest solve not being an exact inverse.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import warp as wp
+
+from warp_lsmps.cloud import PointKind
+from warp_lsmps.multigrid import AGGREGATE_CELL, COARSEST, AggregationAMG, _host_csr, aggregation_maps
+
+from conftest import DEVICE
+from test_pressure import L0, build, tank
+
+ON_CPU = DEVICE == "cpu"
+
+
+def planar_system(nx=60, ny=50, backend="auto"):
+    pts, kind, nrm = tank(nx, ny)
+    return build(pts, kind, nrm, "planar", backend), pts, kind, nrm
+
+
+def test_aggregates_are_cells_of_doubling_size_and_the_galerkin_identity_holds():
+    sys_, pts, kind, _ = planar_system()
+    A = sys_.matrix
+    maps = aggregation_maps(sys_.stencil.cloud.x, sys_.row_point, L0)
+    assert len(maps) >= 2
+    x = pts[sys_.row_point.numpy()]
+    S = _host_csr(A)
+    owner = np.arange(A.nrow)
+    for k, (agg, nc) in enumerate(maps):
+        a = agg.numpy()
+        assert a.min() == 0 and a.max() == nc - 1 and np.unique(a).size == nc  # contiguous, none empty
+        owner = a[owner]  # aggregate of level k + 1 owning each particle
+        side = AGGREGATE_CELL * L0 * 2**k  # cells of level k have this side
+        for c in range(2):
+            lo = np.full(nc, np.inf)
+            hi = np.full(nc, -np.inf)
+            np.minimum.at(lo, owner, x[:, c])
+            np.maximum.at(hi, owner, x[:, c])
+            assert np.all(hi - lo < side)  # all members of an aggregate in one cell
+        # 2D halving: each level has about a quarter of the unknowns (boundary cells are partial)
+        n_before = A.nrow if k == 0 else maps[k - 1][1]
+        assert nc < 0.45 * n_before
+        # Galerkin identity of the piecewise-constant P: (P^T A P) 1 = P^T (A 1), exactly up to round-off
+        P = sp.csr_matrix((np.ones(S.shape[0]), (np.arange(S.shape[0]), a)), shape=(S.shape[0], nc))
+        Ac = (P.T @ S @ P).tocsr()
+        ones = np.ones(S.shape[0])
+        assert np.allclose(Ac @ np.ones(nc), P.T @ (S @ ones), rtol=0, atol=1e-12 * abs(S).sum(axis=1).max())
+        S = Ac
+
+
+@pytest.mark.skipif(not ON_CPU, reason="compares the SciPy hierarchy (CPU only) with the Warp one")
+def test_scipy_and_warp_hierarchies_are_the_same_operator():
+    sys_, *_ = planar_system()
+    args = (sys_.matrix, sys_.stencil.cloud.x, sys_.row_point, L0)
+    host, dev = AggregationAMG(*args, galerkin="scipy"), AggregationAMG(*args, galerkin="warp")
+    assert host.sizes == dev.sizes and len(host.sizes) >= 3
+    for Lh, Lw in zip(host.levels[1:], dev.levels[1:]):
+        d = Lh.A - _host_csr(Lw.A)
+        # the triplet sums and SciPy's products add the same entries in different orders: round-off
+        assert abs(d).max() <= 1e-13 * abs(Lh.A).max()
+    r = np.random.default_rng(1).standard_normal(sys_.n_unknowns)
+    z = wp.zeros(sys_.n_unknowns, dtype=wp.float64, device=DEVICE)
+    dev.apply(wp.array(r, dtype=wp.float64, device=DEVICE), z)
+    zh = host.apply_host(r)
+    assert np.max(np.abs(z.numpy() - zh)) <= 1e-12 * np.max(np.abs(zh))
+
+
+def test_small_system_is_solved_exactly_by_one_cycle():
+    """At most COARSEST unknowns: no coarsening, the cycle is the dense inverse."""
+    sys_, *_ = planar_system(12, 10)
+    assert sys_.n_unknowns <= COARSEST
+    M = AggregationAMG(sys_.matrix, sys_.stencil.cloud.x, sys_.row_point, L0)
+    assert M.sizes == [sys_.n_unknowns]
+    S = _host_csr(sys_.matrix)
+    r = np.random.default_rng(2).standard_normal(sys_.n_unknowns)
+    if M.host:
+        z = M.apply_host(r)
+    else:
+        zw = wp.zeros(sys_.n_unknowns, dtype=wp.float64, device=DEVICE)
+        M.apply(wp.array(r, dtype=wp.float64, device=DEVICE), zw)
+        z = zw.numpy()
+    # the inverse of a ~1e2-conditioned 120 x 120 matrix: residual at round-off
+    assert np.linalg.norm(S @ z - r) <= 1e-10 * np.linalg.norm(r)
+
+
+BACKENDS = ["scipy", "warp"] if ON_CPU else ["warp"]
+
+
+@pytest.mark.parametrize("geometry", ["planar", "axisymmetric"])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_multigrid_solve_is_exact_on_a_quadratic_and_far_faster_than_jacobi(backend, geometry):
+    """The quadratic pressure of test_pressure on 3000 unknowns (LSMPS reproduces it exactly), with
+    both preconditioners: the same answer, and multigrid in a fraction of Jacobi's iterations
+    (Jacobi-BiCGSTAB needs ~O(sqrt n) = ~100 here; a two-level-or-more cycle converges in < 15)."""
+    axis = geometry == "axisymmetric"
+    pts, kind, nrm = tank(60, 50, axis=axis)
+    x, y = pts.T
+    if axis:
+        P = 9810.0 * (0.5 - y) + 5e4 * x * x + 1e4 * y * y
+        grad = np.column_stack([1e5 * x, -9810.0 + 2e4 * y])
+        lap = 2 * 5e4 + 2 * 5e4 + 2e4
+    else:
+        P = 9810.0 * (0.5 - y) + 3e4 * (x - 0.3) ** 2 - 2e4 * x * y
+        grad = np.column_stack([6e4 * (x - 0.3) - 2e4 * y, -9810.0 - 2e4 * x])
+        lap = 6e4
+    fluid = kind == PointKind.FLUID
+    iterations = {}
+    for pc in ("jacobi", "amg"):
+        sys_ = build(pts, kind, nrm, geometry, backend)
+        sys_.preconditioner = pc
+        got, rep = sys_.solve(np.full(sys_.n_unknowns, lap), dirichlet=P, neumann=np.einsum("ni,ni->n", nrm, grad))
+        assert rep.converged and rep.residual <= 1e-10 * 1.01
+        # solver error amplified by the condition number (~1e4 at 3000 unknowns): 1e-5 relative
+        assert np.max(np.abs(got[fluid] - P[fluid])) / np.max(np.abs(P)) < 1e-5
+        iterations[pc] = rep.iterations
+    assert iterations["amg"] <= 15 and iterations["amg"] * 5 <= iterations["jacobi"], iterations
+
+
+def test_bad_preconditioner_is_rejected_by_name():
+    from warp_lsmps.cases import hydrostatic
+    from warp_lsmps.pressure import PressureSystem
+    from warp_lsmps.solver import Simulation
+
+    with pytest.raises(ValueError, match="preconditioner must be one of"):
+        Simulation(hydrostatic.make(), device=DEVICE, preconditioner="ilu")
+    sys_, *_ = planar_system(12, 10)
+    with pytest.raises(ValueError, match="preconditioner must be one of"):
+        PressureSystem(sys_.stencil, np.ones(sys_.stencil.cloud.n_real, dtype=bool), preconditioner="ilu")
+    with pytest.raises(ValueError, match="spacing must be a length"):
+        aggregation_maps(sys_.stencil.cloud.x, sys_.row_point, 0.0)

@@ -1,0 +1,315 @@
+"""Aggregation multigrid V-cycle: the preconditioner of the pressure Krylov solve (issue #6).
+
+Jacobi-preconditioned BiCGSTAB needs ~n^0.45 iterations on the PPE (161 at 1e4 unknowns, 471 at
+1e5, ~1300 at 1e6, measured on the dam break), which made the solve 0.87 of 1.83 s per step at 1e6
+on an H100. A multigrid preconditioner makes the count nearly independent of n.
+
+The hierarchy is *geometric unsmoothed aggregation* (Vanek, Mandel & Brezina's aggregation with
+the aggregates taken from the particle positions instead of the matrix graph):
+
+* level 0 are the unknowns (particles); each occupied cell of side ``h0 = AGGREGATE_CELL l0`` is
+  one aggregate, i.e. one unknown of level 1; the cells of level k + 1 are those of level k
+  halved (2 x 2 or 2 x 2 x 2 of them), until at most ``COARSEST`` unknowns are left;
+* P is piecewise constant on the aggregates, R = P^T, and A_{k+1} = P^T A_k P: the sum of the
+  entries of A_k between two aggregates (no matrix product: one triplet sum);
+* a V(2, 2) cycle with damped Jacobi (weight 2/3) smoothing, the coarse correction scaled by
+  ``OVER_CORRECTION`` = 1.5 (piecewise-constant P under-estimates the coarse error of a smooth
+  mode; the classical remedy of unsmoothed aggregation, Blaheta 1986, Notay & Vassilevski 2008),
+  and the coarsest system solved with its dense inverse.
+
+The cycle is a fixed linear operator, so it is a valid (non-symmetric) preconditioner for
+BiCGSTAB. Measured on the dam break's own PPE matrices (scipy prototype, rtol 1e-8, warm start):
+1e4 unknowns 168 -> 5 iterations, 1e5 471 -> 7, against pyamg's smoothed aggregation 5 and 7.
+
+Two implementations of the same operator: on CUDA the setup and the cycle are Warp kernels and
+``warp.sparse`` products (a ``warp.optim.linear.LinearOperator`` for Warp's BiCGSTAB, capturable
+in its CUDA graphs); on the CPU device, where SciPy solves (warp.optim is 50-500x too slow there),
+the aggregation runs in the same kernels and the Galerkin products and the cycle in SciPy. Both
+are tested to give the same matrices and the same cycle.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import warp as wp
+import warp.optim.linear as wpl
+import warp.sparse as wps
+
+from .kernels import multigrid as km
+
+__all__ = ["AggregationAMG", "AGGREGATE_CELL", "COARSEST", "OVER_CORRECTION"]
+
+AGGREGATE_CELL = 2.0  #: side of the level-0 aggregation cells, in particle spacings (about 4 particles in 2D, 8 in 3D)
+COARSEST = 400  #: a level with at most this many unknowns is solved with its dense inverse
+DENSE_MAX = 4000  #: largest coarsest level inverted densely (when coarsening stalls above COARSEST)
+MAX_LEVELS = 20
+STALL = 0.9  #: a coarsening that keeps more than this fraction of the unknowns ends the hierarchy
+GRID_LIMIT = 16  #: the dense cell grid of a level holds at most GRID_LIMIT n + 4096 cells (else h grows)
+SWEEPS = 2  #: damped-Jacobi sweeps before and after the coarse correction
+JACOBI_WEIGHT = 2.0 / 3.0
+OVER_CORRECTION = 1.5  #: scale of the coarse correction (measured: 471 -> 21 iterations at 1.0, 7 at 1.5, 1e5 unknowns)
+
+
+def _host_csr(A: wps.BsrMatrix) -> sp.csr_matrix:
+    """SciPy copy (CUDA) or zero-copy view (CPU) of a compact scalar ``warp.sparse`` matrix."""
+    nnz = A.nnz_sync()
+    n = A.nrow
+    return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
+
+
+def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
+    """Inverse of a small coarsest-level matrix (pseudo-inverse if it is singular, e.g. a closed
+    domain whose gauge row fell into a larger aggregate)."""
+    dense = S.toarray()
+    try:
+        inv = np.linalg.inv(dense)
+        if np.all(np.isfinite(inv)):
+            return inv
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.pinv(dense)
+
+
+def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
+    """Aggregates of each level: ``[(agg_k, n_{k+1}), ...]``, agg_k (int32, on x's device) the
+    aggregate of each unknown of level k, level 0 being the points ``x[rows]``.
+
+    Args:
+        x: point positions [m] (``vec3d``; z = 0 in 2D).
+        rows: indices into x of the unknowns (int32).
+        spacing: particle spacing l0 [m], > 0; the level-0 cells have side AGGREGATE_CELL l0.
+        coarsest: stop once a level has at most this many unknowns.
+    """
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise ValueError(f"spacing must be a length > 0 m; got {spacing!r}")
+    dev = x.device
+    n = rows.shape[0]
+    if n <= coarsest:
+        return []
+    box = wp.array(np.array([np.inf] * 3 + [-np.inf] * 3), dtype=wp.float64, device=dev)
+    wp.launch(km.bounding_box, n, inputs=[x, rows], outputs=[box], device=dev)
+    lo, hi = np.split(box.numpy(), 2)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise FloatingPointError("aggregation_maps: non-finite point positions")
+    h = AGGREGATE_CELL * spacing
+    while True:  # a sparse cloud in a large box: coarser cells rather than a huge grid
+        dims = (np.floor((hi - lo) / h) + 1).astype(np.int64)
+        if np.prod(dims) <= GRID_LIMIT * n + 4096:
+            break
+        h *= 2.0
+    cell = wp.empty(n, dtype=wp.vec3i, device=dev)
+    wp.launch(km.bin_points, n, inputs=[x, rows, wp.vec3d(*lo), wp.float64(1.0 / h)], outputs=[cell], device=dev)
+    maps = []
+    while n > coarsest and len(maps) < max_levels:
+        if maps:  # the cells of this level are the previous level's halved
+            halved = wp.empty(n, dtype=wp.vec3i, device=dev)
+            wp.launch(km.halve_cells, n, inputs=[cell], outputs=[halved], device=dev)
+            cell, dims = halved, (dims + 1) // 2
+        total = int(np.prod(dims))
+        key = wp.empty(n, dtype=wp.int32, device=dev)
+        occupied = wp.zeros(total, dtype=wp.int32, device=dev)
+        wp.launch(km.mark_cells, n, inputs=[cell, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
+        first = wp.empty(total, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(occupied, first, inclusive=False)
+        nc = int(first[total - 1 : total].numpy()[0] + occupied[total - 1 : total].numpy()[0])
+        if nc > STALL * n:
+            break
+        agg = wp.empty(n, dtype=wp.int32, device=dev)
+        coarse_cell = wp.empty(nc, dtype=wp.vec3i, device=dev)
+        wp.launch(km.assign_aggregates, n, inputs=[key, first, cell], outputs=[agg, coarse_cell], device=dev)
+        maps.append((agg, nc))
+        cell, n = coarse_cell, nc
+    return maps
+
+
+def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
+    """(P^T A P, R = P^T) as ``warp.sparse`` matrices for the piecewise-constant P of ``agg``:
+    the entries of A summed over pairs of aggregates (``bsr_set_from_triplets`` sums duplicates)."""
+    dev = A.device
+    n = A.nrow
+    nnz = A.nnz_sync()
+    rows = A.uncompress_rows()[:nnz]
+    r_c = wp.empty(nnz, dtype=wp.int32, device=dev)
+    c_c = wp.empty(nnz, dtype=wp.int32, device=dev)
+    wp.launch(km.coarse_entries, nnz, inputs=[rows, A.columns, agg], outputs=[r_c, c_c], device=dev)
+    Ac = wps.bsr_zeros(nc, nc, wp.float64, device=dev)
+    wps.bsr_set_from_triplets(Ac, r_c, c_c, A.values[:nnz], prune_numerical_zeros=False)
+    fine = wp.empty(n, dtype=wp.int32, device=dev)
+    wp.launch(km.index_range, n, outputs=[fine], device=dev)
+    R = wps.bsr_zeros(nc, n, wp.float64, device=dev)
+    wps.bsr_set_from_triplets(R, agg, fine, wp.full(n, 1.0, dtype=wp.float64, device=dev), prune_numerical_zeros=False)
+    return Ac, R
+
+
+def galerkin_scipy(S: sp.csr_matrix, agg: np.ndarray, nc: int) -> tuple:
+    """The same (P^T A P, P^T) with SciPy (the CPU path)."""
+    n = S.shape[0]
+    P = sp.csr_matrix((np.ones(n), (np.arange(n), agg)), shape=(n, nc))
+    R = P.T.tocsr()
+    return (R @ S @ P).tocsr(), R
+
+
+class _Level:
+    __slots__ = ("A", "dinv", "R", "agg", "dense", "x", "r", "t")
+
+
+class AggregationAMG:
+    """V-cycle preconditioner for ``A x = b`` on a particle cloud (see the module doc).
+
+    Args:
+        A: compact scalar ``warp.sparse`` matrix (rows sorted), e.g. the PPE of
+            :class:`warp_lsmps.pressure.PressureSystem`.
+        x: positions of the cloud's points [m] (``vec3d``, on A's device).
+        rows: index into x of each unknown (int32, length A.nrow).
+        spacing: particle spacing l0 [m].
+        galerkin: ``"auto"`` (SciPy for the CPU device, Warp on CUDA), ``"warp"`` or ``"scipy"``
+            (CPU only): where the coarse matrices are built and the cycle runs.
+    """
+
+    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, galerkin: str = "auto", coarsest: int = COARSEST):
+        if galerkin not in ("auto", "warp", "scipy"):
+            raise ValueError(f"galerkin must be 'auto', 'warp' or 'scipy'; got {galerkin!r}")
+        if rows.shape[0] != A.nrow or A.nrow != A.ncol:
+            raise ValueError(f"rows must index the {A.nrow} unknowns of a square matrix; got {rows.shape[0]} rows for a {A.shape} matrix")
+        self.device = A.device
+        self.host = galerkin == "scipy" or (galerkin == "auto" and self.device.is_cpu)
+        if self.host and self.device.is_cuda:
+            raise ValueError("galerkin 'scipy' runs on the CPU device only")
+        self.shape = A.shape
+        maps = aggregation_maps(x, rows, spacing, coarsest=coarsest)
+        self.levels = []
+        mat = _host_csr(A).copy() if self.host else A
+        for agg, nc in maps:
+            L = _Level()
+            L.A = mat
+            if self.host:
+                L.agg = agg.numpy().copy()
+                d = mat.diagonal()
+                L.dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
+                mat, L.R = galerkin_scipy(mat, L.agg, nc)
+            else:
+                L.agg = agg
+                L.dinv = wp.empty(mat.nrow, dtype=wp.float64, device=self.device)
+                wp.launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[L.dinv], device=self.device)
+                mat, L.R = galerkin_warp(mat, agg, nc)
+            L.dense = None
+            self.levels.append(L)
+        last = _Level()
+        last.A, last.R, last.agg = mat, None, None
+        n_last = mat.shape[0]
+        if n_last > DENSE_MAX:  # coarsening stalled far above COARSEST: smooth only there
+            last.dense = None
+            if self.host:
+                d = mat.diagonal()
+                last.dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
+            else:
+                last.dinv = wp.empty(n_last, dtype=wp.float64, device=self.device)
+                wp.launch(km.safe_inverse, n_last, inputs=[wps.bsr_get_diag(mat)], outputs=[last.dinv], device=self.device)
+        else:
+            inv = _dense_inverse(mat if self.host else _host_csr(mat))
+            last.dense = inv if self.host else wp.array(inv, dtype=wp.float64, device=self.device)
+        self.levels.append(last)
+        if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)
+            for k, L in enumerate(self.levels):
+                m = L.A.nrow
+                L.x = wp.zeros(m, dtype=wp.float64, device=self.device)
+                L.t = wp.zeros(m, dtype=wp.float64, device=self.device)
+                L.r = wp.zeros(m, dtype=wp.float64, device=self.device) if k else None
+            self._out = wp.zeros(self.shape[0], dtype=wp.float64, device=self.device)
+
+    @property
+    def sizes(self) -> list:
+        """Unknowns per level, finest first."""
+        return [L.A.shape[0] for L in self.levels]
+
+    # ---------------------------------------------------------------- SciPy (CPU) cycle
+
+    def _cycle_host(self, k: int, r: np.ndarray) -> np.ndarray:
+        L = self.levels[k]
+        if L.dense is not None:
+            return L.dense @ r
+        x = JACOBI_WEIGHT * L.dinv * r
+        if L.R is None:  # stalled coarsest level: smoothing only
+            for _ in range(4 * SWEEPS - 1):
+                x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
+            return x
+        for _ in range(SWEEPS - 1):
+            x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
+        xc = self._cycle_host(k + 1, L.R @ (r - L.A @ x))
+        x += OVER_CORRECTION * xc[L.agg]
+        for _ in range(SWEEPS):
+            x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
+        return x
+
+    def apply_host(self, r: np.ndarray) -> np.ndarray:
+        """z = M r (CPU path, numpy in and out)."""
+        if not self.host:
+            raise RuntimeError("apply_host needs the SciPy hierarchy (galerkin='scipy' on the CPU device)")
+        return self._cycle_host(0, np.asarray(r, dtype=np.float64))
+
+    def scipy_operator(self) -> spla.LinearOperator:
+        """The cycle as the ``M`` of ``scipy.sparse.linalg.bicgstab`` (a Warp hierarchy on the CPU
+        device runs its own cycle on zero-copy arrays)."""
+        if self.host:
+            return spla.LinearOperator(self.shape, matvec=self.apply_host, dtype=np.float64)
+        if self.device.is_cuda:
+            raise RuntimeError("scipy_operator runs on the CPU device only")
+
+        def matvec(r):
+            z = wp.zeros(self.shape[0], dtype=wp.float64, device=self.device)
+            self.apply(wp.array(np.ascontiguousarray(r, dtype=np.float64), dtype=wp.float64, device=self.device), z)
+            return z.numpy()
+
+        return spla.LinearOperator(self.shape, matvec=matvec, dtype=np.float64)
+
+    # ---------------------------------------------------------------- Warp cycle
+
+    def _residual(self, L: _Level, r: wp.array, x: wp.array):
+        wp.copy(L.t, r)
+        wps.bsr_mv(L.A, x, L.t, alpha=-1.0, beta=1.0)  # t = r - A x
+
+    def _cycle_warp(self, k: int, r: wp.array, x: wp.array):
+        L, dev = self.levels[k], self.device
+        if L.dense is not None:
+            wp.launch(km.dense_matvec, L.A.nrow, inputs=[L.dense, r], outputs=[x], device=dev)
+            return
+        w = wp.float64(JACOBI_WEIGHT)
+        wp.launch(km.jacobi_start, L.A.nrow, inputs=[r, L.dinv, w], outputs=[x], device=dev)
+        pre = 4 * SWEEPS - 1 if L.R is None else SWEEPS - 1
+        for _ in range(pre):
+            self._residual(L, r, x)
+            wp.launch(km.jacobi_correct, L.A.nrow, inputs=[L.t, L.dinv, w], outputs=[x], device=dev)
+        if L.R is None:
+            return
+        self._residual(L, r, x)
+        C = self.levels[k + 1]
+        wps.bsr_mv(L.R, L.t, C.r, alpha=1.0, beta=0.0)
+        self._cycle_warp(k + 1, C.r, C.x)
+        wp.launch(km.prolong_add, L.A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[x], device=dev)
+        for _ in range(SWEEPS):
+            self._residual(L, r, x)
+            wp.launch(km.jacobi_correct, L.A.nrow, inputs=[L.t, L.dinv, w], outputs=[x], device=dev)
+
+    def apply(self, r: wp.array, z: wp.array):
+        """z = M r (Warp path; r and z distinct arrays on the device)."""
+        if self.host:
+            raise RuntimeError("apply needs the Warp hierarchy (galerkin='warp' or a CUDA device)")
+        self._cycle_warp(0, r, z)
+
+    def _matvec(self, x, y, z, alpha, beta):
+        if float(alpha) == 1.0 and float(beta) == 0.0 and z.ptr != x.ptr:
+            self._cycle_warp(0, x, z)
+            return
+        self._cycle_warp(0, x, self._out)
+        wp.launch(km.combine, z.shape[0], inputs=[self._out, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
+
+    def _matvec_host(self, x, y, z, alpha, beta):
+        out = float(alpha) * self.apply_host(x.numpy())
+        if float(beta) != 0.0:
+            out += float(beta) * y.numpy()
+        z.numpy()[:] = out  # zero-copy on the CPU device
+
+    def operator(self) -> wpl.LinearOperator:
+        """The cycle as the ``M`` of ``warp.optim.linear.bicgstab`` (graph-capturable on CUDA; a
+        SciPy hierarchy on the CPU device runs its own cycle on zero-copy views)."""
+        return wpl.LinearOperator(self.shape, wp.float64, self.device, self._matvec_host if self.host else self._matvec)
