@@ -40,7 +40,7 @@ from .kernels import multigrid as km
 __all__ = ["AggregationAMG", "AGGREGATE_CELL", "COARSEST", "OVER_CORRECTION"]
 
 AGGREGATE_CELL = 2.0  #: side of the level-0 aggregation cells, in particle spacings (about 4 particles in 2D, 8 in 3D)
-COARSEST = 400  #: a level with at most this many unknowns is solved with its dense inverse
+COARSEST = 200  #: a level with at most this many unknowns is solved with its dense inverse (1 ms on one core at 200, 6 ms at 400)
 DENSE_MAX = 4000  #: largest coarsest level inverted densely (when coarsening stalls above COARSEST)
 MAX_LEVELS = 20
 STALL = 0.9  #: a coarsening that keeps more than this fraction of the unknowns ends the hierarchy
