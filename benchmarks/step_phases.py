@@ -25,7 +25,9 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   (12 B per non-zero: value and column; 20 B per row: offset, x, y) plus 2 preconditioner
   applications (24 B per row), 5 dot products (16 B per row) and 6 axpy-type updates (24 B per row):
   24 nnz + 312 n bytes; ``ppe_effective_GBps`` = bytes / time per iteration; ``peak_GBps`` of the
-  device where known (HBM of the H100 SXM 3350 GB/s, H200 4800 GB/s; null for the CPU).
+  device where known (HBM of the H100 SXM 3350 GB/s, H200 4800 GB/s; null for the CPU). The model
+  is Jacobi's: with the multigrid preconditioner (``ppe_preconditioner`` "amg", the default from
+  2000 unknowns; ``--preconditioner jacobi`` for the old solve) both are null.
 
 Cases (``--cases``, default all, small to large): rotating_cylinder_coarse (l0 = 5 mm),
 dam_break_1e4, rod_climbing_wb_coarse (W-B, Omega = 5, l0 = 1.25 mm), rotating_cylinder
@@ -170,9 +172,9 @@ def peak_gbps(name: str):
     return next((v for k, v in PEAK_GBPS.items() if k in name), None)
 
 
-def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds) -> dict:
+def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto") -> dict:
     case = CASES[name]()
-    sim = Simulation(case, device=dev, profile_phases=True)
+    sim = Simulation(case, device=dev, profile_phases=True, preconditioner=preconditioner)
     t_warm = 0.0
     for _ in range(warmup):
         t0 = time.perf_counter()
@@ -197,7 +199,8 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds) -> dict:
     nnz = int(system.matrix.nnz_sync())
     iters = float(np.mean(ppe))
     per_iter = times["seconds"]["ppe_solve"] / n / iters if iters > 0 else None
-    bytes_iter = 24 * nnz + 312 * unknowns
+    jacobi = system.preconditioner == "jacobi"
+    bytes_iter = 24 * nnz + 312 * unknowns if jacobi else None  # the byte model is Jacobi-BiCGSTAB's
     dname = device_name(dev)
     return {
         "case": name,
@@ -221,7 +224,8 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds) -> dict:
         "viscous_iterations": float(np.mean(visc)),
         "ppe_ms_per_iteration": None if per_iter is None else 1e3 * per_iter,
         "ppe_bytes_per_iteration": bytes_iter,
-        "ppe_effective_GBps": None if per_iter is None else bytes_iter / per_iter / 1e9,
+        "ppe_effective_GBps": None if (per_iter is None or not jacobi) else bytes_iter / per_iter / 1e9,
+        "ppe_preconditioner": system.preconditioner,
         "peak_GBps": peak_gbps(dname),
         "backend": "warp" if wp.get_device(dev).is_cuda else "scipy",
         "warp": wp.config.version,
@@ -252,6 +256,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--max-case-seconds", type=float, default=None, help="cap on the timed steps' wall time per case, from the last warm-up step")
     ap.add_argument("--ratio", nargs=2, metavar=("CPU_JSONL", "CUDA_JSONL"))
+    ap.add_argument("--preconditioner", default="auto", help="of the PPE solve: auto (multigrid from 2000 unknowns), amg, jacobi")
     args = ap.parse_args(argv)
     if args.ratio:
         ratio(*args.ratio)
@@ -267,7 +272,7 @@ def main(argv=None) -> int:
     status = 0
     for name in names:
         try:
-            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds)
+            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner)
         except Exception as exc:  # a failing case still leaves the others' lines
             line, status = {"case": name, "device": args.device, "error": f"{type(exc).__name__}: {exc}"}, 1
         print(json.dumps(line), flush=True)

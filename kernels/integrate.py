@@ -285,6 +285,227 @@ def wall_clearance_push(
     push[i] = q
 
 
+# ---------------------------------------------------------------- projection on the device (seed eq. 8)
+
+
+@wp.kernel
+def projected_velocity(u_star: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, nf: int, ne: int, wall: wp.array[wp.float64], out: wp.array[wp.float64]):
+    """u~ = u* - coef d_c P at the particles (coef = dt / rho; c = -1: the swirl, no in-plane
+    gradient), u* at the surface nodes, and the walls' prescribed u_w^{k+1} (wall[i - ne])."""
+    i = wp.tid()
+    if i < nf:
+        v = u_star[i]
+        if c >= 0:
+            v = v - coef * grad_p[i][c]
+        out[i] = v
+    elif i < ne:
+        out[i] = u_star[i]
+    else:
+        out[i] = wall[i - ne]
+
+
+@wp.kernel
+def planar_divergence(Da: wp.array[vec5], Db: wp.array[vec5], out: wp.array[wp.float64]):
+    """div u = d_x u_x + d_y u_y from the velocity components' stencil results."""
+    i = wp.tid()
+    out[i] = Da[i][0] + Db[i][1]
+
+
+@wp.kernel
+def max_abs(a: wp.array[wp.float64], out: wp.array[wp.float64]):
+    """out[0] = max |a| (out initialised to 0; NaN entries propagate as NaN)."""
+    i = wp.tid()
+    v = wp.abs(a[i])
+    if wp.isnan(v):
+        out[0] = v
+    else:
+        wp.atomic_max(out, 0, v)
+
+
+# ---------------------------------------------------------------- displacement on the device (METHOD.md §3.3, §4.7)
+
+
+@wp.func
+def mirrored(p: wp.vec3d, p0: wp.vec2d, n: wp.vec2d):
+    """Mirror image of p across the wall line through p0 with normal n (METHOD.md §3.3 ghosts)."""
+    d = -((p[0] - p0[0]) * n[0] + (p[1] - p0[1]) * n[1])
+    return wp.vec3d(p[0] + (wp.float64(2.0) * d) * n[0], p[1] + (wp.float64(2.0) * d) * n[1], p[2])
+
+
+@wp.func
+def in_ghost_band(p: wp.vec3d, p0: wp.vec2d, n: wp.vec2d, t: wp.vec2d, length: wp.float64, re: wp.float64):
+    """True where p lies within r_e in front of the wall line (0 < d < r_e, -r_e < s < length + r_e):
+    the points that have a shifting ghost across it (``Simulation._mirror``)."""
+    ds = wall_frame(wp.vec2d(p[0], p[1]), p0, n, t)
+    return ds[0] > wp.float64(0.0) and ds[0] < re and ds[1] > -re and ds[1] < length + re
+
+
+@wp.func
+def near_ghosts(x: wp.vec3d, p0: wp.vec2d, n: wp.vec2d, t: wp.vec2d, length: wp.float64, re: wp.float64):
+    """False where no mirror ghost across the wall line can lie within r_e of x: a ghost lies behind
+    the line at d in (0, r_e) with s in (-r_e, length + r_e), so x must have |d| < r_e and
+    -2 r_e < s < length + 2 r_e (a cheap skip of the mirrored query, not an approximation)."""
+    ds = wall_frame(wp.vec2d(x[0], x[1]), p0, n, t)
+    return wp.abs(ds[0]) < re and ds[1] > wp.float64(-2.0) * re and ds[1] < length + wp.float64(2.0) * re
+
+
+@wp.func
+def concentration_term(xi: wp.vec3d, xj: wp.vec3d, re: wp.float64):
+    """w'(r) (x_i - x_j) / r of the concentration gradient (METHOD.md §3.3), zero outside (0, r_e)."""
+    d = xi - xj
+    r = wp.length(d)
+    out = wp.vec3d()
+    if r > wp.float64(0.0) and r < re:
+        dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
+        out = (dw / r) * d
+    return out
+
+
+@wp.kernel
+def shift_gradient(
+    grid: wp.uint64,
+    src: wp.array[wp.vec3d],
+    p0: wp.array[wp.vec2d],
+    normal: wp.array[wp.vec2d],
+    tangent: wp.array[wp.vec2d],
+    length: wp.array[wp.float64],
+    re: wp.float64,
+    inv_n0: wp.float64,
+    grad_c: wp.array[wp.vec3d],
+):
+    """grad C_i of ``concentration_gradient`` over the source points and their mirror ghosts,
+    without building the ghosts: the ghost M_k p of a source p in wall k's band lies within r_e of
+    x_i exactly when p lies within r_e of M_k x_i (a reflection is an isometry and its own inverse),
+    so the ghosts are found by querying the grid of the sources at M_k x_i; the second generation
+    M_m M_k p (p in band k, M_k p in band m, m > k: the corners between two walls) at M_k M_m x_i.
+    The same terms as the explicit ghosts of ``Simulation._shift``, summed in another order."""
+    i = wp.tid()
+    xi = src[i]
+    acc = wp.vec3d()
+    for j in wp.hash_grid_query(grid, xi, re):
+        if j != i:
+            acc += concentration_term(xi, src[j], re)
+    nw = p0.shape[0]
+    for k in range(nw):
+        if not near_ghosts(xi, p0[k], normal[k], tangent[k], length[k], re):
+            continue
+        q = mirrored(xi, p0[k], normal[k])
+        for j in wp.hash_grid_query(grid, q, re):
+            p = src[j]
+            if in_ghost_band(p, p0[k], normal[k], tangent[k], length[k], re):
+                acc += concentration_term(xi, mirrored(p, p0[k], normal[k]), re)
+        for m in range(k + 1, nw):
+            if not near_ghosts(xi, p0[m], normal[m], tangent[m], length[m], re):
+                continue
+            q2 = mirrored(mirrored(xi, p0[m], normal[m]), p0[k], normal[k])
+            for j in wp.hash_grid_query(grid, q2, re):
+                p = src[j]
+                if in_ghost_band(p, p0[k], normal[k], tangent[k], length[k], re):
+                    g = mirrored(p, p0[k], normal[k])
+                    if in_ghost_band(g, p0[m], normal[m], tangent[m], length[m], re):
+                        acc += concentration_term(xi, mirrored(g, p0[m], normal[m]), re)
+    grad_c[i] = inv_n0 * acc
+
+
+@wp.kernel
+def shift_displacement(
+    grad_c: wp.array[wp.vec3d],
+    u0: wp.array[wp.float64],
+    u1: wp.array[wp.float64],
+    dt: wp.float64,
+    coeff: wp.float64,
+    d_min: wp.float64,
+    distance: wp.array[wp.float64],
+    closest: wp.array[wp.int32],
+    seg_n: wp.array[wp.vec2d],
+    near: wp.float64,
+    cap: wp.float64,
+    shift: wp.array[wp.vec2d],
+):
+    """Fickian shift dr = -D grad C, D = max(A l0 |u| dt, D_min) (coeff = A l0, METHOD.md §3.3),
+    its component along the surface normal removed within ``near`` (r_e) of the surface mesh,
+    |dr| capped at ``cap``. A point without a closest segment (no surface) keeps the whole shift."""
+    i = wp.tid()
+    speed = wp.sqrt(u0[i] * u0[i] + u1[i] * u1[i])
+    D = wp.max(coeff * speed * dt, d_min)
+    g = grad_c[i]
+    dr = wp.vec2d(-D * g[0], -D * g[1])
+    k = closest[i]
+    if k >= 0 and distance[i] > -near:
+        n = seg_n[k]
+        dn = dr[0] * n[0] + dr[1] * n[1]
+        dr = wp.vec2d(dr[0] - dn * n[0], dr[1] - dn * n[1])
+    mag = wp.sqrt(dr[0] * dr[0] + dr[1] * dr[1])
+    if mag > cap:
+        dr = (cap / mag) * dr
+    shift[i] = dr
+
+
+@wp.kernel
+def plane_points(x: wp.array[wp.vec3d], out: wp.array[wp.vec2d]):
+    """(x, y) of (x, y, 0) points."""
+    i = wp.tid()
+    out[i] = wp.vec2d(x[i][0], x[i][1])
+
+
+@wp.kernel
+def advected_points(x: wp.array[wp.vec3d], u0: wp.array[wp.float64], u1: wp.array[wp.float64], dt: wp.float64, shift: wp.array[wp.vec2d], dr: wp.array[wp.vec2d], moved: wp.array[wp.vec2d]):
+    """dr = dt u + shift (quasi-Lagrangian, METHOD.md §3.2; dt = 0 leaves the velocity part out)
+    and the moved point x + dr."""
+    i = wp.tid()
+    d = wp.vec2d(dt * u0[i], dt * u1[i]) + shift[i]
+    dr[i] = d
+    moved[i] = wp.vec2d(x[i][0] + d[0], x[i][1] + d[1])
+
+
+@wp.kernel
+def surface_clearance_push(distance: wp.array[wp.float64], closest: wp.array[wp.int32], seg_n: wp.array[wp.vec2d], clearance: wp.float64, dr: wp.array[wp.vec2d]):
+    """dr += the keep-inside push of ``surface.keep_inside``: a point closer than ``clearance`` to
+    the moved surface mesh (distance from ``polyline_distance`` of x + dr), or outside it, moves
+    along the closest segment's normal to ``clearance`` inside. A point without a closest segment
+    and a finite distance (a non-finite position) becomes NaN, for the guards to stop the run."""
+    i = wp.tid()
+    d = distance[i]
+    k = closest[i]
+    if k < 0:
+        nan = wp.float64(wp.nan)
+        dr[i] = wp.vec2d(nan, nan)
+    elif d > -clearance:
+        n = seg_n[k]
+        dr[i] = dr[i] + wp.vec2d(-(d + clearance) * n[0], -(d + clearance) * n[1])
+
+
+@wp.kernel
+def wall_clearance_apply(
+    x: wp.array[wp.vec3d],
+    p0: wp.array[wp.vec2d],
+    normal: wp.array[wp.vec2d],
+    tangent: wp.array[wp.vec2d],
+    length: wp.array[wp.float64],
+    clearance: wp.float64,
+    axis_clearance: wp.float64,
+    dr: wp.array[wp.vec2d],
+    dr3: wp.array[wp.vec3d],
+):
+    """dr += the push of ``wall_clearance_push`` at x + dr, then (axis_clearance > 0: axisymmetric)
+    the reflection r -> 2 r_min - r of points that would come closer than r_min to the axis;
+    dr3 = (dr, 0) for the remap."""
+    i = wp.tid()
+    p = wp.vec2d(x[i][0] + dr[i][0], x[i][1] + dr[i][1])
+    q = wp.vec2d()
+    for k in range(p0.shape[0]):
+        ds = wall_frame(p + q, p0[k], normal[k], tangent[k])
+        if ds[0] < clearance and ds[1] > wp.float64(0.0) and ds[1] < length[k]:
+            q = q - (clearance - ds[0]) * normal[k]
+    d = dr[i] + q
+    if axis_clearance > wp.float64(0.0):
+        r_new = x[i][0] + d[0]
+        if r_new < axis_clearance:
+            d = wp.vec2d(d[0] + wp.float64(2.0) * (axis_clearance - r_new), d[1])
+    dr[i] = d
+    dr3[i] = wp.vec3d(d[0], d[1], wp.float64(0.0))
+
+
 # ------------------------------------------------------------------ implicit viscosity (METHOD.md §3.4)
 
 VISCOUS_PLANAR = wp.constant(0)  #: d_xx + d_yy

@@ -100,6 +100,18 @@ class NeighborSearch:
             self._grid_dims = dims
         return self._grid
 
+    def grid_over(self, points: wp.array) -> wp.HashGrid:
+        """The hash grid (cell r_e) built over ``points`` (``wp.array[wp.vec3d]``, unshifted: Warp's
+        grid finds points at any coordinate, NOTES §1.2), for kernels that query it themselves
+        (e.g. the mirrored shifting ghosts, ``kernels.integrate.shift_gradient``). The grid is this
+        search's own, reused by the next :meth:`build`."""
+        lo, hi = self._bounds(points)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("point coordinates must be finite")
+        grid = self._grid_for(hi - lo + 2.0 * self.re, points.shape[0])
+        grid.build(points, self.re)
+        return grid
+
     def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None) -> NeighborList:
         """Neighbour lists of ``queries`` among ``sources``.
 

@@ -130,4 +130,5 @@ class PressureSystem:
             amg = self._amg
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg)
         wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
+        self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return dw.numpy(), report

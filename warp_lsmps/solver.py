@@ -39,6 +39,7 @@ from .kernels import lsmps as kls
 from .kernels import stress as kst
 from .neighbors import NeighborSearch, close_pair_drops, empty_discs
 from .phases import PhaseClock
+from .displacement import device_displacement
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
@@ -338,6 +339,10 @@ class Simulation:
     #: :func:`warp_lsmps.viscosity.viscous_operator`, ``sp.bmat``) instead of on the device; the
     #: same matrices to round-off, kept as the tests' reference
     _viscous_reference = False
+    #: compute the displacement (shift, keep-inside, wall clearance) with the host path (numpy and
+    #: explicit shifting ghosts) instead of :func:`warp_lsmps.displacement.device_displacement`;
+    #: the same displacements to round-off, kept as the tests' reference (periodic cases use it)
+    _displacement_reference = False
 
     def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False, preconditioner: str = "auto"):
         if displacement not in DISPLACEMENTS:
@@ -634,13 +639,13 @@ class Simulation:
 
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
-        div_star = self._divergence(vel, u_star, r_all, nf, zero)
+        div_star = self._divergence(vel, u_star, r_all, nf, zero).numpy()
         unknown = self._pressure_unknowns(kind, ns)
         system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner)
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
-        speed = max(float(np.max(np.abs(np.concatenate([a.numpy()[:nf] for a in u_star])), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
+        speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(int(unknown[:nf].sum()), 1))
         p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol)
         if not report.converged:
@@ -648,24 +653,20 @@ class Simulation:
 
         self._clock.mark("ppe_solve")
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
-        Dp_w = pres.apply(self._array(p_all), self._array(neumann))
-        Dp = Dp_w.numpy()
-        ut = [a.numpy() for a in u_star]
-        for c in range(2):
-            ut[c][:nf] -= dt / self.rho * Dp[:, c]
-        for c in comps:
-            ut[c][ne:] = vw[:, c]
-        u_tilde = [self._array(a) for a in ut]
+        Dp_w = pres.apply(system.pressure, self._array(neumann))
+        u_tilde = []
+        for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
+            out = wp.empty(len(pts), dtype=wp.float64, device=self.device)
+            wp.launch(ki.projected_velocity, len(pts), inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, self._array(vw[:, c])], outputs=[out], device=self.device)
+            u_tilde.append(out)
         us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0)[:, 0] for c in comps])
 
         self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
-        u_plane = np.column_stack(ut[:2])[:nf]
+        u_plane = np.column_stack([u_tilde[0].numpy()[:nf], u_tilde[1].numpy()[:nf]]) if (self._displacement_reference or self.periodic or self.convection != "eulerian") else None
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
-        dr = dt * u_plane if moving else np.zeros((nf, 2))
+        shifting = self.displacement in ("quasi-lagrangian", "ale")
         drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
-        if self.displacement in ("quasi-lagrangian", "ale"):
-            dr += self._shift(u_plane, dt, active)
         for end in (0, -1) if ns else ():
             tag = self.tags[end]
             if tag == NodeTag.CONTACT:
@@ -677,17 +678,29 @@ class Simulation:
                 drs[end] = 0.0
         # particles stay at least l0/2 inside the moved surface mesh (§4.7), off the walls and off
         # the axis; the remap absorbs these pushes like any other displacement (§3.2)
-        dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0, device=self.device)
-        dr += self._wall_clearance(self.x + dr)
-        if axi:
-            r_new = self.x[:, 0] + dr[:, 0]
-            rmin = AXIS_CLEARANCE * self.l0
-            dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
+        if self._displacement_reference or self.periodic:
+            dr = dt * u_plane if moving else np.zeros((nf, 2))
+            if shifting:
+                dr += self._shift(u_plane, dt, active)
+            dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0, device=self.device)
+            dr += self._wall_clearance(self.x + dr)
+            if axi:
+                r_new = self.x[:, 0] + dr[:, 0]
+                rmin = AXIS_CLEARANCE * self.l0
+                dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
+            dr_w = wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
+        else:  # the same on the device, from the step's device arrays (one download of dr)
+            dr, dr_w = device_displacement(
+                self._search, cloud.x, nf, ns, u_tilde[0], u_tilde[1], dt, moving=moving, shift=shifting,
+                shift_walls=self._shift_walls(active), surface=self.xs, surface_moved=self.xs + drs, walls=self.case.walls,
+                l0=self.l0, re=self.re, inv_n0=self._inv_n0, shift_coeff=SHIFT_A * self.l0, shift_d_min=SHIFT_D_MIN * self.l0**2,
+                shift_cap=SHIFT_CAP * self.l0, surface_clearance=0.5 * self.l0, wall_clearance=WALL_CLEARANCE * self.l0,
+                axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0,
+            )  # fmt: skip
 
         self._clock.mark("displacement")
         # 7. Taylor remap to r^{k+1} (seed eqs. 11-12)
-        dr_remap = dr if self.convection == "eulerian" else dr - dt * u_plane
-        drw = wp.array(np.column_stack([dr_remap, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
+        drw = dr_w if self.convection == "eulerian" else wp.array(np.column_stack([dr - dt * u_plane, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
         Dt = [vel[c].apply(u_tilde[c], zero, parity=PARITY[c] if axi else 1.0) for c in comps]
         new = []
         for c in comps:
@@ -700,7 +713,7 @@ class Simulation:
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, len(pts), zero) if self.polymer is not None else None
-        wp.launch(ki.taylor_remap, nf, inputs=[self._array(p_all[:nf]), Dp_w, wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)], outputs=[p_moved], device=self.device)
+        wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
         if not (np.all(np.isfinite(unew)) and np.all(np.isfinite(p_all)) and np.all(np.isfinite(drs))):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
@@ -735,7 +748,7 @@ class Simulation:
         self._diag = Diagnostics(
             time=self.time, dt=dt, step=self.steps,
             volume_error=(self.volume() - self.volume0) / self.volume0,
-            max_divergence=float(np.max(np.abs(div), initial=0.0)),
+            max_divergence=self._max_abs(div, nf),
             ppe_iterations=report.iterations, ppe_residual=report.residual,
             fallbacks=vel[0].fallback_counts(), bad_pressure_rows=system.bad_rows(),
             min_conformation_eigenvalue=min_eig, viscous_iterations=viscous_iterations, volume_corrected=volume_corrected,
@@ -1185,7 +1198,7 @@ class Simulation:
         return tau
 
     def _divergence(self, vel, U, r_all, nf, zero, D=None) -> np.ndarray:
-        """div u at the particles (seed eq. 7 source, METHOD.md §2.1).
+        """div u at the particles (seed eq. 7 source, METHOD.md §2.1), on the device.
 
         Axisymmetric: the conservative form (1/r) d_r (r u_r) + d_z u_z, with psi = r u_r (even
         across the axis) differentiated by the velocity stencil. Deviation from METHOD.md §2.4
@@ -1199,13 +1212,23 @@ class Simulation:
         if not self.axisymmetric:
             if D is None:
                 D = [vel[c].apply(U[c], zero) for c in range(2)]
-            return D[0].numpy()[:, 0] + D[1].numpy()[:, 1]
+            out = wp.empty(nf, dtype=wp.float64, device=self.device)
+            wp.launch(ki.planar_divergence, nf, inputs=[D[0], D[1]], outputs=[out], device=self.device)
+            return out
         psi = self._array(U[0].numpy() * r_all)
         D_psi = vel[0].apply(psi, zero, parity=1.0)
         D_z = D[1] if D is not None else vel[1].apply(U[1], zero, parity=PARITY[1])
         out = wp.empty(nf, dtype=wp.float64, device=self.device)
         wp.launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
-        return out.numpy()
+        return out
+
+    def _max_abs(self, a: wp.array, n: int) -> float:
+        """max |a[:n]| [units of a] by a device reduction (one scalar to the host; NaN if any is NaN)."""
+        if n == 0:
+            return 0.0
+        out = wp.zeros(1, dtype=wp.float64, device=self.device)
+        wp.launch(ki.max_abs, n, inputs=[a], outputs=[out], device=self.device)
+        return float(out.numpy()[0])
 
     def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
@@ -1217,10 +1240,8 @@ class Simulation:
         """Fickian shifting delta r = -D grad C (METHOD.md §3.3), with concentration-only mirror
         ghosts across the walls, the normal part removed within r_e of the surface, |dr| <= 0.1 l0."""
         nf = len(self.x)
-        walls = [w for k, w in enumerate(self.case.walls) if np.any(active[self.walls.wall == k])]
+        walls = self._shift_walls(active)
         src = np.vstack([self.x, self.xs])  # surface nodes too, so corners at a contact line stay uniform
-        if self.axisymmetric:  # the axis is a mirror line for the concentration too (§3.3)
-            walls.append(WallLine((0.0, 0.0), (0.0, 1.0e3), (-1.0, 0.0), name="axis"))
         near = wall_bands(src, walls, 0.0, self.re, self.re, self.device)  # within r_e in front of each wall
         first = [self._mirror(src[(near & (1 << k)) != 0], w) for k, w in enumerate(walls)]
         # a second generation across the later walls fills each corner between two walls once
@@ -1242,6 +1263,14 @@ class Simulation:
         cap = SHIFT_CAP * self.l0
         dr *= np.where(mag > cap, cap / np.where(mag > 0, mag, 1.0), 1.0)[:, None]
         return dr
+
+    def _shift_walls(self, active: np.ndarray) -> list:
+        """The wall lines the shifting ghosts mirror across (METHOD.md §3.3): those with an active
+        wall node, and in axisymmetric geometry the axis, a mirror line for the concentration too."""
+        walls = [w for k, w in enumerate(self.case.walls) if np.any(active[self.walls.wall == k])]
+        if self.axisymmetric:
+            walls.append(WallLine((0.0, 0.0), (0.0, 1.0e3), (-1.0, 0.0), name="axis"))
+        return walls
 
     def _mirror(self, points: np.ndarray, wall) -> np.ndarray:
         """Mirror images across a wall line of the points within r_e of it (shifting ghosts, §3.3)."""

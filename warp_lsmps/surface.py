@@ -270,6 +270,44 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     return sign * dist[idx, j], seg_n[k]
 
 
+def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: bool = False, candidates: int = 8) -> tuple:
+    """:func:`signed_distance` of device points (``wp.array[wp.vec2d]``) without a host round trip
+    on CUDA: ``(distance wp.array[float64], closest segment wp.array[int32], segment normals
+    wp.array[vec2d])``, all on the points' device (the normal of point i is normals[closest[i]];
+    closest = -1 for a non-finite point). On the CPU device the k-d tree candidates of the host
+    path are taken from the zero-copy view, so both give the results of ``signed_distance``.
+    Needs a polyline (at least 2 nodes)."""
+    device = points.device
+    if len(nodes) < 2:
+        raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
+    a = nodes if closed else nodes[:-1]
+    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
+    t = b - a
+    length2 = np.sum(t * t, axis=1)
+    seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
+    n = points.shape[0]
+    seg = None
+    if device.is_cpu and n:
+        host = points.numpy()
+        finite = np.all(np.isfinite(host), axis=1)
+        query = host if np.all(finite) else np.where(finite[:, None], host, 0.0)
+        seg = _candidate_segments(query, nodes, len(a), closed, candidates, length2)
+    cand = wp.array(np.ascontiguousarray(seg, dtype=np.int32), dtype=wp.int32, device=device) if seg is not None else wp.zeros((1, 1), dtype=wp.int32, device=device)
+    vec = lambda v: wp.array(np.ascontiguousarray(v, dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
+    normals = vec(seg_n)
+    dist = wp.empty(n, dtype=wp.float64, device=device)
+    closest = wp.empty(n, dtype=wp.int32, device=device)
+    if n:
+        wp.launch(
+            kint.polyline_distance, n,
+            inputs=[points, vec(a), vec(t), normals, wp.array(length2, dtype=wp.float64, device=device), cand, 0 if seg is None else seg.shape[1]],
+            outputs=[dist, closest], device=device,
+        )  # fmt: skip
+    if device.is_cpu and n:  # the k-d tree needed finite points: a non-finite one is lost, as on CUDA
+        closest.numpy()[~finite] = -1
+    return dist, closest, normals
+
+
 def _candidate_segments(points: np.ndarray, nodes: np.ndarray, nseg: int, closed: bool, candidates: int, length2: np.ndarray) -> np.ndarray | None:
     """The segments on both sides of each point's ``candidates`` nearest nodes ``(N, 2 candidates)``,
     or None where every segment must be measured (:func:`signed_distance`). The search assumes
