@@ -39,23 +39,30 @@ def halve_cells(cell: wp.array(dtype=wp.vec3i), out: wp.array(dtype=wp.vec3i)):
 
 
 @wp.kernel
-def mark_cells(cell: wp.array(dtype=wp.vec3i), dims: wp.vec3i, key: wp.array(dtype=wp.int32), occupied: wp.array(dtype=wp.int32)):
-    """Linear cell index of each unknown and the occupancy flag of each cell of the dense grid."""
+def mark_cells(cell: wp.array(dtype=wp.vec3i), block: wp.array(dtype=wp.int32), dims: wp.vec3i, key: wp.array(dtype=wp.int32), occupied: wp.array(dtype=wp.int32)):
+    """Linear index of each unknown's (cell, block) in the dense grid of cells x blocks (the block
+    of a stacked system, e.g. the velocity components solved together, is never merged), and the
+    occupancy flag of each."""
     i = wp.tid()
     c = cell[i]
-    k = c[0] + dims[0] * (c[1] + dims[1] * c[2])
+    k = c[0] + dims[0] * (c[1] + dims[1] * (c[2] + dims[2] * block[i]))
     key[i] = k
     occupied[k] = 1
 
 
 @wp.kernel
-def assign_aggregates(key: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), cell: wp.array(dtype=wp.vec3i), agg: wp.array(dtype=wp.int32), coarse_cell: wp.array(dtype=wp.vec3i)):
-    """Aggregate of each unknown (the rank of its cell among the occupied ones, from the exclusive
-    scan ``first``) and the cell of each aggregate (every member writes the same value)."""
+def assign_aggregates(
+    key: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), cell: wp.array(dtype=wp.vec3i), block: wp.array(dtype=wp.int32),
+    agg: wp.array(dtype=wp.int32), coarse_cell: wp.array(dtype=wp.vec3i), coarse_block: wp.array(dtype=wp.int32),
+):
+    """Aggregate of each unknown (the rank of its (cell, block) among the occupied ones, from the
+    exclusive scan ``first``) and the cell and block of each aggregate (every member writes the
+    same values)."""
     i = wp.tid()
     a = first[key[i]]
     agg[i] = a
     coarse_cell[a] = cell[i]
+    coarse_block[a] = block[i]
 
 
 @wp.kernel

@@ -135,3 +135,41 @@ def test_bad_preconditioner_is_rejected_by_name():
         PressureSystem(sys_.stencil, np.ones(sys_.stencil.cloud.n_real, dtype=bool), preconditioner="ilu")
     with pytest.raises(ValueError, match="spacing must be a length"):
         aggregation_maps(sys_.stencil.cloud.x, sys_.row_point, 0.0)
+
+
+def test_viscous_multigrid_keeps_the_components_apart_and_cuts_the_iterations():
+    """The coupled in-plane backward-Euler system (1 - nu dt L) [u_a; u_b] = b of the rotating
+    cylinder (3200 particles, 6400 unknowns, tangential stress coupling in the surface rows) at
+    nu dt = 1000 l0^2 (a polymer melt's Laplacian-dominated regime): multigrid and Jacobi reach the
+    same solution (both to VISCOUS_TOL = 1e-10; the matrix is well conditioned, so 1e-8 of the
+    solution's size bounds their difference), multigrid in at most a quarter of the iterations
+    (measured 10 against 130), and no aggregate mixes the two components."""
+    from test_viscosity import _frozen_step_operators
+    from warp_lsmps.cases import rotating_cylinder
+    from warp_lsmps.linear_solvers import solve
+    from warp_lsmps.solver import Simulation
+    from warp_lsmps.viscosity import VISCOUS_TOL, viscous_multigrid, viscous_system
+
+    sim = Simulation(rotating_cylinder.make(l0=2.5e-3), device=DEVICE)
+    sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    _, vw, _, visc, fit = _frozen_step_operators(sim)
+    nu_dt = 1000.0 * sim.l0**2
+    rng = np.random.default_rng(7)
+    known = [np.concatenate([np.zeros(nf + ns), rng.normal(size=len(vw))]) for _ in range(2)]
+    ue = rng.normal(size=2 * nf)
+    blocks, surface, surface_rhs = sim._coupled_rows(visc, fit, nf, ns)
+    A, b = viscous_system(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=DEVICE)
+    M = viscous_multigrid(blocks, A, nu_dt)
+    assert M is not None and len(M.sizes) >= 3
+    first = M.levels[0].agg if M.host else M.levels[0].agg.numpy()
+    assert not set(first[:nf]) & set(first[nf:])  # the components' aggregates are disjoint
+    out = {}
+    for name, pc in (("jacobi", None), ("amg", M)):
+        x = wp.array(ue.copy(), dtype=wp.float64, device=DEVICE)
+        rep = solve(A, b, x, tol=VISCOUS_TOL, preconditioner=pc)
+        assert rep.converged
+        out[name] = (x.numpy(), rep.iterations)
+    assert np.max(np.abs(out["amg"][0] - out["jacobi"][0])) <= 1e-8 * np.max(np.abs(out["jacobi"][0]))
+    assert 4 * out["amg"][1] <= out["jacobi"][1], (out["amg"][1], out["jacobi"][1])
+    assert viscous_multigrid(blocks, A, 10.0 * sim.l0**2) is None  # "auto": Jacobi below nu dt = 100 l0^2

@@ -70,7 +70,7 @@ def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
     return np.linalg.pinv(dense)
 
 
-def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
+def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
     """Aggregates of each level: ``[(agg_k, n_{k+1}), ...]``, agg_k (int32, on x's device) the
     aggregate of each unknown of level k, level 0 being the points ``x[rows]``.
 
@@ -78,6 +78,8 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, coarsest: i
         x: point positions [m] (``vec3d``; z = 0 in 2D).
         rows: indices into x of the unknowns (int32).
         spacing: particle spacing l0 [m], > 0; the level-0 cells have side AGGREGATE_CELL l0.
+        block: block index of each unknown (int32, >= 0; default all 0): unknowns of different
+            blocks (the components of a stacked system) never share an aggregate.
         coarsest: stop once a level has at most this many unknowns.
     """
     if not (np.isfinite(spacing) and spacing > 0):
@@ -99,16 +101,22 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, coarsest: i
         h *= 2.0
     cell = wp.empty(n, dtype=wp.vec3i, device=dev)
     wp.launch(km.bin_points, n, inputs=[x, rows, wp.vec3d(*lo), wp.float64(1.0 / h)], outputs=[cell], device=dev)
+    if block is None:
+        block, n_blocks = wp.zeros(n, dtype=wp.int32, device=dev), 1
+    else:
+        if block.shape[0] != n:
+            raise ValueError(f"block must give one block index per unknown ({n}); got {block.shape[0]}")
+        n_blocks = int(block.numpy().max(initial=0)) + 1
     maps = []
     while n > coarsest and len(maps) < max_levels:
         if maps:  # the cells of this level are the previous level's halved
             halved = wp.empty(n, dtype=wp.vec3i, device=dev)
             wp.launch(km.halve_cells, n, inputs=[cell], outputs=[halved], device=dev)
             cell, dims = halved, (dims + 1) // 2
-        total = int(np.prod(dims))
+        total = int(np.prod(dims)) * n_blocks
         key = wp.empty(n, dtype=wp.int32, device=dev)
         occupied = wp.zeros(total, dtype=wp.int32, device=dev)
-        wp.launch(km.mark_cells, n, inputs=[cell, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
+        wp.launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
         first = wp.empty(total, dtype=wp.int32, device=dev)
         wp.utils.array_scan(occupied, first, inclusive=False)
         nc = int(first[total - 1 : total].numpy()[0] + occupied[total - 1 : total].numpy()[0])
@@ -116,9 +124,10 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, coarsest: i
             break
         agg = wp.empty(n, dtype=wp.int32, device=dev)
         coarse_cell = wp.empty(nc, dtype=wp.vec3i, device=dev)
-        wp.launch(km.assign_aggregates, n, inputs=[key, first, cell], outputs=[agg, coarse_cell], device=dev)
+        coarse_block = wp.empty(nc, dtype=wp.int32, device=dev)
+        wp.launch(km.assign_aggregates, n, inputs=[key, first, cell, block], outputs=[agg, coarse_cell, coarse_block], device=dev)
         maps.append((agg, nc))
-        cell, n = coarse_cell, nc
+        cell, block, n = coarse_cell, coarse_block, nc
     return maps
 
 
@@ -162,11 +171,12 @@ class AggregationAMG:
         x: positions of the cloud's points [m] (``vec3d``, on A's device).
         rows: index into x of each unknown (int32, length A.nrow).
         spacing: particle spacing l0 [m].
+        block: block of each unknown (int32) for stacked systems (see :func:`aggregation_maps`).
         galerkin: ``"auto"`` (SciPy for the CPU device, Warp on CUDA), ``"warp"`` or ``"scipy"``
             (CPU only): where the coarse matrices are built and the cycle runs.
     """
 
-    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, galerkin: str = "auto", coarsest: int = COARSEST):
+    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, galerkin: str = "auto", coarsest: int = COARSEST):
         if galerkin not in ("auto", "warp", "scipy"):
             raise ValueError(f"galerkin must be 'auto', 'warp' or 'scipy'; got {galerkin!r}")
         if rows.shape[0] != A.nrow or A.nrow != A.ncol:
@@ -176,7 +186,7 @@ class AggregationAMG:
         if self.host and self.device.is_cuda:
             raise ValueError("galerkin 'scipy' runs on the CPU device only")
         self.shape = A.shape
-        maps = aggregation_maps(x, rows, spacing, coarsest=coarsest)
+        maps = aggregation_maps(x, rows, spacing, block=block, coarsest=coarsest)
         self.levels = []
         mat = _host_csr(A).copy() if self.host else A
         for agg, nc in maps:

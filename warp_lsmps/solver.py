@@ -275,9 +275,11 @@ class Simulation:
             stably with the wide one. The planar dam break degenerates earlier with it (T = 2.2
             instead of 2.4).
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
-        preconditioner: of the pressure BiCGSTAB: ``"amg"`` (the aggregation multigrid V-cycle of
-            :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at 1e5 unknowns on the dam break),
-            ``"jacobi"``, or ``"auto"`` (default: amg from 2000 unknowns on, Jacobi below).
+        preconditioner: of the pressure and implicit-viscosity BiCGSTAB: ``"amg"`` (the
+            aggregation multigrid V-cycle of :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at
+            1e5 unknowns on the dam break's PPE), ``"jacobi"``, or ``"auto"`` (default: amg from
+            2000 unknowns on, Jacobi below; for the viscous solves only where nu dt >= 100 l0^2,
+            e.g. polymer melts, since closer to the identity Jacobi is cheaper).
         predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: the case's
             ``CaseSetup.predictor`` if it names one, else Heun where the flow rotates, i.e. with
             swirl or rotating walls, Euler otherwise). Explicit Euler
@@ -910,7 +912,7 @@ class Simulation:
             u, report = coupled_viscous_solve(L, extra, ue, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
         else:
             blocks, surface, surface_rhs = self._coupled_rows(visc, fit, nf, ns)
-            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
+            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
         return [u[:nf], u[nf:]], report
@@ -1029,7 +1031,7 @@ class Simulation:
             u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=nu_dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
         else:
             vr, surface, surface_rhs = self._component_rows(stencil, fit, c, nf, ns)
-            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
+            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
         return u, report

@@ -44,6 +44,7 @@ import warp.sparse as wps
 
 from .kernels import integrate as ki
 from .linear_solvers import SolveReport, solve
+from .multigrid import AggregationAMG
 from .stencil import Role, TypeAStencil
 
 __all__ = [
@@ -54,6 +55,8 @@ __all__ = [
 _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki.VISCOUS_VECTOR}
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
+AMG_MIN_UNKNOWNS = 2000  #: the viscous solves use the multigrid cycle from this many unknowns (as the PPE)
+VISCOUS_AMG_MIN_DIFFUSION = 100.0  #: ... and from this nu dt / l0^2 on (W-B coarse, 11.5k particles, CPU: at 12.8 Jacobi 41 ms against 68, at 128 101 ms against 83)
 
 
 @dataclass
@@ -367,11 +370,30 @@ def _surface_entries(blocks: list, surface: list, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
 
 
-def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0) -> tuple[np.ndarray, SolveReport]:
+def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, preconditioner: str = "auto") -> AggregationAMG | None:
+    """The aggregation multigrid cycle (:mod:`warp_lsmps.multigrid`) for the stacked system
+    (1 - nu dt L) u = b of :func:`viscous_system`, or None for Jacobi. ``"auto"``: multigrid from
+    AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION (below it the
+    matrix is close to the identity and Jacobi converges in a few iterations); the components'
+    unknowns are kept in separate aggregates."""
+    if preconditioner not in ("auto", "amg", "jacobi"):
+        raise ValueError(f"preconditioner must be 'auto', 'amg' or 'jacobi'; got {preconditioner!r}")
+    st = blocks[0].stencil
+    nf, m = blocks[0].nf, len(blocks)
+    if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < VISCOUS_AMG_MIN_DIFFUSION)):
+        return None
+    rows = wp.array(np.tile(np.arange(nf, dtype=np.int32), m), dtype=wp.int32, device=A.device)
+    block = wp.array(np.repeat(np.arange(m, dtype=np.int32), nf), dtype=wp.int32, device=A.device)
+    return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block)
+
+
+def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto") -> tuple[np.ndarray, SolveReport]:
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
-    residual floor [m/s]). Returns u* stacked and the solve report."""
+    residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
+    the solve report."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
-    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol)
+    amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
+    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg)
     return x.numpy(), report
