@@ -5,8 +5,8 @@
 #   tests    the tests of the device paths on CUDA (from a copy of tests/: from the checkout, its
 #            warp_lsmps without the kernels/ mapping shadows the installed package), TEST_S seconds
 #   steps    benchmarks/step_phases.py on every case, small to large (dam_break_1e6 last)
-#   jacobi   the same with the Jacobi-preconditioned PPE (the pre-multigrid baseline, same machine)
 #   ppe      benchmarks/ppe_solvers.py at 1e5 and 1e6 unknowns: Jacobi against the multigrid cycle
+#   jacobi   step_phases with the Jacobi-preconditioned PPE (the pre-multigrid baseline, same machine)
 #   viscous  the implicit viscous assembly, device path against the host reference (W-B 6.25e-4)
 #   holes    the interior-hole search at 1e4-1e6 points
 # A later call on the same warm machine skips the install. Writes to $OUT.
@@ -29,13 +29,13 @@ if has steps; then
     l=$(left 130); [ $l -gt 280 ] && l=280
     [ $l -gt 30 ] && timeout $l python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 20 > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
 fi
+if has ppe; then
+    l=$(left 30); [ $l -gt 150 ] && l=150
+    [ $l -gt 30 ] && (repo=$PWD && cd /tmp && timeout $l python $repo/benchmarks/ppe_solvers.py --device cuda:0 --particles 1e5,1e6 --fsai '' > $OUT/ppe_solvers_cuda.jsonl 2>$OUT/ppe_solvers_cuda.err)
+fi
 if has jacobi; then
     l=$(left 60); [ $l -gt 240 ] && l=240
     [ $l -gt 30 ] && timeout $l python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 20 --preconditioner jacobi > $OUT/step_phases_cuda_jacobi.jsonl 2>$OUT/step_phases_cuda_jacobi.err
-fi
-if has ppe; then
-    l=$(left 30)
-    [ $l -gt 30 ] && (repo=$PWD && cd /tmp && timeout $l python $repo/benchmarks/ppe_solvers.py --device cuda:0 --particles 1e5,1e6 --fsai '' > $OUT/ppe_solvers_cuda.jsonl 2>$OUT/ppe_solvers_cuda.err)
 fi
 if has viscous; then
     l=$(left 50)
