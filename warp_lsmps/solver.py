@@ -73,7 +73,18 @@ PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off i
 STRESS_COMPONENTS = {"planar": ((0, 0), (0, 1), (1, 1)), "axisymmetric": ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))}
 STRESS_PARITY = {"planar": (1.0, 1.0, 1.0), "axisymmetric": (1.0, 1.0, -1.0, 1.0, -1.0, 1.0)}
 STRESS_AXIS_RADIUS = 0.5  #: below this r / l0 the hoop terms of div tau take their axis limits (METHOD.md §2.4)
-CONTACT_GAP = 0.5  #: wall nodes closer than this (in l0) below a contact node are inactive
+#: wall nodes closer than this (in l0) below a contact node are inactive. 0: every wetted wall node
+#: is active (docs/sloshing_notes.md §2, §7): at l0/2, the value before, the wall node l0/2 below a
+#: contact node at rest sat on the switch (first-order asymmetry, mode-1 growth), and without it
+#: the corner particle's pressure row has no wall data once the contact node is out of it (below)
+CONTACT_GAP = 0.0
+#: whether the contact nodes carry their Dirichlet P_s in the pressure stencils (METHOD.md §4.3
+#: says every surface node does). Deviation, measured (docs/sloshing_notes.md §7): with them, the
+#: contact node, 0.71 l0 from the top corner particle, and that particle form a spurious local
+#: oscillator (25 rad/s in the H/10 tank) that grew by 1.15e-3 per step at cfl 0.2 (as dt^3); the
+#: free-surface Dirichlet data of the corner rows come from the next free node, the wall's Neumann
+#: data from the (now all active) wetted wall nodes
+CONTACT_PRESSURE = False
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
 FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
 #: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
@@ -447,8 +458,8 @@ class Simulation:
         return enclosed_volume(np.vstack([self.xs, self.case.closure]), axisymmetric=self.axisymmetric)
 
     def _active_walls(self) -> tuple[np.ndarray, np.ndarray]:
-        """Wall nodes at least l0/2 on the liquid side of the contact points of the surface (the rest
-        lie in the gas or crowd the contact node), and which of them are free-slip for the
+        """Wall nodes at least CONTACT_GAP l0 on the liquid side of the contact points of the surface
+        (the rest lie in the gas; CONTACT_GAP = 0: every wetted node), and which of them are free-slip for the
         tangential velocity (METHOD.md §5.3). The liquid side along the wall is the side the
         liquid lies on at the contact node: the left of the surface's end segment, which runs
         into the liquid domain at the first node and out of it at the last."""
@@ -464,7 +475,7 @@ class Simulation:
             side = 1.0 if np.dot((-d[1], d[0]), wall.tangent) > 0 else -1.0  # +1: liquid at larger s
             mine = self.walls.wall == w
             into_liquid = side * (self.walls.s - s_contact)
-            # nodes closer than l0/2 to the contact node would duplicate it with another value
+            # with CONTACT_GAP > 0, nodes closer than that to the contact node are left out too
             active &= ~(mine & (into_liquid < CONTACT_GAP * self.l0))
             if wall.slip == "band":
                 slip |= mine & (into_liquid < SLIP_BAND * self.l0)
@@ -541,7 +552,7 @@ class Simulation:
 
         vel = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
         visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
-        pres = stencil(flavour_roles(kind, "pres"))
+        pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
         zero = self._array(np.zeros(len(pts)))
         r_all = pts[:, 0]
@@ -1299,6 +1310,16 @@ class Simulation:
                 h[nf:ne] = fit.apply(self._array(h), parity=parity[c])[:, 0]
             out.append(self._array(h))
         return out
+
+    def _pressure_roles(self, kind, nf: int) -> np.ndarray:
+        """Roles in the pressure stencil (METHOD.md §1.5, §1.7): wall nodes carry their Neumann
+        data g_w, surface nodes their Dirichlet P_s, but for the contact nodes, which are left out
+        unless CONTACT_PRESSURE (a measured deviation from §4.3; see CONTACT_PRESSURE). Axis and
+        pinned end nodes keep their P_s."""
+        role = flavour_roles(kind, "pres")
+        if not CONTACT_PRESSURE:
+            role[nf + np.flatnonzero(self.tags == NodeTag.CONTACT)] = Role.EXCLUDED
+        return role
 
     def _pressure_unknowns(self, kind, ns) -> np.ndarray:
         """Points whose pressure the PPE solves for: the fluid particles.
