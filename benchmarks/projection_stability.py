@@ -22,10 +22,10 @@ sits on the contact-gap switch, the top row on the keep-inside clearance), so th
 Jacobians are printed too. Options: ``--n`` (H / l0), ``--cfl``. Cost: 4 (4 N + 2 Ns) steps, ~15 s at H/10.
 
 Switches of the full-state map, to split it into its sub-steps (docs/sloshing_notes.md §7): the
-module constants ``--contact-gap`` (CONTACT_GAP, in l0), ``--slip-band`` (SLIP_BAND, in l0) and
-``--contact-pressure`` (CONTACT_PRESSURE: 1 = the contact nodes carry their Dirichlet P_s in the
-pressure stencils, the behaviour before the fix of §7), the solver options ``--surface-filter``
-and ``--surface-fit``, and the fluid's ``--mu``. ``--modes K`` adds the K leading modes of the
+module constants ``--contact-gap`` (CONTACT_GAP, in l0) and ``--slip-band`` (SLIP_BAND, in l0),
+the solver options ``--contact-pressure`` (1: the contact nodes carry their Dirichlet P_s in the
+pressure stencils, the behaviour before the fix of §7), ``--surface-filter`` and
+``--surface-fit``, and the fluid's ``--mu``. ``--modes K`` adds the K leading modes of the
 (u, x_s) block (the particle positions do not feed back at first order) with their
 localisation: the share of |eta|^2 on the two contact nodes and of |u|^2 on the two top corner
 particles (the top-row particle at each side wall), and |u| / (omega |eta|). ``kinematic_residual`` is max |x_s' - x_s - dt u_s'| over the
@@ -116,22 +116,18 @@ def analyse(case_name: str, re_factor: float, predictor: str, l0: float, omega: 
 
 
 @contextlib.contextmanager
-def patched_constants(contact_gap=None, slip_band=None, contact_pressure=None):
-    """Set the solver's module constants CONTACT_GAP, SLIP_BAND (in l0) and CONTACT_PRESSURE for
-    the duration (None: leave as is), restoring them afterwards."""
-    saved = (solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND, getattr(solver_module, "CONTACT_PRESSURE", None))
+def patched_constants(contact_gap=None, slip_band=None):
+    """Set the solver's module constants CONTACT_GAP and SLIP_BAND (in l0) for the duration
+    (None: leave as is), restoring them afterwards."""
+    saved = (solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND)
     try:
         if contact_gap is not None:
             solver_module.CONTACT_GAP = contact_gap
         if slip_band is not None:
             solver_module.SLIP_BAND = walls_module.SLIP_BAND = slip_band
-        if contact_pressure is not None:
-            solver_module.CONTACT_PRESSURE = bool(contact_pressure)
         yield
     finally:
-        solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND = saved[:3]
-        if saved[3] is not None:
-            solver_module.CONTACT_PRESSURE = saved[3]
+        solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND = saved
 
 
 def full_state_map(n: int = 10, cfl: float = 0.2, eps: float = 1e-8, mu: float = 1.0e-3, options=None) -> dict:
@@ -167,7 +163,7 @@ def full_state_map(n: int = 10, cfl: float = 0.2, eps: float = 1e-8, mu: float =
         plus[:, j], minus[:, j] = step_from(v), step_from(-v)
     dt = sim.diagnostics().dt
     out = {"central": (plus - minus) / (2 * eps), "plus": (plus - f0[:, None]) / eps, "minus": (f0[:, None] - minus) / eps}
-    out.update(keep=keep, nf=nf, ns=ns, dt=dt, x=base["x"], xs=base["xs"], l0=sim.l0)
+    out.update(keep=keep, nf=nf, ns=ns, dt=dt, x=base["x"], xs=base["xs"], l0=sim.l0, contact_pressure=sim.contact_pressure)
     for k, a in base.items():
         setattr(sim, k, a)
     return out
@@ -223,7 +219,7 @@ def full_state_jacobians(n: int = 10, cfl: float = 0.2, eps: float = 1e-8, mu: f
     nf, ns, keep, dt = m["nf"], m["ns"], m["keep"], m["dt"]
     dim = 4 * nf + 2 * ns
     out = {"device": "cpu", "case": "tank (full state)", "l0": m["l0"], "cfl": cfl, "dt": dt, "dimension": len(keep), "mu": mu, "options": options or {}}
-    out.update(contact_gap=solver_module.CONTACT_GAP, slip_band=solver_module.SLIP_BAND, contact_pressure=getattr(solver_module, "CONTACT_PRESSURE", True))
+    out.update(contact_gap=solver_module.CONTACT_GAP, slip_band=solver_module.SLIP_BAND, contact_pressure=m["contact_pressure"])
     for name in ("central", "plus", "minus"):
         ev = np.linalg.eigvals(m[name][:dim][keep])
         o = np.argsort(-np.abs(ev))[:4]
@@ -241,7 +237,7 @@ def main():
     p.add_argument("--cfl", type=float, default=0.2, help="--full-state: the solver's cfl")
     p.add_argument("--contact-gap", type=float, default=None, help="--full-state: CONTACT_GAP [l0] (default: the solver's)")
     p.add_argument("--slip-band", type=float, default=None, help="--full-state: SLIP_BAND [l0] (default: the solver's)")
-    p.add_argument("--contact-pressure", type=int, choices=(0, 1), default=None, help="--full-state: CONTACT_PRESSURE (default: the solver's)")
+    p.add_argument("--contact-pressure", type=int, choices=(0, 1), default=None, help="--full-state: the solver's contact_pressure (default: its own)")
     p.add_argument("--surface-filter", type=float, default=None, help="--full-state: the solver's surface_filter")
     p.add_argument("--surface-fit", default=None, help="--full-state: the solver's surface_fit (near, wide)")
     p.add_argument("--mu", type=float, default=1.0e-3, help="--full-state: viscosity [Pa s]")
@@ -253,8 +249,10 @@ def main():
     p.add_argument("--dt", nargs="+", type=float, default=[0.0], help="dt_max values [s] (0: the solver's own dt)")
     args = p.parse_args()
     if args.full_state:
-        options = {k: v for k, v in (("surface_filter", args.surface_filter), ("surface_fit", args.surface_fit)) if v is not None}
-        with patched_constants(args.contact_gap, args.slip_band, args.contact_pressure):
+        options = {k: v for k, v in (("surface_filter", args.surface_filter), ("surface_fit", args.surface_fit), ("contact_pressure", args.contact_pressure)) if v is not None}
+        if "contact_pressure" in options:
+            options["contact_pressure"] = bool(options["contact_pressure"])
+        with patched_constants(args.contact_gap, args.slip_band):
             print(json.dumps(full_state_jacobians(args.n, args.cfl, mu=args.mu, options=options, modes=args.modes)), flush=True)
         return
     for case in args.cases:

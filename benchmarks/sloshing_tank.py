@@ -32,10 +32,10 @@ from warp_lsmps.cases import hydrostatic  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
 
 
-def make_tank(amplitude: float, cfl: float = 0.2, device: str = "cpu") -> Simulation:
+def make_tank(amplitude: float, cfl: float = 0.2, device: str = "cpu", contact_pressure=None) -> Simulation:
     """The H/10 tank with its surface raised by amplitude l0 cos(pi x / W) [m]; volume0 after that."""
     case = hydrostatic.make(coarse=True, t_end=1e9)
-    sim = Simulation(case, device=device, cfl=cfl)
+    sim = Simulation(case, device=device, cfl=cfl, contact_pressure=contact_pressure)
     width = case.params["width"]
     sim.xs[:, 1] += amplitude * sim.l0 * np.cos(np.pi * sim.xs[:, 0] / width)
     sim.volume0 = sim.volume()
@@ -47,9 +47,9 @@ def surface_deviation(sim: Simulation, amplitude: float) -> float:
     return float(np.max(np.abs(sim.xs[:, 1] - sim.case.params["depth"])) / (amplitude * sim.l0))
 
 
-def run(amplitude: float, steps: int, every: int, cfl: float, volume_bound: float) -> dict:
+def run(amplitude: float, steps: int, every: int, cfl: float, volume_bound: float, contact_pressure=None) -> dict:
     """Step the tank; one JSON line per ``every`` steps; returns the outcome."""
-    sim = make_tank(amplitude, cfl)
+    sim = make_tank(amplitude, cfl, contact_pressure=contact_pressure)
     start = time.time()
     outcome = {"amplitude": amplitude, "steps": steps, "cfl": cfl, "failed_at": None}
     worst = 0.0
@@ -74,10 +74,11 @@ def main():
     p.add_argument("--cfl", type=float, default=0.2)
     p.add_argument("--volume-bound", type=float, default=1e-3, help="largest |volume error| of a successful run")
     p.add_argument("--contact-gap", type=float, default=None, help="CONTACT_GAP [l0] (default: the solver's)")
-    p.add_argument("--contact-pressure", type=int, choices=(0, 1), default=None, help="CONTACT_PRESSURE (default: the solver's)")
+    p.add_argument("--contact-pressure", type=int, choices=(0, 1), default=None, help="the solver's contact_pressure (default: its own)")
     args = p.parse_args()
-    with patched_constants(args.contact_gap, None, args.contact_pressure):
-        outcome = run(args.amplitude, args.steps, args.every, args.cfl, args.volume_bound)
+    cp = None if args.contact_pressure is None else bool(args.contact_pressure)
+    with patched_constants(args.contact_gap, None):
+        outcome = run(args.amplitude, args.steps, args.every, args.cfl, args.volume_bound, cp)
     outcome.update(contact_gap=args.contact_gap, contact_pressure=args.contact_pressure)
     print(json.dumps(outcome), flush=True)
     sys.exit(0 if outcome["ok"] else 1)

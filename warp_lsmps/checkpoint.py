@@ -82,6 +82,7 @@ SOLVER_OPTIONS = {
     "volume_correction": lambda sim: sim.volume_correction,  # surface volume correction (METHOD.md §4.5)
     "surface_viscous_stress": lambda sim: sim.surface_viscous_stress,  # 2 mu n.D.n in P_s (METHOD.md §4.3)
     "surface_tangential_stress": lambda sim: sim.surface_tangential_stress,  # zero tangential stress at the surface (METHOD.md §4.3)
+    "contact_pressure": lambda sim: sim.contact_pressure,  # contact nodes in the pressure stencils (docs/sloshing_notes.md §7)
 }
 
 #: Attributes that Simulation.__init__ derives again from the case and the options (not saved).
@@ -90,7 +91,7 @@ DERIVED_ATTRIBUTES = frozenset(
         "case", "device", "displacement", "cfl", "dt_max", "backend", "convection", "predictor", "axisymmetric",
         "damping", "l0", "re", "surface_filter", "surface_fit", "periodic", "rho", "mu", "sigma", "polymer",
         "both_sides_diffusion", "mu_laplacian", "gravity", "walls", "gauge_particle", "_swirl_slip", "_search",
-        "_fit_re", "_fit_search", "_holes", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock",
+        "_fit_re", "_fit_search", "_holes", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "contact_pressure", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock",
     }
 )  # fmt: skip
 

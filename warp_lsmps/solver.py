@@ -76,15 +76,9 @@ STRESS_AXIS_RADIUS = 0.5  #: below this r / l0 the hoop terms of div tau take th
 #: wall nodes closer than this (in l0) below a contact node are inactive. 0: every wetted wall node
 #: is active (docs/sloshing_notes.md §2, §7): at l0/2, the value before, the wall node l0/2 below a
 #: contact node at rest sat on the switch (first-order asymmetry, mode-1 growth), and without it
-#: the corner particle's pressure row has no wall data once the contact node is out of it (below)
+#: the corner particle's pressure row has no wall data once the contact node is out of it
+#: (``Simulation(contact_pressure=False)``, the default without surface tension)
 CONTACT_GAP = 0.0
-#: whether the contact nodes carry their Dirichlet P_s in the pressure stencils (METHOD.md §4.3
-#: says every surface node does). Deviation, measured (docs/sloshing_notes.md §7): with them, the
-#: contact node, 0.71 l0 from the top corner particle, and that particle form a spurious local
-#: oscillator (25 rad/s in the H/10 tank) that grew by 1.15e-3 per step at cfl 0.2 (as dt^3); the
-#: free-surface Dirichlet data of the corner rows come from the next free node, the wall's Neumann
-#: data from the (now all active) wetted wall nodes
-CONTACT_PRESSURE = False
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
 FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
 #: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
@@ -284,6 +278,19 @@ class Simulation:
             (l0 = 5 mm and 2.5 mm), which diverged at 3.6 s and 2.85 s with the near fit, runs
             stably with the wide one. The planar dam break degenerates earlier with it (T = 2.2
             instead of 2.4).
+        contact_pressure: whether the contact nodes carry their Dirichlet P_s in the pressure
+            stencils, as every surface node does in METHOD.md §4.3 (axis and pinned end nodes
+            always do). Default: with surface tension only. Deviation, measured
+            (docs/sloshing_notes.md §7): without surface tension the contact node, 0.71 l0 from
+            the top corner particle and moved by a fit that weights that particle 1.8, forms with
+            it a local oscillator the continuum does not have (25 rad/s in the H/10 tank at rest,
+            growing by 1.15e-3 per step at cfl 0.2, as dt^3; the A = 1e-2 sloshing tank failed at
+            step 6125); left out, the corner particles take the surface's Dirichlet data from the
+            next node and the wall's Neumann data from the wetted wall nodes (CONTACT_GAP = 0),
+            the mode is gone (leading growth 2.0e-4 per step) and the tank runs 8000 steps. With
+            surface tension P_s = sigma kappa at the contact node is the capillary pressure there:
+            left out, the poles of the planar n = 2 drop (on its symmetry wall) sank by 0.16 R and
+            stopped oscillating.
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: the case's
             ``CaseSetup.predictor`` if it names one, else Heun where the flow rotates, i.e. with
@@ -347,11 +354,11 @@ class Simulation:
     #: same matrices to round-off, kept as the tests' reference
     _viscous_reference = False
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases: bool = False):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, contact_pressure=None, profile_phases: bool = False):
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
-        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress, profile_phases=profile_phases)
+        check_simulation_options(cfl=cfl, dt_max=dt_max, re_factor=re_factor, surface_filter=surface_filter, damping=damping, backend=backend, volume_correction=volume_correction, both_sides_diffusion=both_sides_diffusion, surface_viscous_stress=surface_viscous_stress, surface_tangential_stress=surface_tangential_stress, contact_pressure=contact_pressure, profile_phases=profile_phases)
         check_case(case)
         if not (0 < cfl <= 1):
             raise ValueError(f"cfl must lie in (0, 1]; got {cfl!r}")
@@ -392,6 +399,7 @@ class Simulation:
         if surface_fit not in ("near", "wide"):
             raise ValueError(f"surface_fit must be 'auto', 'near' or 'wide'; got {surface_fit!r}")
         self.surface_fit = surface_fit
+        self.contact_pressure = bool(case.fluid.sigma > 0 if contact_pressure is None else contact_pressure)
         self.periodic = case.periodic
         for axis, box in enumerate(self.periodic or ()):
             if box is not None and box[1] - box[0] <= 2.0 * self.re:
@@ -1314,10 +1322,10 @@ class Simulation:
     def _pressure_roles(self, kind, nf: int) -> np.ndarray:
         """Roles in the pressure stencil (METHOD.md §1.5, §1.7): wall nodes carry their Neumann
         data g_w, surface nodes their Dirichlet P_s, but for the contact nodes, which are left out
-        unless CONTACT_PRESSURE (a measured deviation from §4.3; see CONTACT_PRESSURE). Axis and
+        unless ``contact_pressure`` (a measured deviation from §4.3; see ``Simulation``). Axis and
         pinned end nodes keep their P_s."""
         role = flavour_roles(kind, "pres")
-        if not CONTACT_PRESSURE:
+        if not self.contact_pressure:
             role[nf + np.flatnonzero(self.tags == NodeTag.CONTACT)] = Role.EXCLUDED
         return role
 

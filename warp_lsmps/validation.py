@@ -116,7 +116,7 @@ def checked_parameters(parameters: dict):
     return wrap
 
 
-def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None, profile_phases=False) -> None:
+def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping, backend, volume_correction, both_sides_diffusion, surface_viscous_stress=None, surface_tangential_stress=None, contact_pressure=None, profile_phases=False) -> None:
     """Kind checks of :class:`~warp_lsmps.solver.Simulation`'s numeric options (finite real
     numbers, not strings or None; their ranges, the string options and the device are checked
     where Simulation resolves them), the damping pair, the backend and the flags; ValueError names the option."""
@@ -135,7 +135,7 @@ def check_simulation_options(*, cfl, dt_max, re_factor, surface_filter, damping,
             raise ValueError(f"damping until must be a time >= 0 s (inf: the whole run); got {damping[1]!r}")
     if not (isinstance(backend, str) and backend in BACKENDS):
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
-    for name, flag in (("volume_correction", volume_correction), ("both_sides_diffusion", both_sides_diffusion), ("surface_viscous_stress", surface_viscous_stress), ("surface_tangential_stress", surface_tangential_stress)):
+    for name, flag in (("volume_correction", volume_correction), ("both_sides_diffusion", both_sides_diffusion), ("surface_viscous_stress", surface_viscous_stress), ("surface_tangential_stress", surface_tangential_stress), ("contact_pressure", contact_pressure)):
         if flag is not None and not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"{name} must be True or False; got {flag!r}")
     if not isinstance(profile_phases, (bool, np.bool_)):  # no case default: None is not a choice
