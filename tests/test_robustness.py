@@ -131,7 +131,10 @@ def test_a_diverging_run_stops_with_a_diagnostic_frame_and_the_last_good_checkpo
     checkpoint is that of the last regular frame, and it loads and steps on."""
     original = forced_dt(monkeypatch)
     folder = tmp_path / "run"
-    rc, stdout, err = run_cli(["run", "dam_break", "--coarse", "--t-end", "0.2", "--output-every", "0.01", "--device", DEVICE, "--out", str(folder)])
+    # 0.011 s: step 4, the last good one, ends at t = 0.0294-0.0303 s (with / without the contact
+    # nodes in the pressure stencils, docs/sloshing_notes.md §7), between the frames at 0.022 and
+    # 0.033 s; with 0.01 s it crossed the 0.03 s frame, which then was the last regular one
+    rc, stdout, err = run_cli(["run", "dam_break", "--coarse", "--t-end", "0.2", "--output-every", "0.011", "--device", DEVICE, "--out", str(folder)])
     assert rc == 1, err
     assert "error: the run failed" in err and "Courant number" in err and "--restart" in err and "Traceback" not in err
     res = read_results(str(folder))
