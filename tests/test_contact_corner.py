@@ -43,7 +43,7 @@ def test_tank_at_rest_has_no_growing_contact_corner_mode(depth):
     node next below each contact node is l0/2 away, at 0.104 m 0.9 l0). Measured (CPU): with the
     contact nodes' Dirichlet pressure in the corner particles' stencils (``contact_pressure=True``, the
     behaviour before) the contact-corner pair grew by 1.15e-3 / 9.8e-4 per step at 25.2 / 24.7 rad/s
-    (depth 0.104 m: 9.2e-4 at 25.0 rad/s), and the nonlinear A = 1e-2 tank failed at step 6125;
+    (depth 0.104 m: 9.2e-4 at 25.0 rad/s), and the nonlinear A = 1e-2 tank failed at step 6167;
     without it the largest growth is 2.0e-4 at 21.8 rad/s (depth 0.104 m: 2.7e-4 at 21.7 rad/s) and
     the tank runs 8000 steps (benchmarks/sloshing_tank.py). The bound 5e-4 lies 1.8x above the
     worst fixed figure and 1.8x below the weakest unfixed one. Cost: ~8 s each on one CPU core."""

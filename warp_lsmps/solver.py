@@ -285,7 +285,7 @@ class Simulation:
             the top corner particle and moved by a fit that weights that particle 1.8, forms with
             it a local oscillator the continuum does not have (25 rad/s in the H/10 tank at rest,
             growing by 1.15e-3 per step at cfl 0.2, as dt^3; the A = 1e-2 sloshing tank failed at
-            step 6125); left out, the corner particles take the surface's Dirichlet data from the
+            step 6167); left out, the corner particles take the surface's Dirichlet data from the
             next node and the wall's Neumann data from the wetted wall nodes (CONTACT_GAP = 0),
             the mode is gone (leading growth 2.0e-4 per step) and the tank runs 8000 steps. With
             surface tension P_s = sigma kappa at the contact node is the capillary pressure there:
