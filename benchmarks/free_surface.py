@@ -81,11 +81,12 @@ def main():
     p.add_argument("--geometry", default="planar", choices=["planar", "axisymmetric"], help="hydrostatic and droplet")
     p.add_argument("--zero-pressure", action="store_true", help="hydrostatic only: start from P = 0 instead of the exact pressure")
     p.add_argument("--device", default=None)
+    p.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...): the zigzag filter's weight in [0, 1/16] (default: the solver's)")
     args = p.parse_args()
     case = make_case(args)
     t_end = args.t_end or (1.0 if args.case == "droplet" else case.t_end)
     every = args.every or t_end / 20
-    sim = Simulation(case, device=args.device)
+    sim = Simulation(case, device=args.device, surface_filter=args.surface_filter)
     head = {"zero_pressure": bool(args.zero_pressure), "device": wp.get_device(sim.device).name,
             "case": args.case, "geometry": case.geometry, "l0": case.l0, "particles": len(sim.x)}  # fmt: skip
     t0, next_out = time.time(), every

@@ -132,6 +132,34 @@ def test_planar_n2_decay_rate_with_implicit_viscosity_and_the_coupled_tangential
     assert rate == pytest.approx(droplet.planar_decay_rate(0.01, 0.01, 1000.0), rel=0.1)
 
 
+def _pole_decay_rate(case, t_end, **options):
+    sim = Simulation(case, device=DEVICE, **options)
+    t, z = [], []
+    while sim.time < t_end:
+        sim.step()
+        t.append(sim.time)
+        z.append(case.report(sim)["pole_deflection"])
+    t, z = np.array(t), np.array(z) - np.mean(z)
+    k = np.flatnonzero(np.diff(np.sign(z)) != 0)
+    ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]
+    assert len(ext) >= 4, ext
+    return -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
+
+
+def test_l2_decay_rate_with_the_surface_filter():
+    """The axisymmetric l = 2 drop (R/10, 5 %) over 1.2 s (4.5 periods): decay rate of the pole's
+    deflection from its extrema against Lamb's 5 nu / R^2 = 0.5 1/s. With the zigzag filter (the
+    default in axisymmetric geometry, also with surface tension) measured 0.460 (-8.0 %), bound
+    10 % (CASES.md's); without it 0.41 (-18 %), and at R/20 the run diverged at 0.64 s from the
+    poles (with the filter: 1.2 s, -4.4 %; docs/validation.md)."""
+    case = droplet.make(coarse=True, amplitude=0.05)
+    theory = droplet.lamb_decay_rate(0.01, 0.01, 1000.0)
+    rate = _pole_decay_rate(case, 1.2)
+    assert rate == pytest.approx(theory, rel=0.1), rate
+    unfiltered = _pole_decay_rate(case, 1.2, surface_filter=0.0)
+    assert unfiltered < 0.9 * theory, unfiltered  # the filter is what brings it within 10 %
+
+
 def test_planar_static_drop_holds_the_laplace_pressure():
     """Planar static drop: P = sigma / R (7 Pa), at rest (the symmetry wall must not disturb it)."""
     case = droplet.make(coarse=True, amplitude=0.0, geometry="planar")
