@@ -117,17 +117,17 @@ def analyse(case_name: str, re_factor: float, predictor: str, l0: float, omega: 
 
 @contextlib.contextmanager
 def patched_constants(contact_gap=None, slip_band=None):
-    """Set the solver's module constants CONTACT_GAP and SLIP_BAND (in l0) for the duration
+    """Set the solver's module constants CONTACT_GAP (and CONTACT_GAP_PRESSURE) and SLIP_BAND (in l0) for the duration
     (None: leave as is), restoring them afterwards."""
-    saved = (solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND)
+    saved = (solver_module.CONTACT_GAP, solver_module.CONTACT_GAP_PRESSURE, solver_module.SLIP_BAND, walls_module.SLIP_BAND)
     try:
-        if contact_gap is not None:
-            solver_module.CONTACT_GAP = contact_gap
+        if contact_gap is not None:  # the gap with and without the contact pressure alike
+            solver_module.CONTACT_GAP = solver_module.CONTACT_GAP_PRESSURE = contact_gap
         if slip_band is not None:
             solver_module.SLIP_BAND = walls_module.SLIP_BAND = slip_band
         yield
     finally:
-        solver_module.CONTACT_GAP, solver_module.SLIP_BAND, walls_module.SLIP_BAND = saved
+        solver_module.CONTACT_GAP, solver_module.CONTACT_GAP_PRESSURE, solver_module.SLIP_BAND, walls_module.SLIP_BAND = saved
 
 
 def full_state_map(n: int = 10, cfl: float = 0.2, eps: float = 1e-8, mu: float = 1.0e-3, options=None) -> dict:
@@ -219,7 +219,7 @@ def full_state_jacobians(n: int = 10, cfl: float = 0.2, eps: float = 1e-8, mu: f
     nf, ns, keep, dt = m["nf"], m["ns"], m["keep"], m["dt"]
     dim = 4 * nf + 2 * ns
     out = {"device": "cpu", "case": "tank (full state)", "l0": m["l0"], "cfl": cfl, "dt": dt, "dimension": len(keep), "mu": mu, "options": options or {}}
-    out.update(contact_gap=solver_module.CONTACT_GAP, slip_band=solver_module.SLIP_BAND, contact_pressure=m["contact_pressure"])
+    out.update(contact_gap=solver_module.CONTACT_GAP_PRESSURE if m["contact_pressure"] else solver_module.CONTACT_GAP, slip_band=solver_module.SLIP_BAND, contact_pressure=m["contact_pressure"])
     for name in ("central", "plus", "minus"):
         ev = np.linalg.eigvals(m[name][:dim][keep])
         o = np.argsort(-np.abs(ev))[:4]

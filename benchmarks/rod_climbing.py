@@ -34,6 +34,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="directory for the surface-profile CSV files")
     ap.add_argument("--checkpoint-dir", default=None, help="write each run's state there at every report and at the end (continue with --restart); SIGINT / SIGTERM finish the step and write it")
     ap.add_argument("--dt-max", type=float, default=None, help="Simulation(dt_max=...) [s]: cap on the time step (also on --restart)")
+    ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
     args = ap.parse_args()
@@ -55,7 +56,7 @@ def main() -> None:
             else:
                 case = rod_climbing.make(l0=args.l0, coarse=args.l0 is None, **kw)
                 flag = {"auto": None, "on": True, "off": False}[args.tangential_stress]
-                sim = Simulation(case, device=args.device, surface_tangential_stress=flag, dt_max=args.dt_max)
+                sim = Simulation(case, device=args.device, surface_tangential_stress=flag, dt_max=args.dt_max, surface_filter=args.surface_filter)
             device = wp.get_device(sim.device).name
             t0 = time.perf_counter()
             nxt = sim.time + args.report_every

@@ -80,6 +80,12 @@ STRESS_AXIS_RADIUS = 0.5  #: below this r / l0 the hoop terms of div tau take th
 #: the corner particle's pressure row has no wall data once the contact node is out of it
 #: (``Simulation(contact_pressure=False)``, the default without surface tension)
 CONTACT_GAP = 0.0
+#: the same gap where the contact nodes stay in the pressure stencils (``contact_pressure``, the
+#: default with surface tension): l0/2, as before the contact-corner fix. Measured on rod climbing
+#: W-B (Omega = 4, l0 = 1.25 mm, default dt): with 0 the run no longer failed at 4.085 s, but the
+#: rod height settled 7.8 % below the annulus theory (1.88 against 2.04 mm at 4-5 s), where with
+#: l0/2 it is within 0.2 % at 4 s (docs/validation.md)
+CONTACT_GAP_PRESSURE = 0.5
 SURFACE_FIT_RE = 3.5  #: radius (in l0) of the retried type-B fits at surface nodes and new particles
 FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than this (in |.|) is retried wider;
 #: measured: at 4 the rotating cylinder (l0 = 2.5 mm) diverged at 2.9 s, at 50 the drop did at 0.53 s
@@ -482,8 +488,9 @@ class Simulation:
         return enclosed_volume(np.vstack([self.xs, self.case.closure]), axisymmetric=self.axisymmetric)
 
     def _active_walls(self) -> tuple[np.ndarray, np.ndarray]:
-        """Wall nodes at least CONTACT_GAP l0 on the liquid side of the contact points of the surface
-        (the rest lie in the gas; CONTACT_GAP = 0: every wetted node), and which of them are free-slip for the
+        """Wall nodes at least CONTACT_GAP l0 (CONTACT_GAP_PRESSURE l0 with the contact nodes in the
+        pressure stencils) on the liquid side of the contact points of the surface (the rest lie in
+        the gas; a gap of 0: every wetted node), and which of them are free-slip for the
         tangential velocity (METHOD.md §5.3). The liquid side along the wall is the side the
         liquid lies on at the contact node: the left of the surface's end segment, which runs
         into the liquid domain at the first node and out of it at the last."""
@@ -499,8 +506,9 @@ class Simulation:
             side = 1.0 if np.dot((-d[1], d[0]), wall.tangent) > 0 else -1.0  # +1: liquid at larger s
             mine = self.walls.wall == w
             into_liquid = side * (self.walls.s - s_contact)
-            # with CONTACT_GAP > 0, nodes closer than that to the contact node are left out too
-            active &= ~(mine & (into_liquid < CONTACT_GAP * self.l0))
+            # with a gap > 0, nodes closer than that to the contact node are left out too
+            gap = CONTACT_GAP_PRESSURE if self.contact_pressure else CONTACT_GAP
+            active &= ~(mine & (into_liquid < gap * self.l0))
             if wall.slip == "band":
                 slip |= mine & (into_liquid < SLIP_BAND * self.l0)
         return active, slip
