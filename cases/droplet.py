@@ -143,4 +143,7 @@ def make(*, R=0.01, sigma=0.07, rho=1000.0, mu=0.01, amplitude=0.05, l0=None, t_
         t_end=t_end,
         params=params,
         report=report,
+        # the zigzag filter of the surface motion (Simulation's SURFACE_FILTER): at the poles the
+        # capillary stiffness does not keep the two-node mode down (R/20 diverged at 0.64 s without)
+        surface_filter=None if planar else 1.0 / 16,
     )

@@ -149,7 +149,7 @@ def _pole_decay_rate(case, t_end, **options):
 def test_l2_decay_rate_with_the_surface_filter():
     """The axisymmetric l = 2 drop (R/10, 5 %) over 1.2 s (4.5 periods): decay rate of the pole's
     deflection from its extrema against Lamb's 5 nu / R^2 = 0.5 1/s. With the zigzag filter (the
-    default in axisymmetric geometry, also with surface tension) measured 0.460 (-8.0 %), bound
+    axisymmetric droplet case's choice, CaseSetup.surface_filter) measured 0.460 (-8.0 %), bound
     10 % (CASES.md's); without it 0.41 (-18 %), and at R/20 the run diverged at 0.64 s from the
     poles (with the filter: 1.2 s, -4.4 %; docs/validation.md)."""
     case = droplet.make(coarse=True, amplitude=0.05)

@@ -60,7 +60,7 @@ SHIFT_A = 2.0  #: Fickian shifting coefficient A (METHOD.md §3.3; Chrono::FSI d
 SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
-SURFACE_FILTER = 1.0 / 16  #: default zigzag filter strength (removes the two-node mode; off for planar flows with surface tension)
+SURFACE_FILTER = 1.0 / 16  #: default zigzag filter strength without surface tension (removes the two-node mode)
 SURFACE_WALL_MARGIN = 0.1  #: smallest distance of a free surface node to a wall line, in l0
 AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; METHOD.md §2.4 says l0/4, but at
 #: 0.3 l0 a particle and its own ghost 0.6 l0 apart drove a runaway mode in the oscillating drop
@@ -272,14 +272,15 @@ class Simulation:
         re_factor: r_e / l0 of every stencil, in [2.0, 5.0] (default :data:`RE_FACTOR` = 2.5).
         surface_filter: strength of the fourth-difference filter of the surface nodes' normal
             displacement per step, in [0, 1/16] (:func:`warp_lsmps.surface.filter_zigzag`;
-            default :data:`SURFACE_FILTER`, but 0 for planar flows with surface tension). It
-            passes smooth motions and removes the two-node zigzag that, without surface tension,
-            grew on the steep surface of the Omega = 10 rotating cylinder and folded it at the
-            contact line. With surface tension in axisymmetric geometry it is needed too
-            (measured, docs/validation.md): without it the l = 2 drop at R/20 diverged at 0.64 s
-            from the poles; with it the run lasts (1.2 s: period +0.06 %, decay -4.4 % against
-            Lamb) and R/10 decays at -8 % instead of -18 %; 1/32 is not enough (0.78 s). The
-            planar n = 2 drop runs without it (R/10: decay +3 %; with it +15 %).
+            default: the case's ``CaseSetup.surface_filter`` if it names one, else
+            :data:`SURFACE_FILTER` without surface tension and 0 with it). It passes smooth motions
+            and removes the two-node zigzag that, without surface tension, grew on the steep
+            surface of the Omega = 10 rotating cylinder and folded it at the contact line. With
+            surface tension it is a case's choice (measured, docs/validation.md): the axisymmetric
+            l = 2 drop needs it (at R/20 without it the run diverged at 0.64 s from the poles; with
+            it 1.2 s, period +0.06 %, decay -4.4 % against Lamb; 1/32 is not enough), while rod
+            climbing W-B (Omega = 4) failed sooner with it (3.54 s against 4.085 s) and the planar
+            n = 2 drop decays at +15 % with it against +3 % without.
         surface_fit: radius of the type-B fit that gives the surface nodes their velocity:
             ``"near"`` (r_e, widened to SURFACE_FIT_RE l0 only where ill conditioned), ``"wide"``
             (SURFACE_FIT_RE l0 = 3.5 l0 at every node) or ``"auto"`` (default: wide in
@@ -412,7 +413,10 @@ class Simulation:
             raise ValueError(f"re_factor must lie in [2.0, 5.0]; got {re_factor!r}")
         self.re = re_factor * case.l0
         if surface_filter is None:
-            surface_filter = SURFACE_FILTER if (case.fluid.sigma == 0 or case.geometry == "axisymmetric") else 0.0
+            if case.surface_filter is not None:  # the case's choice (e.g. the axisymmetric drop)
+                surface_filter = case.surface_filter
+            else:
+                surface_filter = SURFACE_FILTER if case.fluid.sigma == 0 else 0.0
         if not (np.isfinite(surface_filter) and 0.0 <= surface_filter <= 1.0 / 16):
             raise ValueError(f"surface_filter must lie in [0, 1/16]; got {surface_filter!r}")
         self.surface_filter = float(surface_filter)
