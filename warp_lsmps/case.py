@@ -100,6 +100,9 @@ class CaseSetup:
         surface_filter: what ``Simulation(surface_filter=None)`` uses, a strength in [0, 1/16], or
             None (default: the solver's rule, 1/16 without surface tension, 0 with it); e.g. the
             axisymmetric drop asks for 1/16 (its poles need it, docs/validation.md).
+        contact_pressure: what ``Simulation(contact_pressure=None)`` uses: whether the contact
+            nodes carry their P_s in the pressure stencils, or None (default: the solver's rule,
+            with surface tension only); e.g. the dam break asks for True (docs/validation.md).
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),
@@ -130,12 +133,15 @@ class CaseSetup:
     volume_correction: bool = False
     predictor: str = "auto"
     surface_filter: float | None = None
+    contact_pressure: bool | None = None
 
     def __post_init__(self):
         if self.predictor not in ("auto", "euler", "heun"):
             raise ValueError(f"predictor must be 'auto', 'euler' or 'heun'; got {self.predictor!r}")
         if self.surface_filter is not None and not (isinstance(self.surface_filter, (int, float)) and 0.0 <= self.surface_filter <= 1.0 / 16):
             raise ValueError(f"surface_filter must be None or lie in [0, 1/16]; got {self.surface_filter!r}")
+        if self.contact_pressure is not None and not isinstance(self.contact_pressure, (bool, np.bool_)):
+            raise ValueError(f"contact_pressure must be None, True or False; got {self.contact_pressure!r}")
         if self.geometry not in ("planar", "axisymmetric"):
             raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {self.geometry!r}")
         if not (np.isfinite(self.l0) and self.l0 > 0):

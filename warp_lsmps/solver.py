@@ -293,7 +293,8 @@ class Simulation:
             instead of 2.4).
         contact_pressure: whether the contact nodes carry their Dirichlet P_s in the pressure
             stencils, as every surface node does in METHOD.md §4.3 (axis and pinned end nodes
-            always do). Default: with surface tension only. Deviation, measured
+            always do). Default: the case's ``CaseSetup.contact_pressure`` if it names one, else
+            with surface tension only. Deviation, measured
             (docs/sloshing_notes.md §7): without surface tension the contact node, 0.71 l0 from
             the top corner particle and moved by a fit that weights that particle 1.8, forms with
             it a local oscillator the continuum does not have (25 rad/s in the H/10 tank at rest,
@@ -303,7 +304,8 @@ class Simulation:
             the mode is gone (leading growth 2.0e-4 per step) and the tank runs 8000 steps. With
             surface tension P_s = sigma kappa at the contact node is the capillary pressure there:
             left out, the poles of the planar n = 2 drop (on its symmetry wall) sank by 0.16 R and
-            stopped oscillating.
+            stopped oscillating, and W-B rod climbing diverged. The L/40 dam break diverged with it
+            left out (T = 1.73; it reaches the impact with it): the dam break case keeps it.
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         preconditioner: of the pressure and implicit-viscosity BiCGSTAB: ``"amg"`` (the
             aggregation multigrid V-cycle of :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at
@@ -425,7 +427,9 @@ class Simulation:
         if surface_fit not in ("near", "wide"):
             raise ValueError(f"surface_fit must be 'auto', 'near' or 'wide'; got {surface_fit!r}")
         self.surface_fit = surface_fit
-        self.contact_pressure = bool(case.fluid.sigma > 0 if contact_pressure is None else contact_pressure)
+        if contact_pressure is None:  # the case's choice (e.g. the dam break), else: with surface tension only
+            contact_pressure = case.contact_pressure if case.contact_pressure is not None else case.fluid.sigma > 0
+        self.contact_pressure = bool(contact_pressure)
         self.periodic = case.periodic
         for axis, box in enumerate(self.periodic or ()):
             if box is not None and box[1] - box[0] <= 2.0 * self.re:
