@@ -54,3 +54,25 @@ def test_tank_at_rest_has_no_growing_contact_corner_mode(depth):
     ev = np.linalg.eigvals(M)
     k = int(np.argmax(np.abs(ev)))
     assert abs(ev[k]) - 1.0 < 5e-4, (abs(ev[k]) - 1.0, abs(np.angle(ev[k])) / dt)
+
+
+def test_case_choices_of_contact_pressure_and_surface_filter():
+    """The case-level defaults (CaseSetup.contact_pressure, .surface_filter) are what Simulation
+    uses when its own option is None, an explicit option wins, and a bad case value is rejected
+    by name with its range."""
+    import dataclasses
+
+    from warp_lsmps.cases import dam_break, droplet
+
+    tank = hydrostatic.make(l0=0.1 / 10)
+    assert not Simulation(tank, device="cpu").contact_pressure  # no surface tension: the solver's rule
+    dam = dam_break.make(coarse=True)
+    assert Simulation(dam, device="cpu").contact_pressure  # the dam break's choice
+    assert not Simulation(dam, device="cpu", contact_pressure=False).contact_pressure
+    drop = droplet.make(coarse=True)
+    assert Simulation(drop, device="cpu").surface_filter == pytest.approx(1.0 / 16)  # the axisymmetric drop's choice
+    assert Simulation(droplet.make(coarse=True, geometry="planar"), device="cpu").surface_filter == 0.0
+    with pytest.raises(ValueError, match=r"surface_filter must be None or lie in \[0, 1/16\]"):
+        dataclasses.replace(tank, surface_filter=0.5)
+    with pytest.raises(ValueError, match="contact_pressure must be None, True or False"):
+        dataclasses.replace(tank, contact_pressure="yes")
