@@ -42,6 +42,18 @@ def taylor_remap(
     out[i] = phi[i] + taylor_increment(D[i], dr[i])
 
 
+@wp.func
+def concentration_term(xi: wp.vec3d, xj: wp.vec3d, re: wp.float64):
+    """w'(r) (x_i - x_j) / r of the concentration gradient (METHOD.md §3.3), zero outside (0, r_e)."""
+    d = xi - xj
+    r = wp.length(d)
+    out = wp.vec3d()
+    if r > wp.float64(0.0) and r < re:
+        dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
+        out = (dw / r) * d
+    return out
+
+
 @wp.kernel
 def concentration_gradient(
     x: wp.array[wp.vec3d],
@@ -56,11 +68,7 @@ def concentration_gradient(
     xi = x[i]
     acc = wp.vec3d()
     for k in range(offsets[i], offsets[i + 1]):
-        d = xi - x[indices[k]]
-        r = wp.length(d)
-        if r > wp.float64(0.0) and r < re:
-            dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
-            acc += (dw / r) * d
+        acc += concentration_term(xi, x[indices[k]], re)
     grad_c[i] = inv_n0 * acc
 
 
@@ -233,6 +241,20 @@ def wall_frame(p: wp.vec2d, p0: wp.vec2d, n: wp.vec2d, t: wp.vec2d):
     return wp.vec2d(-(rx * n[0] + ry * n[1]), rx * t[0] + ry * t[1])
 
 
+@wp.func
+def wall_push(p: wp.vec2d, p0: wp.array[wp.vec2d], normal: wp.array[wp.vec2d], tangent: wp.array[wp.vec2d], length: wp.array[wp.float64], clearance: wp.float64):
+    """The push that keeps p at least ``clearance`` on the fluid side of every wall line it faces
+    (0 < s < length), the walls taken in order, each on the point already pushed by the earlier ones."""
+    q = wp.vec2d()
+    for k in range(p0.shape[0]):
+        ds = wall_frame(p + q, p0[k], normal[k], tangent[k])
+        d = ds[0]
+        s = ds[1]
+        if d < clearance and s > wp.float64(0.0) and s < length[k]:
+            q = q - (clearance - d) * normal[k]
+    return q
+
+
 @wp.kernel
 def wall_bands(
     x: wp.array[wp.vec2d],
@@ -274,15 +296,7 @@ def wall_clearance_push(
     faces (0 < s < length), the walls taken in order, each on the point already pushed by the
     earlier ones (METHOD.md §5; ``Simulation._wall_clearance``)."""
     i = wp.tid()
-    p = x[i]
-    q = wp.vec2d()
-    for k in range(p0.shape[0]):
-        ds = wall_frame(p + q, p0[k], normal[k], tangent[k])
-        d = ds[0]
-        s = ds[1]
-        if d < clearance and s > wp.float64(0.0) and s < length[k]:
-            q = q - (clearance - d) * normal[k]
-    push[i] = q
+    push[i] = wall_push(x[i], p0, normal, tangent, length, clearance)
 
 
 # ---------------------------------------------------------------- projection on the device (seed eq. 8)
@@ -347,18 +361,6 @@ def near_ghosts(x: wp.vec3d, p0: wp.vec2d, n: wp.vec2d, t: wp.vec2d, length: wp.
     -2 r_e < s < length + 2 r_e (a cheap skip of the mirrored query, not an approximation)."""
     ds = wall_frame(wp.vec2d(x[0], x[1]), p0, n, t)
     return wp.abs(ds[0]) < re and ds[1] > wp.float64(-2.0) * re and ds[1] < length + wp.float64(2.0) * re
-
-
-@wp.func
-def concentration_term(xi: wp.vec3d, xj: wp.vec3d, re: wp.float64):
-    """w'(r) (x_i - x_j) / r of the concentration gradient (METHOD.md §3.3), zero outside (0, r_e)."""
-    d = xi - xj
-    r = wp.length(d)
-    out = wp.vec3d()
-    if r > wp.float64(0.0) and r < re:
-        dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
-        out = (dw / r) * d
-    return out
 
 
 @wp.kernel
@@ -491,12 +493,7 @@ def wall_clearance_apply(
     the reflection r -> 2 r_min - r of points that would come closer than r_min to the axis;
     dr3 = (dr, 0) for the remap."""
     i = wp.tid()
-    p = wp.vec2d(x[i][0] + dr[i][0], x[i][1] + dr[i][1])
-    q = wp.vec2d()
-    for k in range(p0.shape[0]):
-        ds = wall_frame(p + q, p0[k], normal[k], tangent[k])
-        if ds[0] < clearance and ds[1] > wp.float64(0.0) and ds[1] < length[k]:
-            q = q - (clearance - ds[0]) * normal[k]
+    q = wall_push(wp.vec2d(x[i][0] + dr[i][0], x[i][1] + dr[i][1]), p0, normal, tangent, length, clearance)
     d = dr[i] + q
     if axis_clearance > wp.float64(0.0):
         r_new = x[i][0] + d[0]

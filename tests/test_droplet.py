@@ -84,6 +84,20 @@ def test_decay_rate_formulas():
     assert droplet.lamb_decay_rate(0.01, 0.01, 1000.0, l=1) == 0.0 == droplet.planar_decay_rate(0.01, 0.01, 1000.0, n=1)
 
 
+def _pole_decay_rate(case, t_end, **options):
+    sim = Simulation(case, device=DEVICE, **options)
+    t, z = [], []
+    while sim.time < t_end:
+        sim.step()
+        t.append(sim.time)
+        z.append(case.report(sim)["pole_deflection"])
+    t, z = np.array(t), np.array(z) - np.mean(z)
+    k = np.flatnonzero(np.diff(np.sign(z)) != 0)
+    ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]
+    assert len(ext) >= 4, ext
+    return -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
+
+
 def test_planar_n2_decay_rate_with_the_tangential_stress_balance():
     """The planar n = 2 drop (R/10, 5 %, mu = 0.01 Pa s) over 1.2 s (3.9 periods): the decay rate
     of the top contact node's deflection, from the log of its 7 extrema, against 2 n (n - 1) nu / R^2
@@ -91,19 +105,7 @@ def test_planar_n2_decay_rate_with_the_tangential_stress_balance():
     stencil (``surface_tangential_stress=False``, the stress-free condition not imposed) 0.26
     (-35 %). Bound 10 % (CASES.md's for the decay rate)."""
     case = droplet.make(coarse=True, amplitude=0.05, geometry="planar")
-    rates = {}
-    for flag in (True, False):
-        sim = Simulation(case, device=DEVICE, surface_tangential_stress=flag)
-        t, z = [], []
-        while sim.time < (1.2 if flag else 0.9):
-            sim.step()
-            t.append(sim.time)
-            z.append(case.report(sim)["pole_deflection"])
-        t, z = np.array(t), np.array(z) - np.mean(z)
-        k = np.flatnonzero(np.diff(np.sign(z)) != 0)
-        ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]
-        assert len(ext) >= 4, ext
-        rates[flag] = -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
+    rates = {flag: _pole_decay_rate(case, 1.2 if flag else 0.9, surface_tangential_stress=flag) for flag in (True, False)}
     theory = droplet.planar_decay_rate(0.01, 0.01, 1000.0)
     assert rates[True] == pytest.approx(theory, rel=0.1), rates
     assert rates[False] < 0.8 * theory, rates  # the Dirichlet surface under-damps the drop
@@ -130,20 +132,6 @@ def test_planar_n2_decay_rate_with_implicit_viscosity_and_the_coupled_tangential
     assert len(ext) >= 4, ext
     rate = -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
     assert rate == pytest.approx(droplet.planar_decay_rate(0.01, 0.01, 1000.0), rel=0.1)
-
-
-def _pole_decay_rate(case, t_end, **options):
-    sim = Simulation(case, device=DEVICE, **options)
-    t, z = [], []
-    while sim.time < t_end:
-        sim.step()
-        t.append(sim.time)
-        z.append(case.report(sim)["pole_deflection"])
-    t, z = np.array(t), np.array(z) - np.mean(z)
-    k = np.flatnonzero(np.diff(np.sign(z)) != 0)
-    ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]
-    assert len(ext) >= 4, ext
-    return -np.polyfit(t[ext], np.log(np.abs(z[ext])), 1)[0]
 
 
 def test_l2_decay_rate_with_the_surface_filter():

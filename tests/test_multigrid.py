@@ -12,7 +12,8 @@ import scipy.sparse as sp
 import warp as wp
 
 from warp_lsmps.cloud import PointKind
-from warp_lsmps.multigrid import AGGREGATE_CELL, COARSEST, AggregationAMG, _host_csr, aggregation_maps
+from warp_lsmps.linear_solvers import scipy_view as _host_csr
+from warp_lsmps.multigrid import AGGREGATE_CELL, COARSEST, AggregationAMG, aggregation_maps
 
 from conftest import DEVICE
 from test_pressure import L0, build, tank

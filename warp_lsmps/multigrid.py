@@ -36,8 +36,14 @@ import warp.optim.linear as wpl
 import warp.sparse as wps
 
 from .kernels import multigrid as km
+from .linear_solvers import scipy_view
 
-__all__ = ["AggregationAMG", "AGGREGATE_CELL", "COARSEST", "OVER_CORRECTION"]
+__all__ = ["AggregationAMG", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
+
+#: the pressure and viscous solves use the cycle from this many unknowns on (below it Jacobi-BiCGSTAB
+#: converges in a few dozen cheap iterations and the setup would dominate: at 800 unknowns 5.1 ms
+#: against 4.4 ms, docs/performance.md)
+AMG_MIN_UNKNOWNS = 2000
 
 AGGREGATE_CELL = 2.0  #: side of the level-0 aggregation cells, in particle spacings (about 4 particles in 2D, 8 in 3D)
 COARSEST = 200  #: a level with at most this many unknowns is solved with its dense inverse (1 ms on one core at 200, 6 ms at 400)
@@ -48,13 +54,6 @@ GRID_LIMIT = 16  #: the dense cell grid of a level holds at most GRID_LIMIT n + 
 SWEEPS = 2  #: damped-Jacobi sweeps before and after the coarse correction
 JACOBI_WEIGHT = 2.0 / 3.0
 OVER_CORRECTION = 1.5  #: scale of the coarse correction (measured: 471 -> 21 iterations at 1.0, 7 at 1.5, 1e5 unknowns)
-
-
-def _host_csr(A: wps.BsrMatrix) -> sp.csr_matrix:
-    """SciPy copy (CUDA) or zero-copy view (CPU) of a compact scalar ``warp.sparse`` matrix."""
-    nnz = A.nnz_sync()
-    n = A.nrow
-    return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
 
 
 def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
@@ -162,6 +161,16 @@ class _Level:
     __slots__ = ("A", "dinv", "R", "agg", "dense", "x", "r", "t")
 
 
+def _inverse_diagonal(mat, host: bool):
+    """1 / diag(mat), 0 where the diagonal is 0 (numpy for a SciPy matrix, else on the device)."""
+    if host:
+        d = mat.diagonal()
+        return np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
+    out = wp.empty(mat.nrow, dtype=wp.float64, device=mat.device)
+    wp.launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[out], device=mat.device)
+    return out
+
+
 class AggregationAMG:
     """V-cycle preconditioner for ``A x = b`` on a particle cloud (see the module doc).
 
@@ -188,19 +197,15 @@ class AggregationAMG:
         self.shape = A.shape
         maps = aggregation_maps(x, rows, spacing, block=block, coarsest=coarsest)
         self.levels = []
-        mat = _host_csr(A).copy() if self.host else A
+        mat = scipy_view(A).copy() if self.host else A
         for agg, nc in maps:
             L = _Level()
-            L.A = mat
+            L.A, L.dinv = mat, _inverse_diagonal(mat, self.host)
             if self.host:
                 L.agg = agg.numpy().copy()
-                d = mat.diagonal()
-                L.dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
                 mat, L.R = galerkin_scipy(mat, L.agg, nc)
             else:
                 L.agg = agg
-                L.dinv = wp.empty(mat.nrow, dtype=wp.float64, device=self.device)
-                wp.launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[L.dinv], device=self.device)
                 mat, L.R = galerkin_warp(mat, agg, nc)
             L.dense = None
             self.levels.append(L)
@@ -208,15 +213,9 @@ class AggregationAMG:
         last.A, last.R, last.agg = mat, None, None
         n_last = mat.shape[0]
         if n_last > DENSE_MAX:  # coarsening stalled far above COARSEST: smooth only there
-            last.dense = None
-            if self.host:
-                d = mat.diagonal()
-                last.dinv = np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
-            else:
-                last.dinv = wp.empty(n_last, dtype=wp.float64, device=self.device)
-                wp.launch(km.safe_inverse, n_last, inputs=[wps.bsr_get_diag(mat)], outputs=[last.dinv], device=self.device)
+            last.dense, last.dinv = None, _inverse_diagonal(mat, self.host)
         else:
-            inv = _dense_inverse(mat if self.host else _host_csr(mat))
+            inv = _dense_inverse(mat if self.host else scipy_view(mat))
             last.dense = inv if self.host else wp.array(inv, dtype=wp.float64, device=self.device)
         self.levels.append(last)
         if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)

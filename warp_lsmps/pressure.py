@@ -12,15 +12,12 @@ import warp.sparse as wps
 
 from .kernels import pressure as kp
 from .linear_solvers import SolveReport, solve
-from .multigrid import AggregationAMG
+from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG
 from .stencil import TypeAStencil
 from .validation import PRECONDITIONERS
 
 __all__ = ["PressureSystem", "PRECONDITIONERS", "AMG_MIN_UNKNOWNS"]
 
-#: "auto" uses the multigrid cycle from this many unknowns on (below it Jacobi-BiCGSTAB converges
-#: in a few dozen cheap iterations and the hierarchy's setup would dominate)
-AMG_MIN_UNKNOWNS = 2000
 
 
 class PressureSystem:

@@ -705,7 +705,8 @@ class Simulation:
 
         self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
-        u_plane = np.column_stack([u_tilde[0].numpy()[:nf], u_tilde[1].numpy()[:nf]]) if (self._displacement_reference or self.periodic or self.convection != "eulerian") else None
+        host_displacement = self._displacement_reference or bool(self.periodic)  # periodic images: the host path
+        u_plane = np.column_stack([u_tilde[0].numpy()[:nf], u_tilde[1].numpy()[:nf]]) if (host_displacement or self.convection != "eulerian") else None
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
         shifting = self.displacement in ("quasi-lagrangian", "ale")
         drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
@@ -720,7 +721,7 @@ class Simulation:
                 drs[end] = 0.0
         # particles stay at least l0/2 inside the moved surface mesh (§4.7), off the walls and off
         # the axis; the remap absorbs these pushes like any other displacement (§3.2)
-        if self._displacement_reference or self.periodic:
+        if host_displacement:
             dr = dt * u_plane if moving else np.zeros((nf, 2))
             if shifting:
                 dr += self._shift(u_plane, dt, active)

@@ -242,15 +242,11 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     """
     if len(nodes) < 2:
         return np.full(len(points), -np.inf), np.zeros((len(points), 2))
-    a = nodes if closed else nodes[:-1]
-    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
-    t = b - a
-    nseg = len(a)
-    length2 = np.sum(t * t, axis=1)
-    seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
     points = np.asarray(points, dtype=float)
     if device is not None:
-        return _signed_distance_kernel(points, nodes, a, t, seg_n, length2, closed, candidates, wp.get_device(device))
+        return _signed_distance_kernel(points, nodes, closed, candidates, wp.get_device(device))
+    a, t, length2, seg_n = _segments(nodes, closed)
+    nseg = len(a)
     seg = _candidate_segments(points, nodes, nseg, closed, candidates, length2)
     if seg is None:
         seg = np.broadcast_to(np.arange(nseg), (len(points), nseg))
@@ -270,6 +266,15 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     return sign * dist[idx, j], seg_n[k]
 
 
+def _segments(nodes: np.ndarray, closed: bool) -> tuple:
+    """(start a, tangent t = b - a, |t|^2, outward unit normal) of each segment of the polyline."""
+    a = nodes if closed else nodes[:-1]
+    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
+    t = b - a
+    length2 = np.sum(t * t, axis=1)
+    return a, t, length2, np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
+
+
 def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: bool = False, candidates: int = 8) -> tuple:
     """:func:`signed_distance` of device points (``wp.array[wp.vec2d]``) without a host round trip
     on CUDA: ``(distance wp.array[float64], closest segment wp.array[int32], segment normals
@@ -280,11 +285,7 @@ def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: boo
     device = points.device
     if len(nodes) < 2:
         raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
-    a = nodes if closed else nodes[:-1]
-    b = np.roll(nodes, -1, axis=0) if closed else nodes[1:]
-    t = b - a
-    length2 = np.sum(t * t, axis=1)
-    seg_n = np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
+    a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
     seg = None
     if device.is_cpu and n:
@@ -322,26 +323,18 @@ def _candidate_segments(points: np.ndarray, nodes: np.ndarray, nseg: int, closed
     return np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
 
 
-def _signed_distance_kernel(points, nodes, a, t, seg_n, length2, closed, candidates, device) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`signed_distance` through the kernel ``polyline_distance`` on ``device``."""
+def _signed_distance_kernel(points, nodes, closed, candidates, device) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`signed_distance` through :func:`polyline_distance_device` on ``device``: host arrays,
+    NaN distance and normal for a non-finite point."""
     n = len(points)
     if n == 0:
         return np.zeros(0), np.zeros((0, 2))
     finite = np.all(np.isfinite(points), axis=1)
-    query = points if np.all(finite) else np.where(finite[:, None], points, 0.0)  # the k-d tree takes finite points only
-    seg = None if device.is_cuda else _candidate_segments(query, nodes, len(a), closed, candidates, length2)
-    cand = wp.array(np.ascontiguousarray(seg, dtype=np.int32), dtype=wp.int32, device=device) if seg is not None else wp.zeros((1, 1), dtype=wp.int32, device=device)
-    vec = lambda v: wp.array(np.ascontiguousarray(v, dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
-    dist = wp.empty(n, dtype=wp.float64, device=device)
-    closest = wp.empty(n, dtype=wp.int32, device=device)
-    wp.launch(
-        kint.polyline_distance, n,
-        inputs=[vec(points), vec(a), vec(t), vec(seg_n), wp.array(length2, dtype=wp.float64, device=device), cand, 0 if seg is None else seg.shape[1]],
-        outputs=[dist, closest], device=device,
-    )  # fmt: skip
+    pts = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
+    dist, closest, normals = polyline_distance_device(pts, nodes, closed=closed, candidates=candidates)
     d, k = dist.numpy(), closest.numpy()
     lost = (k < 0) | ~finite  # a non-finite point: no distance compares smaller than the initial bound
-    normal = seg_n[np.maximum(k, 0)]
+    normal = normals.numpy()[np.maximum(k, 0)]
     if np.any(lost):
         d = np.where(lost, np.nan, d)
         normal[lost] = np.nan

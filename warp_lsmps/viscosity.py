@@ -44,8 +44,9 @@ import warp.sparse as wps
 
 from .kernels import integrate as ki
 from .linear_solvers import SolveReport, solve
-from .multigrid import AggregationAMG
+from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG
 from .stencil import Role, TypeAStencil
+from .validation import PRECONDITIONERS
 
 __all__ = [
     "viscous_operator", "ViscousOperator", "implicit_viscous_solve", "coupled_viscous_solve", "VISCOUS_TOL",
@@ -55,7 +56,6 @@ __all__ = [
 _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki.VISCOUS_VECTOR}
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
-AMG_MIN_UNKNOWNS = 2000  #: the viscous solves use the multigrid cycle from this many unknowns (as the PPE)
 VISCOUS_AMG_MIN_DIFFUSION = 100.0  #: ... and from this nu dt / l0^2 on (W-B coarse, 11.5k particles, CPU: at 12.8 Jacobi 41 ms against 68, at 128 101 ms against 83)
 
 
@@ -376,8 +376,8 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION (below it the
     matrix is close to the identity and Jacobi converges in a few iterations); the components'
     unknowns are kept in separate aggregates."""
-    if preconditioner not in ("auto", "amg", "jacobi"):
-        raise ValueError(f"preconditioner must be 'auto', 'amg' or 'jacobi'; got {preconditioner!r}")
+    if preconditioner not in PRECONDITIONERS:
+        raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
     st = blocks[0].stencil
     nf, m = blocks[0].nf, len(blocks)
     if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < VISCOUS_AMG_MIN_DIFFUSION)):
