@@ -34,13 +34,15 @@ def main():
     p.add_argument("--cfl", type=float, default=0.2)
     p.add_argument("--damping", type=float, default=20.0, help="u_r, u_z damping rate [1/s] (0: none; default the case's)")
     p.add_argument("--damping-until", type=float, default=float("inf"), help="end of the damping [s]")
+    p.add_argument("--volume-correction", default="auto", choices=["auto", "on", "off"], help="Simulation(volume_correction=...) (METHOD.md §4.5); auto = the case's")
     p.add_argument("--device", default=None)
     p.add_argument("--out", default=None, help="npz of the final state")
     a = p.parse_args()
     case = rotating_cylinder.make(omega=a.omega, l0=a.l0, t_end=a.t_end, damping=a.damping, damping_until=a.damping_until)
-    sim = Simulation(case, device=a.device, predictor=a.predictor, cfl=a.cfl)
+    correction = {"auto": None, "on": True, "off": False}[a.volume_correction]
+    sim = Simulation(case, device=a.device, predictor=a.predictor, cfl=a.cfl, volume_correction=correction)
     head = dict(device=wp.get_device(sim.device).name,
-                omega=a.omega, l0=a.l0, predictor=a.predictor, cfl=a.cfl, damping=a.damping,
+                omega=a.omega, l0=a.l0, predictor=a.predictor, cfl=a.cfl, damping=a.damping, volume_correction=sim.volume_correction,
                 damping_until=a.damping_until, particles=len(sim.x))  # fmt: skip
     t0 = time.perf_counter()
     status = "ok"

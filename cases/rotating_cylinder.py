@@ -21,6 +21,9 @@ Acceptance (CASES.md): steady surface within 0.1 l0 (L-infinity) of eq. (27) in 
 (Omega = 5, 10 rad/s; l0 = 2.5e-3, 1.25e-3 m); P within 1 % of rho g (z_s(r) - z). Before the
 viscous spin-up (Ekman time 89 s at Omega = 5) the surface of this start is that of
 :func:`~warp_lsmps.theory.columnar_adjustment`, not eq. (27); ``report`` gives both.
+Solver defaults of this case: the surface volume correction of METHOD.md §4.5 (measured at
+Omega = 10, l0 = 1.25 mm: without it the enclosed volume grows by 0.13 % in 3 s, which lifts the
+whole surface by 0.2 l0, twice the acceptance bound, through the first surge).
 Run time: l0 = 2.5e-3 has 3.2k particles: 8 s simulated = 2530 steps (dt 3.2 ms) in 606 s on one
 CPU core (`benchmarks/rotating_cylinder.py`).
 """
@@ -131,6 +134,7 @@ def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0,
         walls=walls,
         t_end=t_end,
         damping=(damping, damping_until) if damping > 0 else None,
+        volume_correction=True,
         params=params,
         report=report,
     )

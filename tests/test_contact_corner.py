@@ -76,3 +76,28 @@ def test_case_choices_of_contact_pressure_and_surface_filter():
         dataclasses.replace(tank, surface_filter=0.5)
     with pytest.raises(ValueError, match="contact_pressure must be None, True or False"):
         dataclasses.replace(tank, contact_pressure="yes")
+
+
+@pytest.mark.parametrize("contact_pressure", [False, True])
+def test_contact_node_offset_is_removed_only_where_it_is_neutral(contact_pressure):
+    """A contact node set 0.3 l0 above the flat rest surface of the tank: out of the pressure
+    stencils (no surface tension, the default) nothing in the step pulls it back (its offset is a
+    neutral mode; on the Omega = 10 rotating cylinder the surge left it 0.44 l0 below the surface),
+    so the step puts it on the quadratic extrapolation of its neighbours
+    (``surface.contact_on_extrapolation``): afterwards it lies within 1e-3 l0 of that, i.e. on
+    the flat surface to the next nodes' own motion in one step (< 1e-3 l0 from rest). With its
+    Dirichlet pressure in the stencils the node keeps its kinematic motion, which moves it by
+    dt u ~ 1e-4 l0 in that step, and the offset stays."""
+    l0 = 0.01
+    case = hydrostatic.make(l0=l0, geometry="planar", t_end=1e9)
+    sim = Simulation(case, device="cpu", contact_pressure=contact_pressure)
+    level = sim.xs[1:-1, 1].mean()
+    sim.xs[0, 1] += 0.3 * l0
+    sim.step()
+    others = np.abs(sim.xs[1:-1, 1] - level).max() / l0
+    assert others < 1e-3, others
+    offset = (sim.xs[0, 1] - level) / l0
+    if contact_pressure:
+        assert offset > 0.25, offset
+    else:
+        assert abs(offset) < 1e-3, offset

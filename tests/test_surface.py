@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from warp_lsmps.surface import NodeTag, curvature_normal, enclosed_volume
+from warp_lsmps.surface import NodeTag, contact_on_extrapolation, curvature_normal, enclosed_volume
 
 
 def arc(n, theta0, theta1, a=1.0, c=1.0, power=1.0):
@@ -238,3 +238,51 @@ def test_redistribute_matches_the_centre_and_radius_form_on_curved_and_folded_po
         nodes = np.column_stack([np.cumsum(rng.uniform(0.3, 1.7, m)), rng.normal(0.0, rng.choice([0.1, 0.3, 1.0]), m)])
         tags = np.array([NodeTag.CONTACT] + [NodeTag.FREE] * (m - 2) + [NodeTag.CONTACT])
         np.testing.assert_allclose(redistribute(nodes, tags), _redistribute_centre_radius(nodes), atol=1e-9, rtol=0)
+
+
+def _wall(p0, p1, normal):
+    from warp_lsmps.walls import WallLine
+
+    return WallLine(p0, p1, normal, name="w")
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.4])
+def test_contact_on_extrapolation_is_exact_on_a_quadratic_surface_at_a_tilted_wall(angle):
+    # a wall line through the origin, tilted by `angle`; liquid on the side -normal. The surface
+    # near it is s = 0.3 + 0.5 d - 2 d^2 in the wall's own coordinates (d into the liquid, s along
+    # the wall), sampled at unequal d: the quadratic s(d) through the three nodes next to the
+    # contact node gives s(0) = 0.3 to round-off, wherever the contact node started.
+    c, s_ = np.cos(angle), np.sin(angle)
+    t = np.array([-s_, c])  # wall tangent
+    nrm = np.array([c, s_])  # outward normal (into the wall)
+    wall = _wall((0.0, 0.0), tuple(2.0 * t), tuple(nrm))
+    d = np.array([0.0, 0.03, 0.07, 0.12, 0.2, 0.3])
+    sv = 0.3 + 0.5 * d - 2.0 * d**2
+    nodes = sv[:, None] * t - d[:, None] * nrm
+    tags = np.full(len(d), NodeTag.FREE)
+    tags[0] = NodeTag.CONTACT
+    moved = nodes.copy()
+    moved[0] += 0.05 * t  # the neutral offset the closure removes
+    out = contact_on_extrapolation(moved[::-1], tags[::-1], (None, wall))[::-1]  # as the last node
+    np.testing.assert_allclose(out[0], nodes[0], atol=1e-12)
+    np.testing.assert_array_equal(out[1:], moved[1:])
+    out0 = contact_on_extrapolation(moved, tags, (wall, None))  # as the first node
+    np.testing.assert_allclose(out0, out, atol=1e-12)
+
+
+def test_contact_on_extrapolation_leaves_shallow_surfaces_and_other_ends_alone():
+    wall = _wall((1.0, 0.0), (1.0, 1.0), (1.0, 0.0))  # a vertical wall at x = 1, liquid at x < 1
+    x = np.linspace(1.0, 0.5, 6)
+    tags = np.full(6, NodeTag.FREE)
+    tags[0] = NodeTag.CONTACT
+    steep = np.column_stack([x, 0.4 + 0.2 * (1.0 - x)])
+    steep[0, 1] += 0.01
+    # a surface meeting the wall at 10 degrees (below CONTACT_MIN_ANGLE = 20): the d(s) fit is
+    # ill-conditioned there, the contact node keeps its kinematic position
+    shallow = np.column_stack([1.0 - np.tan(np.radians(10.0)) * 0.1 * np.arange(6), 0.4 - 0.1 * np.arange(6)])
+    np.testing.assert_array_equal(contact_on_extrapolation(shallow, tags, (wall, None)), shallow)
+    pinned = tags.copy()
+    pinned[0] = NodeTag.PINNED
+    np.testing.assert_array_equal(contact_on_extrapolation(steep, pinned, (wall, None)), steep)
+    np.testing.assert_array_equal(contact_on_extrapolation(steep, tags, (None, None)), steep)
+    np.testing.assert_allclose(contact_on_extrapolation(steep, tags, (wall, None))[0], [1.0, 0.4], atol=1e-12)

@@ -43,7 +43,7 @@ from .displacement import device_displacement
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
-from .surface import NodeTag, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
+from .surface import NodeTag, contact_on_extrapolation, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
 from .viscosity import coupled_viscous_solve, implicit_viscous_solve, solve_viscous_rows, viscous_operator, viscous_rows
 from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
@@ -765,6 +765,8 @@ class Simulation:
         self._clock.mark("remap")
         # 8. move, redistribute the surface nodes (§4.6), record
         xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
+        if not self.contact_pressure:  # out of the pressure stencils, a contact node's offset is neutral
+            xs_new = contact_on_extrapolation(xs_new, self.tags, [None if w is None else self.case.walls[w] for w in self.case.surface_walls])
         if not np.all(np.isfinite(xs_new)):
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None

@@ -16,7 +16,11 @@ from scipy.spatial import cKDTree
 
 from .kernels import integrate as kint
 
-__all__ = ["filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume", "correct_volume"]
+__all__ = ["contact_on_extrapolation", "filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume", "correct_volume"]
+
+
+#: smallest angle [rad] between the surface and a wall at which contact_on_extrapolation acts (20 degrees)
+CONTACT_MIN_ANGLE = np.radians(20.0)
 
 
 class NodeTag(IntEnum):
@@ -474,6 +478,42 @@ def filter_zigzag(displacement: np.ndarray, tags: np.ndarray, normals: np.ndarra
     dn = np.einsum("ni,ni->n", d4, np.nan_to_num(normals))
     out = x.copy()
     out[free] -= strength * dn[free, None] * normals[free]
+    return out
+
+
+def contact_on_extrapolation(nodes: np.ndarray, tags: np.ndarray, walls, min_angle: float = CONTACT_MIN_ANGLE) -> np.ndarray:
+    """Contact nodes put where the surface's quadratic extrapolation meets their wall.
+
+    For each end tagged ``CONTACT`` on ``walls[end]`` (a :class:`~warp_lsmps.walls.WallLine`, or
+    None for an end without a wall), the next three nodes give, with d their distance from the
+    wall line into the liquid and s their coordinate along it, the quadratic s(d) through them;
+    the contact node is moved along the wall to s(0). Exact on any surface that is quadratic in d
+    near the wall (the paraboloid of the rotating cylinder, a flat tank surface). A geometric
+    closure for contact nodes that take no part in the pressure stencils
+    (``Simulation(contact_pressure=False)``): their height offset from the surface is otherwise
+    a neutral mode, which the rotating cylinder's surge sets to -0.44 l0 at Omega = 10, l0 = 1.25 mm
+    (every other node within 0.1 l0 of the columnar state). Ends are left as they are where the
+    surface meets the wall at less than ``min_angle`` [rad] (d(s) ill-conditioned there) or the
+    three nodes are not in increasing d.
+    """
+    out = np.array(nodes, dtype=float, copy=True)
+    n = len(out)
+    if n < 4:
+        return out
+    for end, wall in ((0, walls[0]), (-1, walls[1])):
+        if wall is None or tags[end] != NodeTag.CONTACT:
+            continue
+        idx = (1, 2, 3) if end == 0 else (-2, -3, -4)
+        p0, t, nrm = np.asarray(wall.p0, float), np.asarray(wall.tangent, float), np.asarray(wall.normal, float)
+        rel = out[list(idx)] - p0
+        d, s = -rel @ nrm, rel @ t
+        seg = np.linalg.norm(np.diff(out[[end, *idx]], axis=0), axis=1)
+        if not (d[0] > 0.0 and np.all(np.diff(d) >= np.sin(min_angle) * seg[1:])):
+            continue
+        # Lagrange weights of the quadratic through (d_i, s_i), evaluated at d = 0
+        w = [d[(i + 1) % 3] * d[(i + 2) % 3] / ((d[i] - d[(i + 1) % 3]) * (d[i] - d[(i + 2) % 3])) for i in range(3)]
+        s0 = float(np.dot(w, s))
+        out[end] = p0 + s0 * t
     return out
 
 
