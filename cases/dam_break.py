@@ -93,7 +93,8 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
         # Heun (METHOD.md §3.4): at L/40 with free-slip walls Euler diverged at T = 2.16 (a jet
         # from the head behind the front), Heun reaches the impact (Z = 4 at T = 2.9)
         predictor="heun",
-        # the contact nodes stay in the pressure stencils (with the l0/2 gap): with the tank's
-        # contact-corner fix (contact pressure off) L/40 diverged at T = 1.73 (docs/validation.md)
-        contact_pressure=True,
+        # the contact nodes follow the solver's rule (no surface tension: out of the pressure
+        # stencils, on the extrapolated surface): L/40 reaches the impact at T = 2.89, front +16.3 %
+        # on average from T = 0.93 (with them in the stencils, l0/2 gap: T = 2.74 at Z = 3.76,
+        # +16.6 %); before the extrapolation it diverged at T = 1.73 (docs/validation.md)
     )

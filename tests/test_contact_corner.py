@@ -62,13 +62,13 @@ def test_case_choices_of_contact_pressure_and_surface_filter():
     by name with its range."""
     import dataclasses
 
-    from warp_lsmps.cases import dam_break, droplet
+    from warp_lsmps.cases import droplet
 
     tank = hydrostatic.make(l0=0.1 / 10)
     assert not Simulation(tank, device="cpu").contact_pressure  # no surface tension: the solver's rule
-    dam = dam_break.make(coarse=True)
-    assert Simulation(dam, device="cpu").contact_pressure  # the dam break's choice
-    assert not Simulation(dam, device="cpu", contact_pressure=False).contact_pressure
+    held = dataclasses.replace(tank, contact_pressure=True)
+    assert Simulation(held, device="cpu").contact_pressure  # a case's own choice
+    assert not Simulation(held, device="cpu", contact_pressure=False).contact_pressure
     drop = droplet.make(coarse=True)
     assert Simulation(drop, device="cpu").surface_filter == pytest.approx(1.0 / 16)  # the axisymmetric drop's choice
     assert Simulation(droplet.make(coarse=True, geometry="planar"), device="cpu").surface_filter == 0.0

@@ -122,13 +122,16 @@ def test_the_case_predictor_is_what_auto_picks():
 
 def test_l40_passes_the_contact_pressure_failure_with_the_case_defaults():
     """At L/40 (3200 particles) with the contact nodes out of the pressure stencils (the tank's
-    contact-corner fix, ``contact_pressure=False``) the run diverged at T = 1.73 (step 277); the
-    dam break case keeps them (``CaseSetup.contact_pressure=True``) and reaches the impact at
-    T = 2.9 (docs/validation.md). Here: the case's defaults must run past T = 2.0 without a solver
-    error (~360 steps, ~25 s on one core); the L/20 test does not see the failure."""
+    contact-corner fix, ``contact_pressure=False``, the rule without surface tension) the run
+    diverged at T = 1.73 (step 277) while the contact nodes moved with their fitted velocity only:
+    their offset from the surface is neutral there. Placed on the surface's extrapolation
+    (``surface.contact_on_extrapolation``) it reaches the impact at T = 2.89
+    (docs/validation.md). Here: the case's defaults must run past T = 2.0 without a solver error
+    (~360 steps, ~25 s on one core); the L/20 test does not see the failure. Volume bound 1 %:
+    the run drifts to -0.34 % by the impact."""
     case = dam_break.make(l0=0.146 / 40)
     sim = Simulation(case, device=DEVICE)
-    assert sim.contact_pressure
+    assert not sim.contact_pressure
     while case.report(sim)["T"] < 2.0:
         sim.step()
     assert abs(sim.diagnostics().volume_error) < 0.01

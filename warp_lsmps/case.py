@@ -102,7 +102,7 @@ class CaseSetup:
             axisymmetric drop asks for 1/16 (its poles need it, docs/validation.md).
         contact_pressure: what ``Simulation(contact_pressure=None)`` uses: whether the contact
             nodes carry their P_s in the pressure stencils, or None (default: the solver's rule,
-            with surface tension only); e.g. the dam break asks for True (docs/validation.md).
+            with surface tension only; docs/sloshing_notes.md §7).
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),

@@ -301,11 +301,14 @@ class Simulation:
             growing by 1.15e-3 per step at cfl 0.2, as dt^3; the A = 1e-2 sloshing tank failed at
             step 6167); left out, the corner particles take the surface's Dirichlet data from the
             next node and the wall's Neumann data from the wetted wall nodes (CONTACT_GAP = 0),
-            the mode is gone (leading growth 2.0e-4 per step) and the tank runs 8000 steps. With
+            the mode is gone (leading growth 2.0e-4 per step) and the tank runs 8000 steps. Left
+            out, a contact node's offset from the surface is neutral (nothing in the step restores
+            it; the Omega = 10 cylinder's surge left it 0.44 l0 low and the L/40 dam break
+            diverged at T = 1.73), so such nodes are put on the quadratic extrapolation of the
+            surface after each move (:func:`warp_lsmps.surface.contact_on_extrapolation`). With
             surface tension P_s = sigma kappa at the contact node is the capillary pressure there:
             left out, the poles of the planar n = 2 drop (on its symmetry wall) sank by 0.16 R and
-            stopped oscillating, and W-B rod climbing diverged. The L/40 dam break diverged with it
-            left out (T = 1.73; it reaches the impact with it): the dam break case keeps it.
+            stopped oscillating, and W-B rod climbing diverged.
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         preconditioner: of the pressure and implicit-viscosity BiCGSTAB: ``"amg"`` (the
             aggregation multigrid V-cycle of :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at
@@ -427,7 +430,7 @@ class Simulation:
         if surface_fit not in ("near", "wide"):
             raise ValueError(f"surface_fit must be 'auto', 'near' or 'wide'; got {surface_fit!r}")
         self.surface_fit = surface_fit
-        if contact_pressure is None:  # the case's choice (e.g. the dam break), else: with surface tension only
+        if contact_pressure is None:  # the case's choice, else: with surface tension only
             contact_pressure = case.contact_pressure if case.contact_pressure is not None else case.fluid.sigma > 0
         self.contact_pressure = bool(contact_pressure)
         self.periodic = case.periodic
