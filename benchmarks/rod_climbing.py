@@ -34,12 +34,14 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="directory for the surface-profile CSV files")
     ap.add_argument("--checkpoint-dir", default=None, help="write each run's state there at every report and at the end (continue with --restart); SIGINT / SIGTERM finish the step and write it")
     ap.add_argument("--dt-max", type=float, default=None, help="Simulation(dt_max=...) [s]: cap on the time step (also on --restart)")
+    ap.add_argument("--cutbacks", type=int, default=0, help="on a failure go back 100-200 steps and halve dt_max, at most this many times (warp_lsmps.cutback)")
     ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
     args = ap.parse_args()
     wp.config.quiet = True
     from warp_lsmps.cases import rod_climbing
+    from warp_lsmps.cutback import CutbackRunner
     from warp_lsmps.interrupt import deferred_signals
     from warp_lsmps.solver import Simulation
     from warp_lsmps.viscoelastic_theory import annulus_surface
@@ -66,10 +68,17 @@ def main() -> None:
             ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
             if ck_path:
                 os.makedirs(args.checkpoint_dir, exist_ok=True)
+            runner = CutbackRunner(sim, cutbacks=args.cutbacks)
             with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
                 try:
                     while sim.time < args.t_end - 1e-12 and stop.signal is None:
-                        sim.step()
+                        cuts = len(runner.history)
+                        runner.step()
+                        if len(runner.history) > cuts:
+                            c = runner.history[-1]
+                            print(json.dumps({"cutback": True, "failed_t": c.failed_time, "restored_t": c.restored_time, "dt_max": c.dt_max, "message": c.message[:200]}), flush=True)
+                            nxt = (np.floor(sim.time / args.report_every + 1e-9) + 1) * args.report_every
+                            continue
                         if sim.time >= nxt - 1e-12:
                             nxt += args.report_every
                             print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **case.report(sim)}), flush=True)
@@ -82,7 +91,7 @@ def main() -> None:
             rep = case.report(sim)
             d = sim.diagnostics()
             print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
-                              "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, **rep}), flush=True)  # fmt: skip
+                              "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max, **rep}), flush=True)  # fmt: skip
             if ck_path and not status.startswith("diverged"):
                 sim.checkpoint(ck_path)
             if stop.signal is not None:

@@ -1557,8 +1557,18 @@ class Simulation:
             self.us, self.ps = self.us[near], self.ps[near]
         self.xs, self.tags = nodes, tags
 
-    def run(self, t_end: float, callback=None) -> Diagnostics:
-        """Step until ``t_end`` [s]; ``callback(sim)`` after every step."""
+    def run(self, t_end: float, callback=None, *, cutbacks: int = 0) -> Diagnostics:
+        """Step until ``t_end`` [s]; ``callback(sim)`` after every step.
+
+        ``cutbacks`` > 0: on a run-time failure (``FloatingPointError``) go back 100-200 steps
+        and continue with ``dt_max`` halved, at most that many times
+        (:class:`warp_lsmps.cutback.CutbackRunner`, which also records them); 0 (default): the
+        failure is raised as it comes.
+        """
+        if cutbacks:
+            from .cutback import CutbackRunner
+
+            return CutbackRunner(self, cutbacks=cutbacks).run(t_end, callback)
         if not (np.isfinite(t_end) and t_end >= self.time):
             raise ValueError(f"t_end must be a time >= the current time {self.time} s; got {t_end!r}")
         while self.time < t_end * (1 - 1e-12):
