@@ -101,8 +101,10 @@ def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0,
         """Surface error against eq. (27) and against the columnar adjusted state
         (:func:`~warp_lsmps.theory.columnar_adjustment`, the inviscid state before spin-up) in
         units of l0; the cyclostrophic-balance error of the surface against its own swirl (l0);
-        pressure error against rho g (z_s - z) relative to rho g h0; swirl error against Omega r
-        relative to Omega r0."""
+        pressure error against rho g (z_s - z) relative to rho g h0, with z_s of eq. (27)
+        (``pressure_error``) and with the run's own surface (``pressure_error_surface``: CASES.md's
+        "P within 1 % of rho g (z_s(r) - z)" for a surface that is not yet eq. (27)'s); swirl error
+        against Omega r relative to Omega r0."""
         s = sim.state()
         xs = s["surface_position"]
         z_exact = paraboloid_height(xs[:, 0], **theory)
@@ -112,6 +114,7 @@ def make(*, r0=0.1, h0=0.2, omega=5.0, l0=2.5e-3, rho=1000.0, mu=1.0e-3, g=10.0,
             "surface_error_columnar_l0": float(np.max(np.abs(xs[:, 1] - columnar_adjustment(xs[:, 0], **theory)[0])) / l0),
             "balance_error_l0": _balance_error(s, g, l0) / l0,
             "pressure_error": float(np.max(np.abs(s["pressure"] - p_exact)) / (rho * g * h0)),
+            "pressure_error_surface": _surface_pressure_error(s, rho * g) / (rho * g * h0),
             "swirl_error": float(np.max(np.abs(s["swirl"] - omega * s["position"][:, 0])) / max(abs(omega) * r0, 1e-30)),
             "contact_height": float(xs[0, 1]),
             "axis_height": float(xs[-1, 1]),
@@ -145,6 +148,22 @@ def surface_theory(x, params: dict) -> dict:
     eq. (27) and the columnar state of the rigid-rotation start."""
     theory = {k: params[k] for k in ("h0", "omega", "r0", "g")}
     return {"eq. (27)": paraboloid_height(x, **theory), "columnar state": columnar_adjustment(x, **theory)[0]}
+
+
+def _surface_pressure_error(state: dict, rho_g: float) -> float:
+    """max |P - rho g (z_s(r) - z)| [Pa] over the particles, z_s the run's surface mesh
+    interpolated at each particle's r by a cubic spline (a linear one would add kappa h^2 / 8, 1.6e-4
+    rho g h0 at Omega = 5, l0 = 1 cm): the hydrostatic pressure in z of a state without vertical
+    acceleration (rigid rotation and the columnar state alike)."""
+    from scipy.interpolate import CubicSpline
+
+    xs = state["surface_position"][np.argsort(state["surface_position"][:, 0])]
+    x = state["position"]
+    if np.all(np.diff(xs[:, 0]) > 0):
+        z_s = CubicSpline(xs[:, 0], xs[:, 1])(np.clip(x[:, 0], xs[0, 0], xs[-1, 0]))
+    else:  # a surface that folds over in r: no spline through it
+        z_s = np.interp(x[:, 0], xs[:, 0], xs[:, 1])
+    return float(np.max(np.abs(state["pressure"] - rho_g * (z_s - x[:, 1]))))
 
 
 def _balance_error(state: dict, g: float, l0: float) -> float:

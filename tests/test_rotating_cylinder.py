@@ -70,15 +70,17 @@ def test_well_balanced_paraboloid_holds(predictor):
     pressure gradient to round-off and solver tolerance. METHOD.md §8 asks for a surface drift below
     0.05 l0 over 5 s; over 0.5 s at l0 = r0/10 the measured drift is 1e-6 l0, bounded here by 1e-3 l0.
     Euler runs 0.05 s: its Coriolis-bounded step (2e-4 s) takes 250 steps for that, as many as Heun
-    takes for 0.5 s. Volume error measured 9.4e-7 (Heun, 80 steps) and 1.1e-6 (Euler, 251 steps),
-    about 3e-8 per step at first: the tangential redistribution of the nodes on the curved surface
-    is volume-neutral only to O(l^3) (METHOD.md §4.6); bound 5e-6."""
+    takes for 0.5 s. Volume error: the case restores the volume each step (METHOD.md §4.5), so it
+    is round-off; without the correction it was 9.4e-7 (Heun, 80 steps) and 1.1e-6 (Euler, 251
+    steps), about 3e-8 per step at first: the tangential redistribution of the nodes on the curved
+    surface is volume-neutral only to O(l^3) (METHOD.md §4.6); bound 5e-6 either way."""
     case = rotating_cylinder.make(l0=0.01, start="paraboloid", omega=5.0)
     sim = Simulation(case, device=DEVICE, predictor=predictor)
     sim.run(0.5 if predictor == "heun" else 0.05)
     err = case.report(sim)
     assert err["surface_error_l0"] < 1e-3
     assert err["pressure_error"] < 1e-5
+    assert err["pressure_error_surface"] < 1e-5  # the same pressure against the run's own surface
     assert err["swirl_error"] < 1e-5
     assert abs(sim.diagnostics().volume_error) < 5e-6
 
