@@ -89,3 +89,24 @@ def test_exhausted_cutbacks_raise_with_their_history_and_zero_raises_at_once():
 def test_bad_cutback_options_are_rejected_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         CutbackRunner(_tank(), **kwargs)
+
+
+def test_a_guard_message_counts_as_a_failure_of_that_step():
+    """guard(sim) flags a runaway that stays finite (none of the solver's guards trips): here
+    'too fast' once past T_FAIL at a dt above dt0/3, which takes two halvings like the injected
+    failure above. Past the last cut-back the guard's message is raised."""
+    sim = _tank()
+    dt0 = sim._dt()
+
+    def guard(s):
+        return "too fast" if s.time > 30 * dt0 and s.diagnostics().dt > dt0 / 3 else None
+
+    runner = CutbackRunner(sim, cutbacks=2, snapshot_every=10, guard=guard)
+    runner.run(60 * dt0)
+    assert [round(c.dt_max / dt0, 12) for c in runner.history] == [0.5, 0.25]
+    assert all("too fast" in c.message for c in runner.history)
+    sim = _tank()
+    with pytest.raises(FloatingPointError, match=r"too fast \(after 1 time-step cut-backs"):
+        CutbackRunner(sim, cutbacks=1, snapshot_every=10, guard=lambda s: "too fast" if s.time > 5 * dt0 else None).run(20 * dt0)
+    with pytest.raises(ValueError, match="guard must be a callable"):
+        CutbackRunner(_tank(), guard="speed")

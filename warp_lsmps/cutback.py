@@ -55,9 +55,14 @@ class CutbackRunner:
         cutbacks: how many times the step may be cut, >= 0 (0: a failure is raised as it comes).
         factor: the new ``dt_max`` is ``factor`` times the last good step's dt, in (0, 1).
         snapshot_every: steps between snapshots, >= 1 (two are kept: memory 2x the state).
+        guard: ``guard(sim) -> str | None``, called after every step: a message counts as a
+            failure of that step, for runaways that the solver's own guards do not see because
+            they stay finite and slow (the rod's contact-corner burst at dt = 1e-3 s lifts the
+            meniscus by 0.9 mm at 0.09 m/s, a Courant number of 0.07). Past the last cut-back it
+            is raised as a ``FloatingPointError`` with the state after that step.
     """
 
-    def __init__(self, sim, *, cutbacks: int = 3, factor: float = 0.5, snapshot_every: int = 100):
+    def __init__(self, sim, *, cutbacks: int = 3, factor: float = 0.5, snapshot_every: int = 100, guard=None):
         if not (isinstance(cutbacks, (int, np.integer)) and not isinstance(cutbacks, bool) and cutbacks >= 0):
             raise ValueError(f"cutbacks must be an integer >= 0; got {cutbacks!r}")
         if not (isinstance(factor, (int, float)) and 0.0 < factor < 1.0):
@@ -68,6 +73,9 @@ class CutbackRunner:
         self.cutbacks = int(cutbacks)
         self.factor = float(factor)
         self.snapshot_every = int(snapshot_every)
+        if guard is not None and not callable(guard):
+            raise ValueError(f"guard must be a callable guard(sim) -> str | None or None; got {guard!r}")
+        self.guard = guard
         self.history: list[Cutback] = []
         self._snapshots = deque(maxlen=2)
         self._snapshot()
@@ -91,6 +99,9 @@ class CutbackRunner:
         sim = self.sim
         try:
             sim.step()
+            problem = self.guard(sim) if self.guard is not None else None
+            if problem:
+                raise FloatingPointError(f"step {sim.steps} (t = {sim.time:g} s): {problem}")
         except FloatingPointError as exc:
             if len(self.history) >= self.cutbacks:
                 if not self.history:
