@@ -44,9 +44,12 @@ def test_cutbacks_halve_dt_until_the_run_passes_and_equal_the_replayed_run():
     assert sim.time >= t_end * (1 - 1e-12)
     assert [round(c.dt_max / dt0, 12) for c in runner.history] == [0.5, 0.25]
     assert sim.dt_max == pytest.approx(dt0 / 4, rel=1e-12)
-    for c in runner.history:  # 10 to 20 steps back (two snapshots kept), to a snapshot step
-        assert c.restored_step % 10 == 0 and 10 <= c.failed_step - c.restored_step <= 20, c
-        assert "injected failure" in c.message and c.restored_time < c.failed_time
+    # one to two snapshot intervals back (two snapshots kept), the interval fixed in time: 10 steps
+    # of the starting dt, so 20 steps after the first cut-back
+    assert runner.interval == pytest.approx(10 * dt0, rel=1e-12)
+    for c in runner.history:
+        assert runner.interval * (1 - 1e-9) <= c.failed_time - c.restored_time <= 2 * runner.interval + dt0, c
+        assert "injected failure" in c.message
     # the replay: the same run without failures, dt_max cut at the restored steps
     ref = _tank()
     for c in runner.history:

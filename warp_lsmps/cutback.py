@@ -7,10 +7,10 @@ Wi >= 0.4 grows faster per step the larger dt (docs/validation.md, W-B: it fails
 2.5e-4 s), like the tank's corner mode whose growth per step goes as dt^3
 (docs/sloshing_notes.md §3). :class:`CutbackRunner` makes such runs finish without the user
 guessing the step: it keeps in-memory snapshots of the state (the attributes a checkpoint holds,
-:data:`warp_lsmps.checkpoint.STATE_ATTRIBUTES`) every ``snapshot_every`` steps; when a step raises
-the solver's ``FloatingPointError`` (its run-time guards, docs/robustness.md §2), it restores the
-older of the last two snapshots (``snapshot_every`` to ``2 snapshot_every`` steps back, before the
-runaway grew), sets ``dt_max`` to ``factor`` times the last good step's dt, and goes on, at most
+:data:`warp_lsmps.checkpoint.STATE_ATTRIBUTES`) every ``snapshot_every`` steps of the starting dt;
+when a step raises the solver's ``FloatingPointError`` (its run-time guards, docs/robustness.md §2)
+or the user's ``guard`` reports a problem, it restores the older of the last two snapshots (one to
+two snapshot intervals back, before the runaway grew), sets ``dt_max`` to ``factor`` times the last good step's dt, and goes on, at most
 ``cutbacks`` times. The reduced ``dt_max`` stays for the rest of the run (and goes into any
 checkpoint written afterwards). Each cut-back is recorded in :attr:`CutbackRunner.history`.
 
@@ -54,7 +54,10 @@ class CutbackRunner:
         sim: the simulation; its state and ``dt_max`` are changed in place.
         cutbacks: how many times the step may be cut, >= 0 (0: a failure is raised as it comes).
         factor: the new ``dt_max`` is ``factor`` times the last good step's dt, in (0, 1).
-        snapshot_every: steps between snapshots, >= 1 (two are kept: memory 2x the state).
+        snapshot_every: spacing of the snapshots, >= 1, in steps of the dt the run has when the
+            runner starts (a fixed interval of simulated time, so that cut-backs do not bring the
+            snapshots closer in time to a runaway that builds up over a fixed time; two are kept:
+            memory 2x the state).
         guard: ``guard(sim) -> str | None``, called after every step: a message counts as a
             failure of that step, for runaways that the solver's own guards do not see because
             they stay finite and slow (the rod's contact-corner burst at dt = 1e-3 s lifts the
@@ -78,12 +81,14 @@ class CutbackRunner:
         self.guard = guard
         self.history: list[Cutback] = []
         self._snapshots = deque(maxlen=2)
+        self.interval = self.snapshot_every * float(sim._dt())  #: simulated time between snapshots [s]
         self._snapshot()
 
     def _snapshot(self):
         sim = self.sim
         state = {name: _copy(getattr(sim, name)) for name in STATE_ATTRIBUTES}
         self._snapshots.append((state, sim.diagnostics()))
+        self._next_snapshot = sim.time + self.interval
 
     def _restore(self) -> tuple:
         state, diag = self._snapshots[0]
@@ -92,6 +97,7 @@ class CutbackRunner:
         self.sim._diag = diag
         self._snapshots.clear()
         self._snapshots.append((state, diag))
+        self._next_snapshot = state["time"] + self.interval
         return state["time"], state["steps"]
 
     def step(self, callback=None):
@@ -115,7 +121,7 @@ class CutbackRunner:
             sim.dt_max = dt_max
             self.history.append(Cutback(failed_time, failed_step, str(exc), t_back, step_back, dt_max))
             return
-        if sim.steps % self.snapshot_every == 0:
+        if sim.time >= self._next_snapshot * (1 - 1e-12):
             self._snapshot()
         if callback is not None:
             callback(sim)

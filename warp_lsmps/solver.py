@@ -1561,7 +1561,7 @@ class Simulation:
         """Step until ``t_end`` [s]; ``callback(sim)`` after every step.
 
         ``cutbacks`` > 0: on a run-time failure (``FloatingPointError``) go back 100-200 steps
-        and continue with ``dt_max`` at half the last good step's dt, at most that many times
+        (of the starting dt) and continue with ``dt_max`` at half the last good step's dt, at most that many times
         (:class:`warp_lsmps.cutback.CutbackRunner`, which also records them); 0 (default): the
         failure is raised as it comes.
         """
