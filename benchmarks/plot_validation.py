@@ -8,6 +8,8 @@ in docs/data (needs matplotlib):
   Lamb's decay (``droplet_axi_R20_surface_filter_s6.jsonl`` of ``benchmarks/free_surface.py``);
 * ``hydrostatic_H40.png``: the P error, speed and particle drift of the H/40 tanks
   (``hydrostatic_{planar,axisymmetric}_H40_s6.jsonl``, ``..._p0_s6.jsonl``), at the once-a-second reports.
+* ``taylor_green.png``: kinetic energy and decay-rate error of the L/64 vortex, quasi-lagrangian
+  (``taylor_green_L64_quasi_lagrangian_s6.jsonl`` of ``benchmarks/fixed_domain.py``).
 
 Usage: python benchmarks/plot_validation.py [--data docs/data] [--out docs/figures]
 """
@@ -96,13 +98,35 @@ def hydrostatic(data: str, out: str) -> str:
     return path
 
 
+def taylor_green(data: str, out: str) -> str:
+    lines = [d for d in _lines(os.path.join(data, "taylor_green_L64_quasi_lagrangian_s6.jsonl")) if "decay_rate" in d]
+    t = np.array([d["t"] for d in lines])
+    rate = np.array([d["decay_rate"] for d in lines])
+    theory = lines[0]["decay_rate_theory"]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    tt = np.linspace(0, t[-1], 100)
+    ax[0].semilogy(tt, np.exp(-theory * tt), "k-", label=f"exp(-4 nu k^2 t), {theory:.4g} 1/s")
+    ax[0].semilogy(t, np.exp(-rate * t), "o", ms=3, label="warp-lsmps L/64")
+    ax[0].set(xlabel="t [s]", ylabel="E / E0", title="Taylor-Green, Re = 100, quasi-lagrangian")
+    ax[0].legend()
+    ax[1].plot(t, 100 * (rate / theory - 1), "o-", ms=3, label="mean decay rate over [0, t]")
+    ax[1].axhspan(-2, 2, color="g", alpha=0.15, label="CASES.md +-2 %")
+    ax[1].set(xlabel="t [s]", ylabel="decay rate error [%]", title=f"error at t = {t[-1]:.2f} s: {100 * (rate[-1] / theory - 1):+.2f} %")
+    ax[1].legend()
+    fig.tight_layout()
+    path = os.path.join(out, "taylor_green.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="docs/data")
     p.add_argument("--out", default="docs/figures")
     a = p.parse_args()
     os.makedirs(a.out, exist_ok=True)
-    for make in (dam_break, droplet, hydrostatic):
+    for make in (dam_break, droplet, hydrostatic, taylor_green):
         print(make(a.data, a.out))
 
 
