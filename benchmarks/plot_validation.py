@@ -32,6 +32,15 @@ def _lines(path: str) -> list:
         return [json.loads(line) for line in f if line.strip().startswith("{")]
 
 
+def _save(fig, out: str, name: str) -> str:
+    """Lay out, write ``out/name`` and close the figure; returns the path."""
+    fig.tight_layout()
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def dam_break(data: str, out: str) -> str:
     rows = np.array([line.split() for line in open(os.path.join(data, "dam_break_front_L40_s6.txt")) if line[0].isdigit()], dtype=float)
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
@@ -44,19 +53,15 @@ def dam_break(data: str, out: str) -> str:
     ax[1].axhspan(-5, 5, color="g", alpha=0.15, label="CASES.md +-5 %")
     ax[1].set(xlabel="T", ylabel="front error against Martin & Moyce [%]", title="front error (mean +16.3 % from T = 0.93)")
     ax[1].legend()
-    fig.tight_layout()
-    path = os.path.join(out, "dam_break_front.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "dam_break_front.png")
 
 
 def droplet(data: str, out: str) -> str:
-    lines = [d for d in _lines(os.path.join(data, "droplet_axi_R20_surface_filter_s6.jsonl")) if "pole_deflection" in d]
+    everything = _lines(os.path.join(data, "droplet_axi_R20_surface_filter_s6.jsonl"))
+    lines, final = [d for d in everything if "pole_deflection" in d], everything[-1]
     t = np.array([d["time"] for d in lines])
     a = np.array([d["pole_deflection"] for d in lines])
     period = lines[0]["rayleigh_period"]
-    final = _lines(os.path.join(data, "droplet_axi_R20_surface_filter_s6.jsonl"))[-1]
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(t, 1e3 * a, "-", label="warp-lsmps R/20: pole deflection")
     decay = final.get("lamb_decay_rate")
@@ -72,11 +77,7 @@ def droplet(data: str, out: str) -> str:
         title += f"\nmeasured {final['period']:.5g} s, decay {final['decay_rate']:.3g} 1/s"
     ax.set(xlabel="t [s]", ylabel="pole deflection [mm]", title=title)
     ax.legend(loc="upper right")
-    fig.tight_layout()
-    path = os.path.join(out, "droplet_R20.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "droplet_R20.png")
 
 
 def hydrostatic(data: str, out: str) -> str:
@@ -91,11 +92,7 @@ def hydrostatic(data: str, out: str) -> str:
         ax[k].set(xlabel="t [s]", ylabel=key)
     ax[0].legend(fontsize=8)
     fig.suptitle("hydrostatic tank, H/40, 10 s")
-    fig.tight_layout()
-    path = os.path.join(out, "hydrostatic_H40.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "hydrostatic_H40.png")
 
 
 def taylor_green(data: str, out: str) -> str:
@@ -113,11 +110,7 @@ def taylor_green(data: str, out: str) -> str:
     ax[1].axhspan(-2, 2, color="g", alpha=0.15, label="CASES.md +-2 %")
     ax[1].set(xlabel="t [s]", ylabel="decay rate error [%]", title=f"error at t = {t[-1]:.2f} s: {100 * (rate[-1] / theory - 1):+.2f} %")
     ax[1].legend()
-    fig.tight_layout()
-    path = os.path.join(out, "taylor_green.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "taylor_green.png")
 
 
 def main():

@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="directory for the surface-profile CSV files")
     ap.add_argument("--checkpoint-dir", default=None, help="write each run's state there at every report and at the end (continue with --restart); SIGINT / SIGTERM finish the step and write it")
     ap.add_argument("--dt-max", type=float, default=None, help="Simulation(dt_max=...) [s]: cap on the time step (also on --restart)")
-    ap.add_argument("--cutbacks", type=int, default=0, help="on a failure go back 100-200 steps and halve dt_max, at most this many times (warp_lsmps.cutback)")
+    ap.add_argument("--cutbacks", type=int, default=0, help="on a failure go back 100-200 steps (of the starting dt) and set dt_max to half the last good dt, at most this many times (warp_lsmps.cutback)")
     ap.add_argument("--meridional-guard", type=float, default=None, help="with --cutbacks: a meridional speed above this fraction of Omega a counts as a failure (the contact-corner burst; healthy runs stay below 0.01)")
     ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")

@@ -527,7 +527,7 @@ class Simulation:
     def _surface_geometry(self):
         if len(self.xs) == 0:  # closed domain
             return np.zeros((0, 2)), np.zeros(0)
-        wn = [self.case.walls[w].normal if w is not None else (0.0, 0.0) for w in self.case.surface_walls]
+        wn = [(0.0, 0.0) if w is None else w.normal for w in self._end_walls()]
         return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
     def _dt(self) -> float:
@@ -769,7 +769,7 @@ class Simulation:
         # 8. move, redistribute the surface nodes (§4.6), record
         xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
         if not self.contact_pressure:  # out of the pressure stencils, a contact node's offset is neutral
-            xs_new = contact_on_extrapolation(xs_new, self.tags, [None if w is None else self.case.walls[w] for w in self.case.surface_walls])
+            xs_new = contact_on_extrapolation(xs_new, self.tags, self._end_walls())
         if not np.all(np.isfinite(xs_new)):
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None
@@ -787,7 +787,7 @@ class Simulation:
         volume_corrected = 0.0
         if self.volume_correction and len(self.xs):
             volume_corrected = (self.volume0 - self.volume()) / self.volume0
-            tangents = [self.case.walls[w].tangent if w is not None else None for w in self.case.surface_walls]
+            tangents = [None if w is None else w.tangent for w in self._end_walls()]
             self.xs = self._clip_to_walls(correct_volume(self.xs, self.tags, self.case.closure, self.volume0, axisymmetric=axi, wall_tangents=tangents))
         self._reseed()
         self._clock.mark("surface_mesh")
@@ -1425,6 +1425,10 @@ class Simulation:
         """
         role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
         return _WidenedFit(self, cloud, self.xs, role, wide=self.surface_fit == "wide")
+
+    def _end_walls(self) -> list:
+        """The WallLine each end of the surface polyline slides on (None for an end without one)."""
+        return [None if w is None else self.case.walls[w] for w in self.case.surface_walls]
 
     def _wall_clearance(self, x: np.ndarray, clearance: float = WALL_CLEARANCE) -> np.ndarray:
         """Pushes that keep points at least ``clearance`` l0 inside every wall line (default
