@@ -299,6 +299,54 @@ apply_type_a_3d = _make_apply(vec9, True)
 apply_type_b_3d = _make_apply(vec10, False)
 
 
+def _make_apply_many(vec_t):
+    @wp.kernel
+    def apply_many(
+        offsets: wp.array[wp.int32],
+        indices: wp.array[wp.int32],
+        role: wp.array[wp.int32],
+        source: wp.array[wp.int32],
+        n_real: int,
+        parity: wp.array[wp.float64],
+        alpha: wp.array[vec_t],
+        f: wp.array2d[wp.float64],
+        g: wp.array2d[wp.float64],
+        out: wp.array2d[vec_t],
+    ):
+        """The type-A ``apply`` (seed eq. 25, §1.4) of m fields at once: row c of ``f`` / ``g`` is
+        field c's values / Neumann data, ``parity[c]`` its mirror parity, row c of ``out`` its
+        derivatives. The point's coefficients are read once from memory for all m fields (they
+        stay in cache between the fields); per field the sums run in the same order as
+        ``apply``'s, so the results are bit-identical to m separate launches."""
+        i = wp.tid()
+        m = f.shape[0]
+        for c in range(m):
+            out[c, i] = vec_t()
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            rj = role[j]
+            if rj == ROLE_VALUE or rj == ROLE_NEUMANN:
+                a = alpha[k]
+                sj = source[j]
+                for c in range(m):
+                    v = wp.float64(0.0)
+                    if rj == ROLE_VALUE:
+                        v = f[c, sj]
+                    else:
+                        v = g[c, sj]
+                    if j >= n_real:
+                        v = parity[c] * v
+                    if rj == ROLE_VALUE:
+                        v = v - f[c, i]
+                    out[c, i] = out[c, i] + a * v
+
+    return apply_many
+
+
+apply_many_type_a_2d = _make_apply_many(vec5)
+apply_many_type_a_3d = _make_apply_many(vec9)
+
+
 # ----------------------------------------------------------------------------- compositions
 
 

@@ -106,3 +106,32 @@ def test_operators_neumann_stencil_equals_fresh_build():
     role = np.where(mask, Role.NEUMANN, Role.VALUE).astype(np.int32)
     _same(a, TypeAStencil(ops.cloud, ops.neighbors, re=ops.re, rs=ops.rs, role=role))
     assert 0 < a.rows_assembled < len(pts)
+
+
+@pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
+def test_apply_many_equals_separate_applies(geometry, dim):
+    """TypeAStencil.apply_many (one launch for m fields) gives each field's apply bit for bit:
+    value and Neumann roles, mirror ghosts with either parity (the axisymmetric cloud has them)."""
+    rng = np.random.default_rng(3)
+    pts = jittered_lattice(8 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    n = len(pts)
+    kinds = rng.choice([PointKind.FLUID, PointKind.SURFACE, PointKind.WALL], n, p=[0.7, 0.15, 0.15]).astype(np.int32)
+    normals = rng.standard_normal((n, dim))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    re = 3.1 * L0
+    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kinds, normals=normals)
+    if geometry == "axisymmetric":
+        assert cloud.n_total > cloud.n_real  # the parities are exercised
+    nl = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
+    role = rng.integers(0, 3, n).astype(np.int32)
+    st = TypeAStencil(cloud, nl, re=re, rs=L0, role=role)
+    fields = [rng.standard_normal(n) for _ in range(4)]
+    gs = [rng.standard_normal(n), None, rng.standard_normal(n), None]
+    parities = [1.0, -1.0, -1.0, 1.0]
+    many = st.apply_many(fields, gs, parities=parities)
+    for f, g, p, d in zip(fields, gs, parities, many):
+        assert np.array_equal(d.numpy(), st.apply(f, g, parity=p).numpy())
+    with pytest.raises(ValueError, match="2 fields but 1 Neumann data"):
+        st.apply_many(fields[:2], gs[:1])
+    with pytest.raises(ValueError, match="field 0 has 3 values"):
+        st.apply_many([np.zeros(3)])

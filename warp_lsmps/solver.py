@@ -614,9 +614,11 @@ class Simulation:
         if axi:
             wall_accel[:, 0] = -vw[:, 2] ** 2 / xw[:, 0]  # a_w = -(u_theta^2 / r) e_r for rotating walls
         wall_star = self.gravity - wall_accel  # the acceleration u*_w carries (§3.1 step 4)
+        D_u = None
         if self.polymer is not None:
             self._clock.mark("boundary_data")
-            poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero)
+            D_u = self._velocity_derivatives(vel, U, zero)  # shared by the stress rate and the predictor's convection
+            poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u=D_u)
             self._clock.mark("polymer")
             p_surface += np.einsum("ni,nij,nj->n", sn, poly["surface_stress"], sn)
             self._surface_plane_stress = poly["surface_stress"]
@@ -633,7 +635,7 @@ class Simulation:
         # 3. predictor u* (seed eq. 6; Heun option, METHOD.md §3.4) with the polymer force div tau^k / rho;
         #    walls carry u_w^{k+1} + dt (g - a_w + n_w-part of div tau / rho); tau* = tau^k + dt rate (§3.1 step 3)
         explicit_viscosity = self.viscosity == "explicit"
-        A1 = self._acceleration(vel, visc, fit, U, r_all, nf, zero, viscous=explicit_viscosity)
+        A1 = self._acceleration(vel, visc, fit, U, r_all, nf, zero, viscous=explicit_viscosity, D=D_u)
         if self.polymer is not None:
             A1 = self._add_polymer_force(A1, poly["force"])
             tau_star = self._stress_predictor(U, poly, nf, dt)
@@ -812,13 +814,22 @@ class Simulation:
         for viscoelastic fluids) and partition the step: their sum is its wall time."""
         return {"steps": self._clock.steps, "seconds": self._clock.totals()}
 
-    def _acceleration(self, vel, visc, fit, U, r_all, nf, zero, viscous: bool = True) -> list:
+    def _velocity_derivatives(self, vel, U, zero) -> list:
+        """[D u_c] of the components U from their ``vel`` stencils (walls: Dirichlet velocity),
+        with the axisymmetric parities: the convection of :meth:`_acceleration` and the velocity
+        gradient of :meth:`_velocity_gradient`."""
+        if not self.axisymmetric:
+            return [vel[c].apply(U[c], zero) for c in range(2)]
+        return [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
+
+    def _acceleration(self, vel, visc, fit, U, r_all, nf, zero, viscous: bool = True, D: list | None = None) -> list:
         """F(u) of the predictor at the particles (METHOD.md §2.2 / seed eq. 6 without grad P).
 
-        Convection from the ``vel`` stencils (surface nodes excluded) on U; the viscous terms from
-        the ``visc`` stencils, in which the surface nodes carry the velocity (and the reduced
-        fields u / r) that the type-B ``fit`` of the particles' values gives them
-        (:meth:`_velocity_roles`). ``viscous=False`` leaves the viscous terms out (implicit viscosity)."""
+        Convection from the ``vel`` stencils (surface nodes excluded) on U (``D``: their
+        :meth:`_velocity_derivatives` where already computed); the viscous terms from the ``visc``
+        stencils, in which the surface nodes carry the velocity (and the reduced fields u / r)
+        that the type-B ``fit`` of the particles' values gives them (:meth:`_velocity_roles`).
+        ``viscous=False`` leaves the viscous terms out (implicit viscosity)."""
         ne = nf + len(self.xs)
         Us = self._with_surface_velocity(fit, U, nf, ne)
         dev = self.device
@@ -827,16 +838,19 @@ class Simulation:
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
         out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
         g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U) if viscous else None, nf, len(r_all), zero)
+        if D is None:
+            D = self._velocity_derivatives(vel, U, zero)
         if not self.axisymmetric:
-            D = [vel[c].apply(U[c], zero) for c in range(2)]
             V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
             wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
-        D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
         g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, len(r_all))
-        V = [visc[c].apply(Us[c], g_u if c == 2 else g_t[c], parity=PARITY[c]) for c in range(3)]
         reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
-        phi = [visc[c].apply(reduced[k], g_phi if c == 2 else g_t_phi, parity=1.0) for k, c in enumerate((0, 2))]  # u_r / r, u_theta / r
+        # u_c and the reduced field phi = u_c / r (even) of c = r, theta on the same stencil, one launch each
+        V0, phi0 = visc[0].apply_many([Us[0], reduced[0]], [g_t[0], g_t_phi], parities=[PARITY[0], 1.0])
+        V2, phi2 = visc[2].apply_many([Us[2], reduced[1]], [g_u, g_phi], parities=[PARITY[2], 1.0])
+        V = [V0, visc[1].apply(Us[1], g_t[1], parity=PARITY[1]), V2]
+        phi = [phi0, phi2]
         wp.launch(
             ki.acceleration_axisymmetric, nf,
             inputs=[self._cloud_x, U[0], U[1], U[2], D[0], D[1], D[2], V[0], V[1], V[2], phi[0], phi[1], nu, g3, convect, wp.float64(self.re)],
@@ -1146,20 +1160,21 @@ class Simulation:
         wp.launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
         return out.numpy()
 
-    def _velocity_gradient(self, vel, U, nf, zero) -> wp.array:
+    def _velocity_gradient(self, vel, U, nf, zero, D: list | None = None) -> wp.array:
         """L_ij = d u_i / d x_j of u^k at the particles (METHOD.md §2.1), physical components, from
-        the velocity stencils (walls: Dirichlet velocity)."""
+        the velocity stencils (walls: Dirichlet velocity; ``D``: their
+        :meth:`_velocity_derivatives` where already computed)."""
         dev = self.device
         L = wp.empty(nf, dtype=wp.mat33d, device=dev)
+        if D is None:
+            D = self._velocity_derivatives(vel, U, zero)
         if self.axisymmetric:
-            D = [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
             wp.launch(kst.assemble_velocity_gradient_axisymmetric, nf, inputs=[self._cloud_x, U[0], U[2], D[0], D[1], D[2]], outputs=[L], device=dev)
         else:
-            D = [vel[c].apply(U[c], zero) for c in range(2)]
             wp.launch(kst.assemble_velocity_gradient_planar, nf, inputs=[D[0], D[1]], outputs=[L], device=dev)
         return L
 
-    def _polymer_forces(self, cloud, kind, free, fit, vel, U, xw, nf, ns, zero) -> dict:
+    def _polymer_forces(self, cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u: list | None = None) -> dict:
         """What tau^k contributes on the frozen configuration (METHOD.md §2.2, §4.3, §5.2):
 
         * ``force``: div tau at the particles, (nf, 3) in the order (a, b, theta), from the free
@@ -1176,10 +1191,10 @@ class Simulation:
         """
         geo = self.case.geometry
         ne, npts = nf + ns, len(kind)
-        L = self._velocity_gradient(vel, U, nf, zero)
+        L = self._velocity_gradient(vel, U, nf, zero, D=D_u)
         T = self._stress_fields(self.tau, fit, nf, ne, npts)
         parity = STRESS_PARITY[geo]
-        D = [free.apply(T[k], zero, parity=parity[k]).numpy() for k in range(len(T))]
+        D = [d.numpy() for d in free.apply_many(T, [zero] * len(T), parities=parity)]
         d_a = self._stress_matrices([d[:, 0] for d in D], nf)
         d_b = self._stress_matrices([d[:, 1] for d in D], nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
@@ -1190,7 +1205,7 @@ class Simulation:
             Lh = L.numpy()
             sigma = self.tau - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
-            D = [free.apply(T[k], zero, parity=parity[k]).numpy() for k in range(len(T))]
+            D = [d.numpy() for d in free.apply_many(T, [zero] * len(T), parities=parity)]
             force = self._stress_divergence(self.x, sigma, self._stress_matrices([d[:, 0] for d in D], nf), self._stress_matrices([d[:, 1] for d in D], nf))
         else:
             force = self._stress_divergence(self.x, sigma, d_a, d_b)
@@ -1234,11 +1249,11 @@ class Simulation:
         with derivatives from the free stencil at r^k (METHOD.md §3.1 step 7). The physical
         components need no basis rotation: points move in (r, z) only."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
-        parity = STRESS_PARITY[self.case.geometry]
+        D = free.apply_many(T, [zero] * len(T), parities=STRESS_PARITY[self.case.geometry])
         cols = []
-        for k, t in enumerate(T):
+        for t, d in zip(T, D):
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
-            wp.launch(ki.taylor_remap, nf, inputs=[t, free.apply(t, zero, parity=parity[k]), drw], outputs=[out], device=self.device)
+            wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[out], device=self.device)
             cols.append(out.numpy())
         tau = self._stress_matrices(cols, nf)
         if not np.all(np.isfinite(tau)):

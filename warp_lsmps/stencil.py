@@ -44,6 +44,7 @@ def flavour_roles(kind: np.ndarray, flavour: str) -> np.ndarray:
 
 
 _A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls.vec9, kls.assemble_type_a_3d, kls.apply_type_a_3d)}
+_A_MANY = {2: kls.apply_many_type_a_2d, 3: kls.apply_many_type_a_3d}
 _B = {2: (kls.vec6, kls.assemble_type_b_2d, kls.apply_type_b_2d), 3: (kls.vec10, kls.assemble_type_b_3d, kls.apply_type_b_3d)}
 
 
@@ -192,6 +193,45 @@ class TypeAStencil(_Stencil):
         )
         return out
 
+
+    def apply_many(self, fields: list, gs: list | None = None, *, parities=None) -> list:
+        """:meth:`apply` of several fields on this stencil in one launch (``apply_many`` of
+        ``kernels/lsmps.py``, bit-identical to separate :meth:`apply` calls): the coefficients
+        are read once for all fields, which is what one apply costs (memory-bound).
+
+        Args:
+            fields: m fields, each as :meth:`apply`'s ``f`` (values at the real points).
+            gs: m Neumann data (None entries, or None for all: the field itself, as in :meth:`apply`).
+            parities: m mirror parities (default all +1).
+        Returns:
+            m ``wp.array`` of derivative vectors (rows of one ``(m, n_eval)`` array).
+        """
+        m = len(fields)
+        if m == 0:
+            return []
+        gs = [None] * m if gs is None else list(gs)
+        parities = [1.0] * m if parities is None else [float(p) for p in parities]
+        if len(gs) != m or len(parities) != m:
+            raise ValueError(f"apply_many: {m} fields but {len(gs)} Neumann data and {len(parities)} parities")
+        n_pts = self.cloud.n_real
+        F = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
+        G = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
+        for c in range(m):
+            fw = self._field(fields[c])
+            if fw.shape[0] != n_pts:
+                raise ValueError(f"apply_many: field {c} has {fw.shape[0]} values; the cloud has {n_pts} real points")
+            wp.copy(F[c], fw)
+            wp.copy(G[c], fw if gs[c] is None else self._field(gs[c]))
+        out = wp.empty((m, self.n_eval), dtype=self.vec_type, device=self.device)
+        nl = self.neighbors
+        wp.launch(
+            _A_MANY[self.cloud.dim],
+            self.n_eval,
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.array(np.asarray(parities, dtype=np.float64), dtype=wp.float64, device=self.device), self.alpha, F, G],
+            outputs=[out],
+            device=self.device,
+        )
+        return [out[c] for c in range(m)]
 
 class TypeBStencil(_Stencil):
     """Type-B LSMPS coefficients at query points: value and derivatives (METHOD.md §1.3).
