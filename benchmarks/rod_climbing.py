@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--checkpoint-dir", default=None, help="write each run's state there at every report and at the end (continue with --restart); SIGINT / SIGTERM finish the step and write it")
     ap.add_argument("--dt-max", type=float, default=None, help="Simulation(dt_max=...) [s]: cap on the time step (also on --restart)")
     ap.add_argument("--cutbacks", type=int, default=0, help="on a failure go back 100-200 steps (of the starting dt) and set dt_max to half the last good dt, at most this many times (warp_lsmps.cutback)")
-    ap.add_argument("--meridional-guard", type=float, default=None, help="with --cutbacks: a meridional speed above this fraction of Omega a counts as a failure (the contact-corner burst; healthy runs stay below 0.01)")
+    ap.add_argument("--meridional-guard", type=float, default=None, help="with --cutbacks: a meridional speed above this fraction of Omega a counts as a failure (the contact-corner burst; healthy runs stay below 0.01); default: the case's guard (cases/rod_climbing.py MERIDIONAL_GUARD = 0.1); 0: none")
     ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
@@ -69,7 +69,7 @@ def main() -> None:
             ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
             if ck_path:
                 os.makedirs(args.checkpoint_dir, exist_ok=True)
-            guard = None
+            guard = case.guard if args.meridional_guard is None else None
             if args.meridional_guard:
                 bound = args.meridional_guard * abs(case.params["omega"]) * case.params["a"]
 

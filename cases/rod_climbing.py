@@ -63,6 +63,10 @@ VARIANTS = {
     "W-B": dict(a=0.02, b=0.2, H0=0.1, mu_s=10.0, mu_p=10.0, lam=0.1, omega=3.0, l0=6.25e-4, coarse_l0=1.25e-3),
 }
 
+#: the case's cut-back guard: a meridional speed above this fraction of Omega a is a failed step
+#: (healthy W-A / W-B runs stay below 0.01; the contact-corner bursts reach 0.1-3.5)
+MERIDIONAL_GUARD = 0.1
+
 PARAMETERS = {
     "variant": ("W-A", "-", "parameter set of CASES.md: 'W-A' (lam sweep at Omega = 5) or 'W-B' (h/R vs Wi^2)"),
     "a": (None, "m", "rod radius (W-A 0.05, W-B 0.02)"),
@@ -176,6 +180,15 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
             out["min_conformation_eigenvalue"] = sim.diagnostics().min_conformation_eigenvalue
         return out
 
+    def guard(sim) -> str | None:
+        """The contact-corner burst (docs/validation.md, W-B): a meridional speed above
+        MERIDIONAL_GUARD Omega a counts as a failure of the step for the cut-back; healthy runs
+        stay below 0.01 Omega a, and at dt = 1e-3 s the burst stays finite and slow (0.09 m/s at
+        Omega = 4, a Courant number of 0.07), so the solver's own guards miss it."""
+        bound = MERIDIONAL_GUARD * abs(omega) * a
+        speed = float(np.max(np.linalg.norm(sim.u, axis=1), initial=0.0))
+        return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s ({MERIDIONAL_GUARD:g} Omega a, the rod contact-corner burst)" if speed > bound else None
+
     return CaseSetup(
         name="rod_climbing",
         geometry="axisymmetric",
@@ -197,6 +210,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         report=report,
         viscosity="implicit",
         volume_correction=True,
+        guard=guard,
     )
 
 

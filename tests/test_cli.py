@@ -6,6 +6,7 @@ import logging
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from warp_lsmps import cli, read_results
@@ -168,3 +169,65 @@ def test_run_without_a_case_runs_the_default_case(tmp_path, capsys):
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
     assert lines[0]["case"] == "rotating_cylinder" and lines[0]["params"]["l0"] == 0.005
     assert lines[-1]["out"] == str(out) and (out / "fields.h5").exists()
+
+
+def test_cutbacks_rewind_the_outputs_to_one_history(tmp_path, capsys, monkeypatch):
+    """``run --cutbacks N``: an injected failure (the solver's FloatingPointError once past T_FAIL
+    while dt > dt0 / 3) makes two cut-backs, each back to the t = 0 snapshot (the snapshots are 100
+    steps of dt0 apart); the run ends at t_end, and fields.h5 and the USD stage hold only the
+    history that reached it: frames and diagnostics strictly increasing in time, every kept step
+    at dt0 / 4."""
+    from pxr import Usd
+
+    from warp_lsmps.cases import hydrostatic
+    from warp_lsmps.solver import Simulation
+
+    dt0 = float(Simulation(hydrostatic.make(coarse=True), device="cpu")._dt())
+    t_fail, t_end = 30 * dt0, 60 * dt0
+    step = Simulation.step
+
+    def failing(self):
+        if self.time > t_fail and self._dt() > dt0 / 3:
+            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): injected failure")
+        return step(self)
+
+    monkeypatch.setattr(Simulation, "step", failing)
+    folder = tmp_path / "tank"
+    rc = cli.main(["run", "hydrostatic", "--coarse", "--t-end", repr(t_end), "--output-every", repr(10 * dt0), "--device", "cpu", "--cutbacks", "3", "--out", str(folder)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    warnings = [line for line in cap.err.splitlines() if "time-step cut-back" in line]
+    assert len(warnings) == 2 and all("injected failure" in w and "back to t = 0 s" in w for w in warnings), cap.err
+    records = lines(cap.out)
+    final = records[-1]
+    assert [round(c["dt_max"] / dt0, 9) for c in final["cutbacks"]] == [0.5, 0.25]
+    assert [(r["cutback"], r["frames_kept"]) for r in records if "cutback" in r] == [(1, 1), (2, 1)]  # frame 0 (t = 0) stays
+    res = read_results(str(folder))
+    assert res.metadata["complete"] and res.times[-1] >= t_end * (1 - 1e-12)
+    assert np.all(np.diff(res.times) > 0) and len(res) == final["frames"] == 7  # t = 0, 10 dt0, ..., 60 dt0
+    t = res.diagnostics["time"]
+    assert np.all(np.diff(t) > 0) and t[-1] == pytest.approx(res.times[-1])
+    assert np.max(res.diagnostics["dt"]) <= dt0 / 4 * (1 + 1e-9)  # no row of the abandoned histories
+    stage = Usd.Stage.Open(str(folder / "run.usdc"))
+    time_attr = stage.GetPrimAtPath("/Run").GetAttribute("warp_lsmps:time")
+    assert [time_attr.Get(c) for c in time_attr.GetTimeSamples()] == pytest.approx(list(res.times), rel=1e-12)
+
+
+def test_cutbacks_option_is_checked_before_any_compute(capsys):
+    assert cli.main(["run", "hydrostatic", "--coarse", "--cutbacks", "-1", "--device", "cpu"]) == 2
+    assert "--cutbacks must be an integer >= 0" in capsys.readouterr().err
+
+
+def test_rod_climbing_guard_flags_the_contact_corner_burst():
+    """The case's cut-back guard: a meridional speed above MERIDIONAL_GUARD Omega a is a failure."""
+    from types import SimpleNamespace
+
+    from warp_lsmps.cases import rod_climbing
+
+    case = rod_climbing.make(variant="W-B", omega=4.0, coarse=True)
+    bound = rod_climbing.MERIDIONAL_GUARD * 4.0 * case.params["a"]
+    u = np.zeros((5, 2))
+    u[2] = [0.6 * bound, 0.79 * bound]  # |u| = 0.99 bound
+    assert case.guard(SimpleNamespace(u=u)) is None
+    u[3, 1] = 1.01 * bound
+    assert "meridional speed" in case.guard(SimpleNamespace(u=u))

@@ -103,6 +103,10 @@ class CaseSetup:
         contact_pressure: what ``Simulation(contact_pressure=None)`` uses: whether the contact
             nodes carry their P_s in the pressure stencils, or None (default: the solver's rule,
             with surface tension only; docs/sloshing_notes.md §7).
+        guard: ``guard(sim) -> str | None``, the case's check after every step for a failure
+            that stays finite (so the solver's own guards miss it), or None: the time-step
+            cut-back (:mod:`warp_lsmps.cutback`, ``warp-lsmps run --cutbacks N``) counts a message
+            as a failed step; a run without cut-backs does not call it.
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),
@@ -134,6 +138,7 @@ class CaseSetup:
     predictor: str = "auto"
     surface_filter: float | None = None
     contact_pressure: bool | None = None
+    guard: object = None
 
     def __post_init__(self):
         if self.predictor not in ("auto", "euler", "heun"):
@@ -142,6 +147,8 @@ class CaseSetup:
             raise ValueError(f"surface_filter must be None or lie in [0, 1/16]; got {self.surface_filter!r}")
         if self.contact_pressure is not None and not isinstance(self.contact_pressure, (bool, np.bool_)):
             raise ValueError(f"contact_pressure must be None, True or False; got {self.contact_pressure!r}")
+        if self.guard is not None and not callable(self.guard):
+            raise ValueError(f"guard must be None or a callable guard(sim) -> str | None; got {self.guard!r}")
         if self.geometry not in ("planar", "axisymmetric"):
             raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {self.geometry!r}")
         if not (np.isfinite(self.l0) and self.l0 > 0):

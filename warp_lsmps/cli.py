@@ -21,6 +21,7 @@ frame (time, step and the case's errors against theory) on stdout; progress goes
 """
 
 import argparse
+import dataclasses
 import datetime
 import importlib
 import inspect
@@ -127,6 +128,7 @@ def run_parser(name: str, module) -> argparse.ArgumentParser:
     r.add_argument("--revolve", type=int, default=0, help="USD: copies around the axis, axisymmetric cases (default 0: the meridional plane)")
     r.add_argument("--restart", default=None, metavar="CHECKPOINT", help="continue the run saved in this checkpoint.h5")
     r.add_argument("--no-checkpoint", action="store_true", help="do not write checkpoint.h5 with every frame")
+    r.add_argument("--cutbacks", type=int, default=0, metavar="N", help="on a failed step (a solver guard, or the case's guard) go back 100-200 steps and halve the time step, at most N times (warp_lsmps.cutback; planar / axisymmetric; default 0: a failure ends the run)")
     params = case_parameters(module)
     if "t_end" not in params:
         r.add_argument("--t-end", dest="param_t_end", type=float, default=None, help="end time [s] (default: the case's)")
@@ -178,6 +180,8 @@ def cmd_run(argv: list) -> int:
         raise CliError(f"--output-every must be a time > 0 s; got {args.output_every}")
     if args.revolve and args.revolve < 3:
         raise CliError(f"--revolve must be >= 3 angles (or 0); got {args.revolve}")
+    if args.cutbacks < 0:
+        raise CliError(f"--cutbacks must be an integer >= 0; got {args.cutbacks}")
 
     import warp as wp
 
@@ -225,6 +229,8 @@ def cmd_run(argv: list) -> int:
         folder = args.out or os.path.join("runs", f"{name}-{stamp}")
     if not (math.isfinite(t_end) and t_end > sim.time):
         raise CliError(f"--t-end must be a time > the start time {sim.time:g} s; got {t_end}")
+    if args.cutbacks and getattr(case, "geometry", "3d") == "3d":
+        raise CliError("--cutbacks needs a planar or axisymmetric case (the 3D solver has no snapshots yet)")
     if args.revolve and getattr(case, "geometry", "3d") != "axisymmetric":
         raise CliError(f"--revolve needs an axisymmetric case; {name} is {getattr(case, 'geometry', '3d')}")
     every = args.output_every or (_output_interval(folder) if resume else None) or t_end / 50
@@ -272,6 +278,11 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
         _print_frame(sim, out)
 
     escaped_reported = 0
+    runner = None
+    if args.cutbacks:
+        from .cutback import CutbackRunner
+
+        runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=getattr(case, "guard", None))
 
     def on_step(s):
         nonlocal frames_printed, escaped_reported
@@ -291,8 +302,20 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
     with deferred_signals() as stop:
         try:
             while sim.time < t_end * (1 - 1e-12) and stop.signal is None:
-                sim.step()
-                on_step(sim)
+                if runner is None:
+                    sim.step()
+                    on_step(sim)
+                    continue
+                cuts = len(runner.history)
+                runner.step(on_step)
+                if len(runner.history) > cuts:  # back to a snapshot: the outputs hold one history
+                    c = runner.history[-1]
+                    out.rewind()
+                    frames_printed = out.frames
+                    progress.clear()
+                    print(f"warning: {c.message}; time-step cut-back {len(runner.history)} of {args.cutbacks}: back to t = {c.restored_time:g} s, dt_max = {c.dt_max:.3g} s", file=sys.stderr)
+                    # on stdout too, for readers of the frame lines: frames from frames_kept on are gone and come again
+                    print(json.dumps(to_jsonable({"cutback": len(runner.history), **dataclasses.asdict(c), "frames_kept": out.frames})), flush=True)
         except FloatingPointError as exc:
             # the solver raises before it overwrites its state: the diagnostic frame shows the
             # last good state, and the checkpoint of the last output frame is left as it is
@@ -316,7 +339,8 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
             return exit_status(stop.signal)
     progress.close(sim)
     out.close()
-    print(json.dumps(to_jsonable({"final": out.report(), "t": float(sim.time), "steps": sim.steps, "frames": out.frames, "out": folder})), flush=True)
+    cut = {"cutbacks": [dataclasses.asdict(c) for c in runner.history]} if runner is not None else {}
+    print(json.dumps(to_jsonable({"final": out.report(), "t": float(sim.time), "steps": sim.steps, "frames": out.frames, "out": folder, **cut})), flush=True)
     return 0
 
 

@@ -116,6 +116,12 @@ class Hdf5Writer:
                 for name in d:
                     d[name].resize((keep,))
 
+    def drop_after(self, t: float):
+        """Remove the frames and diagnostics rows (written or pending) later than simulated time
+        ``t`` [s]: a time-step cut-back took the run back to ``t`` (:mod:`warp_lsmps.cutback`)."""
+        self._pending = [r for r in self._pending if not r.get("time", -np.inf) > t * (1 + 1e-12)]
+        self._truncate_after(t)
+
     @property
     def frame_count(self) -> int:
         with open_h5(self.path, "r") as f:

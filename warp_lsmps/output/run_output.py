@@ -70,6 +70,24 @@ class RunOutput:
             self.write_frame()
             self._next = (math.floor(sim.time / self.output_every + 1e-9) + 1) * self.output_every
 
+    def rewind(self):
+        """The run went back in time (a time-step cut-back restored an earlier state,
+        :mod:`warp_lsmps.cutback`): drop the frames and diagnostics later than ``sim.time`` from
+        ``fields.h5`` and the USD stage, so that the files hold one history, and rewrite the
+        checkpoint with the restored state (one the run has passed, so a restart goes on from
+        where the run does). The next frame is the first output time after ``sim.time``."""
+        t = float(self.sim.time)
+        self.h5.drop_after(t)
+        write_xdmf(self.h5_path, self.xmf_path)
+        if self.usd is not None:
+            self.usd.drop_after(t)
+        self.frames = self.h5.frame_count
+        self.last_frame_step = None
+        if self.checkpoint_path is not None and self.checkpoint_time is not None and self.checkpoint_time > t * (1 + 1e-12):
+            ckpt.save(self.sim, self.checkpoint_path)
+            self.checkpoint_time = t
+        self._next = (math.floor(t / self.output_every + 1e-9) + 1) * self.output_every
+
     def report(self) -> dict:
         """The case's errors against theory (empty where it has none or it fails)."""
         rep = getattr(self.sim.case, "report", None)

@@ -215,9 +215,15 @@ class UsdWriter:
         layer = Sdf.Layer.CreateAnonymous(os.path.basename(self.path))
         layer.TransferContent(Sdf.Layer.OpenAsAnonymous(self.path))  # the file as on disk, not a cached layer
         self.stage = Usd.Stage.Open(layer)
+        self.fluid = UsdGeom.Points(self.stage.GetPrimAtPath("/Run/Fluid"))
+        self.drop_after(t_resume)
+
+    def drop_after(self, t: float):
+        """Remove the frames later than simulated time ``t`` [s] and save (a restart, or a
+        time-step cut-back that took the run back to ``t``); the next frame follows the last kept."""
         time_attr = self.stage.GetPrimAtPath("/Run").GetAttribute("warp_lsmps:time")
         codes = time_attr.GetTimeSamples()
-        keep = [c for c in codes if time_attr.Get(c) <= t_resume * (1 + 1e-12)]
+        keep = [c for c in codes if time_attr.Get(c) <= t * (1 + 1e-12)]
         self.frame = int(max(keep) + 1) if keep else 0
         for prim in self.stage.Traverse():
             for attr in prim.GetAttributes():
@@ -225,7 +231,6 @@ class UsdWriter:
                     if c >= self.frame:
                         attr.ClearAtTime(c)
         self.stage.SetEndTimeCode(float(max(self.frame - 1, 0)))
-        self.fluid = UsdGeom.Points(self.stage.GetPrimAtPath("/Run/Fluid"))
         self.save()
 
     def close(self):
