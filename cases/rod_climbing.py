@@ -43,6 +43,12 @@ pressure, so the run skips the viscous spin-up (rho (b - a)^2 / eta0 = 3.1 s in 
 surface and the secondary flow adjust. ``start="rest"`` spins the liquid up from rest (u = 0,
 tau = 0), as in the paper.
 
+Polymer models (``model``; METHOD.md §6.4): Oldroyd-B (default), Giesekus (``alpha``: its
+second normal-stress difference Psi_2,0 = -alpha mu_p lam lowers the climbing constant to
+beta_hat = mu_p lam (1 - 2 alpha), and the theory above takes Psi_2 into account), linear or
+exponential PTT (``epsilon``; Psi_2,0 = 0, the O(Omega^2) theory is Oldroyd-B's). The Couette
+start carries the Oldroyd-B viscometric stress; the nonlinear models relax from it within a few lam.
+
 ``report(sim)`` gives the rod and outer-wall heights h - H0 from the contact nodes of the surface
 mesh (sub-l0 heights are measurable thanks to the mesh, METHOD.md §7.5), the annulus theory and
 eq. (28) at the rod, and the L-infinity distance of the whole surface from the annulus theory in l0.
@@ -51,7 +57,7 @@ eq. (28) at the rod, and the L-infinity distance of the whole surface from the a
 import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
-from warp_lsmps.rheology import OldroydB
+from warp_lsmps.rheology import PTT, Giesekus, OldroydB
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -62,6 +68,25 @@ VARIANTS = {
     "W-A": dict(a=0.05, b=0.15, H0=0.15, mu_s=1.63, mu_p=1.63, lam=0.5, omega=5.0, l0=1.25e-3, coarse_l0=2.5e-3),
     "W-B": dict(a=0.02, b=0.2, H0=0.1, mu_s=10.0, mu_p=10.0, lam=0.1, omega=3.0, l0=6.25e-4, coarse_l0=1.25e-3),
 }
+
+MODELS = ("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential")
+
+
+def polymer_model(model: str, *, lam: float, mu_p: float, mu_s: float, alpha: float = 0.0, epsilon: float = 0.0) -> OldroydB:
+    """The polymer model named ``model`` (:data:`MODELS`; METHOD.md §6.1, §6.4) with its parameter:
+    alpha (Giesekus, [0, 0.5]) or epsilon (PTT, >= 0); the other must stay 0."""
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}; got {model!r}")
+    if alpha and model != "giesekus":
+        raise ValueError(f"alpha (Giesekus mobility) applies to model='giesekus' only; got alpha = {alpha!r} with model = {model!r}")
+    if epsilon and not model.startswith("ptt"):
+        raise ValueError(f"epsilon (PTT extensibility) applies to model='ptt-linear' / 'ptt-exponential' only; got epsilon = {epsilon!r} with model = {model!r}")
+    if model == "giesekus":
+        return Giesekus(lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha)
+    if model.startswith("ptt"):
+        return PTT(lam=lam, mu_p=mu_p, mu_s=mu_s, epsilon=epsilon, form=model[len("ptt-"):])
+    return OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)
+
 
 #: the case's cut-back guard: a meridional speed above this fraction of Omega a is a failed step
 #: (healthy W-A / W-B runs stay below 0.01; the contact-corner bursts reach 0.1-3.5)
@@ -76,6 +101,9 @@ PARAMETERS = {
     "mu_s": (None, "Pa s", "solvent viscosity (W-A 1.63, W-B 10)"),
     "mu_p": (None, "Pa s", "polymer viscosity (W-A 1.63, W-B 10); with lam = 0 it adds to mu_s"),
     "lam": (None, "s", "relaxation time; 0: Newtonian eta0 = mu_s + mu_p (W-A 0.5 of 0/0.1/0.3/0.5, W-B 0.1)"),
+    "model": ("oldroyd-b", "-", "polymer model: 'oldroyd-b', 'giesekus' (with alpha), 'ptt-linear' or 'ptt-exponential' (with epsilon); METHOD.md §6.4"),
+    "alpha": (0.0, "-", "Giesekus mobility factor in [0, 0.5] (Psi_2,0 = -alpha mu_p lam); model='giesekus' only"),
+    "epsilon": (0.0, "-", "PTT extensibility >= 0; model='ptt-linear' / 'ptt-exponential' only"),
     "rho": (1000.0, "kg/m^3", "density"),
     "g": (9.81, "m/s^2", "gravity"),
     "sigma": (0.05, "N/m", "surface tension"),
@@ -88,7 +116,7 @@ PARAMETERS = {
 
 
 @checked_parameters(PARAMETERS)
-def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, coarse=False) -> CaseSetup:
+def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, model="oldroyd-b", alpha=0.0, epsilon=0.0, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, coarse=False) -> CaseSetup:
     """Rod-climbing case (SI units; see PARAMETERS). ``coarse=True`` takes the variant's coarse l0."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {tuple(VARIANTS)}; got {variant!r}")
@@ -122,6 +150,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         raise ValueError(f"l0 must lie in (0, min(b - a, H0)/8] = (0, {min(gap, H0) / 8:g}] m; got {l0!r}")
     viscoelastic = lam > 0 and mu_p > 0
     eta0 = mu_s + mu_p
+    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon)
     require_particle_count((gap / l0) * (H0 / l0), l0=l0, a=a, b=b, H0=H0)
     nr, nz = int(round(gap / l0)), int(round(H0 / l0))
     dr, dz = gap / nr, H0 / nz
@@ -151,11 +180,12 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     surface = np.column_stack([rs, np.full_like(rs, H0)])
     tags = np.full(len(rs), NodeTag.FREE, dtype=np.int32)
     tags[0] = tags[-1] = NodeTag.CONTACT
-    psi1 = 2.0 * mu_p * lam if viscoelastic else 0.0
-    theory = dict(a=a, b=b, omega=omega, psi1=psi1, rho=rho, g=g, sigma=sigma)
+    psi1 = polymer.first_normal_stress_coefficient if viscoelastic else 0.0
+    psi2 = polymer.second_normal_stress_coefficient if viscoelastic else 0.0
+    theory = dict(a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho, g=g, sigma=sigma)
     r_th, h_th = annulus_surface(**theory)
-    h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
-    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
+    h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1, psi2=psi2), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
+    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
 
     def report(sim) -> dict:
         """Rod and outer-wall heights h - H0 [m] from the contact nodes against the annulus theory
@@ -193,7 +223,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         name="rod_climbing",
         geometry="axisymmetric",
         l0=l0,
-        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
+        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=polymer) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
         gravity=(0.0, -g),
         particles=particles,
         velocity=np.zeros_like(particles),

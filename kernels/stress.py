@@ -16,7 +16,8 @@ axisymmetric:
          [d_r u_t,  u_r / r, d_z u_t],
          [d_r u_z,  0,       d_z u_z]].
 
-What the rate of :func:`oldroyd_b_source` is. METHOD.md §2.3 writes the Eulerian equation
+What the rate of :func:`polymer_stress_source` is (Oldroyd-B; Giesekus and PTT change only the
+relaxation term, :func:`model_relaxation`). METHOD.md §2.3 writes the Eulerian equation
 
     d_t tau = -(u_r d_r + u_z d_z) tau + S + (2 mu_p D - tau) / lambda,
     S = L tau + tau L^T - (K tau - tau K),   K = (u_t / r) [[0, -1, 0], [1, 0, 0], [0, 0, 0]],
@@ -51,6 +52,13 @@ wp.set_module_options({"enable_backward": False})
 
 GEOMETRY_PLANAR = wp.constant(0)
 GEOMETRY_AXISYMMETRIC = wp.constant(1)
+
+# relaxation terms of the upper-convected models (METHOD.md §6.1, §6.4); ``param`` is alpha
+# (Giesekus) or epsilon (PTT), unused for Oldroyd-B
+MODEL_OLDROYD_B = wp.constant(0)
+MODEL_GIESEKUS = wp.constant(1)
+MODEL_PTT_LINEAR = wp.constant(2)
+MODEL_PTT_EXPONENTIAL = wp.constant(3)
 
 # Jacobi sweeps of the 3x3 eigenvalue solver: convergence is quadratic once the off-diagonal is
 # small, and 3x3 matrices reach round-off in 4-5 sweeps; 8 leaves margin at negligible cost.
@@ -135,12 +143,28 @@ def oldroyd_b_relaxation(L: wp.mat33d, tau: wp.mat33d, lam: wp.float64, mu_p: wp
 
 
 @wp.func
-def oldroyd_b_source(L: wp.mat33d, tau: wp.mat33d, geometry: int, lam: wp.float64, mu_p: wp.float64):
-    """Rate of the physical stress components along a meridional particle path [Pa/s]:
-    S + (2 mu_p D - tau) / lambda of METHOD.md §2.3 (see the module docstring for what is and
-    is not included)."""
-    Lc = corotated_velocity_gradient(L, geometry)
-    return upper_convected_rate(Lc, tau) + oldroyd_b_relaxation(L, tau, lam, mu_p)
+def model_relaxation(L: wp.mat33d, tau: wp.mat33d, lam: wp.float64, mu_p: wp.float64, model: int, param: wp.float64):
+    """The relaxation term of the model [Pa/s] (METHOD.md §6.1, §6.4), what replaces -tau / lambda
+    of Oldroyd-B in the rate:
+
+    * MODEL_OLDROYD_B: (2 mu_p D - tau) / lambda;
+    * MODEL_GIESEKUS: (2 mu_p D - tau - (alpha lambda / mu_p) tau . tau) / lambda, param = alpha;
+    * MODEL_PTT_LINEAR / _EXPONENTIAL: (2 mu_p D - f tau) / lambda with
+      f = 1 + (epsilon lambda / mu_p) tr tau, or its exponential, param = epsilon (upper-convected,
+      no slip: xi = 0).
+
+    tr tau counts tau_theta_theta (axisymmetric) and tau_zz (planar: it stays 0)."""
+    two = wp.float64(2.0)
+    out = oldroyd_b_relaxation(L, tau, lam, mu_p)
+    if model == MODEL_GIESEKUS:
+        out = (two * mu_p * rate_of_strain(L) - tau - (param * lam / mu_p) * (tau * tau)) / lam
+    elif model == MODEL_PTT_LINEAR or model == MODEL_PTT_EXPONENTIAL:
+        x = param * lam / mu_p * wp.trace(tau)
+        f = wp.float64(1.0) + x
+        if model == MODEL_PTT_EXPONENTIAL:
+            f = wp.exp(x)
+        out = (two * mu_p * rate_of_strain(L) - f * tau) / lam
+    return out
 
 
 @wp.func
@@ -154,19 +178,22 @@ def is_finite_mat33(m: wp.mat33d):
 
 
 @wp.kernel
-def oldroyd_b_stress_source(
+def polymer_stress_source(
     L: wp.array[wp.mat33d],
     tau: wp.array[wp.mat33d],
     geometry: int,
     lam: wp.float64,
     mu_p: wp.float64,
+    model: int,
+    param: wp.float64,
     rate: wp.array[wp.mat33d],
     nonfinite: wp.array[wp.int32],
 ):
-    """rate_i = S(tau_i, L_i) + (2 mu_p D_i - tau_i) / lambda (METHOD.md §2.3; Oldroyd-B, seed
-    eq. 3). lam [s] > 0, mu_p [Pa s]; geometry GEOMETRY_PLANAR or GEOMETRY_AXISYMMETRIC."""
+    """rate_i = S(tau_i, L_i) + the model's relaxation (:func:`model_relaxation`; METHOD.md §2.3,
+    §6.4): Oldroyd-B, Giesekus or PTT, the same stretching and basis-rotation terms for all."""
     i = wp.tid()
-    s = oldroyd_b_source(L[i], tau[i], geometry, lam, mu_p)
+    Lc = corotated_velocity_gradient(L[i], geometry)
+    s = upper_convected_rate(Lc, tau[i]) + model_relaxation(L[i], tau[i], lam, mu_p, model, param)
     rate[i] = s
     if not is_finite_mat33(s):
         wp.atomic_add(nonfinite, 0, 1)
@@ -322,7 +349,7 @@ def subtract_meridional_convection(
     rate: wp.array[wp.mat33d],
 ):
     """rate_i -= (u_a d_a + u_b d_b) tau: the Eulerian convection of the physical components in
-    the plane (METHOD.md §2.3, §3.1 step 3), which ``oldroyd_b_source`` leaves to the solver.
+    the plane (METHOD.md §2.3, §3.1 step 3), which ``polymer_stress_source`` leaves to the solver.
     Only for the solver's ``convection="eulerian"``; with ``"material"`` the remap by dr - dt u
     supplies it (seed eq. 11)."""
     i = wp.tid()

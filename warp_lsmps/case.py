@@ -52,7 +52,7 @@ class Fluid:
             raise ValueError(f"sigma must be a finite surface tension >= 0 N/m; got {self.sigma!r}")
         if self.polymer is not None:
             if not isinstance(self.polymer, OldroydB):
-                raise TypeError(f"polymer must be an OldroydB model or None; got {type(self.polymer).__name__}")
+                raise TypeError(f"polymer must be an OldroydB, Giesekus or PTT model, or None; got {type(self.polymer).__name__}")
             if self.polymer.mu_s != self.mu:
                 raise ValueError(f"polymer.mu_s = {self.polymer.mu_s!r} Pa s must equal the solvent viscosity mu = {self.mu!r} Pa s")
 

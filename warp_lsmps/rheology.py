@@ -1,4 +1,5 @@
-"""Constitutive models of the liquid: Newtonian and Oldroyd-B (seed eqs. 1-3; METHOD.md §0.1, §6).
+"""Constitutive models of the liquid: Newtonian, Oldroyd-B, Giesekus and PTT (seed eqs. 1-3;
+METHOD.md §0.1, §6.1, §6.4).
 
 A model is a frozen dataclass that validates its parameters at construction and knows
 
@@ -7,9 +8,11 @@ A model is a frozen dataclass that validates its parameters at construction and 
 * how to launch its stress source on the device (:meth:`OldroydB.stress_source`), and how to
   check its conformation tensor (:meth:`OldroydB.conformation_min_eigenvalue`).
 
-The solver only calls these methods, so Giesekus, PTT or a log-conformation Oldroyd-B
-(METHOD.md §6.3, §6.4) are a new class plus a new kernel in ``kernels/stress.py``; the
-solver-side contract is :class:`PolymerModel` (``stress_source`` + ``explicit_stress_update``).
+The solver only calls these methods. Giesekus and PTT (METHOD.md §6.4) are subclasses of
+:class:`OldroydB` that change only the relaxation term (``_relaxation``: a model id and its
+parameter for ``kernels/stress.py::model_relaxation``); a log-conformation form (METHOD.md §6.3)
+would be a new class with its own update. The solver-side contract is :class:`PolymerModel`
+(``stress_source`` + ``explicit_stress_update``).
 
 Stress arrays are ``wp.array[wp.mat33d]`` in physical components, velocity gradients
 ``L_ij = d u_i / d x_j`` likewise (planar: upper 2x2 block; axisymmetric: (r, theta, z), with
@@ -29,6 +32,8 @@ from .kernels import stress as ks
 __all__ = [
     "Newtonian",
     "OldroydB",
+    "Giesekus",
+    "PTT",
     "PolymerModel",
     "GEOMETRIES",
     "explicit_stress_update",
@@ -108,6 +113,8 @@ class OldroydB:
     mu_p: float
     mu_s: float = 0.0
 
+    _NAME = "Oldroyd-B"  #: the model's name in messages
+
     def __post_init__(self):
         object.__setattr__(self, "lam", _require("lam", self.lam, "s"))
         object.__setattr__(self, "mu_p", _require("mu_p", self.mu_p, "Pa s"))
@@ -178,7 +185,8 @@ class OldroydB:
             raise ValueError(f"the Oldroyd-B stress needs lam > 0 s and mu_p > 0 Pa s; got lam = {self.lam!r}, mu_p = {self.mu_p!r} (run it as Newtonian)")
 
     def stress_source(self, L: wp.array, tau: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
-        """Launch ``kernels.stress.oldroyd_b_stress_source``: out_i = S(tau_i, L_i) + (2 mu_p D_i - tau_i) / lambda [Pa/s].
+        """Launch ``kernels.stress.polymer_stress_source``: out_i = S(tau_i, L_i) + (2 mu_p D_i - tau_i) / lambda [Pa/s]
+        (Oldroyd-B; :class:`Giesekus` and :class:`PTT` replace the relaxation term).
 
         The rate along a meridional particle path (METHOD.md §2.3): stretching, the basis-rotation
         (K) terms, relaxation; the (u_r d_r + u_z d_z) tau convection is the solver's.
@@ -200,10 +208,15 @@ class OldroydB:
             raise ValueError(f"L and tau must have the same length; got {len(L)} and {len(tau)}")
         out = wp.empty_like(tau) if out is None else out
         counter = wp.zeros(1, dtype=wp.int32, device=tau.device) if nonfinite is None else nonfinite
-        wp.launch(ks.oldroyd_b_stress_source, len(tau), inputs=[L, tau, g, wp.float64(self.lam), wp.float64(self.mu_p)], outputs=[out, counter], device=tau.device)
+        model, param = self._relaxation()
+        wp.launch(ks.polymer_stress_source, len(tau), inputs=[L, tau, g, wp.float64(self.lam), wp.float64(self.mu_p), model, wp.float64(param)], outputs=[out, counter], device=tau.device)
         if nonfinite is None:
-            raise_if_nonfinite(counter, "Oldroyd-B stress source")
+            raise_if_nonfinite(counter, f"{self._NAME} stress source")
         return out
+
+    def _relaxation(self) -> tuple:
+        """(model id of ``kernels/stress.py``, its parameter) of the relaxation term."""
+        return int(ks.MODEL_OLDROYD_B), 0.0
 
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False):
         """Smallest eigenvalue of c = I + (lambda / mu_p) tau over all particles (METHOD.md §6.2).
@@ -230,9 +243,72 @@ class OldroydB:
         return (m, e) if per_particle else m
 
 
+@dataclass(frozen=True)
+class Giesekus(OldroydB):
+    """Giesekus liquid: tau_p + lambda tau_p_ucd + (alpha lambda / mu_p) tau_p . tau_p = 2 mu_p D
+    (METHOD.md §6.4): shear thinning and a second normal-stress difference, Psi_2,0 = -alpha mu_p
+    lambda; alpha = 0 is Oldroyd-B.
+
+    Args:
+        lam, mu_p, mu_s: as :class:`OldroydB` [s, Pa s, Pa s].
+        alpha: mobility factor [-], finite, in [0, 0.5] (above 0.5 the steady shear stress is
+            non-monotonic: the model is not used there).
+    """
+
+    alpha: float = 0.0
+
+    _NAME = "Giesekus"
+
+    def __post_init__(self):
+        super().__post_init__()
+        a = self.alpha
+        if not (isinstance(a, (int, float, np.integer, np.floating)) and not isinstance(a, bool) and math.isfinite(a) and 0.0 <= a <= 0.5):
+            raise ValueError(f"alpha must be a finite mobility factor in [0, 0.5]; got {a!r}")
+        object.__setattr__(self, "alpha", float(a))
+
+    @property
+    def second_normal_stress_coefficient(self) -> float:
+        """Psi_2,0 = -alpha mu_p lambda [Pa s^2] (METHOD.md §6.4)."""
+        return -self.alpha * self.mu_p * self.lam
+
+    def _relaxation(self) -> tuple:
+        return int(ks.MODEL_GIESEKUS), self.alpha
+
+
+PTT_FORMS = ("linear", "exponential")
+
+
+@dataclass(frozen=True)
+class PTT(OldroydB):
+    """Phan-Thien–Tanner liquid, upper-convected (no slip, xi = 0): f tau_p + lambda tau_p_ucd =
+    2 mu_p D with f = 1 + (epsilon lambda / mu_p) tr tau_p (``form="linear"``) or
+    exp((epsilon lambda / mu_p) tr tau_p) (``"exponential"``) (METHOD.md §6.4): shear thinning,
+    a bounded extensional viscosity, Psi_2,0 = 0; epsilon = 0 is Oldroyd-B.
+
+    Args:
+        lam, mu_p, mu_s: as :class:`OldroydB` [s, Pa s, Pa s].
+        epsilon: extensibility parameter [-], finite, >= 0 (typically 0.01-0.5).
+        form: ``"linear"`` or ``"exponential"``.
+    """
+
+    epsilon: float = 0.0
+    form: str = "linear"
+
+    _NAME = "PTT"
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "epsilon", _require("epsilon", self.epsilon, "(dimensionless)"))
+        if self.form not in PTT_FORMS:
+            raise ValueError(f"form must be one of {PTT_FORMS}; got {self.form!r}")
+
+    def _relaxation(self) -> tuple:
+        return int(ks.MODEL_PTT_LINEAR if self.form == "linear" else ks.MODEL_PTT_EXPONENTIAL), self.epsilon
+
+
 @runtime_checkable
 class PolymerModel(Protocol):
-    """What the solver needs from a viscoelastic model (Oldroyd-B today; Giesekus, PTT later)."""
+    """What the solver needs from a viscoelastic model (:class:`OldroydB`, :class:`Giesekus`, :class:`PTT`)."""
 
     lam: float
     mu_p: float
