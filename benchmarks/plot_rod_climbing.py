@@ -6,7 +6,9 @@
   (Newtonian, lam = 0.1, 0.3, 0.5 s) at every resolution found, with the annulus theory
   (METHOD.md §7.3) with and without surface tension;
 * ``rod_climbing_WB_height.png``: W-B rod height h/a against Wi^2 with seed eq. (28) and the
-  annulus theory (the paper's Fig. 7).
+  annulus theory (the paper's Fig. 7);
+* ``rod_climbing_WA_nonlinear.png``: W-A (lam = 0.5 s) surfaces of the Giesekus / PTT runs with
+  the annulus surface of their full viscometric functions and the O(Omega^2) one.
 """
 
 import argparse
@@ -20,8 +22,9 @@ import numpy as np
 
 def _load_csv(path):
     d = np.loadtxt(path, delimiter=",", skiprows=1)
-    m = re.search(r"rod_climbing_(W-[AB])_lam([\d.]+)_omega([\d.]+)_l0([\d.e-]+)_([a-z-]+)\.csv", os.path.basename(path))
-    return d, dict(variant=m.group(1), lam=float(m.group(2)), omega=float(m.group(3)), l0=float(m.group(4)), bottom=m.group(5))
+    m = re.search(r"rod_climbing_(W-[AB])_lam([\d.]+)(?:_(giesekus|lptt|eptt)([\d.]+))?_omega([\d.]+)_l0([\d.e-]+)_([a-z-]+)\.csv", os.path.basename(path))
+    model = {None: "oldroyd-b", "giesekus": "giesekus", "lptt": "ptt-linear", "eptt": "ptt-exponential"}[m.group(3)]
+    return d, dict(variant=m.group(1), lam=float(m.group(2)), model=model, nonlinearity=float(m.group(4) or 0.0), omega=float(m.group(5)), l0=float(m.group(6)), bottom=m.group(7))
 
 
 def _final_lines(data):
@@ -61,7 +64,7 @@ def main() -> None:
             ax.plot(r0 * 1e3, h0 * 1e3, ":", color=colours[lam], lw=1)
         for path in files:
             d, p = _load_csv(path)
-            if p["bottom"] != "free-slip":
+            if p["bottom"] != "free-slip" or p["model"] != "oldroyd-b":
                 continue
             ax.plot(d[:, 0] * 1e3, d[:, 1] * 1e3, styles.get(p["l0"], "x"), color=colours.get(p["lam"], "grey"), ms=3.5, mfc="none",
                     label=f"LSMPS l0 = {p['l0'] * 1e3:g} mm, lam = {p['lam']:g}")  # fmt: skip
@@ -77,7 +80,7 @@ def main() -> None:
     # W-B h/a against Wi^2
     latest = {}
     for d in _final_lines(args.data):  # the latest state of each (Omega, l0): continued runs supersede
-        if d["params"]["variant"] == "W-B" and d["status"] == "ok":
+        if d["params"]["variant"] == "W-B" and d["status"] == "ok" and d["params"].get("model", "oldroyd-b") == "oldroyd-b":
             key = (d["params"]["omega"], d["params"]["l0"])
             if key not in latest or d["t"] > latest[key]["t"]:
                 latest[key] = d
@@ -102,6 +105,32 @@ def main() -> None:
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(os.path.join(args.out, "rod_climbing_WB_height.png"), dpi=130)
+        plt.close(fig)
+    # W-A with the nonlinear models
+    nonlinear = [_load_csv(f) for f in files]
+    nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A"]
+    if nonlinear:
+        from warp_lsmps.cases.rod_climbing import polymer_model
+        from warp_lsmps.viscoelastic_theory import annulus_surface_viscometric
+
+        fig, ax = plt.subplots(figsize=(8, 5))
+        for k, (d, p) in enumerate(sorted(nonlinear, key=lambda dp: (dp[1]["model"], dp[1]["nonlinearity"]))):
+            key = "alpha" if p["model"] == "giesekus" else "epsilon"
+            m = polymer_model(p["model"], lam=p["lam"], mu_p=1.63, mu_s=1.63, **{key: p["nonlinearity"]})
+            c = f"C{k}"
+            r, h = annulus_surface_viscometric(m, a=0.05, b=0.15, omega=p["omega"], mu_s=1.63, rho=1000.0, g=9.81, sigma=0.05)
+            label = f"{p['model']} {key} = {p['nonlinearity']:g}"
+            ax.plot(r * 1e3, h * 1e3, "-", color=c, lw=1.5, label=f"viscometric annulus theory, {label}")
+            r2, h2 = annulus_surface(a=0.05, b=0.15, omega=p["omega"], psi1=m.first_normal_stress_coefficient, psi2=m.second_normal_stress_coefficient, rho=1000.0, g=9.81, sigma=0.05)
+            ax.plot(r2 * 1e3, h2 * 1e3, "--", color=c, lw=1, label=f"O(Omega^2) theory, {label}")
+            ax.plot(d[:, 0] * 1e3, d[:, 1] * 1e3, "o", color=c, ms=3.5, mfc="none", label=f"LSMPS l0 = {p['l0'] * 1e3:g} mm, {label}")
+        ax.axhline(0.0, color="grey", lw=0.5)
+        ax.set_xlabel("r [mm]")
+        ax.set_ylabel("z - H0 [mm]")
+        ax.set_title("W-A, lam = 0.5 s (Wi = 5.6 at the rod): shear thinning of N1 against the O(Omega^2) theory", fontsize=9)
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        fig.savefig(os.path.join(args.out, "rod_climbing_WA_nonlinear.png"), dpi=130)
         plt.close(fig)
 
 

@@ -46,8 +46,12 @@ tau = 0), as in the paper.
 Polymer models (``model``; METHOD.md §6.4): Oldroyd-B (default), Giesekus (``alpha``: its
 second normal-stress difference Psi_2,0 = -alpha mu_p lam lowers the climbing constant to
 beta_hat = mu_p lam (1 - 2 alpha), and the theory above takes Psi_2 into account), linear or
-exponential PTT (``epsilon``; Psi_2,0 = 0, the O(Omega^2) theory is Oldroyd-B's). The Couette
-start carries the Oldroyd-B viscometric stress; the nonlinear models relax from it within a few lam.
+exponential PTT (``epsilon``; Psi_2,0 = 0, the O(Omega^2) theory is Oldroyd-B's). For these the
+report adds ``rod_height_viscometric``, the same annulus surface with the model's full viscometric
+functions in its Couette flow
+(:func:`~warp_lsmps.viscoelastic_theory.annulus_surface_viscometric`): at W-A's Wi = 5.6 at the rod
+the shear thinning of N1 decides the sign. The Couette start carries the Oldroyd-B viscometric
+stress and velocity; the nonlinear models relax from it within a few lam.
 
 ``report(sim)`` gives the rod and outer-wall heights h - H0 from the contact nodes of the surface
 mesh (sub-l0 heights are measurable thanks to the mesh, METHOD.md §7.5), the annulus theory and
@@ -61,7 +65,7 @@ from warp_lsmps.rheology import PTT, Giesekus, OldroydB
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
-from warp_lsmps.viscoelastic_theory import annulus_surface, climbing_constant, oldroyd_b_couette, rod_height_eq28
+from warp_lsmps.viscoelastic_theory import annulus_surface, annulus_surface_viscometric, climbing_constant, oldroyd_b_couette, rod_height_eq28
 from warp_lsmps.walls import WallLine
 
 VARIANTS = {
@@ -185,6 +189,9 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     theory = dict(a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho, g=g, sigma=sigma)
     r_th, h_th = annulus_surface(**theory)
     h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1, psi2=psi2), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
+    # Giesekus / PTT: the same surface with the full viscometric functions of their Couette flow
+    # (shear thinning, N2 / N1 at the run's Wi), beyond the O(Omega^2) theory
+    h_visc = annulus_surface_viscometric(polymer, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma)[1][0] if (viscoelastic and model != "oldroyd-b") else None
     params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
 
     def report(sim) -> dict:
@@ -206,6 +213,9 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
             "wi": float(lam * omega),
             "max_meridional_speed": float(np.max(np.linalg.norm(s["velocity"], axis=1)) / abs(omega * a)),
         }
+        if h_visc is not None:
+            out["rod_height_viscometric"] = float(h_visc)
+            out["rod_height_error_viscometric"] = float((h[-1] - h_visc) / abs(h_visc)) if h_visc != 0 else float("nan")
         if sim.tau is not None:
             out["min_conformation_eigenvalue"] = sim.diagnostics().min_conformation_eigenvalue
         return out

@@ -43,14 +43,19 @@ def shear(wi, n=1):
 
 
 def giesekus_steady(wi, alpha):
-    """(T_xx, T_xy, T_yy) of steady Giesekus shear: fsolve from the small-Wi expansion."""
+    """(T_xx, T_xy, T_yy) of steady Giesekus shear: fsolve, continued in Wi from the small-Wi
+    expansion (the system has unphysical roots, T_xx < 0, that a cold start finds at Wi = 30)."""
 
-    def eqs(v):
+    def eqs(v, w):
         xx, xy, yy = v
-        return [xx - 2 * wi * xy + alpha * (xx**2 + xy**2), xy - wi * yy + alpha * xy * (xx + yy) - wi, yy + alpha * (xy**2 + yy**2)]
+        return [xx - 2 * w * xy + alpha * (xx**2 + xy**2), xy - w * yy + alpha * xy * (xx + yy) - w, yy + alpha * (xy**2 + yy**2)]
 
-    v, info, ok, msg = fsolve(eqs, [2 * wi**2 / (1 + wi**2), wi / (1 + wi**2), -alpha * wi**2 / (1 + wi**2)], xtol=1e-14, full_output=True)
-    assert ok in (1, 3) and np.max(np.abs(eqs(v))) < 1e-13 * max(1.0, wi * abs(v[0])), msg  # 3: converged to round-off
+    w0 = min(wi, 0.01)
+    v = np.array([(2 - alpha) * w0**2, w0, -alpha * w0**2])
+    for w in np.geomspace(w0, wi, 1 + int(np.ceil(8 * np.log10(wi / w0)))):
+        v, info, ok, msg = fsolve(eqs, v, args=(w,), xtol=1e-14, full_output=True)
+    assert np.max(np.abs(eqs(v, wi))) < 1e-13 * max(1.0, wi * abs(v[0])), msg  # a root to round-off (fsolve may say "no progress" there)
+    assert v[0] > 0 and v[1] > 0  # the physical branch
     return v
 
 
@@ -187,6 +192,7 @@ def test_rod_climbing_theory_takes_the_second_normal_stress_difference():
     ob = _report_without_a_run(rod_climbing.make(variant="W-A", lam=0.3, coarse=True))
     assert gk["rod_height_annulus"] == pytest.approx(ob["rod_height_annulus"], rel=1e-12) and ob["rod_height_annulus"] > 0
     assert gk["rod_height_eq28"] == pytest.approx(ob["rod_height_eq28"], rel=1e-12)
+    assert gk["rod_height_viscometric"] < 0 and "rod_height_viscometric" not in ob  # the thinning of N1 at Wi = 5.6
     ptt = _report_without_a_run(rod_climbing.make(variant="W-A", lam=0.5, model="ptt-linear", epsilon=0.3, coarse=True))
     assert ptt["rod_height_annulus"] == pytest.approx(_report_without_a_run(rod_climbing.make(variant="W-A", lam=0.5, coarse=True))["rod_height_annulus"], rel=1e-12)
     with pytest.raises(ValueError, match="alpha .* applies to model='giesekus' only"):
@@ -223,3 +229,57 @@ def test_giesekus_term_enters_the_solver_step():
     got = t_gk[:, 1, 1] - t_ob[:, 1, 1]
     big = np.abs(expected) > 0.5 * np.max(np.abs(expected))
     assert np.all(got[big] < 0) and np.allclose(got[big], expected[big], rtol=0.1)
+
+
+@pytest.mark.parametrize("alpha", [0.05, 0.3, 0.5])
+def test_giesekus_closed_form_steady_shear_matches_the_algebraic_solution(alpha):
+    """viscoelastic_theory.steady_shear (Bird et al.'s closed form) against this file's fsolve of
+    the three component equations, over Wi = 1e-3 ... 30: 1e-9 (fsolve's tolerance; the closed
+    form's series branch below alpha Wi^2 = 1e-8 is exact to that order)."""
+    from warp_lsmps.viscoelastic_theory import steady_shear
+
+    m = Giesekus(lam=LAM, mu_p=MU_P, mu_s=MU_S, alpha=alpha)
+    for wi in (1e-3, 0.1, 0.5, 2.0, 8.0, 30.0):
+        xx, xy, yy = giesekus_steady(wi, alpha)
+        gd = wi / LAM
+        tau, n1, n2 = steady_shear(m, np.array([gd, -gd]))
+        assert tau[0] == pytest.approx(G * xy, rel=1e-9) and tau[1] == pytest.approx(-G * xy, rel=1e-9)
+        assert np.allclose(n1, G * (xx - yy), rtol=1e-9) and np.allclose(n2, G * yy, rtol=1e-8, atol=1e-12 * G * xx)
+
+
+@pytest.mark.parametrize("form", ["linear", "exponential"])
+def test_ptt_steady_shear_matches_the_closed_form(form):
+    from warp_lsmps.viscoelastic_theory import steady_shear
+
+    m = PTT(lam=LAM, mu_p=MU_P, mu_s=MU_S, epsilon=0.25, form=form)
+    for wi in (0.1, 2.0, 8.0):
+        xx, xy, _ = ptt_steady(wi, 0.25, form)
+        tau, n1, n2 = steady_shear(m, np.array([wi / LAM]))
+        assert tau[0] == pytest.approx(G * xy, rel=1e-12) and n1[0] == pytest.approx(G * xx, rel=1e-12) and n2[0] == 0.0
+
+
+def test_viscometric_annulus_theory_reduces_to_the_second_order_one():
+    """annulus_surface_viscometric: Oldroyd-B (quadratic viscometric functions, Newtonian
+    Couette profile) gives METHOD.md §7.3's O(Omega^2) surface to the quadrature error (1e-6 of
+    the rod height with 4000 intervals, trapezoidal integrals and the shear-stress table's
+    interpolation); Giesekus at Wi -> 0 tends to the second-order surface with Psi_2 = -alpha
+    mu_p lam: at lam = 0.01 s (Wi = 0.056 at the rod) within 0.5 % (the O(Wi^2) correction is
+    ~0.3 %). At the W-A Wi of 5.6 the shear thinning of N1 turns the climb of lam = 0.5 s,
+    alpha = 0.2 into a dip."""
+    from warp_lsmps.theory import couette_velocity
+    from warp_lsmps.viscoelastic_theory import annulus_surface, annulus_surface_viscometric, viscometric_couette
+
+    geo = dict(a=0.05, b=0.15, omega=5.0)
+    phys = dict(rho=1000.0, g=9.81, sigma=0.05)
+    ob = OldroydB(lam=0.5, mu_p=MU_P, mu_s=MU_S)
+    flow = viscometric_couette(ob, mu_s=MU_S, **geo)
+    assert np.max(np.abs(flow["u_theta"] - couette_velocity(flow["r"], **geo))) < 1e-6 * 5.0 * 0.05
+    r, h = annulus_surface_viscometric(ob, mu_s=MU_S, **geo, **phys)
+    _, h2 = annulus_surface(psi1=ob.first_normal_stress_coefficient, **geo, **phys)
+    assert np.max(np.abs(h - h2)) < 1e-6 * abs(h2[0])
+    lo = Giesekus(lam=0.01, mu_p=MU_P, mu_s=MU_S, alpha=0.2)
+    _, hg = annulus_surface_viscometric(lo, mu_s=MU_S, **geo, **phys)
+    _, hg2 = annulus_surface(psi1=lo.first_normal_stress_coefficient, psi2=lo.second_normal_stress_coefficient, **geo, **phys)
+    assert hg[0] == pytest.approx(hg2[0], rel=5e-3)
+    _, hi = annulus_surface_viscometric(Giesekus(lam=0.5, mu_p=MU_P, mu_s=MU_S, alpha=0.2), mu_s=MU_S, **geo, **phys)
+    assert hi[0] < 0 < h2[0]

@@ -5,7 +5,9 @@
 * start-up planar Poiseuille flow, Waters & King 1970 as corrected in METHOD.md §6.5(2);
 * rod climbing: the climbing constant (§7.1), seed eq. 28 and its Bessel-function form (§7.2),
   and the O(Omega^2) free surface in a finite annulus (§7.3), from which CASES.md quotes the
-  W-A rod heights and the W-B slope.
+  W-A rod heights and the W-B slope;
+* the steady shear functions of Oldroyd-B, Giesekus and PTT (METHOD.md §6.4), their Couette flow
+  and the annulus surface with the full viscometric functions (beyond O(Omega^2) in Wi).
 
 Ported from ``shared/reference/{wk2,rod,design,final_design,check_annulus}.py``. The Newtonian
 Couette kinematics come from :mod:`warp_lsmps.theory`. SI units throughout.
@@ -35,6 +37,9 @@ __all__ = [
     "annulus_surface",
     "annulus_rod_height",
     "annulus_critical_climbing_constant",
+    "steady_shear",
+    "viscometric_couette",
+    "annulus_surface_viscometric",
 ]
 
 
@@ -201,8 +206,14 @@ def annulus_surface(*, a: float, b: float, omega: float, psi1: float, psi2: floa
         (r, h): ``(n + 1,)`` arrays [m].
     """
     r = np.linspace(a, b, n + 1)
-    dr = r[1] - r[0]
     T = annulus_surface_forcing(r, a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho)
+    return r, _annulus_solve(r, T, rho=rho, g=g, sigma=sigma)
+
+
+def _annulus_solve(r: np.ndarray, T: np.ndarray, *, rho: float, g: float, sigma: float) -> np.ndarray:
+    """h of sigma (h'' + h'/r) - rho g h = T - <T>, h'(a) = h'(b) = 0 on the uniform grid r
+    (:func:`annulus_surface`)."""
+    dr = r[1] - r[0]
     w = np.ones_like(r)
     w[0] = w[-1] = 0.5
     T = T - np.sum(w * T * r) / np.sum(w * r)
@@ -212,8 +223,107 @@ def annulus_surface(*, a: float, b: float, omega: float, psi1: float, psi2: floa
     sub, sup = lower[1:].copy(), upper[:-1].copy()
     sup[0] = lower[0] + upper[0]  # ghost h_{-1} = h_1 (h'(a) = 0)
     sub[-1] = lower[-1] + upper[-1]  # ghost h_{n+1} = h_{n-1} (h'(b) = 0)
-    h = spsolve(diags([sub, centre, sup], [-1, 0, 1], format="csc"), T)
-    return r, h
+    return spsolve(diags([sub, centre, sup], [-1, 0, 1], format="csc"), T)
+
+
+# ----------------------------------------------------------------------------- viscometric functions
+
+
+def steady_shear(model, shear_rate):
+    """Steady simple shear of a polymer model (METHOD.md §6.4): the polymer shear stress tau_fg,
+    N1 = tau_ff - tau_gg and N2 = tau_gg - tau_nn [Pa] at shear rates ``shear_rate`` [1/s] (any
+    sign; tau_fg is odd in it, N1 and N2 even). Closed forms:
+
+    * Oldroyd-B: mu_p gamma, 2 mu_p lam gamma^2, 0;
+    * Giesekus (Bird, Armstrong & Hassager 1987, Dynamics of Polymeric Liquids I, §4.4), Wi = lam gamma:
+      chi^2 = (sqrt(1 + 16 alpha (1 - alpha) Wi^2) - 1) / (8 alpha (1 - alpha) Wi^2),
+      f = (1 - chi) / (1 + (1 - 2 alpha) chi); tau_fg = mu_p gamma (1 - f)^2 / (1 + (1 - 2 alpha) f),
+      N1 = 2 mu_p lam gamma^2 f (1 - alpha f) / (alpha Wi^2 (1 - f)), N2 = -mu_p lam gamma^2 f / Wi^2;
+    * PTT (upper-convected): f T_fg = Wi, f T_ff = 2 Wi T_fg with f = 1 + eps T_ff (cubic
+      f^3 - f^2 = 2 eps Wi^2) or exp(eps T_ff) (f^2 ln f = 2 eps Wi^2); tau_fg = mu_p gamma / f,
+      N1 = 2 mu_p lam gamma^2 / f^2, N2 = 0.
+
+    The models are the classes of :mod:`warp_lsmps.rheology` (``tests/test_nonlinear_models.py``
+    checks these against the kernel's fixed point). Returns three arrays shaped like ``shear_rate``.
+    """
+    from .rheology import PTT, Giesekus
+
+    gd = np.asarray(shear_rate, dtype=float)
+    lam, mu_p = model.lam, model.mu_p
+    wi2 = (lam * gd) ** 2
+    if isinstance(model, Giesekus) and model.alpha > 0:
+        al = model.alpha
+        # without cancellation: with s = sqrt(1 + 16 alpha (1 - alpha) Wi^2), chi^2 = 2 / (s + 1)
+        # and q = f / Wi^2 = 16 alpha (1 - alpha) / ((s + 1)^2 (1 + chi) (1 + (1 - 2 alpha) chi))
+        s_ = np.sqrt(1.0 + 16.0 * al * (1.0 - al) * wi2)
+        chi = np.sqrt(2.0 / (s_ + 1.0))
+        q = 16.0 * al * (1.0 - al) / ((s_ + 1.0) ** 2 * (1.0 + chi) * (1.0 + (1.0 - 2.0 * al) * chi))
+        f = q * wi2
+        tau = mu_p * gd * (1.0 - f) ** 2 / (1.0 + (1.0 - 2.0 * al) * f)
+        n1 = 2.0 * mu_p * lam * gd**2 * q * (1.0 - al * f) / (al * (1.0 - f))
+        n2 = -mu_p * lam * gd**2 * q
+        return tau, n1, n2
+    if isinstance(model, PTT) and model.epsilon > 0:
+        eps = model.epsilon
+        flat = np.atleast_1d(wi2)
+        if model.form == "linear":
+            g = lambda f, w: f**3 - f**2 - 2.0 * eps * w  # noqa: E731
+        else:
+            g = lambda f, w: f**2 * np.log(f) - 2.0 * eps * w  # noqa: E731
+        f = np.array([1.0 if w == 0 else brentq(g, 1.0, 2.0 + 2.0 * (2.0 * eps * w) ** (1.0 / 3.0) + 2.0 * eps * w, args=(w,), xtol=1e-15, rtol=1e-15) for w in flat]).reshape(np.shape(wi2))
+        return mu_p * gd / f, 2.0 * mu_p * lam * gd**2 / f**2, np.zeros_like(gd)
+    return mu_p * gd, 2.0 * mu_p * lam * gd**2, np.zeros_like(gd)
+
+
+def viscometric_couette(model, *, a: float, b: float, omega: float, mu_s: float, n: int = 2000) -> dict:
+    """Steady Taylor-Couette flow of solvent mu_s [Pa s] plus a polymer ``model`` (any of
+    :mod:`warp_lsmps.rheology`) between a rod r = a rotating at omega [rad/s] and a fixed cylinder
+    b [m]: the torque fixes the shear stress to C / r^2, each radius shears at the gamma of
+    mu_s gamma + tau_fg(gamma) = C / r^2 (:func:`steady_shear`; monotonic, mu_s > 0), and C is
+    found so that u_theta / r = omega + int_a^r gamma / r dr falls to 0 at b. Returns the uniform
+    grid ``r`` (n + 1 points) and u_theta, gamma = r d(u_theta / r)/dr, N1, N2 there [SI].
+    Oldroyd-B reproduces the Newtonian profile A r + B / r."""
+    r = np.linspace(a, b, n + 1)
+    # the inverse of the total shear stress, tabulated on gamma (odd, monotonic): up to 4x the
+    # Newtonian rod shear rate with eta0, times the thinning the stress allows
+    eta0 = mu_s + model.mu_p
+    g_rod = 2.0 * abs(omega) * b**2 / (b**2 - a**2)
+    g_max = 4.0 * g_rod * max(1.0, eta0 / mu_s)
+    gt = np.concatenate([[0.0], np.geomspace(1e-9 * g_max, g_max, 4000)])
+    st = mu_s * gt + steady_shear(model, gt)[0]
+    if not np.all(np.diff(st) > 0):
+        raise ValueError("the total shear stress is not monotonic in the shear rate: no unique Couette flow")
+
+    def gamma_of(C):
+        s = C / r**2
+        return -np.sign(omega) * np.interp(np.abs(s), st, gt)
+
+    def omega_at_b(C):
+        gam = gamma_of(C)
+        return omega + np.trapezoid(gam / r, r)
+
+    c_max = st[-1] * a**2
+    C = brentq(omega_at_b, 0.0, c_max, xtol=1e-14 * c_max, rtol=1e-14)
+    gam = gamma_of(C)
+    w = omega + np.concatenate([[0.0], np.cumsum(0.5 * (gam[1:] / r[1:] + gam[:-1] / r[:-1]) * np.diff(r))])
+    _, n1, n2 = steady_shear(model, gam)
+    return {"r": r, "u_theta": w * r, "shear_rate": gam, "N1": n1, "N2": n2, "torque_constant": C}
+
+
+def annulus_surface_viscometric(model, *, a: float, b: float, omega: float, mu_s: float, rho: float, g: float, sigma: float, n: int = 4000):
+    """The free surface of :func:`annulus_surface` with the full viscometric functions of the
+    steady Couette flow (:func:`viscometric_couette`) instead of their O(Omega^2) forms: the
+    forcing is T = int (N1 - rho u_theta^2) / r dr - N2 [Pa] (the radial momentum balance of
+    the viscometric flow, with N1 = tau_tt - tau_rr, N2 = tau_rr - tau_zz read at a flat
+    surface), which for a second-order fluid is METHOD.md §7.3's -(Psi1 + 4 Psi2) B^2 / r^4 -
+    rho (...). Still linear in the surface deflection (small h / (b - a)), but it keeps the shear
+    thinning and the normal-stress ratios of Giesekus and PTT at any Wi. Oldroyd-B gives the
+    O(Omega^2) surface (its viscometric functions are exactly quadratic). Returns (r, h) [m]."""
+    flow = viscometric_couette(model, a=a, b=b, omega=omega, mu_s=mu_s, n=n)
+    r, u = flow["r"], flow["u_theta"]
+    integrand = (flow["N1"] - rho * u**2) / r
+    S = np.concatenate([[0.0], np.cumsum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(r))])
+    return r, _annulus_solve(r, S - flow["N2"], rho=rho, g=g, sigma=sigma)
 
 
 def annulus_rod_height(*, a: float, b: float, omega: float, psi1: float, psi2: float = 0.0, rho: float, g: float, sigma: float, n: int = 4000) -> float:
