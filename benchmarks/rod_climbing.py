@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--model", default="oldroyd-b", choices=("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential"), help="polymer model (METHOD.md §6.4)")
     ap.add_argument("--alpha", type=float, default=0.0, help="Giesekus mobility factor in [0, 0.5]")
     ap.add_argument("--epsilon", type=float, default=0.0, help="PTT extensibility >= 0")
+    ap.add_argument("--log-conformation", action="store_true", help="carry psi = log c instead of tau (METHOD.md §6.3)")
     ap.add_argument("--l0", type=float, default=None, help="particle spacing [m] (default: the variant's coarse l0)")
     ap.add_argument("--t-end", type=float, default=4.0, help="simulated time [s]")
     ap.add_argument("--bottom", default="free-slip", choices=("free-slip", "no-slip"))
@@ -54,7 +55,7 @@ def main() -> None:
     omegas = args.omega if args.omega is not None else [None]
     for lam in lams:
         for omega in omegas:
-            kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
+            kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
             kw = {k: v for k, v in kw.items() if v is not None}
             if args.restart:
                 sim = Simulation.from_checkpoint(args.restart, device=args.device, **({"dt_max": args.dt_max} if args.dt_max else {}))
@@ -69,6 +70,7 @@ def main() -> None:
             status = "ok"
             p = case.params
             nonlinear = {"giesekus": f"_giesekus{p['alpha']:g}", "ptt-linear": f"_lptt{p['epsilon']:g}", "ptt-exponential": f"_eptt{p['epsilon']:g}"}.get(p.get("model", "oldroyd-b"), "")
+            nonlinear += "_log" if p.get("log_conformation") else ""
             tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}{nonlinear}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
             ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
             if ck_path:
@@ -112,7 +114,7 @@ def main() -> None:
             if args.out and status == "ok":  # no profile of a diverged run
                 os.makedirs(args.out, exist_ok=True)
                 xs = sim.state()["surface_position"]
-                poly = case.fluid.polymer if case.fluid.viscoelastic else None
+                poly = getattr(case.fluid.polymer, "model", case.fluid.polymer) if case.fluid.viscoelastic else None  # the LogConformation's model
                 psi1, psi2 = (poly.first_normal_stress_coefficient, poly.second_normal_stress_coefficient) if poly is not None else (0.0, 0.0)
                 r_th, h_th = annulus_surface(a=p["a"], b=p["b"], omega=p["omega"], psi1=psi1, psi2=psi2, rho=p["rho"], g=p["g"], sigma=p["sigma"])
                 name = tag + ".csv"

@@ -61,7 +61,7 @@ eq. (28) at the rod, and the L-infinity distance of the whole surface from the a
 import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
-from warp_lsmps.rheology import PTT, Giesekus, OldroydB
+from warp_lsmps.rheology import PTT, Giesekus, LogConformation, OldroydB
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -108,6 +108,7 @@ PARAMETERS = {
     "model": ("oldroyd-b", "-", "polymer model: 'oldroyd-b', 'giesekus' (with alpha), 'ptt-linear' or 'ptt-exponential' (with epsilon); METHOD.md §6.4"),
     "alpha": (0.0, "-", "Giesekus mobility factor in [0, 0.5] (Psi_2,0 = -alpha mu_p lam); model='giesekus' only"),
     "epsilon": (0.0, "-", "PTT extensibility >= 0; model='ptt-linear' / 'ptt-exponential' only"),
+    "log_conformation": (False, "-", "carry and remap psi = log c instead of tau (METHOD.md §6.3): c stays positive definite whatever the step"),
     "rho": (1000.0, "kg/m^3", "density"),
     "g": (9.81, "m/s^2", "gravity"),
     "sigma": (0.05, "N/m", "surface tension"),
@@ -120,7 +121,7 @@ PARAMETERS = {
 
 
 @checked_parameters(PARAMETERS)
-def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, model="oldroyd-b", alpha=0.0, epsilon=0.0, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, coarse=False) -> CaseSetup:
+def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, model="oldroyd-b", alpha=0.0, epsilon=0.0, log_conformation=False, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, coarse=False) -> CaseSetup:
     """Rod-climbing case (SI units; see PARAMETERS). ``coarse=True`` takes the variant's coarse l0."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {tuple(VARIANTS)}; got {variant!r}")
@@ -155,6 +156,8 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     viscoelastic = lam > 0 and mu_p > 0
     eta0 = mu_s + mu_p
     polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon)
+    if not isinstance(log_conformation, (bool, np.bool_)):
+        raise ValueError(f"log_conformation must be True or False; got {log_conformation!r}")
     require_particle_count((gap / l0) * (H0 / l0), l0=l0, a=a, b=b, H0=H0)
     nr, nz = int(round(gap / l0)), int(round(H0 / l0))
     dr, dz = gap / nr, H0 / nz
@@ -192,7 +195,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     # Giesekus / PTT: the same surface with the full viscometric functions of their Couette flow
     # (shear thinning, N2 / N1 at the run's Wi), beyond the O(Omega^2) theory
     h_visc = annulus_surface_viscometric(polymer, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma)[1][0] if (viscoelastic and model != "oldroyd-b") else None
-    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
+    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
 
     def report(sim) -> dict:
         """Rod and outer-wall heights h - H0 [m] from the contact nodes against the annulus theory
@@ -233,7 +236,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         name="rod_climbing",
         geometry="axisymmetric",
         l0=l0,
-        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=polymer) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
+        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=LogConformation(polymer) if log_conformation else polymer) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
         gravity=(0.0, -g),
         particles=particles,
         velocity=np.zeros_like(particles),

@@ -199,6 +199,136 @@ def polymer_stress_source(
         wp.atomic_add(nonfinite, 0, 1)
 
 
+# ----------------------------------------------------------------------------- log-conformation (METHOD.md §6.3)
+
+
+@wp.func
+def conformation_relaxation(T: wp.float64, trace_T: wp.float64, lam: wp.float64, model: int, param: wp.float64):
+    """The model's relaxation of one eigenvalue c = 1 + T of the conformation tensor, divided by c
+    [1/s]: c_ucd = Q(c) with Q = -(c - I) / lambda (Oldroyd-B), -[(c - I) + alpha (c - I)^2] / lambda
+    (Giesekus), -f (c - I) / lambda with f = 1 + eps tr(c - I) or its exponential (PTT) (METHOD.md
+    §6.4 in conformation form; tau = (mu_p / lambda)(c - I) turns :func:`model_relaxation` into these)."""
+    q = -T
+    if model == MODEL_GIESEKUS:
+        q = -(T + param * T * T)
+    elif model == MODEL_PTT_LINEAR:
+        q = -(wp.float64(1.0) + param * trace_T) * T
+    elif model == MODEL_PTT_EXPONENTIAL:
+        q = -wp.exp(param * trace_T) * T
+    return q / (lam * (wp.float64(1.0) + T))
+
+
+@wp.func
+def log_divided_difference(psi_i: wp.float64, psi_j: wp.float64):
+    """(psi_i - psi_j) / (e^psi_i - e^psi_j), the divided difference of log at c = e^psi, written
+    e^-m (d/2) / sinh(d/2) with m the mean and d the difference, which has no cancellation and
+    tends to 1 / c as the eigenvalues meet (series below |d| = 1e-4: error O(d^4) < 1e-17)."""
+    half = wp.float64(0.5) * (psi_i - psi_j)
+    m = wp.float64(0.5) * (psi_i + psi_j)
+    ratio = wp.float64(1.0) - half * half / wp.float64(6.0)
+    if wp.abs(half) > wp.float64(5e-5):
+        ratio = half / wp.sinh(half)
+    return wp.exp(-m) * ratio
+
+
+@wp.kernel
+def log_conformation_rate(
+    L: wp.array[wp.mat33d],
+    psi: wp.array[wp.mat33d],
+    geometry: int,
+    lam: wp.float64,
+    model: int,
+    param: wp.float64,
+    rate: wp.array[wp.mat33d],
+    nonfinite: wp.array[wp.int32],
+):
+    """d psi / dt along a meridional path for psi = log c (METHOD.md §6.3), the exact derivative
+    of log c under c_ucd = Q(c) (Daleckii-Krein): with psi = R diag(psi_k) R^T, c_k = e^psi_k and
+    Lt = R^T Lc R (Lc the co-rotated gradient, which carries the basis-rotation K terms exactly as
+    in the stress form), in the eigenbasis
+
+        rate_kk = 2 Lt_kk + Q_k / c_k,   rate_kl = (c_l Lt_kl + c_k Lt_lk) (psi_k - psi_l) / (c_k - c_l).
+
+    This is METHOD.md's decomposition L = Omega + B + N c^-1 rearranged: the diagonal is 2B plus
+    the relaxation, the off-diagonal Omega psi - psi Omega, and the divided difference removes the
+    0 / 0 where eigenvalues meet (c = I at rest) instead of setting Omega to 0 there."""
+    i = wp.tid()
+    Lc = corotated_velocity_gradient(L[i], geometry)
+    p = wp.float64(0.5) * (psi[i] + wp.transpose(psi[i]))
+    R = wp.mat33d()
+    ev = wp.vec3d()
+    wp.eig3(p, R, ev)
+    Lt = wp.transpose(R) * Lc * R
+    c = wp.vec3d(wp.exp(ev[0]), wp.exp(ev[1]), wp.exp(ev[2]))
+    trace_T = c[0] + c[1] + c[2] - wp.float64(3.0)
+    rt = wp.mat33d()
+    for k in range(3):
+        for l in range(3):
+            if k == l:
+                rt[k, k] = wp.float64(2.0) * Lt[k, k] + conformation_relaxation(c[k] - wp.float64(1.0), trace_T, lam, model, param)
+            else:
+                rt[k, l] = (c[l] * Lt[k, l] + c[k] * Lt[l, k]) * log_divided_difference(ev[k], ev[l])
+    out = R * rt * wp.transpose(R)
+    rate[i] = out
+    if not is_finite_mat33(out):
+        wp.atomic_add(nonfinite, 0, 1)
+
+
+@wp.kernel
+def stress_to_log_conformation(
+    tau: wp.array[wp.mat33d],
+    lam_over_mu_p: wp.float64,
+    psi: wp.array[wp.mat33d],
+    bad: wp.array[wp.int32],
+):
+    """psi = log(I + (lambda / mu_p) tau) by eigen-decomposition; a conformation tensor that is not
+    positive definite (or a non-finite tau) counts into ``bad`` and gives psi = NaN."""
+    i = wp.tid()
+    t = tau[i]
+    c = wp.identity(n=3, dtype=wp.float64) + lam_over_mu_p * wp.float64(0.5) * (t + wp.transpose(t))
+    R = wp.mat33d()
+    ev = wp.vec3d()
+    wp.eig3(c, R, ev)
+    ok = is_finite_mat33(t)
+    d = wp.mat33d()
+    for k in range(3):
+        if ev[k] > wp.float64(0.0):
+            d[k, k] = wp.log(ev[k])
+        else:
+            ok = False
+    if ok:
+        psi[i] = R * d * wp.transpose(R)
+    else:
+        psi[i] = wp.mat33d() * wp.float64(wp.nan)
+        wp.atomic_add(bad, 0, 1)
+
+
+@wp.kernel
+def log_conformation_to_stress(
+    psi: wp.array[wp.mat33d],
+    mu_p_over_lam: wp.float64,
+    tau: wp.array[wp.mat33d],
+    nonfinite: wp.array[wp.int32],
+):
+    """tau = (mu_p / lambda)(e^psi - I) by eigen-decomposition (METHOD.md §6.3)."""
+    i = wp.tid()
+    p = wp.float64(0.5) * (psi[i] + wp.transpose(psi[i]))
+    R = wp.mat33d()
+    ev = wp.vec3d()
+    wp.eig3(p, R, ev)
+    d = wp.mat33d()
+    for k in range(3):
+        x = ev[k]
+        em1 = wp.exp(x) - wp.float64(1.0)
+        if wp.abs(x) < wp.float64(1e-3):  # e^x - 1 without cancellation (series error x^5 / 120 < 1e-17 x)
+            em1 = x * (wp.float64(1.0) + x * (wp.float64(0.5) + x * (wp.float64(1.0) / wp.float64(6.0) + x / wp.float64(24.0))))
+        d[k, k] = em1
+    t = mu_p_over_lam * (R * d * wp.transpose(R))
+    tau[i] = t
+    if not is_finite_mat33(t):
+        wp.atomic_add(nonfinite, 0, 1)
+
+
 @wp.kernel
 def explicit_stress_update(
     tau: wp.array[wp.mat33d],

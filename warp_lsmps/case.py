@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rheology import OldroydB
+from .rheology import LogConformation, OldroydB
 from .surface import NodeTag
 from .walls import WallLine
 
@@ -51,8 +51,8 @@ class Fluid:
         if not (np.isfinite(self.sigma) and self.sigma >= 0):
             raise ValueError(f"sigma must be a finite surface tension >= 0 N/m; got {self.sigma!r}")
         if self.polymer is not None:
-            if not isinstance(self.polymer, OldroydB):
-                raise TypeError(f"polymer must be an OldroydB, Giesekus or PTT model, or None; got {type(self.polymer).__name__}")
+            if not isinstance(self.polymer, (OldroydB, LogConformation)):
+                raise TypeError(f"polymer must be an OldroydB, Giesekus or PTT model (or its LogConformation), or None; got {type(self.polymer).__name__}")
             if self.polymer.mu_s != self.mu:
                 raise ValueError(f"polymer.mu_s = {self.polymer.mu_s!r} Pa s must equal the solvent viscosity mu = {self.mu!r} Pa s")
 

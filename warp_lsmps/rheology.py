@@ -34,6 +34,7 @@ __all__ = [
     "OldroydB",
     "Giesekus",
     "PTT",
+    "LogConformation",
     "PolymerModel",
     "GEOMETRIES",
     "explicit_stress_update",
@@ -218,6 +219,19 @@ class OldroydB:
         """(model id of ``kernels/stress.py``, its parameter) of the relaxation term."""
         return int(ks.MODEL_OLDROYD_B), 0.0
 
+    transported = "stress"  #: what the solver carries and remaps (:class:`LogConformation`: psi)
+
+    def to_transported(self, tau: wp.array) -> wp.array:
+        """The field the solver carries and remaps: tau itself (see :class:`LogConformation`)."""
+        return tau
+
+    def from_transported(self, x: wp.array, *, nonfinite: wp.array | None = None) -> wp.array:
+        return x
+
+    def transported_rate(self, L: wp.array, x: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
+        """The rate of the carried field: :meth:`stress_source`."""
+        return self.stress_source(L, x, geometry=geometry, out=out, nonfinite=nonfinite)
+
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False):
         """Smallest eigenvalue of c = I + (lambda / mu_p) tau over all particles (METHOD.md §6.2).
 
@@ -304,6 +318,84 @@ class PTT(OldroydB):
 
     def _relaxation(self) -> tuple:
         return int(ks.MODEL_PTT_LINEAR if self.form == "linear" else ks.MODEL_PTT_EXPONENTIAL), self.epsilon
+
+
+@dataclass(frozen=True)
+class LogConformation:
+    """The log-conformation form (METHOD.md §6.3; Fattal & Kupferman 2004) of an
+    :class:`OldroydB`, :class:`Giesekus` or :class:`PTT` model: the solver carries and remaps
+    psi = log c, c = I + (lambda / mu_p) tau, instead of tau, and advances it by explicit Euler on
+    its exact rate (``kernels/stress.py::log_conformation_rate``), so that c = e^psi stays positive
+    definite whatever the step; tau = (mu_p / lambda)(e^psi - I) enters the momentum and the
+    boundary conditions as before. The material functions, the time-step limit and the stress
+    source of tau are the wrapped model's.
+
+    Args:
+        model: the constitutive model (viscoelastic: lam > 0, mu_p > 0).
+    """
+
+    model: OldroydB
+
+    def __post_init__(self):
+        if not isinstance(self.model, OldroydB):
+            raise TypeError(f"model must be an OldroydB, Giesekus or PTT model; got {type(self.model).__name__}")
+        if not self.model.is_viscoelastic:
+            raise ValueError(f"the log-conformation form needs lam > 0 s and mu_p > 0 Pa s; got lam = {self.model.lam!r}, mu_p = {self.model.mu_p!r}")
+
+    is_viscoelastic = True
+    transported = "log-conformation"  #: what the solver carries and remaps: psi = log c
+
+    def __getattr__(self, name):  # lam, mu_p, mu_s, eta0, beta, the normal-stress coefficients, ...
+        if name.startswith("__") or name == "model":
+            raise AttributeError(name)
+        return getattr(self.model, name)
+
+    def stress_source(self, L, tau, *, geometry, out=None, nonfinite=None):
+        """The wrapped model's rate of tau (:meth:`OldroydB.stress_source`)."""
+        return self.model.stress_source(L, tau, geometry=geometry, out=out, nonfinite=nonfinite)
+
+    def conformation_min_eigenvalue(self, tau, *, per_particle: bool = False):
+        return self.model.conformation_min_eigenvalue(tau, per_particle=per_particle)
+
+    def time_step_limit(self, *, rho: float, l0: float, **kw) -> float:
+        return self.model.time_step_limit(rho=rho, l0=l0, **kw)
+
+    def to_transported(self, tau: wp.array) -> wp.array:
+        """psi = log(I + (lambda / mu_p) tau) [-]; raises FloatingPointError (naming how many
+        particles) where c is not positive definite or tau not finite."""
+        _require_mat33(tau=tau)
+        out = wp.empty_like(tau)
+        bad = wp.zeros(1, dtype=wp.int32, device=tau.device)
+        wp.launch(ks.stress_to_log_conformation, len(tau), inputs=[tau, wp.float64(self.model.lam / self.model.mu_p)], outputs=[out, bad], device=tau.device)
+        n = int(bad.numpy()[0])
+        if n:
+            raise FloatingPointError(f"log-conformation: c = I + (lam / mu_p) tau is not positive definite (or tau not finite) at {n} of {len(tau)} particles")
+        return out
+
+    def from_transported(self, psi: wp.array, *, nonfinite: wp.array | None = None) -> wp.array:
+        """tau = (mu_p / lambda)(e^psi - I) [Pa]."""
+        _require_mat33(psi=psi)
+        out = wp.empty_like(psi)
+        counter = wp.zeros(1, dtype=wp.int32, device=psi.device) if nonfinite is None else nonfinite
+        wp.launch(ks.log_conformation_to_stress, len(psi), inputs=[psi, wp.float64(self.model.mu_p / self.model.lam)], outputs=[out, counter], device=psi.device)
+        if nonfinite is None:
+            raise_if_nonfinite(counter, "log-conformation: tau from psi")
+        return out
+
+    def transported_rate(self, L: wp.array, psi: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
+        """d psi / dt along a meridional path [1/s] (``kernels/stress.py::log_conformation_rate``;
+        the meridional convection is the solver's, as for :meth:`OldroydB.stress_source`)."""
+        g = _geometry(geometry)
+        _require_mat33(L=L, psi=psi)
+        if len(L) != len(psi):
+            raise ValueError(f"L and psi must have the same length; got {len(L)} and {len(psi)}")
+        out = wp.empty_like(psi) if out is None else out
+        counter = wp.zeros(1, dtype=wp.int32, device=psi.device) if nonfinite is None else nonfinite
+        model, param = self.model._relaxation()
+        wp.launch(ks.log_conformation_rate, len(psi), inputs=[L, psi, g, wp.float64(self.model.lam), model, wp.float64(param)], outputs=[out, counter], device=psi.device)
+        if nonfinite is None:
+            raise_if_nonfinite(counter, "log-conformation rate")
+        return out
 
 
 @runtime_checkable

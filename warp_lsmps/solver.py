@@ -1217,7 +1217,19 @@ class Simulation:
         nwall = len(xw)
         sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
         wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
-        return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "L": L}
+        x_d_a, x_d_b = d_a, d_b  # the carried field's derivatives, for its Eulerian convection
+        if self.polymer.transported != "stress" and self.convection == "eulerian":
+            X = self._stress_fields(self._transported(self.tau), fit, nf, ne, npts)
+            DX = [d.numpy() for d in free.apply_many(X, [zero] * len(X), parities=parity)]
+            x_d_a, x_d_b = self._stress_matrices([d[:, 0] for d in DX], nf), self._stress_matrices([d[:, 1] for d in DX], nf)
+        return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
+
+    def _transported(self, tau: np.ndarray) -> np.ndarray:
+        """The field the polymer model carries, from tau ((n, 3, 3) numpy): tau itself, or psi =
+        log c (:class:`~warp_lsmps.rheology.LogConformation`)."""
+        if self.polymer.transported == "stress":
+            return tau
+        return self.polymer.to_transported(wp.array(tau, dtype=wp.mat33d, device=self.device)).numpy()
 
     def _add_polymer_force(self, A: list, force: np.ndarray) -> list:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2)."""
@@ -1229,25 +1241,30 @@ class Simulation:
     def _stress_predictor(self, U, poly, nf, dt) -> np.ndarray:
         """tau* = tau^k + dt [S + (2 mu_p D - tau) / lambda - c (u_a d_a + u_b d_b) tau]^k at r^k
         (METHOD.md §2.3, §3.1 step 3, §6.1), with L from the velocity stencils of u^k (c = 1 for
-        ``convection="eulerian"``, 0 for ``"material"``, whose remap by dr - dt u convects).
+        ``convection="eulerian"``, 0 for ``"material"``, whose remap by dr - dt u convects); the
+        model's relaxation for Giesekus / PTT (§6.4). Returns the carried field at the star
+        level: tau*, or psi* = psi^k + dt (its rate) for the log-conformation form (§6.3), which
+        :meth:`_remap_stress` remaps and turns into tau^{k+1}.
 
-        Raises FloatingPointError if any stress component comes out non-finite."""
+        Raises FloatingPointError if any component comes out non-finite."""
         dev = self.device
         L = poly["L"]
-        tau = wp.array(self.tau, dtype=wp.mat33d, device=dev)
+        x = wp.array(self._transported(self.tau), dtype=wp.mat33d, device=dev)
         nonfinite = wp.zeros(1, dtype=wp.int32, device=dev)
-        rate = self.polymer.stress_source(L, tau, geometry=self.case.geometry, nonfinite=nonfinite)
+        rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
         if self.convection == "eulerian":
             mat = lambda a: wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
-            wp.launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["d_a"]), mat(poly["d_b"])], outputs=[rate], device=dev)
-        out = explicit_stress_update(tau, rate, dt, nonfinite=nonfinite)
-        raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): Oldroyd-B stress update")
+            wp.launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
+        out = explicit_stress_update(x, rate, dt, nonfinite=nonfinite)
+        raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
         return out.numpy()
 
     def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> np.ndarray:
         """tau^{k+1}: the Taylor remap (seed eqs. 11-12) of each component of tau* to r^{k+1},
         with derivatives from the free stencil at r^k (METHOD.md §3.1 step 7). The physical
-        components need no basis rotation: points move in (r, z) only."""
+        components need no basis rotation: points move in (r, z) only. With the log-conformation
+        form ``tau_star`` is psi*, remapped the same way (the same parities: psi is an isotropic
+        function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3)."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         D = free.apply_many(T, [zero] * len(T), parities=STRESS_PARITY[self.case.geometry])
         cols = []
@@ -1256,6 +1273,8 @@ class Simulation:
             wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[out], device=self.device)
             cols.append(out.numpy())
         tau = self._stress_matrices(cols, nf)
+        if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
+            tau = self.polymer.from_transported(wp.array(tau, dtype=wp.mat33d, device=self.device)).numpy()
         if not np.all(np.isfinite(tau)):
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         return tau
