@@ -47,11 +47,11 @@ import warp as wp
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.cloud import PointKind, make_cloud
-from warp_lsmps.rheology import OldroydB
+from warp_lsmps.rheology import polymer_model
 from warp_lsmps.stencil import Role, TypeBStencil
 from warp_lsmps.theory import couette_coefficients, couette_pressure, couette_torque, couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
-from warp_lsmps.viscoelastic_theory import oldroyd_b_couette
+from warp_lsmps.viscoelastic_theory import oldroyd_b_couette, steady_shear, viscometric_couette
 from warp_lsmps.walls import WallLine
 
 PARAMETERS = {
@@ -62,6 +62,10 @@ PARAMETERS = {
     "mu_s": (1.63, "Pa s", "solvent viscosity"),
     "mu_p": (1.63, "Pa s", "polymer viscosity (with lam = 0 it adds to mu_s: Newtonian eta0)"),
     "lam": (0.0, "s", "relaxation time lambda; 0: Newtonian, > 0: Oldroyd-B (CASES.md: 0.3)"),
+    "model": ("oldroyd-b", "-", "polymer model with lam > 0: 'oldroyd-b', 'giesekus' (alpha), 'ptt-linear' or 'ptt-exponential' (epsilon); METHOD.md §6.4"),
+    "alpha": (0.0, "-", "Giesekus mobility factor in [0, 0.5]"),
+    "epsilon": (0.0, "-", "PTT extensibility >= 0"),
+    "log_conformation": (False, "-", "carry psi = log c instead of tau (METHOD.md §6.3)"),
     "rho": (1000.0, "kg/m^3", "density"),
     "l0": (0.1 / 20, "m", "particle spacing (default (b - a)/20; coarse (b - a)/10)"),
     "start": ("rest", "-", "'rest' (spin-up) or 'exact' (steady profile plus perturbation)"),
@@ -71,7 +75,7 @@ PARAMETERS = {
 
 
 @checked_parameters(PARAMETERS)
-def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.0, rho=1000.0, l0=None, start="rest", perturbation=0.0, t_end=3.0, coarse=False) -> CaseSetup:
+def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.0, model="oldroyd-b", alpha=0.0, epsilon=0.0, log_conformation=False, rho=1000.0, l0=None, start="rest", perturbation=0.0, t_end=3.0, coarse=False) -> CaseSetup:
     """Taylor-Couette annulus, Newtonian (lam = 0) or Oldroyd-B (SI units; see PARAMETERS).
     ``coarse=True`` sets l0 = (b - a)/10."""
     require_positive(PARAMETERS, {"a": a, "b": b, "rho": rho, "t_end": t_end})
@@ -87,6 +91,10 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
     if not (isinstance(lam, (int, float)) and np.isfinite(lam) and lam >= 0):
         raise ValueError(f"lam must be a relaxation time >= 0 s; got {lam!r}")
     viscoelastic = lam > 0 and mu_p > 0
+    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon, log_conformation=log_conformation) if viscoelastic else None
+    nonlinear = viscoelastic and model != "oldroyd-b"
+    if nonlinear and not mu_s > 0:
+        raise ValueError(f"mu_s must be > 0 Pa s with model = {model!r} (the viscometric Couette flow inverts mu_s gamma + tau(gamma)); got {mu_s!r}")
     if start not in ("rest", "exact"):
         raise ValueError(f"start must be 'rest' or 'exact'; got {start!r}")
     if not (np.isfinite(perturbation) and abs(perturbation) <= 0.5):
@@ -119,17 +127,42 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
         WallLine((a, 0.0), (b, 0.0), (0.0, -1.0), name="bottom", slip="full", swirl_slip=True),
         WallLine((b, height), (a, height), (0.0, 1.0), name="top", slip="full", swirl_slip=True),
     ]
-    params = dict(a=a, b=b, height=height, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, rho=rho, l0=l0, start=start, perturbation=perturbation, t_end=t_end)
+    params = dict(a=a, b=b, height=height, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, l0=l0, start=start, perturbation=perturbation, t_end=t_end)
     torque_theory = couette_torque(eta0=eta0, **theory)
-    exact = oldroyd_b_couette(r, mu_s=mu_s, mu_p=mu_p, lam=lam, **theory)
+    if nonlinear:  # the exact steady flow of the model (shear thinning, N2), on a fine grid
+        base = getattr(polymer, "model", polymer)
+        flow = viscometric_couette(base, mu_s=mu_s, **theory)
+        rg = flow["r"]
+        tau_rt_g = steady_shear(base, flow["shear_rate"])[0]
+        tau_rr_g = flow["N2"]  # tau_zz = 0 in steady shear of these models, so N2 = tau_rr
+        tau_tt_g = flow["N1"] + flow["N2"]
+        dp = rho * flow["u_theta"] ** 2 / rg + np.gradient(tau_rr_g, rg) + (tau_rr_g - tau_tt_g) / rg
+        p_g = np.concatenate([[0.0], np.cumsum(0.5 * (dp[1:] + dp[:-1]) * np.diff(rg))])
+        torque_theory = 2.0 * np.pi * flow["torque_constant"] * np.sign(omega)  # C = |shear stress| r^2
+
+    def exact_state(rr) -> dict:
+        """u_theta [m/s] and the steady polymer stress [Pa] at radii rr: Oldroyd-B in closed form
+        (the Newtonian profile), Giesekus / PTT from their viscometric Couette flow."""
+        if not nonlinear:
+            ex = oldroyd_b_couette(rr, mu_s=mu_s, mu_p=mu_p, lam=lam, **theory)
+            return {"u_theta": couette_velocity(rr, **theory), "tau_r_theta": ex["tau_r_theta"], "tau_theta_theta": ex["tau_theta_theta"], "tau_r_r": np.zeros_like(rr)}
+        return {"u_theta": np.interp(rr, rg, flow["u_theta"]), "tau_r_theta": np.interp(rr, rg, tau_rt_g), "tau_theta_theta": np.interp(rr, rg, tau_tt_g), "tau_r_r": np.interp(rr, rg, tau_rr_g)}
+
+    exact = exact_state(r)
+    if start == "exact" and nonlinear:
+        swirl = exact["u_theta"] + perturbation * omega * a * np.sin(np.pi * (r - a) / gap)
     stress = None
     if viscoelastic and start == "exact":
         stress = np.zeros((len(r), 3, 3))
         stress[:, 0, 1] = stress[:, 1, 0] = exact["tau_r_theta"]
         stress[:, 1, 1] = exact["tau_theta_theta"]
+        stress[:, 0, 0] = exact["tau_r_r"]
 
     def pressure_theory(rr):
-        """P(r) - P(a) [Pa]: Newtonian plus the hoop-stress part -int tau_theta_theta / r dr = 2 lam mu_p B^2 (1/r^4 - 1/a^4)."""
+        """P(r) - P(a) [Pa]: Newtonian plus the hoop-stress part -int tau_theta_theta / r dr = 2 lam mu_p B^2 (1/r^4 - 1/a^4);
+        Giesekus / PTT: int (rho u^2 / r + d_r tau_rr + (tau_rr - tau_tt) / r) dr of their flow."""
+        if nonlinear:
+            return np.interp(rr, rg, p_g)
         p = couette_pressure(rr, rho=rho, **theory)
         if viscoelastic:
             _, B = couette_coefficients(**theory)
@@ -167,7 +200,8 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
         """u_theta error against A r + B / r; torque from the wall shear stress; pressure error."""
         s = sim.state()
         rr = s["position"][:, 0]
-        u_ex = couette_velocity(rr, **theory)
+        ex = exact_state(rr)
+        u_ex = ex["u_theta"]
         tau = wall_shear_stress(sim)
         torque = float(-2.0 * np.pi * a**2 * np.mean(tau))  # per unit length: -(2 pi a) a tau_r_theta(a)
         p_ex = pressure_theory(rr)
@@ -182,13 +216,13 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
             "max_meridional_speed": float(np.max(np.linalg.norm(s["velocity"], axis=1)) / abs(omega * a)),
         }
         if sim.tau is not None:
-            ex = oldroyd_b_couette(rr, mu_s=mu_s, mu_p=mu_p, lam=lam, **theory)
             tau = s["stress"]
-            for name, (i, j) in (("tau_r_theta", (0, 1)), ("tau_theta_theta", (1, 1))):
+            names = (("tau_r_theta", (0, 1)), ("tau_theta_theta", (1, 1))) + ((("tau_r_r", (0, 0)),) if model == "giesekus" else ())
+            for name, (i, j) in names:
                 err = tau[:, i, j] - ex[name]
                 out[f"{name}_max_error"] = float(np.max(np.abs(err)) / np.max(np.abs(ex[name])))
                 out[f"{name}_l2_error"] = float(np.sqrt(np.sum(err**2) / np.sum(ex[name] ** 2)))
-            others = [(0, 0), (0, 2), (1, 2), (2, 2)]  # zero in the steady state
+            others = [(0, 2), (1, 2), (2, 2)] + ([] if model == "giesekus" else [(0, 0)])  # zero in the steady state
             out["other_stress_max"] = float(max(np.max(np.abs(tau[:, i, j])) for i, j in others) / np.max(np.abs(ex["tau_theta_theta"])))
             out["min_conformation_eigenvalue"] = sim.diagnostics().min_conformation_eigenvalue
         return out
@@ -197,7 +231,7 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
         name="couette",
         geometry="axisymmetric",
         l0=l0,
-        fluid=Fluid(rho=rho, mu=mu_s, polymer=OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)) if viscoelastic else Fluid(rho=rho, mu=eta0),
+        fluid=Fluid(rho=rho, mu=mu_s, polymer=polymer) if viscoelastic else Fluid(rho=rho, mu=eta0),
         gravity=(0.0, 0.0),
         particles=particles,
         velocity=np.zeros_like(particles),

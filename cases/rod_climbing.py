@@ -61,7 +61,7 @@ eq. (28) at the rod, and the L-infinity distance of the whole surface from the a
 import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
-from warp_lsmps.rheology import PTT, Giesekus, LogConformation, OldroydB
+from warp_lsmps.rheology import MODEL_NAMES, LogConformation, polymer_model
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -73,23 +73,7 @@ VARIANTS = {
     "W-B": dict(a=0.02, b=0.2, H0=0.1, mu_s=10.0, mu_p=10.0, lam=0.1, omega=3.0, l0=6.25e-4, coarse_l0=1.25e-3),
 }
 
-MODELS = ("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential")
-
-
-def polymer_model(model: str, *, lam: float, mu_p: float, mu_s: float, alpha: float = 0.0, epsilon: float = 0.0) -> OldroydB:
-    """The polymer model named ``model`` (:data:`MODELS`; METHOD.md §6.1, §6.4) with its parameter:
-    alpha (Giesekus, [0, 0.5]) or epsilon (PTT, >= 0); the other must stay 0."""
-    if model not in MODELS:
-        raise ValueError(f"model must be one of {MODELS}; got {model!r}")
-    if alpha and model != "giesekus":
-        raise ValueError(f"alpha (Giesekus mobility) applies to model='giesekus' only; got alpha = {alpha!r} with model = {model!r}")
-    if epsilon and not model.startswith("ptt"):
-        raise ValueError(f"epsilon (PTT extensibility) applies to model='ptt-linear' / 'ptt-exponential' only; got epsilon = {epsilon!r} with model = {model!r}")
-    if model == "giesekus":
-        return Giesekus(lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha)
-    if model.startswith("ptt"):
-        return PTT(lam=lam, mu_p=mu_p, mu_s=mu_s, epsilon=epsilon, form=model[len("ptt-"):])
-    return OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)
+MODELS = MODEL_NAMES
 
 
 #: the case's cut-back guard: a meridional speed above this fraction of Omega a is a failed step

@@ -283,3 +283,29 @@ def test_viscometric_annulus_theory_reduces_to_the_second_order_one():
     assert hg[0] == pytest.approx(hg2[0], rel=5e-3)
     _, hi = annulus_surface_viscometric(Giesekus(lam=0.5, mu_p=MU_P, mu_s=MU_S, alpha=0.2), mu_s=MU_S, **geo, **phys)
     assert hi[0] < 0 < h2[0]
+
+
+@pytest.mark.parametrize("model,kw", [("giesekus", {"alpha": 0.3}), ("ptt-linear", {"epsilon": 0.25})])
+def test_coarse_couette_spins_up_to_the_viscometric_flow(model, kw):
+    """Taylor-Couette (CASES.md geometry, lam = 0.3 s, Wi = 1.5 at Omega = 5; coarse (b - a)/10,
+    from rest, 4 s, Eulerian points as the Oldroyd-B test) against the model's exact steady
+    Couette flow (viscoelastic_theory.viscometric_couette: shear thinning moves u_theta off
+    A r + B / r and lowers the torque by 25 % (Giesekus) and 19 % (PTT)). Bounds as the coarse
+    Oldroyd-B test's (u_theta 2 %, tau_r_theta 5 %, tau_theta_theta 6 %, torque 4 %, whose
+    Oldroyd-B values are 1.7 %, 3.8 %, 4.4 %, 3.1 %); measured Giesekus / PTT: u_theta 1.29 /
+    1.27 %, tau_r_theta 1.39 / 1.47 %, tau_theta_theta 1.80 / 1.66 %, torque +3.2 / +2.9 %
+    (the wall fit of tau alone errs by -2.3 % at this l0); Giesekus tau_rr (= N2, a tenth of
+    tau_theta_theta) 4.9 %, bound 7 %."""
+    from warp_lsmps.cases import couette
+    from warp_lsmps.solver import Simulation
+
+    case = couette.make(coarse=True, lam=LAM, mu_s=MU_S, mu_p=MU_P, model=model, start="rest", t_end=4.0, **kw)
+    sim = Simulation(case, device=DEVICE, displacement="eulerian")
+    sim.run(4.0)
+    err = case.report(sim)
+    assert err["torque_theory"] < 0.85 * 4 * np.pi * (MU_S + MU_P) * 5.0 * 0.05**2 * 0.15**2 / (0.15**2 - 0.05**2)  # thinner than eta0
+    assert err["swirl_max_error"] < 0.02
+    assert err["tau_r_theta_max_error"] < 0.05 and err["tau_theta_theta_max_error"] < 0.06
+    assert abs(err["torque_error"]) < 0.04 and err["other_stress_max"] < 0.01
+    if model == "giesekus":
+        assert err["tau_r_r_max_error"] < 0.07

@@ -35,6 +35,8 @@ __all__ = [
     "Giesekus",
     "PTT",
     "LogConformation",
+    "MODEL_NAMES",
+    "polymer_model",
     "PolymerModel",
     "GEOMETRIES",
     "explicit_stress_update",
@@ -396,6 +398,30 @@ class LogConformation:
         if nonfinite is None:
             raise_if_nonfinite(counter, "log-conformation rate")
         return out
+
+
+MODEL_NAMES = ("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential")
+
+
+def polymer_model(model: str, *, lam: float, mu_p: float, mu_s: float = 0.0, alpha: float = 0.0, epsilon: float = 0.0, log_conformation: bool = False):
+    """The polymer model named ``model`` (:data:`MODEL_NAMES`; METHOD.md §6.1, §6.4) with its
+    parameter, alpha (Giesekus, [0, 0.5]) or epsilon (PTT, >= 0) [-], the other left at 0;
+    ``log_conformation`` wraps it in :class:`LogConformation` (§6.3). lam [s], mu_p, mu_s [Pa s]."""
+    if model not in MODEL_NAMES:
+        raise ValueError(f"model must be one of {MODEL_NAMES}; got {model!r}")
+    if alpha and model != "giesekus":
+        raise ValueError(f"alpha (Giesekus mobility) applies to model='giesekus' only; got alpha = {alpha!r} with model = {model!r}")
+    if epsilon and not model.startswith("ptt"):
+        raise ValueError(f"epsilon (PTT extensibility) applies to model='ptt-linear' / 'ptt-exponential' only; got epsilon = {epsilon!r} with model = {model!r}")
+    if not isinstance(log_conformation, (bool, np.bool_)):
+        raise ValueError(f"log_conformation must be True or False; got {log_conformation!r}")
+    if model == "giesekus":
+        m = Giesekus(lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha)
+    elif model.startswith("ptt"):
+        m = PTT(lam=lam, mu_p=mu_p, mu_s=mu_s, epsilon=epsilon, form=model[len("ptt-"):])
+    else:
+        m = OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)
+    return LogConformation(m) if log_conformation else m
 
 
 @runtime_checkable

@@ -281,7 +281,8 @@ def viscometric_couette(model, *, a: float, b: float, omega: float, mu_s: float,
     b [m]: the torque fixes the shear stress to C / r^2, each radius shears at the gamma of
     mu_s gamma + tau_fg(gamma) = C / r^2 (:func:`steady_shear`; monotonic, mu_s > 0), and C is
     found so that u_theta / r = omega + int_a^r gamma / r dr falls to 0 at b. Returns the uniform
-    grid ``r`` (n + 1 points) and u_theta, gamma = r d(u_theta / r)/dr, N1, N2 there [SI].
+    grid ``r`` (n + 1 points) and u_theta, gamma = r d(u_theta / r)/dr, N1, N2 there [SI], and
+    ``torque_constant`` C = |shear stress| r^2 [Pa m^2] (the torque per unit length is 2 pi C).
     Oldroyd-B reproduces the Newtonian profile A r + B / r."""
     r = np.linspace(a, b, n + 1)
     # the inverse of the total shear stress, tabulated on gamma (odd, monotonic): up to 4x the
