@@ -22,9 +22,10 @@ import numpy as np
 
 def _load_csv(path):
     d = np.loadtxt(path, delimiter=",", skiprows=1)
-    m = re.search(r"rod_climbing_(W-[AB])_lam([\d.]+)(?:_(giesekus|lptt|eptt)([\d.]+))?_omega([\d.]+)_l0([\d.e-]+)_([a-z-]+)\.csv", os.path.basename(path))
-    model = {None: "oldroyd-b", "giesekus": "giesekus", "lptt": "ptt-linear", "eptt": "ptt-exponential"}[m.group(3)]
-    return d, dict(variant=m.group(1), lam=float(m.group(2)), model=model, nonlinearity=float(m.group(4) or 0.0), omega=float(m.group(5)), l0=float(m.group(6)), bottom=m.group(7))
+    pat = r"rod_climbing_(?P<v>W-[AB])_lam(?P<lam>[\d.]+)(?:_(?P<m>giesekus|lptt|eptt)(?P<k>[\d.]+))?(?P<log>_log)?_omega(?P<om>[\d.]+)_l0(?P<l0>[\d.e-]+)_(?P<bottom>[a-z-]+)\.csv"
+    m = re.search(pat, os.path.basename(path))
+    model = {None: "oldroyd-b", "giesekus": "giesekus", "lptt": "ptt-linear", "eptt": "ptt-exponential"}[m.group("m")]
+    return d, dict(variant=m.group("v"), lam=float(m.group("lam")), model=model, nonlinearity=float(m.group("k") or 0.0), log=bool(m.group("log")), omega=float(m.group("om")), l0=float(m.group("l0")), bottom=m.group("bottom"))
 
 
 def _final_lines(data):
@@ -64,7 +65,7 @@ def main() -> None:
             ax.plot(r0 * 1e3, h0 * 1e3, ":", color=colours[lam], lw=1)
         for path in files:
             d, p = _load_csv(path)
-            if p["bottom"] != "free-slip" or p["model"] != "oldroyd-b":
+            if p["bottom"] != "free-slip" or p["model"] != "oldroyd-b" or p["log"]:  # the log form's profile equals the direct one
                 continue
             ax.plot(d[:, 0] * 1e3, d[:, 1] * 1e3, styles.get(p["l0"], "x"), color=colours.get(p["lam"], "grey"), ms=3.5, mfc="none",
                     label=f"LSMPS l0 = {p['l0'] * 1e3:g} mm, lam = {p['lam']:g}")  # fmt: skip
@@ -80,7 +81,7 @@ def main() -> None:
     # W-B h/a against Wi^2
     latest = {}
     for d in _final_lines(args.data):  # the latest state of each (Omega, l0): continued runs supersede
-        if d["params"]["variant"] == "W-B" and d["status"] == "ok" and d["params"].get("model", "oldroyd-b") == "oldroyd-b":
+        if d["params"]["variant"] == "W-B" and d["status"] == "ok" and d["params"].get("model", "oldroyd-b") == "oldroyd-b" and not d["params"].get("log_conformation"):
             key = (d["params"]["omega"], d["params"]["l0"])
             if key not in latest or d["t"] > latest[key]["t"]:
                 latest[key] = d
@@ -108,7 +109,7 @@ def main() -> None:
         plt.close(fig)
     # W-A with the nonlinear models
     nonlinear = [_load_csv(f) for f in files]
-    nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A"]
+    nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A" and not p["log"]]
     if nonlinear:
         from warp_lsmps.cases.rod_climbing import polymer_model
         from warp_lsmps.viscoelastic_theory import annulus_surface_viscometric
