@@ -111,7 +111,7 @@ def main() -> None:
     nonlinear = [_load_csv(f) for f in files]
     nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A" and not p["log"]]
     if nonlinear:
-        from warp_lsmps.cases.rod_climbing import polymer_model
+        from warp_lsmps.rheology import polymer_model
         from warp_lsmps.viscoelastic_theory import annulus_surface_viscometric
 
         fig, ax = plt.subplots(figsize=(8, 5))

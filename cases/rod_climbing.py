@@ -61,7 +61,7 @@ eq. (28) at the rod, and the L-infinity distance of the whole surface from the a
 import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
-from warp_lsmps.rheology import MODEL_NAMES, LogConformation, polymer_model
+from warp_lsmps.rheology import LogConformation, polymer_model
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -72,9 +72,6 @@ VARIANTS = {
     "W-A": dict(a=0.05, b=0.15, H0=0.15, mu_s=1.63, mu_p=1.63, lam=0.5, omega=5.0, l0=1.25e-3, coarse_l0=2.5e-3),
     "W-B": dict(a=0.02, b=0.2, H0=0.1, mu_s=10.0, mu_p=10.0, lam=0.1, omega=3.0, l0=6.25e-4, coarse_l0=1.25e-3),
 }
-
-MODELS = MODEL_NAMES
-
 
 #: the case's cut-back guard: a meridional speed above this fraction of Omega a is a failed step
 #: (healthy W-A / W-B runs stay below 0.01; the contact-corner bursts reach 0.1-3.5)

@@ -91,7 +91,6 @@ class HoleSearch:
             raise ValueError(f"points must be a finite (N, 2) array; got shape {points.shape}")
         if len(points) < 3:
             return np.zeros((0, 2)), np.zeros(0)
-        h = radius / PROBES_PER_RADIUS
         c = CELL_RADII * radius
         # non-negative coordinates with two cells to spare: the 3 x 3 probe block around a point's
         # cell and its ownership query stay clear of Warp's truncation at 0 (kernels/neighbors.py)
