@@ -1,6 +1,6 @@
 #!/bin/bash
-# CUDA check and per-phase profile of the step (issue #6), call 2 of ../shared/device/README.md
-# (after part00 is in /tmp/wp): installs Warp and the project into /tmp/site, then runs the stages
+# CUDA check and per-phase profile of the step (issue #6), the last call of ../shared/device/README.md
+# (after the earlier parts are in /tmp/wp; the working tree leaves room for ~40 MiB parts): installs Warp and the project into /tmp/site, then runs the stages
 # named in STAGES (default "tests steps viscous holes"), within BUDGET seconds in all:
 #   tests    the tests of the device paths on CUDA (from a copy of tests/: from the checkout, its
 #            warp_lsmps without the kernels/ mapping shadows the installed package), TEST_S seconds
@@ -13,7 +13,8 @@
 # Usage: [BUDGET=580 TEST_S=170 STAGES="..."] bash benchmarks/cuda_profile.sh [TEST_FILES...]
 set -x
 mkdir -p /tmp/site
-[ -d /tmp/site/warp ] || cat /tmp/wp/warp.tar.xz.part00 .device/warp.tar.xz.part01 | xz -d | tar x -C /tmp/site
+# the wheel's parts: the earlier calls copied part00 (and part01) to /tmp/wp, this one carries the last
+[ -d /tmp/site/warp ] || { cp .device/warp.tar.xz.part* /tmp/wp/ 2>/dev/null; cat /tmp/wp/warp.tar.xz.part* | xz -d | tar x -C /tmp/site; }
 export PYTHONPATH=/tmp/site OPENBLAS_NUM_THREADS=1
 pip install -q --no-deps --no-build-isolation --no-index --upgrade --target /tmp/site . > $OUT/pip.log 2>&1
 nvidia-smi --query-gpu=name --format=csv > $OUT/gpu.txt
