@@ -249,4 +249,5 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
         t_end=t_end,
         params=params,
         report=report,
+        displacement="eulerian",  # fixed points: the theory's domain does not change (tests, docs/oldroyd_b.md)
     )

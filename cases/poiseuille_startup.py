@@ -27,7 +27,8 @@ Discretisation: a cell-centred lattice, 2 h / l0 rows at y = -h + (k + 1/2) l0 a
 columns; one layer of wall nodes on each wall at (k + 1/2) l0 (``walls.WallLine``, no-slip);
 the x period must exceed 2 r_e (the solver checks it: ``columns`` >= 6 at r_e = 2.5 l0).
 Closed in y, periodic in x: the pressure gauge is pinned and P stays uniform (G is a body force).
-Run it with ``displacement="eulerian"`` (fixed particles; the domain does not change).
+It runs with ``displacement="eulerian"`` (fixed particles; the domain does not change), the
+case's ``CaseSetup.displacement``.
 
 Centre-line velocity: at l0 = h / 20 no particle row lies on y = 0 (rows at +-l0/2, +-3 l0/2, ...).
 ``report`` fits U = a0 + a2 y^2 by least squares to the particles with |y| < 2 l0 (the four rows
@@ -170,6 +171,7 @@ def make(*, E=0.5, beta=1.0 / 9.0, h=0.01, rho=1000.0, eta0=1.0, G=300.0, l0=Non
         params=params,
         report=report,
         periodic=((0.0, length), None),
+        displacement="eulerian",  # fixed particles: the domain does not change
     )
 
 

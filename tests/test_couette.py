@@ -128,3 +128,17 @@ def test_swirl_slip_is_only_for_fixed_walls_normal_to_z():
         WallLine((0.1, 0.0), (0.1, 1.0), (1.0, 0.0), swirl_slip=True)
     with pytest.raises(ValueError, match="swirl_slip needs a fixed wall"):
         WallLine((0.0, 0.0), (1.0, 0.0), (0.0, -1.0), omega=1.0, swirl_slip=True)
+
+
+def test_fixed_domain_cases_default_to_fixed_points():
+    """couette and poiseuille_startup ask for displacement="eulerian" (CaseSetup.displacement),
+    which Simulation takes when given none, so that `warp-lsmps run couette --lam 0.3` runs what
+    the tests and docs/oldroyd_b.md validate (with quasi-Lagrangian points the coarse Oldroyd-B
+    spin-up reached a meridional speed of 0.12 Omega a and a 22 % swirl error by 4 s); an
+    explicit option still wins, and free-surface cases keep quasi-Lagrangian points."""
+    from warp_lsmps.cases import hydrostatic, poiseuille_startup
+
+    assert Simulation(couette.make(coarse=True), device=DEVICE).displacement == "eulerian"
+    assert Simulation(poiseuille_startup.make(), device=DEVICE).displacement == "eulerian"
+    assert Simulation(couette.make(coarse=True), device=DEVICE, displacement="quasi-lagrangian").displacement == "quasi-lagrangian"
+    assert Simulation(hydrostatic.make(coarse=True), device=DEVICE).displacement == "quasi-lagrangian"

@@ -103,6 +103,10 @@ class CaseSetup:
         contact_pressure: what ``Simulation(contact_pressure=None)`` uses: whether the contact
             nodes carry their P_s in the pressure stencils, or None (default: the solver's rule,
             with surface tension only; docs/sloshing_notes.md §7).
+        displacement: what ``Simulation(displacement=None)`` uses, one of the solver's
+            displacements, or None (default: ``"quasi-lagrangian"``); the fixed-domain cases
+            (Couette, start-up Poiseuille) ask for ``"eulerian"``, on which their theory and
+            tests are built.
         guard: ``guard(sim) -> str | None``, the case's check after every step for a failure
             that stays finite (so the solver's own guards miss it), or None: the time-step
             cut-back (:mod:`warp_lsmps.cutback`, ``warp-lsmps run --cutbacks N``) counts a message
@@ -138,6 +142,7 @@ class CaseSetup:
     predictor: str = "auto"
     surface_filter: float | None = None
     contact_pressure: bool | None = None
+    displacement: str | None = None
     guard: object = None
 
     def __post_init__(self):

@@ -265,8 +265,9 @@ class Simulation:
     Args:
         case: a :class:`warp_lsmps.case.CaseSetup` (e.g. ``warp_lsmps.cases.hydrostatic.make()``).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (default: first CUDA device, else CPU).
-        displacement: ``"quasi-lagrangian"`` (dr = dt u + Fickian shift, default), ``"lagrangian"``
-            (dr = dt u), ``"eulerian"`` (dr = 0) or ``"ale"`` (shift only) (METHOD.md §3.2).
+        displacement: ``"quasi-lagrangian"`` (dr = dt u + Fickian shift), ``"lagrangian"``
+            (dr = dt u), ``"eulerian"`` (dr = 0) or ``"ale"`` (shift only) (METHOD.md §3.2);
+            None (default): the case's ``CaseSetup.displacement``, else ``"quasi-lagrangian"``.
         cfl: C_u of the convective limit dt <= C_u l0 / max(|u|, sqrt(g l0)), in (0, 1].
         dt_max: upper bound on dt [s] (default: none).
         re_factor: r_e / l0 of every stencil, in [2.0, 5.0] (default :data:`RE_FACTOR` = 2.5).
@@ -381,7 +382,9 @@ class Simulation:
     #: the same displacements to round-off, kept as the tests' reference (periodic cases use it)
     _displacement_reference = False
 
-    def __init__(self, case: CaseSetup, *, device=None, displacement: str = "quasi-lagrangian", cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, contact_pressure=None, profile_phases: bool = False, preconditioner: str = "auto"):
+    def __init__(self, case: CaseSetup, *, device=None, displacement: str | None = None, cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, contact_pressure=None, profile_phases: bool = False, preconditioner: str = "auto"):
+        if displacement is None:
+            displacement = case.displacement or "quasi-lagrangian"
         if displacement not in DISPLACEMENTS:
             raise ValueError(f"displacement must be one of {DISPLACEMENTS}; got {displacement!r}")
         # issue #7: ValueError naming a bad option or case attribute, before anything is allocated (warp_lsmps.validation)
