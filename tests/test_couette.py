@@ -142,3 +142,10 @@ def test_fixed_domain_cases_default_to_fixed_points():
     assert Simulation(poiseuille_startup.make(), device=DEVICE).displacement == "eulerian"
     assert Simulation(couette.make(coarse=True), device=DEVICE, displacement="quasi-lagrangian").displacement == "quasi-lagrangian"
     assert Simulation(hydrostatic.make(coarse=True), device=DEVICE).displacement == "quasi-lagrangian"
+
+
+def test_case_displacement_is_checked():
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="displacement must be None or one of"):
+        replace(couette.make(coarse=True), displacement="Eulerian")

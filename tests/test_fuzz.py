@@ -300,7 +300,7 @@ SIM_BAD = {
     "re_factor": (1.9, 5.1, float("nan"), "abc", None, -3.0),
     "surface_filter": (-0.1, 0.1, float("nan"), "abc", [0.0]),
     "surface_fit": ("x", 3, None, "WIDE"),
-    "displacement": ("x", None, 3, "Lagrangian"),
+    "displacement": ("x", 3, "Lagrangian"),  # None: the case's default (CaseSetup.displacement)
     "convection": ("x", None, 1),
     "predictor": ("rk4", None, 2),
     "damping": ("x", (1.0,), (float("nan"), 1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, "abc"), (1.0, 2.0, 3.0), 5.0),

@@ -5,6 +5,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .rheology import LogConformation, OldroydB
+
+#: the solver's point displacements (METHOD.md §3.2; ``warp_lsmps.solver.DISPLACEMENTS``)
+CASE_DISPLACEMENTS = ("quasi-lagrangian", "lagrangian", "eulerian", "ale")
 from .surface import NodeTag
 from .walls import WallLine
 
@@ -152,6 +155,8 @@ class CaseSetup:
             raise ValueError(f"surface_filter must be None or lie in [0, 1/16]; got {self.surface_filter!r}")
         if self.contact_pressure is not None and not isinstance(self.contact_pressure, (bool, np.bool_)):
             raise ValueError(f"contact_pressure must be None, True or False; got {self.contact_pressure!r}")
+        if self.displacement is not None and self.displacement not in CASE_DISPLACEMENTS:
+            raise ValueError(f"displacement must be None or one of {CASE_DISPLACEMENTS}; got {self.displacement!r}")
         if self.guard is not None and not callable(self.guard):
             raise ValueError(f"guard must be None or a callable guard(sim) -> str | None; got {self.guard!r}")
         if self.geometry not in ("planar", "axisymmetric"):

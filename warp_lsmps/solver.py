@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import warp as wp
 from scipy.spatial import cKDTree
 
-from .case import CaseSetup
+from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import check_state, check_step, escaped_particles
@@ -50,7 +50,7 @@ from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 
-DISPLACEMENTS = ("quasi-lagrangian", "lagrangian", "eulerian", "ale")
+DISPLACEMENTS = CASE_DISPLACEMENTS  #: the point displacements of METHOD.md §3.2
 #: Default r_e / l0 of the solver's stencils. METHOD.md §1.1 suggests 3.1; measured here, the
 #: one-step map of a tank at rest (fixed cloud, surface mesh 0.5 l0 above the top row) has spectral
 #: radius 1.0069 at 3.1 l0, 1.0015 at 2.8 l0 and 1.000000 at 2.5 l0 (l0 = H/8 and H/12): with
