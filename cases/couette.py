@@ -47,7 +47,7 @@ import warp as wp
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.cloud import PointKind, make_cloud
-from warp_lsmps.rheology import LogConformation, polymer_model
+from warp_lsmps.rheology import polymer_model
 from warp_lsmps.stencil import Role, TypeBStencil
 from warp_lsmps.theory import couette_coefficients, couette_pressure, couette_torque, couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -91,10 +91,7 @@ def make(*, a=0.05, b=0.15, height=None, omega=5.0, mu_s=1.63, mu_p=1.63, lam=0.
     if not (isinstance(lam, (int, float)) and np.isfinite(lam) and lam >= 0):
         raise ValueError(f"lam must be a relaxation time >= 0 s; got {lam!r}")
     viscoelastic = lam > 0 and mu_p > 0
-    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon)  # checks model, alpha, epsilon also at lam = 0
-    if not isinstance(log_conformation, (bool, np.bool_)):
-        raise ValueError(f"log_conformation must be True or False; got {log_conformation!r}")
-    polymer = (LogConformation(polymer) if log_conformation else polymer) if viscoelastic else None
+    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon, log_conformation=log_conformation)  # checked also at lam = 0
     nonlinear = viscoelastic and model != "oldroyd-b"
     if nonlinear and not mu_s > 0:
         raise ValueError(f"mu_s must be > 0 Pa s with model = {model!r} (the viscometric Couette flow inverts mu_s gamma + tau(gamma)); got {mu_s!r}")

@@ -61,7 +61,7 @@ eq. (28) at the rod, and the L-infinity distance of the whole surface from the a
 import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
-from warp_lsmps.rheology import LogConformation, polymer_model
+from warp_lsmps.rheology import polymer_model
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -136,9 +136,8 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         raise ValueError(f"l0 must lie in (0, min(b - a, H0)/8] = (0, {min(gap, H0) / 8:g}] m; got {l0!r}")
     viscoelastic = lam > 0 and mu_p > 0
     eta0 = mu_s + mu_p
-    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon)
-    if not isinstance(log_conformation, (bool, np.bool_)):
-        raise ValueError(f"log_conformation must be True or False; got {log_conformation!r}")
+    polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon, log_conformation=log_conformation)
+    base = getattr(polymer, "model", polymer)  # the constitutive model itself (the theory's), without its log form
     require_particle_count((gap / l0) * (H0 / l0), l0=l0, a=a, b=b, H0=H0)
     nr, nz = int(round(gap / l0)), int(round(H0 / l0))
     dr, dz = gap / nr, H0 / nz
@@ -168,14 +167,14 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     surface = np.column_stack([rs, np.full_like(rs, H0)])
     tags = np.full(len(rs), NodeTag.FREE, dtype=np.int32)
     tags[0] = tags[-1] = NodeTag.CONTACT
-    psi1 = polymer.first_normal_stress_coefficient if viscoelastic else 0.0
-    psi2 = polymer.second_normal_stress_coefficient if viscoelastic else 0.0
+    psi1 = base.first_normal_stress_coefficient if viscoelastic else 0.0
+    psi2 = base.second_normal_stress_coefficient if viscoelastic else 0.0
     theory = dict(a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho, g=g, sigma=sigma)
     r_th, h_th = annulus_surface(**theory)
     h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1, psi2=psi2), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
     # Giesekus / PTT: the same surface with the full viscometric functions of their Couette flow
     # (shear thinning, N2 / N1 at the run's Wi), beyond the O(Omega^2) theory
-    h_visc = annulus_surface_viscometric(polymer, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma)[1][0] if (viscoelastic and model != "oldroyd-b") else None
+    h_visc = annulus_surface_viscometric(base, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma)[1][0] if (viscoelastic and model != "oldroyd-b") else None
     params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
 
     def report(sim) -> dict:
@@ -217,7 +216,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         name="rod_climbing",
         geometry="axisymmetric",
         l0=l0,
-        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=LogConformation(polymer) if log_conformation else polymer) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
+        fluid=Fluid(rho=rho, mu=mu_s, sigma=sigma, polymer=polymer) if viscoelastic else Fluid(rho=rho, mu=eta0, sigma=sigma),
         gravity=(0.0, -g),
         particles=particles,
         velocity=np.zeros_like(particles),

@@ -24,6 +24,17 @@ def _same(a: TypeAStencil, b: TypeAStencil):
     assert a.fallback_counts() == b.fallback_counts()
 
 
+def _random_cloud(rng, pts, geometry, re):
+    """The cloud of ``pts`` with random kinds (70 % fluid, 15 % surface, 15 % wall) and unit
+    normals, and the neighbour lists of every real point."""
+    n, dim = pts.shape
+    kinds = rng.choice([PointKind.FLUID, PointKind.SURFACE, PointKind.WALL], n, p=[0.7, 0.15, 0.15]).astype(np.int32)
+    normals = rng.standard_normal((n, dim))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kinds, normals=normals)
+    return cloud, NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
+
+
 @pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
 def test_partial_build_equals_fresh_build(geometry, dim):
     rng = np.random.default_rng(1)
@@ -35,12 +46,8 @@ def test_partial_build_equals_fresh_build(geometry, dim):
     line = [far + np.r_[k * 0.6 * L0, 8 * L0, np.zeros(dim - 2)] for k in range(8)]
     pts = np.vstack([lattice, *extra, *line])
     n = len(pts)
-    kinds = rng.choice([PointKind.FLUID, PointKind.SURFACE, PointKind.WALL], n, p=[0.7, 0.15, 0.15]).astype(np.int32)
-    normals = rng.standard_normal((n, dim))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     re = 3.1 * L0
-    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kinds, normals=normals)
-    nl = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
+    cloud, nl = _random_cloud(rng, pts, geometry, re)
     roles = [np.full(n, Role.VALUE, dtype=np.int32)]
     for k in range(5):
         r = roles[-1].copy()
@@ -115,14 +122,10 @@ def test_apply_many_equals_separate_applies(geometry, dim):
     rng = np.random.default_rng(3)
     pts = jittered_lattice(8 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
     n = len(pts)
-    kinds = rng.choice([PointKind.FLUID, PointKind.SURFACE, PointKind.WALL], n, p=[0.7, 0.15, 0.15]).astype(np.int32)
-    normals = rng.standard_normal((n, dim))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     re = 3.1 * L0
-    cloud = make_cloud(pts, geometry, re, device=DEVICE, kinds=kinds, normals=normals)
+    cloud, nl = _random_cloud(rng, pts, geometry, re)
     if geometry == "axisymmetric":
         assert cloud.n_total > cloud.n_real  # the parities are exercised
-    nl = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
     role = rng.integers(0, 3, n).astype(np.int32)
     st = TypeAStencil(cloud, nl, re=re, rs=L0, role=role)
     fields = [rng.standard_normal(n) for _ in range(4)]

@@ -209,13 +209,8 @@ class OldroydB:
         _require_mat33(L=L, tau=tau)
         if len(L) != len(tau):
             raise ValueError(f"L and tau must have the same length; got {len(L)} and {len(tau)}")
-        out = wp.empty_like(tau) if out is None else out
-        counter = wp.zeros(1, dtype=wp.int32, device=tau.device) if nonfinite is None else nonfinite
         model, param = self._relaxation()
-        wp.launch(ks.polymer_stress_source, len(tau), inputs=[L, tau, g, wp.float64(self.lam), wp.float64(self.mu_p), model, wp.float64(param)], outputs=[out, counter], device=tau.device)
-        if nonfinite is None:
-            raise_if_nonfinite(counter, f"{self._NAME} stress source")
-        return out
+        return _checked_launch(ks.polymer_stress_source, tau, [L, tau, g, wp.float64(self.lam), wp.float64(self.mu_p), model, wp.float64(param)], out, nonfinite, f"{self._NAME} stress source")
 
     def _relaxation(self) -> tuple:
         """(model id of ``kernels/stress.py``, its parameter) of the relaxation term."""
@@ -347,20 +342,10 @@ class LogConformation:
     is_viscoelastic = True
     transported = "log-conformation"  #: what the solver carries and remaps: psi = log c
 
-    def __getattr__(self, name):  # lam, mu_p, mu_s, eta0, beta, the normal-stress coefficients, ...
+    def __getattr__(self, name):  # lam, mu_p, mu_s, eta0, the normal-stress coefficients, stress_source, time_step_limit, ...
         if name.startswith("__") or name == "model":
             raise AttributeError(name)
         return getattr(self.model, name)
-
-    def stress_source(self, L, tau, *, geometry, out=None, nonfinite=None):
-        """The wrapped model's rate of tau (:meth:`OldroydB.stress_source`)."""
-        return self.model.stress_source(L, tau, geometry=geometry, out=out, nonfinite=nonfinite)
-
-    def conformation_min_eigenvalue(self, tau, *, per_particle: bool = False):
-        return self.model.conformation_min_eigenvalue(tau, per_particle=per_particle)
-
-    def time_step_limit(self, *, rho: float, l0: float, **kw) -> float:
-        return self.model.time_step_limit(rho=rho, l0=l0, **kw)
 
     def to_transported(self, tau: wp.array) -> wp.array:
         """psi = log(I + (lambda / mu_p) tau) [-]; raises FloatingPointError (naming how many
@@ -377,12 +362,7 @@ class LogConformation:
     def from_transported(self, psi: wp.array, *, nonfinite: wp.array | None = None) -> wp.array:
         """tau = (mu_p / lambda)(e^psi - I) [Pa]."""
         _require_mat33(psi=psi)
-        out = wp.empty_like(psi)
-        counter = wp.zeros(1, dtype=wp.int32, device=psi.device) if nonfinite is None else nonfinite
-        wp.launch(ks.log_conformation_to_stress, len(psi), inputs=[psi, wp.float64(self.model.mu_p / self.model.lam)], outputs=[out, counter], device=psi.device)
-        if nonfinite is None:
-            raise_if_nonfinite(counter, "log-conformation: tau from psi")
-        return out
+        return _checked_launch(ks.log_conformation_to_stress, psi, [psi, wp.float64(self.model.mu_p / self.model.lam)], None, nonfinite, "log-conformation: tau from psi")
 
     def transported_rate(self, L: wp.array, psi: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
         """d psi / dt along a meridional path [1/s] (``kernels/stress.py::log_conformation_rate``;
@@ -391,13 +371,8 @@ class LogConformation:
         _require_mat33(L=L, psi=psi)
         if len(L) != len(psi):
             raise ValueError(f"L and psi must have the same length; got {len(L)} and {len(psi)}")
-        out = wp.empty_like(psi) if out is None else out
-        counter = wp.zeros(1, dtype=wp.int32, device=psi.device) if nonfinite is None else nonfinite
         model, param = self.model._relaxation()
-        wp.launch(ks.log_conformation_rate, len(psi), inputs=[L, psi, g, wp.float64(self.model.lam), model, wp.float64(param)], outputs=[out, counter], device=psi.device)
-        if nonfinite is None:
-            raise_if_nonfinite(counter, "log-conformation rate")
-        return out
+        return _checked_launch(ks.log_conformation_rate, psi, [L, psi, g, wp.float64(self.model.lam), model, wp.float64(param)], out, nonfinite, "log-conformation rate")
 
 
 MODEL_NAMES = ("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential")
@@ -406,7 +381,9 @@ MODEL_NAMES = ("oldroyd-b", "giesekus", "ptt-linear", "ptt-exponential")
 def polymer_model(model: str, *, lam: float, mu_p: float, mu_s: float = 0.0, alpha: float = 0.0, epsilon: float = 0.0, log_conformation: bool = False):
     """The polymer model named ``model`` (:data:`MODEL_NAMES`; METHOD.md §6.1, §6.4) with its
     parameter, alpha (Giesekus, [0, 0.5]) or epsilon (PTT, >= 0) [-], the other left at 0;
-    ``log_conformation`` wraps it in :class:`LogConformation` (§6.3). lam [s], mu_p, mu_s [Pa s]."""
+    ``log_conformation`` (a bool) wraps a viscoelastic one (lam > 0, mu_p > 0) in
+    :class:`LogConformation` (§6.3; the Newtonian limit carries no stress to wrap). lam [s],
+    mu_p, mu_s [Pa s]. Every argument is checked also in the Newtonian limit."""
     if model not in MODEL_NAMES:
         raise ValueError(f"model must be one of {MODEL_NAMES}; got {model!r}")
     if alpha and model != "giesekus":
@@ -421,7 +398,7 @@ def polymer_model(model: str, *, lam: float, mu_p: float, mu_s: float = 0.0, alp
         m = PTT(lam=lam, mu_p=mu_p, mu_s=mu_s, epsilon=epsilon, form=model[len("ptt-"):])
     else:
         m = OldroydB(lam=lam, mu_p=mu_p, mu_s=mu_s)
-    return LogConformation(m) if log_conformation else m
+    return LogConformation(m) if (log_conformation and m.is_viscoelastic) else m
 
 
 @runtime_checkable
@@ -454,11 +431,18 @@ def explicit_stress_update(tau: wp.array, rate: wp.array, dt: float, *, out: wp.
     _require_mat33(tau=tau, rate=rate)
     if len(rate) != len(tau):
         raise ValueError(f"tau and rate must have the same length; got {len(tau)} and {len(rate)}")
-    out = wp.empty_like(tau) if out is None else out
-    counter = wp.zeros(1, dtype=wp.int32, device=tau.device) if nonfinite is None else nonfinite
-    wp.launch(ks.explicit_stress_update, len(tau), inputs=[tau, rate, wp.float64(dt)], outputs=[out, counter], device=tau.device)
+    return _checked_launch(ks.explicit_stress_update, tau, [tau, rate, wp.float64(dt)], out, nonfinite, "explicit stress update")
+
+
+def _checked_launch(kernel, like: wp.array, inputs: list, out, nonfinite, what: str) -> wp.array:
+    """Launch a per-particle stress kernel whose outputs are (out, a one-element non-finite
+    counter): ``out`` defaults to an array like ``like``; without a caller's ``nonfinite``
+    counter a fresh one is checked at once (:func:`raise_if_nonfinite`, message ``what``)."""
+    out = wp.empty_like(like) if out is None else out
+    counter = wp.zeros(1, dtype=wp.int32, device=like.device) if nonfinite is None else nonfinite
+    wp.launch(kernel, len(like), inputs=inputs, outputs=[out, counter], device=like.device)
     if nonfinite is None:
-        raise_if_nonfinite(counter, "explicit stress update")
+        raise_if_nonfinite(counter, what)
     return out
 
 

@@ -1220,12 +1220,13 @@ class Simulation:
         nwall = len(xw)
         sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
         wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
-        x_d_a, x_d_b = d_a, d_b  # the carried field's derivatives, for its Eulerian convection
+        x = self._transported(self.tau)  # the carried field at k (tau, or psi once per step)
+        x_d_a, x_d_b = d_a, d_b  # its derivatives, for its Eulerian convection
         if self.polymer.transported != "stress" and self.convection == "eulerian":
-            X = self._stress_fields(self._transported(self.tau), fit, nf, ne, npts)
+            X = self._stress_fields(x, fit, nf, ne, npts)
             DX = [d.numpy() for d in free.apply_many(X, [zero] * len(X), parities=parity)]
             x_d_a, x_d_b = self._stress_matrices([d[:, 0] for d in DX], nf), self._stress_matrices([d[:, 1] for d in DX], nf)
-        return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
+        return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
 
     def _transported(self, tau: np.ndarray) -> np.ndarray:
         """The field the polymer model carries, from tau ((n, 3, 3) numpy): tau itself, or psi =
@@ -1252,7 +1253,7 @@ class Simulation:
         Raises FloatingPointError if any component comes out non-finite."""
         dev = self.device
         L = poly["L"]
-        x = wp.array(self._transported(self.tau), dtype=wp.mat33d, device=dev)
+        x = wp.array(poly["x"], dtype=wp.mat33d, device=dev)
         nonfinite = wp.zeros(1, dtype=wp.int32, device=dev)
         rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
         if self.convection == "eulerian":

@@ -215,13 +215,14 @@ class TypeAStencil(_Stencil):
             raise ValueError(f"apply_many: {m} fields but {len(gs)} Neumann data and {len(parities)} parities")
         n_pts = self.cloud.n_real
         F = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
-        G = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
+        G = F if all(g is None for g in gs) else wp.empty((m, n_pts), dtype=wp.float64, device=self.device)  # no data: as apply, g = f
         for c in range(m):
             fw = self._field(fields[c])
             if fw.shape[0] != n_pts:
                 raise ValueError(f"apply_many: field {c} has {fw.shape[0]} values; the cloud has {n_pts} real points")
             wp.copy(F[c], fw)
-            wp.copy(G[c], fw if gs[c] is None else self._field(gs[c]))
+            if G is not F:
+                wp.copy(G[c], fw if gs[c] is None else self._field(gs[c]))
         out = wp.empty((m, self.n_eval), dtype=self.vec_type, device=self.device)
         nl = self.neighbors
         wp.launch(
