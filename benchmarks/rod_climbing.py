@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--log-conformation", action="store_true", help="carry psi = log c instead of tau (METHOD.md §6.3)")
     ap.add_argument("--l0", type=float, default=None, help="particle spacing [m] (default: the variant's coarse l0)")
     ap.add_argument("--t-end", type=float, default=4.0, help="simulated time [s]")
+    ap.add_argument("--start", default="couette", choices=("couette", "theory", "rest"), help="initial state (cases/rod_climbing.py): theory = the Couette flow under the annulus theory's surface")
     ap.add_argument("--bottom", default="free-slip", choices=("free-slip", "no-slip"))
     ap.add_argument("--corner-ramp", type=float, default=2.0, help="no-slip bottom: u_theta ramp length [l0]")
     ap.add_argument("--report-every", type=float, default=0.5, help="progress interval [s]")
@@ -55,7 +56,7 @@ def main() -> None:
     omegas = args.omega if args.omega is not None else [None]
     for lam in lams:
         for omega in omegas:
-            kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
+            kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, start=args.start, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
             kw = {k: v for k, v in kw.items() if v is not None}
             if args.restart:
                 sim = Simulation.from_checkpoint(args.restart, device=args.device, **({"dt_max": args.dt_max} if args.dt_max else {}))

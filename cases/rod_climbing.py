@@ -40,8 +40,12 @@ Starts: ``start="couette"`` (default) puts the liquid in the steady viscometric 
 theory assumes (u_theta = A r + B / r and, for Oldroyd-B, tau_r_theta = mu_p gamma_dot,
 tau_theta_theta = 2 lam mu_p gamma_dot^2) under a flat surface at H0 with the hydrostatic
 pressure, so the run skips the viscous spin-up (rho (b - a)^2 / eta0 = 3.1 s in W-A) and only the
-surface and the secondary flow adjust. ``start="rest"`` spins the liquid up from rest (u = 0,
-tau = 0), as in the paper.
+surface and the secondary flow adjust. ``start="theory"`` puts the same flow under the surface
+the run is measured against (the annulus theory's; for Giesekus / PTT its viscometric form), the
+lattice columns filled to it, so that the run starts at the theory and relaxes to its own steady
+state from the other side: with the flat start, which rises to it, it brackets the steady height
+(the fine W-B heights approach it with a time constant of ~1.2 s, docs/validation.md).
+``start="rest"`` spins the liquid up from rest (u = 0, tau = 0), as in the paper.
 
 Polymer models (``model``; METHOD.md §6.4): Oldroyd-B (default), Giesekus (``alpha``: its
 second normal-stress difference Psi_2,0 = -alpha mu_p lam lowers the climbing constant to
@@ -94,7 +98,7 @@ PARAMETERS = {
     "g": (9.81, "m/s^2", "gravity"),
     "sigma": (0.05, "N/m", "surface tension"),
     "l0": (None, "m", "particle spacing (W-A 1.25e-3, coarse 2.5e-3; W-B 6.25e-4, coarse 1.25e-3)"),
-    "start": ("couette", "-", "'couette' (steady viscometric flow, flat surface) or 'rest' (spin-up)"),
+    "start": ("couette", "-", "'couette' (steady viscometric flow, flat surface), 'theory' (the same flow under the annulus theory's surface) or 'rest' (spin-up)"),
     "bottom": ("free-slip", "-", "'free-slip' (u_z = 0, no shear: the viscometric flow of the theory, no corner singularity) or 'no-slip' (fixed bottom of METHOD.md §7.4, u_theta ramped at the rod)"),
     "corner_ramp": (2.0, "l0", "length of the bottom's u_theta ramp from Omega a to 0 next to the rod, in l0 (no-slip bottom)"),
     "t_end": (4.0, "s", "end time"),
@@ -129,8 +133,8 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         raise ValueError(f"bottom must be 'no-slip' or 'free-slip'; got {bottom!r}")
     if not (isinstance(corner_ramp, (int, float)) and np.isfinite(corner_ramp) and 0.5 <= corner_ramp <= 20):
         raise ValueError(f"corner_ramp must lie in [0.5, 20] (in l0); got {corner_ramp!r}")
-    if start not in ("couette", "rest"):
-        raise ValueError(f"start must be 'couette' or 'rest'; got {start!r}")
+    if start not in ("couette", "theory", "rest"):
+        raise ValueError(f"start must be 'couette', 'theory' or 'rest'; got {start!r}")
     gap = b - a
     if not l0 <= min(gap, H0) / 8:
         raise ValueError(f"l0 must lie in (0, min(b - a, H0)/8] = (0, {min(gap, H0) / 8:g}] m; got {l0!r}")
@@ -139,14 +143,31 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     polymer = polymer_model(model, lam=lam, mu_p=mu_p, mu_s=mu_s, alpha=alpha, epsilon=epsilon, log_conformation=log_conformation)
     base = getattr(polymer, "model", polymer)  # the constitutive model itself (the theory's), without its log form
     require_particle_count((gap / l0) * (H0 / l0), l0=l0, a=a, b=b, H0=H0)
+    psi1 = base.first_normal_stress_coefficient if viscoelastic else 0.0
+    psi2 = base.second_normal_stress_coefficient if viscoelastic else 0.0
+    theory = dict(a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho, g=g, sigma=sigma)
+    r_th, h_th = annulus_surface(**theory)
+    h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1, psi2=psi2), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
+    # Giesekus / PTT: the same surface with the full viscometric functions of their Couette flow
+    # (shear thinning, N2 / N1 at the run's Wi), beyond the O(Omega^2) theory
+    visc = annulus_surface_viscometric(base, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma) if (viscoelastic and model != "oldroyd-b") else None
+    h_visc = visc[1][0] if visc is not None else None
+    # the starting surface: flat at H0, or (start="theory") the theory's surface, the viscometric
+    # one for Giesekus / PTT; the lattice columns are filled to it (a column's top particle lies
+    # within 0..1 dz below the surface, dz / 2 on average, as under the flat start)
+    r_start, h_start = (r_th, h_th) if visc is None else visc
     nr, nz = int(round(gap / l0)), int(round(H0 / l0))
     dr, dz = gap / nr, H0 / nz
-    rc, zc = a + (np.arange(nr) + 0.5) * dr, (np.arange(nz) + 0.5) * dz
-    particles = np.stack(np.meshgrid(rc, zc, indexing="ij"), -1).reshape(-1, 2)
+    rc = a + (np.arange(nr) + 0.5) * dr
+    rs = np.linspace(b, a, nr + 1)  # the surface nodes, outer wall -> rod: liquid on the left (below)
+    h_nodes = np.interp(rs, r_start, h_start) if start == "theory" else np.zeros_like(rs)
+    lift = np.interp(rc, rs[::-1], h_nodes[::-1])  # the surface mesh (linear between nodes) over each column
+    rows = np.rint((H0 + lift) / dz).astype(int)
+    particles = np.concatenate([np.column_stack([np.full(n, x), (np.arange(n) + 0.5) * dz]) for x, n in zip(rc, rows)])
     r, z = particles.T
     geom = dict(a=a, b=b, omega=omega)
     stress = None
-    if start == "couette":
+    if start in ("couette", "theory"):
         swirl = couette_velocity(r, **geom)
         if viscoelastic:
             ex = oldroyd_b_couette(r, mu_s=mu_s, mu_p=mu_p, lam=lam, **geom)
@@ -163,18 +184,9 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         if bottom == "no-slip"
         else WallLine((a, 0.0), (b, 0.0), (0.0, -1.0), name="bottom", slip="full", swirl_slip=True),
     ]
-    rs = np.linspace(b, a, nr + 1)  # outer wall -> rod: liquid on the left (below)
-    surface = np.column_stack([rs, np.full_like(rs, H0)])
+    surface = np.column_stack([rs, H0 + h_nodes])
     tags = np.full(len(rs), NodeTag.FREE, dtype=np.int32)
     tags[0] = tags[-1] = NodeTag.CONTACT
-    psi1 = base.first_normal_stress_coefficient if viscoelastic else 0.0
-    psi2 = base.second_normal_stress_coefficient if viscoelastic else 0.0
-    theory = dict(a=a, b=b, omega=omega, psi1=psi1, psi2=psi2, rho=rho, g=g, sigma=sigma)
-    r_th, h_th = annulus_surface(**theory)
-    h_eq28 = rod_height_eq28(a=a, omega=omega, beta_hat=climbing_constant(psi1=psi1, psi2=psi2), rho=rho, g=g, sigma=sigma) if sigma > 0 else float("nan")
-    # Giesekus / PTT: the same surface with the full viscometric functions of their Couette flow
-    # (shear thinning, N2 / N1 at the run's Wi), beyond the O(Omega^2) theory
-    h_visc = annulus_surface_viscometric(base, a=a, b=b, omega=omega, mu_s=mu_s, rho=rho, g=g, sigma=sigma)[1][0] if (viscoelastic and model != "oldroyd-b") else None
     params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
 
     def report(sim) -> dict:
@@ -221,7 +233,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         particles=particles,
         velocity=np.zeros_like(particles),
         swirl=swirl,
-        pressure=rho * g * (H0 - z),
+        pressure=rho * g * (H0 + np.interp(r, rs[::-1], h_nodes[::-1]) - z),
         stress=stress,
         surface=surface,
         surface_tags=tags,

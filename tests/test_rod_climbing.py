@@ -11,7 +11,7 @@ import pytest
 from warp_lsmps.cases import rod_climbing
 from warp_lsmps.solver import Simulation
 from warp_lsmps.theory import couette_velocity
-from warp_lsmps.viscoelastic_theory import annulus_rod_height, oldroyd_b_couette
+from warp_lsmps.viscoelastic_theory import annulus_rod_height, annulus_surface, annulus_surface_viscometric, oldroyd_b_couette
 from warp_lsmps.walls import wall_nodes
 
 from conftest import DEVICE
@@ -46,6 +46,43 @@ def test_couette_start_carries_the_viscometric_state_and_the_walls_of_the_annulu
     np.testing.assert_allclose(case.surface[[0, -1]], [[b, H0], [a, H0]])
     newt = rod_climbing.make(coarse=True, lam=0.0)
     assert newt.stress is None and newt.fluid.mu == pytest.approx(3.26) and newt.fluid.polymer is None
+
+
+@pytest.mark.parametrize("model, extra", [("oldroyd-b", {}), ("giesekus", {"alpha": 0.2})])
+def test_theory_start_puts_the_couette_flow_under_the_theory_surface(model, extra):
+    """Given start="theory" (W-B at Omega = 5, coarse: rod heights of 1.2-2.5 l0), then the
+    surface nodes lie on the surface the run is measured against (the O(Omega^2) annulus surface;
+    Giesekus: its viscometric form, whose rod height is the report's rod_height_viscometric), to
+    1e-12 m (linear interpolation of the 4001-point theory onto the nodes); every lattice column is
+    filled to it, its top particle 0..1 dz below the surface mesh (dz = H0 / nz, the rounding of the
+    column height to whole rows); so the liquid volume differs from the flat start's by less than
+    one half-row rounding per column (the theory conserves volume); and the flow is the Couette
+    start's (the same swirl and stress at the same radii)."""
+    kw = dict(variant="W-B", omega=5.0, coarse=True, model=model, **extra)
+    flat, th = rod_climbing.make(**kw), rod_climbing.make(start="theory", **kw)
+    a, b, H0, l0 = (th.params[k] for k in ("a", "b", "H0", "l0"))
+    base = getattr(th.fluid.polymer, "model", th.fluid.polymer)
+    if model == "oldroyd-b":
+        r_th, h_th = annulus_surface(a=a, b=b, omega=5.0, psi1=base.first_normal_stress_coefficient, psi2=0.0, rho=1000.0, g=9.81, sigma=0.05)
+    else:
+        r_th, h_th = annulus_surface_viscometric(base, a=a, b=b, omega=5.0, mu_s=10.0, rho=1000.0, g=9.81, sigma=0.05)
+    xs = th.surface
+    np.testing.assert_allclose(xs[:, 1] - H0, np.interp(xs[:, 0], r_th, h_th), rtol=0, atol=1e-12)
+    assert xs[-1, 1] - H0 > l0  # the rod height spans whole rows (Omega = 5)
+    np.testing.assert_allclose(flat.surface[:, 1], H0)
+    dz = H0 / round(H0 / l0)
+    r, z = th.particles.T
+    cols = np.unique(r)
+    top = np.array([z[r == c].max() for c in cols])
+    gap = np.interp(cols, xs[::-1, 0], xs[::-1, 1]) - top
+    assert gap.min() >= -1e-12 and gap.max() <= dz + 1e-12
+    dr = (b - a) / len(cols)
+    volume = lambda rr: np.sum(rr) * dr * dz  # per radian: the particles' cells, sum of r dr dz
+    assert abs(volume(r) - volume(flat.particles[:, 0])) <= np.sum(cols) * dr * dz / 2
+    np.testing.assert_allclose(th.swirl, couette_velocity(r, a=a, b=b, omega=5.0), rtol=1e-14)
+    assert np.array_equal(cols, np.unique(flat.particles[:, 0]))  # the same radii ...
+    for c in cols[[0, len(cols) // 2, -1]]:  # ... so the same stress in every particle of a column
+        np.testing.assert_array_equal(np.unique(th.stress[r == c], axis=0), np.unique(flat.stress[flat.particles[:, 0] == c], axis=0))
 
 
 @pytest.mark.parametrize(
