@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import warp_lsmps.solver as solver_module
+from warp_lsmps.buffers import BufferPool
 from warp_lsmps.cases import dam_break, droplet, poiseuille_startup, rotating_cylinder
 from warp_lsmps.cloud import PointKind, make_cloud
 from warp_lsmps.neighbors import NeighborSearch
@@ -56,8 +57,10 @@ def test_partial_build_equals_fresh_build(geometry, dim):
         roles.append(r)
     roles.append(roles[2].copy())  # a repeat: nothing to assemble
     built = []
-    for r in roles:
-        st = TypeAStencil(cloud, nl, re=re, rs=L0, role=r, base=built or None)
+    pool = BufferPool(DEVICE)
+    for k, r in enumerate(roles):  # the kept arrays hold NaN from a previous use: all overwritten
+        pool.get((k, "alpha"), nl.nnz, TypeAStencil(cloud, nl, re=re, rs=L0).vec_type).fill_(float("nan"))
+        st = TypeAStencil(cloud, nl, re=re, rs=L0, role=r, base=built or None, buffers=pool.scope(k))
         fresh = TypeAStencil(cloud, nl, re=re, rs=L0, role=r)
         _same(st, fresh)
         built.append(st)
@@ -70,16 +73,18 @@ def test_partial_build_equals_fresh_build(geometry, dim):
 
 
 class _Checked(TypeAStencil):
-    """A TypeAStencil that, when built from a base, compares itself with a fresh build."""
+    """A TypeAStencil that compares itself with a fresh build (no base, its own new arrays)."""
 
     checked = 0
     saved = 0
+    pooled = 0
 
-    def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None):
-        super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base)
+    def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None, buffers=None):
+        super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base, buffers=buffers)
+        _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=role))
+        _Checked.checked += 1
+        _Checked.pooled += buffers is not None
         if base is not None:
-            _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=role))
-            _Checked.checked += 1
             _Checked.saved += self.n_eval - self.rows_assembled
 
 
@@ -94,12 +99,17 @@ class _Checked(TypeAStencil):
     ids=["dam_break", "rotating_cylinder", "droplet", "oldroyd_b_poiseuille"],
 )
 def test_solver_stencils_equal_fresh_builds(make, monkeypatch):
+    """... also in the arrays the solver keeps across steps (warp_lsmps.buffers): from the second
+    step on every stencil is written into the arrays of the step before, and none is allocated."""
     monkeypatch.setattr(solver_module, "TypeAStencil", _Checked)
-    _Checked.checked = _Checked.saved = 0
+    _Checked.checked = _Checked.saved = _Checked.pooled = 0
     sim = Simulation(make(), device=DEVICE)
-    for _ in range(3):  # the third step's stencils are built on the state after two steps
+    sim.step()
+    first = sim._buffers.allocations
+    for _ in range(2):  # the third step's stencils are built on the state after two steps
         sim.step()
-    assert _Checked.checked >= 3 * 3 and _Checked.saved > 0
+    assert _Checked.checked >= 3 * 4 and _Checked.saved > 0 and _Checked.pooled == _Checked.checked
+    assert first > 0 and sim._buffers.allocations == first  # 3 steps: the clouds stay within the headroom
 
 
 def test_operators_neumann_stencil_equals_fresh_build():
@@ -138,3 +148,21 @@ def test_apply_many_equals_separate_applies(geometry, dim):
         st.apply_many(fields[:2], gs[:1])
     with pytest.raises(ValueError, match="field 0 has 3 values"):
         st.apply_many([np.zeros(3)])
+
+
+def test_buffer_pool_reuses_and_regrows_with_headroom():
+    """The same key gives the same memory while it fits, a view of the asked length; a longer
+    request regrows it by the headroom; another dtype reallocates; headroom < 1 is refused."""
+    import warp as wp
+
+    pool = BufferPool(DEVICE, headroom=1.5)
+    a = pool.get("k", 100, wp.float64)
+    assert a.shape == (100,) and pool.allocations == 1
+    b = pool.get("k", 150, wp.float64)  # within the 1.5 x 100 + 1 capacity
+    assert b.ptr == a.ptr and b.shape == (150,) and pool.allocations == 1
+    c = pool.get("k", 200, wp.float64)
+    assert c.ptr != a.ptr and c.shape == (200,) and pool.allocations == 2 and pool.nbytes == 8 * 301
+    assert pool.get("k", 10, wp.int32).dtype == wp.int32 and pool.allocations == 3
+    assert pool.scope("s").get("k", 5, wp.float64).ptr != pool.get("k", 5, wp.int32).ptr
+    with pytest.raises(ValueError, match="headroom must be >= 1"):
+        BufferPool(DEVICE, headroom=0.9)

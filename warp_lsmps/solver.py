@@ -30,6 +30,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from .case import CASE_DISPLACEMENTS, CaseSetup
+from .buffers import BufferPool
 from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import check_state, check_step, escaped_particles
@@ -396,6 +397,7 @@ class Simulation:
             raise ValueError(f"dt_max must be a time > 0 s; got {dt_max!r}")
         self.case = case
         self.device = resolve_device(device)
+        self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
@@ -592,8 +594,8 @@ class Simulation:
         # base; identical to a fresh build) and copies the others
         built = []
 
-        def stencil(role):
-            built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None))
+        def stencil(role):  # its arrays are kept across steps under its number (issue #6)
+            built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None, buffers=self._buffers.scope(("stencil", len(built)))))
             return built[-1]
 
         vel = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]

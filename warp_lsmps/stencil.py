@@ -113,9 +113,12 @@ class TypeAStencil(_Stencil):
             result is identical to a fresh build, fallback flags included. Where no row differs,
             the stencil shares the base's coefficient arrays (no stencil writes its ``alpha``
             after construction).
+        buffers: optional :class:`~warp_lsmps.buffers.BufferScope` whose arrays (kept from an
+            earlier time step) take the coefficients, flags and row counts instead of fresh
+            allocations (issue #6); they are this stencil's until the scope is handed out again.
     """
 
-    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None):
+    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None, buffers=None):
         self.device = cloud.x.device
         self.cloud, self.neighbors = cloud, neighbors
         self.re, self.rs = float(re), float(rs)
@@ -132,15 +135,15 @@ class TypeAStencil(_Stencil):
         if base is not None:
             subset, src = self._rows_to_assemble(base)
         if subset is None:
-            self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
-            self._flags = wp.empty(n, dtype=wp.int32, device=self.device)
-            self._rows = wp.empty(n, dtype=wp.int32, device=self.device)
+            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
             subset, launch_n = wp.empty(0, dtype=wp.int32, device=self.device), n
         elif len(subset) == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
             self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
             self.rows_assembled = launch_n = 0
         else:
-            self.alpha, self._flags, self._rows = wp.clone(src.alpha), wp.clone(src._flags), wp.clone(src._rows)
+            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
+            for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
+                wp.copy(dst, a)
             self.rows_assembled = launch_n = len(subset)
             subset = wp.array(subset, dtype=wp.int32, device=self.device)
         if launch_n:
@@ -151,6 +154,13 @@ class TypeAStencil(_Stencil):
                 outputs=[self.alpha, self._flags, self._rows],
                 device=self.device,
             )
+
+    def _arrays(self, buffers, nnz: int, n: int, vec_t):
+        """Coefficients (one vector per neighbour pair), flags and row counts: fresh, or views
+        of the scope's kept arrays."""
+        if buffers is None:
+            return (wp.empty(max(nnz, 1), dtype=vec_t, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device))
+        return buffers.get("alpha", nnz, vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
 
     def _rows_to_assemble(self, base):
         """The evaluation points that see a role differing from the base's, and that base (of

@@ -1,0 +1,65 @@
+"""Device arrays kept across time steps (issue #6: no allocation inside the step loop).
+
+A time step rebuilds its LSMPS stencils on the moved cloud, and every stencil owns one
+coefficient vector per neighbour pair (W-B at l0 = 6.25e-4: ~0.9 M pairs, 36 MB a stencil, nine
+stencils a step). Allocating them afresh costs page faults on the CPU (a 36 MB ``wp.clone`` takes
+~30 ms against ~6 ms for a copy into an array already touched) and allocator traffic on CUDA.
+:class:`BufferPool` hands out views of arrays kept from earlier steps under a key and regrows an
+array, with headroom, only when a step needs more than it holds.
+
+Ownership rule: an array handed out under a key is valid until the same key is asked for again.
+The solver asks for each stencil's key once per step, and no stencil outlives its step.
+"""
+
+import warp as wp
+
+__all__ = ["BufferPool"]
+
+
+class BufferPool:
+    """Reusable 1-D device arrays by key.
+
+    Args:
+        device: the Warp device of the arrays.
+        headroom: capacity factor >= 1 of a regrown array (1.25: a cloud may grow by 25 % of its
+            neighbour pairs before the next regrowth).
+    """
+
+    def __init__(self, device, headroom: float = 1.25):
+        if not headroom >= 1.0:
+            raise ValueError(f"headroom must be >= 1 (capacity factor); got {headroom!r}")
+        self.device = device
+        self.headroom = float(headroom)
+        self._arrays: dict = {}
+        self.allocations = 0  #: arrays allocated so far (first use of a key, or regrowth)
+
+    def get(self, key, n: int, dtype) -> wp.array:
+        """A view of ``n`` elements of ``dtype`` (contents undefined) of the array kept under
+        ``key``; allocated, or regrown with headroom, when it is missing, too small or of
+        another dtype."""
+        n = max(int(n), 1)
+        a = self._arrays.get(key)
+        if a is None or a.dtype != dtype or a.shape[0] < n:
+            a = wp.empty(int(n * self.headroom) + 1, dtype=dtype, device=self.device)
+            self._arrays[key] = a
+            self.allocations += 1
+        return a[:n]
+
+    def scope(self, prefix) -> "BufferScope":
+        """The keys ``(prefix, name)`` of this pool, as one object to hand to a stencil."""
+        return BufferScope(self, prefix)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the pool's arrays."""
+        return sum(a.capacity for a in self._arrays.values())
+
+
+class BufferScope:
+    """One consumer's keys in a :class:`BufferPool` (``get(name, n, dtype)``)."""
+
+    def __init__(self, pool: BufferPool, prefix):
+        self.pool, self.prefix = pool, prefix
+
+    def get(self, name, n: int, dtype) -> wp.array:
+        return self.pool.get((self.prefix, name), n, dtype)
