@@ -6,7 +6,8 @@
   (Newtonian, lam = 0.1, 0.3, 0.5 s) at every resolution found, with the annulus theory
   (METHOD.md §7.3) with and without surface tension;
 * ``rod_climbing_WB_height.png``: W-B rod height h/a against Wi^2 with seed eq. (28) and the
-  annulus theory (the paper's Fig. 7);
+  annulus theory (the paper's Fig. 7): the latest state of each (Omega, l0, start), and the last
+  reports of the fine runs from the flat surface that are not yet steady (``*_partial.jsonl``);
 * ``rod_climbing_WA_nonlinear.png``: W-A (lam = 0.5 s) surfaces of the Giesekus / PTT runs with
   the annulus surface of their full viscometric functions and the O(Omega^2) one.
 """
@@ -22,7 +23,7 @@ import numpy as np
 
 def _load_csv(path):
     d = np.loadtxt(path, delimiter=",", skiprows=1)
-    pat = r"rod_climbing_(?P<v>W-[AB])_lam(?P<lam>[\d.]+)(?:_(?P<m>giesekus|lptt|eptt)(?P<k>[\d.]+))?(?P<log>_log)?_omega(?P<om>[\d.]+)_l0(?P<l0>[\d.e-]+)_(?P<bottom>[a-z-]+)\.csv"
+    pat = r"rod_climbing_(?P<v>W-[AB])_lam(?P<lam>[\d.]+)(?:_(?P<m>giesekus|lptt|eptt)(?P<k>[\d.]+))?(?P<log>_log)?(?P<theory>_theorystart)?_omega(?P<om>[\d.]+)_l0(?P<l0>[\d.e-]+)_(?P<bottom>[a-z-]+)\.csv"
     m = re.search(pat, os.path.basename(path))
     model = {None: "oldroyd-b", "giesekus": "giesekus", "lptt": "ptt-linear", "eptt": "ptt-exponential"}[m.group("m")]
     return d, dict(variant=m.group("v"), lam=float(m.group("lam")), model=model, nonlinearity=float(m.group("k") or 0.0), log=bool(m.group("log")), omega=float(m.group("om")), l0=float(m.group("l0")), bottom=m.group("bottom"))
@@ -81,8 +82,8 @@ def main() -> None:
     # W-B h/a against Wi^2
     latest = {}
     for d in _final_lines(args.data):  # the latest state of each (Omega, l0): continued runs supersede
-        if d["params"]["variant"] == "W-B" and d["status"] == "ok" and d["params"].get("model", "oldroyd-b") == "oldroyd-b" and not d["params"].get("log_conformation"):
-            key = (d["params"]["omega"], d["params"]["l0"])
+        if d["params"]["variant"] == "W-B" and (d["status"] == "ok" or d["status"].startswith("stopped")) and d["params"].get("model", "oldroyd-b") == "oldroyd-b" and not d["params"].get("log_conformation"):
+            key = (d["params"]["omega"], d["params"]["l0"], d["params"].get("start", "couette") == "theory")
             if key not in latest or d["t"] > latest[key]["t"]:
                 latest[key] = d
     runs = list(latest.values())
@@ -96,10 +97,20 @@ def main() -> None:
         ax.plot(wi**2, np.array(h28) / a, "k-", label="seed eq. (28)")
         hann = [annulus_surface(a=a, b=p["b"], omega=o, psi1=2 * p["mu_p"] * p["lam"], rho=p["rho"], g=p["g"], sigma=p["sigma"])[1][0] for o in om]
         ax.plot(wi**2, np.array(hann) / a, "k--", label="annulus theory (METHOD.md §7.3)")
-        for l0, mk in ((1.25e-3, "o"), (6.25e-4, "s")):
-            sel = sorted((d for d in runs if abs(d["params"]["l0"] - l0) < 1e-12), key=lambda d: d["wi"])
+        for l0, theory_start, mk, how in ((1.25e-3, False, "o", ""), (6.25e-4, False, "s", ""), (6.25e-4, True, "D", ", started on the theory surface")):
+            sel = sorted((d for d in runs if abs(d["params"]["l0"] - l0) < 1e-12 and (d["params"].get("start", "couette") == "theory") == theory_start), key=lambda d: d["wi"])
             if sel:
-                ax.plot([d["wi"] ** 2 for d in sel], [d["rod_height"] / a for d in sel], mk, mfc="none", label=f"LSMPS, l0 = {l0 * 1e3:g} mm")
+                ax.plot([d["wi"] ** 2 for d in sel], [d["rod_height"] / a for d in sel], mk, mfc="none", ms=7 if theory_start else 6, label=f"LSMPS, l0 = {l0 * 1e3:g} mm{how}")
+        # runs from the flat surface that had not reached their steady height (the last progress
+        # line of the *_partial.jsonl files): lower bounds, the theory-start runs bracket them
+        rising = []
+        for path in sorted(glob.glob(os.path.join(args.data, "rod_climbing_WB_fine_omega*_partial.jsonl"))):
+            lines = [json.loads(x) for x in open(path) if x.startswith("{") and '"progress"' in x]
+            if lines:
+                rising.append(lines[-1])
+        if rising:
+            ax.plot([d["wi"] ** 2 for d in rising], [d["rod_height"] / a for d in rising], "^", color="grey", mfc="none",
+                    label="l0 = 0.625 mm from the flat surface, still rising (" + ", ".join(f"{d['t']:.2f} s" for d in rising) + ")")  # fmt: skip
         ax.set_xlabel("Wi^2 = (lam Omega)^2")
         ax.set_ylabel("h / a")
         ax.set_title("W-B: a = 20 mm, b = 200 mm, mu_s = mu_p = 10 Pa s, lam = 0.1 s", fontsize=9)

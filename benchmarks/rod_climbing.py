@@ -72,6 +72,7 @@ def main() -> None:
             p = case.params
             nonlinear = {"giesekus": f"_giesekus{p['alpha']:g}", "ptt-linear": f"_lptt{p['epsilon']:g}", "ptt-exponential": f"_eptt{p['epsilon']:g}"}.get(p.get("model", "oldroyd-b"), "")
             nonlinear += "_log" if p.get("log_conformation") else ""
+            nonlinear += "_theorystart" if p.get("start") == "theory" else ""
             tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}{nonlinear}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
             ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
             if ck_path:

@@ -137,3 +137,25 @@ def test_coarse_run_dips_for_newtonian_and_climbs_for_lam_0_5():
     assert th_n < 0 < th_e
     assert rod_n < 0.5 * th_n and outer_n > 0
     assert rod_e > 0.5 * th_e and outer_e < 0
+
+
+def test_theory_start_holds_the_theory_surface_without_the_adjustment_transient():
+    """Given the W-A annulus at l0 = 5 mm (600 particles) started on the annulus theory's surface
+    (start="theory"), when it runs 0.8 s, then at 0.1, 0.2, 0.4 and 0.8 s the rod height stays
+    within 4 % of the theory, for the Newtonian fluid (-1.55 mm) and for lam = 0.5 s (+2.33 mm),
+    and the outer-wall height within 10 % (0.21 / -0.31 mm; it is 0.04 l0).
+
+    Why 4 %: the discrete steady state at this l0 lies within ~2 % of the theory (measured from
+    this start: -0.6 to -1.6 % Newtonian, -2.3 to +0.4 % lam = 0.5 s over the four reports). The
+    flat start swings through the gravity-capillary adjustment instead: Newtonian -12 % at 0.1 s,
+    +13 % at 0.2 s; lam = 0.5 s -13 % at 0.4 s. A start whose surface, flow or stress did not
+    match the theory's steady state would show that transient (or, with the lift's sign wrong,
+    a 200 % error)."""
+    for lam in (0.0, 0.5):
+        case = rod_climbing.make(l0=0.005, lam=lam, start="theory")
+        sim = Simulation(case, device=DEVICE)
+        for t in (0.1, 0.2, 0.4, 0.8):
+            sim.run(t)
+            rep = case.report(sim)
+            assert abs(rep["rod_height"] - rep["rod_height_annulus"]) < 0.04 * abs(rep["rod_height_annulus"]), (lam, t, rep["rod_height"])
+            assert abs(rep["outer_height"] - rep["outer_height_annulus"]) < 0.10 * abs(rep["outer_height_annulus"]), (lam, t, rep["outer_height"])
