@@ -137,7 +137,7 @@ def test_extension_with_a_large_step_keeps_c_positive_definite():
     for _ in range(100):  # the scalar map of the stretched direction, dt (2 e + (e^-psi - 1) / lam) per step
         psi_xx += dt * (2 * e + (np.exp(-psi_xx) - 1.0) / LAM)
     assert c_yy == pytest.approx(1.0 / 3.0, rel=1e-8) and np.log(c_xx) == pytest.approx(psi_xx, rel=1e-12) and psi_xx > 60
-    assert abs(log[0, 1]) == 0.0 and abs(log[2, 2]) < 1e-12 * G
+    assert abs(log[0, 1]) < 1e-12 * G and abs(log[2, 2]) < 1e-12 * G  # 0 on the CPU; CUDA's eig3 leaves a 2e-45 denormal (H200)
 
 
 def test_bad_input_is_reported():
