@@ -26,7 +26,7 @@ def _load_csv(path):
     pat = r"rod_climbing_(?P<v>W-[AB])_lam(?P<lam>[\d.]+)(?:_(?P<m>giesekus|lptt|eptt)(?P<k>[\d.]+))?(?P<log>_log)?(?P<theory>_theorystart)?_omega(?P<om>[\d.]+)_l0(?P<l0>[\d.e-]+)_(?P<bottom>[a-z-]+)\.csv"
     m = re.search(pat, os.path.basename(path))
     model = {None: "oldroyd-b", "giesekus": "giesekus", "lptt": "ptt-linear", "eptt": "ptt-exponential"}[m.group("m")]
-    return d, dict(variant=m.group("v"), lam=float(m.group("lam")), model=model, nonlinearity=float(m.group("k") or 0.0), log=bool(m.group("log")), omega=float(m.group("om")), l0=float(m.group("l0")), bottom=m.group("bottom"))
+    return d, dict(variant=m.group("v"), lam=float(m.group("lam")), model=model, nonlinearity=float(m.group("k") or 0.0), log=bool(m.group("log")), theory_start=bool(m.group("theory")), omega=float(m.group("om")), l0=float(m.group("l0")), bottom=m.group("bottom"))
 
 
 def _final_lines(data):
@@ -66,7 +66,7 @@ def main() -> None:
             ax.plot(r0 * 1e3, h0 * 1e3, ":", color=colours[lam], lw=1)
         for path in files:
             d, p = _load_csv(path)
-            if p["bottom"] != "free-slip" or p["model"] != "oldroyd-b" or p["log"]:  # the log form's profile equals the direct one
+            if p["bottom"] != "free-slip" or p["model"] != "oldroyd-b" or p["log"] or p["theory_start"]:  # the log form's profile equals the direct one
                 continue
             ax.plot(d[:, 0] * 1e3, d[:, 1] * 1e3, styles.get(p["l0"], "x"), color=colours.get(p["lam"], "grey"), ms=3.5, mfc="none",
                     label=f"LSMPS l0 = {p['l0'] * 1e3:g} mm, lam = {p['lam']:g}")  # fmt: skip
@@ -120,7 +120,7 @@ def main() -> None:
         plt.close(fig)
     # W-A with the nonlinear models
     nonlinear = [_load_csv(f) for f in files]
-    nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A" and not p["log"]]
+    nonlinear = [(d, p) for d, p in nonlinear if p["model"] != "oldroyd-b" and p["variant"] == "W-A" and not p["log"] and not p["theory_start"]]
     if nonlinear:
         from warp_lsmps.rheology import polymer_model
         from warp_lsmps.viscoelastic_theory import annulus_surface_viscometric

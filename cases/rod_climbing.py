@@ -233,7 +233,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         particles=particles,
         velocity=np.zeros_like(particles),
         swirl=swirl,
-        pressure=rho * g * (H0 + np.interp(r, rs[::-1], h_nodes[::-1]) - z),
+        pressure=rho * g * (H0 + np.repeat(lift, rows) - z),
         stress=stress,
         surface=surface,
         surface_tags=tags,

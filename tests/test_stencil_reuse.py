@@ -58,8 +58,9 @@ def test_partial_build_equals_fresh_build(geometry, dim):
     roles.append(roles[2].copy())  # a repeat: nothing to assemble
     built = []
     pool = BufferPool(DEVICE)
+    vec_t = TypeAStencil(cloud, nl, re=re, rs=L0).vec_type
     for k, r in enumerate(roles):  # the kept arrays hold NaN from a previous use: all overwritten
-        pool.get((k, "alpha"), nl.nnz, TypeAStencil(cloud, nl, re=re, rs=L0).vec_type).fill_(float("nan"))
+        pool.get((k, "alpha"), nl.nnz, vec_t).fill_(float("nan"))
         st = TypeAStencil(cloud, nl, re=re, rs=L0, role=r, base=built or None, buffers=pool.scope(k))
         fresh = TypeAStencil(cloud, nl, re=re, rs=L0, role=r)
         _same(st, fresh)

@@ -37,7 +37,7 @@ class BufferPool:
         """A view of ``n`` elements of ``dtype`` (contents undefined) of the array kept under
         ``key``; allocated, or regrown with headroom, when it is missing, too small or of
         another dtype."""
-        n = max(int(n), 1)
+        n = int(n)
         a = self._arrays.get(key)
         if a is None or a.dtype != dtype or a.shape[0] < n:
             a = wp.empty(int(n * self.headroom) + 1, dtype=dtype, device=self.device)

@@ -160,7 +160,7 @@ class TypeAStencil(_Stencil):
         of the scope's kept arrays."""
         if buffers is None:
             return (wp.empty(max(nnz, 1), dtype=vec_t, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device))
-        return buffers.get("alpha", nnz, vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
+        return buffers.get("alpha", max(nnz, 1), vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
 
     def _rows_to_assemble(self, base):
         """The evaluation points that see a role differing from the base's, and that base (of
