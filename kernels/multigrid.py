@@ -124,3 +124,69 @@ def combine(u: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64), alpha:
     """z = alpha u + beta y (the generalised product of warp.optim.linear.LinearOperator)."""
     i = wp.tid()
     z[i] = alpha * u[i] + beta * y[i]
+
+
+# ---- the Warp cycle on the CSR arrays themselves (one launch per sweep; warp.sparse's bsr_mv costs
+# ~0.4 ms of Python a call, which every CUDA-graph capture of the Krylov loop paid ~50 times a cycle)
+
+
+@wp.kernel
+def csr_jacobi_sweep(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    dinv: wp.array(dtype=wp.float64),
+    r: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    weight: wp.float64,
+    x_out: wp.array(dtype=wp.float64),
+):
+    """x_out = x + w D^-1 (r - A x): one damped-Jacobi sweep (x_out distinct from x)."""
+    i = wp.tid()
+    s = r[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        s -= values[k] * x[columns[k]]
+    x_out[i] = x[i] + weight * dinv[i] * s
+
+
+@wp.kernel
+def csr_residual(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), r: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), t: wp.array(dtype=wp.float64)):
+    """t = r - A x."""
+    i = wp.tid()
+    s = r[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        s -= values[k] * x[columns[k]]
+    t[i] = s
+
+
+@wp.kernel
+def csr_gather_sum(offsets: wp.array(dtype=wp.int32), members: wp.array(dtype=wp.int32), t: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+    """out[c] = sum of t over the members of aggregate c (R = P^T applied without atomics, so the
+    sum's order, and the result, is the same on every run)."""
+    c = wp.tid()
+    s = wp.float64(0.0)
+    for k in range(offsets[c], offsets[c + 1]):
+        s += t[members[k]]
+    out[c] = s
+
+
+@wp.kernel
+def csr_matvec_combine(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    y: wp.array(dtype=wp.float64),
+    alpha: wp.float64,
+    beta: wp.float64,
+    z: wp.array(dtype=wp.float64),
+):
+    """z = alpha A x + beta y (z may be y, not x)."""
+    i = wp.tid()
+    s = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        s += values[k] * x[columns[k]]
+    if beta == wp.float64(0.0):
+        z[i] = alpha * s
+    else:
+        z[i] = alpha * s + beta * y[i]

@@ -273,31 +273,36 @@ class AggregationAMG:
 
     # ---------------------------------------------------------------- Warp cycle
 
-    def _residual(self, L: _Level, r: wp.array, x: wp.array):
-        wp.copy(L.t, r)
-        wps.bsr_mv(L.A, x, L.t, alpha=-1.0, beta=1.0)  # t = r - A x
+    def _sweep(self, L: _Level, r: wp.array, x: wp.array, x_out: wp.array):
+        A = L.A
+        wp.launch(km.csr_jacobi_sweep, A.nrow, inputs=[A.offsets, A.columns, A.values, L.dinv, r, x, wp.float64(JACOBI_WEIGHT)], outputs=[x_out], device=self.device)
 
-    def _cycle_warp(self, k: int, r: wp.array, x: wp.array):
+    def _cycle_warp(self, k: int, r: wp.array, out: wp.array):
+        """out = the V-cycle of level k applied to r. One launch per damped-Jacobi sweep, ping-ponged
+        between ``out`` and the level's spare vector so that the last sweep writes ``out``."""
         L, dev = self.levels[k], self.device
         if L.dense is not None:
-            wp.launch(km.dense_matvec, L.A.nrow, inputs=[L.dense, r], outputs=[x], device=dev)
+            wp.launch(km.dense_matvec, L.A.nrow, inputs=[L.dense, r], outputs=[out], device=dev)
             return
-        w = wp.float64(JACOBI_WEIGHT)
-        wp.launch(km.jacobi_start, L.A.nrow, inputs=[r, L.dinv, w], outputs=[x], device=dev)
         pre = 4 * SWEEPS - 1 if L.R is None else SWEEPS - 1
+        post = 0 if L.R is None else SWEEPS
+        buf = (out, L.t)
+        cur = (pre + post) % 2  # the buffer the first sweep starts from, so that the last lands in out
+        wp.launch(km.jacobi_start, L.A.nrow, inputs=[r, L.dinv, wp.float64(JACOBI_WEIGHT)], outputs=[buf[cur]], device=dev)
         for _ in range(pre):
-            self._residual(L, r, x)
-            wp.launch(km.jacobi_correct, L.A.nrow, inputs=[L.t, L.dinv, w], outputs=[x], device=dev)
+            self._sweep(L, r, buf[cur], buf[1 - cur])
+            cur = 1 - cur
         if L.R is None:
             return
-        self._residual(L, r, x)
-        C = self.levels[k + 1]
-        wps.bsr_mv(L.R, L.t, C.r, alpha=1.0, beta=0.0)
+        A, C = L.A, self.levels[k + 1]
+        t = buf[1 - cur]  # the free buffer holds the residual until the restriction has read it
+        wp.launch(km.csr_residual, A.nrow, inputs=[A.offsets, A.columns, A.values, r, buf[cur]], outputs=[t], device=dev)
+        wp.launch(km.csr_gather_sum, C.A.nrow, inputs=[L.R.offsets, L.R.columns, t], outputs=[C.r], device=dev)
         self._cycle_warp(k + 1, C.r, C.x)
-        wp.launch(km.prolong_add, L.A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[x], device=dev)
-        for _ in range(SWEEPS):
-            self._residual(L, r, x)
-            wp.launch(km.jacobi_correct, L.A.nrow, inputs=[L.t, L.dinv, w], outputs=[x], device=dev)
+        wp.launch(km.prolong_add, A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[buf[cur]], device=dev)
+        for _ in range(post):
+            self._sweep(L, r, buf[cur], buf[1 - cur])
+            cur = 1 - cur
 
     def apply(self, r: wp.array, z: wp.array):
         """z = M r (Warp path; r and z distinct arrays on the device)."""
