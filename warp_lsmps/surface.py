@@ -391,40 +391,59 @@ def redistribute(nodes: np.ndarray, tags: np.ndarray, relax: float = 0.5) -> np.
     so the enclosed volume changes only at O(l^3) and a straight surface stays exactly straight.
     End nodes (axis, contact, pinned) do not move.
     """
-    out = nodes.copy()
-    for s in range(1, len(nodes) - 1):
-        if tags[s] != NodeTag.FREE:
-            continue
-        a, p, b = nodes[s - 1], nodes[s], nodes[s + 1]
-        chord = b - a
-        length = np.linalg.norm(chord)
-        if not length > 0.0:  # coincident neighbours (a fold): leave the node; remesh merges them
-            continue
-        t = chord / length
-        n = np.array([t[1], -t[0]])
-        m = 0.5 * (a + b)
-        s_p, h_p = float(np.dot(p - m, t)), float(np.dot(p - m, n))
-        s_q = (1.0 - relax) * s_p
-        y = _arc_height(s_q, 0.5 * length, s_p, h_p)
-        if y is not None:
-            out[s] = m + s_q * t + y * n
-            continue
+    out = np.array(nodes, dtype=float, copy=True)
+    idx = np.nonzero(np.asarray(tags[1:-1]) == NodeTag.FREE)[0] + 1
+    if len(idx) == 0:
+        return out
+    nodes = out.copy()
+    a, p, b = nodes[idx - 1], nodes[idx], nodes[idx + 1]
+    chord = b - a
+    length = np.sqrt(chord[:, 0] * chord[:, 0] + chord[:, 1] * chord[:, 1])
+    # coincident neighbours (a fold): leave the node; remesh merges them
+    ok = length > 0.0
+    idx, a, p, b, chord, length = idx[ok], a[ok], p[ok], b[ok], chord[ok], length[ok]
+    t = chord / length[:, None]
+    n = np.column_stack([t[:, 1], -t[:, 0]])
+    m = 0.5 * (a + b)
+    pm = p - m
+    s_p = pm[:, 0] * t[:, 0] + pm[:, 1] * t[:, 1]
+    h_p = pm[:, 0] * n[:, 0] + pm[:, 1] * n[:, 1]
+    s_q = (1.0 - relax) * s_p
+    y, on_arc = _arc_heights(s_q, 0.5 * length, s_p, h_p)
+    out[idx[on_arc]] = m[on_arc] + s_q[on_arc, None] * t[on_arc] + y[on_arc, None] * n[on_arc]
+    for j in np.nonzero(~on_arc)[0]:
         # a fold (the node off the minor arc between its neighbours): the radius is of the size of
         # the segments, so the centre-and-radius form is accurate here
-        q = p + relax * np.dot(m - p, t) * t
-        u, v = a - p, b - p
+        pj, tj, nj = p[j], t[j], n[j]
+        q = pj + relax * np.dot(m[j] - pj, tj) * tj
+        u, v = a[j] - pj, b[j] - pj
         cross = u[0] * v[1] - u[1] * v[0]
         if abs(cross) > 1e-12 * np.linalg.norm(u) * np.linalg.norm(v):
             uu, vv = u @ u, v @ v
-            centre = p + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
-            radius = np.linalg.norm(p - centre)
+            centre = pj + np.array([v[1] * uu - u[1] * vv, u[0] * vv - v[0] * uu]) / (2 * cross)
+            radius = np.linalg.norm(pj - centre)
             w = q - centre  # the point of the circle on the line through q along n, on the node's side of the centre
-            perp = w - np.dot(w, n) * n
+            perp = w - np.dot(w, nj) * nj
             h2 = radius**2 - perp @ perp
             if h2 > 0:
-                q = centre + perp + np.sign(np.dot(p - centre, n) or 1.0) * np.sqrt(h2) * n
-        out[s] = q
+                q = centre + perp + np.sign(np.dot(pj - centre, nj) or 1.0) * np.sqrt(h2) * nj
+        out[idx[j]] = q
     return out
+
+
+def _arc_heights(s: np.ndarray, half: np.ndarray, s_p: np.ndarray, h_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_arc_height` for arrays: (y, on_arc), y valid where on_arc (elsewhere the scalar form
+    returns None)."""
+    d_p = half * half - s_p * s_p
+    flat = h_p == 0.0
+    arc = ~flat & (h_p * h_p < d_p)
+    d = half * half - s * s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(arc, 2.0 * h_p / np.where(arc, h_p * h_p - d_p, 1.0), 0.0)
+        disc = 1.0 + d * k * k
+        arc &= disc >= 0.0
+        y = np.where(arc, -d * k / (1.0 + np.sqrt(np.where(arc, disc, 1.0))), 0.0)
+    return y, flat | arc
 
 
 def _arc_midpoint(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -524,29 +543,30 @@ def remesh(nodes: np.ndarray, tags: np.ndarray, target: float) -> tuple[np.ndarr
     Node fields need no transfer: surface-node velocities are refitted from the particles and the
     surface pressure is recomputed from the stress balance every step.
     """
-    pts = [p for p in np.asarray(nodes, dtype=float)]
-    tg = list(np.asarray(tags))
-    changed = True
+    pts = np.array(nodes, dtype=float, copy=True)
+    tg = np.array(tags, dtype=np.int32, copy=True)
+
+    def lengths(q):
+        d = np.diff(q, axis=0)
+        return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+
     for _ in range(10 * len(pts) + 100):  # each pass splits or merges once; bounded for safety
-        if not changed:
-            break
-        changed = False
-        for s in range(len(pts) - 1):
-            if np.linalg.norm(pts[s + 1] - pts[s]) > 1.5 * target:
-                third = pts[s + 2] if s + 2 < len(pts) else pts[s - 1]
-                pts.insert(s + 1, _arc_midpoint(pts[s], pts[s + 1], third))
-                tg.insert(s + 1, NodeTag.FREE)
-                changed = True
-                break
-        if changed:
+        seg = lengths(pts)
+        long = np.nonzero(seg > 1.5 * target)[0]
+        if len(long):  # the first segment too long: split at its arc midpoint
+            s = int(long[0])
+            third = pts[s + 2] if s + 2 < len(pts) else pts[s - 1]
+            pts = np.insert(pts, s + 1, _arc_midpoint(pts[s], pts[s + 1], third), axis=0)
+            tg = np.insert(tg, s + 1, NodeTag.FREE)
             continue
-        for s in range(len(pts) - 1):
-            if np.linalg.norm(pts[s + 1] - pts[s]) < 0.5 * target and len(pts) > 3:
-                k = s + 1 if tg[s + 1] == NodeTag.FREE and s + 1 < len(pts) - 1 else s
-                if tg[k] != NodeTag.FREE or k in (0, len(pts) - 1):
-                    continue
-                del pts[k]
-                del tg[k]
-                changed = True
-                break
-    return np.array(pts), np.array(tg, dtype=np.int32)
+        merged = False
+        for s in np.nonzero(seg < 0.5 * target)[0] if len(pts) > 3 else ():
+            k = s + 1 if tg[s + 1] == NodeTag.FREE and s + 1 < len(pts) - 1 else s
+            if tg[k] != NodeTag.FREE or k in (0, len(pts) - 1):
+                continue
+            pts, tg = np.delete(pts, k, axis=0), np.delete(tg, k)
+            merged = True
+            break
+        if not merged:
+            break
+    return pts, tg.astype(np.int32)
