@@ -9,6 +9,8 @@
 #   jacobi   step_phases with the Jacobi-preconditioned PPE (the pre-multigrid baseline, same machine)
 #   viscous  the implicit viscous assembly, device path against the host reference (W-B 6.25e-4)
 #   holes    the interior-hole search at 1e4-1e6 points
+# CASES (comma-separated step_phases cases, default all) limits the steps stage; CPROFILE=1 also
+# profiles its timed steps with cProfile into $OUT/prof_<case>.txt.
 # A later call on the same warm machine skips the install. Writes to $OUT.
 # Usage: [BUDGET=580 TEST_S=170 STAGES="..."] bash benchmarks/cuda_profile.sh [TEST_FILES...]
 set -x
@@ -28,7 +30,7 @@ if has tests; then
 fi
 if has steps; then
     l=$(left 130); [ $l -gt 280 ] && l=280
-    [ $l -gt 30 ] && timeout $l python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 20 > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
+    [ $l -gt 30 ] && timeout $l python benchmarks/step_phases.py --device cuda:0 --steps 5 --warmup 2 --max-case-seconds 20 --cases ${CASES:-all} ${CPROFILE:+--cprofile $OUT/prof} > $OUT/step_phases_cuda.jsonl 2>$OUT/step_phases_cuda.err
 fi
 if has ppe; then
     l=$(left 30); [ $l -gt 150 ] && l=150

@@ -36,6 +36,8 @@ l0 = L / sqrt(N / 2); ``require_particle_count`` caps N at 2e7, far above these)
 ``--max-case-seconds`` shortens the timed steps of a case whose warm-up step shows they would
 take longer (at least one step is timed), so that a run under a time limit still gets every line.
 
+``--cprofile PREFIX`` also profiles the timed steps (cProfile) into ``PREFIX_<case>.txt``.
+
 ``--ratio CPU.jsonl CUDA.jsonl`` instead prints, per case in both files, the CPU/CUDA ratio of
 s_per_step and of each phase (how many times faster the second file's device is).
 
@@ -43,10 +45,12 @@ Usage: python benchmarks/step_phases.py [--device cpu|cuda:0] [--cases a,b,...] 
 """
 
 import argparse
+import cProfile
 import json
 import math
 import os
 import platform
+import pstats
 import subprocess
 import sys
 import time
@@ -172,7 +176,7 @@ def peak_gbps(name: str):
     return next((v for k, v in PEAK_GBPS.items() if k in name), None)
 
 
-def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto") -> dict:
+def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto", cprofile: str | None = None) -> dict:
     case = CASES[name]()
     sim = Simulation(case, device=dev, profile_phases=True, preconditioner=preconditioner)
     t_warm = 0.0
@@ -185,12 +189,21 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
     sim._clock = _CountingClock(True, sim.device)
     sim._clock.reset()
     ppe, visc = [], []
+    prof = cProfile.Profile() if cprofile else None
     t0 = time.perf_counter()
+    if prof:
+        prof.enable()
     for _ in range(steps):
         d = sim.step()
         ppe.append(d.ppe_iterations)
         visc.append(d.viscous_iterations)
+    if prof:
+        prof.disable()
     wall = time.perf_counter() - t0
+    if prof:  # where the host time of the timed steps goes, per function (the device syncs show as the waits)
+        with open(f"{cprofile}_{name}.txt", "w") as f:
+            for key in ("tottime", "cumulative"):
+                pstats.Stats(prof, stream=f).sort_stats(key).print_stats(45)
     times = sim.phase_times()
     n = times["steps"]
     phases = {k: 1e3 * v / n for k, v in times["seconds"].items()}
@@ -257,6 +270,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-case-seconds", type=float, default=None, help="cap on the timed steps' wall time per case, from the last warm-up step")
     ap.add_argument("--ratio", nargs=2, metavar=("CPU_JSONL", "CUDA_JSONL"))
     ap.add_argument("--preconditioner", default="auto", help="of the PPE solve: auto (multigrid from 2000 unknowns), amg, jacobi")
+    ap.add_argument("--cprofile", default=None, metavar="PREFIX", help="profile the timed steps with cProfile; writes PREFIX_<case>.txt (top functions by own and cumulative time)")
     args = ap.parse_args(argv)
     if args.ratio:
         ratio(*args.ratio)
@@ -272,7 +286,7 @@ def main(argv=None) -> int:
     status = 0
     for name in names:
         try:
-            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner)
+            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner, args.cprofile)
         except Exception as exc:  # a failing case still leaves the others' lines
             line, status = {"case": name, "device": args.device, "error": f"{type(exc).__name__}: {exc}"}, 1
         print(json.dumps(line), flush=True)
