@@ -40,6 +40,8 @@ class Cloud:
         normal: unit normals (wall normals, mirrored for ghosts); zero where undefined.
         n_real: number of real points (the first ``n_real`` entries).
         dim: 2 or 3.
+        source_host: ``source`` as a host array (the stencils index their roles with it on the
+            host; kept from the build so that no stencil copies it back from the device), or None.
     """
 
     x: wp.array
@@ -48,6 +50,7 @@ class Cloud:
     normal: wp.array
     n_real: int
     dim: int
+    source_host: np.ndarray | None = None
 
     @property
     def n_total(self) -> int:
@@ -166,4 +169,5 @@ def make_cloud(
         normal=wp.array(nrm, dtype=wp.vec3d, device=device),
         n_real=n,
         dim=3 if geometry == "3d" else 2,
+        source_host=source,
     )

@@ -127,6 +127,7 @@ class _WidenedFit:
         self.shepard = None  #: (indices, weights) per Shepard fallback row, or None
         self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
         self._value_matrices = {}  #: value_matrix per (parity, nf)
+        self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
             self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1)
             self.retry = np.zeros(0, dtype=np.int64)
@@ -185,19 +186,27 @@ class _WidenedFit:
             self._value_matrices[key] = self._value_matrix(parity, nf, column)
         return self._value_matrices[key]
 
+    def _host_pairs(self, st) -> tuple:
+        """The fit stencil's value-role neighbour pairs as host arrays, copied from the device once
+        per fit (every value matrix reads them): (row, neighbour, its source, ghost?, alpha)."""
+        cache = self._pairs
+        if id(st) not in cache:
+            nl, cloud = st.neighbors, st.cloud
+            off = nl.offsets.numpy()
+            idx = nl.indices.numpy()[: off[-1]]
+            keep = st._role_host[idx] == Role.VALUE
+            src_all = cloud.source_host if cloud.source_host is not None else cloud.source.numpy()
+            r = np.repeat(np.arange(len(off) - 1), np.diff(off))[keep]
+            idx = idx[keep]
+            cache[id(st)] = (r, idx, src_all[idx], idx >= cloud.n_real, st.alpha.numpy()[: off[-1]][keep])
+        return cache[id(st)]
+
     def _value_matrix(self, parity: float, nf: int, column: int) -> sp.csr_matrix:
 
         def rows_of(st, which):
-            nl = st.neighbors
-            off = nl.offsets.numpy()
-            idx = nl.indices.numpy()[: off[-1]]
-            a0 = st.alpha.numpy()[: off[-1], column]
-            cloud = st.cloud
-            src = cloud.source.numpy()[idx]
-            keep = st.role.numpy()[idx] == Role.VALUE
-            w = a0 * np.where(idx >= cloud.n_real, parity, 1.0)
-            r = np.repeat(np.arange(len(off) - 1), np.diff(off))
-            return which[r[keep]], src[keep], w[keep]
+            r, idx, src, ghost, alpha = self._host_pairs(st)
+            w = alpha[:, column] * np.where(ghost, parity, 1.0)
+            return which[r], src, w
 
         rows, cols, vals = [], [], []
         base = np.arange(self.n)

@@ -56,13 +56,14 @@ def derivative_names(dim: int) -> tuple[str, ...]:
 
 
 def _cloud_role_host(cloud: Cloud, role: np.ndarray | None) -> np.ndarray:
-    src = cloud.source.numpy()
-    r = np.zeros(cloud.n_real, dtype=np.int32) if role is None else np.asarray(role, dtype=np.int32)
+    """The roles of the real points carried to every point of the cloud (ghosts take their source's)."""
+    if role is None:
+        return np.zeros(cloud.n_total, dtype=np.int32)
+    r = np.asarray(role, dtype=np.int32)
+    if cloud.n_ghosts == 0:  # source is the identity
+        return r[: cloud.n_real].copy()
+    src = cloud.source_host if cloud.source_host is not None else cloud.source.numpy()
     return np.ascontiguousarray(r[src], dtype=np.int32)
-
-
-def _cloud_roles(cloud: Cloud, role: np.ndarray | None, device) -> wp.array:
-    return wp.array(_cloud_role_host(cloud, role), dtype=wp.int32, device=device)
 
 
 def fallback_counts(flags: np.ndarray) -> dict[str, int]:
@@ -261,7 +262,8 @@ class TypeBStencil(_Stencil):
         self.cloud, self.queries, self.neighbors = cloud, queries, neighbors
         vec_t, assemble, self._apply = _B[cloud.dim]
         nq = queries.shape[0]
-        self.role = _cloud_roles(cloud, role, self.device)
+        self._role_host = _cloud_role_host(cloud, role)
+        self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
         self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
         self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
         self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
