@@ -34,6 +34,7 @@ import warp.optim.linear as wpl  # noqa: E402
 import warp.sparse as wps  # noqa: E402
 
 import warp_lsmps.pressure as pressure_module  # noqa: E402
+from warp_lsmps.linear_solvers import csr_operator, sell_operator  # noqa: E402
 from warp_lsmps.multigrid import AggregationAMG  # noqa: E402
 from warp_lsmps.cases import dam_break  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
@@ -66,11 +67,11 @@ def capture(n_particles: float, device: str, step: int):
     return cap["A"], cap["b"], cap["x"], cap["kw"]["tol"], cap["kw"].get("atol", 0.0), geometry
 
 
-def run(A, b, x0, tol, atol, M, check_every):
+def run(A, b, x0, tol, atol, M, check_every, op=None):
     x = wp.clone(x0)
     wp.synchronize()
     t = time.perf_counter()
-    out = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=20 * A.nrow, M=M, check_every=check_every)
+    out = wpl.bicgstab(A if op is None else op, b, x, tol=tol, atol=atol, maxiter=20 * A.nrow, M=M, check_every=check_every)
     wp.synchronize()
     dt = time.perf_counter() - t
     iters = int(out[0].numpy()[0]) if check_every == 0 else int(out[0])
@@ -78,6 +79,28 @@ def run(A, b, x0, tol, atol, M, check_every):
     wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)
     bn = float(np.sqrt(wp.utils.array_inner(b, b)))
     return iters, dt, float(np.sqrt(wp.utils.array_inner(r, r))) / bn
+
+
+def spmv(A, device: str, case: str, repeats: int = 50) -> None:
+    """One JSON line per product form: y = A x timed over ``repeats`` products, with its byte model:
+    CSR 12 B per entry (value, column) + 20 B per row (offset, x once, y); SELL-32 12 B per stored
+    slot (padding included) + 16 B per row."""
+    n, nnz = A.nrow, A.nnz_sync()
+    x = wp.array(np.random.default_rng(0).standard_normal(n), dtype=wp.float64, device=device)
+    y = wp.zeros(n, dtype=wp.float64, device=device)
+    sell = sell_operator(A)
+    forms = [("bsr_mv", lambda: wps.bsr_mv(A, x, y, alpha=1.0, beta=0.0), 12 * nnz + 20 * n),
+             ("csr kernel", (lambda op=csr_operator(A): op.matvec(x, y, y, 1.0, 0.0)), 12 * nnz + 20 * n),
+             ("sell-32", lambda: sell.matvec(x, y, y, 1.0, 0.0), 12 * sell.padded_entries + 16 * n)]  # fmt: skip
+    for name, product, model in forms:
+        product()
+        wp.synchronize()
+        t = time.perf_counter()
+        for _ in range(repeats):
+            product()
+        wp.synchronize()
+        per = (time.perf_counter() - t) / repeats
+        print(json.dumps({"case": case, "device": device_name(device), "n": n, "nnz": nnz, "spmv": name, "ms_per_product": 1e3 * per, "bytes_per_product": model, "effective_GBps": model / per / 1e9}), flush=True)
 
 
 def main():
@@ -93,20 +116,27 @@ def main():
         An = wps.bsr_copy(A)
         wps.bsr_scale(An, -1.0)
         bn = wp.array(-b.numpy(), dtype=wp.float64, device=args.device)
+        spmv(A, args.device, f"dam_break_{n_p:.0e}")
         variants = [("diag", A, b, lambda: wpl.preconditioner(A, "diag"), 10, 0), ("diag, check_every=0", A, b, lambda: wpl.preconditioner(A, "diag"), 0, 0)]
+        # the product as one kernel on the CSR arrays (the solver's choice on CUDA) and in SELL-32
+        if wp.get_device(args.device).is_cuda:
+            variants += [("diag, csr kernel, check_every=0", A, b, lambda: wpl.preconditioner(A, "diag"), 0, 0, csr_operator(A)), ("diag, sell-32, check_every=0", A, b, lambda: wpl.preconditioner(A, "diag"), 0, 0, sell_operator(A))]
         # the aggregation multigrid V-cycle of warp_lsmps.multigrid (the solver's default from 2000 unknowns)
         variants.append(("amg (aggregation V(2,2))", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 1, -1))
+        if wp.get_device(args.device).is_cuda:  # the solver's PPE solve on CUDA
+            variants.append(("amg, csr kernel, check_every=0", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 0, -1, csr_operator(A)))
         variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
-        for name, Amat, rhs, make_m, check_every, m in variants:
+        for name, Amat, rhs, make_m, check_every, m, *op in variants:
+            op = op[0] if op else None
             if check_every == 0 and not wp.get_device(args.device).is_cuda:
                 continue  # on the CPU the device-side loop always runs maxiter iterations
-            run(Amat, rhs, x0, tol, atol, make_m(), check_every)  # warm-up: kernels compiled and loaded
+            run(Amat, rhs, x0, tol, atol, make_m(), check_every, op)  # warm-up: kernels compiled and loaded
             wp.synchronize()
             t = time.perf_counter()
             M = make_m()
             wp.synchronize()
             setup = time.perf_counter() - t
-            iters, dt, res = run(Amat, rhs, x0, tol, atol, M, check_every)
+            iters, dt, res = run(Amat, rhs, x0, tol, atol, M, check_every, op)
             model = 24 * nnz + 312 * n + (48 * m * n if m > 0 else 0) if m >= 0 else None  # no byte model for the cycle
             print(json.dumps({
                 "case": f"dam_break_{n_p:.0e}", "device": device_name(args.device), "n": n, "nnz": nnz, "variant": name,

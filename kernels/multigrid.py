@@ -190,3 +190,69 @@ def csr_matvec_combine(
         z[i] = alpha * s
     else:
         z[i] = alpha * s + beta * y[i]
+
+
+# ---- SELL-32 (sliced ELLPACK): the CSR rows in slices of 32, each slice padded to its longest row
+# and stored column-major, so that the 32 threads of a slice read consecutive addresses
+
+
+SELL_C = 32  #: rows per slice (one CUDA warp)
+
+
+@wp.kernel
+def sell_slice_width(offsets: wp.array(dtype=wp.int32), n: int, width: wp.array(dtype=wp.int32)):
+    """width[s] = the longest row of slice s, times SELL_C (its slot count)."""
+    s = wp.tid()
+    w = int(0)
+    for lane in range(SELL_C):
+        i = s * SELL_C + lane
+        if i < n:
+            w = wp.max(w, offsets[i + 1] - offsets[i])
+    width[s] = w * SELL_C
+
+
+@wp.kernel
+def sell_fill(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), slice_offsets: wp.array(dtype=wp.int32), sell_columns: wp.array(dtype=wp.int32), sell_values: wp.array(dtype=wp.float64)):
+    """Row i's entries into its lane of its slice; the padding points at the row itself with value 0."""
+    i = wp.tid()
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    start = offsets[i]
+    count = offsets[i + 1] - start
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        if k < count:
+            sell_columns[at] = columns[start + k]
+            sell_values[at] = values[start + k]
+        else:
+            sell_columns[at] = i
+            sell_values[at] = wp.float64(0.0)
+
+
+@wp.kernel
+def sell_matvec_combine(
+    slice_offsets: wp.array(dtype=wp.int32),
+    sell_columns: wp.array(dtype=wp.int32),
+    sell_values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    y: wp.array(dtype=wp.float64),
+    alpha: wp.float64,
+    beta: wp.float64,
+    z: wp.array(dtype=wp.float64),
+):
+    """z = alpha A x + beta y with A in SELL-32 (z may be y, not x)."""
+    i = wp.tid()
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    acc = wp.float64(0.0)
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        acc += sell_values[at] * x[sell_columns[at]]
+    if beta == wp.float64(0.0):
+        z[i] = alpha * acc
+    else:
+        z[i] = alpha * acc + beta * y[i]

@@ -174,3 +174,46 @@ def test_viscous_multigrid_keeps_the_components_apart_and_cuts_the_iterations():
     assert np.max(np.abs(out["amg"][0] - out["jacobi"][0])) <= 1e-8 * np.max(np.abs(out["jacobi"][0]))
     assert 4 * out["amg"][1] <= out["jacobi"][1], (out["amg"][1], out["jacobi"][1])
     assert viscous_multigrid(blocks, A, 10.0 * sim.l0**2) is None  # "auto": Jacobi below nu dt = 100 l0^2
+
+
+def test_csr_operator_is_the_matrix_product_in_every_form_the_krylov_loop_uses():
+    """The one-kernel product that replaces bsr_mv on CUDA: z = alpha A x + beta y, also with z the
+    same array as y (Warp's BiCGSTAB writes v = A y into v). A sum over the same entries in the
+    same row order: equal to SciPy's to round-off (1e-14 relative: ~29 terms of size |A| |x|)."""
+    from warp_lsmps.linear_solvers import csr_operator
+
+    sys_, *_ = planar_system()
+    A = sys_.matrix
+    S = _host_csr(A)
+    n = S.shape[0]
+    rng = np.random.default_rng(3)
+    x, y = rng.standard_normal(n), rng.standard_normal(n)
+    op = csr_operator(A)
+    scale = abs(S).max() * np.abs(x).max() * 40
+    for alpha, beta, alias in ((1.0, 0.0, False), (-1.0, 1.0, False), (2.5, -0.5, True)):
+        xw, yw = wp.array(x, dtype=wp.float64, device=DEVICE), wp.array(y, dtype=wp.float64, device=DEVICE)
+        zw = yw if alias else wp.zeros(n, dtype=wp.float64, device=DEVICE)
+        op.matvec(xw, yw, zw, alpha, beta)
+        assert np.max(np.abs(zw.numpy() - (alpha * (S @ x) + beta * y))) <= 1e-14 * scale
+
+
+def test_sell_operator_is_bit_identical_to_the_csr_product():
+    """SELL-32 sums each row's entries in the CSR order, then exact zeros (the padding): the same
+    bits as csr_operator, on a matrix whose rows have different lengths (walls, surface) and whose
+    last slice is partial."""
+    from warp_lsmps.linear_solvers import csr_operator, sell_operator
+
+    sys_, *_ = planar_system()
+    A = sys_.matrix
+    n = A.nrow
+    assert n % 32 != 0 or n > 64  # a partial last slice, or at least several slices
+    counts = np.diff(A.offsets.numpy()[: n + 1])
+    assert counts.min() < counts.max()
+    x = wp.array(np.random.default_rng(4).standard_normal(n), dtype=wp.float64, device=DEVICE)
+    y = wp.array(np.random.default_rng(5).standard_normal(n), dtype=wp.float64, device=DEVICE)
+    za, zb = wp.zeros(n, dtype=wp.float64, device=DEVICE), wp.zeros(n, dtype=wp.float64, device=DEVICE)
+    csr_operator(A).matvec(x, y, za, -1.0, 1.0)
+    op = sell_operator(A)
+    op.matvec(x, y, zb, -1.0, 1.0)
+    assert np.array_equal(za.numpy(), zb.numpy())
+    assert A.nnz_sync() <= op.padded_entries <= 32 * ((n + 31) // 32) * counts.max()

@@ -16,6 +16,8 @@ import warp as wp
 import warp.optim.linear as wpl
 import warp.sparse as wps
 
+from .kernels import multigrid as km
+
 __all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
@@ -37,6 +39,45 @@ def scipy_view(A: wps.BsrMatrix) -> sp.csr_matrix:
     nnz = A.nnz_sync()
     n = A.nrow
     return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
+
+
+def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
+    """A compact scalar ``warp.sparse`` matrix as a ``warp.optim.linear.LinearOperator`` whose
+    product is one kernel on its CSR arrays (``csr_matvec_combine``; warp.sparse's ``bsr_mv`` costs
+    ~0.4 ms of Python a call, paid again at every capture of the Krylov loop)."""
+
+    def matvec(x, y, z, alpha, beta):
+        wp.launch(km.csr_matvec_combine, A.nrow, inputs=[A.offsets, A.columns, A.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=A.device)
+
+    return wpl.LinearOperator(A.shape, wp.float64, A.device, matvec)
+
+
+def sell_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
+    """A compact scalar ``warp.sparse`` matrix copied to SELL-32 (sliced ELLPACK: slices of 32 rows,
+    each padded to its longest row and stored column-major, ``kernels/multigrid.py``) as a
+    ``LinearOperator``: the 32 threads of a slice read consecutive entries, where CSR's
+    row-per-thread reads are ~nnz/row entries apart. The same sums in the same order as
+    :func:`csr_operator` (the padding adds exact zeros). One host sync (the padded size)."""
+    n, dev = A.nrow, A.device
+    n_slices = (n + km.SELL_C - 1) // km.SELL_C
+    width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
+    if n_slices:
+        wp.launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
+    slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
+    if n_slices:
+        wp.utils.array_scan(width[:n_slices], slice_offsets[1:], inclusive=True)
+    total = int(slice_offsets[n_slices:].numpy()[0])
+    cols = wp.empty(max(total, 1), dtype=wp.int32, device=dev)
+    vals = wp.empty(max(total, 1), dtype=wp.float64, device=dev)
+    if n:
+        wp.launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, slice_offsets], outputs=[cols, vals], device=dev)
+
+    def matvec(x, y, z, alpha, beta):
+        wp.launch(km.sell_matvec_combine, n, inputs=[slice_offsets, cols, vals, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=dev)
+
+    op = wpl.LinearOperator(A.shape, wp.float64, dev, matvec)
+    op.padded_entries = total  #: stored slots, padding included (the SpMV's byte count)
+    return op
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -79,14 +120,19 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
     if backend == "warp":
         amg = preconditioner is not None
         M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
-        # a multigrid iteration costs ~10 Jacobi ones and ~5-10 of them converge: check every one
-        check_every = 1 if amg else 10
+        # on CUDA the whole loop is one captured graph with a device-side convergence test
+        # (a conditional node, check_every=0): one Python pass over an iteration's launches and
+        # no host sync per iteration; else the host tests every iteration (a multigrid iteration
+        # costs ~10 Jacobi ones and ~5-10 of them converge) or every 10th (Jacobi)
+        on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
+        check_every = 0 if on_device else (1 if amg else 10)
+        op = csr_operator(A) if A.device.is_cuda else A
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         goal = max(tol * bn, atol)
         total = 0
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
-            iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
-            total += int(iters)
+            iters, _, _ = wpl.bicgstab(op, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
+            total += int(iters.numpy()[0]) if on_device else int(iters)
             r = wp.clone(b)
             wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
             rn = float(np.sqrt(wp.utils.array_inner(r, r)))

@@ -73,6 +73,12 @@ PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off i
 #: (METHOD.md §2.4: t_rr, t_tt, t_zz, t_rt even; t_rz, t_tz odd). Planar: the upper 2x2 block
 #: (tau_zz of a planar flow only relaxes from 0, so it stays 0 and is not carried).
 STRESS_COMPONENTS = {"planar": ((0, 0), (0, 1), (1, 1)), "axisymmetric": ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))}
+#: the carried component (its index in STRESS_COMPONENTS; the last index: zero) of each of the nine
+#: entries of the symmetric 3x3 stress, row-major
+_SYMMETRIC_ENTRY = {
+    geo: np.array([next((c for c, ij in enumerate(comps) if ij in ((i, j), (j, i))), len(comps)) for i in range(3) for j in range(3)])
+    for geo, comps in STRESS_COMPONENTS.items()
+}
 STRESS_PARITY = {"planar": (1.0, 1.0, 1.0), "axisymmetric": (1.0, 1.0, -1.0, 1.0, -1.0, 1.0)}
 STRESS_AXIS_RADIUS = 0.5  #: below this r / l0 the hoop terms of div tau take their axis limits (METHOD.md §2.4)
 #: wall nodes closer than this (in l0) below a contact node are inactive. 0: every wetted wall node
@@ -1153,12 +1159,14 @@ class Simulation:
         return self._with_surface_velocity(fit, arrays, nf, ne, parity=STRESS_PARITY[geo])
 
     def _stress_matrices(self, columns: list, n: int) -> np.ndarray:
-        """(n, 3, 3) symmetric matrices from one column per carried component."""
-        m = np.zeros((n, 3, 3))
-        for (i, j), col in zip(STRESS_COMPONENTS[self.case.geometry], columns):
-            m[:, i, j] = col
-            m[:, j, i] = col
-        return m
+        """(n, 3, 3) symmetric matrices from one column per carried component (the columns stacked
+        with a zero row, then one gather into the nine entries: a copy, as the entry-wise fill was)."""
+        comps = STRESS_COMPONENTS[self.case.geometry]
+        stack = np.empty((len(comps) + 1, n))
+        for c, col in enumerate(columns):
+            stack[c] = col
+        stack[-1] = 0.0
+        return np.ascontiguousarray(stack[_SYMMETRIC_ENTRY[self.case.geometry]].T).reshape(n, 3, 3)
 
     def _stress_divergence(self, x: np.ndarray, tau: np.ndarray, d_a: np.ndarray, d_b: np.ndarray) -> np.ndarray:
         """div tau [Pa/m] at points x ((n, 2)), in the solver's component order (a, b, theta)
