@@ -124,7 +124,7 @@ def main():
         # the aggregation multigrid V-cycle of warp_lsmps.multigrid (the solver's default from 2000 unknowns)
         variants.append(("amg (aggregation V(2,2))", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 1, -1))
         if wp.get_device(args.device).is_cuda:  # the solver's PPE solve on CUDA
-            variants.append(("amg, csr kernel, check_every=0", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 0, -1, csr_operator(A)))
+            variants.append(("amg, sell-32, check_every=0", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 0, -1, sell_operator(A)))
         variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
         for name, Amat, rhs, make_m, check_every, m, *op in variants:
             op = op[0] if op else None

@@ -126,37 +126,8 @@ def combine(u: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64), alpha:
     z[i] = alpha * u[i] + beta * y[i]
 
 
-# ---- the Warp cycle on the CSR arrays themselves (one launch per sweep; warp.sparse's bsr_mv costs
-# ~0.4 ms of Python a call, which every CUDA-graph capture of the Krylov loop paid ~50 times a cycle)
-
-
-@wp.kernel
-def csr_jacobi_sweep(
-    offsets: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.float64),
-    dinv: wp.array(dtype=wp.float64),
-    r: wp.array(dtype=wp.float64),
-    x: wp.array(dtype=wp.float64),
-    weight: wp.float64,
-    x_out: wp.array(dtype=wp.float64),
-):
-    """x_out = x + w D^-1 (r - A x): one damped-Jacobi sweep (x_out distinct from x)."""
-    i = wp.tid()
-    s = r[i]
-    for k in range(offsets[i], offsets[i + 1]):
-        s -= values[k] * x[columns[k]]
-    x_out[i] = x[i] + weight * dinv[i] * s
-
-
-@wp.kernel
-def csr_residual(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), r: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), t: wp.array(dtype=wp.float64)):
-    """t = r - A x."""
-    i = wp.tid()
-    s = r[i]
-    for k in range(offsets[i], offsets[i + 1]):
-        s -= values[k] * x[columns[k]]
-    t[i] = s
+# ---- products on the CSR arrays themselves (one launch; warp.sparse's bsr_mv costs ~0.4 ms of Python
+# a call, which every CUDA-graph capture of the Krylov loop paid ~50 times a multigrid cycle)
 
 
 @wp.kernel
@@ -256,3 +227,42 @@ def sell_matvec_combine(
         z[i] = alpha * acc
     else:
         z[i] = alpha * acc + beta * y[i]
+
+
+@wp.kernel
+def sell_jacobi_sweep(
+    slice_offsets: wp.array(dtype=wp.int32),
+    sell_columns: wp.array(dtype=wp.int32),
+    sell_values: wp.array(dtype=wp.float64),
+    dinv: wp.array(dtype=wp.float64),
+    r: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    weight: wp.float64,
+    x_out: wp.array(dtype=wp.float64),
+):
+    """x_out = x + w D^-1 (r - A x), A in SELL-32: one damped-Jacobi sweep (x_out distinct from x)."""
+    i = wp.tid()
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    acc = r[i]
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        acc -= sell_values[at] * x[sell_columns[at]]
+    x_out[i] = x[i] + weight * dinv[i] * acc
+
+
+@wp.kernel
+def sell_residual(slice_offsets: wp.array(dtype=wp.int32), sell_columns: wp.array(dtype=wp.int32), sell_values: wp.array(dtype=wp.float64), r: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), t: wp.array(dtype=wp.float64)):
+    """t = r - A x, A in SELL-32."""
+    i = wp.tid()
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    acc = r[i]
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        acc -= sell_values[at] * x[sell_columns[at]]
+    t[i] = acc

@@ -52,32 +52,45 @@ def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
     return wpl.LinearOperator(A.shape, wp.float64, A.device, matvec)
 
 
-def sell_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
+class SellMatrix:
     """A compact scalar ``warp.sparse`` matrix copied to SELL-32 (sliced ELLPACK: slices of 32 rows,
-    each padded to its longest row and stored column-major, ``kernels/multigrid.py``) as a
-    ``LinearOperator``: the 32 threads of a slice read consecutive entries, where CSR's
-    row-per-thread reads are ~nnz/row entries apart. The same sums in the same order as
-    :func:`csr_operator` (the padding adds exact zeros). One host sync (the padded size)."""
-    n, dev = A.nrow, A.device
-    n_slices = (n + km.SELL_C - 1) // km.SELL_C
-    width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
-    if n_slices:
-        wp.launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
-    slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
-    if n_slices:
-        wp.utils.array_scan(width[:n_slices], slice_offsets[1:], inclusive=True)
-    total = int(slice_offsets[n_slices:].numpy()[0])
-    cols = wp.empty(max(total, 1), dtype=wp.int32, device=dev)
-    vals = wp.empty(max(total, 1), dtype=wp.float64, device=dev)
-    if n:
-        wp.launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, slice_offsets], outputs=[cols, vals], device=dev)
+    each padded to its longest row and stored column-major, ``kernels/multigrid.py``). The 32
+    threads of a slice read consecutive entries, where CSR's row-per-thread reads lie ~nnz/row
+    entries apart: y = A x at 1e6 unknowns (21 nnz a row) ran at 2657 GB/s against 1275 for
+    ``bsr_mv`` and 580 for a row-per-thread CSR kernel (H100, docs/performance.md). The products
+    sum each row in the CSR order, then exact zeros (the padding): the CSR kernel's bits. Building
+    it costs one host sync (the padded size)."""
 
-    def matvec(x, y, z, alpha, beta):
-        wp.launch(km.sell_matvec_combine, n, inputs=[slice_offsets, cols, vals, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=dev)
+    def __init__(self, A: wps.BsrMatrix):
+        self.shape, self.nrow, self.device = A.shape, A.nrow, A.device
+        n, dev = A.nrow, A.device
+        n_slices = (n + km.SELL_C - 1) // km.SELL_C
+        width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
+        self.slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
+        if n_slices:
+            wp.launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
+            wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
+        self.padded_entries = int(self.slice_offsets[n_slices:].numpy()[0])  #: stored slots, padding included
+        self.columns = wp.empty(max(self.padded_entries, 1), dtype=wp.int32, device=dev)
+        self.values = wp.empty(max(self.padded_entries, 1), dtype=wp.float64, device=dev)
+        if n:
+            wp.launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, self.slice_offsets], outputs=[self.columns, self.values], device=dev)
 
-    op = wpl.LinearOperator(A.shape, wp.float64, dev, matvec)
-    op.padded_entries = total  #: stored slots, padding included (the SpMV's byte count)
-    return op
+    def matvec(self, x, y, z, alpha, beta):
+        """z = alpha A x + beta y (z may be y, not x)."""
+        wp.launch(km.sell_matvec_combine, self.nrow, inputs=[self.slice_offsets, self.columns, self.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
+
+    def operator(self) -> wpl.LinearOperator:
+        """As the ``A`` (or ``M``) of ``warp.optim.linear``."""
+        op = wpl.LinearOperator(self.shape, wp.float64, self.device, self.matvec)
+        op.padded_entries = self.padded_entries
+        return op
+
+
+def sell_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
+    """:class:`SellMatrix` of A as a ``warp.optim.linear.LinearOperator`` (its ``padded_entries``
+    the stored slots, for a byte count)."""
+    return SellMatrix(A).operator()
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -122,11 +135,12 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
         # on CUDA the whole loop is one captured graph with a device-side convergence test
         # (a conditional node, check_every=0): one Python pass over an iteration's launches and
-        # no host sync per iteration; else the host tests every iteration (a multigrid iteration
+        # no host sync per iteration; the products in SELL-32, SellMatrix); else the host tests
+        # every iteration (a multigrid iteration
         # costs ~10 Jacobi ones and ~5-10 of them converge) or every 10th (Jacobi)
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         check_every = 0 if on_device else (1 if amg else 10)
-        op = csr_operator(A) if A.device.is_cuda else A
+        op = sell_operator(A) if A.device.is_cuda else A
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         goal = max(tol * bn, atol)
         total = 0

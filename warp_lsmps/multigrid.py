@@ -36,7 +36,7 @@ import warp.optim.linear as wpl
 import warp.sparse as wps
 
 from .kernels import multigrid as km
-from .linear_solvers import scipy_view
+from .linear_solvers import SellMatrix, scipy_view
 
 __all__ = ["AggregationAMG", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 
@@ -158,7 +158,7 @@ def galerkin_scipy(S: sp.csr_matrix, agg: np.ndarray, nc: int) -> tuple:
 
 
 class _Level:
-    __slots__ = ("A", "dinv", "R", "agg", "dense", "x", "r", "t")
+    __slots__ = ("A", "sell", "dinv", "R", "agg", "dense", "x", "r", "t")
 
 
 def _inverse_diagonal(mat, host: bool):
@@ -221,6 +221,7 @@ class AggregationAMG:
         if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)
             for k, L in enumerate(self.levels):
                 m = L.A.nrow
+                L.sell = SellMatrix(L.A) if L.dense is None else None  # the sweeps' products
                 L.x = wp.zeros(m, dtype=wp.float64, device=self.device)
                 L.t = wp.zeros(m, dtype=wp.float64, device=self.device)
                 L.r = wp.zeros(m, dtype=wp.float64, device=self.device) if k else None
@@ -274,11 +275,12 @@ class AggregationAMG:
     # ---------------------------------------------------------------- Warp cycle
 
     def _sweep(self, L: _Level, r: wp.array, x: wp.array, x_out: wp.array):
-        A = L.A
-        wp.launch(km.csr_jacobi_sweep, A.nrow, inputs=[A.offsets, A.columns, A.values, L.dinv, r, x, wp.float64(JACOBI_WEIGHT)], outputs=[x_out], device=self.device)
+        S = L.sell
+        wp.launch(km.sell_jacobi_sweep, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, L.dinv, r, x, wp.float64(JACOBI_WEIGHT)], outputs=[x_out], device=self.device)
 
     def _cycle_warp(self, k: int, r: wp.array, out: wp.array):
-        """out = the V-cycle of level k applied to r. One launch per damped-Jacobi sweep, ping-ponged
+        """out = the V-cycle of level k applied to r. One launch per damped-Jacobi sweep (on the level's
+        SELL-32 copy of its matrix), ping-ponged
         between ``out`` and the level's spare vector so that the last sweep writes ``out``."""
         L, dev = self.levels[k], self.device
         if L.dense is not None:
@@ -294,9 +296,9 @@ class AggregationAMG:
             cur = 1 - cur
         if L.R is None:
             return
-        A, C = L.A, self.levels[k + 1]
+        A, S, C = L.A, L.sell, self.levels[k + 1]
         t = buf[1 - cur]  # the free buffer holds the residual until the restriction has read it
-        wp.launch(km.csr_residual, A.nrow, inputs=[A.offsets, A.columns, A.values, r, buf[cur]], outputs=[t], device=dev)
+        wp.launch(km.sell_residual, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, r, buf[cur]], outputs=[t], device=dev)
         wp.launch(km.csr_gather_sum, C.A.nrow, inputs=[L.R.offsets, L.R.columns, t], outputs=[C.r], device=dev)
         self._cycle_warp(k + 1, C.r, C.x)
         wp.launch(km.prolong_add, A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[buf[cur]], device=dev)
