@@ -117,6 +117,24 @@ def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
     return float(np.sum((1 - r / re_factor) ** 2))
 
 
+def _scale_rows(v: np.ndarray, M: sp.spmatrix) -> sp.csr_matrix:
+    """diag(v) @ M for a CSR M: each stored entry times its row's v (the product of one term,
+    so the same values as SciPy's product, without building the diagonal matrix; zero rows keep
+    their entries as explicit zeros)."""
+    M = sp.csr_matrix(M)
+    out = M.copy()
+    out.data = M.data * np.repeat(np.asarray(v, dtype=float), np.diff(M.indptr))
+    return out
+
+
+def _scale_columns(M: sp.spmatrix, v: np.ndarray) -> sp.csr_matrix:
+    """M @ diag(v) for a CSR M (as :func:`_scale_rows`, by column)."""
+    M = sp.csr_matrix(M)
+    out = M.copy()
+    out.data = M.data * np.asarray(v, dtype=float)[M.indices]
+    return out
+
+
 class _WidenedFit:
     """Linear type-B fit at query points over r_e, retried over SURFACE_FIT_RE l0 where it is ill
     conditioned: its Lebesgue constant sum_j |alpha_qj[0]| (how much it can amplify particle noise)
@@ -951,7 +969,7 @@ class Simulation:
         t = np.column_stack([-n[:, 1], n[:, 0]])
         par = [PARITY[c] if axi else 1.0 for c in range(2)]
         G = [[fit.value_matrix(par[c], nf, d) for d in (1, 2)] for c in range(2)]
-        Dt = [sp.diags(t[:, 0]) @ G[c][0] + sp.diags(t[:, 1]) @ G[c][1] for c in range(2)]
+        Dt = [_scale_rows(t[:, 0], G[c][0]) + _scale_rows(t[:, 1], G[c][1]) for c in range(2)]
         s_off = np.zeros(ns)
         if self._surface_plane_stress is not None:
             s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
@@ -961,18 +979,18 @@ class Simulation:
             r = self.xs[:, 0]
             inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
             V0 = fit.value_matrix(par[0], nf)
-            H = sp.diags(inv_r) @ V0 + sp.diags((r <= 0).astype(float)) @ G[0][0]
+            H = _scale_rows(inv_r, V0) + _scale_rows((r <= 0).astype(float), G[0][0])
         M = [[None, None], [None, None]]
         for c in range(2):
             for k in range(2):
-                M[c][k] = -(sp.diags(n[:, c] * t[:, k] + t[:, c] * n[:, k]) @ Dt[k])
+                M[c][k] = -_scale_rows(n[:, c] * t[:, k] + t[:, c] * n[:, k], Dt[k])
                 if axi and k == 0:
-                    M[c][k] = M[c][k] - sp.diags(n[:, c]) @ H
+                    M[c][k] = M[c][k] - _scale_rows(n[:, c], H)
         m0 = np.stack([t[:, 0] * s_off, t[:, 1] * s_off])
         P, p0 = [None, None], np.zeros(ns)
         if axi:
-            P = [sp.diags(inv_r) @ M[0][k] for k in range(2)]
-            P[0] = P[0] - sp.diags(n[:, 0] * inv_r**2) @ V0
+            P = [_scale_rows(inv_r, M[0][k]) for k in range(2)]
+            P[0] = P[0] - _scale_rows(n[:, 0] * inv_r**2, V0)
             p0 = inv_r * m0[0]
         return M, m0, P, p0
 
@@ -1074,7 +1092,7 @@ class Simulation:
         fit_matrix = fit.value_matrix(parity, nf) if ns else None
         reduced = None
         if ns and mode == "vector":
-            reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0])  # the fit of u / r
+            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self.x[:, 0])  # the fit of u / r
         return viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced), fit_matrix
 
     def _viscous_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
@@ -1089,7 +1107,7 @@ class Simulation:
         fit_matrix = fit.value_matrix(parity, nf) if ns else None
         reduced = None
         if ns and vr.surface.reduced.nnz:
-            reduced = fit.value_matrix(1.0, nf) @ sp.diags(1.0 / self.x[:, 0])  # the fit of u / r
+            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self.x[:, 0])  # the fit of u / r
         return vr, vr.eliminated(fit_matrix, reduced), fit_matrix
 
     def _viscous_atol(self, u_explicit: np.ndarray, known: np.ndarray) -> float:
@@ -1126,7 +1144,7 @@ class Simulation:
         surface_rhs = None
         if self.axisymmetric and c == 2 and ns:
             gain, offset_u, offset_phi = self._swirl_neumann_terms()
-            surface = surface + vr.surface.N @ sp.diags(gain) @ fit_matrix
+            surface = surface + vr.surface.N @ _scale_rows(gain, fit_matrix)
             surface_rhs = vr.surface.N @ offset_u + vr.surface.N_phi @ offset_phi
         return vr, surface, surface_rhs
 
