@@ -56,10 +56,10 @@ def assign_aggregates(
     agg: wp.array(dtype=wp.int32), coarse_cell: wp.array(dtype=wp.vec3i), coarse_block: wp.array(dtype=wp.int32),
 ):
     """Aggregate of each unknown (the rank of its (cell, block) among the occupied ones, from the
-    exclusive scan ``first``) and the cell and block of each aggregate (every member writes the
-    same values)."""
+    inclusive scan ``first`` of the occupancy: rank = first - 1) and the cell and block of each
+    aggregate (every member writes the same values)."""
     i = wp.tid()
-    a = first[key[i]]
+    a = first[key[i]] - 1
     agg[i] = a
     coarse_cell[a] = cell[i]
     coarse_block[a] = block[i]
@@ -69,6 +69,19 @@ def assign_aggregates(
 def index_range(out: wp.array(dtype=wp.int32)):
     i = wp.tid()
     out[i] = i
+
+
+@wp.kernel
+def aggregate_starts(sorted_agg: wp.array(dtype=wp.int32), nc: int, offsets: wp.array(dtype=wp.int32)):
+    """Row offsets of R = P^T from the aggregate ids sorted ascending (every aggregate has a member)."""
+    k = wp.tid()
+    a = sorted_agg[k]
+    if k == 0:
+        offsets[a] = 0
+    elif sorted_agg[k - 1] != a:
+        offsets[a] = k
+    if k == sorted_agg.shape[0] - 1:
+        offsets[nc] = k + 1
 
 
 @wp.kernel

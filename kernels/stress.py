@@ -484,3 +484,16 @@ def subtract_meridional_convection(
     supplies it (seed eq. 11)."""
     i = wp.tid()
     rate[i] = rate[i] - (u_a[i] * d_a[i] + u_b[i] * d_b[i])
+
+
+@wp.kernel
+def symmetric_from_derivatives(D: wp.array2d(dtype=vec5), entry: wp.array(dtype=wp.int32), d: int, out: wp.array(dtype=wp.mat33d)):
+    """out[i] = the symmetric 3x3 matrix whose entry e (row-major) is derivative d of carried
+    component entry[e] (D[c, i], from ``apply_many`` of the components), 0 where entry[e] < 0."""
+    i = wp.tid()
+    m = wp.mat33d()
+    for e in range(9):
+        c = entry[e]
+        if c >= 0:
+            m[e / 3, e % 3] = D[c, i][d]
+    out[i] = m

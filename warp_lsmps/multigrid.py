@@ -69,7 +69,7 @@ def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
     return np.linalg.pinv(dense)
 
 
-def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
+def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
     """Aggregates of each level: ``[(agg_k, n_{k+1}), ...]``, agg_k (int32, on x's device) the
     aggregate of each unknown of level k, level 0 being the points ``x[rows]``.
 
@@ -79,6 +79,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         spacing: particle spacing l0 [m], > 0; the level-0 cells have side AGGREGATE_CELL l0.
         block: block index of each unknown (int32, >= 0; default all 0): unknowns of different
             blocks (the components of a stacked system) never share an aggregate.
+        n_blocks: the number of blocks, max(block) + 1 (read from the device when None).
         coarsest: stop once a level has at most this many unknowns.
     """
     if not (np.isfinite(spacing) and spacing > 0):
@@ -105,7 +106,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     else:
         if block.shape[0] != n:
             raise ValueError(f"block must give one block index per unknown ({n}); got {block.shape[0]}")
-        n_blocks = int(block.numpy().max(initial=0)) + 1
+        n_blocks = int(block.numpy().max(initial=0)) + 1 if n_blocks is None else int(n_blocks)
     maps = []
     while n > coarsest and len(maps) < max_levels:
         if maps:  # the cells of this level are the previous level's halved
@@ -117,8 +118,8 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         occupied = wp.zeros(total, dtype=wp.int32, device=dev)
         wp.launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
         first = wp.empty(total, dtype=wp.int32, device=dev)
-        wp.utils.array_scan(occupied, first, inclusive=False)
-        nc = int(first[total - 1 : total].numpy()[0] + occupied[total - 1 : total].numpy()[0])
+        wp.utils.array_scan(occupied, first, inclusive=True)
+        nc = int(first[total - 1 : total].numpy()[0])  # the one host sync of the level
         if nc > STALL * n:
             break
         agg = wp.empty(n, dtype=wp.int32, device=dev)
@@ -131,8 +132,9 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
 
 
 def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
-    """(P^T A P, R = P^T) as ``warp.sparse`` matrices for the piecewise-constant P of ``agg``:
-    the entries of A summed over pairs of aggregates (``bsr_set_from_triplets`` sums duplicates)."""
+    """(P^T A P as a ``warp.sparse`` matrix, R = P^T as :class:`Members`) for the piecewise-constant
+    P of ``agg``: the entries of A summed over pairs of aggregates (``bsr_set_from_triplets`` sums
+    duplicates)."""
     dev = A.device
     n = A.nrow
     nnz = A.nnz_sync()
@@ -142,11 +144,29 @@ def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
     wp.launch(km.coarse_entries, nnz, inputs=[rows, A.columns, agg], outputs=[r_c, c_c], device=dev)
     Ac = wps.bsr_zeros(nc, nc, wp.float64, device=dev)
     wps.bsr_set_from_triplets(Ac, r_c, c_c, A.values[:nnz], prune_numerical_zeros=False)
-    fine = wp.empty(n, dtype=wp.int32, device=dev)
-    wp.launch(km.index_range, n, outputs=[fine], device=dev)
-    R = wps.bsr_zeros(nc, n, wp.float64, device=dev)
-    wps.bsr_set_from_triplets(R, agg, fine, wp.full(n, 1.0, dtype=wp.float64, device=dev), prune_numerical_zeros=False)
-    return Ac, R
+    return Ac, aggregate_members(agg, nc)
+
+
+class Members:
+    """R = P^T of a piecewise-constant P as CSR index arrays (all its values are 1): ``offsets``
+    (nc + 1) and ``columns``, the unknowns of each aggregate in ascending order."""
+
+    def __init__(self, offsets: wp.array, columns: wp.array):
+        self.offsets, self.columns = offsets, columns
+
+
+def aggregate_members(agg: wp.array, nc: int) -> Members:
+    """:class:`Members` of the aggregates ``agg`` (each of the nc ids has a member): a stable radix
+    sort of the ids, so the members come out ascending, as the rows of a sorted CSR P^T."""
+    dev, n = agg.device, agg.shape[0]
+    keys = wp.empty(2 * n, dtype=wp.int32, device=dev)  # radix_sort_pairs works in arrays of 2 n
+    members = wp.empty(2 * n, dtype=wp.int32, device=dev)
+    wp.copy(keys, agg, count=n)
+    wp.launch(km.index_range, n, outputs=[members], device=dev)
+    wp.utils.radix_sort_pairs(keys, members, n)
+    offsets = wp.empty(nc + 1, dtype=wp.int32, device=dev)
+    wp.launch(km.aggregate_starts, n, inputs=[keys[:n], nc], outputs=[offsets], device=dev)
+    return Members(offsets, members[:n])
 
 
 def galerkin_scipy(S: sp.csr_matrix, agg: np.ndarray, nc: int) -> tuple:
@@ -181,11 +201,12 @@ class AggregationAMG:
         rows: index into x of each unknown (int32, length A.nrow).
         spacing: particle spacing l0 [m].
         block: block of each unknown (int32) for stacked systems (see :func:`aggregation_maps`).
+        n_blocks: their number (read from the device when None).
         galerkin: ``"auto"`` (SciPy for the CPU device, Warp on CUDA), ``"warp"`` or ``"scipy"``
             (CPU only): where the coarse matrices are built and the cycle runs.
     """
 
-    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, galerkin: str = "auto", coarsest: int = COARSEST):
+    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, galerkin: str = "auto", coarsest: int = COARSEST):
         if galerkin not in ("auto", "warp", "scipy"):
             raise ValueError(f"galerkin must be 'auto', 'warp' or 'scipy'; got {galerkin!r}")
         if rows.shape[0] != A.nrow or A.nrow != A.ncol:
@@ -195,7 +216,7 @@ class AggregationAMG:
         if self.host and self.device.is_cuda:
             raise ValueError("galerkin 'scipy' runs on the CPU device only")
         self.shape = A.shape
-        maps = aggregation_maps(x, rows, spacing, block=block, coarsest=coarsest)
+        maps = aggregation_maps(x, rows, spacing, block=block, n_blocks=n_blocks, coarsest=coarsest)
         self.levels = []
         mat = scipy_view(A).copy() if self.host else A
         for agg, nc in maps:

@@ -1186,14 +1186,25 @@ class Simulation:
         stack[-1] = 0.0
         return np.ascontiguousarray(stack[_SYMMETRIC_ENTRY[self.case.geometry]].T).reshape(n, 3, 3)
 
-    def _stress_divergence(self, x: np.ndarray, tau: np.ndarray, d_a: np.ndarray, d_b: np.ndarray) -> np.ndarray:
+    def _stress_derivatives(self, D: wp.array, d: int, n: int) -> wp.array:
+        """Derivative d (0: d_a, 1: d_b) of the stress at the particles as (n,) ``wp.mat33d`` on the
+        device, from the stacked ``apply_many`` of the carried components (the entries of
+        :meth:`_stress_matrices`, gathered in a kernel instead of on the host)."""
+        out = wp.empty(n, dtype=wp.mat33d, device=self.device)
+        entry = _SYMMETRIC_ENTRY[self.case.geometry]
+        entry = np.where(entry < len(STRESS_COMPONENTS[self.case.geometry]), entry, -1).astype(np.int32)
+        if n:
+            wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, wp.array(entry, dtype=wp.int32, device=self.device), d], outputs=[out], device=self.device)
+        return out
+
+    def _stress_divergence(self, x: np.ndarray, tau: np.ndarray, d_a, d_b) -> np.ndarray:
         """div tau [Pa/m] at points x ((n, 2)), in the solver's component order (a, b, theta)
         (``kernels.stress.stress_divergence``; METHOD.md §2.2, regularised on the axis, §2.4)."""
         n = len(x)
         if n == 0:
             return np.zeros((0, 3))
         dev = self.device
-        mat = lambda a: wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
+        mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
         xw = wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
         out = wp.empty(n, dtype=wp.vec3d, device=dev)
         geometry = GEOMETRIES[self.case.geometry]
@@ -1223,7 +1234,8 @@ class Simulation:
           type-B fit of the particles' values, for P_s = n . (2 mu_s D + tau) . n + sigma kappa;
         * ``wall_force``: the in-plane div tau at the wall nodes (nwall, 2), from a linear type-B
           fit of the particles' values there (one-sided; walls carry no stress data), for g_w;
-        * ``d_a``, ``d_b``: the derivatives of tau at the particles (for the Eulerian convection);
+        * ``d_a``, ``d_b``: the derivatives of tau at the particles (for the Eulerian convection),
+          ``wp.mat33d`` arrays on the device;
         * ``L``: the velocity gradient of u^k at the particles (for the stress rate).
 
         With ``both_sides_diffusion`` the two forces are those of sigma = tau - 2 mu_p D_h instead
@@ -1234,9 +1246,8 @@ class Simulation:
         L = self._velocity_gradient(vel, U, nf, zero, D=D_u)
         T = self._stress_fields(self.tau, fit, nf, ne, npts)
         parity = STRESS_PARITY[geo]
-        D = [d.numpy() for d in free.apply_many(T, [zero] * len(T), parities=parity)]
-        d_a = self._stress_matrices([d[:, 0] for d in D], nf)
-        d_b = self._stress_matrices([d[:, 1] for d in D], nf)
+        D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
+        d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
         surface_full = self._stress_matrices([t.numpy()[nf:ne] for t in T], ns)
         surface = surface_full[:, plane][:, :, plane]
@@ -1245,8 +1256,8 @@ class Simulation:
             Lh = L.numpy()
             sigma = self.tau - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
-            D = [d.numpy() for d in free.apply_many(T, [zero] * len(T), parities=parity)]
-            force = self._stress_divergence(self.x, sigma, self._stress_matrices([d[:, 0] for d in D], nf), self._stress_matrices([d[:, 1] for d in D], nf))
+            D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
+            force = self._stress_divergence(self.x, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
         else:
             force = self._stress_divergence(self.x, sigma, d_a, d_b)
         fluid_only = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
@@ -1261,8 +1272,8 @@ class Simulation:
         x_d_a, x_d_b = d_a, d_b  # its derivatives, for its Eulerian convection
         if self.polymer.transported != "stress" and self.convection == "eulerian":
             X = self._stress_fields(x, fit, nf, ne, npts)
-            DX = [d.numpy() for d in free.apply_many(X, [zero] * len(X), parities=parity)]
-            x_d_a, x_d_b = self._stress_matrices([d[:, 0] for d in DX], nf), self._stress_matrices([d[:, 1] for d in DX], nf)
+            DX = free.apply_many(X, [zero] * len(X), parities=parity, stacked=True)
+            x_d_a, x_d_b = self._stress_derivatives(DX, 0, nf), self._stress_derivatives(DX, 1, nf)
         return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
 
     def _transported(self, tau: np.ndarray) -> np.ndarray:
@@ -1294,7 +1305,7 @@ class Simulation:
         nonfinite = wp.zeros(1, dtype=wp.int32, device=dev)
         rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
         if self.convection == "eulerian":
-            mat = lambda a: wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
+            mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
             wp.launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
         out = explicit_stress_update(x, rate, dt, nonfinite=nonfinite)
         raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")

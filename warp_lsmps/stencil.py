@@ -205,7 +205,7 @@ class TypeAStencil(_Stencil):
         return out
 
 
-    def apply_many(self, fields: list, gs: list | None = None, *, parities=None) -> list:
+    def apply_many(self, fields: list, gs: list | None = None, *, parities=None, stacked: bool = False) -> list:
         """:meth:`apply` of several fields on this stencil in one launch (``apply_many`` of
         ``kernels/lsmps.py``, bit-identical to separate :meth:`apply` calls): the coefficients
         are read once for all fields, which is what one apply costs (memory-bound).
@@ -214,6 +214,7 @@ class TypeAStencil(_Stencil):
             fields: m fields, each as :meth:`apply`'s ``f`` (values at the real points).
             gs: m Neumann data (None entries, or None for all: the field itself, as in :meth:`apply`).
             parities: m mirror parities (default all +1).
+            stacked: return the ``(m, n_eval)`` array itself instead of its rows.
         Returns:
             m ``wp.array`` of derivative vectors (rows of one ``(m, n_eval)`` array).
         """
@@ -243,7 +244,7 @@ class TypeAStencil(_Stencil):
             outputs=[out],
             device=self.device,
         )
-        return [out[c] for c in range(m)]
+        return out if stacked else [out[c] for c in range(m)]
 
 class TypeBStencil(_Stencil):
     """Type-B LSMPS coefficients at query points: value and derivatives (METHOD.md §1.3).

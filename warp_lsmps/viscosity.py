@@ -384,7 +384,7 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
         return None
     rows = wp.array(np.tile(np.arange(nf, dtype=np.int32), m), dtype=wp.int32, device=A.device)
     block = wp.array(np.repeat(np.arange(m, dtype=np.int32), nf), dtype=wp.int32, device=A.device)
-    return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block)
+    return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
 def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto") -> tuple[np.ndarray, SolveReport]:
