@@ -497,3 +497,16 @@ def symmetric_from_derivatives(D: wp.array2d(dtype=vec5), entry: wp.array(dtype=
         if c >= 0:
             m[e / 3, e % 3] = D[c, i][d]
     out[i] = m
+
+
+@wp.kernel
+def symmetric_from_components(C: wp.array2d(dtype=wp.float64), entry: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.mat33d)):
+    """out[i] = the symmetric 3x3 matrix whose entry e (row-major) is carried component entry[e]
+    (C[c, i]), 0 where entry[e] < 0."""
+    i = wp.tid()
+    m = wp.mat33d()
+    for e in range(9):
+        c = entry[e]
+        if c >= 0:
+            m[e / 3, e % 3] = C[c, i]
+    out[i] = m

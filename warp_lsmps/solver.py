@@ -1319,14 +1319,17 @@ class Simulation:
         function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3)."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         D = free.apply_many(T, [zero] * len(T), parities=STRESS_PARITY[self.case.geometry])
-        cols = []
-        for t, d in zip(T, D):
-            out = wp.empty(nf, dtype=wp.float64, device=self.device)
-            wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[out], device=self.device)
-            cols.append(out.numpy())
-        tau = self._stress_matrices(cols, nf)
+        cols = wp.empty((len(T), nf), dtype=wp.float64, device=self.device)
+        for c, (t, d) in enumerate(zip(T, D)):
+            wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[cols[c]], device=self.device)
+        tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
+        entry = _SYMMETRIC_ENTRY[self.case.geometry]
+        entry = np.where(entry < len(T), entry, -1).astype(np.int32)
+        if nf:
+            wp.launch(kst.symmetric_from_components, nf, inputs=[cols, wp.array(entry, dtype=wp.int32, device=self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
-            tau = self.polymer.from_transported(wp.array(tau, dtype=wp.mat33d, device=self.device)).numpy()
+            tau = self.polymer.from_transported(tau)
+        tau = tau.numpy().reshape(nf, 3, 3)
         if not np.all(np.isfinite(tau)):
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         return tau
