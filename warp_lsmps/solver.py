@@ -1464,10 +1464,10 @@ class Simulation:
                     wp.copy(d, self._array(fit.apply(a, parity=parity[c])[:, 0]), dest_offset=nf, count=ne - nf)
                 out.append(d)
                 continue
-            h = np.array(a, dtype=np.float64)
+            d = self._array(a)  # one upload; the fit reads the particles' entries only
             if ne > nf:
-                h[nf:ne] = fit.apply(self._array(h), parity=parity[c])[:, 0]
-            out.append(self._array(h))
+                wp.copy(d, self._array(fit.apply(d, parity=parity[c])[:, 0]), dest_offset=nf, count=ne - nf)
+            out.append(d)
         return out
 
     def _pressure_roles(self, kind, nf: int) -> np.ndarray:
