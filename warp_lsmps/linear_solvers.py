@@ -147,8 +147,12 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
             iters, _, _ = wpl.bicgstab(op, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
             total += int(iters.numpy()[0]) if on_device else int(iters)
-            r = wp.clone(b)
-            wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
+            r = wp.empty_like(b)
+            if op is A:
+                wp.copy(r, b)
+                wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
+            else:
+                op.matvec(x, b, r, -1.0, 1.0)  # the same, with the loop's SELL-32 product
             rn = float(np.sqrt(wp.utils.array_inner(r, r)))
             res = rn / bn if bn > 0 else rn
             if rn <= goal * 1.01 or not np.isfinite(res):
