@@ -569,7 +569,8 @@ class Simulation:
         return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
     def _dt(self) -> float:
-        umax = float(np.max(np.linalg.norm(self.u, axis=1), initial=0.0))
+        u = self.u  # max |u| as sqrt(max |u|^2): the same number (sqrt is monotonic and correctly rounded), one pass less
+        umax = float(np.sqrt(np.max(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1], initial=0.0))) if u.shape[1] == 2 else float(np.max(np.linalg.norm(u, axis=1), initial=0.0))
         if self.viscosity == "implicit":
             # without the viscous bound nothing else may limit dt in a flow driven by its walls
             # (e.g. Couette from rest, g = 0): the wall speeds, swirl included, join the velocity scale
@@ -635,7 +636,7 @@ class Simulation:
         visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
         pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
-        zero = self._array(np.zeros(len(pts)))
+        zero = wp.zeros(len(pts), dtype=wp.float64, device=self.device)
         r_all = pts[:, 0]
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
         free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
@@ -682,10 +683,11 @@ class Simulation:
             wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
         neumann = np.concatenate([np.zeros(ne), g_w])
+        neumann_w = self._array(neumann)  # uploaded once: the predictor's, the PPE's and the projection's
         implicit = not explicit_viscosity and self.mu_laplacian > 0
         Dp_k = None
         if self._pressure_known and (self.predictor == "heun" or implicit):
-            Dp_k = pres.apply(self._array(dirichlet), self._array(neumann)).numpy()
+            Dp_k = pres.apply(self._array(dirichlet), neumann_w).numpy()
         if self.predictor == "heun" and self._pressure_known:
             # the intermediate stage carries the last pressure gradient, so that a balanced state
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
@@ -698,9 +700,9 @@ class Simulation:
                 A2 = self._add_polymer_force(A2, poly["force"])
             for c in comps:
                 wp.launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
-        us_host = [a.numpy() for a in u_star]
         viscous_iterations = 0
         if implicit:
+            us_host = [a.numpy() for a in u_star]
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4):
             # the solve sees the incremental form of the projection, so that its steady state is
             # the steady Stokes balance for any dt (without it, it is off by dt nu L_h grad P / rho)
@@ -718,9 +720,13 @@ class Simulation:
                 us_host[c][:nf], rep_c = self._implicit_viscosity(visc[c], fit, c, us_host[c][:nf] - lags[c], known[c], nf, ns, dt)
                 us_host[c][:nf] += lags[c]
                 viscous_iterations += rep_c.iterations
-        for c in range(2):
-            us_host[c][ne:] = vw[:, c] + dt * wall_star[:, c]
-        u_star = [self._array(a) for a in us_host]
+            for c in range(2):
+                us_host[c][ne:] = vw[:, c] + dt * wall_star[:, c]
+            u_star = [self._array(a) for a in us_host]
+        else:  # explicit viscosity: only the wall entries change, on the device
+            for c in range(2):
+                if nwall:
+                    wp.copy(u_star[c], self._array(vw[:, c] + dt * wall_star[:, c]), dest_offset=ne, count=nwall)
 
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
@@ -738,7 +744,7 @@ class Simulation:
 
         self._clock.mark("ppe_solve")
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
-        Dp_w = pres.apply(system.pressure, self._array(neumann))
+        Dp_w = pres.apply(system.pressure, neumann_w)
         u_tilde = []
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
             out = wp.empty(len(pts), dtype=wp.float64, device=self.device)
