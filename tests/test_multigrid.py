@@ -217,3 +217,19 @@ def test_sell_operator_is_bit_identical_to_the_csr_product():
     op.matvec(x, y, zb, -1.0, 1.0)
     assert np.array_equal(za.numpy(), zb.numpy())
     assert A.nnz_sync() <= op.padded_entries <= 32 * ((n + 31) // 32) * counts.max()
+
+
+def test_aggregate_members_are_the_rows_of_p_transpose_in_ascending_order():
+    """R = P^T from the stable radix sort: offsets and members equal SciPy's CSR of P^T (whose rows
+    are sorted), so the restriction sums each aggregate in the same order on every run."""
+    from warp_lsmps.multigrid import aggregate_members
+
+    rng = np.random.default_rng(7)
+    nc = 37
+    agg = np.concatenate([np.arange(nc), rng.integers(0, nc, 400)]).astype(np.int32)  # every aggregate has a member
+    rng.shuffle(agg)
+    m = aggregate_members(wp.array(agg, dtype=wp.int32, device=DEVICE), nc)
+    PT = sp.csr_matrix((np.ones(agg.size), (agg, np.arange(agg.size))), shape=(nc, agg.size))
+    PT.sort_indices()
+    assert np.array_equal(m.offsets.numpy(), PT.indptr)
+    assert np.array_equal(m.columns.numpy(), PT.indices)
