@@ -34,7 +34,7 @@ import warp.optim.linear as wpl  # noqa: E402
 import warp.sparse as wps  # noqa: E402
 
 import warp_lsmps.pressure as pressure_module  # noqa: E402
-from warp_lsmps.linear_solvers import csr_operator, sell_operator  # noqa: E402
+from warp_lsmps.linear_solvers import csr_operator, sell_operator, solve  # noqa: E402
 from warp_lsmps.multigrid import AggregationAMG  # noqa: E402
 from warp_lsmps.cases import dam_break  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
@@ -126,6 +126,23 @@ def main():
         if wp.get_device(args.device).is_cuda:  # the solver's PPE solve on CUDA
             variants.append(("amg, sell-32, check_every=0", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 0, -1, sell_operator(A)))
         variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
+        # the solver's own path on this device: warp_lsmps.linear_solvers.solve(backend="warp"), i.e.
+        # FusedBiCGSTAB on a SELL-32 copy (its build, the restarts' true residual and the host syncs included)
+        for name, make_p in (("fused, jacobi (solve)", lambda: None), ("fused, amg (solve)", lambda: AggregationAMG(A, points, rows, spacing) if wp.get_device(args.device).is_cuda else AggregationAMG(A, points, rows, spacing, galerkin="warp"))):
+            for attempt in range(2):  # warm-up, then timed
+                P = make_p()
+                x = wp.clone(x0)
+                wp.synchronize()
+                t = time.perf_counter()
+                rep = solve(A, b, x, backend="warp", tol=tol, atol=atol, maxiter=20 * A.nrow, preconditioner=P)
+                wp.synchronize()
+                dt = time.perf_counter() - t
+            model = 24 * nnz + 312 * n if P is None else None
+            print(json.dumps({
+                "case": f"dam_break_{n_p:.0e}", "device": device_name(args.device), "n": n, "nnz": nnz, "variant": name,
+                "iterations": rep.iterations, "solve_ms": 1e3 * dt, "ms_per_iteration": 1e3 * dt / max(rep.iterations, 1),
+                "rel_residual": rep.residual, "tol": tol, "bytes_per_iteration": model, "effective_GBps": None if model is None else model / (dt / max(rep.iterations, 1)) / 1e9,
+            }), flush=True)  # fmt: skip
         for name, Amat, rhs, make_m, check_every, m, *op in variants:
             op = op[0] if op else None
             if check_every == 0 and not wp.get_device(args.device).is_cuda:

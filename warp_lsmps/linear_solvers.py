@@ -1,9 +1,10 @@
-"""Krylov solves of the (non-symmetric) LSMPS systems: Warp BiCGSTAB on CUDA, SciPy on the CPU.
+"""Krylov solves of the (non-symmetric) LSMPS systems: fused Warp BiCGSTAB on CUDA, SciPy on the CPU.
 
-``warp.optim.linear`` is fast on CUDA but 50-500x too slow on the Warp CPU device (its tiled dot
-products do 512x redundant work there, NOTES §3.4), so on the CPU the same ``warp.sparse`` matrix
-is handed to SciPy as a zero-copy CSR view. Every backend uses Jacobi preconditioning or the
-aggregation multigrid cycle of :mod:`warp_lsmps.multigrid` (``preconditioner=``), starts
+On CUDA (the "warp" backend) the solve is :class:`warp_lsmps.krylov.FusedBiCGSTAB`: fused kernels,
+device-side scalars, the loop one captured graph, the products in SELL-32 (:class:`SellMatrix`).
+On the CPU the same ``warp.sparse`` matrix is handed to SciPy as a zero-copy CSR view (Warp CPU
+kernels run on one core; ``warp.optim.linear`` is 50-500x too slow there, NOTES §3.4). Every
+backend uses Jacobi preconditioning or the aggregation multigrid cycle of :mod:`warp_lsmps.multigrid` (``preconditioner=``), starts
 from the given ``x`` (warm start) and stops at ``||b - A x|| <= tol ||b||``.
 """
 
@@ -16,6 +17,7 @@ import warp as wp
 import warp.optim.linear as wpl
 import warp.sparse as wps
 
+from .kernels import krylov as kk
 from .kernels import multigrid as km
 
 __all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
@@ -93,6 +95,32 @@ def sell_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
     return SellMatrix(A).operator()
 
 
+def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal: float, maxiter: int, preconditioner=None) -> SolveReport:
+    """The "warp" backend: :class:`warp_lsmps.krylov.FusedBiCGSTAB` on a SELL-32 copy of A (Jacobi,
+    or the Warp multigrid cycle), restarted from the current iterate while the true residual is
+    above the goal ||b - A x|| <= goal (at most RESTARTS times)."""
+    from .krylov import FusedBiCGSTAB  # krylov builds on SellMatrix: imported here, not at the top
+
+    sell = SellMatrix(A)
+    dinv = None
+    if preconditioner is None:
+        dinv = wp.empty(A.nrow, dtype=wp.float64, device=A.device)
+        if A.nrow:
+            wp.launch(kk.jacobi_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[dinv], device=A.device)
+    solver = FusedBiCGSTAB(sell, dinv=dinv, M=preconditioner)
+    r = wp.empty_like(b)
+    total = 0
+    for _ in range(1 + RESTARTS):
+        iters, _ = solver.solve(b, x, atol=goal, maxiter=maxiter)
+        total += iters
+        sell.matvec(x, b, r, -1.0, 1.0)  # the true residual r = b - A x
+        rn = float(np.sqrt(wp.utils.array_inner(r, r)))
+        res = rn / bn if bn > 0 else rn
+        if rn <= goal * 1.01 or not np.isfinite(res):
+            break
+    return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+
+
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     nb = np.linalg.norm(b)
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
@@ -104,7 +132,8 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
     Args:
         A: compact ``warp.sparse`` matrix, 1x1 float64 blocks, rows sorted.
         b, x: ``wp.array[float64]`` on A's device.
-        backend: ``"warp"`` (``warp.optim.linear.bicgstab``), ``"scipy"`` (SciPy BiCGSTAB, CPU only),
+        backend: ``"warp"`` (:class:`warp_lsmps.krylov.FusedBiCGSTAB`; with a SciPy multigrid
+            hierarchy on the CPU device ``warp.optim.linear.bicgstab``), ``"scipy"`` (SciPy BiCGSTAB, CPU only),
             ``"direct"`` (SciPy SuperLU, CPU only; small systems and tests), or ``"auto"``
             (warp on CUDA, scipy on the CPU).
         tol: relative residual tolerance, > 0.
@@ -131,28 +160,17 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
     if preconditioner is not None and preconditioner.shape != A.shape:
         raise ValueError(f"preconditioner is built for a {preconditioner.shape} matrix; A is {A.shape}")
     if backend == "warp":
-        amg = preconditioner is not None
-        M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
-        # on CUDA the whole loop is one captured graph with a device-side convergence test
-        # (a conditional node, check_every=0): one Python pass over an iteration's launches and
-        # no host sync per iteration; the products in SELL-32, SellMatrix); else the host tests
-        # every iteration (a multigrid iteration
-        # costs ~10 Jacobi ones and ~5-10 of them converge) or every 10th (Jacobi)
-        on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
-        check_every = 0 if on_device else (1 if amg else 10)
-        op = sell_operator(A) if A.device.is_cuda else A
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         goal = max(tol * bn, atol)
+        if preconditioner is None or not preconditioner.host:
+            return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
+        # a SciPy multigrid hierarchy (CPU device) as the M of Warp's own BiCGSTAB
         total = 0
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
-            iters, _, _ = wpl.bicgstab(op, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
-            total += int(iters.numpy()[0]) if on_device else int(iters)
-            r = wp.empty_like(b)
-            if op is A:
-                wp.copy(r, b)
-                wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
-            else:
-                op.matvec(x, b, r, -1.0, 1.0)  # the same, with the loop's SELL-32 product
+            iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=maxiter, M=preconditioner.operator(), check_every=1)
+            total += int(iters)
+            r = wp.clone(b)
+            wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
             rn = float(np.sqrt(wp.utils.array_inner(r, r)))
             res = rn / bn if bn > 0 else rn
             if rn <= goal * 1.01 or not np.isfinite(res):

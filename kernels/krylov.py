@@ -1,0 +1,235 @@
+"""Kernels of the fused BiCGSTAB (warp_lsmps.krylov).
+
+Every vector kernel runs G threads in a grid-stride loop (thread g takes rows g, g + G, ...), so
+that the 32 threads of a SELL-32 slice read consecutive addresses, and each kernel that ends in a
+dot product leaves one partial sum per thread: ``partial[g]`` (several products side by side,
+``partial[k * G + g]``). ``reduce_partials`` folds them to REDUCE_WIDTH sums, and the one-thread
+``*_scalars`` kernels add those up in a fixed order and update the solver's scalars on the device.
+No float atomics: the sums, and the iterates, are the same on every run.
+
+The scalars live in one array ``sc`` (indices below): rho = (r0, r), alpha, omega, beta, the
+recursive residual norm squared rr, the iteration count and the loop condition (as floats; the
+condition is copied to the int32 array ``condition`` that the conditional graph node reads).
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+SELL_C = wp.constant(32)
+REDUCE_WIDTH = wp.constant(256)  #: partial sums after the first fold
+
+RHO = wp.constant(0)
+ALPHA = wp.constant(1)
+OMEGA = wp.constant(2)
+BETA = wp.constant(3)
+RR = wp.constant(4)
+ITER = wp.constant(5)
+N_SCALARS = 8
+
+
+@wp.func
+def sell_row(slice_offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), i: int):
+    """(A x)_i with A in SELL-32 (the sum in the CSR row order, as kernels/multigrid.py)."""
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    acc = wp.float64(0.0)
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        acc += values[at] * x[columns[at]]
+    return acc
+
+
+@wp.kernel
+def start(
+    slice_offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64),
+    b: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), n: int, G: int,
+    r: wp.array(dtype=wp.float64), r0: wp.array(dtype=wp.float64), p: wp.array(dtype=wp.float64), v: wp.array(dtype=wp.float64),
+    partial: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """r = r0 = b - A x, p = v = 0; partial: (r, r)."""
+    g = wp.tid()
+    acc = wp.float64(0.0)
+    i = g
+    while i < n:
+        ri = b[i] - sell_row(slice_offsets, columns, values, x, i)
+        r[i] = ri
+        r0[i] = ri
+        p[i] = wp.float64(0.0)
+        v[i] = wp.float64(0.0)
+        acc += ri * ri
+        i += G
+    partial[g] = acc
+
+
+@wp.kernel
+def reduce_partials(partial: wp.array(dtype=wp.float64), G: int, products: int, folded: wp.array(dtype=wp.float64)):
+    """folded[k * REDUCE_WIDTH + j] = sum of partial[k * G + j + m REDUCE_WIDTH] over m."""
+    j, k = wp.tid()
+    acc = wp.float64(0.0)
+    m = j
+    while m < G:
+        acc += partial[k * G + m]
+        m += REDUCE_WIDTH
+    folded[k * REDUCE_WIDTH + j] = acc
+
+
+@wp.func
+def folded_sum(folded: wp.array(dtype=wp.float64), k: int):
+    acc = wp.float64(0.0)
+    for j in range(REDUCE_WIDTH):
+        acc += folded[k * REDUCE_WIDTH + j]
+    return acc
+
+
+@wp.kernel
+def start_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
+    rr = folded_sum(folded, 0)
+    sc[RHO] = rr
+    sc[ALPHA] = wp.float64(1.0)
+    sc[OMEGA] = wp.float64(1.0)
+    sc[BETA] = wp.float64(0.0)
+    sc[RR] = rr
+    sc[ITER] = wp.float64(0.0)
+    condition[0] = wp.where(rr > atol_sq and maxiter > 0, 1, 0)
+
+
+@wp.kernel
+def direction(
+    r: wp.array(dtype=wp.float64), v: wp.array(dtype=wp.float64), dinv: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64),
+    n: int, G: int, jacobi: int, p: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """p = r + beta (p - omega v); with Jacobi also y = D^-1 p (else the caller applies M)."""
+    g = wp.tid()
+    beta = sc[BETA]
+    omega = sc[OMEGA]
+    i = g
+    while i < n:
+        pi = r[i] + beta * (p[i] - omega * v[i])
+        p[i] = pi
+        if jacobi != 0:
+            y[i] = dinv[i] * pi
+        i += G
+
+
+@wp.kernel
+def product_dot(
+    slice_offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64), w: wp.array(dtype=wp.float64), n: int, G: int,
+    out: wp.array(dtype=wp.float64), partial: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """out = A x; partial: (w, out)."""
+    g = wp.tid()
+    acc = wp.float64(0.0)
+    i = g
+    while i < n:
+        o = sell_row(slice_offsets, columns, values, x, i)
+        out[i] = o
+        acc += w[i] * o
+        i += G
+    partial[g] = acc
+
+
+@wp.kernel
+def alpha_scalar(folded: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64)):
+    """alpha = rho / (r0, v) (0 on a breakdown, (r0, v) = 0)."""
+    r0v = folded_sum(folded, 0)
+    sc[ALPHA] = wp.where(r0v != wp.float64(0.0), sc[RHO] / r0v, wp.float64(0.0))
+
+
+@wp.kernel
+def half_step(
+    r: wp.array(dtype=wp.float64), v: wp.array(dtype=wp.float64), dinv: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64),
+    n: int, G: int, jacobi: int, s: wp.array(dtype=wp.float64), z: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """s = r - alpha v; with Jacobi also z = D^-1 s."""
+    g = wp.tid()
+    alpha = sc[ALPHA]
+    i = g
+    while i < n:
+        si = r[i] - alpha * v[i]
+        s[i] = si
+        if jacobi != 0:
+            z[i] = dinv[i] * si
+        i += G
+
+
+@wp.kernel
+def product_dots(
+    slice_offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64), s: wp.array(dtype=wp.float64), n: int, G: int,
+    t: wp.array(dtype=wp.float64), partial: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """t = A x; partials: (t, s), (t, t)."""
+    g = wp.tid()
+    ts = wp.float64(0.0)
+    tt = wp.float64(0.0)
+    i = g
+    while i < n:
+        ti = sell_row(slice_offsets, columns, values, x, i)
+        t[i] = ti
+        ts += ti * s[i]
+        tt += ti * ti
+        i += G
+    partial[g] = ts
+    partial[G + g] = tt
+
+
+@wp.kernel
+def omega_scalar(folded: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64)):
+    """omega = (t, s) / (t, t) (0 where t = 0: s is then 0 too, the step ends at x + alpha y)."""
+    ts = folded_sum(folded, 0)
+    tt = folded_sum(folded, 1)
+    sc[OMEGA] = wp.where(tt > wp.float64(0.0), ts / tt, wp.float64(0.0))
+
+
+@wp.kernel
+def update(
+    y: wp.array(dtype=wp.float64), z: wp.array(dtype=wp.float64), s: wp.array(dtype=wp.float64), t: wp.array(dtype=wp.float64),
+    r0: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64), n: int, G: int,
+    x: wp.array(dtype=wp.float64), r: wp.array(dtype=wp.float64), partial: wp.array(dtype=wp.float64),
+):  # fmt: skip
+    """x += alpha y + omega z; r = s - omega t; partials: (r0, r), (r, r)."""
+    g = wp.tid()
+    alpha = sc[ALPHA]
+    omega = sc[OMEGA]
+    r0r = wp.float64(0.0)
+    rr = wp.float64(0.0)
+    i = g
+    while i < n:
+        x[i] = x[i] + alpha * y[i] + omega * z[i]
+        ri = s[i] - omega * t[i]
+        r[i] = ri
+        r0r += r0[i] * ri
+        rr += ri * ri
+        i += G
+    partial[g] = r0r
+    partial[G + g] = rr
+
+
+@wp.kernel
+def end_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
+    """rho, beta = (rho_new / rho)(alpha / omega), the residual and the loop condition: go on while
+    ||r||^2 > atol^2, below maxiter, and without a breakdown (rho_new, omega or alpha = 0)."""
+    rho_new = folded_sum(folded, 0)
+    rr = folded_sum(folded, 1)
+    rho = sc[RHO]
+    alpha = sc[ALPHA]
+    omega = sc[OMEGA]
+    it = sc[ITER] + wp.float64(1.0)
+    sc[ITER] = it
+    sc[RR] = rr
+    ok = rho != wp.float64(0.0) and omega != wp.float64(0.0) and rho_new != wp.float64(0.0) and alpha != wp.float64(0.0)
+    sc[BETA] = wp.where(ok, (rho_new / rho) * (alpha / omega), wp.float64(0.0))
+    sc[RHO] = rho_new
+    go = rr > atol_sq and it < wp.float64(maxiter) and ok and wp.isfinite(rr)
+    condition[0] = wp.where(go, 1, 0)
+
+
+@wp.kernel
+def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+    """1 / d, and 1 where d = 0 (as the SciPy path's Jacobi preconditioner)."""
+    i = wp.tid()
+    out[i] = wp.where(d[i] != wp.float64(0.0), wp.float64(1.0) / d[i], wp.float64(1.0))
