@@ -126,15 +126,15 @@ def main():
         if wp.get_device(args.device).is_cuda:  # the solver's PPE solve on CUDA
             variants.append(("amg, sell-32, check_every=0", A, b, lambda: AggregationAMG(A, points, rows, spacing).operator(), 0, -1, sell_operator(A)))
         variants += [(f"fsai(-A), max_row_size={m}", An, bn, (lambda m=m: wpl.FSAI(An, max_row_size=m)), 10, m) for m in (int(v) for v in args.fsai.split(",") if v)]
-        # the solver's own path on this device: warp_lsmps.linear_solvers.solve(backend="warp"), i.e.
-        # FusedBiCGSTAB on a SELL-32 copy (its build, the restarts' true residual and the host syncs included)
+        # warp_lsmps.linear_solvers.solve(backend="warp", krylov="fused"): FusedBiCGSTAB on a SELL-32
+        # copy (its build, the restarts' true residual and the host syncs included)
         for name, make_p in (("fused, jacobi (solve)", lambda: None), ("fused, amg (solve)", lambda: AggregationAMG(A, points, rows, spacing) if wp.get_device(args.device).is_cuda else AggregationAMG(A, points, rows, spacing, galerkin="warp"))):
             for attempt in range(2):  # warm-up, then timed
                 P = make_p()
                 x = wp.clone(x0)
                 wp.synchronize()
                 t = time.perf_counter()
-                rep = solve(A, b, x, backend="warp", tol=tol, atol=atol, maxiter=20 * A.nrow, preconditioner=P)
+                rep = solve(A, b, x, backend="warp", tol=tol, atol=atol, maxiter=20 * A.nrow, preconditioner=P, krylov="fused")
                 wp.synchronize()
                 dt = time.perf_counter() - t
             model = 24 * nnz + 312 * n if P is None else None

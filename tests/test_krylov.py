@@ -1,4 +1,4 @@
-"""The fused BiCGSTAB (warp_lsmps.krylov): the "warp" backend's solver on CUDA, here on the CPU device.
+"""The fused BiCGSTAB (warp_lsmps.krylov; ``solve(backend="warp", krylov="fused")``), on the CPU device.
 
 It is the textbook right-preconditioned BiCGSTAB with its dot products in a fixed order, so it
 must (a) reach the tolerance by its true residual, (b) take the iterations SciPy's BiCGSTAB takes
@@ -75,16 +75,18 @@ def test_maxiter_caps_the_loop_and_a_zero_residual_takes_no_iteration(ppe):
     assert it == 0 and np.array_equal(x.numpy(), exact)
 
 
-def test_solve_backend_warp_is_the_fused_solver(ppe):
+def test_solve_with_the_fused_krylov_reaches_tol(ppe):
     _, A, S, b, _ = ppe
     x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-    rep = solve(A, _arr(b), x, backend="warp", tol=TOL)
+    rep = solve(A, _arr(b), x, backend="warp", tol=TOL, krylov="fused")
     assert rep.backend == "warp" and rep.converged and rep.residual <= 1.01 * TOL
     assert np.linalg.norm(b - S @ x.numpy()) / np.linalg.norm(b) == pytest.approx(rep.residual, rel=1e-6)
 
 
 def test_bad_arguments_are_named(ppe):
     _, A, _, _, dinv = ppe
+    with pytest.raises(ValueError, match="krylov must be one of"):
+        solve(A, _arr(np.ones(A.nrow)), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), backend="warp", krylov="cg")
     with pytest.raises(ValueError, match="exactly one of dinv"):
         FusedBiCGSTAB(SellMatrix(A))
     with pytest.raises(ValueError, match="atol must be >= 0"):

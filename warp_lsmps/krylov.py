@@ -1,5 +1,5 @@
-"""BiCGSTAB with fused kernels and device-side scalars (issue #6): the Krylov solve of
-:func:`warp_lsmps.linear_solvers.solve` on CUDA.
+"""BiCGSTAB with fused kernels and device-side scalars (issue #6): the alternative Krylov solve of
+:func:`warp_lsmps.linear_solvers.solve` (``backend="warp", krylov="fused"``).
 
 ``warp.optim.linear.bicgstab`` runs each dot product and each vector update of an iteration as
 separate passes (about 25 launches an iteration with a Jacobi preconditioner); at 1e5 unknowns its
@@ -16,6 +16,12 @@ every sum has a fixed order, so a solve repeats bit for bit.
 
 Per iteration (Jacobi) the kernels move 24 B per matrix slot and ~200 B per row (the unfused
 algorithm: 24 B per entry and 312 B per row, benchmarks/step_phases.py's byte model).
+
+Measured on an H100 at 1e6 unknowns (docs/performance.md) it is *slower* than Warp's BiCGSTAB on
+the same SELL-32 products: 0.62 against 0.35 ms a Jacobi iteration. The likely cause is the
+grid-stride width: GRID = 65536 threads fill a quarter of the H100's 270 000 thread slots, too few
+to hide the latency of the SELL gathers; a wider grid needs a wider (tile) reduction of the
+partials. It is therefore not the default.
 """
 
 import numpy as np

@@ -1,7 +1,8 @@
-"""Krylov solves of the (non-symmetric) LSMPS systems: fused Warp BiCGSTAB on CUDA, SciPy on the CPU.
+"""Krylov solves of the (non-symmetric) LSMPS systems: Warp BiCGSTAB on CUDA, SciPy on the CPU.
 
-On CUDA (the "warp" backend) the solve is :class:`warp_lsmps.krylov.FusedBiCGSTAB`: fused kernels,
-device-side scalars, the loop one captured graph, the products in SELL-32 (:class:`SellMatrix`).
+On CUDA (the "warp" backend) the solve is ``warp.optim.linear.bicgstab`` with its loop one captured
+graph (a device-side convergence test) and its products in SELL-32 (:class:`SellMatrix`);
+:class:`warp_lsmps.krylov.FusedBiCGSTAB` is the alternative (``krylov="fused"``).
 On the CPU the same ``warp.sparse`` matrix is handed to SciPy as a zero-copy CSR view (Warp CPU
 kernels run on one core; ``warp.optim.linear`` is 50-500x too slow there, NOTES §3.4). Every
 backend uses Jacobi preconditioning or the aggregation multigrid cycle of :mod:`warp_lsmps.multigrid` (``preconditioner=``), starts
@@ -23,6 +24,7 @@ from .kernels import multigrid as km
 __all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
+KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
 RESTARTS = 2  #: Krylov restarts from the current iterate while the true residual is above tol
 
 
@@ -96,7 +98,7 @@ def sell_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
 
 
 def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal: float, maxiter: int, preconditioner=None) -> SolveReport:
-    """The "warp" backend: :class:`warp_lsmps.krylov.FusedBiCGSTAB` on a SELL-32 copy of A (Jacobi,
+    """The "warp" backend with ``krylov="fused"``: :class:`warp_lsmps.krylov.FusedBiCGSTAB` on a SELL-32 copy of A (Jacobi,
     or the Warp multigrid cycle), restarted from the current iterate while the true residual is
     above the goal ||b - A x|| <= goal (at most RESTARTS times)."""
     from .krylov import FusedBiCGSTAB  # krylov builds on SellMatrix: imported here, not at the top
@@ -126,14 +128,14 @@ def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None) -> SolveReport:
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp") -> SolveReport:
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
         A: compact ``warp.sparse`` matrix, 1x1 float64 blocks, rows sorted.
         b, x: ``wp.array[float64]`` on A's device.
-        backend: ``"warp"`` (:class:`warp_lsmps.krylov.FusedBiCGSTAB`; with a SciPy multigrid
-            hierarchy on the CPU device ``warp.optim.linear.bicgstab``), ``"scipy"`` (SciPy BiCGSTAB, CPU only),
+        backend: ``"warp"`` (``warp.optim.linear.bicgstab`` on SELL-32 products, see ``krylov``),
+            ``"scipy"`` (SciPy BiCGSTAB, CPU only),
             ``"direct"`` (SciPy SuperLU, CPU only; small systems and tests), or ``"auto"``
             (warp on CUDA, scipy on the CPU).
         tol: relative residual tolerance, > 0.
@@ -144,6 +146,9 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             what residual is round-off for its equation.
         preconditioner: None (Jacobi) or a :class:`warp_lsmps.multigrid.AggregationAMG` built on
             A (its V-cycle is the ``M`` of either BiCGSTAB); ignored by ``"direct"``.
+        krylov: the "warp" backend's BiCGSTAB: ``"warp"`` (``warp.optim.linear``, the default)
+            or ``"fused"`` (:class:`warp_lsmps.krylov.FusedBiCGSTAB`; measured slower on an H100
+            at 1e6 unknowns, 0.62 against 0.35 ms a Jacobi iteration: docs/performance.md).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
@@ -157,20 +162,35 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         backend = "warp" if A.device.is_cuda else "scipy"
     if backend != "warp" and A.device.is_cuda:
         raise ValueError(f"backend {backend!r} runs on the CPU only; use 'warp' or 'auto' on {A.device}")
+    if krylov not in KRYLOV:
+        raise ValueError(f"krylov must be one of {KRYLOV}; got {krylov!r}")
     if preconditioner is not None and preconditioner.shape != A.shape:
         raise ValueError(f"preconditioner is built for a {preconditioner.shape} matrix; A is {A.shape}")
     if backend == "warp":
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         goal = max(tol * bn, atol)
-        if preconditioner is None or not preconditioner.host:
+        if krylov == "fused" and (preconditioner is None or not preconditioner.host):
             return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
-        # a SciPy multigrid hierarchy (CPU device) as the M of Warp's own BiCGSTAB
+        amg = preconditioner is not None
+        M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
+        # on CUDA the whole loop is one captured graph with a device-side convergence test
+        # (a conditional node, check_every=0): one Python pass over an iteration's launches and
+        # no host sync per iteration, the products in SELL-32 (SellMatrix); else the host tests
+        # every iteration (a multigrid iteration costs ~10 Jacobi ones and ~5-10 of them
+        # converge) or every 10th (Jacobi)
+        on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
+        check_every = 0 if on_device else (1 if amg else 10)
+        op = sell_operator(A) if A.device.is_cuda else A
         total = 0
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
-            iters, _, _ = wpl.bicgstab(A, b, x, tol=tol, atol=atol, maxiter=maxiter, M=preconditioner.operator(), check_every=1)
-            total += int(iters)
-            r = wp.clone(b)
-            wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
+            iters, _, _ = wpl.bicgstab(op, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
+            total += int(iters.numpy()[0]) if on_device else int(iters)
+            r = wp.empty_like(b)
+            if op is A:
+                wp.copy(r, b)
+                wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x
+            else:
+                op.matvec(x, b, r, -1.0, 1.0)  # the same, with the loop's SELL-32 product
             rn = float(np.sqrt(wp.utils.array_inner(r, r)))
             res = rn / bn if bn > 0 else rn
             if rn <= goal * 1.01 or not np.isfinite(res):
