@@ -91,3 +91,15 @@ def test_bad_arguments_are_named(ppe):
         FusedBiCGSTAB(SellMatrix(A))
     with pytest.raises(ValueError, match="atol must be >= 0"):
         FusedBiCGSTAB(SellMatrix(A), dinv=_arr(dinv)).solve(_arr(np.ones(A.nrow)), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), atol=-1.0, maxiter=1)
+
+
+@pytest.mark.parametrize("backend", ["scipy", "warp"])
+def test_a_non_finite_right_hand_side_returns_at_once_not_converged(ppe, backend):
+    """A NaN in b (e.g. a broken divergence) must not start the loop: on CUDA the device loop would
+    run to its iteration cap; the caller turns the report into a FloatingPointError."""
+    _, A, _, b, _ = ppe
+    bad = b.copy()
+    bad[5] = np.nan
+    x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+    rep = solve(A, _arr(bad), x, backend=backend, tol=TOL)
+    assert not rep.converged and rep.iterations == 0 and np.isnan(rep.residual)

@@ -26,6 +26,10 @@ __all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
 BACKENDS = ("auto", "warp", "scipy", "direct")
 KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
 RESTARTS = 2  #: Krylov restarts from the current iterate while the true residual is above tol
+#: default iteration cap of the "warp" backend's loop (10 n elsewhere): on CUDA the loop runs on
+#: the device and stops only at convergence or the cap (a non-converging PPE at 1e6 unknowns would
+#: run 1e7 iterations, about an hour); Jacobi needs ~1500 there, the multigrid cycle ~10
+DEVICE_MAXITER = 20000
 
 
 @dataclass
@@ -139,11 +143,12 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             ``"direct"`` (SciPy SuperLU, CPU only; small systems and tests), or ``"auto"``
             (warp on CUDA, scipy on the CPU).
         tol: relative residual tolerance, > 0.
-        maxiter: iteration cap (default 10 * n).
+        maxiter: iteration cap (default 10 * n; for ``"warp"`` at most DEVICE_MAXITER).
         atol: absolute floor on ||b - A x|| (>= 0, units of b): the solve has converged when
             ||b - A x|| <= max(tol ||b||, atol). A right-hand side that is itself round-off (an
             exactly divergence-free predictor) cannot be met to a relative tol; the caller states
             what residual is round-off for its equation.
+            A right-hand side with a non-finite entry returns at once, not converged (residual NaN).
         preconditioner: None (Jacobi) or a :class:`warp_lsmps.multigrid.AggregationAMG` built on
             A (its V-cycle is the ``M`` of either BiCGSTAB); ignored by ``"direct"``.
         krylov: the "warp" backend's BiCGSTAB: ``"warp"`` (``warp.optim.linear``, the default)
@@ -157,6 +162,7 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
     if not (atol >= 0):
         raise ValueError(f"atol must be >= 0; got {atol!r}")
     n = A.nrow
+    default_maxiter = maxiter is None
     maxiter = 10 * n if maxiter is None else int(maxiter)
     if backend == "auto":
         backend = "warp" if A.device.is_cuda else "scipy"
@@ -168,6 +174,10 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         raise ValueError(f"preconditioner is built for a {preconditioner.shape} matrix; A is {A.shape}")
     if backend == "warp":
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
+        if not np.isfinite(bn):  # nothing to iterate on (the device loop would run to maxiter)
+            return SolveReport("warp", 0, float("nan"), False)
+        if default_maxiter:  # the device loop cannot be stopped from the host: bound it
+            maxiter = min(maxiter, DEVICE_MAXITER)
         goal = max(tol * bn, atol)
         if krylov == "fused" and (preconditioner is None or not preconditioner.host):
             return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
@@ -203,6 +213,8 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         xx[:] = 0.0
         return SolveReport(backend, 0, 0.0, True)
     bn = float(np.linalg.norm(bb))
+    if not np.isfinite(bn):
+        return SolveReport(backend, 0, float("nan"), False)
     goal = max(tol * bn, atol)
     if backend == "direct":
         xx[:] = spla.spsolve(S.tocsc(), bb)
