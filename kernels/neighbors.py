@@ -487,3 +487,12 @@ def polish_hole_centres(
         best_r = wp.float64(0.0)  # in the open beside the cloud (a hull circumcircle, the probe cells' edge)
     centre[k] = best
     centre_clearance[k] = best_r
+
+
+@wp.kernel
+def pad_to_vec3(x: wp.array(dtype=wp.vec2d), out: wp.array(dtype=wp.vec3d)):
+    """(x, y) -> (x, y, 0): planar / meridional points as the hash grid's vec3d (uploaded as
+    vec2d, two thirds of the bytes)."""
+    i = wp.tid()
+    p = x[i]
+    out[i] = wp.vec3d(p[0], p[1], wp.float64(0.0))

@@ -121,5 +121,13 @@ def test_close_pairs_and_empty_discs_grid_equals_kdtree(device):
     m_grid = empty_discs(x, at, 2 * r, device, method="grid")
     m_tree = empty_discs(x, at, 2 * r, device, method="kdtree")
     assert 0 < m_tree.sum() < len(at) and np.array_equal(m_grid, m_tree)
+    # the points uploaded once (device_points) and reused by both queries: the same answers
+    from warp_lsmps.neighbors import device_points
+
+    xd = device_points(x, device, method="grid")
+    assert np.array_equal(xd.numpy(), np.column_stack([x, np.zeros(len(x))]))
+    assert np.array_equal(close_pair_drops(x, r, device, method="grid", x_device=xd), tree)
+    assert np.array_equal(empty_discs(x, at, 2 * r, device, method="grid", x_device=xd), m_tree)
+    assert device_points(x, "cpu", method="kdtree") is None
     with pytest.raises(ValueError, match="method"):
         close_pair_drops(x, r, device, method="brute")

@@ -69,7 +69,8 @@ def check_step(sim, dt: float, velocity: np.ndarray, displacement: np.ndarray) -
         raise FloatingPointError(f"{_where(sim)}: non-finite {', '.join(bad)}; the state of t = {sim.time:.6g} s is kept")
     if len(velocity) == 0:
         return
-    umax = float(np.max(np.linalg.norm(np.asarray(velocity)[:, :2], axis=1)))
+    v = np.asarray(velocity)
+    umax = float(np.sqrt(np.max(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])))  # max |u_plane|, one pass (the same number)
     courant = umax * dt / sim.l0
     limit = courant_limit(sim.cfl)
     if not courant <= limit:

@@ -175,24 +175,38 @@ def _search_for(search, radius: float, x: np.ndarray, device) -> "NeighborSearch
 
 
 def _vec3(x: np.ndarray, device) -> wp.array:
-    x = np.asarray(x, dtype=np.float64)
-    return wp.array(np.column_stack([x, np.zeros(len(x))]) if x.shape[1] == 2 else x, dtype=wp.vec3d, device=device)
+    """Host points (n, 2) or (n, 3) [m] as ``wp.vec3d`` on ``device``; 2D points travel as vec2d
+    and get their zero z on the device (no (n, 3) host copy)."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.shape[1] != 2:
+        return wp.array(x, dtype=wp.vec3d, device=device)
+    out = wp.empty(len(x), dtype=wp.vec3d, device=device)
+    if len(x):
+        wp.launch(kn.pad_to_vec3, len(x), inputs=[wp.array(x, dtype=wp.vec2d, device=device)], outputs=[out], device=device)
+    return out
 
 
-def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None) -> np.ndarray:
+def device_points(x: np.ndarray, device, method: str = "auto") -> wp.array | None:
+    """x as the ``wp.vec3d`` the grid queries take, for several queries on the same points, or
+    None where ``method`` resolves to the k-d tree (the CPU's default)."""
+    return _vec3(x, device) if len(x) and _use_grid(device, method) else None
+
+
+def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None, x_device: wp.array | None = None) -> np.ndarray:
     """Sorted indices of the later point of every pair closer than ``radius`` [m] (particle deletion,
     METHOD.md §4.7): i is listed when some j < i lies within the radius.
 
     ``method``: ``"grid"`` (the device hash grid, pairs with d < radius; the default on CUDA, no
     host search), ``"kdtree"`` (SciPy, d <= radius; the default on the CPU, where it is faster), or
     ``"auto"``. The two differ only for a pair at exactly the radius. ``search``: a
-    :class:`NeighborSearch` of this radius to reuse (its hash grid is kept between calls)."""
+    :class:`NeighborSearch` of this radius to reuse (its hash grid is kept between calls).
+    ``x_device``: x already on the device as ``wp.vec3d`` (:func:`device_points`; grid method only)."""
     if len(x) < 2:
         return np.zeros(0, dtype=np.int64)
     if not _use_grid(device, method):
         pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
         return np.unique(pairs.max(axis=1)) if len(pairs) else np.zeros(0, dtype=np.int64)
-    nl = _search_for(search, radius, x, device).build(_vec3(x, device))
+    nl = _search_for(search, radius, x, device).build(_vec3(x, device) if x_device is None else x_device)
     if nl.nnz == 0:
         return np.zeros(0, dtype=np.int64)
     off, idx = nl.offsets.numpy(), nl.indices.numpy()[: nl.nnz]
@@ -200,14 +214,14 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     return np.unique(row[idx < row])
 
 
-def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None) -> np.ndarray:
+def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None, x_device: wp.array | None = None) -> np.ndarray:
     """Mask of the points ``at`` with no point of ``x`` within ``radius`` [m] (particle insertion,
-    METHOD.md §4.7). ``method`` and ``search`` as in :func:`close_pair_drops` (grid: none with
-    d < radius; k-d tree: nearest distance > radius)."""
+    METHOD.md §4.7). ``method``, ``search`` and ``x_device`` as in :func:`close_pair_drops` (grid:
+    none with d < radius; k-d tree: nearest distance > radius)."""
     if len(at) == 0 or len(x) == 0:
         return np.ones(len(at), dtype=bool)
     if not _use_grid(device, method):
         dist, _ = cKDTree(x).query(at)
         return dist > radius
-    nl = _search_for(search, radius, x, device).build(_vec3(x, device), _vec3(at, device))
+    nl = _search_for(search, radius, x, device).build(_vec3(x, device) if x_device is None else x_device, _vec3(at, device))
     return np.diff(nl.offsets.numpy()) == 0

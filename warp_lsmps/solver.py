@@ -38,7 +38,7 @@ from .holes import HoleSearch
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
-from .neighbors import NeighborSearch, close_pair_drops, empty_discs
+from .neighbors import NeighborSearch, close_pair_drops, device_points, empty_discs
 from .phases import PhaseClock
 from .displacement import device_displacement
 from .pressure import PressureSystem
@@ -1072,9 +1072,13 @@ class Simulation:
             return [zero, zero], zero
         d_n, g_phi = data
         ns = len(g_phi)
-        out = np.zeros((3, npts))
-        out[0, nf : nf + ns], out[1, nf : nf + ns], out[2, nf : nf + ns] = d_n[:, 0], d_n[:, 1], g_phi
-        return [self._array(out[0]), self._array(out[1])], self._array(out[2])
+        out = []
+        for col in (d_n[:, 0], d_n[:, 1], g_phi):  # zero on the device, the ns surface values uploaded
+            a = wp.zeros(npts, dtype=wp.float64, device=self.device)
+            if ns:
+                wp.copy(a, self._array(col), dest_offset=nf, count=ns)
+            out.append(a)
+        return out[:2], out[2]
 
     def _swirl_neumann_terms(self) -> tuple:
         """The surface nodes' swirl Neumann data as g_u = gain u_theta + offset_u and
@@ -1560,8 +1564,10 @@ class Simulation:
             # strain at the stagnation points of a Taylor-Green vortex: shifting must part them)
             return
         l0 = self.l0
-        drop = close_pair_drops(self.x, 0.5 * l0, self.device, search=self._pair_search)
+        x_dev = device_points(self.x, self.device)  # uploaded once for both proximity queries (None on the CPU: k-d tree)
+        drop = close_pair_drops(self.x, 0.5 * l0, self.device, search=self._pair_search, x_device=x_dev)
         if len(drop):
+            x_dev = None  # the points changed
             keep = np.ones(len(self.x), dtype=bool)
             keep[drop] = False
             self.x, self.u, self.w, self.p = self.x[keep], self.u[keep], self.w[keep], self.p[keep]
@@ -1571,7 +1577,7 @@ class Simulation:
         normals, _ = self._surface_geometry()
         free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
-        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device, search=self._disc_search)]
+        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device, search=self._disc_search, x_device=x_dev)]
         if HOLE_RADIUS is not None and self.steps % HOLE_EVERY == 0:  # holes inside the liquid, largest first
             cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
         if self.axisymmetric:
