@@ -113,6 +113,14 @@ def wrap_periodic(points: np.ndarray, periodic) -> np.ndarray:
     return out
 
 
+def _as_vec3(a: np.ndarray, device) -> wp.array:
+    """(N, 2) or (N, 3) host points as ``wp.vec3d`` (2D ones padded with z = 0 on the device:
+    two thirds of the bytes travel, and no (N, 3) host copy is made)."""
+    from .neighbors import _vec3
+
+    return _vec3(a, device)
+
+
 def make_cloud(
     points: np.ndarray,
     geometry: str,
@@ -135,20 +143,15 @@ def make_cloud(
             images of :func:`periodic_images` (planar and 3D only).
     """
     n, dim = points.shape
-    x = np.zeros((n, 3))
-    x[:, :dim] = points
-    nrm = np.zeros((n, 3))
-    if normals is not None:
-        nrm[:, :dim] = normals
+    x = np.asarray(points, dtype=np.float64)
+    nrm = np.zeros((n, dim)) if normals is None else np.asarray(normals, dtype=np.float64)
     kind = np.full(n, PointKind.FLUID, dtype=np.int32) if kinds is None else np.asarray(kinds, dtype=np.int32)
     source = np.arange(n, dtype=np.int32)
     if periodic is not None and any(b is not None for b in periodic):
         if geometry == "axisymmetric":
             raise ValueError("periodic images need parity +1 for every field, so they are not available in axisymmetric clouds")
         img, isrc = periodic_images(points, periodic, re)
-        gx = np.zeros((len(img), 3))
-        gx[:, :dim] = img
-        x = np.vstack([x, gx])
+        x = np.vstack([x, np.asarray(img, dtype=np.float64).reshape(-1, dim)])
         nrm = np.vstack([nrm, nrm[isrc]])
         kind = np.concatenate([kind, np.full(isrc.size, PointKind.GHOST, dtype=np.int32)])
         source = np.concatenate([source, isrc])
@@ -163,10 +166,10 @@ def make_cloud(
         kind = np.concatenate([kind, np.full(g.size, PointKind.GHOST, dtype=np.int32)])
         source = np.concatenate([source, g.astype(np.int32)])
     return Cloud(
-        x=wp.array(x, dtype=wp.vec3d, device=device),
+        x=_as_vec3(x, device),
         source=wp.array(source, dtype=wp.int32, device=device),
         kind=wp.array(kind, dtype=wp.int32, device=device),
-        normal=wp.array(nrm, dtype=wp.vec3d, device=device),
+        normal=_as_vec3(nrm, device),
         n_real=n,
         dim=3 if geometry == "3d" else 2,
         source_host=source,
