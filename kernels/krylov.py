@@ -14,9 +14,10 @@ condition is copied to the int32 array ``condition`` that the conditional graph 
 
 import warp as wp
 
+from .multigrid import sell_accumulate
+
 wp.set_module_options({"enable_backward": False})
 
-SELL_C = wp.constant(32)
 REDUCE_WIDTH = wp.constant(256)  #: partial sums after the first fold
 
 RHO = wp.constant(0)
@@ -30,16 +31,8 @@ N_SCALARS = 8
 
 @wp.func
 def sell_row(slice_offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), i: int):
-    """(A x)_i with A in SELL-32 (the sum in the CSR row order, as kernels/multigrid.py)."""
-    s = i / SELL_C
-    lane = i - s * SELL_C
-    base = slice_offsets[s]
-    slots = (slice_offsets[s + 1] - base) / SELL_C
-    acc = wp.float64(0.0)
-    for k in range(slots):
-        at = base + k * SELL_C + lane
-        acc += values[at] * x[columns[at]]
-    return acc
+    """(A x)_i with A in SELL-32 (kernels/multigrid.py's row sum)."""
+    return sell_accumulate(slice_offsets, columns, values, x, i, wp.float64(0.0), wp.float64(1.0))
 
 
 @wp.kernel

@@ -215,6 +215,23 @@ def sell_fill(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int3
             sell_values[at] = wp.float64(0.0)
 
 
+@wp.func
+def sell_accumulate(
+    slice_offsets: wp.array(dtype=wp.int32), sell_columns: wp.array(dtype=wp.int32), sell_values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64), i: int, acc: wp.float64, sign: wp.float64,
+):  # fmt: skip
+    """acc + sign (A x)_i, A in SELL-32, the row's terms added to acc one by one in the CSR order
+    (sign -1 gives acc - a_ij x_j exactly: the negation is exact)."""
+    s = i / SELL_C
+    lane = i - s * SELL_C
+    base = slice_offsets[s]
+    slots = (slice_offsets[s + 1] - base) / SELL_C
+    for k in range(slots):
+        at = base + k * SELL_C + lane
+        acc += sign * sell_values[at] * x[sell_columns[at]]
+    return acc
+
+
 @wp.kernel
 def sell_matvec_combine(
     slice_offsets: wp.array(dtype=wp.int32),
@@ -228,14 +245,7 @@ def sell_matvec_combine(
 ):
     """z = alpha A x + beta y with A in SELL-32 (z may be y, not x)."""
     i = wp.tid()
-    s = i / SELL_C
-    lane = i - s * SELL_C
-    base = slice_offsets[s]
-    slots = (slice_offsets[s + 1] - base) / SELL_C
-    acc = wp.float64(0.0)
-    for k in range(slots):
-        at = base + k * SELL_C + lane
-        acc += sell_values[at] * x[sell_columns[at]]
+    acc = sell_accumulate(slice_offsets, sell_columns, sell_values, x, i, wp.float64(0.0), wp.float64(1.0))
     if beta == wp.float64(0.0):
         z[i] = alpha * acc
     else:
@@ -255,14 +265,7 @@ def sell_jacobi_sweep(
 ):
     """x_out = x + w D^-1 (r - A x), A in SELL-32: one damped-Jacobi sweep (x_out distinct from x)."""
     i = wp.tid()
-    s = i / SELL_C
-    lane = i - s * SELL_C
-    base = slice_offsets[s]
-    slots = (slice_offsets[s + 1] - base) / SELL_C
-    acc = r[i]
-    for k in range(slots):
-        at = base + k * SELL_C + lane
-        acc -= sell_values[at] * x[sell_columns[at]]
+    acc = sell_accumulate(slice_offsets, sell_columns, sell_values, x, i, r[i], wp.float64(-1.0))
     x_out[i] = x[i] + weight * dinv[i] * acc
 
 
@@ -270,12 +273,4 @@ def sell_jacobi_sweep(
 def sell_residual(slice_offsets: wp.array(dtype=wp.int32), sell_columns: wp.array(dtype=wp.int32), sell_values: wp.array(dtype=wp.float64), r: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), t: wp.array(dtype=wp.float64)):
     """t = r - A x, A in SELL-32."""
     i = wp.tid()
-    s = i / SELL_C
-    lane = i - s * SELL_C
-    base = slice_offsets[s]
-    slots = (slice_offsets[s + 1] - base) / SELL_C
-    acc = r[i]
-    for k in range(slots):
-        at = base + k * SELL_C + lane
-        acc -= sell_values[at] * x[sell_columns[at]]
-    t[i] = acc
+    t[i] = sell_accumulate(slice_offsets, sell_columns, sell_values, x, i, r[i], wp.float64(-1.0))

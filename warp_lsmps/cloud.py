@@ -15,6 +15,8 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
+from .neighbors import as_vec3d
+
 __all__ = ["PointKind", "Cloud", "make_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
 
 GEOMETRIES = ("planar", "axisymmetric", "3d")
@@ -113,14 +115,6 @@ def wrap_periodic(points: np.ndarray, periodic) -> np.ndarray:
     return out
 
 
-def _as_vec3(a: np.ndarray, device) -> wp.array:
-    """(N, 2) or (N, 3) host points as ``wp.vec3d`` (2D ones padded with z = 0 on the device:
-    two thirds of the bytes travel, and no (N, 3) host copy is made)."""
-    from .neighbors import _vec3
-
-    return _vec3(a, device)
-
-
 def make_cloud(
     points: np.ndarray,
     geometry: str,
@@ -166,10 +160,10 @@ def make_cloud(
         kind = np.concatenate([kind, np.full(g.size, PointKind.GHOST, dtype=np.int32)])
         source = np.concatenate([source, g.astype(np.int32)])
     return Cloud(
-        x=_as_vec3(x, device),
+        x=as_vec3d(x, device),
         source=wp.array(source, dtype=wp.int32, device=device),
         kind=wp.array(kind, dtype=wp.int32, device=device),
-        normal=_as_vec3(nrm, device),
+        normal=as_vec3d(nrm, device),
         n_real=n,
         dim=3 if geometry == "3d" else 2,
         source_host=source,

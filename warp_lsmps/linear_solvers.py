@@ -107,7 +107,8 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
     above the goal ||b - A x|| <= goal (at most RESTARTS times)."""
     from .krylov import FusedBiCGSTAB  # krylov builds on SellMatrix: imported here, not at the top
 
-    sell = SellMatrix(A)
+    sell = preconditioner.fine_sell if preconditioner is not None else None
+    sell = sell if sell is not None else SellMatrix(A)
     dinv = None
     if preconditioner is None:
         dinv = wp.empty(A.nrow, dtype=wp.float64, device=A.device)
@@ -190,12 +191,15 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         # converge) or every 10th (Jacobi)
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         check_every = 0 if on_device else (1 if amg else 10)
-        op = sell_operator(A) if A.device.is_cuda else A
+        op = A
+        if A.device.is_cuda:  # the multigrid's own SELL copy of A where it has one
+            sell = preconditioner.fine_sell if amg else None
+            op = (sell if sell is not None else SellMatrix(A)).operator()
         total = 0
+        r = wp.empty_like(b)
         for _ in range(1 + RESTARTS):  # restart from the current iterate, as on the CPU path
             iters, _, _ = wpl.bicgstab(op, b, x, tol=tol, atol=atol, maxiter=maxiter, M=M, check_every=check_every)
             total += int(iters.numpy()[0]) if on_device else int(iters)
-            r = wp.empty_like(b)
             if op is A:
                 wp.copy(r, b)
                 wps.bsr_mv(A, x, r, alpha=-1.0, beta=1.0)  # r = b - A x

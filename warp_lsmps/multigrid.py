@@ -249,6 +249,12 @@ class AggregationAMG:
             self._out = wp.zeros(self.shape[0], dtype=wp.float64, device=self.device)
 
     @property
+    def fine_sell(self):
+        """The SELL-32 copy of A that the Warp cycle's finest sweeps use (None for a SciPy
+        hierarchy or a single dense level): the Krylov loop's products reuse it."""
+        return None if self.host else self.levels[0].sell
+
+    @property
     def sizes(self) -> list:
         """Unknowns per level, finest first."""
         return [L.A.shape[0] for L in self.levels]

@@ -174,7 +174,7 @@ def _search_for(search, radius: float, x: np.ndarray, device) -> "NeighborSearch
     return NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device)
 
 
-def _vec3(x: np.ndarray, device) -> wp.array:
+def as_vec3d(x: np.ndarray, device) -> wp.array:
     """Host points (n, 2) or (n, 3) [m] as ``wp.vec3d`` on ``device``; 2D points travel as vec2d
     and get their zero z on the device (no (n, 3) host copy)."""
     x = np.ascontiguousarray(x, dtype=np.float64)
@@ -189,7 +189,7 @@ def _vec3(x: np.ndarray, device) -> wp.array:
 def device_points(x: np.ndarray, device, method: str = "auto") -> wp.array | None:
     """x as the ``wp.vec3d`` the grid queries take, for several queries on the same points, or
     None where ``method`` resolves to the k-d tree (the CPU's default)."""
-    return _vec3(x, device) if len(x) and _use_grid(device, method) else None
+    return as_vec3d(x, device) if len(x) and _use_grid(device, method) else None
 
 
 def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None, x_device: wp.array | None = None) -> np.ndarray:
@@ -206,7 +206,7 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     if not _use_grid(device, method):
         pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
         return np.unique(pairs.max(axis=1)) if len(pairs) else np.zeros(0, dtype=np.int64)
-    nl = _search_for(search, radius, x, device).build(_vec3(x, device) if x_device is None else x_device)
+    nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device)
     if nl.nnz == 0:
         return np.zeros(0, dtype=np.int64)
     off, idx = nl.offsets.numpy(), nl.indices.numpy()[: nl.nnz]
@@ -223,5 +223,5 @@ def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, me
     if not _use_grid(device, method):
         dist, _ = cKDTree(x).query(at)
         return dist > radius
-    nl = _search_for(search, radius, x, device).build(_vec3(x, device) if x_device is None else x_device, _vec3(at, device))
+    nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device, as_vec3d(at, device))
     return np.diff(nl.offsets.numpy()) == 0

@@ -73,10 +73,10 @@ PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off i
 #: (METHOD.md §2.4: t_rr, t_tt, t_zz, t_rt even; t_rz, t_tz odd). Planar: the upper 2x2 block
 #: (tau_zz of a planar flow only relaxes from 0, so it stays 0 and is not carried).
 STRESS_COMPONENTS = {"planar": ((0, 0), (0, 1), (1, 1)), "axisymmetric": ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))}
-#: the carried component (its index in STRESS_COMPONENTS; the last index: zero) of each of the nine
-#: entries of the symmetric 3x3 stress, row-major
+#: the carried component (its index in STRESS_COMPONENTS; -1: none, the entry is zero) of each of
+#: the nine entries of the symmetric 3x3 stress, row-major
 _SYMMETRIC_ENTRY = {
-    geo: np.array([next((c for c, ij in enumerate(comps) if ij in ((i, j), (j, i))), len(comps)) for i in range(3) for j in range(3)])
+    geo: np.array([next((c for c, ij in enumerate(comps) if ij in ((i, j), (j, i))), -1) for i in range(3) for j in range(3)], dtype=np.int32)
     for geo, comps in STRESS_COMPONENTS.items()
 }
 STRESS_PARITY = {"planar": (1.0, 1.0, 1.0), "axisymmetric": (1.0, 1.0, -1.0, 1.0, -1.0, 1.0)}
@@ -1188,7 +1188,7 @@ class Simulation:
 
     def _stress_matrices(self, columns: list, n: int) -> np.ndarray:
         """(n, 3, 3) symmetric matrices from one column per carried component (the columns stacked
-        with a zero row, then one gather into the nine entries: a copy, as the entry-wise fill was)."""
+        with a zero row last, which the entries -1 pick, then one gather into the nine entries)."""
         comps = STRESS_COMPONENTS[self.case.geometry]
         stack = np.empty((len(comps) + 1, n))
         for c, col in enumerate(columns):
@@ -1202,7 +1202,6 @@ class Simulation:
         :meth:`_stress_matrices`, gathered in a kernel instead of on the host)."""
         out = wp.empty(n, dtype=wp.mat33d, device=self.device)
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
-        entry = np.where(entry < len(STRESS_COMPONENTS[self.case.geometry]), entry, -1).astype(np.int32)
         if n:
             wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, wp.array(entry, dtype=wp.int32, device=self.device), d], outputs=[out], device=self.device)
         return out
@@ -1334,7 +1333,6 @@ class Simulation:
             wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[cols[c]], device=self.device)
         tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
-        entry = np.where(entry < len(T), entry, -1).astype(np.int32)
         if nf:
             wp.launch(kst.symmetric_from_components, nf, inputs=[cols, wp.array(entry, dtype=wp.int32, device=self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
