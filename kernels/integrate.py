@@ -175,6 +175,27 @@ def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[
 # ---------------------------------------------------------------- displacement: distance to the surface mesh (METHOD.md §4.7)
 
 
+@wp.func
+def _segment_d2(p: wp.vec2d, a: wp.vec2d, t: wp.vec2d, length2: wp.float64):
+    """(squared distance, normal-side offset components) of point p to the segment a -> a + t
+    (the arithmetic of ``warp_lsmps.surface.signed_distance``'s numpy path, in its order)."""
+    rx = p[0] - a[0]
+    ry = p[1] - a[1]
+    s = wp.clamp((rx * t[0] + ry * t[1]) / length2, wp.float64(0.0), wp.float64(1.0))
+    dx = rx - s * t[0]
+    dy = ry - s * t[1]
+    return wp.vec3d(dx * dx + dy * dy, dx, dy)
+
+
+@wp.func
+def _box_d2(p: wp.vec2d, lo: wp.vec2d, hi: wp.vec2d):
+    """Squared distance of p to the axis-aligned box [lo, hi] (0 inside): a lower bound of its
+    distance to anything in the box."""
+    ex = wp.max(wp.max(lo[0] - p[0], p[0] - hi[0]), wp.float64(0.0))
+    ey = wp.max(wp.max(lo[1] - p[1], p[1] - hi[1]), wp.float64(0.0))
+    return ex * ex + ey * ey
+
+
 @wp.kernel
 def polyline_distance(
     points: wp.array[wp.vec2d],
@@ -182,49 +203,56 @@ def polyline_distance(
     seg_t: wp.array[wp.vec2d],
     seg_n: wp.array[wp.vec2d],
     length2: wp.array[wp.float64],
-    candidates: wp.array2d[wp.int32],
-    n_candidates: wp.int32,
+    chunk_lo: wp.array[wp.vec2d],
+    chunk_hi: wp.array[wp.vec2d],
+    chunk: wp.int32,
     distance: wp.array[wp.float64],
     closest: wp.array[wp.int32],
 ):
     """Signed distance of point i to the closest segment k of a polyline (segment k from seg_a[k]
     to seg_a[k] + seg_t[k], outward normal seg_n[k], |seg_t|^2 = length2[k]): positive on the
-    normal's side (gas), negative on the liquid side; closest[i] = k.
+    normal's side (gas), negative on the liquid side; closest[i] = k, the lowest index of the
+    segments at the least squared distance: the exact result of measuring every segment.
 
-    With n_candidates > 0 only the segments candidates[i, 0..n_candidates-1] are measured (in that
-    order, the first of equal distances wins), otherwise every segment: the exact closest one.
-    The arithmetic is that of ``warp_lsmps.surface.signed_distance``'s numpy path, in its order,
-    (with every segment, squared distances are compared: the same closest segment up to ties
-    that the square root rounds together)."""
+    The segments come in consecutive chunks of ``chunk`` (chunk c: segments c chunk ..
+    (c + 1) chunk - 1), each with the bounding box [chunk_lo[c], chunk_hi[c]]. The chunk whose box
+    is nearest is measured first; every other chunk only if its box is not farther than the best
+    squared distance so far (no segment in it can be nearer). A polyline's consecutive segments
+    stay together, so a point measures ~2 n_seg / chunk boxes and a few chunks instead of n_seg
+    segments. Ties keep the lower index, so the visiting order does not change the result. A
+    non-finite point compares false everywhere: closest = -1."""
     i = wp.tid()
     p = points[i]
-    count = n_candidates
-    if n_candidates <= 0:
-        count = seg_a.shape[0]
+    n_seg = seg_a.shape[0]
+    n_chunks = chunk_lo.shape[0]
+    first = wp.int32(-1)
+    first_d2 = wp.float64(1.0e300)
+    for c in range(n_chunks):
+        b = _box_d2(p, chunk_lo[c], chunk_hi[c])
+        if b < first_d2:
+            first_d2 = b
+            first = wp.int32(c)
     best = wp.float64(1.0e300)
     best_k = wp.int32(-1)
     best_side = wp.float64(0.0)
-    for c in range(count):
-        k = c
-        if n_candidates > 0:
-            k = candidates[i, c]
-        a = seg_a[k]
-        t = seg_t[k]
-        rx = p[0] - a[0]
-        ry = p[1] - a[1]
-        s = wp.clamp((rx * t[0] + ry * t[1]) / length2[k], wp.float64(0.0), wp.float64(1.0))
-        dx = rx - s * t[0]
-        dy = ry - s * t[1]
-        d2 = dx * dx + dy * dy
-        key = d2  # every segment: compare squares (one square root per point, not per segment)
-        if n_candidates > 0:
-            key = wp.sqrt(d2)  # candidates: the numpy path's comparison, ties included
-        if key < best:
-            best = key
-            best_k = wp.int32(k)
-            best_side = dx * seg_n[k][0] + dy * seg_n[k][1]
-    if n_candidates <= 0:
-        best = wp.sqrt(best)
+    for step in range(n_chunks + 1):
+        c = first
+        if step > 0:
+            c = wp.int32(step - 1)
+            if c == first:
+                continue
+            if _box_d2(p, chunk_lo[c], chunk_hi[c]) > best:
+                continue
+        if c < 0:
+            continue
+        k_end = wp.min((c + 1) * chunk, n_seg)
+        for k in range(c * chunk, k_end):
+            r = _segment_d2(p, seg_a[k], seg_t[k], length2[k])
+            if r[0] < best or (r[0] == best and k < best_k):
+                best = r[0]
+                best_k = wp.int32(k)
+                best_side = r[1] * seg_n[k][0] + r[2] * seg_n[k][1]
+    best = wp.sqrt(best)
     if best_side > wp.float64(0.0):
         distance[i] = best
     else:

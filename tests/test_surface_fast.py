@@ -119,31 +119,44 @@ def _segment_distances(pts, nodes, closed):
     return d, np.column_stack([t[:, 1], -t[:, 0]]) / np.linalg.norm(t, axis=1)[:, None]
 
 
-@pytest.mark.parametrize("kind", ["curved", "folded", "zigzag", "closed", "nonuniform"])
-def test_signed_distance_kernel_matches_numpy(kind, device):
-    """The Warp kernel ``polyline_distance`` (``device=``): on the CPU it measures the same k-d tree
-    candidates in the same order and arithmetic as the numpy path, so the results are bit-for-bit
-    equal; on CUDA it measures every segment (the exact closest one), so the distance equals the
-    all-segments numpy path to round-off (1e-12 of the unit box: a few ulps of a difference of
-    O(1) coordinates, more than CUDA's fused multiply-adds can change) and the normal is that of a
-    segment at that distance (which one of several equidistant segments wins, e.g. the two beside
-    a node the point is closest to, depends on the last bit)."""
+@pytest.mark.parametrize("kind", ["curved", "folded", "zigzag", "closed", "nonuniform", "spiral"])
+def test_signed_distance_kernel_is_the_exact_closest_segment(kind, device):
+    """The Warp kernel ``polyline_distance`` (``device=``) prunes chunks of segments by their
+    bounding boxes, yet must find the exact closest of all segments, on the CPU and CUDA alike.
+    Reference: the all-segments numpy path (``candidates=0``). On the CPU the kernel's arithmetic
+    is numpy's, so |distance| is bit-for-bit the reference's (sqrt of the least square = least
+    sqrt); CUDA's fused multiply-adds move it by round-off, 1e-12 of the unit box (a few ulps of a
+    difference of O(1) coordinates). The normal is that of a segment at that distance: which of
+    several equidistant segments wins (the two beside a node that a point is closest to) depends
+    on the last bit. The spiral (2000 segments, a chunk of 44, points far outside and between its
+    turns) is where a wrong prune would show: most chunks lie within a few box widths of each
+    point."""
     rng = np.random.default_rng(11)
-    nodes = _polyline(rng, kind, 60)
+    if kind == "spiral":
+        th = np.linspace(0.0, 6 * np.pi, 2001)
+        nodes = np.column_stack([0.5 + 0.04 * th * np.cos(th), 0.5 + 0.04 * th * np.sin(th)])
+    else:
+        nodes = _polyline(rng, kind, 60)
     closed = kind == "closed"
     pts = _points(rng, nodes, 400)
     dist, normal = signed_distance(pts, nodes, closed=closed, device=device)
-    if not device.startswith("cuda"):
-        ref_d, ref_n = signed_distance(pts, nodes, closed=closed)
-        assert np.array_equal(dist, ref_d) and np.array_equal(normal, ref_n)
-        h = np.median(np.linalg.norm(np.diff(nodes, axis=0), axis=1))
-        assert np.array_equal(keep_inside(pts, nodes, 0.5 * h, closed=closed, device=device), keep_inside(pts, nodes, 0.5 * h, closed=closed))
-        return
-    ref_d, _ = signed_distance(pts, nodes, closed=closed, candidates=0)
-    assert np.allclose(dist, ref_d, rtol=0.0, atol=1e-12)
+    ref_d, ref_n = signed_distance(pts, nodes, closed=closed, candidates=0)
+    if device.startswith("cuda"):
+        assert np.allclose(dist, ref_d, rtol=0.0, atol=1e-12)
+    else:
+        assert np.array_equal(np.abs(dist), np.abs(ref_d))
     d_all, n_all = _segment_distances(pts, nodes, closed)
     tie = d_all <= d_all.min(axis=1, keepdims=True) + 1e-12
     assert all(np.any(np.all(np.isclose(n_all[tie[i]], normal[i], rtol=0.0, atol=1e-12), axis=1)) for i in range(len(pts)))
+    # the sign: the liquid side of the closest segment (ties: either segment at that distance
+    # puts a point off a node's bisector on the same side)
+    near_tie = tie.sum(axis=1) > 1
+    assert np.array_equal(np.sign(dist[~near_tie]), np.sign(ref_d[~near_tie]))
+    h = np.median(np.linalg.norm(np.diff(nodes, axis=0), axis=1))
+    push = keep_inside(pts, nodes, 0.5 * h, closed=closed, device=device)
+    close = ref_d > -0.5 * h
+    ref_push = np.where(close[:, None], -(ref_d + 0.5 * h)[:, None] * ref_n, 0.0)
+    assert np.allclose(push[~near_tie], ref_push[~near_tie], rtol=0.0, atol=1e-12)
 
 
 def test_signed_distance_kernel_reports_non_finite_points(device):

@@ -234,11 +234,12 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
     of smooth curvature (the thresholds of the solver's uses: 0.5 l0 and r_e). ``candidates=0``,
     or segments more than 4x longer than the median, measure against every segment.
 
-    ``device`` (a Warp device) measures in the kernel ``polyline_distance`` instead of numpy: on
-    the CPU with the same k-d tree candidates (the same result, about twice as fast), on CUDA
-    against every segment (the exact closest one; O(N Ns) is a few ms there at 1e6 points and
-    2e3 segments, cheaper than a candidate search on the host). Points with a non-finite
-    coordinate get a NaN distance and normal (the step's guards then stop the run).
+    ``device`` (a Warp device) measures in the kernel ``polyline_distance`` instead of numpy, on
+    the CPU and CUDA alike: the exact closest of all segments (``candidates`` is ignored), found
+    through bounding boxes of chunks of consecutive segments (about 2 sqrt(Ns) boxes and a few
+    chunks a point: at 1e5 points 6x faster on one CPU core than the k-d tree candidates).
+    Points with a non-finite coordinate get a NaN distance and normal (the step's guards then
+    stop the run).
 
     Returns:
         ``(distance (N,) [m], normal (N, 2))``. Without a polyline (fewer than 2 nodes: a closed
@@ -248,7 +249,7 @@ def signed_distance(points: np.ndarray, nodes: np.ndarray, *, closed: bool = Fal
         return np.full(len(points), -np.inf), np.zeros((len(points), 2))
     points = np.asarray(points, dtype=float)
     if device is not None:
-        return _signed_distance_kernel(points, nodes, closed, candidates, wp.get_device(device))
+        return _signed_distance_kernel(points, nodes, closed, wp.get_device(device))
     a, t, length2, seg_n = _segments(nodes, closed)
     nseg = len(a)
     seg = _candidate_segments(points, nodes, nseg, closed, candidates, length2)
@@ -279,37 +280,46 @@ def _segments(nodes: np.ndarray, closed: bool) -> tuple:
     return a, t, length2, np.column_stack([t[:, 1], -t[:, 0]]) / np.sqrt(length2)[:, None]
 
 
-def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: bool = False, candidates: int = 8) -> tuple:
-    """:func:`signed_distance` of device points (``wp.array[wp.vec2d]``) without a host round trip
-    on CUDA: ``(distance wp.array[float64], closest segment wp.array[int32], segment normals
-    wp.array[vec2d])``, all on the points' device (the normal of point i is normals[closest[i]];
-    closest = -1 for a non-finite point). On the CPU device the k-d tree candidates of the host
-    path are taken from the zero-copy view, so both give the results of ``signed_distance``.
+def _chunk_boxes(a: np.ndarray, t: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """(chunk size, lower corners, upper corners) of the bounding boxes of consecutive chunks of
+    segments (segment k from a[k] to a[k] + t[k]) for the kernel ``polyline_distance``: about
+    sqrt(n_seg) segments a chunk (what a point pays is ~2 boxes a chunk plus a few chunks'
+    segments). The boxes are widened by 1e-12 of the coordinates' scale, so that a box's distance
+    stays a lower bound of its segments' distances through the kernel's rounding."""
+    n = len(a)
+    chunk = max(8, int(np.sqrt(n)))
+    b = a + t
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    starts = np.arange(0, n, chunk)
+    lo, hi = np.minimum.reduceat(lo, starts, axis=0), np.maximum.reduceat(hi, starts, axis=0)
+    pad = 1e-12 * (float(np.max(np.abs(np.concatenate([lo, hi])))) + float(np.max(hi - lo)))
+    return chunk, lo - pad, hi + pad
+
+
+def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: bool = False) -> tuple:
+    """:func:`signed_distance` of device points (``wp.array[wp.vec2d]``) in the kernel
+    ``polyline_distance``, without a host round trip: ``(distance wp.array[float64], closest
+    segment wp.array[int32], segment normals wp.array[vec2d])``, all on the points' device (the
+    normal of point i is normals[closest[i]]; closest = -1 for a non-finite point). The closest
+    segment is the exact one of all segments (the lowest index of equal squared distances), found
+    through the bounding boxes of chunks of consecutive segments, on the CPU and CUDA alike.
     Needs a polyline (at least 2 nodes)."""
     device = points.device
     if len(nodes) < 2:
         raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
     a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
-    seg = None
-    if device.is_cpu and n:
-        host = points.numpy()
-        finite = np.all(np.isfinite(host), axis=1)
-        query = host if np.all(finite) else np.where(finite[:, None], host, 0.0)
-        seg = _candidate_segments(query, nodes, len(a), closed, candidates, length2)
-    cand = wp.array(np.ascontiguousarray(seg, dtype=np.int32), dtype=wp.int32, device=device) if seg is not None else wp.zeros((1, 1), dtype=wp.int32, device=device)
     vec = lambda v: wp.array(np.ascontiguousarray(v, dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
     normals = vec(seg_n)
     dist = wp.empty(n, dtype=wp.float64, device=device)
     closest = wp.empty(n, dtype=wp.int32, device=device)
     if n:
+        chunk, lo, hi = _chunk_boxes(a, t)
         wp.launch(
             kint.polyline_distance, n,
-            inputs=[points, vec(a), vec(t), normals, wp.array(length2, dtype=wp.float64, device=device), cand, 0 if seg is None else seg.shape[1]],
+            inputs=[points, vec(a), vec(t), normals, wp.array(length2, dtype=wp.float64, device=device), vec(lo), vec(hi), chunk],
             outputs=[dist, closest], device=device,
         )  # fmt: skip
-    if device.is_cpu and n:  # the k-d tree needed finite points: a non-finite one is lost, as on CUDA
-        closest.numpy()[~finite] = -1
     return dist, closest, normals
 
 
@@ -327,7 +337,7 @@ def _candidate_segments(points: np.ndarray, nodes: np.ndarray, nseg: int, closed
     return np.mod(seg, nseg) if closed else np.clip(seg, 0, nseg - 1)
 
 
-def _signed_distance_kernel(points, nodes, closed, candidates, device) -> tuple[np.ndarray, np.ndarray]:
+def _signed_distance_kernel(points, nodes, closed, device) -> tuple[np.ndarray, np.ndarray]:
     """:func:`signed_distance` through :func:`polyline_distance_device` on ``device``: host arrays,
     NaN distance and normal for a non-finite point."""
     n = len(points)
@@ -335,7 +345,7 @@ def _signed_distance_kernel(points, nodes, closed, candidates, device) -> tuple[
         return np.zeros(0), np.zeros((0, 2))
     finite = np.all(np.isfinite(points), axis=1)
     pts = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
-    dist, closest, normals = polyline_distance_device(pts, nodes, closed=closed, candidates=candidates)
+    dist, closest, normals = polyline_distance_device(pts, nodes, closed=closed)
     d, k = dist.numpy(), closest.numpy()
     lost = (k < 0) | ~finite  # a non-finite point: no distance compares smaller than the initial bound
     normal = normals.numpy()[np.maximum(k, 0)]
