@@ -12,7 +12,9 @@ import scipy.sparse.linalg as spla
 import warp as wp
 
 from warp_lsmps.krylov import FusedBiCGSTAB
-from warp_lsmps.linear_solvers import SellMatrix, scipy_view, solve
+import warp.sparse as wps
+
+from warp_lsmps.linear_solvers import ReplayedJacobiSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
 from warp_lsmps.multigrid import AggregationAMG
 
 from conftest import DEVICE
@@ -97,9 +99,104 @@ def test_bad_arguments_are_named(ppe):
 def test_a_non_finite_right_hand_side_returns_at_once_not_converged(ppe, backend):
     """A NaN in b (e.g. a broken divergence) must not start the loop: on CUDA the device loop would
     run to its iteration cap; the caller turns the report into a FloatingPointError."""
+    if backend == "scipy" and DEVICE.startswith("cuda"):
+        pytest.skip("the scipy backend runs on the CPU device only")
     _, A, _, b, _ = ppe
     bad = b.copy()
     bad[5] = np.nan
     x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
     rep = solve(A, _arr(bad), x, backend=backend, tol=TOL)
     assert not rep.converged and rep.iterations == 0 and np.isnan(rep.residual)
+
+
+def _perturbed(A, S, scale, seed, drop=0):
+    """A's pattern (less its last ``drop`` off-diagonal entries of row 0) with its values times
+    (1 + scale u), u uniform in [-1, 1]: the next step's matrix of the same system."""
+    T = S.tocoo()
+    keep = np.ones(T.nnz, dtype=bool)
+    if drop:
+        off = np.flatnonzero((T.row == 0) & (T.col != 0))
+        keep[off[-drop:]] = False
+    vals = T.data[keep] * (1.0 + scale * np.random.default_rng(seed).uniform(-1.0, 1.0, keep.sum()))
+    M = wps.bsr_zeros(A.nrow, A.ncol, wp.float64, device=DEVICE)
+    wps.bsr_set_from_triplets(M, wp.array(T.row[keep].astype(np.int32), device=DEVICE), wp.array(T.col[keep].astype(np.int32), device=DEVICE), _arr(vals), prune_numerical_zeros=False)
+    return M, scipy_view(M) if not DEVICE.startswith("cuda") else None
+
+
+def test_sell_matrix_reuses_its_buffers_where_the_entries_fit(ppe):
+    """SellMatrix(reuse=): the next matrix of the system overwrites the kept arrays in place (their
+    addresses are what a captured graph holds) and its product is a fresh SellMatrix's, bit for
+    bit; a matrix that outgrows them gets new ones."""
+    _, A, S, _, _ = ppe
+    first = SellMatrix(A, headroom=1.25)
+    assert first.columns.shape[0] >= 1.25 * first.padded_entries - 1
+    A2, _ = _perturbed(A, S, 1e-3, 1, drop=1)
+    again = SellMatrix(A2, reuse=first)
+    assert again.reused and again.columns.ptr == first.columns.ptr and again.slice_offsets.ptr == first.slice_offsets.ptr
+    x = _arr(np.random.default_rng(2).standard_normal(A.nrow))
+    y_kept, y_fresh = wp.zeros_like(x), wp.zeros_like(x)
+    again.matvec(x, y_kept, y_kept, 1.0, 0.0)
+    SellMatrix(A2).matvec(x, y_fresh, y_fresh, 1.0, 0.0)
+    assert np.array_equal(y_kept.numpy(), y_fresh.numpy())
+    tight = SellMatrix(A)  # no headroom: a matrix with one more entry in row 0's slice does not fit
+    T = S.tocoo()
+    extra = np.flatnonzero(S[0].toarray()[0] == 0)[0]
+    M = wps.bsr_zeros(A.nrow, A.ncol, wp.float64, device=DEVICE)
+    rows = np.concatenate([T.row, [0] * (1 + int(np.diff(S.indptr).max()))]).astype(np.int32)
+    cols = np.concatenate([T.col, np.arange(extra, extra + 1 + int(np.diff(S.indptr).max())) % A.ncol]).astype(np.int32)
+    wps.bsr_set_from_triplets(M, wp.array(rows, device=DEVICE), wp.array(cols, device=DEVICE), _arr(np.concatenate([T.data, np.full(len(rows) - T.nnz, 1e-3)])), prune_numerical_zeros=False)
+    grown = SellMatrix(M, reuse=tight)
+    assert not grown.reused and grown.padded_entries > tight.padded_entries
+
+
+def test_power_of_two_scale_meets_the_callers_test():
+    """The replayed solve's scale c = 2^k: the captured floor 1/c is the caller's atol rounded
+    down to a power of two (never looser, at most 2x stricter), or far below tol ||b|| without a
+    floor; None where c leaves float64's comfortable range."""
+    for atol, rel in [(1e-9, 1e-6), (3e-12, 1e-20), (1.0, 0.5), (0.7, 1e-3), (2.0**-30, 1.0)]:
+        c = _power_of_two_scale(atol, rel)
+        assert np.log2(c) == int(np.log2(c)) and atol / 2 < 1.0 / c <= atol
+    c = _power_of_two_scale(0.0, 1e-6)
+    assert 1.0 / c <= 1e-6 * 2.0**-20
+    assert _power_of_two_scale(0.0, 0.0) is None and _power_of_two_scale(1e-200, 1.0) is None
+
+
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
+def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
+    """ReplayedJacobiSolve: the first solve of a system captures, the next ones of the same size
+    replay the graph on the kept buffers, and each gives the unreplayed solve's x and iteration
+    count bit for bit (power-of-two scaling is exact; the floor here is below tol ||b||). A change
+    of size captures again; a dominant floor atol is met."""
+    _, A, S, b, _ = ppe
+    rng = np.random.default_rng(3)
+    replay = ReplayedJacobiSolve()
+    systems = [(A, b)] + [(_perturbed(A, S, 1e-3 * k, k, drop=k - 1)[0], b * (1 + 0.01 * rng.standard_normal(A.nrow))) for k in (1, 2)]
+    for k, (M, rhs) in enumerate(systems):
+        x0 = rng.standard_normal(A.nrow) * 1e-3
+        x_fresh, x_replay = _arr(x0), _arr(x0)
+        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14)
+        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, replay=replay)
+        assert kept.converged and fresh.converged and kept.iterations == fresh.iterations
+        assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
+        assert (replay.captures, replay.replays) == (1, k)
+    # a floor above tol ||b||: met by the true residual
+    floor = 1e-4 * np.linalg.norm(b)
+    x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+    rep = solve(A, _arr(b), x, tol=TOL, atol=floor, replay=replay)
+    true = np.linalg.norm(b - scipy_view_host(A) @ x.numpy())
+    assert rep.converged and true <= 1.01 * floor and replay.replays == 3
+    # another size: a new capture
+    n = A.nrow // 2
+    Sh = scipy_view_host(A)[:n, :n].tocsr()
+    H = wps.bsr_from_triplets(n, n, wp.array(Sh.tocoo().row.astype(np.int32), device=DEVICE), wp.array(Sh.tocoo().col.astype(np.int32), device=DEVICE), _arr(Sh.tocoo().data), prune_numerical_zeros=False)
+    x = wp.zeros(n, dtype=wp.float64, device=DEVICE)
+    rep = solve(H, _arr(b[:n]), x, tol=TOL, replay=replay)
+    assert rep.converged and replay.captures == 2
+
+
+def scipy_view_host(A):
+    """A as a SciPy CSR matrix on the host, from any device."""
+    import scipy.sparse as sp
+
+    nnz = A.nnz_sync()
+    return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: A.nrow + 1]), shape=A.shape)

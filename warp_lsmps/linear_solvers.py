@@ -21,7 +21,7 @@ import warp.sparse as wps
 from .kernels import krylov as kk
 from .kernels import multigrid as km
 
-__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view"]
+__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedJacobiSolve"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
 KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
@@ -69,18 +69,29 @@ class SellMatrix:
     sum each row in the CSR order, then exact zeros (the padding): the CSR kernel's bits. Building
     it costs one host sync (the padded size)."""
 
-    def __init__(self, A: wps.BsrMatrix):
+    def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0):
+        """``reuse``: a SellMatrix of a matrix with as many rows on the same device whose arrays
+        this one takes and overwrites where the new entries fit (the arrays keep their addresses,
+        so a CUDA graph captured on them stays valid; :attr:`reused` tells); ``headroom``: the
+        factor (>= 1) of spare entry slots a fresh allocation gets, so that later matrices of a
+        few more entries still fit."""
         self.shape, self.nrow, self.device = A.shape, A.nrow, A.device
         n, dev = A.nrow, A.device
         n_slices = (n + km.SELL_C - 1) // km.SELL_C
+        fits = reuse is not None and reuse.nrow == n and reuse.device == dev
         width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
-        self.slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
+        self.slice_offsets = reuse.slice_offsets if fits else wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
         if n_slices:
             wp.launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
             wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
         self.padded_entries = int(self.slice_offsets[n_slices:].numpy()[0])  #: stored slots, padding included
-        self.columns = wp.empty(max(self.padded_entries, 1), dtype=wp.int32, device=dev)
-        self.values = wp.empty(max(self.padded_entries, 1), dtype=wp.float64, device=dev)
+        self.reused = bool(fits and reuse.columns.shape[0] >= max(self.padded_entries, 1))
+        if self.reused:
+            self.columns, self.values = reuse.columns, reuse.values
+        else:
+            capacity = max(int(np.ceil(self.padded_entries * max(float(headroom), 1.0))), 1)
+            self.columns = wp.empty(capacity, dtype=wp.int32, device=dev)
+            self.values = wp.empty(capacity, dtype=wp.float64, device=dev)
         if n:
             wp.launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, self.slice_offsets], outputs=[self.columns, self.values], device=dev)
 
@@ -128,12 +139,109 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
     return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
 
 
+def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
+    """The scale c = 2^k of a replayed solve (:class:`ReplayedJacobiSolve`), whose captured
+    stopping test is ||c b - A c x|| <= max(1, tol ||c b||): for the caller's
+    ||b - A x|| <= max(atol, tol ||b||) it needs 1 / c <= atol (the floor, rounded to a power of
+    two: at most 2x stricter) or, without a floor (atol = 0), 1 / c far below tol ||b||
+    (``rel_goal``; 2^-20 of it). Scaling by a power of two is exact, so the iterates are the
+    unscaled ones times c, bit for bit. None where c would leave float64's comfortable range."""
+    target = goal_floor if goal_floor > 0 else rel_goal * 2.0**-20
+    if not (np.isfinite(target) and target > 0):
+        return None
+    k = int(np.ceil(-np.log2(target)))
+    if abs(k) > 400:
+        return None
+    c = 2.0**k
+    return c if 1.0 / c <= target else 2.0 * c
+
+
+class ReplayedJacobiSolve:
+    """The "warp" backend's Jacobi-preconditioned BiCGSTAB on CUDA with its loop captured once and
+    replayed (issue #6): the matrix (SELL-32), the inverse diagonal, b and x live in buffers of
+    this object that keep their addresses from solve to solve, so the CUDA graph of the whole
+    solve (``warp.optim.linear.BiCGSTAB`` with a device-side convergence test) stays valid and a
+    later solve is one graph launch instead of a capture (~5 ms of Python for a solve's launches
+    and the graph's instantiation, measured on W-B 6.25e-4) and a graph destruction.
+
+    The graph is captured again only when the system's size, the iteration cap or tol changes, or
+    the matrix outgrows its buffers (allocated with HEADROOM spare entry slots). The caller's
+    absolute floor ``atol`` varies from step to step; the captured test has the floor 1 and the
+    system is scaled by a power of two c (:func:`_power_of_two_scale`), exact in floating point:
+    the iterates are those of the unreplayed solve, and the floor is atol rounded down to a power
+    of two (at most 2x stricter). Use one object per kind of system (its buffers are that
+    system's); ``captures`` counts the captures, ``replays`` the replayed solves.
+    """
+
+    HEADROOM = 1.25
+
+    def __init__(self):
+        self._sell = None
+        self._graph = None
+        self._key = None
+        self.captures = 0
+        self.replays = 0
+
+    def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int) -> bool:
+        """Copy A into the kept SELL buffers (new ones where it does not fit); True where the
+        captured graph still applies."""
+        n, dev = A.nrow, A.device
+        self._sell = SellMatrix(A, reuse=self._sell, headroom=self.HEADROOM)
+        if self._key is None or self._key[0] != n or not self._sell.reused:
+            self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
+            self._b = wp.empty(n, dtype=wp.float64, device=dev)
+            self._x = wp.empty(n, dtype=wp.float64, device=dev)
+            self._graph = None
+        wp.launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
+        key = (n, float(tol), int(maxiter))
+        if key != self._key:
+            self._graph = None
+        self._key = key
+        return self._graph is not None
+
+    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, tol: float, atol: float, maxiter: int) -> SolveReport | None:
+        """As :func:`solve` with backend "warp" and Jacobi on CUDA (``bn`` = ||b||); None where the
+        system cannot be scaled (the caller then solves without the replay)."""
+        goal = max(tol * bn, atol)
+        c = _power_of_two_scale(atol, tol * bn)
+        if c is None or bn == 0.0 or A.nrow == 0:
+            return None
+        n, dev = A.nrow, A.device
+        warm = self._ready(A, tol, maxiter)
+        wp.launch(kk.scale_into, n, inputs=[b, wp.float64(c), self._b], device=dev)
+        wp.launch(kk.scale_into, n, inputs=[x, wp.float64(c), self._x], device=dev)
+        if warm:
+            self.replays += 1
+        else:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
+            self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=wpl.aslinearoperator(self._dinv), check_every=0)
+        r = wp.empty_like(self._b)
+        total = 0
+        for attempt in range(1 + RESTARTS):
+            if warm or attempt:
+                wp.capture_launch(self._graph)
+            else:
+                self._iters = self._state()[0]
+            total += int(self._iters.numpy()[0])
+            if self._graph is None:  # captured (not run) once the first solve is done; it starts from the x of its launch
+                with wp.ScopedCapture(device=dev) as capture:
+                    self._iters = self._state()[0]
+                self._graph = capture.graph
+                self.captures += 1
+            self._sell.matvec(self._x, self._b, r, -1.0, 1.0)  # the true residual of the scaled system
+            rn = float(np.sqrt(wp.utils.array_inner(r, r))) / c
+            res = rn / bn
+            if rn <= goal * 1.01 or not np.isfinite(res):
+                break
+        wp.launch(kk.scale_into, n, inputs=[self._x, wp.float64(1.0 / c), x], device=dev)
+        return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+
+
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     nb = np.linalg.norm(b)
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp") -> SolveReport:
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedJacobiSolve | None" = None) -> SolveReport:
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
@@ -155,6 +263,9 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         krylov: the "warp" backend's BiCGSTAB: ``"warp"`` (``warp.optim.linear``, the default)
             or ``"fused"`` (:class:`warp_lsmps.krylov.FusedBiCGSTAB`; measured slower on an H100
             at 1e6 unknowns, 0.62 against 0.35 ms a Jacobi iteration: docs/performance.md).
+        replay: a :class:`ReplayedJacobiSolve` that keeps this kind of system's buffers and
+            captured graph between calls: used by the "warp" backend with Jacobi (no
+            ``preconditioner``) and Warp's BiCGSTAB on CUDA, ignored elsewhere.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
@@ -183,13 +294,17 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         if krylov == "fused" and (preconditioner is None or not preconditioner.host):
             return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
         amg = preconditioner is not None
+        on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
+        if replay is not None and on_device and not amg and krylov == "warp":
+            report = replay.solve(A, b, x, bn=bn, tol=tol, atol=atol, maxiter=maxiter)
+            if report is not None:
+                return report
         M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
         # on CUDA the whole loop is one captured graph with a device-side convergence test
         # (a conditional node, check_every=0): one Python pass over an iteration's launches and
         # no host sync per iteration, the products in SELL-32 (SellMatrix); else the host tests
         # every iteration (a multigrid iteration costs ~10 Jacobi ones and ~5-10 of them
         # converge) or every 10th (Jacobi)
-        on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         check_every = 0 if on_device else (1 if amg else 10)
         op = A
         if A.device.is_cuda:  # the multigrid's own SELL copy of A where it has one

@@ -35,6 +35,7 @@ from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import check_state, check_step, escaped_particles
 from .holes import HoleSearch
+from .linear_solvers import ReplayedJacobiSolve
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
@@ -431,6 +432,7 @@ class Simulation:
         self.case = case
         self.device = resolve_device(device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
+        self._replays = {}  # the implicit viscous solves' kept buffers and CUDA graphs, per system (issue #6)
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
@@ -1016,7 +1018,7 @@ class Simulation:
             u, report = coupled_viscous_solve(L, extra, ue, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
         else:
             blocks, surface, surface_rhs = self._coupled_rows(visc, fit, nf, ns)
-            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner)
+            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
         return [u[:nf], u[nf:]], report
@@ -1127,6 +1129,13 @@ class Simulation:
         speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
         return PPE_ROUNDOFF * speed * np.sqrt(max(len(u_explicit), 1))
 
+    def _replay(self, system) -> ReplayedJacobiSolve | None:
+        """The kept solve of one implicit viscous system (a component c, or "coupled") on CUDA:
+        its buffers and captured graph serve every step (:class:`ReplayedJacobiSolve`)."""
+        if not wp.get_device(self.device).is_cuda:
+            return None
+        return self._replays.setdefault(system, ReplayedJacobiSolve())
+
     def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
         """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
         component (:meth:`_component_rows`); with the tangential stress balance the in-plane
@@ -1139,7 +1148,7 @@ class Simulation:
             u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=nu_dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
         else:
             vr, surface, surface_rhs = self._component_rows(stencil, fit, c, nf, ns)
-            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner)
+            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
         return u, report

@@ -387,13 +387,14 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto") -> tuple[np.ndarray, SolveReport]:
+def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None) -> tuple[np.ndarray, SolveReport]:
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
-    the solve report."""
+    the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedJacobiSolve` kept
+    for this kind of system between steps (used on CUDA where the cycle is not)."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
-    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg)
+    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
     return x.numpy(), report
