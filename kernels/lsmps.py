@@ -447,3 +447,46 @@ def rows_seeing(
         if marked[indices[k]] != 0:
             s = 1
     seen[i] = s
+
+
+@wp.kernel
+def type_b_values_into(
+    fitted: wp.array[vec6],
+    rows: wp.array[wp.int32],
+    use_rows: int,
+    offset: int,
+    out: wp.array[wp.float64],
+):
+    """out[offset + q] = the fitted value (entry 0) of type-B row k, q = rows[k] (use_rows) or k:
+    the surface nodes' entries of a field from its fit at the surface (METHOD.md §4.4)."""
+    k = wp.tid()
+    q = k
+    if use_rows != 0:
+        q = rows[k]
+    out[offset + q] = fitted[k][0]
+
+
+@wp.kernel
+def shepard_values_into(
+    starts: wp.array[wp.int32],
+    sources: wp.array[wp.int32],
+    weights: wp.array[wp.float64],
+    rows: wp.array[wp.int32],
+    f: wp.array[wp.float64],
+    offset: int,
+    out: wp.array[wp.float64],
+):
+    """out[offset + rows[k]] = sum_j w_kj f[s_kj], the Shepard average that replaces an
+    ill-conditioned fit (METHOD.md §1.6), its sources and weights in CSR form."""
+    k = wp.tid()
+    acc = wp.float64(0.0)
+    for j in range(starts[k], starts[k + 1]):
+        acc += weights[j] * f[sources[j]]
+    out[offset + rows[k]] = acc
+
+
+@wp.kernel
+def mark_indices(indices: wp.array[wp.int32], marked: wp.array[wp.int32]):
+    """marked[indices[k]] = 1 (the points whose roles differ from a base stencil's)."""
+    k = wp.tid()
+    marked[indices[k]] = 1

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from warp_lsmps import checkpoint
-from warp_lsmps.cases import couette, hydrostatic, rotating_cylinder
+from warp_lsmps.cases import couette, dam_break, hydrostatic, rotating_cylinder
 from warp_lsmps.solver import Simulation
 
 CASES = {  # name: (case, Simulation keyword arguments)
@@ -15,6 +15,8 @@ CASES = {  # name: (case, Simulation keyword arguments)
     "rotating_cylinder": (lambda: rotating_cylinder.make(l0=0.0125), {}),  # axisymmetric, swirl, Heun, damping
     "couette_oldroyd_b": (lambda: couette.make(coarse=True, lam=0.3), {}),  # closed domain, polymer stress
     "couette_implicit_viscosity": (lambda: couette.make(coarse=True), {"viscosity": "implicit"}),
+    # 3200 PPE unknowns: the multigrid preconditioner, whose hierarchy the run keeps across steps
+    "dam_break_multigrid": (lambda: dam_break.make(l0=0.146 / 40), {}),
 }
 
 

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 import warp as wp
-
-from warp_lsmps.krylov import FusedBiCGSTAB
 import warp.sparse as wps
 
-from warp_lsmps.linear_solvers import ReplayedJacobiSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
-from warp_lsmps.multigrid import AggregationAMG
+from warp_lsmps.krylov import FusedBiCGSTAB
+from warp_lsmps.linear_solvers import ReplayedSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
+from warp_lsmps.multigrid import AggregationAMG, LaggedHierarchy
 
 from conftest import DEVICE
 from test_multigrid import L0, planar_system
@@ -163,13 +162,13 @@ def test_power_of_two_scale_meets_the_callers_test():
 
 @pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
 def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
-    """ReplayedJacobiSolve: the first solve of a system captures, the next ones of the same size
-    replay the graph on the kept buffers, and each gives the unreplayed solve's x and iteration
-    count bit for bit (power-of-two scaling is exact; the floor here is below tol ||b||). A change
-    of size captures again; a dominant floor atol is met."""
+    """ReplayedSolve: the first solve of a system runs as an ordinary one, the second captures,
+    the later ones of the same size replay the graph on the kept buffers, and each gives the
+    unreplayed solve's x and iteration count bit for bit (power-of-two scaling is exact; the floor
+    here is below tol ||b||). A change of size captures again; a dominant floor atol is met."""
     _, A, S, b, _ = ppe
     rng = np.random.default_rng(3)
-    replay = ReplayedJacobiSolve()
+    replay = ReplayedSolve()
     systems = [(A, b)] + [(_perturbed(A, S, 1e-3 * k, k, drop=k - 1)[0], b * (1 + 0.01 * rng.standard_normal(A.nrow))) for k in (1, 2)]
     for k, (M, rhs) in enumerate(systems):
         x0 = rng.standard_normal(A.nrow) * 1e-3
@@ -178,20 +177,43 @@ def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
         kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, replay=replay)
         assert kept.converged and fresh.converged and kept.iterations == fresh.iterations
         assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
-        assert (replay.captures, replay.replays) == (1, k)
+        assert (replay.captures, replay.replays) == (min(k, 1), max(k - 1, 0))
     # a floor above tol ||b||: met by the true residual
     floor = 1e-4 * np.linalg.norm(b)
     x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
     rep = solve(A, _arr(b), x, tol=TOL, atol=floor, replay=replay)
     true = np.linalg.norm(b - scipy_view_host(A) @ x.numpy())
-    assert rep.converged and true <= 1.01 * floor and replay.replays == 3
-    # another size: a new capture
+    assert rep.converged and true <= 1.01 * floor and replay.replays == 2
+    # another size: ordinary, then a new capture
     n = A.nrow // 2
-    Sh = scipy_view_host(A)[:n, :n].tocsr()
-    H = wps.bsr_from_triplets(n, n, wp.array(Sh.tocoo().row.astype(np.int32), device=DEVICE), wp.array(Sh.tocoo().col.astype(np.int32), device=DEVICE), _arr(Sh.tocoo().data), prune_numerical_zeros=False)
-    x = wp.zeros(n, dtype=wp.float64, device=DEVICE)
-    rep = solve(H, _arr(b[:n]), x, tol=TOL, replay=replay)
-    assert rep.converged and replay.captures == 2
+    Sh = scipy_view_host(A)[:n, :n].tocoo()
+    H = wps.bsr_from_triplets(n, n, wp.array(Sh.row.astype(np.int32), device=DEVICE), wp.array(Sh.col.astype(np.int32), device=DEVICE), _arr(Sh.data), prune_numerical_zeros=False)
+    for _ in range(2):
+        x = wp.zeros(n, dtype=wp.float64, device=DEVICE)
+        rep = solve(H, _arr(b[:n]), x, tol=TOL, replay=replay)
+        assert rep.converged
+    assert replay.captures == 2
+
+
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
+def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe):
+    """The PPE's path: a LaggedHierarchy hands out one hierarchy refreshed with each matrix, and
+    the replayed multigrid-preconditioned solve equals the ordinary one on the same hierarchy bit
+    for bit, from its third solve on by graph replay."""
+    sys_, A, S, b, _ = ppe
+    rng = np.random.default_rng(4)
+    lagged, replay = LaggedHierarchy(), ReplayedSolve()
+    for k in range(4):
+        M = A if k == 0 else _perturbed(A, S, 1e-3 * k, 10 + k)[0]
+        rhs = b * (1 + 0.01 * rng.standard_normal(A.nrow))
+        amg = lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0)
+        x_fresh, x_replay = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
+        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+        lagged.record(kept.iterations)
+        assert kept.converged and kept.iterations == fresh.iterations <= 15
+        assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
+    assert lagged.builds == 1 and (replay.captures, replay.replays) == (1, 2)
 
 
 def scipy_view_host(A):

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import warp as wp
+import warp.sparse as wps
 
 from warp_lsmps.cloud import PointKind
 from warp_lsmps.linear_solvers import scipy_view as _host_csr
-from warp_lsmps.multigrid import AGGREGATE_CELL, COARSEST, AggregationAMG, aggregation_maps
+from warp_lsmps.linear_solvers import solve
+from warp_lsmps.multigrid import AGGREGATE_CELL, COARSEST, AggregationAMG, LaggedHierarchy, aggregation_maps
 
 from conftest import DEVICE
 from test_pressure import L0, build, tank
@@ -233,3 +235,73 @@ def test_aggregate_members_are_the_rows_of_p_transpose_in_ascending_order():
     PT.sort_indices()
     assert np.array_equal(m.offsets.numpy(), PT.indptr)
     assert np.array_equal(m.columns.numpy(), PT.indices)
+
+
+def _next_matrix(A, scale, seed):
+    """A with its values times (1 + scale u), u uniform in [-1, 1] (the pattern kept): the PPE of
+    the next time step, whose particles moved a little."""
+    T = _host_csr(A).tocoo()
+    vals = T.data * (1.0 + scale * np.random.default_rng(seed).uniform(-1.0, 1.0, T.nnz))
+    return wps.bsr_from_triplets(A.nrow, A.ncol, wp.array(T.row.astype(np.int32), device=DEVICE), wp.array(T.col.astype(np.int32), device=DEVICE), wp.array(vals, dtype=wp.float64, device=DEVICE), prune_numerical_zeros=False)
+
+
+def _solve_iterations(A, b, amg):
+    x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+    rep = solve(A, wp.array(b, dtype=wp.float64, device=DEVICE), x, tol=1e-8, preconditioner=amg)
+    assert rep.converged and np.linalg.norm(b - _host_csr(A) @ x.numpy()) <= 1.01e-8 * np.linalg.norm(b)
+    return rep.iterations
+
+
+def test_lagged_hierarchy_refreshes_its_finest_level_and_rebuilds_when_it_must():
+    """LaggedHierarchy: one set-up serves the next matrices of the system (the finest level is
+    the new matrix exactly, the coarse ones lagged), costing at most 2 iterations against a fresh
+    hierarchy for matrices 1e-3 apart; it rebuilds after max_age refreshes, on another size, and
+    once a solve needs more than (1 + growth) times the first one's iterations."""
+    sys_, *_ = planar_system()
+    A, x, rows = sys_.matrix, sys_.stencil.cloud.x, sys_.row_point
+    b = np.random.default_rng(5).standard_normal(A.nrow)
+    lagged = LaggedHierarchy(max_age=3)
+    for k in range(4):
+        M = A if k == 0 else _next_matrix(A, 1e-3 * k, k)
+        amg = lagged.get(M, x, rows, L0)
+        assert lagged.builds == 1 and lagged.age == k
+        fine = amg.levels[0].A if amg.host else _host_csr(amg.levels[0].A)
+        assert abs(fine - _host_csr(M)).max() == 0.0  # the finest level is this step's matrix
+        its = _solve_iterations(M, b, amg)
+        lagged.record(its)
+        assert its <= _solve_iterations(M, b, AggregationAMG(M, x, rows, L0)) + 2
+    lagged.get(A, x, rows, L0)  # a fourth refresh: past max_age
+    assert lagged.builds == 2 and lagged.age == 0
+    lagged.record(5)
+    lagged.record(7)  # 7 <= 5 + max(2, 0.5 * 5): kept
+    lagged.get(A, x, rows, L0)
+    assert lagged.builds == 2
+    lagged.record(8)  # 8 > 7.5: the next get rebuilds
+    lagged.get(A, x, rows, L0)
+    assert lagged.builds == 3
+    small, *_ = planar_system(40, 30)
+    lagged.get(small.matrix, small.stencil.cloud.x, small.row_point, L0)
+    assert lagged.builds == 4
+    with pytest.raises(ValueError, match="max_age"):
+        LaggedHierarchy(max_age=-1)
+    with pytest.raises(ValueError, match="refresh needs a"):
+        lagged.amg.refresh(A)
+
+
+@pytest.mark.skipif(not ON_CPU, reason="compares the SciPy hierarchy (CPU only) with the Warp one")
+def test_refreshed_scipy_and_warp_hierarchies_are_the_same_operator():
+    """After refresh() both implementations smooth with the new matrix and keep the same coarse
+    levels; the Warp one overwrote its finest arrays in place (layout unchanged)."""
+    sys_, *_ = planar_system()
+    args = (sys_.matrix, sys_.stencil.cloud.x, sys_.row_point, L0)
+    host, dev = AggregationAMG(*args, galerkin="scipy"), AggregationAMG(*args, galerkin="warp")
+    M = _next_matrix(sys_.matrix, 1e-3, 7)
+    ptr = dev.levels[0].sell.columns.ptr
+    assert host.refresh(M) and dev.refresh(M) and dev.layout == 0 and dev.levels[0].sell.columns.ptr == ptr
+    r = np.random.default_rng(1).standard_normal(sys_.n_unknowns)
+    z = wp.zeros(sys_.n_unknowns, dtype=wp.float64, device=DEVICE)
+    dev.apply(wp.array(r, dtype=wp.float64, device=DEVICE), z)
+    zh = host.apply_host(r)
+    assert np.max(np.abs(z.numpy() - zh)) <= 1e-12 * np.max(np.abs(zh))
+    fresh = AggregationAMG(M, *args[1:], galerkin="scipy").apply_host(r)
+    assert np.max(np.abs(zh - fresh)) > 0.0  # the coarse levels are lagged: another operator

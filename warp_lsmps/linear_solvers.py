@@ -21,7 +21,7 @@ import warp.sparse as wps
 from .kernels import krylov as kk
 from .kernels import multigrid as km
 
-__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedJacobiSolve"]
+__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedSolve"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
 KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
@@ -140,7 +140,7 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
 
 
 def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
-    """The scale c = 2^k of a replayed solve (:class:`ReplayedJacobiSolve`), whose captured
+    """The scale c = 2^k of a replayed solve (:class:`ReplayedSolve`), whose captured
     stopping test is ||c b - A c x|| <= max(1, tol ||c b||): for the caller's
     ||b - A x|| <= max(atol, tol ||b||) it needs 1 / c <= atol (the floor, rounded to a power of
     two: at most 2x stricter) or, without a floor (atol = 0), 1 / c far below tol ||b||
@@ -156,73 +156,87 @@ def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
     return c if 1.0 / c <= target else 2.0 * c
 
 
-class ReplayedJacobiSolve:
-    """The "warp" backend's Jacobi-preconditioned BiCGSTAB on CUDA with its loop captured once and
-    replayed (issue #6): the matrix (SELL-32), the inverse diagonal, b and x live in buffers of
-    this object that keep their addresses from solve to solve, so the CUDA graph of the whole
-    solve (``warp.optim.linear.BiCGSTAB`` with a device-side convergence test) stays valid and a
-    later solve is one graph launch instead of a capture (~5 ms of Python for a solve's launches
-    and the graph's instantiation, measured on W-B 6.25e-4) and a graph destruction.
+class ReplayedSolve:
+    """The "warp" backend's BiCGSTAB on CUDA with its loop captured once and replayed (issue #6):
+    the matrix (SELL-32), the preconditioner (the inverse diagonal, or a multigrid hierarchy kept
+    across steps by :class:`warp_lsmps.multigrid.LaggedHierarchy`), b and x live in buffers that
+    keep their addresses from solve to solve, so the CUDA graph of the whole solve
+    (``warp.optim.linear.BiCGSTAB`` with a device-side convergence test) stays valid and a later
+    solve is one graph launch instead of a capture (~5 ms of Python for a solve's launches and
+    the graph's instantiation, measured on W-B 6.25e-4) and a graph destruction.
 
-    The graph is captured again only when the system's size, the iteration cap or tol changes, or
-    the matrix outgrows its buffers (allocated with HEADROOM spare entry slots). The caller's
-    absolute floor ``atol`` varies from step to step; the captured test has the floor 1 and the
-    system is scaled by a power of two c (:func:`_power_of_two_scale`), exact in floating point:
-    the iterates are those of the unreplayed solve, and the floor is atol rounded down to a power
-    of two (at most 2x stricter). Use one object per kind of system (its buffers are that
-    system's); ``captures`` counts the captures, ``replays`` the replayed solves.
+    A system is captured at its second solve in a row with the same size, tol, iteration cap,
+    buffers and preconditioner (the first runs as an ordinary solve), and captured again after a
+    change of any of them: a matrix that outgrew its buffers (allocated with HEADROOM spare entry
+    slots), another hierarchy, or one that changed its arrays (``AggregationAMG.layout``); a
+    system whose preconditioner is new at every solve is never captured. The
+    caller's absolute floor ``atol`` varies from step to step; the captured test has the floor 1
+    and the system is scaled by a power of two c (:func:`_power_of_two_scale`), exact in floating
+    point (the preconditioners are linear): the iterates are those of the unreplayed solve, and
+    the floor is atol rounded down to a power of two (at most 2x stricter). Use one object per
+    kind of system (its buffers are that system's); ``captures`` counts the captures,
+    ``replays`` the replayed solves.
     """
 
     HEADROOM = 1.25
 
     def __init__(self):
-        self._sell = None
-        self._graph = None
-        self._key = None
+        self._sell = self._own = self._graph = self._key = self._M = None
+        self._n = -1
         self.captures = 0
         self.replays = 0
 
-    def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int) -> bool:
-        """Copy A into the kept SELL buffers (new ones where it does not fit); True where the
-        captured graph still applies."""
+    def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int, M) -> tuple[bool, bool]:
+        """The step's matrix and preconditioner into the kept buffers: (the captured graph still
+        applies, the system is the previous solve's: same size, buffers and preconditioner)."""
         n, dev = A.nrow, A.device
-        self._sell = SellMatrix(A, reuse=self._sell, headroom=self.HEADROOM)
-        if self._key is None or self._key[0] != n or not self._sell.reused:
-            self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
+        if n != self._n:
             self._b = wp.empty(n, dtype=wp.float64, device=dev)
             self._x = wp.empty(n, dtype=wp.float64, device=dev)
+            self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
+            self._n, self._graph = n, None
+        if M is None:  # Jacobi: this object's own SELL copy and inverse diagonal
+            self._own = SellMatrix(A, reuse=self._own, headroom=self.HEADROOM)
+            self._sell = self._own
+            if not self._own.reused:
+                self._graph = None
+            wp.launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
+            key = (n, float(tol), int(maxiter), None, 0)
+        else:  # the hierarchy's finest SELL copy, refreshed with A by its holder
+            self._sell = M.fine_sell
+            key = (n, float(tol), int(maxiter), id(M), M.layout)
+        same = key == self._key and (M is None or M is self._M)
+        if not same:
             self._graph = None
-        wp.launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
-        key = (n, float(tol), int(maxiter))
-        if key != self._key:
-            self._graph = None
-        self._key = key
-        return self._graph is not None
+        self._key, self._M = key, M  # holding M keeps its id from being reused by a new hierarchy
+        return self._graph is not None, same
 
-    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, tol: float, atol: float, maxiter: int) -> SolveReport | None:
-        """As :func:`solve` with backend "warp" and Jacobi on CUDA (``bn`` = ||b||); None where the
-        system cannot be scaled (the caller then solves without the replay)."""
+    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, tol: float, atol: float, maxiter: int, preconditioner=None) -> SolveReport | None:
+        """As :func:`solve` with backend "warp" on CUDA (``bn`` = ||b||; ``preconditioner`` None
+        for Jacobi or a device :class:`warp_lsmps.multigrid.AggregationAMG` built on or refreshed
+        with A); None where the system cannot be replayed (the caller then solves without it)."""
         goal = max(tol * bn, atol)
         c = _power_of_two_scale(atol, tol * bn)
-        if c is None or bn == 0.0 or A.nrow == 0:
+        if c is None or bn == 0.0 or A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
         n, dev = A.nrow, A.device
-        warm = self._ready(A, tol, maxiter)
+        warm, same = self._ready(A, tol, maxiter, preconditioner)
         wp.launch(kk.scale_into, n, inputs=[b, wp.float64(c), self._b], device=dev)
         wp.launch(kk.scale_into, n, inputs=[x, wp.float64(c), self._x], device=dev)
         if warm:
             self.replays += 1
         else:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
-            self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=wpl.aslinearoperator(self._dinv), check_every=0)
+            M = preconditioner.operator() if preconditioner is not None else wpl.aslinearoperator(self._dinv)
+            self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
         r = wp.empty_like(self._b)
         total = 0
         for attempt in range(1 + RESTARTS):
-            if warm or attempt:
+            if self._graph is not None:
                 wp.capture_launch(self._graph)
             else:
                 self._iters = self._state()[0]
             total += int(self._iters.numpy()[0])
-            if self._graph is None:  # captured (not run) once the first solve is done; it starts from the x of its launch
+            if self._graph is None and same:  # a system seen twice in a row: captured (not run) for the next solves; it starts from the x of its launch
                 with wp.ScopedCapture(device=dev) as capture:
                     self._iters = self._state()[0]
                 self._graph = capture.graph
@@ -241,7 +255,7 @@ def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedJacobiSolve | None" = None) -> SolveReport:
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedSolve | None" = None) -> SolveReport:
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
@@ -263,9 +277,9 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         krylov: the "warp" backend's BiCGSTAB: ``"warp"`` (``warp.optim.linear``, the default)
             or ``"fused"`` (:class:`warp_lsmps.krylov.FusedBiCGSTAB`; measured slower on an H100
             at 1e6 unknowns, 0.62 against 0.35 ms a Jacobi iteration: docs/performance.md).
-        replay: a :class:`ReplayedJacobiSolve` that keeps this kind of system's buffers and
-            captured graph between calls: used by the "warp" backend with Jacobi (no
-            ``preconditioner``) and Warp's BiCGSTAB on CUDA, ignored elsewhere.
+        replay: a :class:`ReplayedSolve` that keeps this kind of system's buffers and captured
+            graph between calls: used by the "warp" backend with Warp's BiCGSTAB on CUDA (Jacobi,
+            or a device multigrid hierarchy), ignored elsewhere.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
@@ -295,8 +309,8 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
         amg = preconditioner is not None
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
-        if replay is not None and on_device and not amg and krylov == "warp":
-            report = replay.solve(A, b, x, bn=bn, tol=tol, atol=atol, maxiter=maxiter)
+        if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
+            report = replay.solve(A, b, x, bn=bn, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
             if report is not None:
                 return report
         M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")

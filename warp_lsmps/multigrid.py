@@ -38,7 +38,7 @@ import warp.sparse as wps
 from .kernels import multigrid as km
 from .linear_solvers import SellMatrix, scipy_view
 
-__all__ = ["AggregationAMG", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
+__all__ = ["AggregationAMG", "LaggedHierarchy", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 
 #: the pressure and viscous solves use the cycle from this many unknowns on (below it Jacobi-BiCGSTAB
 #: converges in a few dozen cheap iterations and the setup would dominate: at 800 unknowns 5.1 ms
@@ -54,6 +54,9 @@ GRID_LIMIT = 16  #: the dense cell grid of a level holds at most GRID_LIMIT n + 
 SWEEPS = 2  #: damped-Jacobi sweeps before and after the coarse correction
 JACOBI_WEIGHT = 2.0 / 3.0
 OVER_CORRECTION = 1.5  #: scale of the coarse correction (measured: 471 -> 21 iterations at 1.0, 7 at 1.5, 1e5 unknowns)
+REUSE_STEPS = 10  #: a kept hierarchy (LaggedHierarchy) is rebuilt after this many refreshes
+REUSE_GROWTH = 0.5  #: ... or once a solve takes more than (1 + REUSE_GROWTH) times (and 2 more than) the first one's iterations
+FINE_HEADROOM = 1.25  #: spare entry slots of the finest SELL-32 copy, for the later matrices that refresh() takes
 
 
 def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
@@ -216,6 +219,7 @@ class AggregationAMG:
         if self.host and self.device.is_cuda:
             raise ValueError("galerkin 'scipy' runs on the CPU device only")
         self.shape = A.shape
+        self.layout = 0  #: changes when an array of the Warp cycle changes its address (refresh)
         maps = aggregation_maps(x, rows, spacing, block=block, n_blocks=n_blocks, coarsest=coarsest)
         self.levels = []
         mat = scipy_view(A).copy() if self.host else A
@@ -242,11 +246,41 @@ class AggregationAMG:
         if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)
             for k, L in enumerate(self.levels):
                 m = L.A.nrow
-                L.sell = SellMatrix(L.A) if L.dense is None else None  # the sweeps' products
+                # the sweeps' products; the finest with spare slots for the later matrices of refresh()
+                L.sell = SellMatrix(L.A, headroom=FINE_HEADROOM if k == 0 else 1.0) if L.dense is None else None
                 L.x = wp.zeros(m, dtype=wp.float64, device=self.device)
                 L.t = wp.zeros(m, dtype=wp.float64, device=self.device)
                 L.r = wp.zeros(m, dtype=wp.float64, device=self.device) if k else None
             self._out = wp.zeros(self.shape[0], dtype=wp.float64, device=self.device)
+
+    def refresh(self, A: wps.BsrMatrix) -> bool:
+        """Take A, a later matrix of the same system (as many unknowns, the same aggregates),
+        as the finest level's: its smoother and residual use A exactly, the coarse levels keep
+        the Galerkin matrices of the matrix the hierarchy was built on (a lagged coarse
+        correction: still a fixed linear operator, so a valid preconditioner; the Krylov
+        iteration count tells how good). On CUDA the finest SELL-32 copy and inverse diagonal are
+        overwritten in place where A fits; returns True where every array of the cycle kept its
+        address (a captured graph of the cycle stays valid)."""
+        if A.shape != self.shape:
+            raise ValueError(f"refresh needs a {self.shape} matrix; got {A.shape}")
+        L = self.levels[0]
+        if self.host:
+            L.A = scipy_view(A).copy()
+            if L.dense is not None:  # a single dense level: the new matrix's inverse
+                L.dense = _dense_inverse(L.A)
+            else:
+                L.dinv = _inverse_diagonal(L.A, True)
+            return True
+        if L.dense is not None:  # a single dense level: invert the new matrix
+            L.A = A
+            L.dense.assign(wp.array(_dense_inverse(scipy_view(A)), dtype=wp.float64, device=self.device))
+            return True
+        L.A = A
+        L.sell = SellMatrix(A, reuse=L.sell)
+        wp.launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[L.dinv], device=self.device)
+        if not L.sell.reused:
+            self.layout += 1
+        return L.sell.reused
 
     @property
     def fine_sell(self):
@@ -356,3 +390,56 @@ class AggregationAMG:
         """The cycle as the ``M`` of ``warp.optim.linear.bicgstab`` (graph-capturable on CUDA; a
         SciPy hierarchy on the CPU device runs its own cycle on zero-copy views)."""
         return wpl.LinearOperator(self.shape, wp.float64, self.device, self._matvec_host if self.host else self._matvec)
+
+
+class LaggedHierarchy:
+    """One system's multigrid hierarchy kept from time step to time step (issue #6).
+
+    The set-up (aggregation, Galerkin products, the coarsest inverse) cost as much as the solve
+    itself at 1e6 unknowns on an H100, and was repeated every step for a matrix that moves little
+    between steps (the particles move a fraction of l0). :meth:`get` builds a hierarchy for the
+    first matrix and then hands out the same one, refreshed with the step's matrix as its finest
+    level (:meth:`AggregationAMG.refresh`: exact smoothing, lagged coarse levels), until the
+    number of unknowns changes, REUSE_STEPS refreshes have passed, or the iterations of a solve
+    (:meth:`record`) exceed those of the first solve after the build by REUSE_GROWTH (and by 2).
+    The aggregates follow the unknowns' indices, so a particle set renumbered at an equal count
+    (one particle removed and one added) only costs iterations until that test rebuilds.
+
+    ``builds`` counts the set-ups.
+    """
+
+    def __init__(self, *, max_age: int = REUSE_STEPS, growth: float = REUSE_GROWTH):
+        if not (int(max_age) >= 0):
+            raise ValueError(f"max_age must be an integer >= 0 (0: rebuild every step); got {max_age!r}")
+        if not (growth >= 0):
+            raise ValueError(f"growth must be >= 0; got {growth!r}")
+        self.max_age, self.growth = int(max_age), float(growth)
+        self.amg = None
+        self.age = 0
+        self._base = self._last = None
+        self.builds = 0
+
+    def _stale(self, A) -> bool:
+        if self.amg is None or self.amg.shape != A.shape or self.amg.device != A.device or self.age >= self.max_age:
+            return True
+        if self._base is None or self._last is None:
+            return False
+        return self._last > self._base + max(2.0, self.growth * self._base)
+
+    def get(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, **kwargs) -> AggregationAMG:
+        """The hierarchy for A (arguments as :class:`AggregationAMG`'s): a new one, or the kept
+        one refreshed with A."""
+        if self._stale(A):
+            self.amg = AggregationAMG(A, x, rows, spacing, **kwargs)
+            self.age, self._base, self._last = 0, None, None
+            self.builds += 1
+        else:
+            self.amg.refresh(A)
+            self.age += 1
+        return self.amg
+
+    def record(self, iterations: int):
+        """The iterations of the solve just preconditioned by :meth:`get`'s hierarchy."""
+        if self._base is None:
+            self._base = int(iterations)
+        self._last = int(iterations)

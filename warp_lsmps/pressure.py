@@ -12,7 +12,7 @@ import warp.sparse as wps
 
 from .kernels import pressure as kp
 from .linear_solvers import SolveReport, solve
-from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG
+from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import TypeAStencil
 from .validation import PRECONDITIONERS
 
@@ -93,7 +93,7 @@ class PressureSystem:
         """Number of rows whose diagonal is not negative (METHOD.md §1.7)."""
         return int(np.count_nonzero(self.diagonal() >= 0.0))
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0) -> tuple[np.ndarray, SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, multigrid: LaggedHierarchy | None = None, replay=None) -> tuple[np.ndarray, SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -104,6 +104,11 @@ class PressureSystem:
                 previous solution of this system.
             atol: absolute floor on the residual [Pa/m^2 times sqrt(n)] (see
                 :func:`warp_lsmps.linear_solvers.solve`).
+            multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
+                time steps, whose hierarchy serves this solve (refreshed with this matrix)
+                instead of one built for it; used where the preconditioner is "amg".
+            replay: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept across time steps
+                (CUDA: the solve's captured graph is replayed while its arrays stay in place).
         Returns:
             P at every real point (Dirichlet values kept where P is known) and the solve report.
         """
@@ -122,10 +127,14 @@ class PressureSystem:
             self.solution = wp.array(np.asarray(initial, dtype=np.float64)[self.row_point.numpy()], dtype=wp.float64, device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
-            if self._amg is None:
+            if multigrid is not None:
+                self._amg = multigrid.get(self.matrix, cloud.x, self.row_point, self.stencil.rs)
+            elif self._amg is None:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
-        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg)
+        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
+        if multigrid is not None and amg is not None:
+            multigrid.record(report.iterations)
         wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return dw.numpy(), report

@@ -35,7 +35,8 @@ from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import check_state, check_step, escaped_particles
 from .holes import HoleSearch
-from .linear_solvers import ReplayedJacobiSolve
+from .linear_solvers import ReplayedSolve
+from .multigrid import LaggedHierarchy
 from .kernels import integrate as ki
 from .kernels import lsmps as kls
 from .kernels import stress as kst
@@ -153,6 +154,7 @@ class _WidenedFit:
         self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
+        self._device_rows = None  #: retried rows and Shepard weights on the device (:meth:`values_into`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
             self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1)
             self.retry = np.zeros(0, dtype=np.int64)
@@ -255,6 +257,30 @@ class _WidenedFit:
             rows.append(r[m]), cols.append(c[m]), vals.append(v[m])
         out = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(self.n, max(nf, 1)))
         return out[:, :nf].tocsr()
+
+    def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
+        """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the
+        device without a host copy: the near fit's values, the wide refits' over the retried
+        rows, then the Shepard rows. f must carry its values at the fit's value points, which
+        ``out[offset:offset + n]`` must not overlap (they are read before they are written only
+        within one launch)."""
+        dev = f.device
+        if self._device_rows is None:  # the index arrays, uploaded once per fit
+            i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
+            retry = i32(self.retry) if self.retry.size else wp.zeros(1, dtype=wp.int32, device=dev)
+            shep = None
+            if self.shepard is not None:
+                starts = np.concatenate([[0], np.cumsum([len(idx) for idx, _ in self.shepard])])
+                shep = (i32(starts), i32(np.concatenate([np.asarray(idx) for idx, _ in self.shepard])), wp.array(np.concatenate([np.asarray(w, dtype=np.float64) for _, w in self.shepard]), dtype=wp.float64, device=dev), i32(self.retry[self.shepard_rows]))
+            self._device_rows = (retry, shep)
+        retry, shep = self._device_rows
+        near = self.near.apply(f, parity=parity)
+        wp.launch(kls.type_b_values_into, self.n, inputs=[near, retry, 0, int(offset)], outputs=[out], device=dev)
+        if self.wide is not None and self.retry.size:
+            wide = self.wide.apply(f, parity=parity)
+            wp.launch(kls.type_b_values_into, self.retry.size, inputs=[wide, retry, 1, int(offset)], outputs=[out], device=dev)
+        if shep is not None:
+            wp.launch(kls.shepard_values_into, len(self.shepard), inputs=[*shep, f, int(offset)], outputs=[out], device=dev)
 
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
@@ -432,7 +458,8 @@ class Simulation:
         self.case = case
         self.device = resolve_device(device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
-        self._replays = {}  # the implicit viscous solves' kept buffers and CUDA graphs, per system (issue #6)
+        self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
+        self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
@@ -740,7 +767,7 @@ class Simulation:
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(int(unknown[:nf].sum()), 1))
-        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol)
+        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol, multigrid=self._ppe_multigrid, replay=self._replay("pressure"))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
@@ -1129,12 +1156,12 @@ class Simulation:
         speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
         return PPE_ROUNDOFF * speed * np.sqrt(max(len(u_explicit), 1))
 
-    def _replay(self, system) -> ReplayedJacobiSolve | None:
-        """The kept solve of one implicit viscous system (a component c, or "coupled") on CUDA:
-        its buffers and captured graph serve every step (:class:`ReplayedJacobiSolve`)."""
+    def _replay(self, system) -> ReplayedSolve | None:
+        """The kept solve of one system ("pressure", "coupled" or a viscous component c) on CUDA:
+        its buffers and captured graph serve every step (:class:`ReplayedSolve`)."""
         if not wp.get_device(self.device).is_cuda:
             return None
-        return self._replays.setdefault(system, ReplayedJacobiSolve())
+        return self._replays.setdefault(system, ReplayedSolve())
 
     def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
         """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
@@ -1452,20 +1479,29 @@ class Simulation:
         nodes the tangential component carries the Neumann row d u_t / d n = 0 (§5.3); on
         ``swirl_slip`` wall nodes (free-slip lids, §6.5(3)) the swirl carries d u_theta / d z = 0.
         """
-        role = flavour_roles(kind, "vel")
+        role = np.full(len(kind), Role.VALUE, dtype=np.int32)  # flavour_roles(kind, "vel")
+        surf, wall = self._kind_indices(kind)
         if not surface:
-            role[kind == PointKind.SURFACE] = Role.EXCLUDED
+            role[surf] = Role.EXCLUDED
         if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3) but swirl_slip lids
-            wall = np.flatnonzero(kind == PointKind.WALL)
             role[wall[slip & (np.abs(nw[:, c]) < 1e-12)]] = Role.NEUMANN
             if surface and self.surface_tangential_stress:  # the tangential stress balance (§4.3): see _tangential_neumann
-                role[kind == PointKind.SURFACE] = Role.NEUMANN
+                role[surf] = Role.NEUMANN
         else:
             if swirl_slip is not None:
-                role[np.flatnonzero(kind == PointKind.WALL)[swirl_slip]] = Role.NEUMANN
+                role[wall[swirl_slip]] = Role.NEUMANN
             if surface:  # the swirl's stress-free condition at the surface (METHOD.md §4.3): see _swirl_neumann
-                role[kind == PointKind.SURFACE] = Role.NEUMANN
+                role[surf] = Role.NEUMANN
         return role
+
+    def _kind_indices(self, kind: np.ndarray) -> tuple:
+        """(surface-node indices, wall-node indices) of the step's point kinds, found once per
+        kind array (the velocity stencils' roles read them several times a step)."""
+        cached = getattr(self, "_kinds_seen", None)
+        if cached is None or cached[0] is not kind:
+            cached = (kind, np.flatnonzero(kind == PointKind.SURFACE), np.flatnonzero(kind == PointKind.WALL))
+            self._kinds_seen = cached
+        return cached[1], cached[2]
 
     def _with_surface_velocity(self, fit: "_WidenedFit", U: list, nf: int, ne: int, parity=None) -> list:
         """The fields U (one array per velocity component over the real points) with the surface
@@ -1475,15 +1511,12 @@ class Simulation:
             parity = PARITY if self.axisymmetric else (1.0, 1.0, 1.0)
         out = []
         for c, a in enumerate(U):
-            if isinstance(a, wp.array):  # on the device: only the ns fitted values travel
-                d = wp.clone(a)
-                if ne > nf:
-                    wp.copy(d, self._array(fit.apply(a, parity=parity[c])[:, 0]), dest_offset=nf, count=ne - nf)
-                out.append(d)
-                continue
-            d = self._array(a)  # one upload; the fit reads the particles' entries only
+            # on the device: a copy whose surface entries the fit writes (no host round trip);
+            # the fit reads the particles' entries only
+            src = a if isinstance(a, wp.array) else self._array(a)
+            d = wp.clone(src) if isinstance(a, wp.array) else src
             if ne > nf:
-                wp.copy(d, self._array(fit.apply(d, parity=parity[c])[:, 0]), dest_offset=nf, count=ne - nf)
+                fit.values_into(src, d, nf, parity=parity[c])
             out.append(d)
         return out
 
@@ -1710,6 +1743,11 @@ class Simulation:
 
     def diagnostics(self) -> Diagnostics:
         return self._diag
+
+    def forget_kept_solvers(self):
+        """Drop the PPE multigrid hierarchy kept across steps (the next step builds a new one),
+        as a restart from a checkpoint does (:func:`warp_lsmps.checkpoint.save` calls it)."""
+        self._ppe_multigrid = LaggedHierarchy()
 
     def checkpoint(self, path: str) -> str:
         """Write a restart file of this run to ``path`` (HDF5, atomic; :func:`warp_lsmps.checkpoint.save`)."""

@@ -391,7 +391,7 @@ def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explici
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
-    the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedJacobiSolve` kept
+    the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept
     for this kind of system between steps (used on CUDA where the cycle is not)."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
