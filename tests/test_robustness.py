@@ -76,6 +76,18 @@ def test_a_nan_written_by_a_callback_is_caught_at_the_next_step():
     assert sim.steps == 2
 
 
+def test_the_finiteness_check_counts_entries_exactly_and_ignores_an_overflowing_sum():
+    """guards._nonfinite tests the sum first (one pass): finite values whose sum overflows are
+    finite, and each non-finite row is counted once."""
+    from warp_lsmps.guards import _nonfinite
+
+    big = np.full((4, 2), 1e308)
+    assert _nonfinite(positions=big) == []
+    bad = np.zeros((5, 2))
+    bad[1, 0], bad[1, 1], bad[3, 0] = np.nan, np.inf, -np.inf
+    assert _nonfinite(positions=big, velocity=bad, pressure=np.array([np.inf, -np.inf, 0.0])) == ["velocity (2 entries)", "pressure (2 entries)"]
+
+
 def test_escaped_particles_are_counted_and_a_healthy_step_has_none():
     sim = Simulation(hydrostatic.make(coarse=True), device=DEVICE)
     assert sim.step().escaped == 0

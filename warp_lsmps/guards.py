@@ -46,7 +46,12 @@ def _nonfinite(**arrays) -> list:
     for name, a in arrays.items():
         if a is None:
             continue
-        bad = ~np.isfinite(np.asarray(a, dtype=float))
+        a = np.asarray(a, dtype=float)
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = np.sum(a)
+        if np.isfinite(total):  # one pass, no mask: a NaN or inf anywhere makes the sum non-finite
+            continue
+        bad = ~np.isfinite(a)  # (or finite values whose sum overflowed: counted exactly here)
         if np.any(bad):
             rows = bad.reshape(len(bad), -1).any(axis=1) if bad.ndim else bad
             out.append(f"{name} ({int(np.count_nonzero(rows))} entries)")

@@ -130,6 +130,7 @@ class TypeAStencil(_Stencil):
         self.n_eval = n
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         self._role_host = _cloud_role_host(cloud, role)
+        self._special = np.flatnonzero(self._role_host != Role.VALUE)  #: the few points that are not plain values
         self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
         self.rows_assembled = n  #: evaluation points whose moment matrices this stencil assembled
         subset = None
@@ -171,15 +172,23 @@ class TypeAStencil(_Stencil):
         fits = [b for b in bases if b.cloud is self.cloud and b.neighbors is self.neighbors and (b.re, b.rs) == (self.re, self.rs)]
         if not fits:
             return None, None
-        counts = [np.count_nonzero(self._role_host != b._role_host) for b in fits]
-        b = fits[int(np.argmin(counts))]
-        if min(counts) == 0:
+        differing = [self._differing(b) for b in fits]
+        k = int(np.argmin([len(d) for d in differing]))
+        b = fits[k]
+        if len(differing[k]) == 0:
             return np.zeros(0, dtype=np.int32), b
         nl = self.neighbors
-        differ = wp.array((self._role_host != b._role_host).astype(np.int32), dtype=wp.int32, device=self.device)
+        differ = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
+        wp.launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
         seen = wp.empty(self.n_eval, dtype=wp.int32, device=self.device)
         wp.launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
         return np.flatnonzero(seen.numpy()).astype(np.int32), b
+
+    def _differing(self, base: "TypeAStencil") -> np.ndarray:
+        """The points whose role differs from the base's: only points that are not plain values
+        in one of the two can (a comparison of the few, not of every point)."""
+        idx = np.union1d(self._special, base._special)
+        return idx[self._role_host[idx] != base._role_host[idx]]
 
     def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
         """[D phi] at every evaluation point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
