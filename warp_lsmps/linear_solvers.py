@@ -214,10 +214,13 @@ class ReplayedSolve:
     def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, tol: float, atol: float, maxiter: int, preconditioner=None) -> SolveReport | None:
         """As :func:`solve` with backend "warp" on CUDA (``bn`` = ||b||; ``preconditioner`` None
         for Jacobi or a device :class:`warp_lsmps.multigrid.AggregationAMG` built on or refreshed
-        with A); None where the system cannot be replayed (the caller then solves without it)."""
+        with A); None where the system cannot be replayed (b = 0, a scale that would leave
+        float64's comfortable range, a single dense multigrid level): the caller then solves
+        without it."""
         goal = max(tol * bn, atol)
         c = _power_of_two_scale(atol, tol * bn)
-        if c is None or bn == 0.0 or A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
+        # the scaled system's dot products (~(c ||b||)^2) must stay far inside float64's range
+        if c is None or not (1e-100 < c * bn < 1e100) or A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
         n, dev = A.nrow, A.device
         warm, same = self._ready(A, tol, maxiter, preconditioner)

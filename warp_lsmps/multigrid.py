@@ -139,7 +139,6 @@ def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
     P of ``agg``: the entries of A summed over pairs of aggregates (``bsr_set_from_triplets`` sums
     duplicates)."""
     dev = A.device
-    n = A.nrow
     nnz = A.nnz_sync()
     rows = A.uncompress_rows()[:nnz]
     r_c = wp.empty(nnz, dtype=wp.int32, device=dev)
