@@ -79,10 +79,11 @@ def test_a_nan_written_by_a_callback_is_caught_at_the_next_step():
 def test_the_finiteness_check_counts_entries_exactly_and_ignores_an_overflowing_sum():
     """guards._nonfinite tests the sum first (one pass): finite values whose sum overflows are
     finite, and each non-finite row is counted once."""
-    from warp_lsmps.guards import _nonfinite
+    from warp_lsmps.guards import _nonfinite, all_finite
 
     big = np.full((4, 2), 1e308)
-    assert _nonfinite(positions=big) == []
+    assert _nonfinite(positions=big) == [] and all_finite(big)
+    assert not all_finite(np.array([1.0, np.nan])) and not all_finite(np.array([np.inf, -np.inf])) and all_finite(np.zeros(0))
     bad = np.zeros((5, 2))
     bad[1, 0], bad[1, 1], bad[3, 0] = np.nan, np.inf, -np.inf
     assert _nonfinite(positions=big, velocity=bad, pressure=np.array([np.inf, -np.inf, 0.0])) == ["velocity (2 entries)", "pressure (2 entries)"]

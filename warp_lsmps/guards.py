@@ -41,17 +41,23 @@ def _where(sim) -> str:
     return f"step {sim.steps} (t = {sim.time:.6g} s)"
 
 
+def all_finite(a) -> bool:
+    """Whether every entry of a is finite, in one pass without a mask: a NaN or inf anywhere makes
+    the sum non-finite; finite values whose sum overflows are checked entry by entry."""
+    a = np.asarray(a, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.sum(a)
+    return bool(np.isfinite(total)) or bool(np.all(np.isfinite(a)))
+
+
 def _nonfinite(**arrays) -> list:
     out = []
     for name, a in arrays.items():
         if a is None:
             continue
-        a = np.asarray(a, dtype=float)
-        with np.errstate(over="ignore", invalid="ignore"):
-            total = np.sum(a)
-        if np.isfinite(total):  # one pass, no mask: a NaN or inf anywhere makes the sum non-finite
+        if all_finite(a):
             continue
-        bad = ~np.isfinite(a)  # (or finite values whose sum overflowed: counted exactly here)
+        bad = ~np.isfinite(np.asarray(a, dtype=float))
         if np.any(bad):
             rows = bad.reshape(len(bad), -1).any(axis=1) if bad.ndim else bad
             out.append(f"{name} ({int(np.count_nonzero(rows))} entries)")

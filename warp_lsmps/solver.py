@@ -33,7 +33,7 @@ from .case import CASE_DISPLACEMENTS, CaseSetup
 from .buffers import BufferPool
 from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
-from .guards import check_state, check_step, escaped_particles
+from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
 from .linear_solvers import ReplayedSolve
 from .multigrid import LaggedHierarchy
@@ -836,7 +836,7 @@ class Simulation:
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, len(pts), zero) if self.polymer is not None else None
         wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
-        if not (np.all(np.isfinite(unew)) and np.all(np.isfinite(p_all)) and np.all(np.isfinite(drs))):
+        if not (all_finite(unew) and all_finite(p_all) and all_finite(drs)):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         check_step(self, dt, unew, dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
 
