@@ -20,6 +20,13 @@ __all__ = ["PressureSystem", "PRECONDITIONERS", "AMG_MIN_UNKNOWNS"]
 
 
 
+#: "auto" takes the multigrid cycle from this many unknowns on when the caller keeps the hierarchy
+#: across steps (its set-up is then paid every ~10 steps): on the CPU the dam break at L/20 (800
+#: unknowns) took 29-32 ms a step against 38-45 with Jacobi (47.7 -> 3.6 iterations); at 200 and
+#: 400 unknowns the two were level within the noise
+KEPT_AMG_MIN_UNKNOWNS = 500
+
+
 class PressureSystem:
     """LSMPS pressure Poisson system on a frozen cloud.
 
@@ -31,10 +38,14 @@ class PressureSystem:
         tol: relative residual tolerance of the solve (METHOD.md §10: 1e-8).
         preconditioner: ``"jacobi"``, ``"amg"`` (the aggregation multigrid V-cycle of
             :mod:`warp_lsmps.multigrid`, built from the particle positions with cells of 2 l0,
-            l0 = the stencil's ``rs``) or ``"auto"`` (amg from AMG_MIN_UNKNOWNS unknowns on).
+            l0 = the stencil's ``rs``) or ``"auto"`` (amg from AMG_MIN_UNKNOWNS unknowns on, or
+            from KEPT_AMG_MIN_UNKNOWNS with a kept ``multigrid``).
+        multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
+            time steps, whose hierarchy serves the solves (refreshed with this matrix) instead of
+            one built for this system.
     """
 
-    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto"):
+    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None):
         if preconditioner not in PRECONDITIONERS:
             raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
         self.stencil = stencil
@@ -51,8 +62,9 @@ class PressureSystem:
         self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
         self.geometry = kp.GEOMETRY_AXISYMMETRIC if axisymmetric else kp.GEOMETRY_PLANAR
         self.backend, self.tol = backend, tol
+        self.multigrid = multigrid
         if preconditioner == "auto":
-            preconditioner = "amg" if self.n_unknowns >= AMG_MIN_UNKNOWNS else "jacobi"
+            preconditioner = "amg" if self.n_unknowns >= (KEPT_AMG_MIN_UNKNOWNS if multigrid is not None else AMG_MIN_UNKNOWNS) else "jacobi"
         self.preconditioner = preconditioner
         self._amg = None  #: the multigrid hierarchy, built at the first solve
         counts = stencil.neighbors.counts()
@@ -93,7 +105,7 @@ class PressureSystem:
         """Number of rows whose diagonal is not negative (METHOD.md §1.7)."""
         return int(np.count_nonzero(self.diagonal() >= 0.0))
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, multigrid: LaggedHierarchy | None = None, replay=None) -> tuple[np.ndarray, SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None) -> tuple[np.ndarray, SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -104,9 +116,6 @@ class PressureSystem:
                 previous solution of this system.
             atol: absolute floor on the residual [Pa/m^2 times sqrt(n)] (see
                 :func:`warp_lsmps.linear_solvers.solve`).
-            multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
-                time steps, whose hierarchy serves this solve (refreshed with this matrix)
-                instead of one built for it; used where the preconditioner is "amg".
             replay: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept across time steps
                 (CUDA: the solve's captured graph is replayed while its arrays stay in place).
         Returns:
@@ -127,14 +136,14 @@ class PressureSystem:
             self.solution = wp.array(np.asarray(initial, dtype=np.float64)[self.row_point.numpy()], dtype=wp.float64, device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
-            if multigrid is not None:
-                self._amg = multigrid.get(self.matrix, cloud.x, self.row_point, self.stencil.rs)
+            if self.multigrid is not None:
+                self._amg = self.multigrid.get(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             elif self._amg is None:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
-        if multigrid is not None and amg is not None:
-            multigrid.record(report.iterations)
+        if self.multigrid is not None and amg is not None:
+            self.multigrid.record(report.iterations)
         wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return dw.numpy(), report

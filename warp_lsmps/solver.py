@@ -374,9 +374,11 @@ class Simulation:
         backend: pressure solver backend (``"auto"``, ``"warp"``, ``"scipy"``, ``"direct"``).
         preconditioner: of the pressure and implicit-viscosity BiCGSTAB: ``"amg"`` (the
             aggregation multigrid V-cycle of :mod:`warp_lsmps.multigrid`: 471 -> 6 iterations at
-            1e5 unknowns on the dam break's PPE), ``"jacobi"``, or ``"auto"`` (default: amg from
-            2000 unknowns on, Jacobi below; for the viscous solves only where nu dt >= 100 l0^2,
-            e.g. polymer melts, since closer to the identity Jacobi is cheaper).
+            1e5 unknowns on the dam break's PPE), ``"jacobi"``, or ``"auto"`` (default: for the
+            PPE amg from 500 unknowns on, its hierarchy kept across steps
+            (:class:`warp_lsmps.multigrid.LaggedHierarchy`), Jacobi below; for the viscous
+            solves amg from 2000 unknowns and only where nu dt >= 100 l0^2, e.g. polymer melts,
+            since closer to the identity Jacobi is cheaper).
         predictor: ``"euler"`` (seed eq. 6), ``"heun"`` (RK2) or ``"auto"`` (default: the case's
             ``CaseSetup.predictor`` if it names one, else Heun where the flow rotates, i.e. with
             swirl or rotating walls, Euler otherwise). Explicit Euler
@@ -761,13 +763,13 @@ class Simulation:
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero).numpy()
         unknown = self._pressure_unknowns(kind, ns)
-        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner)
+        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(int(unknown[:nf].sum()), 1))
-        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol, multigrid=self._ppe_multigrid, replay=self._replay("pressure"))
+        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol, replay=self._replay("pressure"))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
