@@ -1,8 +1,9 @@
 """Krylov solves of the (non-symmetric) LSMPS systems: Warp BiCGSTAB on CUDA, SciPy on the CPU.
 
 On CUDA (the "warp" backend) the solve is ``warp.optim.linear.bicgstab`` with its loop one captured
-graph (a device-side convergence test) and its products in SELL-32 (:class:`SellMatrix`);
-:class:`warp_lsmps.krylov.FusedBiCGSTAB` is the alternative (``krylov="fused"``).
+graph (a device-side convergence test) and its products in SELL-32 (:class:`SellMatrix`); a
+:class:`ReplayedSolve` kept by the caller replays that graph from step to step on buffers that
+keep their addresses; :class:`warp_lsmps.krylov.FusedBiCGSTAB` is the alternative (``krylov="fused"``).
 On the CPU the same ``warp.sparse`` matrix is handed to SciPy as a zero-copy CSR view (Warp CPU
 kernels run on one core; ``warp.optim.linear`` is 50-500x too slow there, NOTES §3.4). Every
 backend uses Jacobi preconditioning or the aggregation multigrid cycle of :mod:`warp_lsmps.multigrid` (``preconditioner=``), starts

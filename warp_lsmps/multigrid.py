@@ -26,6 +26,9 @@ Two implementations of the same operator: on CUDA the setup and the cycle are Wa
 in its CUDA graphs); on the CPU device, where SciPy solves (warp.optim is 50-500x too slow there),
 the aggregation runs in the same kernels and the Galerkin products and the cycle in SciPy. Both
 are tested to give the same matrices and the same cycle.
+
+Between time steps a :class:`LaggedHierarchy` keeps one hierarchy and refreshes its finest level
+with each step's matrix (:meth:`AggregationAMG.refresh`) instead of building a new one.
 """
 
 import numpy as np
