@@ -226,10 +226,3 @@ def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64
     """1 / d, and 1 where d = 0 (as the SciPy path's Jacobi preconditioner)."""
     i = wp.tid()
     out[i] = wp.where(d[i] != wp.float64(0.0), wp.float64(1.0) / d[i], wp.float64(1.0))
-
-
-@wp.kernel
-def scale_into(src: wp.array(dtype=wp.float64), c: wp.float64, dst: wp.array(dtype=wp.float64)):
-    """dst = c src (c a power of two in the replayed solve: exact)."""
-    i = wp.tid()
-    dst[i] = c * src[i]

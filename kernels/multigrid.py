@@ -154,6 +154,14 @@ def csr_gather_sum(offsets: wp.array(dtype=wp.int32), members: wp.array(dtype=wp
     out[c] = s
 
 
+@wp.func
+def combined(alpha: wp.float64, s: wp.float64, beta: wp.float64, y: wp.array(dtype=wp.float64), i: int):
+    """alpha s + beta y_i, y unread where beta = 0 (it may hold anything then)."""
+    if beta == wp.float64(0.0):
+        return alpha * s
+    return alpha * s + beta * y[i]
+
+
 @wp.kernel
 def csr_matvec_combine(
     offsets: wp.array(dtype=wp.int32),
@@ -170,10 +178,7 @@ def csr_matvec_combine(
     s = wp.float64(0.0)
     for k in range(offsets[i], offsets[i + 1]):
         s += values[k] * x[columns[k]]
-    if beta == wp.float64(0.0):
-        z[i] = alpha * s
-    else:
-        z[i] = alpha * s + beta * y[i]
+    z[i] = combined(alpha, s, beta, y, i)
 
 
 # ---- SELL-32 (sliced ELLPACK): the CSR rows in slices of 32, each slice padded to its longest row
@@ -246,10 +251,7 @@ def sell_matvec_combine(
     """z = alpha A x + beta y with A in SELL-32 (z may be y, not x)."""
     i = wp.tid()
     acc = sell_accumulate(slice_offsets, sell_columns, sell_values, x, i, wp.float64(0.0), wp.float64(1.0))
-    if beta == wp.float64(0.0):
-        z[i] = alpha * acc
-    else:
-        z[i] = alpha * acc + beta * y[i]
+    z[i] = combined(alpha, acc, beta, y, i)
 
 
 @wp.kernel

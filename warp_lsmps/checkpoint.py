@@ -130,8 +130,7 @@ def save(sim, path: str) -> str:
     continue bit for bit (a kept hierarchy is a lagged preconditioner, not saved)."""
     if getattr(sim.case, "geometry", None) not in ("planar", "axisymmetric"):
         raise ValueError("checkpoints are implemented for the planar / axisymmetric Simulation only")
-    if hasattr(sim, "forget_kept_solvers"):
-        sim.forget_kept_solvers()
+    sim.forget_kept_solvers()
     tmp = atomic_path(path)
     try:
         with h5py.File(tmp, "w") as f:

@@ -182,7 +182,7 @@ class ReplayedSolve:
     HEADROOM = 1.25
 
     def __init__(self):
-        self._sell = self._own = self._graph = self._key = self._M = None
+        self._sell = self._own = self._graph = self._key = self._M = self._dinv = None
         self._n = -1
         self.captures = 0
         self.replays = 0
@@ -192,11 +192,12 @@ class ReplayedSolve:
         applies, the system is the previous solve's: same size, buffers and preconditioner)."""
         n, dev = A.nrow, A.device
         if n != self._n:
-            self._b = wp.empty(n, dtype=wp.float64, device=dev)
-            self._x = wp.empty(n, dtype=wp.float64, device=dev)
-            self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
+            self._b, self._x, self._r = (wp.empty(n, dtype=wp.float64, device=dev) for _ in range(3))
+            self._dinv = None
             self._n, self._graph = n, None
         if M is None:  # Jacobi: this object's own SELL copy and inverse diagonal
+            if self._dinv is None:
+                self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
             self._own = SellMatrix(A, reuse=self._own, headroom=self.HEADROOM)
             self._sell = self._own
             if not self._own.reused:
@@ -225,14 +226,14 @@ class ReplayedSolve:
             return None
         n, dev = A.nrow, A.device
         warm, same = self._ready(A, tol, maxiter, preconditioner)
-        wp.launch(kk.scale_into, n, inputs=[b, wp.float64(c), self._b], device=dev)
-        wp.launch(kk.scale_into, n, inputs=[x, wp.float64(c), self._x], device=dev)
+        self._scaled(b, c, self._b)
+        self._scaled(x, c, self._x)
         if warm:
             self.replays += 1
         else:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
             M = preconditioner.operator() if preconditioner is not None else wpl.aslinearoperator(self._dinv)
             self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
-        r = wp.empty_like(self._b)
+        r = self._r
         total = 0
         for attempt in range(1 + RESTARTS):
             if self._graph is not None:
@@ -250,8 +251,13 @@ class ReplayedSolve:
             res = rn / bn
             if rn <= goal * 1.01 or not np.isfinite(res):
                 break
-        wp.launch(kk.scale_into, n, inputs=[self._x, wp.float64(1.0 / c), x], device=dev)
+        self._scaled(self._x, 1.0 / c, x)
         return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+
+    @staticmethod
+    def _scaled(src: wp.array, c: float, dst: wp.array):
+        """dst = c src (``kernels/multigrid.py::combine`` with beta = 0; c a power of two: exact)."""
+        wp.launch(km.combine, src.shape[0], inputs=[src, src, wp.float64(c), wp.float64(0.0)], outputs=[dst], device=src.device)
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:

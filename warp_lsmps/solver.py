@@ -462,6 +462,7 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
+        self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
             raise ValueError(f"convection must be 'eulerian' or 'material'; got {convection!r}")
@@ -1499,7 +1500,7 @@ class Simulation:
     def _kind_indices(self, kind: np.ndarray) -> tuple:
         """(surface-node indices, wall-node indices) of the step's point kinds, found once per
         kind array (the velocity stencils' roles read them several times a step)."""
-        cached = getattr(self, "_kinds_seen", None)
+        cached = self._kinds_seen
         if cached is None or cached[0] is not kind:
             cached = (kind, np.flatnonzero(kind == PointKind.SURFACE), np.flatnonzero(kind == PointKind.WALL))
             self._kinds_seen = cached
