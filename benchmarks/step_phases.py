@@ -15,8 +15,10 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   kernels run inside the call, so this is their run time and the rest of the phase is host code
   (numpy, SciPy, Python); on CUDA launches are asynchronous and it is the launch overhead only;
   ``launches_per_step``, ``to_device_per_step`` (``wp.array`` built from host data) and
-  ``to_host_per_step`` (``array.numpy()`` calls) per phase: the counts that moving the step onto the
-  device has to bring down (the benchmark wraps these three Warp entry points; results unchanged);
+  ``to_host_per_step`` (``array.numpy()`` calls) per phase, and ``to_device_MB_per_step`` /
+  ``to_host_MB_per_step`` (the bytes of those copies; on the CPU device they are host copies, the
+  same count as on CUDA): what moving the step onto the device has to bring down (the benchmark
+  wraps these three Warp entry points; results unchanged);
 * ``load_average``: the host's 1-minute load average after the case (the CPU timings of a shared
   machine are only as good as it is idle);
 * ``ppe_ms_per_iteration``: ppe_solve time / iterations (an upper bound: it includes the
@@ -37,6 +39,10 @@ l0 = L / sqrt(N / 2); ``require_particle_count`` caps N at 2e7, far above these)
 take longer (at least one step is timed), so that a run under a time limit still gets every line.
 
 ``--cprofile PREFIX`` also profiles the timed steps (cProfile) into ``PREFIX_<case>.txt``.
+
+``--timeline`` (CUDA) runs as many steps again under Warp's CUDA activity timing and adds the GPU's
+busy time per step (``gpu_busy_ms_per_step``, by kind and the top kernels) beside their wall time:
+where the GPU idles, the host sets the step time.
 
 ``--ratio CPU.jsonl CUDA.jsonl`` instead prints, per case in both files, the CPU/CUDA ratio of
 s_per_step and of each phase (how many times faster the second file's device is).
@@ -89,7 +95,7 @@ class _Counters:
     """Launches (and the time inside them), host-to-device arrays and device-to-host copies since
     the last phase mark; :class:`_CountingClock` files them under the phase that ends."""
 
-    launch_s, launches, to_device, to_host = 0.0, 0, 0, 0
+    launch_s, launches, to_device, to_host, device_bytes, host_bytes = 0.0, 0, 0, 0, 0, 0
 
     @classmethod
     def install(cls) -> None:
@@ -109,19 +115,22 @@ class _Counters:
         def counted_init(self, data=None, *args, **kwargs):
             if data is not None:
                 cls.to_device += 1
+                cls.device_bytes += int(getattr(data, "nbytes", 0))
             init(self, data, *args, **kwargs)
 
         def counted_numpy(self):
             cls.to_host += 1
-            return numpy(self)
+            out = numpy(self)
+            cls.host_bytes += int(out.nbytes)
+            return out
 
         context.launch = wp.launch = counted_launch
         types.array.__init__, types.array.numpy = counted_init, counted_numpy
 
     @classmethod
     def take(cls) -> tuple:
-        out = (cls.launch_s, cls.launches, cls.to_device, cls.to_host)
-        cls.launch_s, cls.launches, cls.to_device, cls.to_host = 0.0, 0, 0, 0
+        out = (cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes)
+        cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes = 0.0, 0, 0, 0, 0, 0
         return out
 
 
@@ -138,7 +147,7 @@ class _CountingClock(PhaseClock):
 
     def mark(self, name: str) -> None:
         super().mark(name)
-        c = self.counts.setdefault(name, [0.0, 0, 0, 0])
+        c = self.counts.setdefault(name, [0.0, 0, 0, 0, 0, 0])
         for i, v in enumerate(_Counters.take()):
             c[i] += v
 
@@ -176,7 +185,37 @@ def peak_gbps(name: str):
     return next((v for k, v in PEAK_GBPS.items() if k in name), None)
 
 
-def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto", cprofile: str | None = None) -> dict:
+def gpu_timeline(sim, steps: int) -> dict:
+    """``steps`` more steps under Warp's CUDA activity timing (``wp.timing_begin``): the GPU's busy
+    time per step by kind (kernels, copies, memsets, graph replays) and the kernels that take most
+    of it, against the wall time of those steps. GPU busy well below the wall time means the host
+    sets the pace. Not the timed steps: the timing adds its own overhead."""
+    wp.synchronize_device(sim.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    wall = time.perf_counter() - t0
+    results = wp.timing_end()
+    kinds = {wp.TIMING_KERNEL: "kernel", wp.TIMING_KERNEL_BUILTIN: "kernel_builtin", wp.TIMING_MEMCPY: "memcpy", wp.TIMING_MEMSET: "memset", wp.TIMING_GRAPH: "graph"}
+    by_kind, by_name = {}, {}
+    for r in results:
+        k = kinds.get(r.filter, str(r.filter))
+        by_kind[k] = by_kind.get(k, 0.0) + r.elapsed
+        t, c = by_name.get(r.name, (0.0, 0))
+        by_name[r.name] = (t + r.elapsed, c + 1)
+    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:15]
+    return {
+        "timeline_steps": steps,
+        "timeline_wall_ms_per_step": round(1e3 * wall / steps, 3),
+        "gpu_busy_ms_per_step": round(sum(by_kind.values()) / steps, 3),  # elapsed is in ms
+        "gpu_ms_per_step_by_kind": {k: round(v / steps, 3) for k, v in by_kind.items()},
+        "gpu_top_kernels": [[name, round(t / steps, 3), round(c / steps, 1)] for name, (t, c) in top],
+    }
+
+
+def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto", cprofile: str | None = None, timeline: bool = False) -> dict:
     case = CASES[name]()
     sim = Simulation(case, device=dev, profile_phases=True, preconditioner=preconditioner)
     t_warm = 0.0
@@ -215,6 +254,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
     jacobi = system.preconditioner == "jacobi"
     bytes_iter = 24 * nnz + 312 * unknowns if jacobi else None  # the byte model is Jacobi-BiCGSTAB's
     dname = device_name(dev)
+    extra = gpu_timeline(sim, steps) if (timeline and wp.get_device(dev).is_cuda) else {}
     return {
         "case": name,
         "l0": case.l0,
@@ -231,6 +271,8 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "launches_per_step": {k: c[1] / n for k, c in sim._clock.counts.items()},
         "to_device_per_step": {k: c[2] / n for k, c in sim._clock.counts.items()},
         "to_host_per_step": {k: c[3] / n for k, c in sim._clock.counts.items()},
+        "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in sim._clock.counts.items()},
+        "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in sim._clock.counts.items()},
         "ppe_iterations": iters,
         "ppe_unknowns": unknowns,
         "ppe_nnz": nnz,
@@ -243,6 +285,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "backend": "warp" if wp.get_device(dev).is_cuda else "scipy",
         "warp": wp.config.version,
         "load_average": os.getloadavg()[0],
+        **extra,
     }
 
 
@@ -271,6 +314,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ratio", nargs=2, metavar=("CPU_JSONL", "CUDA_JSONL"))
     ap.add_argument("--preconditioner", default="auto", help="of the PPE solve: auto (multigrid from 2000 unknowns), amg, jacobi")
     ap.add_argument("--cprofile", default=None, metavar="PREFIX", help="profile the timed steps with cProfile; writes PREFIX_<case>.txt (top functions by own and cumulative time)")
+    ap.add_argument("--timeline", action="store_true", help="CUDA only: as many steps again under Warp's activity timing; adds gpu_busy_ms_per_step, gpu_ms_per_step_by_kind, gpu_top_kernels")
     args = ap.parse_args(argv)
     if args.ratio:
         ratio(*args.ratio)
@@ -286,7 +330,7 @@ def main(argv=None) -> int:
     status = 0
     for name in names:
         try:
-            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner, args.cprofile)
+            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner, args.cprofile, args.timeline)
         except Exception as exc:  # a failing case still leaves the others' lines
             line, status = {"case": name, "device": args.device, "error": f"{type(exc).__name__}: {exc}"}, 1
         print(json.dumps(line), flush=True)
