@@ -311,6 +311,31 @@ def wall_bands(
 
 
 @wp.kernel
+def count_escaped(
+    x: wp.array[wp.vec3d],
+    p0: wp.array[wp.vec2d],
+    normal: wp.array[wp.vec2d],
+    tangent: wp.array[wp.vec2d],
+    length: wp.array[wp.float64],
+    depth: wp.float64,
+    lo: wp.vec2d,
+    hi: wp.vec2d,
+    out: wp.array[wp.int32],
+):
+    """out[0] += 1 per point more than ``depth`` behind a wall line (d < -depth, 0 < s < length, as
+    ``wall_bands`` with (-inf, -depth, 0)) or outside the box lo <= x <= hi (infinite bounds: none)."""
+    i = wp.tid()
+    p = wp.vec2d(x[i][0], x[i][1])
+    bad = p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]
+    for k in range(p0.shape[0]):
+        ds = wall_frame(p, p0[k], normal[k], tangent[k])
+        if ds[0] < -depth and ds[1] > wp.float64(0.0) and ds[1] < length[k]:
+            bad = True
+    if bad:
+        wp.atomic_add(out, 0, 1)
+
+
+@wp.kernel
 def wall_clearance_push(
     x: wp.array[wp.vec2d],
     p0: wp.array[wp.vec2d],
@@ -362,6 +387,64 @@ def max_abs(a: wp.array[wp.float64], out: wp.array[wp.float64]):
         out[0] = v
     else:
         wp.atomic_max(out, 0, v)
+
+
+# ---------------------------------------------------------------- the carried state on the device (issue #6)
+
+
+@wp.kernel
+def plane_speed_check(a: wp.array[wp.float64], b: wp.array[wp.float64], out: wp.array[wp.float64]):
+    """out[0] = max (a^2 + b^2) over the finite entries (max |u_plane|^2, in numpy's order of
+    operations: the same number), out[1] += 1 per point whose a or b is not finite."""
+    i = wp.tid()
+    s = a[i] * a[i] + b[i] * b[i]
+    if wp.isfinite(a[i]) and wp.isfinite(b[i]):
+        wp.atomic_max(out, 0, s)
+    else:
+        wp.atomic_add(out, 1, wp.float64(1.0))
+
+
+@wp.kernel
+def count_nonfinite(a: wp.array[wp.float64], out: wp.array[wp.float64], slot: int):
+    """out[slot] += 1 per entry of a that is not finite."""
+    i = wp.tid()
+    if not wp.isfinite(a[i]):
+        wp.atomic_add(out, slot, wp.float64(1.0))
+
+
+@wp.kernel
+def divide_by(a: wp.array[wp.float64], d: wp.float64):
+    """a /= d in place (the start-up damping of METHOD.md §8 (b), numpy's division)."""
+    i = wp.tid()
+    a[i] = a[i] / d
+
+
+@wp.kernel
+def moved_points(x: wp.array[wp.vec3d], dr: wp.array[wp.vec3d], out: wp.array[wp.vec3d]):
+    """out = x + dr per point (x, y; the third entry 0): the particles moved (seed eq. 10)."""
+    i = wp.tid()
+    out[i] = wp.vec3d(x[i][0] + dr[i][0], x[i][1] + dr[i][1], wp.float64(0.0))
+
+
+@wp.kernel
+def gather_scalars(a: wp.array[wp.float64], index: wp.array[wp.int32], out: wp.array[wp.float64]):
+    """out[k] = a[index[k]] (the particles kept after a deletion, METHOD.md §4.7)."""
+    k = wp.tid()
+    out[k] = a[index[k]]
+
+
+@wp.kernel
+def gather_points(a: wp.array[wp.vec3d], index: wp.array[wp.int32], out: wp.array[wp.vec3d]):
+    """out[k] = a[index[k]] (the particles kept after a deletion, METHOD.md §4.7)."""
+    k = wp.tid()
+    out[k] = a[index[k]]
+
+
+@wp.kernel
+def pressure_stage(u: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, out: wp.array[wp.float64]):
+    """out = u - coef d_c P at the particles (Heun's intermediate stage with grad P^k, coef = dt / rho)."""
+    i = wp.tid()
+    out[i] = u[i] - coef * grad_p[i][c]
 
 
 # ---------------------------------------------------------------- displacement on the device (METHOD.md §3.3, §4.7)

@@ -490,6 +490,27 @@ def polish_hole_centres(
 
 
 @wp.kernel
+def later_of_close_pairs(offsets: wp.array[wp.int32], indices: wp.array[wp.int32], flags: wp.array[wp.int32], count: wp.array[wp.int32]):
+    """flags[i] = 1 where point i has a neighbour j < i in the CSR list (the later point of a close
+    pair, deleted by METHOD.md §4.7), else 0; count[0] += the flags."""
+    i = wp.tid()
+    f = int(0)
+    for k in range(offsets[i], offsets[i + 1]):
+        if indices[k] < i:
+            f = 1
+    flags[i] = f
+    if f == 1:
+        wp.atomic_add(count, 0, 1)
+
+
+@wp.kernel
+def identity_indices(out: wp.array[wp.int32]):
+    """out[i] = i (the source of each real point of a cloud is itself)."""
+    i = wp.tid()
+    out[i] = i
+
+
+@wp.kernel
 def pad_to_vec3(x: wp.array(dtype=wp.vec2d), out: wp.array(dtype=wp.vec3d)):
     """(x, y) -> (x, y, 0): planar / meridional points as the hash grid's vec3d (uploaded as
     vec2d, two thirds of the bytes)."""

@@ -15,9 +15,10 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
+from .kernels import neighbors as kn
 from .neighbors import as_vec3d
 
-__all__ = ["PointKind", "Cloud", "make_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
+__all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
 
 GEOMETRIES = ("planar", "axisymmetric", "3d")
 
@@ -168,3 +169,33 @@ def make_cloud(
         dim=3 if geometry == "3d" else 2,
         source_host=source,
     )
+
+
+def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.ndarray, normals: np.ndarray) -> Cloud:
+    """The planar :class:`Cloud` without ghosts of :func:`make_cloud`, its first points from a
+    device array (issue #6: the particles' positions stay on the device between steps).
+
+    Args:
+        fluid: ``wp.array(vec3d)`` of the first points (x, y, 0) [m] (the particles), on ``device``.
+        rest: ``(M, 2)`` host points [m] that follow them (surface and wall nodes).
+        kinds: :class:`PointKind` of the ``rest`` points ``(M,)``; the first points are fluid.
+        normals: unit normals of the ``rest`` points ``(M, 2)``; the first points' are zero.
+    Returns:
+        the same cloud as ``make_cloud(np.vstack([fluid, rest]), "planar", ...)``, uploading only
+        the ``M`` rest points and their tags.
+    """
+    nf, m = fluid.shape[0], len(rest)
+    n = nf + m
+    x = wp.empty(n, dtype=wp.vec3d, device=device)
+    kind = wp.zeros(n, dtype=wp.int32, device=device)  # PointKind.FLUID == 0
+    normal = wp.zeros(n, dtype=wp.vec3d, device=device)
+    if nf:
+        wp.copy(x, fluid, count=nf)
+    if m:
+        wp.copy(x, as_vec3d(rest, device), dest_offset=nf, count=m)
+        wp.copy(kind, wp.array(np.asarray(kinds, dtype=np.int32), dtype=wp.int32, device=device), dest_offset=nf, count=m)
+        wp.copy(normal, as_vec3d(normals, device), dest_offset=nf, count=m)
+    source = wp.empty(n, dtype=wp.int32, device=device)
+    if n:
+        wp.launch(kn.identity_indices, n, outputs=[source], device=device)
+    return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=np.arange(n, dtype=np.int32))

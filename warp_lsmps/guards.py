@@ -18,7 +18,7 @@ kept (and :meth:`Simulation.checkpoint` / the command line can still write it):
 
 import numpy as np
 
-from .validation import behind_walls
+from .walls import count_escaped
 
 __all__ = ["COURANT_LIMIT", "ESCAPE_MARGIN", "courant_limit", "check_state", "check_step", "escaped_particles"]
 
@@ -65,23 +65,26 @@ def _nonfinite(**arrays) -> list:
 
 
 def check_state(sim) -> None:
-    """FloatingPointError if the state the step starts from is not finite."""
+    """FloatingPointError if the state the step starts from is not finite.
+
+    A particle field still in the device form that the last step wrote (nobody took its host
+    form for writing since, :class:`warp_lsmps.state.ParticleState`) was checked by that step and
+    is not checked again."""
     # (the polymer stress has its own check in the stress update, which counts the particles)
-    bad = _nonfinite(positions=sim.x, velocity=sim.u, swirl=sim.w, pressure=sim.p, surface_nodes=sim.xs)
+    st = sim._state
+    fields = {name: None if st.has_array(name) else st.host(name, written=False) for name in ("x", "u", "w", "p")}
+    bad = _nonfinite(positions=fields["x"], velocity=fields["u"], swirl=fields["w"], pressure=fields["p"], surface_nodes=sim.xs)
     if bad:
         raise FloatingPointError(f"{_where(sim)}: the state to step from is not finite: {', '.join(bad)} (written from outside the step, e.g. by a callback or a restart file)")
 
 
-def check_step(sim, dt: float, velocity: np.ndarray, displacement: np.ndarray) -> None:
-    """FloatingPointError if the step's displacement is not finite or its new in-plane velocity
-    breaks the Courant limit; the state is still that of the step's start."""
+def check_step(sim, dt: float, umax: float, displacement: np.ndarray) -> None:
+    """FloatingPointError if the step's displacement is not finite or its new in-plane velocity,
+    of largest magnitude ``umax`` [m/s] (0 without particles), breaks the Courant limit; the state
+    is still that of the step's start."""
     bad = _nonfinite(time_step=np.array([dt]), displacement=displacement)
     if bad:
         raise FloatingPointError(f"{_where(sim)}: non-finite {', '.join(bad)}; the state of t = {sim.time:.6g} s is kept")
-    if len(velocity) == 0:
-        return
-    v = np.asarray(velocity)
-    umax = float(np.sqrt(np.max(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])))  # max |u_plane|, one pass (the same number)
     courant = umax * dt / sim.l0
     limit = courant_limit(sim.cfl)
     if not courant <= limit:
@@ -95,17 +98,16 @@ def check_step(sim, dt: float, velocity: np.ndarray, displacement: np.ndarray) -
 def escaped_particles(sim) -> int:
     """Particles outside the fluid domain: more than ESCAPE_MARGIN l0 behind a wall line, or (with
     a surface mesh) outside the bounding box of the surface nodes and the closure grown by
-    ESCAPE_MARGIN l0. Periodic axes are not bounded (particles wrap around)."""
-    x = sim.x
-    if len(x) == 0:
+    ESCAPE_MARGIN l0. Periodic axes are not bounded (particles wrap around). Counted on the device,
+    from the positions' device form (:class:`warp_lsmps.state.ParticleState`)."""
+    if sim._state.count() == 0:
         return 0
     margin = ESCAPE_MARGIN * sim.l0
-    out = behind_walls(x, sim.case.walls, margin, device=sim.device)
+    lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
     box = np.vstack([np.asarray(sim.xs).reshape(-1, 2), np.asarray(sim.case.closure).reshape(-1, 2)])
     if len(box):
-        lo, hi = box.min(axis=0) - margin, box.max(axis=0) + margin
         periodic = sim.periodic or (None, None)
         for axis in range(2):
             if periodic[axis] is None:
-                out |= (x[:, axis] < lo[axis]) | (x[:, axis] > hi[axis])
-    return int(np.count_nonzero(out))
+                lo[axis], hi[axis] = box[:, axis].min() - margin, box[:, axis].max() + margin
+    return count_escaped(sim._state.array("x"), sim.case.walls, margin, lo, hi, sim.device)

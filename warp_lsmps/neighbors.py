@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from .device import resolve_device
 from .kernels import neighbors as kn
 
-__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs"]
+__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs", "grid_queries"]
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
@@ -171,6 +171,8 @@ def _search_for(search, radius: float, x: np.ndarray, device) -> "NeighborSearch
         if search.re != float(radius):
             raise ValueError(f"search has radius {search.re!r} m; the query asks for {radius!r} m")
         return search
+    if x is None:
+        raise ValueError("a query on device points (x_device, no host x) needs its search")
     return NeighborSearch(radius, 2 if np.shape(x)[1] == 2 else 3, device=device)
 
 
@@ -184,6 +186,12 @@ def as_vec3d(x: np.ndarray, device) -> wp.array:
     if len(x):
         wp.launch(kn.pad_to_vec3, len(x), inputs=[wp.array(x, dtype=wp.vec2d, device=device)], outputs=[out], device=device)
     return out
+
+
+def grid_queries(device, method: str = "auto") -> bool:
+    """Whether the proximity queries (:func:`close_pair_drops`, :func:`empty_discs`) take the
+    device hash grid (True: they can start from device points, ``x_device``) or the k-d tree."""
+    return _use_grid(device, method)
 
 
 def device_points(x: np.ndarray, device, method: str = "auto") -> wp.array | None:
@@ -200,8 +208,10 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     host search), ``"kdtree"`` (SciPy, d <= radius; the default on the CPU, where it is faster), or
     ``"auto"``. The two differ only for a pair at exactly the radius. ``search``: a
     :class:`NeighborSearch` of this radius to reuse (its hash grid is kept between calls).
-    ``x_device``: x already on the device as ``wp.vec3d`` (:func:`device_points`; grid method only)."""
-    if len(x) < 2:
+    ``x_device``: x already on the device as ``wp.vec3d`` (:func:`device_points`; grid method
+    only; x may then be None, with ``search`` given)."""
+    n = len(x) if x is not None else x_device.shape[0]
+    if n < 2:
         return np.zeros(0, dtype=np.int64)
     if not _use_grid(device, method):
         pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
@@ -209,16 +219,21 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device)
     if nl.nnz == 0:
         return np.zeros(0, dtype=np.int64)
-    off, idx = nl.offsets.numpy(), nl.indices.numpy()[: nl.nnz]
-    row = np.repeat(np.arange(len(x)), np.diff(off))
-    return np.unique(row[idx < row])
+    # on the device: a flag per point with an earlier neighbour; the flags travel only if any is set
+    dev = nl.offsets.device
+    flags = wp.empty(n, dtype=wp.int32, device=dev)
+    count = wp.zeros(1, dtype=wp.int32, device=dev)
+    wp.launch(kn.later_of_close_pairs, n, inputs=[nl.offsets, nl.indices], outputs=[flags, count], device=dev)
+    if int(count.numpy()[0]) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(flags.numpy()).astype(np.int64)
 
 
 def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None, x_device: wp.array | None = None) -> np.ndarray:
     """Mask of the points ``at`` with no point of ``x`` within ``radius`` [m] (particle insertion,
     METHOD.md §4.7). ``method``, ``search`` and ``x_device`` as in :func:`close_pair_drops` (grid:
     none with d < radius; k-d tree: nearest distance > radius)."""
-    if len(at) == 0 or len(x) == 0:
+    if len(at) == 0 or (x_device.shape[0] if x is None else len(x)) == 0:
         return np.ones(len(at), dtype=bool)
     if not _use_grid(device, method):
         dist, _ = cKDTree(x).query(at)

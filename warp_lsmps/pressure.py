@@ -105,7 +105,7 @@ class PressureSystem:
         """Number of rows whose diagonal is not negative (METHOD.md §1.7)."""
         return int(np.count_nonzero(self.diagonal() >= 0.0))
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None) -> tuple[np.ndarray, SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -118,22 +118,22 @@ class PressureSystem:
                 :func:`warp_lsmps.linear_solvers.solve`).
             replay: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept across time steps
                 (CUDA: the solve's captured graph is replayed while its arrays stay in place).
+            host: return P as a host array (default), else as the device array ``self.pressure``.
+        Each of ``source_term``, ``dirichlet``, ``neumann`` and ``initial`` may be a host array or a
+        ``wp.array(float64)`` on the system's device (no copy to the host; issue #6); none is written.
         Returns:
             P at every real point (Dirichlet values kept where P is known) and the solve report.
         """
         cloud = self.stencil.cloud
-        zeros = np.zeros(cloud.n_real)
-        d = np.asarray(zeros if dirichlet is None else dirichlet, dtype=np.float64)
-        g = np.asarray(zeros if neumann is None else neumann, dtype=np.float64)
-        s = np.asarray(source_term, dtype=np.float64)
-        if s.shape != (self.n_unknowns,):
-            raise ValueError(f"source_term must have shape ({self.n_unknowns},); got {s.shape}")
-        dw = wp.array(d, dtype=wp.float64, device=self.device)
-        gw = wp.array(g, dtype=wp.float64, device=self.device)
-        sw = wp.array(s, dtype=wp.float64, device=self.device)
+        n_real = cloud.n_real
+        dw = self._device_field(dirichlet, n_real, "dirichlet", copy=True)  # becomes P: the caller's array stays
+        gw = self._device_field(neumann, n_real, "neumann")
+        sw = self._device_field(source_term, self.n_unknowns, "source_term")
         wp.launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
         if initial is not None:
-            self.solution = wp.array(np.asarray(initial, dtype=np.float64)[self.row_point.numpy()], dtype=wp.float64, device=self.device)
+            start = self._device_field(initial, n_real, "initial")
+            self.solution = wp.empty(self.n_unknowns, dtype=wp.float64, device=self.device)
+            wp.launch(kp.gather_unknowns, self.n_unknowns, inputs=[self.row_point, start], outputs=[self.solution], device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
             if self.multigrid is not None:
@@ -146,4 +146,17 @@ class PressureSystem:
             self.multigrid.record(report.iterations)
         wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
-        return dw.numpy(), report
+        return (dw.numpy() if host else dw), report
+
+    def _device_field(self, values, n: int, name: str, copy: bool = False) -> wp.array:
+        """``values`` (host or device, None: zeros) as a float64 device array of length n."""
+        if values is None:
+            return wp.zeros(n, dtype=wp.float64, device=self.device)
+        if isinstance(values, wp.array):
+            if values.shape != (n,) or values.dtype != wp.float64:
+                raise ValueError(f"{name} must be a float64 array of shape ({n},); got {values.dtype.__name__} {values.shape}")
+            return wp.clone(values) if copy else values
+        a = np.asarray(values, dtype=np.float64)
+        if a.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},); got {a.shape}")
+        return wp.array(a, dtype=wp.float64, device=self.device)

@@ -31,20 +31,22 @@ from scipy.spatial import cKDTree
 
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .buffers import BufferPool
-from .cloud import PointKind, make_cloud, periodic_images, wrap_periodic
+from .cloud import PointKind, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
 from .linear_solvers import ReplayedSolve
 from .multigrid import LaggedHierarchy
 from .kernels import integrate as ki
+from .kernels import pressure as kp
 from .kernels import lsmps as kls
 from .kernels import stress as kst
-from .neighbors import NeighborSearch, close_pair_drops, device_points, empty_discs
+from .neighbors import NeighborSearch, close_pair_drops, empty_discs, grid_queries
 from .phases import PhaseClock
 from .displacement import device_displacement
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
+from .state import ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, contact_on_extrapolation, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
@@ -320,6 +322,20 @@ class Diagnostics:
     escaped: int = 0
 
 
+def _carried(name: str, doc: str) -> property:
+    """A particle field kept in ``Simulation._state`` (:class:`warp_lsmps.state.ParticleState`):
+    reading it gives the host array (writable; copied from the device after a step), assigning it
+    replaces it."""
+
+    def get(self):
+        return self._state.host(name)
+
+    def put(self, value):
+        self._state.set_host(name, value)
+
+    return property(get, put, doc=doc)
+
+
 class Simulation:
     """Time integration of a case.
 
@@ -528,13 +544,15 @@ class Simulation:
         self.surface_viscous_stress = bool(viscosity == "explicit" if surface_viscous_stress is None else surface_viscous_stress)
         self.surface_tangential_stress = bool(True if surface_tangential_stress is None else surface_tangential_stress)
         self.gravity = np.asarray(case.gravity, dtype=float)
+        self._state = ParticleState(self.device)  #: x, u, w, p on the host and the device (issue #6)
+        self._kept_speed = None  #: (the device form of u that a step wrote, its max |u_plane| [m/s])
         self.x = case.particles.copy()
         self.u = case.velocity.copy()
         self.w = case.swirl.copy()
         self.xs = case.surface.copy()
         self.tags = case.surface_tags.copy()  #: surface-node tags (the node count changes on remeshing)
         self.us = np.zeros_like(self.xs)
-        self.p = np.zeros(len(self.x)) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
+        self.p = np.zeros(self._state.count()) if case.pressure is None else np.asarray(case.pressure, dtype=float).copy()
         #: the Heun stage uses grad P^k with the wall data g_w, so it needs a P^k that matches them:
         #: without an initial pressure the first step is Euler (measured in a tank started at P = 0:
         #: a Heun first step leaves 20x the drift of Euler after 0.5 s)
@@ -560,6 +578,16 @@ class Simulation:
         self._step_normals = None  #: outward surface normals of the current step's configuration
         self._swirl_traction = None  #: (tau . n)_theta at the surface nodes of the current step (Oldroyd-B)
         self._surface_plane_stress = None  #: in-plane block of tau at the surface nodes of the current step (Oldroyd-B)
+
+    x = _carried("x", "particle positions (N, 2) [m]: (x, y) planar, (r, z) axisymmetric")
+    u = _carried("u", "in-plane particle velocity (N, 2) [m/s]: (u_x, u_y) or (u_r, u_z)")
+    w = _carried("w", "swirl u_theta per particle (N,) [m/s] (zeros in planar geometry)")
+    p = _carried("p", "particle pressure (N,) [Pa]")
+
+    def _h(self, name: str) -> np.ndarray:
+        """The host form of a carried field for the solver's own reads (it keeps the device form:
+        the caller must not write into it)."""
+        return self._state.host(name, written=False)
 
     # ------------------------------------------------------------------ geometry
 
@@ -600,9 +628,17 @@ class Simulation:
         wn = [(0.0, 0.0) if w is None else w.normal for w in self._end_walls()]
         return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
 
+    def _plane_speed(self) -> float:
+        """max |u_plane| over the particles [m/s]: the step's own figure while its velocity is
+        still in the device form it wrote (``_kept_speed``), else from the host form."""
+        kept = self._kept_speed
+        if kept is not None and self._state.has_array("u") and self._state.array("u") is kept[0]:
+            return kept[1]
+        u = self._h("u")  # max |u| as sqrt(max |u|^2): the same number (sqrt is monotonic and correctly rounded), one pass less
+        return float(np.sqrt(np.max(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1], initial=0.0))) if u.shape[1] == 2 else float(np.max(np.linalg.norm(u, axis=1), initial=0.0))
+
     def _dt(self) -> float:
-        u = self.u  # max |u| as sqrt(max |u|^2): the same number (sqrt is monotonic and correctly rounded), one pass less
-        umax = float(np.sqrt(np.max(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1], initial=0.0))) if u.shape[1] == 2 else float(np.max(np.linalg.norm(u, axis=1), initial=0.0))
+        umax = self._plane_speed()
         if self.viscosity == "implicit":
             # without the viscous bound nothing else may limit dt in a flow driven by its walls
             # (e.g. Couette from rest, g = 0): the wall speeds, swirl included, join the velocity scale
@@ -617,8 +653,8 @@ class Simulation:
             dt = min(dt, self.polymer.time_step_limit(rho=self.rho, l0=self.l0))
         if self.predictor == "euler":  # Euler's Coriolis growth sqrt(1 + 4 Omega^2 dt^2): dt <= 1e-3 / Omega (§3.4)
             omega = max([abs(w.omega) for w in self.case.walls] + [0.0])
-            if self.axisymmetric and len(self.x):
-                omega = max(omega, float(np.max(np.abs(self.w) / self.x[:, 0])))
+            if self.axisymmetric and self._state.count():
+                omega = max(omega, float(np.max(np.abs(self._h("w")) / self._h("x")[:, 0])))
             if omega > 0:
                 dt = min(dt, 1e-3 / omega)
         return min(dt, self.dt_max) if self.dt_max else dt
@@ -634,24 +670,32 @@ class Simulation:
         check_state(self)  # guard (issue #7): the carried fields are finite
         dt = self._dt()
         axi = self.axisymmetric
-        nf, ns = len(self.x), len(self.xs)
+        nf, ns = self._state.count(), len(self.xs)
         ne = nf + ns
         active, slip = self._active_walls()
         xw, nw = self.walls.x[active], self.walls.normal[active]
         vw = np.column_stack([self.walls.velocity[active], self.walls.swirl[active]])  # (u_a, u_b, u_theta)
         slip = slip[active]
         nwall = len(xw)
-        pts = np.vstack([self.x, self.xs, xw])
-        kind = np.concatenate([np.full(nf, PointKind.FLUID), np.full(ns, PointKind.SURFACE), np.full(nwall, PointKind.WALL)]).astype(np.int32)
+        npts = ne + nwall
+        kind = self._point_kinds(nf, ns, nwall)
         sn, kappa = self._surface_geometry()
         self._step_normals, self._swirl_traction, self._surface_plane_stress = sn, None, None
-        # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
-        normals = np.vstack([np.zeros((nf, 2)), sn.reshape(ns, 2), nw])
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
+        # a planar cloud without periodic images takes the particles' positions from the device
+        # (issue #6); mirror ghosts and periodic images are found on the host
+        on_device = not axi and not self.periodic
+        if not on_device:
+            pts = np.vstack([self._h("x"), self.xs, xw])
+            # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
+            normals = np.vstack([np.zeros((nf, 2)), sn.reshape(ns, 2), nw])
 
         self._clock.mark("setup")
         # 1. neighbours and stencils on the frozen configuration r^k
-        cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
+        if on_device:
+            cloud = make_planar_cloud(self._state.array("x"), np.vstack([self.xs, xw]), device=self.device, kinds=kind[nf:], normals=np.vstack([sn.reshape(ns, 2), nw]))
+        else:
+            cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
         self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
         self._clock.mark("neighbours")
@@ -668,16 +712,15 @@ class Simulation:
         visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
         pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
-        zero = wp.zeros(len(pts), dtype=wp.float64, device=self.device)
-        r_all = pts[:, 0]
+        zero = wp.zeros(npts, dtype=wp.float64, device=self.device)
+        r_all = None if on_device else pts[:, 0]  # the radius of the real points (axisymmetric only)
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
         free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
 
         self._clock.mark("lsmps")
         # 2. boundary data: P_s = n . (2 mu D + tau) . n + sigma kappa (§4.3, corrected seed eq. 5);
         #    g_w = n_w . [rho (g - a_w) + div tau] (§5.2)
-        u_k = np.column_stack([self.u, self.w]) if axi else self.u.copy()
-        U = [self._array(np.concatenate([u_k[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
+        U = [self._point_field(self._state.array("u")[c] if c < 2 else self._state.array("w"), None, vw[:, c]) for c in comps]
         Ds = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0) for c in range(2)]
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = (2.0 * self.mu * nDn if self.surface_viscous_stress else 0.0) + self.sigma * kappa
@@ -713,20 +756,19 @@ class Simulation:
         u_star = [wp.clone(U[c]) for c in comps]
         for c in comps:
             wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
-        dirichlet = np.concatenate([self.p, p_surface, np.zeros(nwall)])
-        neumann = np.concatenate([np.zeros(ne), g_w])
-        neumann_w = self._array(neumann)  # uploaded once: the predictor's, the PPE's and the projection's
+        # P^k at the particles, P_s at the surface nodes; g_w at the wall nodes (on the device)
+        dirichlet = self._point_field(self._state.array("p"), p_surface, np.zeros(nwall))
+        neumann_w = self._point_field(zero[:nf], None, g_w)  # the predictor's, the PPE's and the projection's
         implicit = not explicit_viscosity and self.mu_laplacian > 0
         Dp_k = None
         if self._pressure_known and (self.predictor == "heun" or implicit):
-            Dp_k = pres.apply(self._array(dirichlet), neumann_w).numpy()
+            Dp_k = pres.apply(dirichlet, neumann_w)
         if self.predictor == "heun" and self._pressure_known:
             # the intermediate stage carries the last pressure gradient, so that a balanced state
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
-            stage = [a.numpy() for a in u_star]
+            stage = [wp.clone(a) for a in u_star]
             for c in range(2):
-                stage[c][:nf] -= dt / self.rho * Dp_k[:, c]
-            stage = [self._array(a) for a in stage]
+                wp.launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
             A2 = self._acceleration(vel, visc, fit, stage, r_all, nf, zero, viscous=explicit_viscosity)
             if self.polymer is not None:  # tau stays at tau^k in both stages: its update is explicit Euler (§6.1)
                 A2 = self._add_polymer_force(A2, poly["force"])
@@ -739,7 +781,8 @@ class Simulation:
             # the solve sees the incremental form of the projection, so that its steady state is
             # the steady Stokes balance for any dt (without it, it is off by dt nu L_h grad P / rho)
             known = [np.concatenate([np.zeros(ne), vw[:, c]]) for c in comps]
-            lags = [dt / self.rho * Dp_k[:, c] if (Dp_k is not None and c < 2) else 0.0 for c in comps]
+            Dp_h = Dp_k.numpy() if Dp_k is not None else None
+            lags = [dt / self.rho * Dp_h[:, c] if (Dp_h is not None and c < 2) else 0.0 for c in comps]
             coupled = bool(ns and self.surface_tangential_stress)
             if coupled:  # the tangential stress balance implicit: u_a and u_b in one solve
                 u_ab, rep_c = self._implicit_viscosity_coupled(visc, fit, [us_host[c][:nf] - lags[c] for c in range(2)], known[:2], nf, ns, dt)
@@ -762,7 +805,7 @@ class Simulation:
 
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
-        div_star = self._divergence(vel, u_star, r_all, nf, zero).numpy()
+        div_star = self._divergence(vel, u_star, r_all, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
         system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
         self._clock.mark("ppe_assembly")
@@ -770,7 +813,12 @@ class Simulation:
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(int(unknown[:nf].sum()), 1))
-        p_all, report = system.solve(self.rho / dt * div_star[unknown[:nf]], dirichlet=dirichlet, neumann=neumann, initial=dirichlet, atol=atol, replay=self._replay("pressure"))
+        if self.gauge_particle is None:  # every particle is an unknown: the source on the device
+            source = wp.empty(nf, dtype=wp.float64, device=self.device)
+            wp.launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
+        else:
+            source = self.rho / dt * div_star.numpy()[unknown[:nf]]
+        p_all, report = system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
@@ -779,8 +827,8 @@ class Simulation:
         Dp_w = pres.apply(system.pressure, neumann_w)
         u_tilde = []
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
-            out = wp.empty(len(pts), dtype=wp.float64, device=self.device)
-            wp.launch(ki.projected_velocity, len(pts), inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, self._array(vw[:, c])], outputs=[out], device=self.device)
+            out = wp.empty(npts, dtype=wp.float64, device=self.device)
+            wp.launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, self._array(vw[:, c])], outputs=[out], device=self.device)
             u_tilde.append(out)
         us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0)[:, 0] for c in comps])
 
@@ -806,10 +854,10 @@ class Simulation:
             dr = dt * u_plane if moving else np.zeros((nf, 2))
             if shifting:
                 dr += self._shift(u_plane, dt, active)
-            dr += keep_inside(self.x + dr, self.xs + drs, 0.5 * self.l0, device=self.device)
-            dr += self._wall_clearance(self.x + dr)
+            dr += keep_inside(self._h("x") + dr, self.xs + drs, 0.5 * self.l0, device=self.device)
+            dr += self._wall_clearance(self._h("x") + dr)
             if axi:
-                r_new = self.x[:, 0] + dr[:, 0]
+                r_new = self._h("x")[:, 0] + dr[:, 0]
                 rmin = AXIS_CLEARANCE * self.l0
                 dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
             dr_w = wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
@@ -826,22 +874,32 @@ class Simulation:
         # 7. Taylor remap to r^{k+1} (seed eqs. 11-12)
         drw = dr_w if self.convection == "eulerian" else wp.array(np.column_stack([dr - dt * u_plane, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
         Dt = [vel[c].apply(u_tilde[c], zero, parity=PARITY[c] if axi else 1.0) for c in comps]
-        new = []
+        new = []  # the new velocity stays on the device: the next step starts from it (issue #6)
         for c in comps:
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
             wp.launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
-            new.append(out.numpy())
-        unew = np.column_stack(new)
+            new.append(out)
         if self.damping is not None and self.time < self.damping[1]:
-            unew[:, :2] /= 1.0 + self.damping[0] * dt  # METHOD.md §8 (b): damp u_r, u_z only
+            for c in range(2):  # METHOD.md §8 (b): damp u_r, u_z only
+                wp.launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
-        tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, len(pts), zero) if self.polymer is not None else None
+        tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
         wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
-        if not (all_finite(unew) and all_finite(p_all) and all_finite(drs)):
+        # max |u_plane|^2 and the non-finite counts of the new fields, one download (guards, issue #7)
+        summary = wp.zeros(4, dtype=wp.float64, device=self.device)
+        if nf:
+            wp.launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
+            if axi:
+                wp.launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
+        wp.launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
+        speed2, bad_u, bad_w, bad_p = summary.numpy()
+        p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
+        if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
-        check_step(self, dt, unew, dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
+        umax_new = float(np.sqrt(speed2))
+        check_step(self, dt, umax_new, dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
 
         self._clock.mark("remap")
         # 8. move, redistribute the surface nodes (§4.6), record
@@ -854,12 +912,19 @@ class Simulation:
         if self.polymer is not None:
             self.tau = tau_new
             min_eig = self.polymer.conformation_min_eigenvalue(wp.array(tau_new, dtype=wp.mat33d, device=self.device))
-        self.x = wrap_periodic(self.x + dr, self.periodic)
-        self.u = unew[:, :2]
+        if self.periodic:
+            self.x = wrap_periodic(self._h("x") + dr, self.periodic)
+        else:  # on the device (the host copy only when read)
+            x_new = wp.empty(nf, dtype=wp.vec3d, device=self.device)
+            wp.launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
+            self._state.set_array("x", x_new)
+        self._state.set_array("u", (new[0], new[1]))
         if axi:
-            self.w = unew[:, 2]
+            self._state.set_array("w", new[2])
+        self._kept_speed = (self._state.array("u"), umax_new)  # max |u| of this u for the next dt
         self.us = us_tilde
-        self.p, self.ps = p_moved.numpy(), p_all[nf:ne]
+        self._state.set_array("p", p_moved)
+        self.ps = p_surface_new
         self._pressure_known = True
         self._move_surface(xs_new)
         volume_corrected = 0.0
@@ -913,14 +978,14 @@ class Simulation:
         convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
         out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
-        g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U) if viscous else None, nf, len(r_all), zero)
+        g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U) if viscous else None, nf, zero.shape[0], zero)
         if D is None:
             D = self._velocity_derivatives(vel, U, zero)
         if not self.axisymmetric:
             V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
             wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
-        g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, len(r_all))
+        g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, zero.shape[0])
         reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
         # u_c and the reduced field phi = u_c / r (even) of c = r, theta on the same stencil, one launch each
         V0, phi0 = visc[0].apply_many([Us[0], reduced[0]], [g_t[0], g_t_phi], parities=[PARITY[0], 1.0])
@@ -1134,7 +1199,7 @@ class Simulation:
         fit_matrix = fit.value_matrix(parity, nf) if ns else None
         reduced = None
         if ns and mode == "vector":
-            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self.x[:, 0])  # the fit of u / r
+            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self._h("x")[:, 0])  # the fit of u / r
         return viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced), fit_matrix
 
     def _viscous_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
@@ -1149,7 +1214,7 @@ class Simulation:
         fit_matrix = fit.value_matrix(parity, nf) if ns else None
         reduced = None
         if ns and vr.surface.reduced.nnz:
-            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self.x[:, 0])  # the fit of u / r
+            reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self._h("x")[:, 0])  # the fit of u / r
         return vr, vr.eliminated(fit_matrix, reduced), fit_matrix
 
     def _viscous_atol(self, u_explicit: np.ndarray, known: np.ndarray) -> float:
@@ -1305,9 +1370,9 @@ class Simulation:
             sigma = self.tau - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
             D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
-            force = self._stress_divergence(self.x, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
+            force = self._stress_divergence(self._h("x"), sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
         else:
-            force = self._stress_divergence(self.x, sigma, d_a, d_b)
+            force = self._stress_divergence(self._h("x"), sigma, d_a, d_b)
         fluid_only = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
@@ -1423,15 +1488,15 @@ class Simulation:
     def _shift(self, u: np.ndarray, dt: float, active: np.ndarray) -> np.ndarray:
         """Fickian shifting delta r = -D grad C (METHOD.md §3.3), with concentration-only mirror
         ghosts across the walls, the normal part removed within r_e of the surface, |dr| <= 0.1 l0."""
-        nf = len(self.x)
+        nf = self._state.count()
         walls = self._shift_walls(active)
-        src = np.vstack([self.x, self.xs])  # surface nodes too, so corners at a contact line stay uniform
+        src = np.vstack([self._h("x"), self.xs])  # surface nodes too, so corners at a contact line stay uniform
         near = wall_bands(src, walls, 0.0, self.re, self.re, self.device)  # within r_e in front of each wall
         first = [self._mirror(src[(near & (1 << k)) != 0], w) for k, w in enumerate(walls)]
         # a second generation across the later walls fills each corner between two walls once
         second = [self._mirror(g, w) for k, g in enumerate(first) for m, w in enumerate(walls) if m > k]
         ghosts = first + second
-        pts = np.vstack([self.x, self.xs, *ghosts])
+        pts = np.vstack([self._h("x"), self.xs, *ghosts])
         pts = np.vstack([pts, periodic_images(pts, self.periodic, self.re)[0]])
         x3 = wp.array(np.column_stack([pts, np.zeros(len(pts))]), dtype=wp.vec3d, device=self.device)
         nl = self._search.build(x3, n_queries=nf)
@@ -1440,7 +1505,7 @@ class Simulation:
         gc = grad.numpy()[:, :2]
         D = np.maximum(SHIFT_A * self.l0 * np.linalg.norm(u, axis=1) * dt, SHIFT_D_MIN * self.l0**2)
         dr = -D[:, None] * gc
-        dist, normal = signed_distance(self.x, self.xs, device=self.device)
+        dist, normal = signed_distance(self._h("x"), self.xs, device=self.device)
         near = dist > -self.re
         dr[near] -= np.einsum("ni,ni->n", dr[near], normal[near])[:, None] * normal[near]
         mag = np.linalg.norm(dr, axis=1)
@@ -1497,12 +1562,37 @@ class Simulation:
                 role[surf] = Role.NEUMANN
         return role
 
-    def _kind_indices(self, kind: np.ndarray) -> tuple:
+    def _point_field(self, fluid: wp.array, surface, walls: np.ndarray) -> wp.array:
+        """A field over the step's real points, on the device: the particles' values (a device
+        array), then ``surface`` at the surface nodes (host values, None: zeros) and ``walls`` at
+        the wall nodes (host values)."""
+        nf, ns, nw = fluid.shape[0], len(self.xs), len(walls)
+        out = wp.zeros(nf + ns + nw, dtype=wp.float64, device=self.device)
+        if nf:
+            wp.copy(out, fluid, count=nf)
+        if surface is not None and ns:
+            wp.copy(out, self._array(surface), dest_offset=nf, count=ns)
+        if nw:
+            wp.copy(out, self._array(walls), dest_offset=nf + ns, count=nw)
+        return out
+
+    def _point_kinds(self, nf: int, ns: int, nwall: int) -> np.ndarray:
+        """The :class:`PointKind` of the step's real points: nf particles, ns surface nodes, nwall
+        wall nodes, in that order; the same array object while the counts stay (so that
+        :meth:`_kind_indices` finds its indices again)."""
+        kept = self._kinds_seen
+        if kept is not None and kept[3] == (nf, ns, nwall):
+            return kept[0]
+        kind = np.concatenate([np.full(nf, PointKind.FLUID), np.full(ns, PointKind.SURFACE), np.full(nwall, PointKind.WALL)]).astype(np.int32)
+        self._kind_indices(kind, (nf, ns, nwall))
+        return kind
+
+    def _kind_indices(self, kind: np.ndarray, counts=None) -> tuple:
         """(surface-node indices, wall-node indices) of the step's point kinds, found once per
         kind array (the velocity stencils' roles read them several times a step)."""
         cached = self._kinds_seen
         if cached is None or cached[0] is not kind:
-            cached = (kind, np.flatnonzero(kind == PointKind.SURFACE), np.flatnonzero(kind == PointKind.WALL))
+            cached = (kind, np.flatnonzero(kind == PointKind.SURFACE), np.flatnonzero(kind == PointKind.WALL), counts)
             self._kinds_seen = cached
         return cached[1], cached[2]
 
@@ -1550,8 +1640,8 @@ class Simulation:
         """
         unknown = kind == PointKind.FLUID
         self.gauge_particle = None
-        if ns == 0 and len(self.x):
-            self.gauge_particle = int(np.argmin(np.linalg.norm(self.x - self.x.mean(axis=0), axis=1)))
+        if ns == 0 and self._state.count():
+            self.gauge_particle = int(np.argmin(np.linalg.norm(self._h("x") - self._h("x").mean(axis=0), axis=1)))
             unknown[self.gauge_particle] = False
         return unknown
 
@@ -1607,20 +1697,25 @@ class Simulation:
             # strain at the stagnation points of a Taylor-Green vortex: shifting must part them)
             return
         l0 = self.l0
-        x_dev = device_points(self.x, self.device)  # uploaded once for both proximity queries (None on the CPU: k-d tree)
-        drop = close_pair_drops(self.x, 0.5 * l0, self.device, search=self._pair_search, x_device=x_dev)
+        st = self._state
+        # the hash-grid queries (CUDA) start from the positions' device form, the k-d tree (CPU) from the host's
+        grid = grid_queries(self.device)
+        x_of = lambda: (None, st.array("x")) if grid else (self._h("x"), None)  # noqa: E731
+        x_host, x_dev = x_of()
+        method = "grid" if grid else "kdtree"
+        drop = close_pair_drops(x_host, 0.5 * l0, self.device, method=method, search=self._pair_search, x_device=x_dev)
         if len(drop):
-            x_dev = None  # the points changed
-            keep = np.ones(len(self.x), dtype=bool)
+            keep = np.ones(st.count(), dtype=bool)
             keep[drop] = False
-            self.x, self.u, self.w, self.p = self.x[keep], self.u[keep], self.w[keep], self.p[keep]
+            st.select(np.flatnonzero(keep))
             if self.tau is not None:
                 self.tau = self.tau[keep]
             self.deleted += int(drop.size)
+            x_host, x_dev = x_of()  # the points changed
         normals, _ = self._surface_geometry()
         free = np.flatnonzero(self.tags == NodeTag.FREE)
         cand = self.xs[free] - l0 * normals[free]
-        cand = cand[empty_discs(self.x, cand, 1.0 * l0, self.device, search=self._disc_search, x_device=x_dev)]
+        cand = cand[empty_discs(x_host, cand, 1.0 * l0, self.device, method=method, search=self._disc_search, x_device=x_dev)]
         if HOLE_RADIUS is not None and self.steps % HOLE_EVERY == 0:  # holes inside the liquid, largest first
             cand = np.vstack([cand, self._hole_candidates(HOLE_RADIUS * l0)])
         if self.axisymmetric:
@@ -1636,15 +1731,11 @@ class Simulation:
         if not added:
             return
         new = np.array(added)
-        fields = np.column_stack([self.u, self.w, self.p])
         parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
-        vals = self._interpolate(new, fields, parity)
+        vals = self._interpolate(new, parity)
         if self.tau is not None:
             tau_new = self._shepard_stress(new)
-        self.x = np.vstack([self.x, new])
-        self.u = np.vstack([self.u, vals[:, :2]])
-        self.w = np.concatenate([self.w, vals[:, 2]])
-        self.p = np.concatenate([self.p, vals[:, 3]])
+        st.append(x=new, u=vals[:, :2], w=vals[:, 2], p=vals[:, 3])
         if self.tau is not None:
             self.tau = np.concatenate([self.tau, tau_new])
         self.inserted += len(new)
@@ -1664,7 +1755,7 @@ class Simulation:
         The insertion beside the surface only looks l0 below the surface nodes. The caller
         keeps only candidates inside the liquid and off the walls."""
         active, _ = self._active_walls()
-        pts = np.vstack([self.x, self.xs, self.walls.x[active]])
+        pts = np.vstack([self._h("x"), self.xs, self.walls.x[active]])
         centres, _ = self._holes.find(pts, radius)
         return centres
 
@@ -1675,24 +1766,32 @@ class Simulation:
         stays positive definite (METHOD.md §6.2), which the linear type-B fit used before (and
         still used for u and P) does not guarantee: it extrapolates where the new particle lies
         at the edge of the cloud, as next to a climbing contact line."""
-        tree = cKDTree(self.x)
+        tree = cKDTree(self._h("x"))
         radius = self._fit_re
         out = np.empty((len(at), 3, 3))
         for k, q in enumerate(at):
             idx = tree.query_ball_point(q, radius)
             if idx:
-                d = np.linalg.norm(self.x[idx] - q, axis=1)
+                d = np.linalg.norm(self._h("x")[idx] - q, axis=1)
                 w = (1.0 - d / radius) ** 2
                 out[k] = np.einsum("n,nij->ij", w / w.sum(), self.tau[idx])
             else:
                 out[k] = self.tau[tree.query(q)[1]]
         return out
 
-    def _interpolate(self, at: np.ndarray, fields: np.ndarray, parity: tuple) -> np.ndarray:
-        """Linear type-B fit of particle fields (one column each, with its axis parity) at new points (METHOD.md §1.3)."""
-        cloud = make_cloud(self.x, self.case.geometry, self.re, device=self.device, periodic=self.periodic)
+    def _interpolate(self, at: np.ndarray, parity: tuple) -> np.ndarray:
+        """Linear type-B fit of the particles' u_a, u_b, u_theta and P (with their axis parities)
+        at new points (METHOD.md §1.3): ``(len(at), 4)``. A planar cloud without periodic images
+        is built from the device forms of the fields (:meth:`step`)."""
+        st = self._state
+        if self.axisymmetric or self.periodic:
+            cloud = make_cloud(self._h("x"), self.case.geometry, self.re, device=self.device, periodic=self.periodic)
+        else:
+            cloud = make_planar_cloud(st.array("x"), np.zeros((0, 2)), device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
         fit = _WidenedFit(self, cloud, at, None)
-        return np.column_stack([fit.apply(self._array(fields[:, k]), parity=parity[k])[:, 0] for k in range(fields.shape[1])])
+        u = st.array("u")
+        fields = (u[0], u[1], st.array("w"), st.array("p"))
+        return np.column_stack([fit.apply(f, parity=parity[k])[:, 0] for k, f in enumerate(fields)])
 
     def _move_surface(self, moved: np.ndarray):
         """New node positions, tangentially redistributed, split and merged to spacing l0 (§4.6).
@@ -1733,10 +1832,10 @@ class Simulation:
         """
         return {
             "time": self.time,
-            "position": self.x.copy(),
-            "velocity": self.u.copy(),
-            "swirl": self.w.copy(),
-            "pressure": self.p.copy(),
+            "position": self._h("x").copy(),
+            "velocity": self._h("u").copy(),
+            "swirl": self._h("w").copy(),
+            "pressure": self._h("p").copy(),
             "surface_position": self.xs.copy(),
             "surface_velocity": self.us.copy(),
             "surface_pressure": self.ps.copy(),

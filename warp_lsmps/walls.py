@@ -141,6 +141,20 @@ def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: flo
     return bits.numpy()
 
 
+def count_escaped(x: wp.array, walls: list[WallLine], depth: float, lo, hi, device) -> int:
+    """How many of the points ``x`` (``wp.array(vec3d)`` on ``device``) lie more than ``depth`` [m]
+    behind a wall line (as :func:`warp_lsmps.validation.behind_walls`) or outside the box
+    ``lo <= x <= hi`` [m] (per axis; infinite bounds leave an axis open): one integer to the host."""
+    n = x.shape[0]
+    if n == 0:
+        return 0
+    device = wp.get_device(device)
+    out = wp.zeros(1, dtype=wp.int32, device=device)
+    lo, hi = (wp.vec2d(float(v[0]), float(v[1])) for v in (lo, hi))
+    wp.launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), float(depth), lo, hi], outputs=[out], device=device)
+    return int(out.numpy()[0])
+
+
 def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, device=None) -> np.ndarray:
     """Pushes [m] that keep every point at least ``clearance`` [m] in front of each wall line it
     faces (0 < s < length), the walls in order (kernel ``wall_clearance_push``, on ``device``)."""

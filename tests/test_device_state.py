@@ -1,0 +1,118 @@
+"""The particles' state kept on the device between steps (warp_lsmps.state, issue #6)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warp_lsmps.solver as solver_module
+from warp_lsmps.cases import dam_break
+from warp_lsmps.guards import ESCAPE_MARGIN, escaped_particles
+from warp_lsmps.solver import Simulation
+from warp_lsmps.state import ParticleState
+from warp_lsmps.validation import behind_walls
+
+DEVICE = "cpu"
+
+
+def _state(n=7, seed=0):
+    rng = np.random.default_rng(seed)
+    st = ParticleState(DEVICE)
+    fields = {"x": rng.random((n, 2)), "u": rng.random((n, 2)), "w": rng.random(n), "p": rng.random(n)}
+    for k, v in fields.items():
+        st.set_host(k, v)
+    return st, fields
+
+
+def test_round_trip_keeps_every_bit():
+    st, fields = _state()
+    dev = {k: st.array(k) for k in fields}
+    assert dev["x"].dtype == wp.vec3d and np.all(dev["x"].numpy()[:, 2] == 0.0)
+    assert isinstance(dev["u"], tuple) and len(dev["u"]) == 2
+    st2 = ParticleState(DEVICE)
+    for k, v in dev.items():
+        st2.set_array(k, v)
+    for k, v in fields.items():
+        assert np.array_equal(st2.host(k), v), k
+
+
+def test_a_host_form_taken_for_writing_drops_the_device_form():
+    st, fields = _state()
+    st.array("u")
+    st.host("u", written=False)
+    assert st.has_array("u")  # the solver's own read keeps it
+    h = st.host("u")  # the public read: the caller may write into it
+    assert not st.has_array("u")
+    h[3, 1] = 42.0
+    assert st.array("u")[1].numpy()[3] == 42.0  # the next device form is made from the written host form
+
+
+@pytest.mark.parametrize("forms", ["host", "device", "both"])
+def test_select_and_append_agree_in_every_form(forms):
+    st, fields = _state(9)
+    if forms != "host":
+        for k in fields:
+            st.array(k)
+        if forms == "device":
+            st2 = ParticleState(DEVICE)
+            for k in fields:
+                st2.set_array(k, st.array(k))
+            st = st2
+    keep = np.array([0, 2, 3, 7, 8])
+    st.select(keep)
+    new = {"x": np.array([[5.0, 6.0]]), "u": np.array([[-1.0, -2.0]]), "w": np.array([3.0]), "p": np.array([4.0])}
+    st.append(**new)
+    assert st.count() == len(keep) + 1
+    for k, v in fields.items():
+        assert np.array_equal(st.host(k), np.concatenate([v[keep], new[k]])), k
+    with pytest.raises(ValueError, match="missing"):
+        st.append(x=new["x"])
+
+
+def test_the_device_reseed_path_is_the_host_path(monkeypatch):
+    """The deletion and insertion next to the surface (METHOD.md §4.7) on the device forms (the
+    hash-grid queries, select and append on the device; CUDA's path) against the k-d tree on the
+    host forms: the same particles, bit for bit, over a run that deletes and inserts. The two
+    queries differ only for a pair at exactly l0 / 2, which a run does not meet."""
+
+    def run(grid: bool) -> Simulation:
+        if grid:
+            monkeypatch.setattr(solver_module, "grid_queries", lambda device, method="auto": True)
+        sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+        for _ in range(110):
+            sim.step()
+        return sim
+
+    host = run(False)
+    dev = run(True)
+    assert host.deleted > 0 and host.inserted > 0  # the run exercises both
+    assert (dev.deleted, dev.inserted) == (host.deleted, host.inserted)
+    for k in ("x", "u", "w", "p", "xs"):
+        assert np.array_equal(getattr(dev, k), getattr(host, k)), k
+
+
+def test_escaped_count_on_the_device_matches_the_host_rule():
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    sim.step()
+    x = sim.x.copy()
+    l0 = sim.l0
+    x[3] = [-5 * l0, 0.5 * l0]  # behind the left wall
+    x[4] = [0.5 * l0, 1e3 * l0]  # far above the surface
+    x[5] = [-1.5 * l0, 0.5 * l0]  # behind the wall, but within the margin
+    sim.x = x
+    margin = ESCAPE_MARGIN * l0
+    box = np.vstack([sim.xs, sim.case.closure])
+    lo, hi = box.min(axis=0) - margin, box.max(axis=0) + margin
+    out = behind_walls(x, sim.case.walls, margin) | np.any((x < lo) | (x > hi), axis=1)
+    assert escaped_particles(sim) == int(np.count_nonzero(out)) == 2
+
+
+def test_a_step_leaves_its_fields_on_the_device_and_reads_them_back():
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    sim.step()
+    st = sim._state
+    assert all(st.has_array(k) for k in ("x", "u", "p"))  # nothing copied them to the host
+    u = sim.u  # the public read makes the host form and hands it out for writing
+    assert not st.has_array("u") and u.shape == (st.count(), 2)
+    u[0, 0] = np.nan  # written in place: the next step must see it
+    with pytest.raises(FloatingPointError, match="velocity"):
+        sim.step()

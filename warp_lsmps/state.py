@@ -1,0 +1,163 @@
+"""The particles' carried fields between time steps, on the host and on the device (issue #6).
+
+A step ends with its new positions, velocities and pressure in device arrays; the next step starts
+from them. :class:`ParticleState` keeps each field in the form that was written last and makes the
+other form only when it is asked for: a run that nobody reads between steps copies nothing between
+host and device, while ``Simulation.x`` etc. stay plain, writable numpy arrays.
+
+Fields and their two forms (N particles; SI units):
+
+======  =======================  ==========================================================
+name    host                     device
+======  =======================  ==========================================================
+``x``   ``(N, 2)`` float64 [m]   ``wp.array(vec3d)`` (x, y, 0) or (r, z, 0): a cloud's layout
+``u``   ``(N, 2)`` float64 [m/s] a tuple of two ``wp.array(float64)``: the in-plane components
+``w``   ``(N,)`` float64 [m/s]   ``wp.array(float64)``: the swirl (0 in planar geometry)
+``p``   ``(N,)`` float64 [Pa]    ``wp.array(float64)``
+======  =======================  ==========================================================
+
+The rule that keeps the two forms consistent: a host array handed out for writing (``host(name)``,
+the default; what ``Simulation.x`` returns) drops the device form, since its caller may change it
+in place; the solver's own reads pass ``written=False`` and never write into what they get.
+"""
+
+import numpy as np
+import warp as wp
+
+from .kernels import integrate as ki
+
+__all__ = ["ParticleState", "FIELDS"]
+
+FIELDS = ("x", "u", "w", "p")
+
+
+class ParticleState:
+    """Host and device forms of the fields x, u, w, p (module docstring), each made on demand.
+
+    Args:
+        device: the Warp device of the device forms.
+    """
+
+    def __init__(self, device):
+        self.device = device
+        self._host: dict = {}
+        self._dev: dict = {}
+
+    # ------------------------------------------------------------------ host side
+
+    def set_host(self, name: str, value) -> None:
+        """The host form of ``name`` becomes ``value`` (kept as given); the device form is dropped."""
+        self._host[name] = value
+        self._dev.pop(name, None)
+
+    def host(self, name: str, *, written: bool = True) -> np.ndarray:
+        """The host form of ``name``, copied from the device form if it has none. ``written``
+        (default): the caller may write into it, so the device form is dropped (made again from
+        the host at its next use)."""
+        h = self._host.get(name)
+        if h is None:
+            h = self._download(name)
+            self._host[name] = h
+        if written:
+            self._dev.pop(name, None)
+        return h
+
+    # ------------------------------------------------------------------ device side
+
+    def set_array(self, name: str, value, host: np.ndarray | None = None) -> None:
+        """The device form of ``name`` becomes ``value``; ``host``: the same values on the host, if
+        the caller has them (else the host form is made at its next read)."""
+        self._dev[name] = value
+        if host is None:
+            self._host.pop(name, None)
+        else:
+            self._host[name] = host
+
+    def array(self, name: str):
+        """The device form of ``name`` (module docstring), uploaded from the host form if it has none."""
+        d = self._dev.get(name)
+        if d is None:
+            d = self._upload(name, self._host[name])
+            self._dev[name] = d
+        return d
+
+    def has_array(self, name: str) -> bool:
+        """Whether ``name`` has a device form now (nobody took its host form for writing since)."""
+        return name in self._dev
+
+    def count(self) -> int:
+        """The number of particles N."""
+        if "x" in self._host:
+            return len(self._host["x"])
+        return self._dev["x"].shape[0]
+
+    # ------------------------------------------------------------------ deletion and insertion (METHOD.md §4.7)
+
+    def select(self, keep: np.ndarray) -> None:
+        """Keep only the particles ``keep`` (sorted indices), in every form each field has (the
+        device forms gathered on the device: no copy to the host)."""
+        idx = None
+        for name in FIELDS:
+            if name in self._dev:
+                if idx is None:
+                    idx = wp.array(np.asarray(keep, dtype=np.int32), dtype=wp.int32, device=self.device)
+                self._dev[name] = self._map(self._dev[name], lambda a: self._gather(a, idx))
+            if name in self._host:
+                self._host[name] = self._host[name][keep]
+
+    def append(self, **fields) -> None:
+        """Append new particles: ``x=(k, 2)``, ``u=(k, 2)``, ``w=(k,)``, ``p=(k,)`` host arrays
+        (every field), to every form each field has (the device forms grow on the device)."""
+        missing = set(FIELDS) - set(fields)
+        if missing:
+            raise ValueError(f"append needs every field; missing {sorted(missing)}")
+        for name in FIELDS:
+            new = np.asarray(fields[name], dtype=np.float64)
+            if name in self._dev:
+                self._dev[name] = self._map2(self._dev[name], self._upload(name, new), self._joined)
+            if name in self._host:
+                self._host[name] = np.concatenate([self._host[name], new])
+
+    @staticmethod
+    def _map(form, f):
+        return tuple(f(a) for a in form) if isinstance(form, tuple) else f(form)
+
+    @staticmethod
+    def _map2(form, other, f):
+        return tuple(f(a, b) for a, b in zip(form, other)) if isinstance(form, tuple) else f(form, other)
+
+    def _gather(self, a: wp.array, idx: wp.array) -> wp.array:
+        out = wp.empty(idx.shape[0], dtype=a.dtype, device=self.device)
+        if idx.shape[0]:
+            wp.launch(ki.gather_points if a.dtype == wp.vec3d else ki.gather_scalars, idx.shape[0], inputs=[a, idx], outputs=[out], device=self.device)
+        return out
+
+    def _joined(self, a: wp.array, b: wp.array) -> wp.array:
+        n, k = a.shape[0], b.shape[0]
+        out = wp.empty(n + k, dtype=a.dtype, device=self.device)
+        if n:
+            wp.copy(out, a, count=n)
+        if k:
+            wp.copy(out, b, dest_offset=n, count=k)
+        return out
+
+    # ------------------------------------------------------------------ conversions
+
+    def _upload(self, name: str, h):
+        dev = self.device
+        h = np.asarray(h, dtype=np.float64)
+        if name == "x":
+            x3 = np.zeros((len(h), 3))
+            x3[:, : h.shape[1]] = h
+            return wp.array(x3, dtype=wp.vec3d, device=dev)
+        if name == "u":
+            return tuple(wp.array(np.ascontiguousarray(h[:, c]), dtype=wp.float64, device=dev) for c in range(2))
+        return wp.array(np.ascontiguousarray(h), dtype=wp.float64, device=dev)
+
+    def _download(self, name: str) -> np.ndarray:
+        d = self._dev[name]
+        if name == "x":
+            return d.numpy()[:, :2].copy()
+        if name == "u":
+            return np.column_stack([a.numpy() for a in d])
+        return d.numpy().copy()
