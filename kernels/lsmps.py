@@ -136,17 +136,22 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
         re: wp.float64,
         rs: wp.float64,
         subset: wp.array[wp.int32],
+        mask: wp.array[wp.int32],
         alpha: wp.array[vec_t],
         flags: wp.array[wp.int32],
         rows_out: wp.array[wp.int32],
     ):
         """Moment matrix M_i (seed eq. 23, with Neumann rows §1.4), its inverse (§1.6) and alpha_ij.
 
-        Launched over every evaluation point (``subset`` empty) or over the points listed in
-        ``subset`` (the rows a stencil built from a base stencil recomputes, stencil.py)."""
+        Launched over every evaluation point (``subset`` empty), or over the points listed in
+        ``subset``, or over every point but only those with ``mask[i] != 0`` (the rows a stencil
+        built from a base stencil recomputes, stencil.py)."""
         i = wp.tid()
         if subset.shape[0] > 0:
             i = subset[i]
+        elif mask.shape[0] > 0:
+            if mask[i] == 0:
+                return
         xi = x[i]
         M = mat_t()
         rows = int(0)
@@ -490,3 +495,13 @@ def mark_indices(indices: wp.array[wp.int32], marked: wp.array[wp.int32]):
     """marked[indices[k]] = 1 (the points whose roles differ from a base stencil's)."""
     k = wp.tid()
     marked[indices[k]] = 1
+
+
+@wp.kernel
+def count_flag_bits(flags: wp.array[wp.int32], counts: wp.array[wp.int32]):
+    """counts[b] += 1 per point whose flags have bit b set (b = 0, 1, 2: the fallbacks of METHOD.md §1.6)."""
+    i = wp.tid()
+    f = flags[i]
+    for b in range(3):
+        if (f & (1 << b)) != 0:
+            wp.atomic_add(counts, b, 1)

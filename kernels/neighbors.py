@@ -517,3 +517,20 @@ def pad_to_vec3(x: wp.array(dtype=wp.vec2d), out: wp.array(dtype=wp.vec3d)):
     i = wp.tid()
     p = x[i]
     out[i] = wp.vec3d(p[0], p[1], wp.float64(0.0))
+
+
+@wp.kernel
+def max_count(offsets: wp.array[wp.int32], out: wp.array[wp.int32]):
+    """out[0] = max over the launched queries i of offsets[i + 1] - offsets[i] (out initialised to 0)."""
+    i = wp.tid()
+    wp.atomic_max(out, 0, offsets[i + 1] - offsets[i])
+
+
+@wp.kernel
+def prefix_index(n: int, index: wp.array[wp.int32]):
+    """index[i] = i for i < n, -1 beyond (the unknown numbers of the first n points)."""
+    i = wp.tid()
+    if i < n:
+        index[i] = i
+    else:
+        index[i] = -1

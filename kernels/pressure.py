@@ -145,3 +145,11 @@ def scaled_source(a: wp.array[wp.float64], c: wp.float64, out: wp.array[wp.float
     """out = c a (the PPE source (rho / dt) div u*, seed eq. 7)."""
     i = wp.tid()
     out[i] = c * a[i]
+
+
+@wp.kernel
+def count_nonnegative(a: wp.array[wp.float64], out: wp.array[wp.int32]):
+    """out[0] += 1 per entry a[i] >= 0 (a PPE row with a non-negative diagonal, METHOD.md §1.7)."""
+    i = wp.tid()
+    if a[i] >= wp.float64(0.0):
+        wp.atomic_add(out, 0, 1)

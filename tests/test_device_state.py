@@ -116,3 +116,12 @@ def test_a_step_leaves_its_fields_on_the_device_and_reads_them_back():
     u[0, 0] = np.nan  # written in place: the next step must see it
     with pytest.raises(FloatingPointError, match="velocity"):
         sim.step()
+
+
+def test_a_displacement_counted_non_finite_on_the_device_stops_the_step():
+    from warp_lsmps.guards import check_step
+
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    check_step(sim, 1e-4, 0.0, None, 0)  # nothing counted: no error
+    with pytest.raises(FloatingPointError, match=r"non-finite displacement \(3 entries\)"):
+        check_step(sim, 1e-4, 0.0, None, 3)

@@ -129,3 +129,37 @@ def test_negative_atol_is_refused():
     pts, kind, nrm = tank(6, 6)
     with pytest.raises(ValueError, match="atol must be >= 0"):
         build(pts, kind, nrm, "planar", "scipy").solve(np.zeros(36), atol=-1.0)
+
+
+def test_prefix_unknowns_and_device_data_give_the_same_system_and_solution():
+    """PressureSystem(unknown=n) (the first n points; index arrays made on the device) against the
+    boolean mask, and solve() fed device arrays against host arrays: the same matrix, the same
+    pressure bit for bit (the same kernels on the same numbers), and bad input named."""
+    import warp as wp
+
+    pts, kind, nrm = tank(10, 8, seed=5)  # the fluid points come first
+    nf = int(np.count_nonzero(kind == PointKind.FLUID))
+    assert np.all(kind[:nf] == PointKind.FLUID)
+    re = 3.1 * L0
+    cloud = make_cloud(pts, "planar", re, device=DEVICE, kinds=kind, normals=nrm)
+    nl = NeighborSearch(re, 2, device=DEVICE).build(cloud.x, n_queries=cloud.n_real)
+    st = TypeAStencil(cloud, nl, re=re, rs=L0, role=flavour_roles(kind, "pres"))
+    rng = np.random.default_rng(1)
+    s, d, g = rng.normal(size=nf), rng.normal(size=len(pts)), rng.normal(size=len(pts))
+    by_mask = PressureSystem(st, kind == PointKind.FLUID, preconditioner="jacobi", tol=1e-10)
+    by_count = PressureSystem(st, nf, preconditioner="jacobi", tol=1e-10)
+    assert by_count.capacity == by_mask.capacity and by_count.bad_rows() == by_mask.bad_rows() == 0
+    assert np.array_equal(by_count.row_point.numpy(), by_mask.row_point.numpy())
+    assert np.array_equal(by_count.unknown_index.numpy(), by_mask.unknown_index.numpy())
+    assert np.array_equal(by_count.matrix.values.numpy(), by_mask.matrix.values.numpy())
+    host, _ = by_mask.solve(s, dirichlet=d, neumann=g, initial=d)
+    arr = lambda a: wp.array(a, dtype=wp.float64, device=DEVICE)  # noqa: E731
+    dw = arr(d)
+    dev, rep = by_count.solve(arr(s), dirichlet=dw, neumann=arr(g), initial=dw, host=False)
+    assert rep.converged and isinstance(dev, wp.array)
+    assert np.array_equal(dev.numpy(), host)
+    assert np.array_equal(dw.numpy(), d)  # the caller's Dirichlet array is not written
+    with pytest.raises(ValueError, match="unknown must be a count"):
+        PressureSystem(st, len(pts) + 1)
+    with pytest.raises(ValueError, match="dirichlet must be a float64 array of shape"):
+        by_count.solve(arr(s), dirichlet=arr(d[:-1]))

@@ -80,8 +80,9 @@ class _Checked(TypeAStencil):
     saved = 0
     pooled = 0
 
-    def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None, buffers=None):
-        super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base, buffers=buffers)
+    def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None, buffers=None, value_prefix=0):
+        super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base, buffers=buffers, value_prefix=value_prefix)
+        # the fresh build scans and uploads every role: the solver's value_prefix promise is checked too
         _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=role))
         _Checked.checked += 1
         _Checked.pooled += buffers is not None

@@ -34,8 +34,10 @@ def device_displacement(
     moving: bool, shift: bool, shift_walls: list, surface: np.ndarray, surface_moved: np.ndarray,
     walls: list, l0: float, re: float, inv_n0: float, shift_coeff: float, shift_d_min: float,
     shift_cap: float, surface_clearance: float, wall_clearance: float, axis_clearance: float,
-) -> tuple[np.ndarray, wp.array]:
-    """Displacement of the nf particles: ``(dr (nf, 2) [m] on the host, (dr, 0) as wp.vec3d)``.
+    host: bool = True,
+) -> tuple[np.ndarray | None, wp.array]:
+    """Displacement of the nf particles: ``(dr (nf, 2) [m] on the host, (dr, 0) as wp.vec3d)``;
+    with ``host=False`` the host copy is not made (None in its place).
 
     Args:
         search: a NeighborSearch of radius r_e whose grid the shift may take (the step's own).
@@ -80,4 +82,4 @@ def device_displacement(
         inputs=[x, *_walls(walls, dev), wp.float64(wall_clearance), wp.float64(axis_clearance)],
         outputs=[dr, dr3], device=dev,
     )  # fmt: skip
-    return dr.numpy().reshape(nf, 2).copy(), dr3
+    return (dr.numpy().reshape(nf, 2).copy() if host else None), dr3

@@ -78,11 +78,14 @@ def check_state(sim) -> None:
         raise FloatingPointError(f"{_where(sim)}: the state to step from is not finite: {', '.join(bad)} (written from outside the step, e.g. by a callback or a restart file)")
 
 
-def check_step(sim, dt: float, umax: float, displacement: np.ndarray) -> None:
+def check_step(sim, dt: float, umax: float, displacement: np.ndarray | None, bad_displacement: int = 0) -> None:
     """FloatingPointError if the step's displacement is not finite or its new in-plane velocity,
     of largest magnitude ``umax`` [m/s] (0 without particles), breaks the Courant limit; the state
-    is still that of the step's start."""
+    is still that of the step's start. ``displacement``: the host array, or None with
+    ``bad_displacement`` its non-finite entries counted on the device."""
     bad = _nonfinite(time_step=np.array([dt]), displacement=displacement)
+    if displacement is None and bad_displacement:
+        bad.append(f"displacement ({int(bad_displacement)} entries)")
     if bad:
         raise FloatingPointError(f"{_where(sim)}: non-finite {', '.join(bad)}; the state of t = {sim.time:.6g} s is kept")
     courant = umax * dt / sim.l0

@@ -60,6 +60,16 @@ class NeighborList:
         """Number of neighbours of every query point (host copy)."""
         return np.diff(self.offsets.numpy())
 
+    def max_count(self, n: int | None = None) -> int:
+        """The largest neighbour count of the first ``n`` query points (default all), reduced on
+        the device (one integer to the host); 0 without query points."""
+        n = self.n_queries if n is None else int(n)
+        if n <= 0:
+            return 0
+        out = wp.zeros(1, dtype=wp.int32, device=self.offsets.device)
+        wp.launch(kn.max_count, n, inputs=[self.offsets], outputs=[out], device=self.offsets.device)
+        return int(out.numpy()[0])
+
     def to_lists(self) -> list[np.ndarray]:
         """Per-query neighbour index arrays (host copy; for tests and small clouds)."""
         off = self.offsets.numpy()

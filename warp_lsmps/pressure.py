@@ -10,6 +10,7 @@ import numpy as np
 import warp as wp
 import warp.sparse as wps
 
+from .kernels import neighbors as kn
 from .kernels import pressure as kp
 from .linear_solvers import SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
@@ -32,7 +33,9 @@ class PressureSystem:
 
     Args:
         stencil: type-A stencil whose roles are the pres flavour (METHOD.md §1.5).
-        unknown: boolean mask over the real points, True where P is unknown (fluid particles).
+        unknown: boolean mask over the real points, True where P is unknown (fluid particles), or
+            an integer n: the first n real points (the solver's particles; the index arrays are
+            then made on the device, issue #6).
         axisymmetric: add the d_r / r term to the Laplacian (METHOD.md §2.1).
         backend: linear-solver backend (see :func:`warp_lsmps.linear_solvers.solve`).
         tol: relative residual tolerance of the solve (METHOD.md §10: 1e-8).
@@ -51,15 +54,29 @@ class PressureSystem:
         self.stencil = stencil
         self.device = stencil.device
         cloud = stencil.cloud
-        unknown = np.asarray(unknown, dtype=bool)
-        if unknown.shape != (cloud.n_real,):
-            raise ValueError(f"unknown must be a boolean mask of shape ({cloud.n_real},); got {unknown.shape}")
-        rows = np.flatnonzero(unknown).astype(np.int32)
-        index = np.full(cloud.n_real, -1, dtype=np.int32)
-        index[rows] = np.arange(rows.size, dtype=np.int32)
-        self.n_unknowns = rows.size
-        self.row_point = wp.array(rows, dtype=wp.int32, device=self.device)
-        self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
+        if isinstance(unknown, (int, np.integer)) and not isinstance(unknown, bool):
+            n = int(unknown)
+            if not 0 <= n <= min(cloud.n_real, stencil.n_eval):
+                raise ValueError(f"unknown must be a count in [0, {min(cloud.n_real, stencil.n_eval)}] (the first real points) or a boolean mask; got {n}")
+            self.n_unknowns = n
+            self.row_point = wp.empty(n, dtype=wp.int32, device=self.device)
+            self.unknown_index = wp.empty(cloud.n_real, dtype=wp.int32, device=self.device)
+            if n:
+                wp.launch(kn.identity_indices, n, outputs=[self.row_point], device=self.device)
+            if cloud.n_real:
+                wp.launch(kn.prefix_index, cloud.n_real, inputs=[n], outputs=[self.unknown_index], device=self.device)
+            largest = stencil.neighbors.max_count(n)
+        else:
+            unknown = np.asarray(unknown, dtype=bool)
+            if unknown.shape != (cloud.n_real,):
+                raise ValueError(f"unknown must be a boolean mask of shape ({cloud.n_real},); got {unknown.shape}")
+            rows = np.flatnonzero(unknown).astype(np.int32)
+            index = np.full(cloud.n_real, -1, dtype=np.int32)
+            index[rows] = np.arange(rows.size, dtype=np.int32)
+            self.n_unknowns = rows.size
+            self.row_point = wp.array(rows, dtype=wp.int32, device=self.device)
+            self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
+            largest = int(stencil.neighbors.counts()[rows].max(initial=0))
         self.geometry = kp.GEOMETRY_AXISYMMETRIC if axisymmetric else kp.GEOMETRY_PLANAR
         self.backend, self.tol = backend, tol
         self.multigrid = multigrid
@@ -67,8 +84,7 @@ class PressureSystem:
             preconditioner = "amg" if self.n_unknowns >= (KEPT_AMG_MIN_UNKNOWNS if multigrid is not None else AMG_MIN_UNKNOWNS) else "jacobi"
         self.preconditioner = preconditioner
         self._amg = None  #: the multigrid hierarchy, built at the first solve
-        counts = stencil.neighbors.counts()
-        self.capacity = int(counts[rows].max(initial=0)) + 1
+        self.capacity = largest + 1
         self._assemble_kernel, self._rhs_kernel = (
             (kp.assemble_rows_2d, kp.boundary_rhs_2d) if cloud.dim == 2 else (kp.assemble_rows_3d, kp.boundary_rhs_3d)
         )
@@ -102,8 +118,11 @@ class PressureSystem:
         return wps.bsr_get_diag(self.matrix).numpy()
 
     def bad_rows(self) -> int:
-        """Number of rows whose diagonal is not negative (METHOD.md §1.7)."""
-        return int(np.count_nonzero(self.diagonal() >= 0.0))
+        """Number of rows whose diagonal is not negative (METHOD.md §1.7), counted on the device."""
+        out = wp.zeros(1, dtype=wp.int32, device=self.device)
+        if self.n_unknowns:
+            wp.launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[out], device=self.device)
+        return int(out.numpy()[0])
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.

@@ -705,7 +705,8 @@ class Simulation:
         built = []
 
         def stencil(role):  # its arrays are kept across steps under its number (issue #6)
-            built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None, buffers=self._buffers.scope(("stencil", len(built)))))
+            # the particles carry values in every flavour: only the boundary points' roles are scanned
+            built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None, buffers=self._buffers.scope(("stencil", len(built))), value_prefix=nf))
             return built[-1]
 
         vel = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
@@ -807,12 +808,13 @@ class Simulation:
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, r_all, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
-        system = PressureSystem(pres, unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
+        # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
+        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
-        atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(int(unknown[:nf].sum()), 1))
+        atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(system.n_unknowns, 1))
         if self.gauge_particle is None:  # every particle is an unknown: the source on the device
             source = wp.empty(nf, dtype=wp.float64, device=self.device)
             wp.launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
@@ -861,13 +863,13 @@ class Simulation:
                 rmin = AXIS_CLEARANCE * self.l0
                 dr[:, 0] += np.where(r_new < rmin, 2.0 * (rmin - r_new), 0.0)  # reflect r -> 2 r_min - r
             dr_w = wp.array(np.column_stack([dr, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
-        else:  # the same on the device, from the step's device arrays (one download of dr)
+        else:  # the same on the device, from the step's device arrays (dr downloaded only for the material remap)
             dr, dr_w = device_displacement(
                 self._search, cloud.x, nf, ns, u_tilde[0], u_tilde[1], dt, moving=moving, shift=shifting,
                 shift_walls=self._shift_walls(active), surface=self.xs, surface_moved=self.xs + drs, walls=self.case.walls,
                 l0=self.l0, re=self.re, inv_n0=self._inv_n0, shift_coeff=SHIFT_A * self.l0, shift_d_min=SHIFT_D_MIN * self.l0**2,
                 shift_cap=SHIFT_CAP * self.l0, surface_clearance=0.5 * self.l0, wall_clearance=WALL_CLEARANCE * self.l0,
-                axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0,
+                axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0, host=self.convection != "eulerian" or bool(self.periodic),
             )  # fmt: skip
 
         self._clock.mark("displacement")
@@ -888,18 +890,20 @@ class Simulation:
         wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
         # max |u_plane|^2 and the non-finite counts of the new fields, one download (guards, issue #7)
-        summary = wp.zeros(4, dtype=wp.float64, device=self.device)
+        summary = wp.zeros(5, dtype=wp.float64, device=self.device)
         if nf:
             wp.launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
                 wp.launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
         wp.launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
-        speed2, bad_u, bad_w, bad_p = summary.numpy()
+        if nf:
+            wp.launch(ki.count_nonfinite_points, nf, inputs=[dr_w, summary, 4], device=self.device)
+        speed2, bad_u, bad_w, bad_p, bad_dr = summary.numpy()
         p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
         if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         umax_new = float(np.sqrt(speed2))
-        check_step(self, dt, umax_new, dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
+        check_step(self, dt, umax_new, dr, bad_dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
 
         self._clock.mark("remap")
         # 8. move, redistribute the surface nodes (§4.6), record
@@ -1623,7 +1627,7 @@ class Simulation:
             role[nf + np.flatnonzero(self.tags == NodeTag.CONTACT)] = Role.EXCLUDED
         return role
 
-    def _pressure_unknowns(self, kind, ns) -> np.ndarray:
+    def _pressure_unknowns(self, kind, ns) -> np.ndarray | None:
         """Points whose pressure the PPE solves for: the fluid particles.
 
         Without surface nodes no point carries Dirichlet pressure (closed or periodic domain):
@@ -1637,13 +1641,17 @@ class Simulation:
         |div u| = 0.22 1/s there; the central particle 0.028 1/s, and 5x less meridional velocity.
         Keeping the previous value (instead of 0) keeps the warm start free of a constant offset,
         the slowest mode of a Krylov solve. Pressures are therefore known up to a constant.
+
+        Returns the mask over the real points with the gauge, else None: every particle is an
+        unknown (the first nf points).
         """
-        unknown = kind == PointKind.FLUID
         self.gauge_particle = None
         if ns == 0 and self._state.count():
             self.gauge_particle = int(np.argmin(np.linalg.norm(self._h("x") - self._h("x").mean(axis=0), axis=1)))
+            unknown = kind == PointKind.FLUID
             unknown[self.gauge_particle] = False
-        return unknown
+            return unknown
+        return None
 
     def _surface_fit(self, cloud, kind) -> "_WidenedFit":
         """Type-B fit at the surface nodes from the fluid particles only (METHOD.md §1.3, §4.4).

@@ -94,7 +94,13 @@ class _Stencil:
         return self._rows.numpy()
 
     def fallback_counts(self) -> dict[str, int]:
-        return fallback_counts(self.flags)
+        """:func:`fallback_counts` of the flags, counted on the device (three integers to the host)."""
+        n = self._flags.shape[0]
+        counts = wp.zeros(3, dtype=wp.int32, device=self.device)
+        if n:
+            wp.launch(kls.count_flag_bits, n, inputs=[self._flags], outputs=[counts], device=self.device)
+        c = counts.numpy()
+        return {"regularised": int(c[0]), "linear": int(c[1]), "isolated": int(c[2])}
 
 
 class TypeAStencil(_Stencil):
@@ -117,9 +123,12 @@ class TypeAStencil(_Stencil):
         buffers: optional :class:`~warp_lsmps.buffers.BufferScope` whose arrays (kept from an
             earlier time step) take the coefficients, flags and row counts instead of fresh
             allocations (issue #6); they are this stencil's until the scope is handed out again.
+        value_prefix: the caller's promise that the first ``value_prefix`` real points have
+            ``Role.VALUE`` (the solver's particles): only the others are scanned for special roles
+            and uploaded (issue #6: no pass over every point per stencil).
     """
 
-    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None, buffers=None):
+    def __init__(self, cloud: Cloud, neighbors: NeighborList, *, re: float, rs: float, role=None, base=None, buffers=None, value_prefix: int = 0):
         self.device = cloud.x.device
         self.cloud, self.neighbors = cloud, neighbors
         self.re, self.rs = float(re), float(rs)
@@ -130,32 +139,46 @@ class TypeAStencil(_Stencil):
         self.n_eval = n
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         self._role_host = _cloud_role_host(cloud, role)
-        self._special = np.flatnonzero(self._role_host != Role.VALUE)  #: the few points that are not plain values
-        self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
-        self.rows_assembled = n  #: evaluation points whose moment matrices this stencil assembled
-        subset = None
-        if base is not None:
-            subset, src = self._rows_to_assemble(base)
-        if subset is None:
-            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
-            subset, launch_n = wp.empty(0, dtype=wp.int32, device=self.device), n
-        elif len(subset) == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
-            self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
-            self.rows_assembled = launch_n = 0
+        k0 = int(min(max(value_prefix, 0), len(self._role_host)))
+        #: the few points that are not plain values
+        self._special = k0 + np.flatnonzero(self._role_host[k0:] != Role.VALUE)
+        if k0:  # Role.VALUE == 0: the prefix is zero on the device, the rest uploaded
+            self.role = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
+            if len(self._role_host) > k0:
+                wp.copy(self.role, wp.array(self._role_host[k0:], dtype=wp.int32, device=self.device), dest_offset=k0)
         else:
+            self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
+        self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
+        none = wp.empty(0, dtype=wp.int32, device=self.device)
+        mask = None
+        if base is not None:
+            mask, src = self._rows_to_assemble(base)
+        if mask is None:
+            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
+            mask, launch_n = none, n
+        elif mask.shape[0] == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
+            self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
+            self._assembled = launch_n = 0
+        else:  # the rows that see a differing role, found on the device: no copy to the host
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
             for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
                 wp.copy(dst, a)
-            self.rows_assembled = launch_n = len(subset)
-            subset = wp.array(subset, dtype=wp.int32, device=self.device)
+            self._assembled, launch_n = mask, n
         if launch_n:
             wp.launch(
                 assemble,
                 launch_n,
-                inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), subset],
+                inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), none, mask],
                 outputs=[self.alpha, self._flags, self._rows],
                 device=self.device,
             )
+
+    @property
+    def rows_assembled(self) -> int:
+        """Evaluation points whose moment matrices this stencil assembled (the others are its
+        base's); counted from the device mask when asked."""
+        a = self._assembled
+        return a if isinstance(a, int) else int(np.count_nonzero(a.numpy()))
 
     def _arrays(self, buffers, nnz: int, n: int, vec_t):
         """Coefficients (one vector per neighbour pair), flags and row counts: fresh, or views
@@ -165,9 +188,9 @@ class TypeAStencil(_Stencil):
         return buffers.get("alpha", max(nnz, 1), vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
 
     def _rows_to_assemble(self, base):
-        """The evaluation points that see a role differing from the base's, and that base (of
-        several, the one whose roles differ at the fewest points); ``(None, None)`` where no base
-        fits (other cloud, neighbour lists, re or rs)."""
+        """The evaluation points that see a role differing from the base's, as a device mask over
+        them (empty: none differ), and that base (of several, the one whose roles differ at the
+        fewest points); ``(None, None)`` where no base fits (other cloud, neighbour lists, re or rs)."""
         bases = [base] if isinstance(base, TypeAStencil) else list(base)
         fits = [b for b in bases if b.cloud is self.cloud and b.neighbors is self.neighbors and (b.re, b.rs) == (self.re, self.rs)]
         if not fits:
@@ -176,13 +199,14 @@ class TypeAStencil(_Stencil):
         k = int(np.argmin([len(d) for d in differing]))
         b = fits[k]
         if len(differing[k]) == 0:
-            return np.zeros(0, dtype=np.int32), b
+            return wp.empty(0, dtype=wp.int32, device=self.device), b
         nl = self.neighbors
         differ = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
         wp.launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
         seen = wp.empty(self.n_eval, dtype=wp.int32, device=self.device)
-        wp.launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
-        return np.flatnonzero(seen.numpy()).astype(np.int32), b
+        if self.n_eval:
+            wp.launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
+        return seen, b
 
     def _differing(self, base: "TypeAStencil") -> np.ndarray:
         """The points whose role differs from the base's: only points that are not plain values
