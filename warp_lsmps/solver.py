@@ -147,7 +147,7 @@ class _WidenedFit:
     is a Shepard average of the particles within the wide radius (weights (1 - r/r_e)^2, or the
     nearest particle) with zero gradient: an isolated fit would return a zero velocity and stop the node."""
 
-    def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False):
+    def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0):
         dev = sim.device
         self.n = len(at)
         q = wp.array(np.column_stack([at, np.zeros(self.n)]), dtype=wp.vec3d, device=dev)
@@ -158,7 +158,7 @@ class _WidenedFit:
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._device_rows = None  #: retried rows and Shepard weights on the device (:meth:`values_into`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
-            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1)
+            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
             self.retry = np.zeros(0, dtype=np.int64)
             bad = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
             if bad.size:
@@ -166,11 +166,11 @@ class _WidenedFit:
                 self._shepard_weights(cloud, at[bad], role, sim._fit_re)
                 self.shepard_rows = np.arange(bad.size)
             return
-        self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1)
+        self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
         self.retry = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
         if self.retry.size:
             qw = wp.array(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), dtype=wp.vec3d, device=dev)
-            self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1)
+            self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
             bad = np.flatnonzero(self._lebesgue(self.wide) > FIT_MAX_LEBESGUE)
             if bad.size:
                 self._shepard_weights(cloud, at[self.retry[bad]], role, sim._fit_re)
@@ -546,6 +546,7 @@ class Simulation:
         self.gravity = np.asarray(case.gravity, dtype=float)
         self._state = ParticleState(self.device)  #: x, u, w, p on the host and the device (issue #6)
         self._kept_speed = None  #: (the device form of u that a step wrote, its max |u_plane| [m/s])
+        self._fit_roles = None  #: (the step's kind array, the surface fit's roles of it)
         self.x = case.particles.copy()
         self.u = case.velocity.copy()
         self.w = case.swirl.copy()
@@ -1663,8 +1664,10 @@ class Simulation:
         pole a 2.5 l0 fit had 4 nearly coplanar rows and amplified noise 7e4-fold. With
         ``surface_fit="wide"`` every node is fitted over SURFACE_FIT_RE l0 (see ``Simulation``).
         """
-        role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
-        return _WidenedFit(self, cloud, self.xs, role, wide=self.surface_fit == "wide")
+        kept = self._fit_roles
+        if kept is None or kept[0] is not kind:  # the same kind array (point counts): the same roles
+            kept = self._fit_roles = (kind, np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32))
+        return _WidenedFit(self, cloud, self.xs, kept[1], wide=self.surface_fit == "wide", value_prefix=self._state.count())
 
     def _end_walls(self) -> list:
         """The WallLine each end of the surface polyline slides on (None for an end without one)."""

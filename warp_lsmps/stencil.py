@@ -66,6 +66,17 @@ def _cloud_role_host(cloud: Cloud, role: np.ndarray | None) -> np.ndarray:
     return np.ascontiguousarray(r[src], dtype=np.int32)
 
 
+def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
+    """The roles on the device; the first k0 are Role.VALUE (== 0) by the caller's promise and
+    are set there, only the rest is uploaded."""
+    if not k0:
+        return wp.array(role_host, dtype=wp.int32, device=device)
+    out = wp.zeros(len(role_host), dtype=wp.int32, device=device)
+    if len(role_host) > k0:
+        wp.copy(out, wp.array(role_host[k0:], dtype=wp.int32, device=device), dest_offset=k0)
+    return out
+
+
 def fallback_counts(flags: np.ndarray) -> dict[str, int]:
     """How often each fallback of METHOD.md §1.6 fired."""
     return {
@@ -139,15 +150,10 @@ class TypeAStencil(_Stencil):
         self.n_eval = n
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         self._role_host = _cloud_role_host(cloud, role)
-        k0 = int(min(max(value_prefix, 0), len(self._role_host)))
+        self._k0 = k0 = int(min(max(value_prefix, 0), len(self._role_host)))
         #: the few points that are not plain values
         self._special = k0 + np.flatnonzero(self._role_host[k0:] != Role.VALUE)
-        if k0:  # Role.VALUE == 0: the prefix is zero on the device, the rest uploaded
-            self.role = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
-            if len(self._role_host) > k0:
-                wp.copy(self.role, wp.array(self._role_host[k0:], dtype=wp.int32, device=self.device), dest_offset=k0)
-        else:
-            self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
+        self.role = _device_roles(self._role_host, k0, self.device)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
         none = wp.empty(0, dtype=wp.int32, device=self.device)
         mask = None
@@ -211,6 +217,9 @@ class TypeAStencil(_Stencil):
     def _differing(self, base: "TypeAStencil") -> np.ndarray:
         """The points whose role differs from the base's: only points that are not plain values
         in one of the two can (a comparison of the few, not of every point)."""
+        if self._k0 == base._k0:  # both promise values before k0: compare the rest directly
+            k0 = self._k0
+            return k0 + np.flatnonzero(self._role_host[k0:] != base._role_host[k0:])
         idx = np.union1d(self._special, base._special)
         return idx[self._role_host[idx] != base._role_host[idx]]
 
@@ -287,9 +296,10 @@ class TypeBStencil(_Stencil):
         neighbors: CSR lists of the queries into the cloud (a coincident point included).
         re, rs: influence radius and LS scale [m]. role: :class:`Role` per real point.
         order: 2 (p = 2 fit) or 1 (value and gradient only; second derivatives returned as 0).
+        value_prefix: as :class:`TypeAStencil`'s (the first points' roles are not uploaded).
     """
 
-    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None, order: int = 2):
+    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None, order: int = 2, value_prefix: int = 0):
         if order not in (1, 2):
             raise ValueError(f"order must be 1 (value and gradient) or 2 (p = 2); got {order!r}")
         self.device = cloud.x.device
@@ -297,7 +307,8 @@ class TypeBStencil(_Stencil):
         vec_t, assemble, self._apply = _B[cloud.dim]
         nq = queries.shape[0]
         self._role_host = _cloud_role_host(cloud, role)
-        self.role = wp.array(self._role_host, dtype=wp.int32, device=self.device)
+        k0 = len(self._role_host) if role is None else int(min(max(value_prefix, 0), len(self._role_host)))
+        self.role = _device_roles(self._role_host, k0, self.device)
         self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
         self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
         self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
