@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import warp as wp
+from warp_lsmps.cases import dam_break
 
 import warp_lsmps.solver as solver_module
-from warp_lsmps.cases import dam_break
 from warp_lsmps.guards import ESCAPE_MARGIN, escaped_particles
 from warp_lsmps.solver import Simulation
 from warp_lsmps.state import ParticleState
@@ -36,7 +36,7 @@ def test_round_trip_keeps_every_bit():
 
 
 def test_a_host_form_taken_for_writing_drops_the_device_form():
-    st, fields = _state()
+    st, _ = _state()
     st.array("u")
     st.host("u", written=False)
     assert st.has_array("u")  # the solver's own read keeps it

@@ -124,7 +124,7 @@ class PressureSystem:
             wp.launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[out], device=self.device)
         return int(out.numpy()[0])
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple["np.ndarray | wp.array", SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:

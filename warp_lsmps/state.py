@@ -96,12 +96,10 @@ class ParticleState:
     def select(self, keep: np.ndarray) -> None:
         """Keep only the particles ``keep`` (sorted indices), in every form each field has (the
         device forms gathered on the device: no copy to the host)."""
-        idx = None
+        idx = wp.array(np.asarray(keep, dtype=np.int32), dtype=wp.int32, device=self.device) if self._dev else None
         for name in FIELDS:
             if name in self._dev:
-                if idx is None:
-                    idx = wp.array(np.asarray(keep, dtype=np.int32), dtype=wp.int32, device=self.device)
-                self._dev[name] = self._map(self._dev[name], lambda a: self._gather(a, idx))
+                self._dev[name] = self._map(self._dev[name], lambda a, idx=idx: self._gather(a, idx))
             if name in self._host:
                 self._host[name] = self._host[name][keep]
 
