@@ -450,6 +450,37 @@ def gather_points(a: wp.array[wp.vec3d], index: wp.array[wp.int32], out: wp.arra
 
 
 @wp.kernel
+def gather_matrices(a: wp.array[wp.mat33d], index: wp.array[wp.int32], out: wp.array[wp.mat33d]):
+    """out[k] = a[index[k]] (the particles' stress kept after a deletion, METHOD.md §4.7)."""
+    k = wp.tid()
+    out[k] = a[index[k]]
+
+
+@wp.kernel
+def matrix_entry(a: wp.array[wp.mat33d], i: int, j: int, nf: int, out: wp.array[wp.float64]):
+    """out[k] = a[k][i, j] for k < nf, 0 beyond (a stress component over the step's real points)."""
+    k = wp.tid()
+    if k < nf:
+        out[k] = a[k][i, j]
+    else:
+        out[k] = wp.float64(0.0)
+
+
+@wp.kernel
+def count_nonfinite_matrices(a: wp.array[wp.mat33d], out: wp.array[wp.int32]):
+    """out[0] += 1 per matrix of a with a non-finite entry."""
+    k = wp.tid()
+    m = a[k]
+    bad = int(0)
+    for i in range(3):
+        for j in range(3):
+            if not wp.isfinite(m[i, j]):
+                bad = 1
+    if bad == 1:
+        wp.atomic_add(out, 0, 1)
+
+
+@wp.kernel
 def pressure_stage(u: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, out: wp.array[wp.float64]):
     """out = u - coef d_c P at the particles (Heun's intermediate stage with grad P^k, coef = dt / rho)."""
     i = wp.tid()

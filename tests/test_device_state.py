@@ -125,3 +125,23 @@ def test_a_displacement_counted_non_finite_on_the_device_stops_the_step():
     check_step(sim, 1e-4, 0.0, None, 0)  # nothing counted: no error
     with pytest.raises(FloatingPointError, match=r"non-finite displacement \(3 entries\)"):
         check_step(sim, 1e-4, 0.0, None, 3)
+
+
+def test_the_polymer_stress_is_an_optional_field_in_every_form():
+    st, fields = _state(6)
+    assert not st.holds("tau")
+    tau = np.random.default_rng(2).random((6, 3, 3))
+    st.set_host("tau", tau)
+    dev = st.array("tau")
+    assert dev.dtype == wp.mat33d and np.array_equal(dev.numpy(), tau)
+    st2 = ParticleState(DEVICE)
+    for k in (*fields, "tau"):
+        st2.set_array(k, st.array(k))
+    keep = np.array([1, 4, 5])
+    st2.select(keep)
+    with pytest.raises(ValueError, match=r"missing \['tau'\]"):
+        st2.append(x=np.zeros((1, 2)), u=np.zeros((1, 2)), w=np.zeros(1), p=np.zeros(1))
+    st2.append(x=np.zeros((1, 2)), u=np.zeros((1, 2)), w=np.zeros(1), p=np.zeros(1), tau=np.eye(3)[None])
+    assert np.array_equal(st2.host("tau"), np.concatenate([tau[keep], np.eye(3)[None]]))
+    st2.set_host("tau", None)
+    assert not st2.holds("tau")

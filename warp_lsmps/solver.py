@@ -527,9 +527,8 @@ class Simulation:
         #: the Oldroyd-B model whose stress is carried, or None (Newtonian, or the lam = 0 limit,
         #: which runs as Newtonian with mu_s + mu_p and allocates and launches nothing more)
         self.polymer = case.fluid.polymer if case.fluid.viscoelastic else None
-        #: polymer stress [Pa] per particle, (N, 3, 3) physical components (None when Newtonian)
-        self.tau = None
-        if self.polymer is not None:
+        self._state = ParticleState(self.device)  #: x, u, w, p (and tau) on the host and the device (issue #6)
+        if self.polymer is not None:  # the polymer stress tau (the property below)
             self.tau = np.zeros((len(case.particles), 3, 3)) if case.stress is None else case.stress.copy()
         if both_sides_diffusion and self.polymer is None:
             raise ValueError("both_sides_diffusion needs a viscoelastic fluid (Fluid.polymer with lam > 0 and mu_p > 0)")
@@ -544,7 +543,6 @@ class Simulation:
         self.surface_viscous_stress = bool(viscosity == "explicit" if surface_viscous_stress is None else surface_viscous_stress)
         self.surface_tangential_stress = bool(True if surface_tangential_stress is None else surface_tangential_stress)
         self.gravity = np.asarray(case.gravity, dtype=float)
-        self._state = ParticleState(self.device)  #: x, u, w, p on the host and the device (issue #6)
         self._kept_speed = None  #: (the device form of u that a step wrote, its max |u_plane| [m/s])
         self._fit_roles = None  #: (the step's kind array, the surface fit's roles of it)
         self.x = case.particles.copy()
@@ -584,6 +582,16 @@ class Simulation:
     u = _carried("u", "in-plane particle velocity (N, 2) [m/s]: (u_x, u_y) or (u_r, u_z)")
     w = _carried("w", "swirl u_theta per particle (N,) [m/s] (zeros in planar geometry)")
     p = _carried("p", "particle pressure (N,) [Pa]")
+
+    @property
+    def tau(self):
+        """Polymer stress [Pa] per particle, (N, 3, 3) physical components (None when Newtonian);
+        kept like x, u, w, p (:class:`warp_lsmps.state.ParticleState`)."""
+        return self._state.host("tau") if self._state.holds("tau") else None
+
+    @tau.setter
+    def tau(self, value):
+        self._state.set_host("tau", value)
 
     def _h(self, name: str) -> np.ndarray:
         """The host form of a carried field for the solver's own reads (it keeps the device form:
@@ -915,8 +923,8 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None
         if self.polymer is not None:
-            self.tau = tau_new
-            min_eig = self.polymer.conformation_min_eigenvalue(wp.array(tau_new, dtype=wp.mat33d, device=self.device))
+            min_eig = self.polymer.conformation_min_eigenvalue(tau_new)
+            self._state.set_array("tau", tau_new)
         if self.periodic:
             self.x = wrap_periodic(self._h("x") + dr, self.periodic)
         else:  # on the device (the host copy only when read)
@@ -1290,8 +1298,13 @@ class Simulation:
         geo = self.case.geometry
         arrays = []
         for i, j in STRESS_COMPONENTS[geo]:
-            h = np.zeros(npts)
-            h[:nf] = tau[:, i, j]
+            if isinstance(tau, wp.array):  # a device tau: the component extracted on the device
+                h = wp.empty(npts, dtype=wp.float64, device=self.device)
+                if npts:
+                    wp.launch(ki.matrix_entry, npts, inputs=[tau, i, j, nf], outputs=[h], device=self.device)
+            else:
+                h = np.zeros(npts)
+                h[:nf] = tau[:, i, j]
             arrays.append(h)
         return self._with_surface_velocity(fit, arrays, nf, ne, parity=STRESS_PARITY[geo])
 
@@ -1315,15 +1328,16 @@ class Simulation:
             wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, wp.array(entry, dtype=wp.int32, device=self.device), d], outputs=[out], device=self.device)
         return out
 
-    def _stress_divergence(self, x: np.ndarray, tau: np.ndarray, d_a, d_b) -> np.ndarray:
-        """div tau [Pa/m] at points x ((n, 2)), in the solver's component order (a, b, theta)
-        (``kernels.stress.stress_divergence``; METHOD.md §2.2, regularised on the axis, §2.4)."""
-        n = len(x)
+    def _stress_divergence(self, x, tau, d_a, d_b) -> np.ndarray:
+        """div tau [Pa/m] at points x ((n, 2) host, or ``wp.array(vec3d)``), in the solver's
+        component order (a, b, theta) (``kernels.stress.stress_divergence``; METHOD.md §2.2,
+        regularised on the axis, §2.4)."""
+        n = x.shape[0]
         if n == 0:
             return np.zeros((0, 3))
         dev = self.device
         mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
-        xw = wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
+        xw = x if isinstance(x, wp.array) else wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
         out = wp.empty(n, dtype=wp.vec3d, device=dev)
         geometry = GEOMETRIES[self.case.geometry]
         wp.launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
@@ -1362,22 +1376,23 @@ class Simulation:
         geo = self.case.geometry
         ne, npts = nf + ns, len(kind)
         L = self._velocity_gradient(vel, U, nf, zero, D=D_u)
-        T = self._stress_fields(self.tau, fit, nf, ne, npts)
+        tau = self._state.array("tau")  # tau^k on the device (issue #6)
+        T = self._stress_fields(tau, fit, nf, ne, npts)
         parity = STRESS_PARITY[geo]
         D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
         surface_full = self._stress_matrices([t.numpy()[nf:ne] for t in T], ns)
         surface = surface_full[:, plane][:, :, plane]
-        sigma = self.tau
+        xp = self._state.array("x")  # the particles' positions (x, y, 0) on the device
         if self.both_sides_diffusion:
             Lh = L.numpy()
-            sigma = self.tau - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
+            sigma = self._h("tau") - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
             D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
-            force = self._stress_divergence(self._h("x"), sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
+            force = self._stress_divergence(xp, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
         else:
-            force = self._stress_divergence(self._h("x"), sigma, d_a, d_b)
+            force = self._stress_divergence(xp, tau, d_a, d_b)
         fluid_only = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
@@ -1386,7 +1401,7 @@ class Simulation:
         nwall = len(xw)
         sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
         wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
-        x = self._transported(self.tau)  # the carried field at k (tau, or psi once per step)
+        x = self._transported(tau)  # the carried field at k (tau, or psi once per step)
         x_d_a, x_d_b = d_a, d_b  # its derivatives, for its Eulerian convection
         if self.polymer.transported != "stress" and self.convection == "eulerian":
             X = self._stress_fields(x, fit, nf, ne, npts)
@@ -1394,12 +1409,12 @@ class Simulation:
             x_d_a, x_d_b = self._stress_derivatives(DX, 0, nf), self._stress_derivatives(DX, 1, nf)
         return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
 
-    def _transported(self, tau: np.ndarray) -> np.ndarray:
-        """The field the polymer model carries, from tau ((n, 3, 3) numpy): tau itself, or psi =
-        log c (:class:`~warp_lsmps.rheology.LogConformation`)."""
+    def _transported(self, tau: wp.array) -> wp.array:
+        """The field the polymer model carries, from tau (``wp.array(mat33d)``): tau itself, or
+        psi = log c (:class:`~warp_lsmps.rheology.LogConformation`), on the device."""
         if self.polymer.transported == "stress":
             return tau
-        return self.polymer.to_transported(wp.array(tau, dtype=wp.mat33d, device=self.device)).numpy()
+        return self.polymer.to_transported(tau)
 
     def _add_polymer_force(self, A: list, force: np.ndarray) -> list:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2)."""
@@ -1419,7 +1434,7 @@ class Simulation:
         Raises FloatingPointError if any component comes out non-finite."""
         dev = self.device
         L = poly["L"]
-        x = wp.array(poly["x"], dtype=wp.mat33d, device=dev)
+        x = poly["x"]
         nonfinite = wp.zeros(1, dtype=wp.int32, device=dev)
         rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
         if self.convection == "eulerian":
@@ -1427,7 +1442,7 @@ class Simulation:
             wp.launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
         out = explicit_stress_update(x, rate, dt, nonfinite=nonfinite)
         raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
-        return out.numpy()
+        return out
 
     def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> np.ndarray:
         """tau^{k+1}: the Taylor remap (seed eqs. 11-12) of each component of tau* to r^{k+1},
@@ -1446,10 +1461,12 @@ class Simulation:
             wp.launch(kst.symmetric_from_components, nf, inputs=[cols, wp.array(entry, dtype=wp.int32, device=self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
             tau = self.polymer.from_transported(tau)
-        tau = tau.numpy().reshape(nf, 3, 3)
-        if not np.all(np.isfinite(tau)):
+        bad = wp.zeros(1, dtype=wp.int32, device=self.device)
+        if nf:
+            wp.launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
+        if int(bad.numpy()[0]):
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
-        return tau
+        return tau  # on the device: the next step starts from it
 
     def _divergence(self, vel, U, r_all, nf, zero, D=None) -> np.ndarray:
         """div u at the particles (seed eq. 7 source, METHOD.md §2.1), on the device.
@@ -1718,9 +1735,7 @@ class Simulation:
         if len(drop):
             keep = np.ones(st.count(), dtype=bool)
             keep[drop] = False
-            st.select(np.flatnonzero(keep))
-            if self.tau is not None:
-                self.tau = self.tau[keep]
+            st.select(np.flatnonzero(keep))  # tau too, where the state holds it
             self.deleted += int(drop.size)
             x_host, x_dev = x_of()  # the points changed
         normals, _ = self._surface_geometry()
@@ -1744,11 +1759,8 @@ class Simulation:
         new = np.array(added)
         parity = (PARITY[0], PARITY[1], PARITY[2], 1.0) if self.axisymmetric else (1.0, 1.0, 1.0, 1.0)
         vals = self._interpolate(new, parity)
-        if self.tau is not None:
-            tau_new = self._shepard_stress(new)
-        st.append(x=new, u=vals[:, :2], w=vals[:, 2], p=vals[:, 3])
-        if self.tau is not None:
-            self.tau = np.concatenate([self.tau, tau_new])
+        extra = {"tau": self._shepard_stress(new)} if self.polymer is not None else {}
+        st.append(x=new, u=vals[:, :2], w=vals[:, 2], p=vals[:, 3], **extra)
         self.inserted += len(new)
 
     def _hole_candidates(self, radius: float) -> np.ndarray:
@@ -1778,6 +1790,7 @@ class Simulation:
         still used for u and P) does not guarantee: it extrapolates where the new particle lies
         at the edge of the cloud, as next to a climbing contact line."""
         tree = cKDTree(self._h("x"))
+        tau = self._h("tau")
         radius = self._fit_re
         out = np.empty((len(at), 3, 3))
         for k, q in enumerate(at):
@@ -1785,9 +1798,9 @@ class Simulation:
             if idx:
                 d = np.linalg.norm(self._h("x")[idx] - q, axis=1)
                 w = (1.0 - d / radius) ** 2
-                out[k] = np.einsum("n,nij->ij", w / w.sum(), self.tau[idx])
+                out[k] = np.einsum("n,nij->ij", w / w.sum(), tau[idx])
             else:
-                out[k] = self.tau[tree.query(q)[1]]
+                out[k] = tau[tree.query(q)[1]]
         return out
 
     def _interpolate(self, at: np.ndarray, parity: tuple) -> np.ndarray:
@@ -1851,7 +1864,7 @@ class Simulation:
             "surface_velocity": self.us.copy(),
             "surface_pressure": self.ps.copy(),
             "surface_tags": self.tags.copy(),
-            **({"stress": self.tau.copy()} if self.tau is not None else {}),
+            **({"stress": self._h("tau").copy()} if self.polymer is not None else {}),
         }
 
     def diagnostics(self) -> Diagnostics:

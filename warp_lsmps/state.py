@@ -16,6 +16,9 @@ name    host                     device
 ``p``   ``(N,)`` float64 [Pa]    ``wp.array(float64)``
 ======  =======================  ==========================================================
 
+and, for viscoelastic fluids, the polymer stress ``tau``: ``(N, 3, 3)`` [Pa] on the host,
+``wp.array(mat33d)`` on the device (an optional field: a state may not hold it).
+
 The rule that keeps the two forms consistent: a host array handed out for writing (``host(name)``,
 the default; what ``Simulation.x`` returns) drops the device form, since its caller may change it
 in place; the solver's own reads pass ``written=False`` and never write into what they get.
@@ -26,9 +29,12 @@ import warp as wp
 
 from .kernels import integrate as ki
 
-__all__ = ["ParticleState", "FIELDS"]
+__all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS"]
 
 FIELDS = ("x", "u", "w", "p")
+#: fields a state may hold or not: the polymer stress tau [Pa], ``(N, 3, 3)`` on the host,
+#: ``wp.array(mat33d)`` on the device (viscoelastic fluids only)
+OPTIONAL_FIELDS = ("tau",)
 
 
 class ParticleState:
@@ -46,9 +52,20 @@ class ParticleState:
     # ------------------------------------------------------------------ host side
 
     def set_host(self, name: str, value) -> None:
-        """The host form of ``name`` becomes ``value`` (kept as given); the device form is dropped."""
-        self._host[name] = value
+        """The host form of ``name`` becomes ``value`` (kept as given); the device form is dropped.
+        None for an optional field: the state no longer holds it."""
         self._dev.pop(name, None)
+        if value is None and name in OPTIONAL_FIELDS:
+            self._host.pop(name, None)
+            return
+        self._host[name] = value
+
+    def holds(self, name: str) -> bool:
+        """Whether the state holds ``name`` in either form."""
+        return name in self._host or name in self._dev
+
+    def _names(self) -> tuple:
+        return FIELDS + tuple(n for n in OPTIONAL_FIELDS if self.holds(n))
 
     def host(self, name: str, *, written: bool = True) -> np.ndarray:
         """The host form of ``name``, copied from the device form if it has none. ``written``
@@ -97,7 +114,7 @@ class ParticleState:
         """Keep only the particles ``keep`` (sorted indices), in every form each field has (the
         device forms gathered on the device: no copy to the host)."""
         idx = wp.array(np.asarray(keep, dtype=np.int32), dtype=wp.int32, device=self.device) if self._dev else None
-        for name in FIELDS:
+        for name in self._names():
             if name in self._dev:
                 self._dev[name] = self._map(self._dev[name], lambda a, idx=idx: self._gather(a, idx))
             if name in self._host:
@@ -105,11 +122,13 @@ class ParticleState:
 
     def append(self, **fields) -> None:
         """Append new particles: ``x=(k, 2)``, ``u=(k, 2)``, ``w=(k,)``, ``p=(k,)`` host arrays
-        (every field), to every form each field has (the device forms grow on the device)."""
-        missing = set(FIELDS) - set(fields)
+        (and ``tau=(k, 3, 3)`` where the state holds it: every field it holds), to every form each
+        field has (the device forms grow on the device)."""
+        names = self._names()
+        missing = set(names) - set(fields)
         if missing:
             raise ValueError(f"append needs every field; missing {sorted(missing)}")
-        for name in FIELDS:
+        for name in names:
             new = np.asarray(fields[name], dtype=np.float64)
             if name in self._dev:
                 self._dev[name] = self._map2(self._dev[name], self._upload(name, new), self._joined)
@@ -126,8 +145,9 @@ class ParticleState:
 
     def _gather(self, a: wp.array, idx: wp.array) -> wp.array:
         out = wp.empty(idx.shape[0], dtype=a.dtype, device=self.device)
+        kernel = {wp.vec3d: ki.gather_points, wp.mat33d: ki.gather_matrices}.get(a.dtype, ki.gather_scalars)
         if idx.shape[0]:
-            wp.launch(ki.gather_points if a.dtype == wp.vec3d else ki.gather_scalars, idx.shape[0], inputs=[a, idx], outputs=[out], device=self.device)
+            wp.launch(kernel, idx.shape[0], inputs=[a, idx], outputs=[out], device=self.device)
         return out
 
     def _joined(self, a: wp.array, b: wp.array) -> wp.array:
@@ -150,6 +170,8 @@ class ParticleState:
             return wp.array(x3, dtype=wp.vec3d, device=dev)
         if name == "u":
             return tuple(wp.array(np.ascontiguousarray(h[:, c]), dtype=wp.float64, device=dev) for c in range(2))
+        if name == "tau":
+            return wp.array(np.ascontiguousarray(h.reshape(-1, 3, 3)), dtype=wp.mat33d, device=dev)
         return wp.array(np.ascontiguousarray(h), dtype=wp.float64, device=dev)
 
     def _download(self, name: str) -> np.ndarray:
@@ -158,4 +180,6 @@ class ParticleState:
             return d.numpy()[:, :2].copy()
         if name == "u":
             return np.column_stack([a.numpy() for a in d])
+        if name == "tau":
+            return d.numpy().reshape(-1, 3, 3).copy()
         return d.numpy().copy()
