@@ -450,6 +450,11 @@ class Simulation:
             predictor, ppe_assembly, ppe_solve, ..., :data:`warp_lsmps.phases.PHASES`), read by
             :meth:`phase_times`; default False. When on, the device is synchronised at each phase
             boundary (a few per step, so CUDA time lands in its phase); results are unchanged.
+
+    The particle fields ``x`` [m], ``u`` [m/s], ``w`` [m/s], ``p`` [Pa] and ``tau`` [Pa] are
+    numpy arrays to read, write in place or assign between steps; a step leaves them on the
+    device (:mod:`warp_lsmps.state`), so on CUDA reading one after a step copies it to the host
+    (and the next step uploads it again): a loop that reads them every step pays that copy.
     """
 
     #: assemble the implicit viscous systems on the host over all rows (the pre-issue-#6 path:
