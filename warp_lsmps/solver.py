@@ -790,7 +790,44 @@ class Simulation:
             for c in comps:
                 wp.launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         viscous_iterations = 0
-        if implicit:
+        if implicit and not self._viscous_reference:  # on the device (issue #6): the same algebra as the host path below
+            # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4, as below)
+            known_w = [self._point_field(zero[:nf], None, vw[:, c]) for c in comps]
+            coef = dt / self.rho
+            lagged = lambda c: Dp_k is not None and c < 2  # noqa: E731
+
+            def explicit_part(c, out, offset=0):  # u^E_c - coef d_c P^k at the particles, into out[offset:]
+                if lagged(c):
+                    wp.launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(coef)], outputs=[out[offset : offset + nf]], device=self.device)
+                else:
+                    wp.copy(out, u_star[c], dest_offset=offset, count=nf)
+                return out
+
+            def put_back(c, u, offset=0):  # u*_c = u_c + coef d_c P^k at the particles
+                if lagged(c):  # u - (-coef) g: the host path's u + coef g to the bit
+                    wp.launch(ki.pressure_stage, nf, inputs=[u[offset : offset + nf], Dp_k, c, wp.float64(-coef)], outputs=[u_star[c]], device=self.device)
+                else:
+                    wp.copy(u_star[c], u, src_offset=offset, count=nf)
+
+            coupled = bool(ns and self.surface_tangential_stress)
+            if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
+                ue = wp.empty(2 * nf, dtype=wp.float64, device=self.device)
+                explicit_part(0, ue)
+                explicit_part(1, ue, nf)
+                u_ab, rep_c = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt)
+                put_back(0, u_ab[0])
+                put_back(1, u_ab[1])
+                viscous_iterations += rep_c.iterations
+            for c in comps:
+                if (coupled and c < 2) or not nf:
+                    continue
+                u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, wp.empty(nf, dtype=wp.float64, device=self.device)), known_w[c], nf, ns, dt)
+                put_back(c, u_c)
+                viscous_iterations += rep_c.iterations
+            for c in range(2):
+                if nwall:
+                    wp.copy(u_star[c], self._array(vw[:, c] + dt * wall_star[:, c]), dest_offset=ne, count=nwall)
+        elif implicit:  # the host reference (Simulation._viscous_reference)
             us_host = [a.numpy() for a in u_star]
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4):
             # the solve sees the incremental form of the projection, so that its steady state is
@@ -1123,8 +1160,9 @@ class Simulation:
         the data lagged (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a
         fixed boundary flux and brought the rod heights 40-50 % below the theory. Raises
         FloatingPointError if the solve does not converge."""
-        ue = np.concatenate(u_explicit)
-        atol = self._viscous_atol(ue, np.concatenate(known))
+        device = isinstance(u_explicit, wp.array)  # the stacked (2 nf,) u^E on the device, known as device arrays
+        ue = u_explicit if device else np.concatenate(u_explicit)
+        atol = self._viscous_atol(ue, known if device else np.concatenate(known))
         nu_dt = self.mu_laplacian / self.rho * dt
         if self._viscous_reference:
             L, extra = self._coupled_operator(visc, fit, known, nf, ns)
@@ -1235,12 +1273,20 @@ class Simulation:
             reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self._h("x")[:, 0])  # the fit of u / r
         return vr, vr.eliminated(fit_matrix, reduced), fit_matrix
 
-    def _viscous_atol(self, u_explicit: np.ndarray, known: np.ndarray) -> float:
+    def _viscous_atol(self, u_explicit, known) -> float:
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
         solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no relative tolerance can meet; as for
-        the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off."""
-        speed = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)), np.sqrt(np.linalg.norm(self.gravity) * self.l0))
-        return PPE_ROUNDOFF * speed * np.sqrt(max(len(u_explicit), 1))
+        the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off. ``u_explicit`` and ``known``:
+        host arrays, or a device array and a list of device arrays (maxima reduced on the device)."""
+        if isinstance(u_explicit, wp.array):
+            known = known if isinstance(known, (list, tuple)) else [known]
+            top = max([self._max_abs(u_explicit, u_explicit.shape[0])] + [self._max_abs(k, k.shape[0]) for k in known])
+            n = u_explicit.shape[0]
+        else:
+            top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
+            n = len(u_explicit)
+        speed = max(top, np.sqrt(np.linalg.norm(self.gravity) * self.l0))
+        return PPE_ROUNDOFF * speed * np.sqrt(max(n, 1))
 
     def _replay(self, system) -> ReplayedSolve | None:
         """The kept solve of one system ("pressure", "coupled" or a viscous component c) on CUDA:

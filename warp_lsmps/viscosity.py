@@ -335,9 +335,10 @@ def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: n
         if surface_rhs[c] is not None and len(b.surface.rows):
             extra_rhs[c * nf + b.surface.rows] += surface_rhs[c]
     arr = lambda a, t: wp.array(np.ascontiguousarray(a), dtype=t, device=device)  # noqa: E731
+    field = lambda a: a if isinstance(a, wp.array) else arr(np.asarray(a, dtype=np.float64), wp.float64)  # noqa: E731  (device arrays as they are)
     e_off, e_col, e_val = arr(extra.indptr.astype(np.int32), wp.int32), arr(extra.indices.astype(np.int32), wp.int32), arr(extra.data.astype(np.float64), wp.float64)
-    ue, e_rhs = arr(np.asarray(u_explicit, dtype=np.float64), wp.float64), arr(extra_rhs, wp.float64)
-    known_w = [arr(np.asarray(k, dtype=np.float64), wp.float64) for k in known]
+    ue, e_rhs = field(u_explicit), arr(extra_rhs, wp.float64)
+    known_w = [field(k) for k in known]
     capacity = wp.empty(n, dtype=wp.int32, device=device)
     for c, b in enumerate(blocks):
         wp.launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
@@ -392,9 +393,12 @@ def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explici
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
     the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept
-    for this kind of system between steps (used on CUDA where the cycle is not)."""
+    for this kind of system between steps (used on CUDA where the cycle is not). ``u_explicit``
+    and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
+    the device."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
-    x = wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
+    on_device = isinstance(u_explicit, wp.array)
+    x = wp.clone(u_explicit) if on_device else wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
     report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
-    return x.numpy(), report
+    return (x if on_device else x.numpy()), report
