@@ -283,6 +283,13 @@ def wall_push(p: wp.vec2d, p0: wp.array[wp.vec2d], normal: wp.array[wp.vec2d], t
     return q
 
 
+@wp.func
+def in_wall_band(ds: wp.vec2d, length: wp.float64, d_lo: wp.float64, d_hi: wp.float64, s_pad: wp.float64):
+    """Whether a point at (d, s) = ds of a wall line's frame (:func:`wall_frame`) lies in its band
+    d_lo < d < d_hi, -s_pad < s < length + s_pad."""
+    return ds[0] > d_lo and ds[0] < d_hi and ds[1] > -s_pad and ds[1] < length + s_pad
+
+
 @wp.kernel
 def wall_bands(
     x: wp.array[wp.vec2d],
@@ -302,10 +309,7 @@ def wall_bands(
     p = x[i]
     b = int(0)
     for k in range(p0.shape[0]):
-        ds = wall_frame(p, p0[k], normal[k], tangent[k])
-        d = ds[0]
-        s = ds[1]
-        if d > d_lo and d < d_hi and s > -s_pad and s < length[k] + s_pad:
+        if in_wall_band(wall_frame(p, p0[k], normal[k], tangent[k]), length[k], d_lo, d_hi, s_pad):
             b = b | (1 << k)
     bits[i] = b
 
@@ -317,19 +321,19 @@ def count_escaped(
     normal: wp.array[wp.vec2d],
     tangent: wp.array[wp.vec2d],
     length: wp.array[wp.float64],
+    d_lo: wp.float64,
     depth: wp.float64,
     lo: wp.vec2d,
     hi: wp.vec2d,
     out: wp.array[wp.int32],
 ):
-    """out[0] += 1 per point more than ``depth`` behind a wall line (d < -depth, 0 < s < length, as
-    ``wall_bands`` with (-inf, -depth, 0)) or outside the box lo <= x <= hi (infinite bounds: none)."""
+    """out[0] += 1 per point more than ``depth`` behind a wall line (its band (d_lo, -depth, 0) of
+    ``wall_bands``; d_lo = -inf) or outside the box lo <= x <= hi (infinite bounds: none)."""
     i = wp.tid()
     p = wp.vec2d(x[i][0], x[i][1])
     bad = p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]
     for k in range(p0.shape[0]):
-        ds = wall_frame(p, p0[k], normal[k], tangent[k])
-        if ds[0] < -depth and ds[1] > wp.float64(0.0) and ds[1] < length[k]:
+        if in_wall_band(wall_frame(p, p0[k], normal[k], tangent[k]), length[k], d_lo, -depth, wp.float64(0.0)):
             bad = True
     if bad:
         wp.atomic_add(out, 0, 1)
@@ -482,7 +486,9 @@ def count_nonfinite_matrices(a: wp.array[wp.mat33d], out: wp.array[wp.int32]):
 
 @wp.kernel
 def pressure_stage(u: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, out: wp.array[wp.float64]):
-    """out = u - coef d_c P at the particles (Heun's intermediate stage with grad P^k, coef = dt / rho)."""
+    """out = u - coef d_c P at the particles: Heun's intermediate stage and the implicit viscous
+    solve's incremental form (coef = dt / rho: u^E - dt grad P^k / rho; coef = -dt / rho adds it
+    back, u - (-coef) g being u + coef g to the bit)."""
     i = wp.tid()
     out[i] = u[i] - coef * grad_p[i][c]
 

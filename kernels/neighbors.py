@@ -504,13 +504,6 @@ def later_of_close_pairs(offsets: wp.array[wp.int32], indices: wp.array[wp.int32
 
 
 @wp.kernel
-def identity_indices(out: wp.array[wp.int32]):
-    """out[i] = i (the source of each real point of a cloud is itself)."""
-    i = wp.tid()
-    out[i] = i
-
-
-@wp.kernel
 def pad_to_vec3(x: wp.array(dtype=wp.vec2d), out: wp.array(dtype=wp.vec3d)):
     """(x, y) -> (x, y, 0): planar / meridional points as the hash grid's vec3d (uploaded as
     vec2d, two thirds of the bytes)."""
@@ -528,7 +521,8 @@ def max_count(offsets: wp.array[wp.int32], out: wp.array[wp.int32]):
 
 @wp.kernel
 def prefix_index(n: int, index: wp.array[wp.int32]):
-    """index[i] = i for i < n, -1 beyond (the unknown numbers of the first n points)."""
+    """index[i] = i for i < n, -1 beyond (the unknown numbers of the first n points; launched over
+    n points: the identity, e.g. each real point of a cloud its own source)."""
     i = wp.tid()
     if i < n:
         index[i] = i

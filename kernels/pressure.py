@@ -130,17 +130,6 @@ def scatter_unknowns(
 
 
 @wp.kernel
-def gather_unknowns(
-    row_point: wp.array[wp.int32],
-    field: wp.array[wp.float64],
-    solution: wp.array[wp.float64],
-):
-    """solution[row] = field[row_point[row]]: the points' values at the unknowns (warm start)."""
-    row = wp.tid()
-    solution[row] = field[row_point[row]]
-
-
-@wp.kernel
 def scaled_source(a: wp.array[wp.float64], c: wp.float64, out: wp.array[wp.float64]):
     """out = c a (the PPE source (rho / dt) div u*, seed eq. 7)."""
     i = wp.tid()

@@ -197,5 +197,5 @@ def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.nd
         wp.copy(normal, as_vec3d(normals, device), dest_offset=nf, count=m)
     source = wp.empty(n, dtype=wp.int32, device=device)
     if n:
-        wp.launch(kn.identity_indices, n, outputs=[source], device=device)
+        wp.launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=np.arange(n, dtype=np.int32))

@@ -10,6 +10,7 @@ import numpy as np
 import warp as wp
 import warp.sparse as wps
 
+from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
 from .linear_solvers import SolveReport, solve
@@ -62,7 +63,7 @@ class PressureSystem:
             self.row_point = wp.empty(n, dtype=wp.int32, device=self.device)
             self.unknown_index = wp.empty(cloud.n_real, dtype=wp.int32, device=self.device)
             if n:
-                wp.launch(kn.identity_indices, n, outputs=[self.row_point], device=self.device)
+                wp.launch(kn.prefix_index, n, inputs=[n], outputs=[self.row_point], device=self.device)
             if cloud.n_real:
                 wp.launch(kn.prefix_index, cloud.n_real, inputs=[n], outputs=[self.unknown_index], device=self.device)
             largest = stencil.neighbors.max_count(n)
@@ -152,7 +153,7 @@ class PressureSystem:
         if initial is not None:
             start = self._device_field(initial, n_real, "initial")
             self.solution = wp.empty(self.n_unknowns, dtype=wp.float64, device=self.device)
-            wp.launch(kp.gather_unknowns, self.n_unknowns, inputs=[self.row_point, start], outputs=[self.solution], device=self.device)
+            wp.launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
             if self.multigrid is not None:

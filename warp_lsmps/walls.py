@@ -151,7 +151,7 @@ def count_escaped(x: wp.array, walls: list[WallLine], depth: float, lo, hi, devi
     device = wp.get_device(device)
     out = wp.zeros(1, dtype=wp.int32, device=device)
     lo, hi = (wp.vec2d(float(v[0]), float(v[1])) for v in (lo, hi))
-    wp.launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), float(depth), lo, hi], outputs=[out], device=device)
+    wp.launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), -np.inf, float(depth), lo, hi], outputs=[out], device=device)
     return int(out.numpy()[0])
 
 
