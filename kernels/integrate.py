@@ -202,7 +202,7 @@ def polyline_distance(
     seg_a: wp.array[wp.vec2d],
     seg_t: wp.array[wp.vec2d],
     seg_n: wp.array[wp.vec2d],
-    length2: wp.array[wp.float64],
+    length2: wp.array[wp.vec2d],
     chunk_lo: wp.array[wp.vec2d],
     chunk_hi: wp.array[wp.vec2d],
     chunk: wp.int32,
@@ -210,8 +210,9 @@ def polyline_distance(
     closest: wp.array[wp.int32],
 ):
     """Signed distance of point i to the closest segment k of a polyline (segment k from seg_a[k]
-    to seg_a[k] + seg_t[k], outward normal seg_n[k], |seg_t|^2 = length2[k]): positive on the
-    normal's side (gas), negative on the liquid side; closest[i] = k, the lowest index of the
+    to seg_a[k] + seg_t[k], outward normal seg_n[k], |seg_t|^2 = length2[k][0]: the host's sum,
+    a vec2d so that all segment data travel in one upload): positive on the normal's side (gas),
+    negative on the liquid side; closest[i] = k, the lowest index of the
     segments at the least squared distance: the exact result of measuring every segment.
 
     The segments come in consecutive chunks of ``chunk`` (chunk c: segments c chunk ..
@@ -247,7 +248,7 @@ def polyline_distance(
             continue
         k_end = wp.min((c + 1) * chunk, n_seg)
         for k in range(c * chunk, k_end):
-            r = _segment_d2(p, seg_a[k], seg_t[k], length2[k])
+            r = _segment_d2(p, seg_a[k], seg_t[k], length2[k][0])
             if r[0] < best or (r[0] == best and k < best_k):
                 best = r[0]
                 best_k = wp.int32(k)

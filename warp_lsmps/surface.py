@@ -309,17 +309,22 @@ def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: boo
         raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
     a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
-    vec = lambda v: wp.array(np.ascontiguousarray(v, dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
-    normals = vec(seg_n)
     dist = wp.empty(n, dtype=wp.float64, device=device)
     closest = wp.empty(n, dtype=wp.int32, device=device)
-    if n:
-        chunk, lo, hi = _chunk_boxes(a, t)
-        wp.launch(
-            kint.polyline_distance, n,
-            inputs=[points, vec(a), vec(t), normals, wp.array(length2, dtype=wp.float64, device=device), vec(lo), vec(hi), chunk],
-            outputs=[dist, closest], device=device,
-        )  # fmt: skip
+    if not n:
+        return dist, closest, wp.array(np.ascontiguousarray(seg_n, dtype=np.float64), dtype=wp.vec2d, device=device)
+    chunk, lo, hi = _chunk_boxes(a, t)
+    # one upload (issue #6): the segments' starts, tangents, normals, (|t|^2, 0) and the chunk boxes
+    # stacked, handed to the kernel as views
+    m, k = len(a), len(lo)
+    packed = wp.array(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), dtype=wp.vec2d, device=device)
+    part = lambda i, size: packed[i : i + size]  # noqa: E731
+    normals = part(2 * m, m)
+    wp.launch(
+        kint.polyline_distance, n,
+        inputs=[points, part(0, m), part(m, m), normals, part(3 * m, m), part(4 * m, k), part(4 * m + k, k), chunk],
+        outputs=[dist, closest], device=device,
+    )  # fmt: skip
     return dist, closest, normals
 
 
