@@ -16,15 +16,15 @@ wp.set_module_options({"enable_backward": False})
 @wp.kernel
 def update_bounds(
     x: wp.array[wp.vec3d],
-    lower: wp.array[wp.float64],
-    upper: wp.array[wp.float64],
+    bounds: wp.array[wp.float64],
 ):
-    """Atomic min/max of the positions into ``lower[3]`` and ``upper[3]`` (order independent)."""
+    """Atomic min/max of the positions into ``bounds[0:3]`` (lower) and ``bounds[3:6]`` (upper)
+    (order independent; several point sets may accumulate into one ``bounds``)."""
     i = wp.tid()
     p = x[i]
     for c in range(3):
-        wp.atomic_min(lower, c, p[c])
-        wp.atomic_max(upper, c, p[c])
+        wp.atomic_min(bounds, c, p[c])
+        wp.atomic_max(bounds, 3 + c, p[c])
 
 
 @wp.kernel

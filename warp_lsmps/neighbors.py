@@ -96,12 +96,18 @@ class NeighborSearch:
         self.device = resolve_device(device)
         self._grid = None
         self._grid_dims = None
+        self._bounds_init = None  #: (+1e300 x 3, -1e300 x 3) on the device, the start of every _bounds
 
-    def _bounds(self, points: wp.array) -> tuple[np.ndarray, np.ndarray]:
-        lower = wp.full(3, 1.0e300, dtype=wp.float64, device=self.device)
-        upper = wp.full(3, -1.0e300, dtype=wp.float64, device=self.device)
-        wp.launch(kn.update_bounds, points.shape[0], inputs=[points, lower, upper], device=self.device)
-        return lower.numpy(), upper.numpy()
+    def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
+        reduced on the device into one array: one download for all sets (issue #6)."""
+        if self._bounds_init is None:
+            self._bounds_init = wp.array([1.0e300] * 3 + [-1.0e300] * 3, dtype=wp.float64, device=self.device)
+        bounds = wp.clone(self._bounds_init)
+        for points in point_sets:
+            wp.launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
+        b = bounds.numpy()
+        return b[:3], b[3:]
 
     def _grid_for(self, extent: np.ndarray, n_points: int) -> wp.HashGrid:
         dims = hash_grid_dims(extent, self.re, n_points, self.dim)
@@ -141,10 +147,7 @@ class NeighborSearch:
         if n_q == 0 or n_src == 0:
             return NeighborList(offsets, wp.zeros(1, dtype=wp.int32, device=self.device), 0)
 
-        lo, hi = self._bounds(sources)
-        if not exclude_self:
-            qlo, qhi = self._bounds(queries)
-            lo, hi = np.minimum(lo, qlo), np.maximum(hi, qhi)
+        lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise ValueError("point coordinates must be finite")
         origin = wp.vec3d(*(lo - self.re))

@@ -864,7 +864,7 @@ class Simulation:
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
-        speed = max(max(self._max_abs(a, nf) for a in u_star), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
+        speed = max(self._max_abs(u_star, nf), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(system.n_unknowns, 1))
         if self.gauge_particle is None:  # every particle is an unknown: the source on the device
             source = wp.empty(nf, dtype=wp.float64, device=self.device)
@@ -1280,7 +1280,7 @@ class Simulation:
         host arrays, or a device array and a list of device arrays (maxima reduced on the device)."""
         if isinstance(u_explicit, wp.array):
             known = known if isinstance(known, (list, tuple)) else [known]
-            top = max([self._max_abs(u_explicit, u_explicit.shape[0])] + [self._max_abs(k, k.shape[0]) for k in known])
+            top = self._max_abs([u_explicit, *known])
             n = u_explicit.shape[0]
         else:
             top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
@@ -1544,13 +1544,19 @@ class Simulation:
         wp.launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out
 
-    def _max_abs(self, a: wp.array, n: int) -> float:
-        """max |a[:n]| [units of a] by a device reduction (one scalar to the host; NaN if any is NaN)."""
-        if n == 0:
-            return 0.0
+    def _max_abs(self, a, n: int | None = None) -> float:
+        """max |a[:n]| [units of a] by a device reduction (one scalar to the host; NaN if any is NaN).
+        ``a`` may be a list of arrays: the maximum over all of them (``n`` None: each whole), still
+        one download (issue #6: one host sync instead of one per array)."""
+        arrays = [(a, n)] if isinstance(a, wp.array) else [(b, n) for b in a]
         out = wp.zeros(1, dtype=wp.float64, device=self.device)
-        wp.launch(ki.max_abs, n, inputs=[a], outputs=[out], device=self.device)
-        return float(out.numpy()[0])
+        launched = False
+        for b, m in arrays:
+            m = b.shape[0] if m is None else int(m)
+            if m > 0:
+                wp.launch(ki.max_abs, m, inputs=[b], outputs=[out], device=self.device)
+                launched = True
+        return float(out.numpy()[0]) if launched else 0.0
 
     def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
