@@ -157,6 +157,7 @@ class _WidenedFit:
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._device_rows = None  #: retried rows and Shepard weights on the device (:meth:`values_into`)
+        self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
             self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
             self.retry = np.zeros(0, dtype=np.int64)
@@ -276,19 +277,39 @@ class _WidenedFit:
                 shep = (i32(starts), i32(np.concatenate([np.asarray(idx) for idx, _ in self.shepard])), wp.array(np.concatenate([np.asarray(w, dtype=np.float64) for _, w in self.shepard]), dtype=wp.float64, device=dev), i32(self.retry[self.shepard_rows]))
             self._device_rows = (retry, shep)
         retry, shep = self._device_rows
-        near = self.near.apply(f, parity=parity)
+        near, wide = self._fits_of(f, parity)
         wp.launch(kls.type_b_values_into, self.n, inputs=[near, retry, 0, int(offset)], outputs=[out], device=dev)
-        if self.wide is not None and self.retry.size:
-            wide = self.wide.apply(f, parity=parity)
+        if wide is not None:
             wp.launch(kls.type_b_values_into, self.retry.size, inputs=[wide, retry, 1, int(offset)], outputs=[out], device=dev)
         if shep is not None:
             wp.launch(kls.shepard_values_into, len(self.shepard), inputs=[*shep, f, int(offset)], outputs=[out], device=dev)
 
+    def _fits_of(self, f, parity: float) -> tuple:
+        """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
+        or None) of the field f without Neumann data, as device arrays. A device field's fits are
+        computed once per fit and parity (issue #6: the step fits the same velocity for the
+        surface stress, the surface velocity and the tangential data); the fields are never
+        written in place after they are made."""
+        key = (id(f), float(parity)) if isinstance(f, wp.array) else None
+        hit = self._applied_to.get(key) if key is not None else None
+        if hit is not None and hit[0] is f:
+            return hit[1], hit[2]
+        near = self.near.apply(f, parity=parity)
+        wide = self.wide.apply(f, parity=parity) if (self.wide is not None and self.retry.size) else None
+        if key is not None:
+            self._applied_to[key] = (f, near, wide)  # f held: its id stays its own
+        return near, wide
+
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
-        out = self.near.apply(f, g, parity=parity).numpy().reshape(self.n, self.near.vec_type._length_)
+        if g is None:
+            near, wide = self._fits_of(f, parity)
+        else:
+            near = self.near.apply(f, g, parity=parity)
+            wide = self.wide.apply(f, g, parity=parity) if (self.wide is not None and self.retry.size) else None
+        out = near.numpy().reshape(self.n, self.near.vec_type._length_)
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
-            part = out[self.retry] if self.wide is None else self.wide.apply(f, g, parity=parity).numpy().reshape(self.retry.size, -1)
+            part = out[self.retry] if wide is None else wide.numpy().reshape(self.retry.size, -1)
             if self.shepard is not None:
                 fv = f.numpy() if isinstance(f, wp.array) else np.asarray(f)
                 for row, (idx, w) in zip(self.shepard_rows, self.shepard):
