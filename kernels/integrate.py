@@ -166,6 +166,14 @@ def add_quotient(a: wp.array[wp.float64], f: wp.array[wp.float64], d: wp.float64
 
 
 @wp.kernel
+def add_component_quotient(a: wp.array[wp.float64], f: wp.array[wp.vec3d], c: int, d: wp.float64, out: wp.array[wp.float64]):
+    """out = a + f_c / d: :func:`add_quotient` with component c of a vector field (the polymer
+    force div tau (a, b, theta) / rho added to acceleration c on the device)."""
+    i = wp.tid()
+    out[i] = a[i] + f[i][c] / d
+
+
+@wp.kernel
 def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64], dt: wp.float64, out: wp.array[wp.float64]):
     """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
     i = wp.tid()

@@ -1400,20 +1400,21 @@ class Simulation:
             wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, wp.array(entry, dtype=wp.int32, device=self.device), d], outputs=[out], device=self.device)
         return out
 
-    def _stress_divergence(self, x, tau, d_a, d_b) -> np.ndarray:
+    def _stress_divergence(self, x, tau, d_a, d_b, *, host: bool = True):
         """div tau [Pa/m] at points x ((n, 2) host, or ``wp.array(vec3d)``), in the solver's
         component order (a, b, theta) (``kernels.stress.stress_divergence``; METHOD.md §2.2,
-        regularised on the axis, §2.4)."""
+        regularised on the axis, §2.4): an (n, 3) host array, or with ``host=False`` the
+        ``wp.array(vec3d)`` itself (issue #6: the particles' force stays on the device)."""
         n = x.shape[0]
         if n == 0:
-            return np.zeros((0, 3))
+            return np.zeros((0, 3)) if host else wp.empty(0, dtype=wp.vec3d, device=self.device)
         dev = self.device
         mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
         xw = x if isinstance(x, wp.array) else wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
         out = wp.empty(n, dtype=wp.vec3d, device=dev)
         geometry = GEOMETRIES[self.case.geometry]
         wp.launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
-        return out.numpy()
+        return out.numpy() if host else out
 
     def _velocity_gradient(self, vel, U, nf, zero, D: list | None = None) -> wp.array:
         """L_ij = d u_i / d x_j of u^k at the particles (METHOD.md §2.1), physical components, from
@@ -1432,7 +1433,7 @@ class Simulation:
     def _polymer_forces(self, cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u: list | None = None) -> dict:
         """What tau^k contributes on the frozen configuration (METHOD.md §2.2, §4.3, §5.2):
 
-        * ``force``: div tau at the particles, (nf, 3) in the order (a, b, theta), from the free
+        * ``force``: div tau at the particles, ``wp.array(vec3d)`` (nf,) on the device in the order (a, b, theta), from the free
           stencil of the components (surface nodes carrying their fitted values);
         * ``surface_stress``: the in-plane block of tau at the surface nodes (ns, 2, 2), from the
           type-B fit of the particles' values, for P_s = n . (2 mu_s D + tau) . n + sigma kappa;
@@ -1454,7 +1455,7 @@ class Simulation:
         D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        surface_full = self._stress_matrices([t.numpy()[nf:ne] for t in T], ns)
+        surface_full = self._stress_matrices([t[nf:ne].numpy() for t in T], ns)  # only the surface nodes' entries copied back
         surface = surface_full[:, plane][:, :, plane]
         xp = self._state.array("x")  # the particles' positions (x, y, 0) on the device
         if self.both_sides_diffusion:
@@ -1462,9 +1463,9 @@ class Simulation:
             sigma = self._h("tau") - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
             D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
-            force = self._stress_divergence(xp, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf))
+            force = self._stress_divergence(xp, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf), host=False)
         else:
-            force = self._stress_divergence(xp, tau, d_a, d_b)
+            force = self._stress_divergence(xp, tau, d_a, d_b, host=False)
         fluid_only = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
@@ -1488,11 +1489,12 @@ class Simulation:
             return tau
         return self.polymer.to_transported(tau)
 
-    def _add_polymer_force(self, A: list, force: np.ndarray) -> list:
-        """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2)."""
+    def _add_polymer_force(self, A: list, force: wp.array) -> list:
+        """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2); ``force`` the (nf,) vec3d
+        device array of :meth:`_polymer_forces`."""
         out = [wp.empty_like(a) for a in A]
         for c, a in enumerate(A):
-            wp.launch(ki.add_quotient, a.shape[0], inputs=[a, self._array(np.ascontiguousarray(force[:, c])), wp.float64(self.rho)], outputs=[out[c]], device=self.device)
+            wp.launch(ki.add_component_quotient, a.shape[0], inputs=[a, force, c, wp.float64(self.rho)], outputs=[out[c]], device=self.device)
         return out
 
     def _stress_predictor(self, U, poly, nf, dt) -> np.ndarray:
