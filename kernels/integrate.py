@@ -148,6 +148,13 @@ def euler_update(u: wp.array[wp.float64], a: wp.array[wp.float64], dt: wp.float6
 
 
 @wp.kernel
+def times_radius(u: wp.array[wp.float64], x: wp.array[wp.vec3d], out: wp.array[wp.float64]):
+    """psi = r u at the real points (the conservative axisymmetric divergence, METHOD.md §2.4)."""
+    i = wp.tid()
+    out[i] = u[i] * x[i][0]
+
+
+@wp.kernel
 def reduced_field(u: wp.array[wp.float64], x: wp.array[wp.vec3d], out: wp.array[wp.float64]):
     """phi = u / r at the real points (METHOD.md §2.4); 0 where r <= 0 (axis nodes, unused)."""
     i = wp.tid()

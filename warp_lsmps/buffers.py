@@ -13,7 +13,22 @@ The solver asks for each stencil's key once per step, and no stencil outlives it
 
 import warp as wp
 
-__all__ = ["BufferPool"]
+__all__ = ["BufferPool", "constant"]
+
+_CONSTANTS: dict = {}  # (device, dtype, values) -> a small read-only device array (constant)
+
+
+def constant(values, dtype, device) -> wp.array:
+    """A small read-only device array of ``values`` (a sequence of numbers: parities, index maps),
+    uploaded once per device, dtype and values and shared by every caller (issue #6: no upload
+    of the same few numbers every step). No kernel may write it."""
+    key = (str(wp.get_device(device)), dtype, tuple(values))
+    got = _CONSTANTS.get(key)
+    if got is None:
+        if len(_CONSTANTS) >= 256:  # bounded: a long parameter sweep starts over
+            _CONSTANTS.clear()
+        got = _CONSTANTS[key] = wp.array(list(key[2]), dtype=dtype, device=device)
+    return got
 
 
 class BufferPool:

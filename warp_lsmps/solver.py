@@ -30,7 +30,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from .case import CASE_DISPLACEMENTS, CaseSetup
-from .buffers import BufferPool
+from .buffers import BufferPool, constant
 from .cloud import PointKind, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import all_finite, check_state, check_step, escaped_particles
@@ -749,7 +749,6 @@ class Simulation:
         pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
         zero = wp.zeros(npts, dtype=wp.float64, device=self.device)
-        r_all = None if on_device else pts[:, 0]  # the radius of the real points (axisymmetric only)
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
         free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
 
@@ -785,7 +784,7 @@ class Simulation:
         # 3. predictor u* (seed eq. 6; Heun option, METHOD.md §3.4) with the polymer force div tau^k / rho;
         #    walls carry u_w^{k+1} + dt (g - a_w + n_w-part of div tau / rho); tau* = tau^k + dt rate (§3.1 step 3)
         explicit_viscosity = self.viscosity == "explicit"
-        A1 = self._acceleration(vel, visc, fit, U, r_all, nf, zero, viscous=explicit_viscosity, D=D_u)
+        A1 = self._acceleration(vel, visc, fit, U, nf, zero, viscous=explicit_viscosity, D=D_u)
         if self.polymer is not None:
             A1 = self._add_polymer_force(A1, poly["force"])
             tau_star = self._stress_predictor(U, poly, nf, dt)
@@ -805,7 +804,7 @@ class Simulation:
             stage = [wp.clone(a) for a in u_star]
             for c in range(2):
                 wp.launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
-            A2 = self._acceleration(vel, visc, fit, stage, r_all, nf, zero, viscous=explicit_viscosity)
+            A2 = self._acceleration(vel, visc, fit, stage, nf, zero, viscous=explicit_viscosity)
             if self.polymer is not None:  # tau stays at tau^k in both stages: its update is explicit Euler (§6.1)
                 A2 = self._add_polymer_force(A2, poly["force"])
             for c in comps:
@@ -878,7 +877,7 @@ class Simulation:
 
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
-        div_star = self._divergence(vel, u_star, r_all, nf, zero)
+        div_star = self._divergence(vel, u_star, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
         # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
         system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
@@ -960,7 +959,7 @@ class Simulation:
         p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
         wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
-        div = self._divergence(vel, u_tilde, r_all, nf, zero, D=Dt)
+        div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         # max |u_plane|^2 and the non-finite counts of the new fields, one download (guards, issue #7)
         summary = wp.zeros(5, dtype=wp.float64, device=self.device)
         if nf:
@@ -1039,7 +1038,7 @@ class Simulation:
             return [vel[c].apply(U[c], zero) for c in range(2)]
         return [vel[c].apply(U[c], zero, parity=PARITY[c]) for c in range(3)]
 
-    def _acceleration(self, vel, visc, fit, U, r_all, nf, zero, viscous: bool = True, D: list | None = None) -> list:
+    def _acceleration(self, vel, visc, fit, U, nf, zero, viscous: bool = True, D: list | None = None) -> list:
         """F(u) of the predictor at the particles (METHOD.md §2.2 / seed eq. 6 without grad P).
 
         Convection from the ``vel`` stencils (surface nodes excluded) on U (``D``: their
@@ -1397,7 +1396,7 @@ class Simulation:
         out = wp.empty(n, dtype=wp.mat33d, device=self.device)
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if n:
-            wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, wp.array(entry, dtype=wp.int32, device=self.device), d], outputs=[out], device=self.device)
+            wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, constant(entry, wp.int32, self.device), d], outputs=[out], device=self.device)
         return out
 
     def _stress_divergence(self, x, tau, d_a, d_b, *, host: bool = True):
@@ -1532,7 +1531,7 @@ class Simulation:
         tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:
-            wp.launch(kst.symmetric_from_components, nf, inputs=[cols, wp.array(entry, dtype=wp.int32, device=self.device)], outputs=[tau], device=self.device)
+            wp.launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
             tau = self.polymer.from_transported(tau)
         bad = wp.zeros(1, dtype=wp.int32, device=self.device)
@@ -1542,7 +1541,7 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         return tau  # on the device: the next step starts from it
 
-    def _divergence(self, vel, U, r_all, nf, zero, D=None) -> np.ndarray:
+    def _divergence(self, vel, U, nf, zero, D=None) -> wp.array:
         """div u at the particles (seed eq. 7 source, METHOD.md §2.1), on the device.
 
         Axisymmetric: the conservative form (1/r) d_r (r u_r) + d_z u_z, with psi = r u_r (even
@@ -1560,7 +1559,8 @@ class Simulation:
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
             wp.launch(ki.planar_divergence, nf, inputs=[D[0], D[1]], outputs=[out], device=self.device)
             return out
-        psi = self._array(U[0].numpy() * r_all)
+        psi = wp.empty(U[0].shape[0], dtype=wp.float64, device=self.device)  # r u_r on the device
+        wp.launch(ki.times_radius, psi.shape[0], inputs=[U[0], self._cloud_x], outputs=[psi], device=self.device)
         D_psi = vel[0].apply(psi, zero, parity=1.0)
         D_z = D[1] if D is not None else vel[1].apply(U[1], zero, parity=PARITY[1])
         out = wp.empty(nf, dtype=wp.float64, device=self.device)

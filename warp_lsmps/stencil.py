@@ -9,6 +9,7 @@ The ``role`` of each real point (value, Neumann, excluded) selects the stencil f
 import numpy as np
 import warp as wp
 
+from .buffers import constant
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
 from .kernels import lsmps as kls
@@ -282,7 +283,7 @@ class TypeAStencil(_Stencil):
         wp.launch(
             _A_MANY[self.cloud.dim],
             self.n_eval,
-            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.array(np.asarray(parities, dtype=np.float64), dtype=wp.float64, device=self.device), self.alpha, F, G],
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, constant(parities, wp.float64, self.device), self.alpha, F, G],
             outputs=[out],
             device=self.device,
         )
