@@ -8,12 +8,16 @@ with the case report (rod and outer heights against the annulus theory and eq. (
 the wall time and the device name; ``--out DIR`` also writes the final surface profile and its
 theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the state at
 every report, at the end and on SIGINT / SIGTERM (``--restart FILE --t-end T`` continues one run
-from it).
+from it). ``--jobs N`` runs a sweep's runs N at a time, each in its own process on the same device,
+and closes with a ``"sweep": true`` line (wall time per run).
 """
 
 import argparse
 import json
 import os
+import subprocess
+import sys
+import threading
 import time
 
 import numpy as np
@@ -44,7 +48,15 @@ def main() -> None:
     ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
+    ap.add_argument("--jobs", type=int, default=1, help="run up to this many of the (lam, omega) runs at once, each in its own process on the same device (a sweep shares one GPU: each run leaves it idle while its host works); prints a closing sweep line with the wall time per run")
     args = ap.parse_args()
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1; got {args.jobs}")
+    runs = [(lam, omega) for lam in (args.lam if args.lam is not None else [None]) for omega in (args.omega if args.omega is not None else [None])]
+    if args.jobs > 1 and len(runs) > 1:
+        if args.restart:
+            ap.error("--jobs runs a sweep; --restart continues one run")
+        sys.exit(_sweep(runs, args.jobs))
     wp.config.quiet = True
     from warp_lsmps.cases import rod_climbing
     from warp_lsmps.cutback import CutbackRunner
@@ -52,77 +64,118 @@ def main() -> None:
     from warp_lsmps.solver import Simulation
     from warp_lsmps.viscoelastic_theory import annulus_surface
 
-    lams = args.lam if args.lam is not None else [None]
-    omegas = args.omega if args.omega is not None else [None]
-    for lam in lams:
-        for omega in omegas:
-            kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, start=args.start, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
-            kw = {k: v for k, v in kw.items() if v is not None}
-            if args.restart:
-                sim = Simulation.from_checkpoint(args.restart, device=args.device, **({"dt_max": args.dt_max} if args.dt_max else {}))
-                case = sim.case
-            else:
-                case = rod_climbing.make(l0=args.l0, coarse=args.l0 is None, **kw)
-                flag = {"auto": None, "on": True, "off": False}[args.tangential_stress]
-                sim = Simulation(case, device=args.device, surface_tangential_stress=flag, dt_max=args.dt_max, surface_filter=args.surface_filter)
-            device = wp.get_device(sim.device).name
-            t0 = time.perf_counter()
-            nxt = sim.time + args.report_every
-            status = "ok"
-            p = case.params
-            nonlinear = {"giesekus": f"_giesekus{p['alpha']:g}", "ptt-linear": f"_lptt{p['epsilon']:g}", "ptt-exponential": f"_eptt{p['epsilon']:g}"}.get(p.get("model", "oldroyd-b"), "")
-            nonlinear += "_log" if p.get("log_conformation") else ""
-            nonlinear += "_theorystart" if p.get("start") == "theory" else ""
-            tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}{nonlinear}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
-            ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
-            if ck_path:
-                os.makedirs(args.checkpoint_dir, exist_ok=True)
-            guard = case.guard if args.meridional_guard is None else None
-            if args.meridional_guard:
-                bound = args.meridional_guard * abs(case.params["omega"]) * case.params["a"]
+    for lam, omega in runs:
+        kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, start=args.start, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
+        kw = {k: v for k, v in kw.items() if v is not None}
+        if args.restart:
+            sim = Simulation.from_checkpoint(args.restart, device=args.device, **({"dt_max": args.dt_max} if args.dt_max else {}))
+            case = sim.case
+        else:
+            case = rod_climbing.make(l0=args.l0, coarse=args.l0 is None, **kw)
+            flag = {"auto": None, "on": True, "off": False}[args.tangential_stress]
+            sim = Simulation(case, device=args.device, surface_tangential_stress=flag, dt_max=args.dt_max, surface_filter=args.surface_filter)
+        device = wp.get_device(sim.device).name
+        t0 = time.perf_counter()
+        nxt = sim.time + args.report_every
+        status = "ok"
+        p = case.params
+        nonlinear = {"giesekus": f"_giesekus{p['alpha']:g}", "ptt-linear": f"_lptt{p['epsilon']:g}", "ptt-exponential": f"_eptt{p['epsilon']:g}"}.get(p.get("model", "oldroyd-b"), "")
+        nonlinear += "_log" if p.get("log_conformation") else ""
+        nonlinear += "_theorystart" if p.get("start") == "theory" else ""
+        tag = f"rod_climbing_{p['variant']}_lam{p['lam']:g}{nonlinear}_omega{p['omega']:g}_l0{p['l0']:g}_{p['bottom']}"
+        ck_path = os.path.join(args.checkpoint_dir, tag + ".h5") if args.checkpoint_dir else None
+        if ck_path:
+            os.makedirs(args.checkpoint_dir, exist_ok=True)
+        guard = case.guard if args.meridional_guard is None else None
+        if args.meridional_guard:
+            bound = args.meridional_guard * abs(case.params["omega"]) * case.params["a"]
 
-                def guard(s, bound=bound):
-                    speed = float(np.max(np.linalg.norm(s.u, axis=1), initial=0.0))
-                    return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s (--meridional-guard)" if speed > bound else None
+            def guard(s, bound=bound):
+                speed = float(np.max(np.linalg.norm(s.u, axis=1), initial=0.0))
+                return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s (--meridional-guard)" if speed > bound else None
 
-            runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=guard)
-            with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
-                try:
-                    while sim.time < args.t_end - 1e-12 and stop.signal is None:
-                        cuts = len(runner.history)
-                        runner.step()
-                        if len(runner.history) > cuts:
-                            c = runner.history[-1]
-                            print(json.dumps({"cutback": True, "failed_t": c.failed_time, "restored_t": c.restored_time, "dt_max": c.dt_max, "message": c.message[:200]}), flush=True)
-                            nxt = (np.floor(sim.time / args.report_every + 1e-9) + 1) * args.report_every
-                            continue
-                        if sim.time >= nxt - 1e-12:
-                            nxt += args.report_every
-                            print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **case.report(sim)}), flush=True)
-                            if ck_path:  # the last good state, written atomically
-                                sim.checkpoint(ck_path)
-                except FloatingPointError as exc:
-                    status = f"diverged: {exc}"
-            if stop.signal is not None:
-                status = f"stopped by {stop.name}"
-            rep = case.report(sim)
-            d = sim.diagnostics()
-            print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
-                              "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max, **rep}), flush=True)  # fmt: skip
-            if ck_path and not status.startswith("diverged"):
-                sim.checkpoint(ck_path)
-            if stop.signal is not None:
-                return
-            if args.out and status == "ok":  # no profile of a diverged run
-                os.makedirs(args.out, exist_ok=True)
-                xs = sim.state()["surface_position"]
-                poly = getattr(case.fluid.polymer, "model", case.fluid.polymer) if case.fluid.viscoelastic else None  # the LogConformation's model
-                psi1, psi2 = (poly.first_normal_stress_coefficient, poly.second_normal_stress_coefficient) if poly is not None else (0.0, 0.0)
-                r_th, h_th = annulus_surface(a=p["a"], b=p["b"], omega=p["omega"], psi1=psi1, psi2=psi2, rho=p["rho"], g=p["g"], sigma=p["sigma"])
-                name = tag + ".csv"
-                tmp = os.path.join(args.out, name + ".tmp")
-                np.savetxt(tmp, np.column_stack([xs[:, 0], xs[:, 1] - p["H0"], np.interp(xs[:, 0], r_th, h_th)]), delimiter=",", header="r_m,z_minus_H0_m,annulus_theory_m", comments="")
-                os.replace(tmp, os.path.join(args.out, name))
+        runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=guard)
+        with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
+            try:
+                while sim.time < args.t_end - 1e-12 and stop.signal is None:
+                    cuts = len(runner.history)
+                    runner.step()
+                    if len(runner.history) > cuts:
+                        c = runner.history[-1]
+                        print(json.dumps({"cutback": True, "failed_t": c.failed_time, "restored_t": c.restored_time, "dt_max": c.dt_max, "message": c.message[:200]}), flush=True)
+                        nxt = (np.floor(sim.time / args.report_every + 1e-9) + 1) * args.report_every
+                        continue
+                    if sim.time >= nxt - 1e-12:
+                        nxt += args.report_every
+                        print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **case.report(sim)}), flush=True)
+                        if ck_path:  # the last good state, written atomically
+                            sim.checkpoint(ck_path)
+            except FloatingPointError as exc:
+                status = f"diverged: {exc}"
+        if stop.signal is not None:
+            status = f"stopped by {stop.name}"
+        rep = case.report(sim)
+        d = sim.diagnostics()
+        print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
+                          "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max, **rep}), flush=True)  # fmt: skip
+        if ck_path and not status.startswith("diverged"):
+            sim.checkpoint(ck_path)
+        if stop.signal is not None:
+            return
+        if args.out and status == "ok":  # no profile of a diverged run
+            os.makedirs(args.out, exist_ok=True)
+            xs = sim.state()["surface_position"]
+            poly = getattr(case.fluid.polymer, "model", case.fluid.polymer) if case.fluid.viscoelastic else None  # the LogConformation's model
+            psi1, psi2 = (poly.first_normal_stress_coefficient, poly.second_normal_stress_coefficient) if poly is not None else (0.0, 0.0)
+            r_th, h_th = annulus_surface(a=p["a"], b=p["b"], omega=p["omega"], psi1=psi1, psi2=psi2, rho=p["rho"], g=p["g"], sigma=p["sigma"])
+            name = tag + ".csv"
+            tmp = os.path.join(args.out, name + ".tmp")
+            np.savetxt(tmp, np.column_stack([xs[:, 0], xs[:, 1] - p["H0"], np.interp(xs[:, 0], r_th, h_th)]), delimiter=",", header="r_m,z_minus_H0_m,annulus_theory_m", comments="")
+            os.replace(tmp, os.path.join(args.out, name))
+
+
+def _sweep(runs: list, jobs: int) -> int:
+    """Each (lam, omega) of ``runs`` as a child process of this script (the same arguments with
+    that one lam and omega; argparse keeps the last value given), at most ``jobs`` at once; their
+    JSON lines are passed through whole, then one line with the sweep's wall time per run.
+    Returns the exit status: 0 when every child exited 0."""
+    argv, skip = [], False
+    for a in sys.argv[1:]:
+        if skip:
+            skip = False
+            continue
+        if a == "--jobs":
+            skip = True
+            continue
+        if not a.startswith("--jobs="):
+            argv.append(a)
+    lock, pending, codes = threading.Lock(), list(runs), []
+    t0 = time.perf_counter()
+
+    def worker():
+        while True:
+            with lock:
+                if not pending:
+                    return
+                lam, omega = pending.pop(0)
+            extra = (["--lam", repr(lam)] if lam is not None else []) + (["--omega", repr(omega)] if omega is not None else [])
+            child = subprocess.Popen([sys.executable, os.path.abspath(__file__), *argv, *extra], stdout=subprocess.PIPE, text=True)
+            for line in child.stdout:
+                with lock:
+                    sys.stdout.write(line)
+                    sys.stdout.flush()
+            code = child.wait()
+            with lock:
+                codes.append(code)
+
+    threads = [threading.Thread(target=worker) for _ in range(min(jobs, len(runs)))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    print(json.dumps({"sweep": True, "runs": len(runs), "jobs": jobs, "wall_s": round(wall, 1), "wall_s_per_run": round(wall / len(runs), 1), "failed_runs": sum(c != 0 for c in codes)}), flush=True)
+    return 0 if all(c == 0 for c in codes) else 1
 
 
 if __name__ == "__main__":
