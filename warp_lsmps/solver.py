@@ -1454,7 +1454,7 @@ class Simulation:
         D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        surface_full = self._stress_matrices([t[nf:ne].numpy() for t in T], ns)  # only the surface nodes' entries copied back
+        surface_full = self._stress_matrices([t[nf:ne].numpy() if ns else np.zeros(0) for t in T], ns)  # only the surface nodes' entries copied back
         surface = surface_full[:, plane][:, :, plane]
         xp = self._state.array("x")  # the particles' positions (x, y, 0) on the device
         if self.both_sides_diffusion:
