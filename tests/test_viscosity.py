@@ -66,8 +66,8 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
     U = [sim._array(np.concatenate([uf[:, c], np.zeros(ns), vw[:, c]])) for c in comps]
     zero = sim._array(np.zeros(len(pts)))
     d_n, g_phi = sim._tangential_neumann(fit, U)
-    with_nu = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=True)
-    without = sim._acceleration(vel, visc, fit, U, pts[:, 0], nf, zero, viscous=False)
+    with_nu = sim._acceleration(vel, visc, fit, U, nf, zero, viscous=True)
+    without = sim._acceleration(vel, visc, fit, U, nf, zero, viscous=False)
     nu = sim.mu_laplacian / sim.rho
     for c in comps:
         expected = (with_nu[c].numpy() - without[c].numpy()) / nu
