@@ -1,0 +1,35 @@
+"""benchmarks/rod_climbing.py --jobs N (issue #6): a sweep's runs as child processes on one device.
+
+Each child is the script itself with one (lam, omega); the parent passes their JSON lines through
+whole and closes with a ``"sweep": true`` line. Two W-B coarse runs of two steps each on the CPU
+(~3 s a run, most of it start-up)."""
+
+import json
+import os
+import subprocess
+import sys
+
+SCRIPT = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "rod_climbing.py")
+
+
+def _run(*args, timeout=300):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    return subprocess.run([sys.executable, SCRIPT, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=os.path.dirname(SCRIPT))
+
+
+def test_sweep_runs_each_omega_once_and_reports_the_wall_time_per_run():
+    out = _run("--variant", "W-B", "--omega", "2", "3", "--t-end", "0.003", "--report-every", "1", "--device", "cpu", "--jobs", "2")
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [json.loads(s) for s in out.stdout.splitlines() if s.startswith("{")]
+    finals = [d for d in lines if d.get("case") == "rod_climbing"]
+    assert sorted(d["params"]["omega"] for d in finals) == [2.0, 3.0]  # each omega once, in its own run
+    assert all(d["status"] == "ok" and d["steps"] >= 1 for d in finals)
+    sweep = [d for d in lines if d.get("sweep")]
+    assert len(sweep) == 1 and sweep[0]["runs"] == 2 and sweep[0]["failed_runs"] == 0
+    assert abs(sweep[0]["wall_s_per_run"] - sweep[0]["wall_s"] / 2) <= 0.1  # rounding of the two figures
+
+
+def test_jobs_below_one_is_refused_before_any_run():
+    out = _run("--variant", "W-B", "--omega", "2", "--jobs", "0", timeout=120)
+    assert out.returncode != 0
+    assert "--jobs must be >= 1" in out.stderr
