@@ -97,6 +97,7 @@ class NeighborSearch:
         self._grid = None
         self._grid_dims = None
         self._bounds_init = None  #: (+1e300 x 3, -1e300 x 3) on the device, the start of every _bounds
+        self._kept = None  #: (sources, origin, shifted sources, grid) of the last build: a query build on the same sources reuses them
 
     def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
@@ -121,6 +122,7 @@ class NeighborSearch:
         grid finds points at any coordinate, NOTES §1.2), for kernels that query it themselves
         (e.g. the mirrored shifting ghosts, ``kernels.integrate.shift_gradient``). The grid is this
         search's own, reused by the next :meth:`build`."""
+        self._kept = None  # the grid no longer holds the last build's sources
         lo, hi = self._bounds(points)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise ValueError("point coordinates must be finite")
@@ -136,6 +138,14 @@ class NeighborSearch:
             queries: ``wp.array[wp.vec3d]`` query positions [m]; ``None`` means the first
                 ``n_queries`` sources themselves, each excluded from its own list (type A).
             n_queries: with ``queries=None``, how many leading sources are queries (default all).
+
+        A build with ``queries`` on the very ``sources`` array of the previous build (e.g. a
+        fit's query points among the step's cloud after the cloud's own lists) reuses that
+        build's shifted sources and hash grid (issue #6: one grid a step instead of one per
+        query set); the lists are the same sets, and for queries inside the sources' bounding box
+        (the solver's fits: surface and wall nodes are points of the cloud) the same lists. The
+        reuse skips the bounds, and with them the finiteness check, of the queries: a non-finite
+        query gets no neighbours (its caller's guards check its positions).
         """
         n_src = sources.shape[0]
         exclude_self = queries is None
@@ -147,20 +157,26 @@ class NeighborSearch:
         if n_q == 0 or n_src == 0:
             return NeighborList(offsets, wp.zeros(1, dtype=wp.int32, device=self.device), 0)
 
-        lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError("point coordinates must be finite")
-        origin = wp.vec3d(*(lo - self.re))
-        s_x = wp.empty(n_src, dtype=wp.vec3d, device=self.device)
-        wp.launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
-        if exclude_self:
-            d_x = s_x
-        else:
+        kept = self._kept
+        if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
+            _, origin, s_x, grid = kept
             d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
             wp.launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
-
-        grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
-        grid.build(s_x, self.re)
+        else:
+            lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                raise ValueError("point coordinates must be finite")
+            origin = wp.vec3d(*(lo - self.re))
+            s_x = wp.empty(n_src, dtype=wp.vec3d, device=self.device)
+            wp.launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
+            if exclude_self:
+                d_x = s_x
+            else:
+                d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
+                wp.launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
+            grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
+            grid.build(s_x, self.re)
+            self._kept = (sources, origin, s_x, grid)  # holding sources keeps its identity its own
         re = wp.float64(self.re)
         counts = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
         wp.launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
