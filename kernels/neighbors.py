@@ -528,3 +528,38 @@ def prefix_index(n: int, index: wp.array[wp.int32]):
         index[i] = i
     else:
         index[i] = -1
+
+
+@wp.kernel
+def flag_mirror_ghosts(x: wp.array[wp.vec3d], re: wp.float64, flags: wp.array[wp.int32]):
+    """flags[i] = 1 for a point with 0 < r < re (it gets a mirror ghost, METHOD.md §2.4;
+    ``cloud.mirror_ghosts``), else 0."""
+    i = wp.tid()
+    r = x[i][0]
+    flags[i] = wp.where(r > wp.float64(0.0) and r < re, 1, 0)
+
+
+@wp.kernel
+def append_mirror_ghosts(
+    flags: wp.array[wp.int32],
+    slot: wp.array[wp.int32],
+    n: int,
+    x: wp.array[wp.vec3d],
+    normal: wp.array[wp.vec3d],
+    kind: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    ghost_kind: int,
+):
+    """Point i with flags[i] set gets its mirror ghost at n + slot[i] (slot: the exclusive scan
+    of the flags, so the ghosts follow their sources' order): (-r, z), normal (-n_r, n_z), kind
+    ``ghost_kind``, source i. x, normal, kind and source hold the n real points first."""
+    i = wp.tid()
+    if flags[i] != 0:
+        g = n + slot[i]
+        p = x[i]
+        m = normal[i]
+        flip = wp.float64(-1.0)  # times -1, as the host's ``*= -1.0``: -0.0 for a zero normal (a unary minus here gives +0.0)
+        x[g] = wp.vec3d(p[0] * flip, p[1], p[2])
+        normal[g] = wp.vec3d(m[0] * flip, m[1], m[2])
+        kind[g] = ghost_kind
+        source[g] = i

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 from warp_lsmps.cases import dam_break
+from warp_lsmps.cloud import make_axisymmetric_cloud, make_cloud
 
 import warp_lsmps.solver as solver_module
 from warp_lsmps.guards import ESCAPE_MARGIN, escaped_particles
@@ -145,3 +146,25 @@ def test_the_polymer_stress_is_an_optional_field_in_every_form():
     assert np.array_equal(st2.host("tau"), np.concatenate([tau[keep], np.eye(3)[None]]))
     st2.set_host("tau", None)
     assert not st2.holds("tau")
+
+
+def test_the_device_axisymmetric_cloud_is_the_host_cloud():
+    """make_axisymmetric_cloud (the particles from the device, the mirror ghosts made there) against
+    make_cloud on the host arrays: the same points, normals, kinds and sources, bit for bit, with
+    points on the axis (no ghost), just off it, at r = re (no ghost) and just inside."""
+    rng = np.random.default_rng(1)
+    re, nf, m = 0.031, 500, 60
+    for _ in range(3):
+        x = np.column_stack([rng.uniform(0, 0.2, nf), rng.uniform(0, 0.1, nf)])
+        x[:4, 0] = [0.0, 1e-9, re, re * (1 - 1e-12)]
+        rest = np.column_stack([rng.uniform(0, 0.2, m), rng.uniform(0, 0.1, m)])
+        rest[0, 0] = 0.0  # an axis node
+        kinds = rng.integers(1, 3, m).astype(np.int32)
+        normals = rng.normal(size=(m, 2))
+        host = make_cloud(np.vstack([x, rest]), "axisymmetric", re, device=DEVICE, kinds=np.concatenate([np.zeros(nf, np.int32), kinds]), normals=np.vstack([np.zeros((nf, 2)), normals]))
+        dev = make_axisymmetric_cloud(wp.array(np.column_stack([x, np.zeros(nf)]), dtype=wp.vec3d, device=DEVICE), rest, re, device=DEVICE, kinds=kinds, normals=normals)
+        assert dev.n_real == host.n_real and dev.n_ghosts == host.n_ghosts > 0
+        for k in ("x", "normal", "kind", "source"):
+            a, b = getattr(host, k).numpy(), getattr(dev, k).numpy()
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), k  # bytes: -0.0 of a mirrored zero normal too
+        assert np.array_equal(dev.source_host, host.source_host)

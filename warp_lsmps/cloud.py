@@ -18,7 +18,7 @@ import warp as wp
 from .kernels import neighbors as kn
 from .neighbors import as_vec3d
 
-__all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
+__all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
 
 GEOMETRIES = ("planar", "axisymmetric", "3d")
 
@@ -199,3 +199,32 @@ def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.nd
     if n:
         wp.launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=np.arange(n, dtype=np.int32))
+
+
+def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, device, kinds: np.ndarray, normals: np.ndarray) -> Cloud:
+    """:func:`make_planar_cloud` with the mirror ghosts of :func:`make_cloud`'s axisymmetric
+    geometry appended on the device (issue #6: the particles' positions stay there): the points
+    with 0 < r < re, in their order, mirrored to (-r, z) with normals (-n_r, n_z). The same cloud
+    as ``make_cloud(np.vstack([fluid, rest]), "axisymmetric", re, ...)``; what travels is the rest
+    points up and the ghosts' source indices back (the host keeps ``source_host``)."""
+    real = make_planar_cloud(fluid, rest, device=device, kinds=kinds, normals=normals)
+    n = real.n_real
+    flags = wp.empty(n, dtype=wp.int32, device=device)
+    slot = wp.zeros(n + 1, dtype=wp.int32, device=device)  # slot[i]: ghosts before point i; slot[n]: all
+    ng = 0
+    if n:
+        wp.launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
+        wp.utils.array_scan(flags, slot[1:], inclusive=True)
+        ng = int(slot[n:].numpy()[0])
+    if ng == 0:
+        return real
+    total = n + ng
+    x = wp.empty(total, dtype=wp.vec3d, device=device)
+    normal = wp.empty(total, dtype=wp.vec3d, device=device)
+    kind = wp.empty(total, dtype=wp.int32, device=device)
+    source = wp.empty(total, dtype=wp.int32, device=device)
+    for dst, src in ((x, real.x), (normal, real.normal), (kind, real.kind), (source, real.source)):
+        wp.copy(dst, src, count=n)
+    wp.launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)
+    source_host = np.concatenate([np.arange(n, dtype=np.int32), source[n:].numpy()])
+    return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=source_host)

@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .buffers import BufferPool, constant
-from .cloud import PointKind, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
+from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
 from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
@@ -717,9 +717,9 @@ class Simulation:
         sn, kappa = self._surface_geometry()
         self._step_normals, self._swirl_traction, self._surface_plane_stress = sn, None, None
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
-        # a planar cloud without periodic images takes the particles' positions from the device
-        # (issue #6); mirror ghosts and periodic images are found on the host
-        on_device = not axi and not self.periodic
+        # a cloud without periodic images takes the particles' positions from the device (issue #6;
+        # the axisymmetric mirror ghosts are made there too); periodic images are found on the host
+        on_device = not self.periodic
         if not on_device:
             pts = np.vstack([self._h("x"), self.xs, xw])
             # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
@@ -728,7 +728,12 @@ class Simulation:
         self._clock.mark("setup")
         # 1. neighbours and stencils on the frozen configuration r^k
         if on_device:
-            cloud = make_planar_cloud(self._state.array("x"), np.vstack([self.xs, xw]), device=self.device, kinds=kind[nf:], normals=np.vstack([sn.reshape(ns, 2), nw]))
+            # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
+            rest, rest_normals = np.vstack([self.xs, xw]), np.vstack([sn.reshape(ns, 2), nw])
+            if axi:
+                cloud = make_axisymmetric_cloud(self._state.array("x"), rest, self.re, device=self.device, kinds=kind[nf:], normals=rest_normals)
+            else:
+                cloud = make_planar_cloud(self._state.array("x"), rest, device=self.device, kinds=kind[nf:], normals=rest_normals)
         else:
             cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
         self._cloud_x = cloud.x
@@ -1886,10 +1891,12 @@ class Simulation:
     def _interpolate(self, at: np.ndarray, parity: tuple) -> np.ndarray:
         """Linear type-B fit of the particles' u_a, u_b, u_theta and P (with their axis parities)
         at new points (METHOD.md §1.3): ``(len(at), 4)``. A planar cloud without periodic images
-        is built from the device forms of the fields (:meth:`step`)."""
+        is built from the device forms of the fields (:meth:`step`), mirror ghosts and all."""
         st = self._state
-        if self.axisymmetric or self.periodic:
+        if self.periodic:
             cloud = make_cloud(self._h("x"), self.case.geometry, self.re, device=self.device, periodic=self.periodic)
+        elif self.axisymmetric:
+            cloud = make_axisymmetric_cloud(st.array("x"), np.zeros((0, 2)), self.re, device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
         else:
             cloud = make_planar_cloud(st.array("x"), np.zeros((0, 2)), device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
         fit = _WidenedFit(self, cloud, at, None)
