@@ -291,13 +291,16 @@ def _surface_rows(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: fl
     slot_offsets = wp.zeros(nf + 1, dtype=wp.int32, device=dev)
     wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
     total = int(slot_offsets[nf:].numpy()[0])
-    slots = [wp.empty(max(total, 1), dtype=t, device=dev) for t in (wp.int32, wp.int32, wp.int32, wp.float64)]
+    size = max(total, 1)
+    ints = wp.empty(3 * size, dtype=wp.int32, device=dev)  # row, node, kind: one array, one copy back
+    weights = wp.empty(size, dtype=wp.float64, device=dev)
     wp.launch(
         ki.fill_surface_slots, nf,
         inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
-        outputs=slots, device=dev,
+        outputs=[ints[:size], ints[size : 2 * size], ints[2 * size :], weights], device=dev,
     )  # fmt: skip
-    row, node, kind, weight = (a.numpy()[:total] for a in slots)
+    packed = ints.numpy()
+    row, node, kind, weight = packed[:total], packed[size : size + total], packed[2 * size : 2 * size + total], weights.numpy()[:total]
     rows, at = np.unique(row, return_inverse=True)
 
     def part(k):
