@@ -131,10 +131,17 @@ def test_negative_atol_is_refused():
         build(pts, kind, nrm, "planar", "scipy").solve(np.zeros(36), atol=-1.0)
 
 
+def _csr(A):
+    """(offsets, columns, values) of a compact warp.sparse matrix, up to its nnz: an in-place
+    compress leaves stale entries in the arrays' spare capacity (seen on CUDA)."""
+    n = A.nnz_sync()
+    return A.offsets.numpy()[: A.nrow + 1], A.columns.numpy()[:n], A.values.numpy()[:n]
+
+
 def test_prefix_unknowns_and_device_data_give_the_same_system_and_solution():
     """PressureSystem(unknown=n) (the first n points; index arrays made on the device) against the
     boolean mask, and solve() fed device arrays against host arrays: the same matrix, the same
-    pressure bit for bit (the same kernels on the same numbers), and bad input named."""
+    pressure (bit for bit on the CPU: the same kernels on the same numbers), and bad input named."""
     import warp as wp
 
     pts, kind, nrm = tank(10, 8, seed=5)  # the fluid points come first
@@ -151,13 +158,17 @@ def test_prefix_unknowns_and_device_data_give_the_same_system_and_solution():
     assert by_count.capacity == by_mask.capacity and by_count.bad_rows() == by_mask.bad_rows() == 0
     assert np.array_equal(by_count.row_point.numpy(), by_mask.row_point.numpy())
     assert np.array_equal(by_count.unknown_index.numpy(), by_mask.unknown_index.numpy())
-    assert np.array_equal(by_count.matrix.values.numpy(), by_mask.matrix.values.numpy())
+    for a, b in zip(_csr(by_count.matrix), _csr(by_mask.matrix)):  # the entries, not the spare capacity past nnz
+        assert np.array_equal(a, b)
     host, _ = by_mask.solve(s, dirichlet=d, neumann=g, initial=d)
     arr = lambda a: wp.array(a, dtype=wp.float64, device=DEVICE)  # noqa: E731
     dw = arr(d)
     dev, rep = by_count.solve(arr(s), dirichlet=dw, neumann=arr(g), initial=dw, host=False)
     assert rep.converged and isinstance(dev, wp.array)
-    assert np.array_equal(dev.numpy(), host)
+    if wp.get_device(DEVICE).is_cuda:  # bit for bit on the CPU; on CUDA float atomics in a reduction would reorder sums (not yet seen there)
+        assert np.allclose(dev.numpy(), host, rtol=1e-9, atol=1e-9 * np.max(np.abs(host)))
+    else:
+        assert np.array_equal(dev.numpy(), host)
     assert np.array_equal(dw.numpy(), d)  # the caller's Dirichlet array is not written
     with pytest.raises(ValueError, match="unknown must be a count"):
         PressureSystem(st, len(pts) + 1)
