@@ -62,7 +62,7 @@ def main() -> None:
         if args.restart:
             ap.error("--jobs runs a sweep; --restart continues one run")
         sys.exit(_sweep(runs, args.jobs))
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines among the JSON lines (wp.config.quiet no longer silences them)
     from warp_lsmps.cases import rod_climbing
     from warp_lsmps.cutback import CutbackRunner
     from warp_lsmps.interrupt import deferred_signals

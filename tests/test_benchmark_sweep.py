@@ -20,6 +20,7 @@ def _run(*args, timeout=300):
 def test_sweep_runs_each_omega_once_and_reports_the_wall_time_per_run():
     out = _run("--variant", "W-B", "--omega", "2", "3", "--t-end", "0.003", "--report-every", "1", "--device", "cpu", "--jobs", "2")
     assert out.returncode == 0, out.stderr[-2000:]
+    assert all(s.startswith("{") for s in out.stdout.splitlines() if s.strip())  # JSON lines only (no Warp banner)
     lines = [json.loads(s) for s in out.stdout.splitlines() if s.startswith("{")]
     finals = [d for d in lines if d.get("case") == "rod_climbing"]
     assert sorted(d["params"]["omega"] for d in finals) == [2.0, 3.0]  # each omega once, in its own run
