@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
 
@@ -96,15 +97,12 @@ class NeighborSearch:
         self.device = resolve_device(device)
         self._grid = None
         self._grid_dims = None
-        self._bounds_init = None  #: (+1e300 x 3, -1e300 x 3) on the device, the start of every _bounds
         self._kept = None  #: (sources, origin, shifted sources, grid) of the last build: a query build on the same sources reuses them
 
     def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
         reduced on the device into one array: one download for all sets (issue #6)."""
-        if self._bounds_init is None:
-            self._bounds_init = wp.array([1.0e300] * 3 + [-1.0e300] * 3, dtype=wp.float64, device=self.device)
-        bounds = wp.clone(self._bounds_init)
+        bounds = wp.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
         for points in point_sets:
             wp.launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
         b = bounds.numpy()

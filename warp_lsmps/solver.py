@@ -284,29 +284,25 @@ class _WidenedFit:
         if shep is not None:
             wp.launch(kls.shepard_values_into, len(self.shepard), inputs=[*shep, f, int(offset)], outputs=[out], device=dev)
 
-    def _fits_of(self, f, parity: float) -> tuple:
+    def _fits_of(self, f, parity: float, g=None) -> tuple:
         """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
-        or None) of the field f without Neumann data, as device arrays. A device field's fits are
-        computed once per fit and parity (issue #6: the step fits the same velocity for the
-        surface stress, the surface velocity and the tangential data); the fields are never
-        written in place after they are made."""
-        key = (id(f), float(parity)) if isinstance(f, wp.array) else None
+        or None) of the field f (Neumann data g), as device arrays. Without Neumann data a device
+        field's fits are computed once per fit and parity (issue #6: the step fits the same
+        velocity for the surface stress, the surface velocity and the tangential data); the fields
+        are never written in place after they are made."""
+        key = (id(f), float(parity)) if g is None and isinstance(f, wp.array) else None
         hit = self._applied_to.get(key) if key is not None else None
         if hit is not None and hit[0] is f:
             return hit[1], hit[2]
-        near = self.near.apply(f, parity=parity)
-        wide = self.wide.apply(f, parity=parity) if (self.wide is not None and self.retry.size) else None
+        near = self.near.apply(f, g, parity=parity)
+        wide = self.wide.apply(f, g, parity=parity) if (self.wide is not None and self.retry.size) else None
         if key is not None:
             self._applied_to[key] = (f, near, wide)  # f held: its id stays its own
         return near, wide
 
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
-        if g is None:
-            near, wide = self._fits_of(f, parity)
-        else:
-            near = self.near.apply(f, g, parity=parity)
-            wide = self.wide.apply(f, g, parity=parity) if (self.wide is not None and self.retry.size) else None
+        near, wide = self._fits_of(f, parity, g)
         out = near.numpy().reshape(self.n, self.near.vec_type._length_)
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
             part = out[self.retry] if wide is None else wide.numpy().reshape(self.retry.size, -1)

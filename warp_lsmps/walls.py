@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .buffers import constant
 from .kernels import integrate as kint
 
 __all__ = ["WallLine", "WallNodes", "wall_nodes", "wall_bands", "wall_clearance", "SLIP_MODES", "SLIP_BAND"]
@@ -118,24 +119,14 @@ def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
     return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(sw), np.concatenate(ws), np.concatenate(ss))
 
 
-_WALL_ARRAYS: dict = {}  # (device, wall geometry) -> the band kernels' arrays (issue #6: walls are fixed lines)
-
-
 def _wall_arrays(walls: list[WallLine], device) -> list:
     """The band kernels' wall arrays (p0, normal, tangent: ``vec2d``; length: ``float64``) on
-    ``device``, uploaded once per wall geometry and device and kept (read-only in every kernel)."""
+    ``device``, uploaded once per wall geometry and device (:func:`warp_lsmps.buffers.constant`;
+    read-only in every kernel)."""
     if len(walls) > 31:
         raise ValueError(f"at most 31 wall lines are supported by the band kernels; got {len(walls)}")
-    geometry = tuple((tuple(map(float, w.p0)), tuple(map(float, w.p1)), tuple(map(float, w.normal))) for w in walls)
-    key = (str(wp.get_device(device)), geometry)
-    kept = _WALL_ARRAYS.get(key)
-    if kept is None:
-        vec = lambda v: wp.array(np.ascontiguousarray(np.reshape(v, (-1, 2)), dtype=np.float64), dtype=wp.vec2d, device=device)  # noqa: E731
-        kept = [vec([w.p0 for w in walls]), vec([w.normal for w in walls]), vec([w.tangent for w in walls]), wp.array([w.length for w in walls], dtype=wp.float64, device=device)]
-        if len(_WALL_ARRAYS) >= 64:  # many cases in one process (a parameter sweep): start over
-            _WALL_ARRAYS.clear()
-        _WALL_ARRAYS[key] = kept
-    return kept
+    vec = lambda vs: constant([tuple(float(c) for c in v) for v in vs], wp.vec2d, device)  # noqa: E731
+    return [vec(w.p0 for w in walls), vec(w.normal for w in walls), vec(w.tangent for w in walls), constant([w.length for w in walls], wp.float64, device)]
 
 
 def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: float, s_pad: float, device=None) -> np.ndarray:
