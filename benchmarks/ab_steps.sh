@@ -5,18 +5,20 @@
 # (docs/performance.md), so only runs interleaved on one machine are compared.
 #   BASE: a source tree of the baseline (e.g. `git archive <commit> warp_lsmps kernels cases
 #         pyproject.toml benchmarks README.md | tar x -C .baseline`), installed into /tmp/site_base;
+#         installed into SITE_BASE (default /tmp/site_base; one per baseline tree);
 #   PYTHONPATH must give Warp (and this checkout installed, as benchmarks/cuda_profile.sh does).
 # Usage: BASE=.baseline CASES=a,b ROUNDS=2 DEVICE=cuda:0 STEPS=5 bash benchmarks/ab_steps.sh > ab.jsonl
 set -u
 BASE=${BASE:-.baseline} CASES=${CASES:-rotating_cylinder,rod_climbing_wb} ROUNDS=${ROUNDS:-2}
 DEVICE=${DEVICE:-cuda:0} STEPS=${STEPS:-5} WARMUP=${WARMUP:-2} CAP=${CAP:-15}
+SITE_BASE=${SITE_BASE:-/tmp/site_base}
 site=${PYTHONPATH:-}
-[ -d /tmp/site_base/warp_lsmps ] || pip install -q --no-deps --no-build-isolation --no-index --target /tmp/site_base "$BASE" >&2
+[ -d "$SITE_BASE/warp_lsmps" ] || pip install -q --no-deps --no-build-isolation --no-index --target "$SITE_BASE" "$BASE" >&2
 run() {  # $1 tag, $2 tree, $3 PYTHONPATH
     (cd "$2" && PYTHONPATH="$3" timeout 300 python benchmarks/step_phases.py --device "$DEVICE" --steps "$STEPS" --warmup "$WARMUP" --max-case-seconds "$CAP" --cases "$CASES" 2>/dev/null | sed "s/^{/{\"code\": \"$1\", /")
 }
 here=$PWD
 for r in $(seq "$ROUNDS"); do
-    run base "$BASE" "/tmp/site_base:$site"
+    run base "$BASE" "$SITE_BASE:$site"
     run new "$here" "$site"
 done

@@ -754,13 +754,12 @@ def fill_surface_slots(
     parity: wp.float64,
     re: wp.float64,
     slot_offsets: wp.array[wp.int32],
-    slot_row: wp.array[wp.int32],
     slot_node: wp.array[wp.int32],
     slot_kind: wp.array[wp.int32],
     slot_weight: wp.array[wp.float64],
 ):
-    """The surface slots of particle i (``count_surface_slots``), in neighbour order: row, surface
-    node (0..ns-1), kind (``SURFACE_SLOT_*``) and weight: w_ij times the ghost parity in an ordinary
+    """The surface slots of particle i (``count_surface_slots``; its row's slots start at
+    ``slot_offsets[i]``), in neighbour order: surface node (0..ns-1), kind (``SURFACE_SLOT_*``) and weight: w_ij times the ghost parity in an ordinary
     row, w_reg_ij (phi is even) in a regularised one (METHOD.md §2.1, §2.4, §3.4)."""
     i = wp.tid()
     r = x[i][0]
@@ -771,7 +770,6 @@ def fill_surface_slots(
         s = source[j]
         rj = role[j]
         if is_surface_node(s, nf, ns) and rj != ROLE_EXCLUDED:
-            slot_row[m] = wp.int32(i)
             slot_node[m] = wp.int32(s - nf)
             kind = int(SURFACE_SLOT_VALUE)
             if reg:
@@ -881,3 +879,99 @@ def assemble_viscous_rows(
         n += 1
     row_counts[row] = wp.int32(n)
     rhs[row] = u_explicit[row] + nu_dt * (known_part + extra_rhs[row])
+
+
+@wp.func
+def coupling_blocks(table: wp.array[wp.float64], base: int, m: int, kind: int, k: int):
+    """Does a surface slot of this kind couple to column block k (``fill_surface_coupling``'s
+    table, from ``base``: blocks (4 m), parity (4 m), rhs (4 ns), coef (4 m ns 3))?"""
+    return table[base + kind * m + k] != wp.float64(0.0)
+
+
+@wp.kernel
+def count_surface_coupling(
+    slot_offsets: wp.array[wp.int32],
+    slot_node: wp.array[wp.int32],
+    slot_kind: wp.array[wp.int32],
+    fit_offsets: wp.array[wp.int32],
+    table: wp.array[wp.float64],
+    base: int,
+    m: int,
+    block: int,
+    counts: wp.array[wp.int32],
+):
+    """Surface entries of matrix row ``block + i`` (``fill_surface_coupling``): for each of
+    particle i's surface slots, the length of its node's fit row once per column block k that the
+    slot's kind couples to."""
+    i = wp.tid()
+    n = int(0)
+    for q in range(slot_offsets[i], slot_offsets[i + 1]):
+        s = slot_node[q]
+        length = int(fit_offsets[s + 1] - fit_offsets[s])
+        for k in range(m):
+            if coupling_blocks(table, base, m, slot_kind[q], k):
+                n += length
+    counts[block + i] = wp.int32(n)
+
+
+@wp.kernel
+def fill_surface_coupling(
+    slot_offsets: wp.array[wp.int32],
+    slot_node: wp.array[wp.int32],
+    slot_kind: wp.array[wp.int32],
+    slot_weight: wp.array[wp.float64],
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    table: wp.array[wp.float64],
+    base: int,
+    m: int,
+    ns: int,
+    x: wp.array[wp.vec3d],
+    nf: int,
+    block: int,
+    extra_offsets: wp.array[wp.int32],
+    extra_columns: wp.array[wp.int32],
+    extra_values: wp.array[wp.float64],
+    extra_rhs: wp.array[wp.float64],
+):
+    """The surface nodes' part of L_h in matrix row ``block + i`` (METHOD.md §3.4, §4.4), with
+    every surface value and Neumann datum eliminated through the type-B fit that gives it: a node's
+    value is sum_j (w0_sj, w1_sj, w2_sj) . (1, 0, 0) u_j, its Neumann data linear combinations
+    c_s . (w0, w1, w2)_sj of the fit's value and gradient weights (the tangential stress balance,
+    the swirl's stress-free condition), so slot (weight W, node s, kind) adds
+    W c[kind, k, s] . w_sj (times parity[kind, k] for a mirror-ghost pair, times 1 / r_j for a
+    reduced value phi = u / r) to column k nf + j for every block k the kind couples to, and
+    W rhs[kind, s] to the constant part ``extra_rhs``. The tables lie in ``table`` from ``base``:
+    blocks (4 m, nonzero: coupled), parity (4 m), rhs (4 ns), coef (4 m ns 3). Written in slot
+    order, one entry per (slot, block, fit pair): ``bsr_compress`` coalesces them with the
+    stencil's."""
+    i = wp.tid()
+    row = block + i
+    e = int(extra_offsets[row])
+    constant = wp.float64(0.0)
+    p_base = base + 4 * m
+    r_base = p_base + 4 * m
+    c_base = r_base + 4 * ns
+    for q in range(slot_offsets[i], slot_offsets[i + 1]):
+        s = slot_node[q]
+        kind = slot_kind[q]
+        w = slot_weight[q]
+        constant += w * table[r_base + kind * ns + s]
+        for k in range(m):
+            if coupling_blocks(table, base, m, kind, k):
+                at = c_base + ((kind * m + k) * ns + s) * 3
+                c = wp.vec3d(table[at], table[at + 1], table[at + 2])
+                par = table[p_base + kind * m + k]
+                for p in range(fit_offsets[s], fit_offsets[s + 1]):
+                    j = fit_columns[p]
+                    v = wp.dot(c, fit_weights[p])
+                    if fit_ghost[p] != 0:
+                        v = v * par
+                    if kind == SURFACE_SLOT_REDUCED:
+                        v = v * (wp.float64(1.0) / x[j][0])
+                    extra_columns[e] = wp.int32(k * nf + j)
+                    extra_values[e] = w * v
+                    e += 1
+    extra_rhs[row] = constant

@@ -16,7 +16,7 @@ from warp_lsmps.solver import PARITY, Simulation
 from warp_lsmps.stencil import TypeAStencil
 from warp_lsmps.theory import taylor_green_velocity
 from warp_lsmps.linear_solvers import scipy_view
-from warp_lsmps.viscosity import viscous_operator, viscous_rows, viscous_system
+from warp_lsmps.viscosity import DeviceSurface, SurfaceCoupling, viscous_operator, viscous_rows, viscous_system
 
 from conftest import DEVICE
 
@@ -102,8 +102,9 @@ TANGENTIAL_CASES = pytest.mark.parametrize(
 @TANGENTIAL_CASES
 def test_tangential_matrices_are_the_linear_form_of_the_neumann_data(make):
     """The coupled implicit solve needs the tangential stress balance's Neumann data as a linear
-    map of the particles' velocities (``Simulation._tangential_matrices``: the fit's gradient
-    weights). Given a case after two steps and a random particle velocity, that map must give
+    map of the particles' velocities (``Simulation._tangential_matrices``: the per-node
+    coefficients of ``_tangential_coefficients``, which the device assembly uses too, on the fit's
+    value and gradient weights). Given a case after two steps and a random particle velocity, that map must give
     ``_tangential_neumann``'s d_n u and g_phi to round-off (measured <= 1e-13 relative; bound 1e-10):
     a wrong sign, a missing axis-node row or a Shepard row with a gradient would show as O(1)."""
     sim = Simulation(make(), device=DEVICE, surface_tangential_stress=True)
@@ -264,10 +265,13 @@ def test_device_assembly_is_the_host_operator(make, tangential, slots):
         rows = viscous_rows(visc[c], nf, ns, mode=mode, parity=parity, re=sim.re)
         known = np.concatenate([np.zeros(nf + ns), rng.normal(size=len(vw))])
         ue = rng.normal(size=nf)
-        A, b = viscous_system([rows], [[rows.eliminated(fm, reduced)]], [None], ue, [known], nu_dt=nu_dt, device=DEVICE)
-        assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * op.A) <= ASSEMBLY_RTOL, c
         expected = ue + nu_dt * (op.K @ known)
-        assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected)), c
+        # the surface fits eliminated on the host (SciPy products over the surface rows) and on
+        # the device (fill_surface_coupling from the fit's rows): both the host operator
+        for surface in ([[rows.eliminated(fm, reduced)]], DeviceSurface(fit.fit_rows(nf), [SurfaceCoupling.eliminated(1, ns, 0, parity)])):
+            A, b = viscous_system([rows], surface, [None], ue, [known], nu_dt=nu_dt, device=DEVICE)
+            assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * op.A) <= ASSEMBLY_RTOL, c
+            assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected)), c
         sr = rows.surface
         if ns:
             for got, full in ((sr.N, op.N), (sr.N_phi, op.N_phi)):
@@ -293,19 +297,24 @@ def test_coupled_device_assembly_is_the_host_block_operator(make):
     rng = np.random.default_rng(5)
     known = [np.concatenate([np.zeros(nf + ns), rng.normal(size=len(vw))]) for _ in range(2)]
     ue = rng.normal(size=2 * nf)
-    A, b = viscous_system(*sim._coupled_rows(visc, fit, nf, ns), ue, known, nu_dt=nu_dt, device=DEVICE)
     L, extra = sim._coupled_operator(visc, fit, known, nf, ns)
-    assert _relative_difference(scipy_view(A), sp.identity(2 * nf) - nu_dt * L) <= ASSEMBLY_RTOL
     assert abs(L[:nf, nf:]).max() > 0.0  # the coupling is there
     expected = ue + nu_dt * extra
-    assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
+    # the surface entries from the host (SciPy products) and from the device (the tangential
+    # coefficients per node, fill_surface_coupling): both the host block operator
+    device_blocks = [sim._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
+    for args in (sim._coupled_rows(visc, fit, nf, ns), (device_blocks, DeviceSurface(fit.fit_rows(nf), sim._coupled_coupling(nf, ns)), None)):
+        A, b = viscous_system(*args, ue, known, nu_dt=nu_dt, device=DEVICE)
+        assert _relative_difference(scipy_view(A), sp.identity(2 * nf) - nu_dt * L) <= ASSEMBLY_RTOL
+        assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
     if sim.axisymmetric:
         rows, surface, surface_rhs = sim._component_rows(visc[2], fit, 2, nf, ns)
         op, A_host, extra_host = sim._component_operator(visc[2], fit, 2, nf, ns)
-        A, b = viscous_system([rows], [[surface]], [surface_rhs], ue[:nf], [known[0]], nu_dt=nu_dt, device=DEVICE)
-        assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * A_host) <= ASSEMBLY_RTOL
         expected = ue[:nf] + nu_dt * (op.K @ known[0] + extra_host)
-        assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
+        for args in (([rows], [[surface]], [surface_rhs]), ([rows], DeviceSurface(fit.fit_rows(nf), [sim._component_coupling(2, ns)]), None)):
+            A, b = viscous_system(*args, ue[:nf], [known[0]], nu_dt=nu_dt, device=DEVICE)
+            assert _relative_difference(scipy_view(A), sp.identity(nf) - nu_dt * A_host) <= ASSEMBLY_RTOL
+            assert np.max(np.abs(b.numpy() - expected)) <= ASSEMBLY_RTOL * np.max(np.abs(expected))
 
 
 def test_device_and_host_assembly_give_the_same_steps():

@@ -50,7 +50,7 @@ from .state import ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
 from .surface import NodeTag, contact_on_extrapolation, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
 from .validation import check_case, check_simulation_options
-from .viscosity import coupled_viscous_solve, implicit_viscous_solve, solve_viscous_rows, viscous_operator, viscous_rows
+from .viscosity import DeviceSurface, FitRows, SurfaceCoupling, coupled_viscous_solve, implicit_viscous_solve, solve_viscous_rows, viscous_operator, viscous_rows
 from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -157,6 +157,7 @@ class _WidenedFit:
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._device_rows = None  #: retried rows and Shepard weights on the device (:meth:`values_into`)
+        self._fit_rows = None  #: (nf, FitRows) of :meth:`fit_rows`
         self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
             self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
@@ -260,6 +261,57 @@ class _WidenedFit:
             rows.append(r[m]), cols.append(c[m]), vals.append(v[m])
         out = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(self.n, max(nf, 1)))
         return out[:, :nf].tocsr()
+
+    def fit_rows(self, nf: int) -> FitRows:
+        """The fit as :class:`warp_lsmps.viscosity.FitRows` on the device: row q's particles j and
+        their weights (value, d_a, d_b), the pairs of :meth:`value_matrix` for all three columns at
+        once (ghost pairs flagged, their parity left to the user; Shepard rows with zero gradient
+        weights). Built and uploaded once per fit (issue #6: the implicit viscosity's surface
+        entries are assembled from it on the device)."""
+        if self._fit_rows is None or self._fit_rows[0] != nf:
+            parts = []  # (row, particle, ghost, weights (k, 3))
+
+            def pairs(st, which, keep):
+                r, _, src, ghost, alpha = self._host_pairs(st)
+                m = keep(r)
+                parts.append((which[r[m]], src[m], ghost[m], alpha[m, :3]))
+
+            base = np.arange(self.n)
+            near_rows = np.ones(self.n, dtype=bool)
+            near_rows[self.retry] = False
+            pairs(self.near, base, lambda r: near_rows[r])
+            if self.retry.size:
+                shepard = np.zeros(self.retry.size, dtype=bool)
+                if self.shepard is not None:
+                    shepard[self.shepard_rows] = True
+                if self.wide is None:  # the near stencil is the wide one already
+                    retried = np.zeros(self.n, dtype=bool)
+                    retried[self.retry[~shepard]] = True
+                    pairs(self.near, base, lambda r: retried[r])
+                else:
+                    pairs(self.wide, self.retry, lambda r: ~shepard[r])
+                if self.shepard is not None:
+                    for row, (idx, w) in zip(self.shepard_rows, self.shepard):
+                        wts = np.zeros((len(idx), 3))
+                        wts[:, 0] = w
+                        parts.append((np.full(len(idx), self.retry[row]), np.asarray(idx), np.zeros(len(idx), dtype=bool), wts))
+            row = np.concatenate([p[0] for p in parts])
+            col = np.concatenate([p[1] for p in parts])
+            ghost = np.concatenate([p[2] for p in parts])
+            wts = np.concatenate([p[3] for p in parts])
+            m = col < nf
+            order = np.argsort(row[m], kind="stable")
+            row, col, ghost, wts = row[m][order], col[m][order], ghost[m][order], wts[m][order]
+            offsets = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=self.n))])
+            dev = self.near.device
+            i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
+            nnz = len(col)
+            size = max(nnz, 1)  # (no empty slices of the packed array)
+            pad = lambda a: np.concatenate([a, np.zeros(size - nnz, dtype=a.dtype)])  # noqa: E731
+            ints = i32(np.concatenate([offsets, pad(col), pad(ghost)]))  # one upload for the three index arrays
+            a = self.n + 1
+            self._fit_rows = (nf, FitRows(ints[:a], ints[a : a + size], ints[a + size :], wp.array(np.ascontiguousarray(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), dtype=np.float64), dtype=wp.vec3d, device=dev), nnz))
+        return self._fit_rows[1]
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
         """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the
@@ -1139,38 +1191,20 @@ class Simulation:
     def _tangential_matrices(self, fit, nf: int) -> tuple:
         """:meth:`_tangential_neumann` as a linear map of the particles' in-plane velocities:
         d_n u_c = sum_c' M[c][c'] u_c' + m0[c] and g_phi = sum_c' P[c'] u_c' + p0 at the surface
-        nodes, M and P ``(ns, nf)`` sparse (the fit's value and gradient weights,
-        :meth:`_WidenedFit.value_matrix`), m0 (2, ns) and p0 (ns,) from the polymer stress. Feeds
-        the coupled implicit solve (:meth:`_implicit_viscosity_coupled`)."""
+        nodes, M and P ``(ns, nf)`` sparse: the per-node coefficients of
+        :meth:`_tangential_coefficients` on the fit's value and gradient weights
+        (:meth:`_WidenedFit.value_matrix`), m0 (2, ns) and p0 (ns,) from the polymer stress. The
+        host form of the coupled implicit solve's surface data (:meth:`_coupled_rows`)."""
         axi = self.axisymmetric
-        ns = len(self.xs)
-        n = self._step_normals
-        t = np.column_stack([-n[:, 1], n[:, 0]])
         par = [PARITY[c] if axi else 1.0 for c in range(2)]
-        G = [[fit.value_matrix(par[c], nf, d) for d in (1, 2)] for c in range(2)]
-        Dt = [_scale_rows(t[:, 0], G[c][0]) + _scale_rows(t[:, 1], G[c][1]) for c in range(2)]
-        s_off = np.zeros(ns)
-        if self._surface_plane_stress is not None:
-            s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
-        inv_r = np.zeros(ns)
-        H = None
-        if axi:  # u_r / r in the continuity part (d u_r / d r on an axis node)
-            r = self.xs[:, 0]
-            inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
-            V0 = fit.value_matrix(par[0], nf)
-            H = _scale_rows(inv_r, V0) + _scale_rows((r <= 0).astype(float), G[0][0])
-        M = [[None, None], [None, None]]
-        for c in range(2):
-            for k in range(2):
-                M[c][k] = -_scale_rows(n[:, c] * t[:, k] + t[:, c] * n[:, k], Dt[k])
-                if axi and k == 0:
-                    M[c][k] = M[c][k] - _scale_rows(n[:, c], H)
-        m0 = np.stack([t[:, 0] * s_off, t[:, 1] * s_off])
-        P, p0 = [None, None], np.zeros(ns)
-        if axi:
-            P = [_scale_rows(inv_r, M[0][k]) for k in range(2)]
-            P[0] = P[0] - _scale_rows(n[:, 0] * inv_r**2, V0)
-            p0 = inv_r * m0[0]
+        T, Q, m0, p0 = self._tangential_coefficients()
+        W = [[fit.value_matrix(par[k], nf, d) for d in range(3)] for k in range(2)]  # value, d_a, d_b on u_k
+
+        def combine(coef, k):  # sum_d diag(coef[:, d]) W[k][d]
+            return _scale_rows(coef[:, 0], W[k][0]) + _scale_rows(coef[:, 1], W[k][1]) + _scale_rows(coef[:, 2], W[k][2])
+
+        M = [[combine(T[c, k], k) for k in range(2)] for c in range(2)]
+        P = [combine(Q[k], k) for k in range(2)] if axi else [None, None]
         return M, m0, P, p0
 
     def _implicit_viscosity_coupled(self, visc, fit, u_explicit: list, known: list, nf: int, ns: int, dt: float):
@@ -1189,15 +1223,92 @@ class Simulation:
             L, extra = self._coupled_operator(visc, fit, known, nf, ns)
             u, report = coupled_viscous_solve(L, extra, ue, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol)
         else:
-            blocks, surface, surface_rhs = self._coupled_rows(visc, fit, nf, ns)
-            u, report = solve_viscous_rows(blocks, surface, surface_rhs, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"))
+            blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
+            surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
         return [u[:nf], u[nf:]], report
 
+    def _component_viscous_rows(self, stencil, c: int, nf: int, ns: int):
+        """Component c's :class:`warp_lsmps.viscosity.ViscousRows` (its mode and axis parity)."""
+        axi = self.axisymmetric
+        mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
+        return viscous_rows(stencil, nf, ns, mode=mode, parity=PARITY[c] if axi else 1.0, re=self.re)
+
+    def _tangential_coefficients(self) -> tuple:
+        """:meth:`_tangential_matrices` per surface node: d_n u_c = sum_k T[c, k] . (V, D_a, D_b)_k
+        + m0[c] and g_phi = sum_k Q[k] . (V, D_a, D_b)_k + p0, where (V, D_a, D_b)_k are the fit's
+        value and gradient weights on u_k. Returns T ``(2, 2, ns, 3)``, Q ``(2, ns, 3)``, m0
+        ``(2, ns)``, p0 ``(ns,)`` [1/m, 1, m/s / m]."""
+        axi = self.axisymmetric
+        ns = len(self.xs)
+        n = self._step_normals
+        t = np.column_stack([-n[:, 1], n[:, 0]])
+        s_off = np.zeros(ns)
+        if self._surface_plane_stress is not None:
+            s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
+        r = self.xs[:, 0]
+        inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0) if axi else np.zeros(ns)
+        T = np.zeros((2, 2, ns, 3))
+        for c in range(2):
+            for k in range(2):
+                e = n[:, c] * t[:, k] + t[:, c] * n[:, k]
+                T[c, k, :, 1] = -e * t[:, 0]
+                T[c, k, :, 2] = -e * t[:, 1]
+                if axi and k == 0:  # u_r / r in the continuity part (d u_r / d r on an axis node)
+                    T[c, k, :, 0] -= n[:, c] * inv_r
+                    T[c, k, :, 1] -= n[:, c] * (r <= 0)
+        m0 = np.stack([t[:, 0] * s_off, t[:, 1] * s_off])
+        Q, p0 = np.zeros((2, ns, 3)), np.zeros(ns)
+        if axi:
+            Q = inv_r[None, :, None] * T[0]
+            Q[0, :, 0] -= n[:, 0] * inv_r**2
+            p0 = inv_r * m0[0]
+        return T, Q, m0, p0
+
+    def _coupled_coupling(self, nf: int, ns: int) -> list:
+        """The surface entries of the coupled in-plane system (:meth:`_coupled_rows`) as tables for
+        their assembly on the device (:class:`warp_lsmps.viscosity.SurfaceCoupling`): in block row
+        c the surface values eliminated through the fit, the Neumann data d_n u_c (and, for u_r's
+        vector rows, g_phi) through the tangential stress balance on both components."""
+        axi = self.axisymmetric
+        par = [PARITY[c] if axi else 1.0 for c in range(2)]
+        T, Q, m0, p0 = self._tangential_coefficients()
+        out = []
+        for c in range(2):
+            sc = SurfaceCoupling.eliminated(2, ns, c, par[c])
+            sc.blocks[2, :] = True
+            sc.coef[2] = T[c]
+            sc.parity[2] = par
+            sc.rhs[2] = m0[c]
+            if axi and c == 0:  # u_r: the vector Laplacian's regularised rows carry g_phi
+                sc.blocks[3, :] = True
+                sc.coef[3] = Q
+                sc.parity[3] = par
+                sc.rhs[3] = p0
+            out.append(sc)
+        return out
+
+    def _component_coupling(self, c: int, ns: int) -> "SurfaceCoupling":
+        """The surface entries of component c's own system (:meth:`_component_rows`) as tables for
+        the device assembly: the surface values eliminated through the fit and, for the swirl,
+        its stress-free Neumann data g_u = gain u_theta + offset_u, g_phi = offset_phi."""
+        axi = self.axisymmetric
+        parity = PARITY[c] if axi else 1.0
+        sc = SurfaceCoupling.eliminated(1, ns, 0, parity)
+        if axi and c == 2 and ns:
+            gain, offset_u, offset_phi = self._swirl_neumann_terms()
+            sc.blocks[2, 0] = True
+            sc.coef[2, 0, :, 0] = gain
+            sc.parity[2, 0] = parity
+            sc.rhs[2], sc.rhs[3] = offset_u, offset_phi
+        return sc
+
     def _coupled_rows(self, visc, fit, nf: int, ns: int) -> tuple:
-        """The coupled in-plane system of :meth:`_implicit_viscosity_coupled` for the device
-        assembly (:func:`warp_lsmps.viscosity.viscous_system`): the two components'
+        """The coupled in-plane system of :meth:`_implicit_viscosity_coupled` with its surface
+        entries built on the host (the reference of :meth:`_coupled_coupling`'s device assembly in
+        the tests; :func:`warp_lsmps.viscosity.viscous_system` takes either): the two components'
         :class:`warp_lsmps.viscosity.ViscousRows`, and in their surface rows L's entries (the fits
         eliminated, N M and N_phi P of the tangential data, :meth:`_tangential_matrices`) and
         constant parts (N m0 + N_phi p0)."""
@@ -1327,15 +1438,17 @@ class Simulation:
             op, A, extra = self._component_operator(stencil, fit, c, nf, ns)
             u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=nu_dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
         else:
-            vr, surface, surface_rhs = self._component_rows(stencil, fit, c, nf, ns)
-            u, report = solve_viscous_rows([vr], [[surface]], [surface_rhs], u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c))
+            vr = self._component_viscous_rows(stencil, c, nf, ns)
+            surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c))
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
         return u, report
 
     def _component_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
-        """Component c's system of :meth:`_implicit_viscosity` for the device assembly
-        (:func:`warp_lsmps.viscosity.viscous_system`): its
+        """Component c's system of :meth:`_implicit_viscosity` with its surface entries built on the
+        host (the reference of :meth:`_component_coupling` in the tests;
+        :func:`warp_lsmps.viscosity.viscous_system` takes either): its
         :class:`warp_lsmps.viscosity.ViscousRows`, L's entries in its surface rows (the fit
         eliminated; for the swirl also its stress-free Neumann data through the fitted u_theta,
         :meth:`_swirl_neumann`) and their constant part (or None)."""

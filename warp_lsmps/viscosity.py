@@ -23,12 +23,16 @@ Assembly (issue #6): the bulk of each row has the stencil's own pattern, and one
 (``kernels/integrate.py``: ``assemble_viscous_rows``) writes the rows of (1 - nu dt L_h) straight
 into a padded CSR matrix on the device, from the stencil's coefficients in place, with the wall
 terms K u_known in the right-hand side; ``bsr_compress`` sorts and coalesces the rows. The surface
-nodes' elimination (A_fs B, the regularised rows' reduced fit, the tangential-stress coupling)
-touches only the few hundred rows whose stencil sees a surface node: their slots are gathered on
-the device (:func:`viscous_rows`, :class:`SurfaceRows`), the products are taken on the host
-(SciPy) over those rows only, and they join the matrix as extra entries of those rows
-(:func:`viscous_system`). :func:`viscous_operator` is the host assembly of the same operator over
-all rows (the reference of the tests). The solve goes through
+nodes' elimination (A_fs B, the regularised rows' reduced fit, the tangential-stress coupling, the
+swirl's stress-free data) touches only the few hundred rows whose stencil sees a surface node:
+their slots are gathered on the device (:func:`viscous_rows`, :class:`SurfaceSlots`), and
+``fill_surface_coupling`` writes their entries there too, from the fit's rows at the surface
+nodes (:class:`FitRows`) and per-node coefficient tables (:class:`SurfaceCoupling`: which
+combination of the fit's value and gradient weights each kind of surface datum is), as extra
+entries of those rows (:func:`viscous_system` with a :class:`DeviceSurface`). The same entries
+built on the host from SciPy products over the surface rows (:class:`SurfaceRows`,
+:meth:`ViscousRows.eliminated`, ``Simulation._coupled_rows``) and :func:`viscous_operator`, the
+host assembly of the operator over all rows, are the references of the tests. The solve goes through
 :func:`warp_lsmps.linear_solvers.solve` (SciPy BiCGSTAB on the CPU, Warp BiCGSTAB on CUDA), Jacobi
 preconditioned, warm-started from u^E, relative tolerance 1e-10. The matrix is an M-matrix-like
 shift of the viscous Laplacian, diagonally dominant for dt nu / l0^2 of order 1, so a few tens of
@@ -50,7 +54,8 @@ from .validation import PRECONDITIONERS
 
 __all__ = [
     "viscous_operator", "ViscousOperator", "implicit_viscous_solve", "coupled_viscous_solve", "VISCOUS_TOL",
-    "SurfaceRows", "ViscousRows", "viscous_rows", "viscous_system", "solve_viscous_rows",
+    "SurfaceRows", "SurfaceSlots", "ViscousRows", "viscous_rows", "viscous_system", "solve_viscous_rows",
+    "FitRows", "SurfaceCoupling", "DeviceSurface",
 ]  # fmt: skip
 
 _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki.VISCOUS_VECTOR}
@@ -245,10 +250,25 @@ class SurfaceRows:
 
 
 @dataclass
+class SurfaceSlots:
+    """One component's surface slots on the device (``count_surface_slots``,
+    ``fill_surface_slots``): the neighbour slots of the particles' ``visc`` stencil rows whose
+    source is a surface node, grouped by row (``offsets``, CSR over the nf particles), each with
+    its node (0 .. ns-1), kind (``SURFACE_SLOT_*``) and weight (w_ij times the ghost parity, or
+    w_reg_ij) [1/m^2]."""
+
+    offsets: wp.array
+    node: wp.array
+    kind: wp.array
+    weight: wp.array
+    total: int
+
+
+@dataclass
 class ViscousRows:
     """One velocity component's L_h for the device assembly (:func:`viscous_system`): its ``visc``
-    stencil, read in place by the kernel, the operator's mode and parity, and its
-    :class:`SurfaceRows`."""
+    stencil, read in place by the kernel, the operator's mode and parity, its surface slots on the
+    device and, copied to the host when first asked for, their :class:`SurfaceRows`."""
 
     stencil: TypeAStencil
     nf: int
@@ -256,7 +276,15 @@ class ViscousRows:
     mode: str
     parity: float
     re: float
-    surface: SurfaceRows
+    slots: SurfaceSlots
+    _surface: SurfaceRows | None = None
+
+    @property
+    def surface(self) -> SurfaceRows:
+        """The slots as host matrices (one copy to the host, then kept)."""
+        if self._surface is None:
+            self._surface = _host_surface_rows(self.slots, self.ns)
+        return self._surface
 
     def eliminated(self, fit_matrix: sp.csr_matrix | None, reduced_fit: sp.csr_matrix | None = None) -> sp.csr_matrix:
         """``(R, nf)`` A_fs B + S_reg B_phi on the surface rows: the surface nodes' fits eliminated
@@ -271,36 +299,106 @@ class ViscousRows:
         return sp.csr_matrix(out)
 
 
+@dataclass
+class FitRows:
+    """A type-B fit at the surface nodes as a CSR over the nodes on the device (issue #6): node
+    q's value, d_a and d_b are sum_j weights_qj . (u_j, ...) over its particles j = ``columns``
+    (the fit's value matrices of all three columns; ``ghost`` flags a mirror-ghost pair, whose
+    weight takes the field's axis parity)."""
+
+    offsets: wp.array  #: (ns + 1,) int32
+    columns: wp.array  #: particle indices, int32
+    ghost: wp.array  #: 1 for a mirror-ghost pair, int32
+    weights: wp.array  #: (value, d_a, d_b) weights, vec3d
+    nnz: int
+
+
+#: slot kinds in kernel order (SURFACE_SLOT_VALUE, _REDUCED, _NEUMANN, _NEUMANN_PHI)
+SLOT_KINDS = ("value", "reduced", "N", "N_phi")
+
+
+@dataclass
+class SurfaceCoupling:
+    """The surface entries of one block row of :func:`viscous_system`, for their assembly on the
+    device (``fill_surface_coupling``): each surface slot of kind ``kind`` (weight W, node s)
+    couples the row to the particles of s's fit in column block k where ``blocks[kind, k]``, with
+    the weights W coef[kind, k, s] . (w_value, w_d_a, w_d_b) (a ghost pair times
+    parity[kind, k]; a reduced slot divides by the particle's r), and adds W rhs[kind, s] to the
+    constant part. The host arrays of the tables; m is the number of components solved together.
+
+    Attributes:
+        blocks: ``(4, m)`` bool.
+        coef: ``(4, m, ns, 3)`` [1] for the value kinds, [1/m] for the Neumann data.
+        parity: ``(4, m)`` the column component's axis parity (1 for the reduced phi).
+        rhs: ``(4, ns)`` constant part of the slot's datum [m/s / m] (Neumann kinds) or 0.
+    """
+
+    blocks: np.ndarray
+    coef: np.ndarray
+    parity: np.ndarray
+    rhs: np.ndarray
+
+    @classmethod
+    def eliminated(cls, m: int, ns: int, c: int, parity: float) -> "SurfaceCoupling":
+        """The surface values eliminated through the fit in block row c (column block c, the
+        component's parity; the reduced phi through the even fit divided by r), no Neumann
+        coupling: :meth:`ViscousRows.eliminated`."""
+        out = cls(np.zeros((4, m), dtype=bool), np.zeros((4, m, ns, 3)), np.ones((4, m)), np.zeros((4, ns)))
+        out.blocks[0, c] = out.blocks[1, c] = True
+        out.coef[0, c, :, 0] = out.coef[1, c, :, 0] = 1.0
+        out.parity[0, c] = parity
+        return out
+
+
+@dataclass
+class DeviceSurface:
+    """The surface entries of :func:`viscous_system` assembled on the device: the fit and one
+    :class:`SurfaceCoupling` per block row."""
+
+    fit: FitRows
+    coupling: list
+
+
 def viscous_rows(stencil: TypeAStencil, nf: int, ns: int, *, mode: str, parity: float, re: float) -> ViscousRows:
     """One component's L_h for :func:`viscous_system` (METHOD.md §2.1, §2.4, §3.4): gathers the
     slots whose source is a surface node on the device (``count_surface_slots``, a scan,
-    ``fill_surface_slots``) and copies only those to the host. Arguments as for
+    ``fill_surface_slots``; one integer to the host, the slot count). Arguments as for
     :func:`viscous_operator`."""
     if mode not in _MODES:
         raise ValueError(f"mode must be 'planar', 'scalar' or 'vector'; got {mode!r}")
-    return ViscousRows(stencil, nf, ns, mode, parity, re, _surface_rows(stencil, nf, ns, mode, parity, re))
+    return ViscousRows(stencil, nf, ns, mode, parity, re, _surface_slots(stencil, nf, ns, mode, parity, re))
 
 
-def _surface_rows(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: float, re: float) -> SurfaceRows:
-    empty = sp.csr_matrix((0, ns))
-    if ns == 0 or nf == 0:
-        return SurfaceRows(np.zeros(0, dtype=np.int64), empty, empty, empty, empty)
-    cloud, nl, dev = stencil.cloud, stencil.neighbors, stencil.device
-    counts = wp.empty(nf, dtype=wp.int32, device=dev)
-    wp.launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
+def _surface_slots(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: float, re: float) -> SurfaceSlots:
+    dev = stencil.device
     slot_offsets = wp.zeros(nf + 1, dtype=wp.int32, device=dev)
-    wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
-    total = int(slot_offsets[nf:].numpy()[0])
+    total = 0
+    if ns and nf:
+        cloud, nl = stencil.cloud, stencil.neighbors
+        counts = wp.empty(nf, dtype=wp.int32, device=dev)
+        wp.launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
+        wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
+        total = int(slot_offsets[nf:].numpy()[0])
     size = max(total, 1)
-    ints = wp.empty(3 * size, dtype=wp.int32, device=dev)  # row, node, kind: one array, one copy back
+    ints = wp.empty(2 * size, dtype=wp.int32, device=dev)  # node, kind: one allocation
     weights = wp.empty(size, dtype=wp.float64, device=dev)
-    wp.launch(
-        ki.fill_surface_slots, nf,
-        inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
-        outputs=[ints[:size], ints[size : 2 * size], ints[2 * size :], weights], device=dev,
-    )  # fmt: skip
-    packed = ints.numpy()
-    row, node, kind, weight = packed[:total], packed[size : size + total], packed[2 * size : 2 * size + total], weights.numpy()[:total]
+    if total:
+        wp.launch(
+            ki.fill_surface_slots, nf,
+            inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
+            outputs=[ints[:size], ints[size:], weights], device=dev,
+        )  # fmt: skip
+    return SurfaceSlots(slot_offsets, ints[:size], ints[size:], weights, total)
+
+
+def _host_surface_rows(slots: SurfaceSlots, ns: int) -> SurfaceRows:
+    total = slots.total
+    if total == 0:
+        empty = sp.csr_matrix((0, ns))
+        return SurfaceRows(np.zeros(0, dtype=np.int64), empty, empty, empty, empty)
+    offsets = slots.offsets.numpy()
+    row = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    node, kind, weight = slots.node.numpy()[:total], slots.kind.numpy()[:total], slots.weight.numpy()[:total]
     rows, at = np.unique(row, return_inverse=True)
 
     def part(k):
@@ -310,19 +408,22 @@ def _surface_rows(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: fl
     return SurfaceRows(rows, part(ki.SURFACE_SLOT_VALUE), part(ki.SURFACE_SLOT_REDUCED), part(ki.SURFACE_SLOT_NEUMANN), part(ki.SURFACE_SLOT_NEUMANN_PHI))
 
 
-def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device) -> tuple:
+def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device) -> tuple:
     """(1 - nu dt L) u* = u^E + nu dt (K u_known + extra) on the device for m components solved
     together (METHOD.md §3.4, §4.3): block row c is component c's :class:`ViscousRows`, whose stencil
-    part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the host parts join
-    the rows they touch as extra entries, and ``bsr_compress`` sorts and coalesces every row.
+    part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the surface entries
+    join the rows they touch as extra entries, and ``bsr_compress`` sorts and coalesces every row.
 
     Args:
         blocks: m :class:`ViscousRows` on the same neighbour lists (one per component).
-        surface: m x m grid: ``surface[c][k]`` the ``(R_c, nf)`` entries of L on component k's
+        surface: the surface entries, either a :class:`DeviceSurface` (assembled on the device
+            from the fit and the surface slots, ``fill_surface_coupling``; issue #6) or, on the
+            host, an m x m grid: ``surface[c][k]`` the ``(R_c, nf)`` entries of L on component k's
             particle values in component c's surface rows (``blocks[c].surface.rows``), or None
             [1/m^2]; e.g. :meth:`ViscousRows.eliminated` on the diagonal, the tangential
             coupling N M off it.
-        surface_rhs: m ``(R_c,)`` constant parts of L u in the surface rows, or None [m/s / m^2].
+        surface_rhs: with the host grid, m ``(R_c,)`` constant parts of L u in the surface rows,
+            or None [m/s / m^2]; ignored with a :class:`DeviceSurface` (its tables carry them).
         u_explicit: ``(m nf,)`` u^E stacked [m/s].
         known: m arrays of the components' values at every real point (walls: u_w^{k+1}) [m/s].
         nu_dt: nu dt [m^2] (> 0).
@@ -332,20 +433,24 @@ def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: n
     m = len(blocks)
     nf, ns = blocks[0].nf, blocks[0].ns
     n = m * nf
-    extra = _surface_entries(blocks, surface, n)
-    extra_rhs = np.zeros(n)
-    for c, b in enumerate(blocks):
-        if surface_rhs[c] is not None and len(b.surface.rows):
-            extra_rhs[c * nf + b.surface.rows] += surface_rhs[c]
     arr = lambda a, t: wp.array(np.ascontiguousarray(a), dtype=t, device=device)  # noqa: E731
     field = lambda a: a if isinstance(a, wp.array) else arr(np.asarray(a, dtype=np.float64), wp.float64)  # noqa: E731  (device arrays as they are)
-    e_off, e_col, e_val = arr(extra.indptr.astype(np.int32), wp.int32), arr(extra.indices.astype(np.int32), wp.int32), arr(extra.data.astype(np.float64), wp.float64)
-    ue, e_rhs = field(u_explicit), arr(extra_rhs, wp.float64)
+    if isinstance(surface, DeviceSurface):
+        e_off, e_col, e_val, e_rhs, extra_nnz = _device_surface_entries(blocks, surface, device)
+    else:
+        extra = _surface_entries(blocks, surface, n)
+        extra_rhs = np.zeros(n)
+        for c, b in enumerate(blocks):
+            if surface_rhs[c] is not None and len(b.surface.rows):
+                extra_rhs[c * nf + b.surface.rows] += surface_rhs[c]
+        e_off, e_col, e_val = arr(extra.indptr.astype(np.int32), wp.int32), arr(extra.indices.astype(np.int32), wp.int32), arr(extra.data.astype(np.float64), wp.float64)
+        e_rhs, extra_nnz = arr(extra_rhs, wp.float64), extra.nnz
+    ue = field(u_explicit)
     known_w = [field(k) for k in known]
     capacity = wp.empty(n, dtype=wp.int32, device=device)
     for c, b in enumerate(blocks):
         wp.launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
-    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra.nnz)
+    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz)
     rhs = wp.empty(n, dtype=wp.float64, device=device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
@@ -358,6 +463,45 @@ def viscous_system(blocks: list, surface: list, surface_rhs: list, u_explicit: n
     A.notify_nnz_changed()
     wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
     return A, rhs
+
+
+def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tuple:
+    """The surface entries of :func:`viscous_system` assembled on the device (issue #6): per block
+    row, ``count_surface_coupling`` sizes each row's entries, one scan over the m nf rows gives
+    their CSR offsets (one integer to the host, their number) and ``fill_surface_coupling`` writes
+    them and the rows' constant parts. Returns (offsets, columns, values, constant part, nnz)."""
+    m = len(blocks)
+    nf, ns = blocks[0].nf, blocks[0].ns
+    n = m * nf
+    fit = surface.fit
+    counts = wp.zeros(n, dtype=wp.int32, device=device)
+    parts, bases, at = [], [], 0
+    for c, sc in enumerate(surface.coupling):
+        if sc.blocks.shape != (4, m) or sc.coef.shape != (4, m, ns, 3):
+            raise ValueError(f"surface coupling of block {c}: tables of shape (4, {m}) and (4, {m}, {ns}, 3) expected; got {sc.blocks.shape}, {sc.coef.shape}")
+        part = np.concatenate([sc.blocks.astype(np.float64).ravel(), sc.parity.ravel(), sc.rhs.ravel(), sc.coef.ravel()])
+        parts.append(part), bases.append(at)
+        at += len(part)
+    live = [c for c, b in enumerate(blocks) if b.slots.total]
+    table = wp.array(np.concatenate(parts), dtype=wp.float64, device=device) if live else None  # one upload for every block row
+    for c in live:
+        b = blocks[c]
+        wp.launch(ki.count_surface_coupling, nf, inputs=[b.slots.offsets, b.slots.node, b.slots.kind, fit.offsets, table, bases[c], m, c * nf], outputs=[counts], device=device)
+    offsets = wp.zeros(n + 1, dtype=wp.int32, device=device)
+    if n:
+        wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+    nnz = int(offsets[n:].numpy()[0]) if live else 0
+    columns = wp.empty(max(nnz, 1), dtype=wp.int32, device=device)
+    values = wp.empty(max(nnz, 1), dtype=wp.float64, device=device)
+    rhs = wp.zeros(n, dtype=wp.float64, device=device)
+    for c in live:
+        b, sl = blocks[c], blocks[c].slots
+        wp.launch(
+            ki.fill_surface_coupling, nf,
+            inputs=[sl.offsets, sl.node, sl.kind, sl.weight, fit.offsets, fit.columns, fit.ghost, fit.weights, table, bases[c], m, ns, b.stencil.cloud.x, nf, c * nf, offsets],
+            outputs=[columns, values, rhs], device=device,
+        )  # fmt: skip
+    return offsets, columns, values, rhs, nnz
 
 
 def _surface_entries(blocks: list, surface: list, n: int) -> sp.csr_matrix:
