@@ -472,6 +472,31 @@ def type_b_values_into(
 
 
 @wp.kernel
+def fit_values_into(
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    f: wp.array[wp.float64],
+    parity: wp.float64,
+    offset: int,
+    out: wp.array[wp.float64],
+):
+    """out[offset + q] = sum_j w0_qj f_j (times the parity for a mirror-ghost pair): the fitted
+    value at query q from a fit's rows (``warp_lsmps.viscosity.FitRows``: the near fit, its wider
+    refits and Shepard fallbacks in one CSR; METHOD.md §1.3, §1.6, §4.4), summed in the fit's
+    neighbour order as ``type_b_values_into`` and ``shepard_values_into`` do."""
+    q = wp.tid()
+    acc = wp.float64(0.0)
+    for p in range(fit_offsets[q], fit_offsets[q + 1]):
+        v = f[fit_columns[p]]
+        if fit_ghost[p] != 0:
+            v = parity * v
+        acc += fit_weights[p][0] * v
+    out[offset + q] = acc
+
+
+@wp.kernel
 def shepard_values_into(
     starts: wp.array[wp.int32],
     sources: wp.array[wp.int32],

@@ -150,13 +150,13 @@ class _WidenedFit:
     def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0):
         dev = sim.device
         self.n = len(at)
+        self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
         q = wp.array(np.column_stack([at, np.zeros(self.n)]), dtype=wp.vec3d, device=dev)
         self.wide = None
         self.shepard = None  #: (indices, weights) per Shepard fallback row, or None
         self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
-        self._device_rows = None  #: retried rows and Shepard weights on the device (:meth:`values_into`)
         self._fit_rows = None  #: (nf, FitRows) of :meth:`fit_rows`
         self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
@@ -315,26 +315,13 @@ class _WidenedFit:
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
         """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the
-        device without a host copy: the near fit's values, the wide refits' over the retried
-        rows, then the Shepard rows. f must carry its values at the fit's value points, which
-        ``out[offset:offset + n]`` must not overlap (they are read before they are written only
-        within one launch)."""
-        dev = f.device
-        if self._device_rows is None:  # the index arrays, uploaded once per fit
-            i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
-            retry = i32(self.retry) if self.retry.size else wp.zeros(1, dtype=wp.int32, device=dev)
-            shep = None
-            if self.shepard is not None:
-                starts = np.concatenate([[0], np.cumsum([len(idx) for idx, _ in self.shepard])])
-                shep = (i32(starts), i32(np.concatenate([np.asarray(idx) for idx, _ in self.shepard])), wp.array(np.concatenate([np.asarray(w, dtype=np.float64) for _, w in self.shepard]), dtype=wp.float64, device=dev), i32(self.retry[self.shepard_rows]))
-            self._device_rows = (retry, shep)
-        retry, shep = self._device_rows
-        near, wide = self._fits_of(f, parity)
-        wp.launch(kls.type_b_values_into, self.n, inputs=[near, retry, 0, int(offset)], outputs=[out], device=dev)
-        if wide is not None:
-            wp.launch(kls.type_b_values_into, self.retry.size, inputs=[wide, retry, 1, int(offset)], outputs=[out], device=dev)
-        if shep is not None:
-            wp.launch(kls.shepard_values_into, len(self.shepard), inputs=[*shep, f, int(offset)], outputs=[out], device=dev)
+        device without a host copy, in one launch over the fit's rows (:meth:`fit_rows`: the near
+        fit, the wide refits of the retried rows and the Shepard rows). f must carry its values at
+        the fit's value points (the particles), which
+        ``out[offset:offset + n]`` must not overlap."""
+        fr = self.fit_rows(self._sources)
+        if self.n:
+            wp.launch(kls.fit_values_into, self.n, inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, f, wp.float64(parity), int(offset)], outputs=[out], device=f.device)
 
     def _fits_of(self, f, parity: float, g=None) -> tuple:
         """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
