@@ -487,6 +487,17 @@ def matrix_entry(a: wp.array[wp.mat33d], i: int, j: int, nf: int, out: wp.array[
 
 
 @wp.kernel
+def matrix_entries(a: wp.array[wp.mat33d], entries: wp.array[wp.int32], nf: int, out: wp.array2d[wp.float64]):
+    """out[c, k] = a[k][entries[2c], entries[2c + 1]] for k < nf, 0 beyond: ``matrix_entry`` for
+    several components at once (rows of one array)."""
+    c, k = wp.tid()
+    if k < nf:
+        out[c, k] = a[k][entries[2 * c], entries[2 * c + 1]]
+    else:
+        out[c, k] = wp.float64(0.0)
+
+
+@wp.kernel
 def count_nonfinite_matrices(a: wp.array[wp.mat33d], out: wp.array[wp.int32]):
     """out[0] += 1 per matrix of a with a non-finite entry."""
     k = wp.tid()

@@ -497,6 +497,51 @@ def fit_values_into(
 
 
 @wp.kernel
+def fit_values_into_rows(
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    parity: wp.array[wp.float64],
+    offset: int,
+    fields: wp.array2d[wp.float64],
+):
+    """``fit_values_into`` for every row c of ``fields`` in place: fields[c, offset + q] from the
+    row's values at the fit's points (which must lie below ``offset``), with parity[c]."""
+    c, q = wp.tid()
+    acc = wp.float64(0.0)
+    for p in range(fit_offsets[q], fit_offsets[q + 1]):
+        v = fields[c, fit_columns[p]]
+        if fit_ghost[p] != 0:
+            v = parity[c] * v
+        acc += fit_weights[p][0] * v
+    fields[c, offset + q] = acc
+
+
+@wp.kernel
+def fit_rows_apply(
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    parity: wp.array[wp.float64],
+    fields: wp.array2d[wp.float64],
+    out: wp.array2d[wp.vec3d],
+):
+    """out[c, q] = (value, d_a, d_b) of row c of ``fields`` at query q from a fit's rows (the
+    linear type-B fit of METHOD.md §1.3 with its wider refits and Shepard fallbacks, §1.6), with
+    parity[c] for a mirror-ghost pair, summed in the fit's neighbour order."""
+    c, q = wp.tid()
+    acc = wp.vec3d()
+    for p in range(fit_offsets[q], fit_offsets[q + 1]):
+        v = fields[c, fit_columns[p]]
+        if fit_ghost[p] != 0:
+            v = parity[c] * v
+        acc += fit_weights[p] * v
+    out[c, q] = acc
+
+
+@wp.kernel
 def shepard_values_into(
     starts: wp.array[wp.int32],
     sources: wp.array[wp.int32],

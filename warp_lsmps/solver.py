@@ -323,6 +323,18 @@ class _WidenedFit:
         if self.n:
             wp.launch(kls.fit_values_into, self.n, inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, f, wp.float64(parity), int(offset)], outputs=[out], device=f.device)
 
+    def apply_rows(self, fields: wp.array, parities) -> np.ndarray:
+        """[phi, d_a phi, d_b phi] at the query points of every row c of ``fields`` (an
+        ``(m, n_real)`` device array, parity ``parities[c]``) as one ``(m, n, 3)`` host array: one
+        launch over the fit's rows (:meth:`fit_rows`) and one copy back, where :meth:`apply` takes
+        two launches and a copy per field (issue #6). Shepard rows have zero gradient."""
+        fr = self.fit_rows(self._sources)
+        m = fields.shape[0]
+        out = wp.empty((m, self.n), dtype=wp.vec3d, device=fields.device)
+        if self.n and m:
+            wp.launch(kls.fit_rows_apply, (m, self.n), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant([float(p) for p in parities], wp.float64, fields.device), fields], outputs=[out], device=fields.device)
+        return out.numpy().reshape(m, self.n, 3)
+
     def _fits_of(self, f, parity: float, g=None) -> tuple:
         """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
         or None) of the field f (Neumann data g), as device arrays. Without Neumann data a device
@@ -1087,26 +1099,32 @@ class Simulation:
         that the type-B ``fit`` of the particles' values gives them (:meth:`_velocity_roles`).
         ``viscous=False`` leaves the viscous terms out (implicit viscosity)."""
         ne = nf + len(self.xs)
-        Us = self._with_surface_velocity(fit, U, nf, ne)
         dev = self.device
         g3 = wp.vec3d(self.gravity[0], self.gravity[1], 0.0)
         convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
         out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
-        g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U) if viscous else None, nf, zero.shape[0], zero)
         if D is None:
             D = self._velocity_derivatives(vel, U, zero)
-        if not self.axisymmetric:
+        if not viscous:  # nu = 0: the kernels' viscous terms read the convection's derivatives (times 0), nothing else is made
+            V, phi = D, [D[0], D[-1]]
+        elif not self.axisymmetric:
+            Us = self._with_surface_velocity(fit, U, nf, ne)
+            g_t, _ = self._scatter_surface(self._tangential_neumann(fit, U), nf, zero.shape[0], zero)
             V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
+        else:
+            Us = self._with_surface_velocity(fit, U, nf, ne)
+            g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U), nf, zero.shape[0], zero)
+            g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, zero.shape[0])
+            reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
+            # u_c and the reduced field phi = u_c / r (even) of c = r, theta on the same stencil, one launch each
+            V0, phi0 = visc[0].apply_many([Us[0], reduced[0]], [g_t[0], g_t_phi], parities=[PARITY[0], 1.0])
+            V2, phi2 = visc[2].apply_many([Us[2], reduced[1]], [g_u, g_phi], parities=[PARITY[2], 1.0])
+            V = [V0, visc[1].apply(Us[1], g_t[1], parity=PARITY[1]), V2]
+            phi = [phi0, phi2]
+        if not self.axisymmetric:
             wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
-        g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, zero.shape[0])
-        reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
-        # u_c and the reduced field phi = u_c / r (even) of c = r, theta on the same stencil, one launch each
-        V0, phi0 = visc[0].apply_many([Us[0], reduced[0]], [g_t[0], g_t_phi], parities=[PARITY[0], 1.0])
-        V2, phi2 = visc[2].apply_many([Us[2], reduced[1]], [g_u, g_phi], parities=[PARITY[2], 1.0])
-        V = [V0, visc[1].apply(Us[1], g_t[1], parity=PARITY[1]), V2]
-        phi = [phi0, phi2]
         wp.launch(
             ki.acceleration_axisymmetric, nf,
             inputs=[self._cloud_x, U[0], U[1], U[2], D[0], D[1], D[2], V[0], V[1], V[2], phi[0], phi[1], nu, g3, convect, wp.float64(self.re)],
@@ -1466,19 +1484,33 @@ class Simulation:
     def _stress_fields(self, tau: np.ndarray, fit: "_WidenedFit", nf: int, ne: int, npts: int) -> list:
         """The carried components of ``tau`` (particle values, (nf, 3, 3)) as arrays over the real
         points of the step's cloud: surface nodes carry the type-B fit of the particles' values
-        (METHOD.md §4.3 last item, §4.4), wall nodes nothing (the free flavour excludes them)."""
+        (METHOD.md §4.3 last item, §4.4), wall nodes nothing (the free flavour excludes them). A
+        device tau gives them as one ``(m, npts)`` array, row c component c (``matrix_entries``,
+        then the fit of all rows in one launch, ``fit_values_into_rows``), which
+        :meth:`TypeAStencil.apply_many` takes as it is."""
         geo = self.case.geometry
+        comps = STRESS_COMPONENTS[geo]
+        if isinstance(tau, wp.array):  # a device tau: the components extracted on the device
+            S = wp.empty((len(comps), npts), dtype=wp.float64, device=self.device)
+            if npts:
+                wp.launch(ki.matrix_entries, (len(comps), npts), inputs=[tau, constant(np.ravel(comps), wp.int32, self.device), nf], outputs=[S], device=self.device)
+            if ne > nf:
+                fr = fit.fit_rows(nf)
+                wp.launch(kls.fit_values_into_rows, (len(comps), ne - nf), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant(STRESS_PARITY[geo], wp.float64, self.device), nf], outputs=[S], device=self.device)
+            return S
         arrays = []
-        for i, j in STRESS_COMPONENTS[geo]:
-            if isinstance(tau, wp.array):  # a device tau: the component extracted on the device
-                h = wp.empty(npts, dtype=wp.float64, device=self.device)
-                if npts:
-                    wp.launch(ki.matrix_entry, npts, inputs=[tau, i, j, nf], outputs=[h], device=self.device)
-            else:
-                h = np.zeros(npts)
-                h[:nf] = tau[:, i, j]
+        for i, j in comps:
+            h = np.zeros(npts)
+            h[:nf] = tau[:, i, j]
             arrays.append(h)
         return self._with_surface_velocity(fit, arrays, nf, ne, parity=STRESS_PARITY[geo])
+
+    def _zero_rows(self, fields, m: int, zero: wp.array):
+        """Zero Neumann data for :meth:`TypeAStencil.apply_many` of m stress components: one
+        ``(m, npts)`` zero array for a stacked device ``fields``, else m times ``zero``."""
+        if isinstance(fields, wp.array):
+            return wp.zeros((m, zero.shape[0]), dtype=wp.float64, device=self.device)
+        return [zero] * m
 
     def _stress_matrices(self, columns: list, n: int) -> np.ndarray:
         """(n, 3, 3) symmetric matrices from one column per carried component (the columns stacked
@@ -1551,18 +1583,23 @@ class Simulation:
         L = self._velocity_gradient(vel, U, nf, zero, D=D_u)
         tau = self._state.array("tau")  # tau^k on the device (issue #6)
         T = self._stress_fields(tau, fit, nf, ne, npts)
+        m = len(STRESS_COMPONENTS[geo])
         parity = STRESS_PARITY[geo]
-        D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
+        D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        surface_full = self._stress_matrices([t[nf:ne].numpy() if ns else np.zeros(0) for t in T], ns)  # only the surface nodes' entries copied back
+        if isinstance(T, wp.array):  # only the surface nodes' entries copied back, in one copy
+            at_surface = list(T[:, nf:ne].numpy()) if ns else [np.zeros(0)] * m
+        else:
+            at_surface = [t[nf:ne] for t in T]
+        surface_full = self._stress_matrices(at_surface, ns)
         surface = surface_full[:, plane][:, :, plane]
         xp = self._state.array("x")  # the particles' positions (x, y, 0) on the device
         if self.both_sides_diffusion:
             Lh = L.numpy()
             sigma = self._h("tau") - self.polymer.mu_p * (Lh + np.swapaxes(Lh, 1, 2))
             T = self._stress_fields(sigma, fit, nf, ne, npts)
-            D = free.apply_many(T, [zero] * len(T), parities=parity, stacked=True)
+            D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
             force = self._stress_divergence(xp, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf), host=False)
         else:
             force = self._stress_divergence(xp, tau, d_a, d_b, host=False)
@@ -1570,7 +1607,10 @@ class Simulation:
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
         wall_fit = _WidenedFit(self, cloud, xw, fluid_only)
-        W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(len(T))]
+        if isinstance(T, wp.array):  # the stacked components: one launch, one copy back
+            W = list(wall_fit.apply_rows(T, parity))
+        else:
+            W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(m)]
         nwall = len(xw)
         sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
         wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
@@ -1578,7 +1618,7 @@ class Simulation:
         x_d_a, x_d_b = d_a, d_b  # its derivatives, for its Eulerian convection
         if self.polymer.transported != "stress" and self.convection == "eulerian":
             X = self._stress_fields(x, fit, nf, ne, npts)
-            DX = free.apply_many(X, [zero] * len(X), parities=parity, stacked=True)
+            DX = free.apply_many(X, self._zero_rows(X, m, zero), parities=parity, stacked=True)
             x_d_a, x_d_b = self._stress_derivatives(DX, 0, nf), self._stress_derivatives(DX, 1, nf)
         return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
 
@@ -1625,10 +1665,11 @@ class Simulation:
         form ``tau_star`` is psi*, remapped the same way (the same parities: psi is an isotropic
         function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3)."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
-        D = free.apply_many(T, [zero] * len(T), parities=STRESS_PARITY[self.case.geometry])
-        cols = wp.empty((len(T), nf), dtype=wp.float64, device=self.device)
-        for c, (t, d) in enumerate(zip(T, D)):
-            wp.launch(ki.taylor_remap, nf, inputs=[t, d, drw], outputs=[cols[c]], device=self.device)
+        m = len(STRESS_COMPONENTS[self.case.geometry])
+        D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry])
+        cols = wp.empty((m, nf), dtype=wp.float64, device=self.device)
+        for c in range(m):
+            wp.launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
         tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:

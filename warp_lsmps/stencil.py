@@ -248,36 +248,53 @@ class TypeAStencil(_Stencil):
         return out
 
 
-    def apply_many(self, fields: list, gs: list | None = None, *, parities=None, stacked: bool = False) -> list:
+    def apply_many(self, fields, gs=None, *, parities=None, stacked: bool = False) -> list:
         """:meth:`apply` of several fields on this stencil in one launch (``apply_many`` of
         ``kernels/lsmps.py``, bit-identical to separate :meth:`apply` calls): the coefficients
         are read once for all fields, which is what one apply costs (memory-bound).
 
         Args:
-            fields: m fields, each as :meth:`apply`'s ``f`` (values at the real points).
-            gs: m Neumann data (None entries, or None for all: the field itself, as in :meth:`apply`).
+            fields: m fields, each as :meth:`apply`'s ``f`` (values at the real points), or one
+                ``(m, n_real)`` float64 ``wp.array`` of them (taken as it is, no copies).
+            gs: m Neumann data (None entries, or None for all: the field itself, as in :meth:`apply`),
+                or one ``(m, n_real)`` ``wp.array`` of them.
             parities: m mirror parities (default all +1).
             stacked: return the ``(m, n_eval)`` array itself instead of its rows.
         Returns:
             m ``wp.array`` of derivative vectors (rows of one ``(m, n_eval)`` array).
         """
-        m = len(fields)
+        n_pts = self.cloud.n_real
+        two_d = lambda a: isinstance(a, wp.array) and a.ndim == 2  # noqa: E731
+        m = fields.shape[0] if two_d(fields) else len(fields)
         if m == 0:
             return []
-        gs = [None] * m if gs is None else list(gs)
+        if gs is None or two_d(gs):
+            gs_list = [None] * m if gs is None else None
+        else:
+            gs_list = list(gs)
         parities = [1.0] * m if parities is None else [float(p) for p in parities]
-        if len(gs) != m or len(parities) != m:
-            raise ValueError(f"apply_many: {m} fields but {len(gs)} Neumann data and {len(parities)} parities")
-        n_pts = self.cloud.n_real
-        F = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
-        G = F if all(g is None for g in gs) else wp.empty((m, n_pts), dtype=wp.float64, device=self.device)  # no data: as apply, g = f
-        for c in range(m):
-            fw = self._field(fields[c])
-            if fw.shape[0] != n_pts:
-                raise ValueError(f"apply_many: field {c} has {fw.shape[0]} values; the cloud has {n_pts} real points")
-            wp.copy(F[c], fw)
-            if G is not F:
-                wp.copy(G[c], fw if gs[c] is None else self._field(gs[c]))
+        if (gs_list is not None and len(gs_list) != m) or (two_d(gs) and gs.shape[0] != m) or len(parities) != m:
+            raise ValueError(f"apply_many: {m} fields but {len(gs_list) if gs_list is not None else gs.shape[0]} Neumann data and {len(parities)} parities")
+        for name, a in (("fields", fields), ("gs", gs)):
+            if two_d(a) and (a.shape[1] != n_pts or a.dtype != wp.float64 or a.device != self.device):
+                raise ValueError(f"apply_many: {name} of shape {a.shape} ({a.dtype}, {a.device}); ({m}, {n_pts}) float64 on {self.device} expected")
+        if two_d(fields):
+            F = fields
+        else:
+            F = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
+            for c in range(m):
+                fw = self._field(fields[c])
+                if fw.shape[0] != n_pts:
+                    raise ValueError(f"apply_many: field {c} has {fw.shape[0]} values; the cloud has {n_pts} real points")
+                wp.copy(F[c], fw)
+        if two_d(gs):
+            G = gs
+        elif all(g is None for g in gs_list):
+            G = F  # no data: as apply, g = f
+        else:
+            G = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
+            for c in range(m):
+                wp.copy(G[c], F[c] if gs_list[c] is None else self._field(gs_list[c]))
         out = wp.empty((m, self.n_eval), dtype=self.vec_type, device=self.device)
         nl = self.neighbors
         wp.launch(
