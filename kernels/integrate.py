@@ -729,6 +729,38 @@ def is_surface_node(s: int, nf: int, ns: int):
     return s >= nf and s < nf + ns
 
 
+@wp.func
+def is_surface_slot(j: int, source: wp.array[wp.int32], role: wp.array[wp.int32], nf: int, ns: int):
+    """Neighbour j of a particle's ``visc`` row is a surface slot: a surface node (or its ghost)
+    that the stencil does not exclude, the rows where the surface-node elimination of METHOD.md
+    §3.4 acts."""
+    return is_surface_node(source[j], nf, ns) and role[j] != ROLE_EXCLUDED
+
+
+@wp.func
+def surface_slot_kind(j: int, role: wp.array[wp.int32], reg: bool):
+    """``SURFACE_SLOT_*`` of a surface slot: value or Neumann datum, of u (ordinary row) or of
+    phi = u / r (regularised row)."""
+    kind = int(SURFACE_SLOT_VALUE)
+    if reg:
+        kind = SURFACE_SLOT_REDUCED
+    if role[j] == ROLE_NEUMANN:
+        kind += SURFACE_SLOT_NEUMANN
+    return kind
+
+
+@wp.func
+def surface_slot_weight(alpha: vec5, j: int, r: wp.float64, reg: bool, n_real: int, mode: int, parity: wp.float64):
+    """Weight of a surface slot: w_ij times the ghost parity in an ordinary row, w_reg_ij (phi is
+    even) in a regularised one (METHOD.md §2.1, §2.4, §3.4)."""
+    if reg:
+        return regularised_viscous_weight(alpha, r)
+    par = wp.float64(1.0)
+    if j >= n_real:
+        par = parity
+    return viscous_weight(alpha, r, mode) * par
+
+
 @wp.kernel
 def count_surface_slots(
     offsets: wp.array[wp.int32],
@@ -744,8 +776,7 @@ def count_surface_slots(
     i = wp.tid()
     n = int(0)
     for k in range(offsets[i], offsets[i + 1]):
-        j = indices[k]
-        if is_surface_node(source[j], nf, ns) and role[j] != ROLE_EXCLUDED:
+        if is_surface_slot(indices[k], source, role, nf, ns):
             n += 1
     counts[i] = wp.int32(n)
 
@@ -770,30 +801,18 @@ def fill_surface_slots(
     slot_weight: wp.array[wp.float64],
 ):
     """The surface slots of particle i (``count_surface_slots``; its row's slots start at
-    ``slot_offsets[i]``), in neighbour order: surface node (0..ns-1), kind (``SURFACE_SLOT_*``) and weight: w_ij times the ghost parity in an ordinary
-    row, w_reg_ij (phi is even) in a regularised one (METHOD.md §2.1, §2.4, §3.4)."""
+    ``slot_offsets[i]``), in neighbour order: surface node (0..ns-1), kind (``SURFACE_SLOT_*``)
+    and weight (``surface_slot_weight``)."""
     i = wp.tid()
     r = x[i][0]
     reg = regularised_row(r, mode, re)
     m = int(slot_offsets[i])
     for k in range(offsets[i], offsets[i + 1]):
         j = indices[k]
-        s = source[j]
-        rj = role[j]
-        if is_surface_node(s, nf, ns) and rj != ROLE_EXCLUDED:
-            slot_node[m] = wp.int32(s - nf)
-            kind = int(SURFACE_SLOT_VALUE)
-            if reg:
-                kind = SURFACE_SLOT_REDUCED
-                slot_weight[m] = regularised_viscous_weight(alpha[k], r)
-            else:
-                par = wp.float64(1.0)
-                if j >= n_real:
-                    par = parity
-                slot_weight[m] = viscous_weight(alpha[k], r, mode) * par
-            if rj == ROLE_NEUMANN:
-                kind += SURFACE_SLOT_NEUMANN
-            slot_kind[m] = wp.int32(kind)
+        if is_surface_slot(j, source, role, nf, ns):
+            slot_node[m] = wp.int32(source[j] - nf)
+            slot_kind[m] = wp.int32(surface_slot_kind(j, role, reg))
+            slot_weight[m] = surface_slot_weight(alpha[k], j, r, reg, n_real, mode, parity)
             m += 1
 
 
@@ -901,9 +920,15 @@ def coupling_blocks(table: wp.array[wp.float64], base: int, m: int, kind: int, k
 
 @wp.kernel
 def count_surface_coupling(
-    slot_offsets: wp.array[wp.int32],
-    slot_node: wp.array[wp.int32],
-    slot_kind: wp.array[wp.int32],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    x: wp.array[wp.vec3d],
+    nf: int,
+    ns: int,
+    mode: int,
+    re: wp.float64,
     fit_offsets: wp.array[wp.int32],
     table: wp.array[wp.float64],
     base: int,
@@ -911,26 +936,38 @@ def count_surface_coupling(
     block: int,
     counts: wp.array[wp.int32],
 ):
-    """Surface entries of matrix row ``block + i`` (``fill_surface_coupling``): for each of
-    particle i's surface slots, the length of its node's fit row once per column block k that the
-    slot's kind couples to."""
+    """Surface entries of matrix row ``block + i`` (``fill_surface_coupling``): for each surface
+    slot of particle i's ``visc`` row, the length of its node's fit row once per column block k
+    that the slot's kind couples to."""
     i = wp.tid()
+    reg = regularised_row(x[i][0], mode, re)
     n = int(0)
-    for q in range(slot_offsets[i], slot_offsets[i + 1]):
-        s = slot_node[q]
-        length = int(fit_offsets[s + 1] - fit_offsets[s])
-        for k in range(m):
-            if coupling_blocks(table, base, m, slot_kind[q], k):
-                n += length
+    for q in range(offsets[i], offsets[i + 1]):
+        j = indices[q]
+        if is_surface_slot(j, source, role, nf, ns):
+            s = source[j] - nf
+            kind = surface_slot_kind(j, role, reg)
+            length = int(fit_offsets[s + 1] - fit_offsets[s])
+            for k in range(m):
+                if coupling_blocks(table, base, m, kind, k):
+                    n += length
     counts[block + i] = wp.int32(n)
 
 
 @wp.kernel
 def fill_surface_coupling(
-    slot_offsets: wp.array[wp.int32],
-    slot_node: wp.array[wp.int32],
-    slot_kind: wp.array[wp.int32],
-    slot_weight: wp.array[wp.float64],
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    alpha: wp.array[vec5],
+    x: wp.array[wp.vec3d],
+    n_real: int,
+    nf: int,
+    ns: int,
+    mode: int,
+    parity: wp.float64,
+    re: wp.float64,
     fit_offsets: wp.array[wp.int32],
     fit_columns: wp.array[wp.int32],
     fit_ghost: wp.array[wp.int32],
@@ -938,9 +975,6 @@ def fill_surface_coupling(
     table: wp.array[wp.float64],
     base: int,
     m: int,
-    ns: int,
-    x: wp.array[wp.vec3d],
-    nf: int,
     block: int,
     extra_offsets: wp.array[wp.int32],
     extra_columns: wp.array[wp.int32],
@@ -951,38 +985,43 @@ def fill_surface_coupling(
     every surface value and Neumann datum eliminated through the type-B fit that gives it: a node's
     value is sum_j (w0_sj, w1_sj, w2_sj) . (1, 0, 0) u_j, its Neumann data linear combinations
     c_s . (w0, w1, w2)_sj of the fit's value and gradient weights (the tangential stress balance,
-    the swirl's stress-free condition), so slot (weight W, node s, kind) adds
-    W c[kind, k, s] . w_sj (times parity[kind, k] for a mirror-ghost pair, times 1 / r_j for a
-    reduced value phi = u / r) to column k nf + j for every block k the kind couples to, and
+    the swirl's stress-free condition), so each surface slot of particle i's ``visc`` row
+    (weight W, ``surface_slot_weight``; node s; kind, ``surface_slot_kind``) adds
+    W c[kind, k, s] . w_sj (times parity[kind, k] for a mirror-ghost pair of the fit, times 1 / r_j
+    for a reduced value phi = u / r) to column k nf + j for every block k the kind couples to, and
     W rhs[kind, s] to the constant part ``extra_rhs``. The tables lie in ``table`` from ``base``:
-    blocks (4 m, nonzero: coupled), parity (4 m), rhs (4 ns), coef (4 m ns 3). Written in slot
-    order, one entry per (slot, block, fit pair): ``bsr_compress`` coalesces them with the
-    stencil's."""
+    blocks (4 m, nonzero: coupled), parity (4 m), rhs (4 ns), coef (4 m ns 3); ``parity`` is the
+    row component's own (its stencil's ghosts). Written in neighbour order, one entry per
+    (slot, block, fit pair): ``bsr_compress`` coalesces them with the stencil's."""
     i = wp.tid()
     row = block + i
+    r = x[i][0]
+    reg = regularised_row(r, mode, re)
     e = int(extra_offsets[row])
     constant = wp.float64(0.0)
     p_base = base + 4 * m
     r_base = p_base + 4 * m
     c_base = r_base + 4 * ns
-    for q in range(slot_offsets[i], slot_offsets[i + 1]):
-        s = slot_node[q]
-        kind = slot_kind[q]
-        w = slot_weight[q]
-        constant += w * table[r_base + kind * ns + s]
-        for k in range(m):
-            if coupling_blocks(table, base, m, kind, k):
-                at = c_base + ((kind * m + k) * ns + s) * 3
-                c = wp.vec3d(table[at], table[at + 1], table[at + 2])
-                par = table[p_base + kind * m + k]
-                for p in range(fit_offsets[s], fit_offsets[s + 1]):
-                    j = fit_columns[p]
-                    v = wp.dot(c, fit_weights[p])
-                    if fit_ghost[p] != 0:
-                        v = v * par
-                    if kind == SURFACE_SLOT_REDUCED:
-                        v = v * (wp.float64(1.0) / x[j][0])
-                    extra_columns[e] = wp.int32(k * nf + j)
-                    extra_values[e] = w * v
-                    e += 1
+    for q in range(offsets[i], offsets[i + 1]):
+        j = indices[q]
+        if is_surface_slot(j, source, role, nf, ns):
+            s = source[j] - nf
+            kind = surface_slot_kind(j, role, reg)
+            w = surface_slot_weight(alpha[q], j, r, reg, n_real, mode, parity)
+            constant += w * table[r_base + kind * ns + s]
+            for k in range(m):
+                if coupling_blocks(table, base, m, kind, k):
+                    at = c_base + ((kind * m + k) * ns + s) * 3
+                    c = wp.vec3d(table[at], table[at + 1], table[at + 2])
+                    par = table[p_base + kind * m + k]
+                    for p in range(fit_offsets[s], fit_offsets[s + 1]):
+                        jj = fit_columns[p]
+                        v = wp.dot(c, fit_weights[p])
+                        if fit_ghost[p] != 0:
+                            v = v * par
+                        if kind == SURFACE_SLOT_REDUCED:
+                            v = v * (wp.float64(1.0) / x[jj][0])
+                        extra_columns[e] = wp.int32(k * nf + jj)
+                        extra_values[e] = w * v
+                        e += 1
     extra_rhs[row] = constant

@@ -267,8 +267,10 @@ class SurfaceSlots:
 @dataclass
 class ViscousRows:
     """One velocity component's L_h for the device assembly (:func:`viscous_system`): its ``visc``
-    stencil, read in place by the kernel, the operator's mode and parity, its surface slots on the
-    device and, copied to the host when first asked for, their :class:`SurfaceRows`."""
+    stencil, read in place by the kernels, and the operator's mode and parity. Its surface slots
+    (:class:`SurfaceSlots`, gathered on the device) and their host matrices
+    (:class:`SurfaceRows`) are made when first asked for: the device assembly of the surface
+    entries reads the stencil directly."""
 
     stencil: TypeAStencil
     nf: int
@@ -276,8 +278,15 @@ class ViscousRows:
     mode: str
     parity: float
     re: float
-    slots: SurfaceSlots
+    _slots: SurfaceSlots | None = None
     _surface: SurfaceRows | None = None
+
+    @property
+    def slots(self) -> SurfaceSlots:
+        """The surface slots on the device (one integer to the host, their count; then kept)."""
+        if self._slots is None:
+            self._slots = _surface_slots(self.stencil, self.nf, self.ns, self.mode, self.parity, self.re)
+        return self._slots
 
     @property
     def surface(self) -> SurfaceRows:
@@ -360,13 +369,13 @@ class DeviceSurface:
 
 
 def viscous_rows(stencil: TypeAStencil, nf: int, ns: int, *, mode: str, parity: float, re: float) -> ViscousRows:
-    """One component's L_h for :func:`viscous_system` (METHOD.md §2.1, §2.4, §3.4): gathers the
-    slots whose source is a surface node on the device (``count_surface_slots``, a scan,
-    ``fill_surface_slots``; one integer to the host, the slot count). Arguments as for
-    :func:`viscous_operator`."""
+    """One component's L_h for :func:`viscous_system` (METHOD.md §2.1, §2.4, §3.4); its slots
+    whose source is a surface node are gathered on the device when asked for
+    (:attr:`ViscousRows.slots`: ``count_surface_slots``, a scan, ``fill_surface_slots``).
+    Arguments as for :func:`viscous_operator`."""
     if mode not in _MODES:
         raise ValueError(f"mode must be 'planar', 'scalar' or 'vector'; got {mode!r}")
-    return ViscousRows(stencil, nf, ns, mode, parity, re, _surface_slots(stencil, nf, ns, mode, parity, re))
+    return ViscousRows(stencil, nf, ns, mode, parity, re)
 
 
 def _surface_slots(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: float, re: float) -> SurfaceSlots:
@@ -466,15 +475,16 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
 
 
 def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tuple:
-    """The surface entries of :func:`viscous_system` assembled on the device (issue #6): per block
-    row, ``count_surface_coupling`` sizes each row's entries, one scan over the m nf rows gives
-    their CSR offsets (one integer to the host, their number) and ``fill_surface_coupling`` writes
-    them and the rows' constant parts. Returns (offsets, columns, values, constant part, nnz)."""
+    """The surface entries of :func:`viscous_system` assembled on the device (issue #6), straight
+    from the ``visc`` stencils (their surface slots found in the kernels, not gathered first):
+    per block row, ``count_surface_coupling`` sizes each row's entries, one scan over the m nf
+    rows gives their CSR offsets (one integer to the host, their number) and
+    ``fill_surface_coupling`` writes them and the rows' constant parts. Returns (offsets,
+    columns, values, constant part, nnz)."""
     m = len(blocks)
     nf, ns = blocks[0].nf, blocks[0].ns
     n = m * nf
     fit = surface.fit
-    counts = wp.zeros(n, dtype=wp.int32, device=device)
     parts, bases, at = [], [], 0
     for c, sc in enumerate(surface.coupling):
         if sc.blocks.shape != (4, m) or sc.coef.shape != (4, m, ns, 3):
@@ -482,23 +492,32 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
         part = np.concatenate([sc.blocks.astype(np.float64).ravel(), sc.parity.ravel(), sc.rhs.ravel(), sc.coef.ravel()])
         parts.append(part), bases.append(at)
         at += len(part)
-    live = [c for c, b in enumerate(blocks) if b.slots.total]
-    table = wp.array(np.concatenate(parts), dtype=wp.float64, device=device) if live else None  # one upload for every block row
-    for c in live:
-        b = blocks[c]
-        wp.launch(ki.count_surface_coupling, nf, inputs=[b.slots.offsets, b.slots.node, b.slots.kind, fit.offsets, table, bases[c], m, c * nf], outputs=[counts], device=device)
     offsets = wp.zeros(n + 1, dtype=wp.int32, device=device)
-    if n:
-        wp.utils.array_scan(counts, offsets[1:], inclusive=True)
-    nnz = int(offsets[n:].numpy()[0]) if live else 0
+    rhs = wp.zeros(n, dtype=wp.float64, device=device)
+    if not (ns and nf):  # no surface slots
+        empty = wp.empty(1, dtype=wp.int32, device=device)
+        return offsets, empty, wp.empty(1, dtype=wp.float64, device=device), rhs, 0
+    table = wp.array(np.concatenate(parts), dtype=wp.float64, device=device)  # one upload for every block row
+    counts = wp.empty(n, dtype=wp.int32, device=device)  # every row written by its block's launch
+    for c, b in enumerate(blocks):
+        st, cloud = b.stencil, b.stencil.cloud
+        nl = st.neighbors
+        wp.launch(
+            ki.count_surface_coupling, nf,
+            inputs=[nl.offsets, nl.indices, st.role, cloud.source, cloud.x, nf, ns, _MODES[b.mode], wp.float64(b.re), fit.offsets, table, bases[c], m, c * nf],
+            outputs=[counts], device=device,
+        )  # fmt: skip
+    wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+    nnz = int(offsets[n:].numpy()[0])
     columns = wp.empty(max(nnz, 1), dtype=wp.int32, device=device)
     values = wp.empty(max(nnz, 1), dtype=wp.float64, device=device)
-    rhs = wp.zeros(n, dtype=wp.float64, device=device)
-    for c in live:
-        b, sl = blocks[c], blocks[c].slots
+    for c, b in enumerate(blocks):
+        st, cloud = b.stencil, b.stencil.cloud
+        nl = st.neighbors
         wp.launch(
             ki.fill_surface_coupling, nf,
-            inputs=[sl.offsets, sl.node, sl.kind, sl.weight, fit.offsets, fit.columns, fit.ghost, fit.weights, table, bases[c], m, ns, b.stencil.cloud.x, nf, c * nf, offsets],
+            inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re),
+                    fit.offsets, fit.columns, fit.ghost, fit.weights, table, bases[c], m, c * nf, offsets],
             outputs=[columns, values, rhs], device=device,
         )  # fmt: skip
     return offsets, columns, values, rhs, nnz
