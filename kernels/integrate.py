@@ -42,6 +42,18 @@ def taylor_remap(
     out[i] = phi[i] + taylor_increment(D[i], dr[i])
 
 
+@wp.kernel
+def taylor_remap_rows(
+    phi: wp.array2d[wp.float64],
+    D: wp.array2d[vec5],
+    dr: wp.array[wp.vec3d],
+    out: wp.array2d[wp.float64],
+):
+    """``taylor_remap`` of every row c of ``phi`` (its derivatives row c of ``D``) at once."""
+    c, i = wp.tid()
+    out[c, i] = phi[c, i] + taylor_increment(D[c, i], dr[i])
+
+
 @wp.func
 def concentration_term(xi: wp.vec3d, xj: wp.vec3d, re: wp.float64):
     """w'(r) (x_i - x_j) / r of the concentration gradient (METHOD.md §3.3), zero outside (0, r_e)."""

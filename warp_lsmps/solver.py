@@ -1666,10 +1666,13 @@ class Simulation:
         function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3)."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         m = len(STRESS_COMPONENTS[self.case.geometry])
-        D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry])
+        D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry], stacked=True)
         cols = wp.empty((m, nf), dtype=wp.float64, device=self.device)
-        for c in range(m):
-            wp.launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
+        if isinstance(T, wp.array) and nf:  # the stacked components: one launch
+            wp.launch(ki.taylor_remap_rows, (m, nf), inputs=[T, D, drw], outputs=[cols], device=self.device)
+        else:
+            for c in range(m):
+                wp.launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
         tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:
