@@ -472,6 +472,57 @@ def type_b_values_into(
 
 
 @wp.kernel
+def fit_rows_count(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    nf: int,
+    counts: wp.array[wp.int32],
+):
+    """Pairs of query q's type-B fit on the particles' values (role value, source below nf): the
+    rows of ``warp_lsmps.viscosity.FitRows`` built on the device (``fit_rows_fill``)."""
+    q = wp.tid()
+    n = int(0)
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        if role[j] == ROLE_VALUE and source[j] < nf:
+            n += 1
+    counts[q] = wp.int32(n)
+
+
+@wp.kernel
+def fit_rows_fill(
+    offsets: wp.array[wp.int32],
+    indices: wp.array[wp.int32],
+    role: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    alpha: wp.array[vec6],
+    n_real: int,
+    nf: int,
+    row_offsets: wp.array[wp.int32],
+    columns: wp.array[wp.int32],
+    ghost: wp.array[wp.int32],
+    weights: wp.array[wp.vec3d],
+):
+    """Query q's pairs (``fit_rows_count``) in neighbour order: the particle, the mirror-ghost
+    flag and the (value, d_a, d_b) weights of the linear type-B fit (METHOD.md §1.3)."""
+    q = wp.tid()
+    e = int(row_offsets[q])
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        if role[j] == ROLE_VALUE and source[j] < nf:
+            columns[e] = source[j]
+            g = int(0)
+            if j >= n_real:
+                g = 1
+            ghost[e] = wp.int32(g)
+            a = alpha[k]
+            weights[e] = wp.vec3d(a[0], a[1], a[2])
+            e += 1
+
+
+@wp.kernel
 def fit_values_into(
     fit_offsets: wp.array[wp.int32],
     fit_columns: wp.array[wp.int32],

@@ -48,13 +48,7 @@ def _mixed_fit(make):
 CASES = pytest.mark.parametrize("make", [lambda: dam_break.make(coarse=True), lambda: droplet.make(coarse=True)], ids=["dam_break", "droplet"])
 
 
-@CASES
-def test_fit_rows_are_the_value_matrices(make):
-    """Rebuilt as sparse matrices, the rows' weights (ghost pairs times the parity) must be the
-    fit's value matrices of all three columns for both parities, to round-off (duplicate pairs
-    are summed in another order)."""
-    sim, cloud, fit, nf = _mixed_fit(make)
-    assert fit.wide is not None and fit.shepard is not None and fit.retry.size < fit.n  # every kind of row
+def _assert_rows_are_value_matrices(sim, fit, nf):
     fr = fit.fit_rows(nf)
     offsets, cols, ghost, w = fr.offsets.numpy(), fr.columns.numpy()[: fr.nnz], fr.ghost.numpy()[: fr.nnz], fr.weights.numpy()[: fr.nnz]
     rows = np.repeat(np.arange(fit.n), np.diff(offsets))
@@ -65,6 +59,20 @@ def test_fit_rows_are_the_value_matrices(make):
             assert abs(got - expected).max() <= RTOL * abs(expected).max(), (parity, column)
     if sim.axisymmetric:
         assert np.any(ghost != 0)  # the droplet's axis: mirror-ghost pairs, where the parity acts
+
+
+@CASES
+def test_fit_rows_are_the_value_matrices(make):
+    """Rebuilt as sparse matrices, the rows' weights (ghost pairs times the parity) must be the
+    fit's value matrices of all three columns for both parities, to round-off (duplicate pairs
+    are summed in another order): for a fit with every kind of row (built on the host) and for
+    the step's own surface fit, whose rows are all near ones (built on the device)."""
+    sim, cloud, fit, nf = _mixed_fit(make)
+    assert fit.wide is not None and fit.shepard is not None and fit.retry.size < fit.n  # every kind of row
+    _assert_rows_are_value_matrices(sim, fit, nf)
+    own = _frozen_step_operators(sim)[4]
+    assert own.retry.size == 0
+    _assert_rows_are_value_matrices(sim, own, nf)
 
 
 @CASES

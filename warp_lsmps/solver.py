@@ -269,6 +269,9 @@ class _WidenedFit:
         weights). Built and uploaded once per fit (issue #6: the implicit viscosity's surface
         entries are assembled from it on the device)."""
         if self._fit_rows is None or self._fit_rows[0] != nf:
+            if not self.retry.size and self.near.cloud.dim == 2:  # near fits only: built on the device, no copy back
+                self._fit_rows = (nf, self._device_fit_rows(nf))
+                return self._fit_rows[1]
             parts = []  # (row, particle, ghost, weights (k, 3))
 
             def pairs(st, which, keep):
@@ -312,6 +315,23 @@ class _WidenedFit:
             a = self.n + 1
             self._fit_rows = (nf, FitRows(ints[:a], ints[a : a + size], ints[a + size :], wp.array(np.ascontiguousarray(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), dtype=np.float64), dtype=wp.vec3d, device=dev), nnz))
         return self._fit_rows[1]
+
+    def _device_fit_rows(self, nf: int) -> FitRows:
+        """:meth:`fit_rows` of a fit without retried rows, on the device (``fit_rows_count``, a
+        scan, ``fit_rows_fill``): the near stencil's value pairs as they are, sized by its
+        neighbour count (no integer copied back)."""
+        st = self.near
+        nl, cloud, dev = st.neighbors, st.cloud, st.device
+        offsets = wp.zeros(self.n + 1, dtype=wp.int32, device=dev)
+        size = max(nl.nnz, 1)
+        ints = wp.empty(2 * size, dtype=wp.int32, device=dev)  # columns, ghost flags: one allocation
+        weights = wp.empty(size, dtype=wp.vec3d, device=dev)
+        if self.n:
+            counts = wp.empty(self.n, dtype=wp.int32, device=dev)
+            wp.launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
+            wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+            wp.launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
+        return FitRows(offsets, ints[:size], ints[size:], weights, None if self.n else 0)
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
         """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the

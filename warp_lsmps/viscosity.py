@@ -319,7 +319,14 @@ class FitRows:
     columns: wp.array  #: particle indices, int32
     ghost: wp.array  #: 1 for a mirror-ghost pair, int32
     weights: wp.array  #: (value, d_a, d_b) weights, vec3d
-    nnz: int
+    _nnz: int | None = None  #: the pairs, where the builder knows them without a copy back
+
+    @property
+    def nnz(self) -> int:
+        """Number of pairs (one integer copied back if the rows were built on the device)."""
+        if self._nnz is None:
+            self._nnz = int(self.offsets[self.offsets.shape[0] - 1 :].numpy()[0])
+        return self._nnz
 
 
 #: slot kinds in kernel order (SURFACE_SLOT_VALUE, _REDUCED, _NEUMANN, _NEUMANN_PHI)
