@@ -472,6 +472,24 @@ def type_b_values_into(
 
 
 @wp.kernel
+def row_lengths(offsets: wp.array[wp.int32], out: wp.array[wp.float64]):
+    """out[q] = the length of CSR row q (as a float, beside ``fit_lebesgue``'s sums)."""
+    q = wp.tid()
+    out[q] = wp.float64(offsets[q + 1] - offsets[q])
+
+
+@wp.kernel
+def fit_lebesgue(offsets: wp.array[wp.int32], alpha: wp.array[vec6], out: wp.array[wp.float64]):
+    """sum_j |alpha_qj[0]| over query q's pairs (in neighbour order): the Lebesgue constant of its
+    type-B value fit (METHOD.md §1.6; the solver retries a fit wider above FIT_MAX_LEBESGUE)."""
+    q = wp.tid()
+    acc = wp.float64(0.0)
+    for k in range(offsets[q], offsets[q + 1]):
+        acc += wp.abs(alpha[k][0])
+    out[q] = acc
+
+
+@wp.kernel
 def fit_rows_count(
     offsets: wp.array[wp.int32],
     indices: wp.array[wp.int32],

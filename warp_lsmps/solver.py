@@ -183,9 +183,17 @@ class _WidenedFit:
         """sum_j |alpha_qj[0]| per query point; inf where the fit is isolated (no neighbours or
         all-zero weights: a value fit that reproduces constants has sum_j |alpha_qj[0]| >= 1)."""
         nl = st.neighbors
-        a0 = np.abs(st.alpha.numpy()[: nl.nnz, 0])
-        counts = np.diff(nl.offsets.numpy())
-        leb = np.bincount(np.repeat(np.arange(len(counts)), counts), weights=a0, minlength=len(counts)).astype(float)
+        n = nl.n_queries
+        out = wp.empty((2, max(n, 1)), dtype=wp.float64, device=st.device)  # the sums and the pair counts: one copy back
+        if n and st.vec_type is kls.vec6:
+            wp.launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out[0]], device=st.device)
+            wp.launch(kls.row_lengths, n, inputs=[nl.offsets], outputs=[out[1]], device=st.device)
+            host = out.numpy()[:, :n]
+            leb, counts = host[0].copy(), host[1]
+        else:  # (3D fits: on the host)
+            a0 = np.abs(st.alpha.numpy()[: nl.nnz, 0])
+            counts = np.diff(nl.offsets.numpy())
+            leb = np.bincount(np.repeat(np.arange(len(counts)), counts), weights=a0, minlength=len(counts)).astype(float)
         leb[(counts == 0) | (leb < 0.5)] = np.inf
         return leb
 
