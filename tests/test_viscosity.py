@@ -338,3 +338,28 @@ def test_device_and_host_assembly_give_the_same_steps():
     for key in ("position", "velocity", "swirl", "pressure", "surface_position", "stress"):
         a, b = np.asarray(states[0][key]), np.asarray(states[1][key])
         assert np.max(np.abs(a - b)) <= bound * np.max(np.abs(a)), key
+
+
+def test_kept_viscous_correction_cuts_iterations_not_accuracy():
+    """The implicit viscous solves start from u^E plus the previous step's correction u* - u^E
+    (``Simulation._viscous_start``; issue #6). Given W-B coarse (nu dt / l0^2 = 12.6, ~60 Jacobi
+    iterations a step), six steps with it must take fewer viscous iterations than six steps that
+    drop it before every step (measured 264 against 301 over steps 2-6), and end in the same state
+    to the solves' tolerance (both stop at ||r|| <= 1e-10 ||b||; measured 1.2e-9 relative in the
+    swirl, 2e-10 in the velocity; bound 1e-7)."""
+    runs = []
+    for keep in (True, False):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
+        iterations = 0
+        for k in range(6):
+            if not keep:
+                sim._viscous_kept.clear()
+            sim.step()
+            if k:
+                iterations += sim.diagnostics().viscous_iterations
+        runs.append((iterations, sim.state()))
+    (kept_it, a), (fresh_it, b) = runs
+    assert kept_it < fresh_it
+    for key in ("velocity", "swirl", "pressure", "position"):
+        x, y = np.asarray(a[key]), np.asarray(b[key])
+        assert np.max(np.abs(x - y)) <= 1e-7 * np.max(np.abs(x)), key

@@ -93,7 +93,7 @@ DERIVED_ATTRIBUTES = frozenset(
         "damping", "l0", "re", "surface_filter", "surface_fit", "periodic", "rho", "mu", "sigma", "polymer",
         "both_sides_diffusion", "mu_laplacian", "gravity", "walls", "gauge_particle", "_swirl_slip", "_search",
         "_fit_re", "_fit_search", "_holes", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "contact_pressure", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock", "_buffers", "_replays", "_ppe_multigrid", "_kinds_seen",
-        "_kept_speed", "_fit_roles",
+        "_kept_speed", "_fit_roles", "_viscous_kept",  # (kept solver state: dropped at a checkpoint, see save)
         "_state",  # holds x, u, w, p (saved under those names, STATE_ATTRIBUTES), and their device forms
     }
 )  # fmt: skip
@@ -127,7 +127,7 @@ def _case_module_name(case) -> str:
 def save(sim, path: str) -> str:
     """Write the checkpoint of ``sim`` to ``path`` (HDF5), atomically. Returns ``path``.
 
-    The run drops its kept PPE multigrid hierarchy (``Simulation.forget_kept_solvers``): the
+    The run drops its kept PPE multigrid hierarchy and viscous corrections (``Simulation.forget_kept_solvers``): the
     restarted run builds a new one at its first step, and so does the run itself, so that both
     continue bit for bit (a kept hierarchy is a lagged preconditioner, not saved)."""
     if getattr(sim.case, "geometry", None) not in ("planar", "axisymmetric"):

@@ -40,6 +40,7 @@ from .multigrid import LaggedHierarchy
 from .kernels import integrate as ki
 from .kernels import pressure as kp
 from .kernels import lsmps as kls
+from .kernels import multigrid as kmg
 from .kernels import stress as kst
 from .neighbors import NeighborSearch, close_pair_drops, empty_discs, grid_queries
 from .phases import PhaseClock
@@ -579,6 +580,7 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
+        self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
@@ -1258,7 +1260,10 @@ class Simulation:
         else:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"))
+            x0 = self._viscous_start("coupled", ue, dt) if device else None
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0)
+            if device:
+                self._keep_viscous_correction("coupled", ue, u, dt)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
         return [u[:nf], u[nf:]], report
@@ -1438,6 +1443,35 @@ class Simulation:
             reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self._h("x")[:, 0])  # the fit of u / r
         return vr, vr.eliminated(fit_matrix, reduced), fit_matrix
 
+    def _viscous_key(self, n: int) -> tuple:
+        """What must not change between two steps for a kept viscous correction to apply: the
+        particles (their number, no insertion or deletion since) and the step's position."""
+        return (self.steps, self.inserted, self.deleted, n)
+
+    def _viscous_start(self, system, u_explicit: wp.array, dt: float) -> wp.array | None:
+        """Initial guess of an implicit viscous solve (issue #6): u^E plus the previous step's
+        correction u* - u^E of the same system scaled by dt / dt_prev (the correction is
+        nu dt L u*, smooth in time), where the previous step had the same particles; None (start
+        from u^E) otherwise. Only the iterations change: the solve still stops at VISCOUS_TOL."""
+        kept = self._viscous_kept.get(system)
+        n = u_explicit.shape[0]
+        if kept is None:
+            return None
+        key, dt_prev, delta = kept
+        steps, inserted, deleted, m = key
+        if (steps + 1, inserted, deleted, m) != self._viscous_key(n) or not (dt_prev > 0):
+            return None
+        x0 = wp.empty(n, dtype=wp.float64, device=self.device)
+        wp.launch(kmg.combine, n, inputs=[delta, u_explicit, wp.float64(dt / dt_prev), wp.float64(1.0)], outputs=[x0], device=self.device)
+        return x0
+
+    def _keep_viscous_correction(self, system, u_explicit: wp.array, u: wp.array, dt: float) -> None:
+        """Keep u* - u^E of this step's solve for the next step's initial guess (:meth:`_viscous_start`)."""
+        n = u_explicit.shape[0]
+        delta = wp.empty(n, dtype=wp.float64, device=self.device)
+        wp.launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
+        self._viscous_kept[system] = (self._viscous_key(n), float(dt), delta)
+
     def _viscous_atol(self, u_explicit, known) -> float:
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
         solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no relative tolerance can meet; as for
@@ -1473,7 +1507,11 @@ class Simulation:
         else:
             vr = self._component_viscous_rows(stencil, c, nf, ns)
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c))
+            on_device = isinstance(u_explicit, wp.array)
+            x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0)
+            if on_device:
+                self._keep_viscous_correction(c, u_explicit, u, dt)
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
         return u, report
@@ -2126,9 +2164,11 @@ class Simulation:
         return self._diag
 
     def forget_kept_solvers(self):
-        """Drop the PPE multigrid hierarchy kept across steps (the next step builds a new one),
-        as a restart from a checkpoint does (:func:`warp_lsmps.checkpoint.save` calls it)."""
+        """Drop the PPE multigrid hierarchy and the implicit viscous solves' corrections kept
+        across steps (the next step starts afresh), as a restart from a checkpoint does
+        (:func:`warp_lsmps.checkpoint.save` calls it)."""
         self._ppe_multigrid = LaggedHierarchy()
+        self._viscous_kept = {}
 
     def checkpoint(self, path: str) -> str:
         """Write a restart file of this run to ``path`` (HDF5, atomic; :func:`warp_lsmps.checkpoint.save`)."""

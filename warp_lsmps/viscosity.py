@@ -561,17 +561,20 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface: list, surface_rhs: list, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None) -> tuple[np.ndarray, SolveReport]:
+def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None) -> tuple[np.ndarray, SolveReport]:
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
     the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept
-    for this kind of system between steps (used on CUDA where the cycle is not). ``u_explicit``
+    for this kind of system between steps (used on CUDA where the cycle is not). ``x0``: the
+    initial guess [m/s] (default u^E; the solver passes u^E plus the previous step's viscous
+    correction). ``u_explicit``
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
     the device."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     on_device = isinstance(u_explicit, wp.array)
-    x = wp.clone(u_explicit) if on_device else wp.array(np.ascontiguousarray(u_explicit, dtype=np.float64), dtype=wp.float64, device=device)
+    start = u_explicit if x0 is None else x0
+    x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
     report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
     return (x if on_device else x.numpy()), report
