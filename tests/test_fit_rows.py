@@ -33,7 +33,7 @@ def _mixed_fit(make):
         sim.step()
     _, _, vel, _, _ = _frozen_step_operators(sim)
     cloud = vel[0].cloud
-    nf, ns = len(sim.x), len(sim.xs)
+    nf = len(sim.x)
     kind = np.full(cloud.n_real, PointKind.WALL)
     kind[:nf] = PointKind.FLUID
     role = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)

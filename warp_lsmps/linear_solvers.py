@@ -224,7 +224,7 @@ class ReplayedSolve:
         # the scaled system's dot products (~(c ||b||)^2) must stay far inside float64's range
         if c is None or not (1e-100 < c * bn < 1e100) or A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
-        n, dev = A.nrow, A.device
+        dev = A.device
         warm, same = self._ready(A, tol, maxiter, preconditioner)
         self._scaled(b, c, self._b)
         self._scaled(x, c, self._x)
