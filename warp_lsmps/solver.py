@@ -837,8 +837,9 @@ class Simulation:
         self._clock.mark("lsmps")
         # 2. boundary data: P_s = n . (2 mu D + tau) . n + sigma kappa (§4.3, corrected seed eq. 5);
         #    g_w = n_w . [rho (g - a_w) + div tau] (§5.2)
-        U = [self._point_field(self._state.array("u")[c] if c < 2 else self._state.array("w"), None, vw[:, c]) for c in comps]
-        Ds = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0) for c in range(2)]
+        U_rows = self._point_fields([self._state.array("u")[c] if c < 2 else self._state.array("w") for c in comps], vw[:, : len(comps)])
+        U = [U_rows[c] for c in comps]
+        Ds = fit.apply_rows(U_rows[:2], [PARITY[c] if axi else 1.0 for c in range(2)])  # value, d_a, d_b of u_a, u_b at the surface nodes
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = (2.0 * self.mu * nDn if self.surface_viscous_stress else 0.0) + self.sigma * kappa
         wall_accel = np.zeros((nwall, 2))
@@ -980,12 +981,12 @@ class Simulation:
         self._clock.mark("ppe_solve")
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
         Dp_w = pres.apply(system.pressure, neumann_w)
-        u_tilde = []
+        u_rows = wp.empty((len(comps), npts), dtype=wp.float64, device=self.device)
+        walls_next = self._array(np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1}, one upload
+        u_tilde = [u_rows[c] for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
-            out = wp.empty(npts, dtype=wp.float64, device=self.device)
-            wp.launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, self._array(vw[:, c])], outputs=[out], device=self.device)
-            u_tilde.append(out)
-        us_tilde = np.column_stack([fit.apply(u_tilde[c], parity=PARITY[c] if axi else 1.0)[:, 0] for c in comps])
+            wp.launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
+        us_tilde = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps])[:, :, 0].T.copy()  # the surface nodes' fitted u~, one launch and one copy back
 
         self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
@@ -1874,6 +1875,21 @@ class Simulation:
             if surface:  # the swirl's stress-free condition at the surface (METHOD.md §4.3): see _swirl_neumann
                 role[surf] = Role.NEUMANN
         return role
+
+    def _point_fields(self, fluids: list, walls: np.ndarray) -> wp.array:
+        """:meth:`_point_field` of m fields without surface data as the rows of one ``(m, npts)``
+        device array: row c the particles' values ``fluids[c]``, zeros at the surface nodes and
+        ``walls[:, c]`` at the wall nodes (one upload for all the walls' values)."""
+        m, nw, ns = len(fluids), len(walls), len(self.xs)
+        nf = fluids[0].shape[0] if m else 0
+        out = wp.zeros((m, nf + ns + nw), dtype=wp.float64, device=self.device)
+        w = self._array(np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
+        for c in range(m):
+            if nf:
+                wp.copy(out[c], fluids[c], count=nf)
+            if nw:
+                wp.copy(out[c], w, dest_offset=nf + ns, src_offset=c * nw, count=nw)
+        return out
 
     def _point_field(self, fluid: wp.array, surface, walls: np.ndarray) -> wp.array:
         """A field over the step's real points, on the device: the particles' values (a device
