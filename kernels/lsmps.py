@@ -455,23 +455,6 @@ def rows_seeing(
 
 
 @wp.kernel
-def type_b_values_into(
-    fitted: wp.array[vec6],
-    rows: wp.array[wp.int32],
-    use_rows: int,
-    offset: int,
-    out: wp.array[wp.float64],
-):
-    """out[offset + q] = the fitted value (entry 0) of type-B row k, q = rows[k] (use_rows) or k:
-    the surface nodes' entries of a field from its fit at the surface (METHOD.md §4.4)."""
-    k = wp.tid()
-    q = k
-    if use_rows != 0:
-        q = rows[k]
-    out[offset + q] = fitted[k][0]
-
-
-@wp.kernel
 def row_lengths(offsets: wp.array[wp.int32], out: wp.array[wp.float64]):
     """out[q] = the length of CSR row q (as a float, beside ``fit_lebesgue``'s sums)."""
     q = wp.tid()
@@ -554,7 +537,7 @@ def fit_values_into(
     """out[offset + q] = sum_j w0_qj f_j (times the parity for a mirror-ghost pair): the fitted
     value at query q from a fit's rows (``warp_lsmps.viscosity.FitRows``: the near fit, its wider
     refits and Shepard fallbacks in one CSR; METHOD.md §1.3, §1.6, §4.4), summed in the fit's
-    neighbour order as ``type_b_values_into`` and ``shepard_values_into`` do."""
+    neighbour order (the fit's own apply sums its values in the same order)."""
     q = wp.tid()
     acc = wp.float64(0.0)
     for p in range(fit_offsets[q], fit_offsets[q + 1]):
@@ -608,25 +591,6 @@ def fit_rows_apply(
             v = parity[c] * v
         acc += fit_weights[p] * v
     out[c, q] = acc
-
-
-@wp.kernel
-def shepard_values_into(
-    starts: wp.array[wp.int32],
-    sources: wp.array[wp.int32],
-    weights: wp.array[wp.float64],
-    rows: wp.array[wp.int32],
-    f: wp.array[wp.float64],
-    offset: int,
-    out: wp.array[wp.float64],
-):
-    """out[offset + rows[k]] = sum_j w_kj f[s_kj], the Shepard average that replaces an
-    ill-conditioned fit (METHOD.md §1.6), its sources and weights in CSR form."""
-    k = wp.tid()
-    acc = wp.float64(0.0)
-    for j in range(starts[k], starts[k + 1]):
-        acc += weights[j] * f[sources[j]]
-    out[offset + rows[k]] = acc
 
 
 @wp.kernel

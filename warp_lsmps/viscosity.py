@@ -25,16 +25,17 @@ into a padded CSR matrix on the device, from the stencil's coefficients in place
 terms K u_known in the right-hand side; ``bsr_compress`` sorts and coalesces the rows. The surface
 nodes' elimination (A_fs B, the regularised rows' reduced fit, the tangential-stress coupling, the
 swirl's stress-free data) touches only the few hundred rows whose stencil sees a surface node:
-their slots are gathered on the device (:func:`viscous_rows`, :class:`SurfaceSlots`), and
-``fill_surface_coupling`` writes their entries there too, from the fit's rows at the surface
-nodes (:class:`FitRows`) and per-node coefficient tables (:class:`SurfaceCoupling`: which
-combination of the fit's value and gradient weights each kind of surface datum is), as extra
-entries of those rows (:func:`viscous_system` with a :class:`DeviceSurface`). The same entries
-built on the host from SciPy products over the surface rows (:class:`SurfaceRows`,
+``count_surface_coupling`` and ``fill_surface_coupling`` find those slots in the stencil's rows and
+write their entries on the device, from the fit's rows at the surface nodes (:class:`FitRows`)
+and per-node coefficient tables (:class:`SurfaceCoupling`: which combination of the fit's value
+and gradient weights each kind of surface datum is), as extra entries of those rows
+(:func:`viscous_system` with a :class:`DeviceSurface`). The same entries built on the host from
+SciPy products over the slots (:class:`SurfaceSlots` gathered on the device, :class:`SurfaceRows`,
 :meth:`ViscousRows.eliminated`, ``Simulation._coupled_rows``) and :func:`viscous_operator`, the
 host assembly of the operator over all rows, are the references of the tests. The solve goes through
 :func:`warp_lsmps.linear_solvers.solve` (SciPy BiCGSTAB on the CPU, Warp BiCGSTAB on CUDA), Jacobi
-preconditioned, warm-started from u^E, relative tolerance 1e-10. The matrix is an M-matrix-like
+preconditioned, warm-started (from u^E, or from u^E plus the previous step's correction: the
+solver's ``x0``), relative tolerance 1e-10. The matrix is an M-matrix-like
 shift of the viscous Laplacian, diagonally dominant for dt nu / l0^2 of order 1, so a few tens of
 iterations suffice.
 """
@@ -329,14 +330,12 @@ class FitRows:
         return self._nnz
 
 
-#: slot kinds in kernel order (SURFACE_SLOT_VALUE, _REDUCED, _NEUMANN, _NEUMANN_PHI)
-SLOT_KINDS = ("value", "reduced", "N", "N_phi")
-
-
 @dataclass
 class SurfaceCoupling:
     """The surface entries of one block row of :func:`viscous_system`, for their assembly on the
-    device (``fill_surface_coupling``): each surface slot of kind ``kind`` (weight W, node s)
+    device (``fill_surface_coupling``): each surface slot of kind ``kind`` (``SURFACE_SLOT_*`` of
+    ``kernels/integrate.py``, in that order: value, reduced value, Neumann datum of u, of phi;
+    weight W, node s)
     couples the row to the particles of s's fit in column block k where ``blocks[kind, k]``, with
     the weights W coef[kind, k, s] . (w_value, w_d_a, w_d_b) (a ghost pair times
     parity[kind, k]; a reduced slot divides by the particle's r), and adds W rhs[kind, s] to the
