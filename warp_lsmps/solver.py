@@ -1400,7 +1400,7 @@ class Simulation:
         for col in (d_n[:, 0], d_n[:, 1], g_phi):  # zero on the device, the ns surface values uploaded
             a = wp.zeros(npts, dtype=wp.float64, device=self.device)
             if ns:
-                wp.copy(a, self._array(col), dest_offset=nf, count=ns)
+                a[nf : nf + ns].assign(np.ascontiguousarray(col, dtype=np.float64))  # one copy from the host
             out.append(a)
         return out[:2], out[2]
 
@@ -1900,9 +1900,9 @@ class Simulation:
         if nf:
             wp.copy(out, fluid, count=nf)
         if surface is not None and ns:
-            wp.copy(out, self._array(surface), dest_offset=nf, count=ns)
+            out[nf : nf + ns].assign(np.ascontiguousarray(surface, dtype=np.float64))  # one copy from the host each
         if nw:
-            wp.copy(out, self._array(walls), dest_offset=nf + ns, count=nw)
+            out[nf + ns :].assign(np.ascontiguousarray(walls, dtype=np.float64))
         return out
 
     def _point_kinds(self, nf: int, ns: int, nwall: int) -> np.ndarray:

@@ -74,7 +74,7 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
         return wp.array(role_host, dtype=wp.int32, device=device)
     out = wp.zeros(len(role_host), dtype=wp.int32, device=device)
     if len(role_host) > k0:
-        wp.copy(out, wp.array(role_host[k0:], dtype=wp.int32, device=device), dest_offset=k0)
+        out[k0:].assign(np.ascontiguousarray(role_host[k0:], dtype=np.int32))  # one copy from the host, no device temporary
     return out
 
 
