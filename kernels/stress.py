@@ -409,6 +409,28 @@ def conformation_min_eigenvalue(
     out[i] = wp.min(e[0], wp.min(e[1], e[2]))
 
 
+@wp.kernel
+def conformation_min_reduce(
+    tau: wp.array[wp.mat33d],
+    lam_over_mu_p: wp.float64,
+    out: wp.array[wp.float64],
+):
+    """``conformation_min_eigenvalue`` reduced on the device: out[0] = min over the particles
+    (from +inf), out[1] = -1 if any is not finite (from +inf). A minimum is the same whatever the
+    order of the atomics."""
+    i = wp.tid()
+    t = tau[i]
+    e = wp.float64(wp.nan)
+    if is_finite_mat33(t):
+        c = wp.identity(n=3, dtype=wp.float64) + lam_over_mu_p * wp.float64(0.5) * (t + wp.transpose(t))
+        ev = symmetric_eigenvalues(c)
+        e = wp.min(ev[0], wp.min(ev[1], ev[2]))
+    if wp.isfinite(e):
+        wp.atomic_min(out, 0, e)
+    else:
+        wp.atomic_min(out, 1, wp.float64(-1.0))
+
+
 # ----------------------------------------------------------------------------- momentum coupling
 
 

@@ -227,6 +227,7 @@ def test_conformation_min_eigenvalue_matches_numpy_on_random_spd_matrices():
     assert np.max(np.abs(per - ref) / scale) < 1e-13
     assert np.max(np.abs(per - np.linalg.eigvalsh(c)[:, 0]) / scale) < 1e-13
     assert m == pytest.approx(ref.min(), abs=1e-13)
+    assert MODEL.conformation_min_eigenvalue(mat33(tau)) == m  # the device reduction: the same minimum, exactly
 
 
 def test_non_finite_stress_is_reported_not_passed_on():

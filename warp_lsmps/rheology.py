@@ -244,8 +244,15 @@ class OldroydB:
         """
         self._require_viscoelastic()
         _require_mat33(tau=tau)
+        scale = wp.float64(self.lam / self.mu_p)
+        if not per_particle and len(tau):  # reduced on the device: two numbers to the host (issue #6)
+            red = wp.full(2, np.inf, dtype=wp.float64, device=tau.device)
+            wp.launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
+            m, flag = red.numpy()
+            if flag == np.inf:
+                return float(m)
         out = wp.empty(len(tau), dtype=wp.float64, device=tau.device)
-        wp.launch(ks.conformation_min_eigenvalue, len(tau), inputs=[tau, wp.float64(self.lam / self.mu_p)], outputs=[out], device=tau.device)
+        wp.launch(ks.conformation_min_eigenvalue, len(tau), inputs=[tau, scale], outputs=[out], device=tau.device)
         e = out.numpy()
         bad = np.flatnonzero(~np.isfinite(e))
         if bad.size:
