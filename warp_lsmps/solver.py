@@ -1276,10 +1276,13 @@ class Simulation:
         return viscous_rows(stencil, nf, ns, mode=mode, parity=PARITY[c] if axi else 1.0, re=self.re)
 
     def _tangential_coefficients(self) -> tuple:
-        """:meth:`_tangential_matrices` per surface node: d_n u_c = sum_k T[c, k] . (V, D_a, D_b)_k
+        """The tangential stress balance's Neumann data (:meth:`_tangential_neumann`, METHOD.md §4.3)
+        per surface node as coefficients on the fit: d_n u_c = sum_k T[c, k] . (V, D_a, D_b)_k
         + m0[c] and g_phi = sum_k Q[k] . (V, D_a, D_b)_k + p0, where (V, D_a, D_b)_k are the fit's
-        value and gradient weights on u_k. Returns T ``(2, 2, ns, 3)``, Q ``(2, ns, 3)``, m0
-        ``(2, ns)``, p0 ``(ns,)`` [1/m, 1, m/s / m]."""
+        value and gradient weights on u_k (the value's coefficient [1/m], the gradients' [1]).
+        The device assembly reads T and Q as they are (:meth:`_coupled_coupling`), the host
+        reference through :meth:`_tangential_matrices`. Returns T ``(2, 2, ns, 3)``, Q
+        ``(2, ns, 3)``, m0 ``(2, ns)`` and p0 ``(ns,)`` [m/s / m, 1/m per m/s of u]."""
         axi = self.axisymmetric
         ns = len(self.xs)
         n = self._step_normals
