@@ -1282,7 +1282,7 @@ class Simulation:
         value and gradient weights on u_k (the value's coefficient [1/m], the gradients' [1]).
         The device assembly reads T and Q as they are (:meth:`_coupled_coupling`), the host
         reference through :meth:`_tangential_matrices`. Returns T ``(2, 2, ns, 3)``, Q
-        ``(2, ns, 3)``, m0 ``(2, ns)`` and p0 ``(ns,)`` [m/s / m, 1/m per m/s of u]."""
+        ``(2, ns, 3)``, m0 ``(2, ns)`` [1/s] and p0 ``(ns,)`` [1/(m s)]."""
         axi = self.axisymmetric
         ns = len(self.xs)
         n = self._step_normals
