@@ -3,6 +3,7 @@ equals a fresh build bit for bit: coefficients, fallback flags and row counts.""
 
 import numpy as np
 import pytest
+import warp as wp
 
 import warp_lsmps.solver as solver_module
 from warp_lsmps.buffers import BufferPool
@@ -150,6 +151,16 @@ def test_apply_many_equals_separate_applies(geometry, dim):
         st.apply_many(fields[:2], gs[:1])
     with pytest.raises(ValueError, match="field 0 has 3 values"):
         st.apply_many([np.zeros(3)])
+    # the fields (and data) as one (m, n) device array, taken as it is: the same bits
+    F = wp.array(np.stack(fields), dtype=wp.float64, device=DEVICE)
+    G = wp.array(np.stack([f if g is None else g for f, g in zip(fields, gs)]), dtype=wp.float64, device=DEVICE)
+    stacked = st.apply_many(F, G, parities=parities, stacked=True)
+    assert stacked.shape == (4, st.n_eval)
+    for c, d in enumerate(many):
+        assert np.array_equal(stacked[c].numpy(), d.numpy())
+    assert np.array_equal(st.apply_many(F, parities=parities, stacked=True).numpy()[1], many[1].numpy())  # no data: g = f
+    with pytest.raises(ValueError, match=r"apply_many: fields of shape \(4, 3\)"):
+        st.apply_many(wp.zeros((4, 3), dtype=wp.float64, device=DEVICE))
 
 
 def test_buffer_pool_reuses_and_regrows_with_headroom():
