@@ -489,19 +489,9 @@ def gather_matrices(a: wp.array[wp.mat33d], index: wp.array[wp.int32], out: wp.a
 
 
 @wp.kernel
-def matrix_entry(a: wp.array[wp.mat33d], i: int, j: int, nf: int, out: wp.array[wp.float64]):
-    """out[k] = a[k][i, j] for k < nf, 0 beyond (a stress component over the step's real points)."""
-    k = wp.tid()
-    if k < nf:
-        out[k] = a[k][i, j]
-    else:
-        out[k] = wp.float64(0.0)
-
-
-@wp.kernel
 def matrix_entries(a: wp.array[wp.mat33d], entries: wp.array[wp.int32], nf: int, out: wp.array2d[wp.float64]):
-    """out[c, k] = a[k][entries[2c], entries[2c + 1]] for k < nf, 0 beyond: ``matrix_entry`` for
-    several components at once (rows of one array)."""
+    """out[c, k] = a[k][entries[2c], entries[2c + 1]] for k < nf, 0 beyond: stress components
+    (c) over the step's real points, rows of one array."""
     c, k = wp.tid()
     if k < nf:
         out[c, k] = a[k][entries[2 * c], entries[2 * c + 1]]

@@ -455,21 +455,16 @@ def rows_seeing(
 
 
 @wp.kernel
-def row_lengths(offsets: wp.array[wp.int32], out: wp.array[wp.float64]):
-    """out[q] = the length of CSR row q (as a float, beside ``fit_lebesgue``'s sums)."""
-    q = wp.tid()
-    out[q] = wp.float64(offsets[q + 1] - offsets[q])
-
-
-@wp.kernel
-def fit_lebesgue(offsets: wp.array[wp.int32], alpha: wp.array[vec6], out: wp.array[wp.float64]):
-    """sum_j |alpha_qj[0]| over query q's pairs (in neighbour order): the Lebesgue constant of its
-    type-B value fit (METHOD.md §1.6; the solver retries a fit wider above FIT_MAX_LEBESGUE)."""
+def fit_lebesgue(offsets: wp.array[wp.int32], alpha: wp.array[vec6], out: wp.array2d[wp.float64]):
+    """out[0, q] = sum_j |alpha_qj[0]| over query q's pairs (in neighbour order), the Lebesgue
+    constant of its type-B value fit (METHOD.md §1.6; the solver retries a fit wider above
+    FIT_MAX_LEBESGUE), and out[1, q] = the number of pairs."""
     q = wp.tid()
     acc = wp.float64(0.0)
     for k in range(offsets[q], offsets[q + 1]):
         acc += wp.abs(alpha[k][0])
-    out[q] = acc
+    out[0, q] = acc
+    out[1, q] = wp.float64(offsets[q + 1] - offsets[q])
 
 
 @wp.kernel
@@ -523,6 +518,49 @@ def fit_rows_fill(
             e += 1
 
 
+@wp.func
+def fit_row_value(
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    f: wp.array[wp.float64],
+    parity: wp.float64,
+    q: int,
+):
+    """sum_j w0_qj f_j (times the parity for a mirror-ghost pair): the fitted value at query q
+    from a fit's rows (``warp_lsmps.viscosity.FitRows``: the near fit, its wider refits and
+    Shepard fallbacks in one CSR; METHOD.md §1.3, §1.6, §4.4), summed in the fit's neighbour
+    order (the fit's own apply sums its values in the same order)."""
+    acc = wp.float64(0.0)
+    for p in range(fit_offsets[q], fit_offsets[q + 1]):
+        v = f[fit_columns[p]]
+        if fit_ghost[p] != 0:
+            v = parity * v
+        acc += fit_weights[p][0] * v
+    return acc
+
+
+@wp.func
+def fit_row_value_gradient(
+    fit_offsets: wp.array[wp.int32],
+    fit_columns: wp.array[wp.int32],
+    fit_ghost: wp.array[wp.int32],
+    fit_weights: wp.array[wp.vec3d],
+    f: wp.array[wp.float64],
+    parity: wp.float64,
+    q: int,
+):
+    """(value, d_a, d_b) at query q from a fit's rows, as ``fit_row_value`` sums the value."""
+    acc = wp.vec3d()
+    for p in range(fit_offsets[q], fit_offsets[q + 1]):
+        v = f[fit_columns[p]]
+        if fit_ghost[p] != 0:
+            v = parity * v
+        acc += fit_weights[p] * v
+    return acc
+
+
 @wp.kernel
 def fit_values_into(
     fit_offsets: wp.array[wp.int32],
@@ -534,18 +572,9 @@ def fit_values_into(
     offset: int,
     out: wp.array[wp.float64],
 ):
-    """out[offset + q] = sum_j w0_qj f_j (times the parity for a mirror-ghost pair): the fitted
-    value at query q from a fit's rows (``warp_lsmps.viscosity.FitRows``: the near fit, its wider
-    refits and Shepard fallbacks in one CSR; METHOD.md §1.3, §1.6, §4.4), summed in the fit's
-    neighbour order (the fit's own apply sums its values in the same order)."""
+    """out[offset + q] = ``fit_row_value`` of f at query q."""
     q = wp.tid()
-    acc = wp.float64(0.0)
-    for p in range(fit_offsets[q], fit_offsets[q + 1]):
-        v = f[fit_columns[p]]
-        if fit_ghost[p] != 0:
-            v = parity * v
-        acc += fit_weights[p][0] * v
-    out[offset + q] = acc
+    out[offset + q] = fit_row_value(fit_offsets, fit_columns, fit_ghost, fit_weights, f, parity, q)
 
 
 @wp.kernel
@@ -561,13 +590,7 @@ def fit_values_into_rows(
     """``fit_values_into`` for every row c of ``fields`` in place: fields[c, offset + q] from the
     row's values at the fit's points (which must lie below ``offset``), with parity[c]."""
     c, q = wp.tid()
-    acc = wp.float64(0.0)
-    for p in range(fit_offsets[q], fit_offsets[q + 1]):
-        v = fields[c, fit_columns[p]]
-        if fit_ghost[p] != 0:
-            v = parity[c] * v
-        acc += fit_weights[p][0] * v
-    fields[c, offset + q] = acc
+    fields[c, offset + q] = fit_row_value(fit_offsets, fit_columns, fit_ghost, fit_weights, fields[c], parity[c], q)
 
 
 @wp.kernel
@@ -580,17 +603,10 @@ def fit_rows_apply(
     fields: wp.array2d[wp.float64],
     out: wp.array2d[wp.vec3d],
 ):
-    """out[c, q] = (value, d_a, d_b) of row c of ``fields`` at query q from a fit's rows (the
-    linear type-B fit of METHOD.md §1.3 with its wider refits and Shepard fallbacks, §1.6), with
-    parity[c] for a mirror-ghost pair, summed in the fit's neighbour order."""
+    """out[c, q] = ``fit_row_value_gradient`` of row c of ``fields`` at query q with parity[c]
+    (the linear type-B fit of METHOD.md §1.3 with its wider refits and Shepard fallbacks, §1.6)."""
     c, q = wp.tid()
-    acc = wp.vec3d()
-    for p in range(fit_offsets[q], fit_offsets[q + 1]):
-        v = fields[c, fit_columns[p]]
-        if fit_ghost[p] != 0:
-            v = parity[c] * v
-        acc += fit_weights[p] * v
-    out[c, q] = acc
+    out[c, q] = fit_row_value_gradient(fit_offsets, fit_columns, fit_ghost, fit_weights, fields[c], parity[c], q)
 
 
 @wp.kernel

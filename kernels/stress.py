@@ -389,24 +389,28 @@ def symmetric_eigenvalues(A: wp.mat33d):
     return wp.vec3d(a[0, 0], a[1, 1], a[2, 2])
 
 
+@wp.func
+def conformation_min(t: wp.mat33d, lam_over_mu_p: wp.float64):
+    """Smallest eigenvalue of c = I + (lambda / mu_p) tau (METHOD.md §6.2: c must stay positive
+    definite), NaN for a non-finite tau. lam_over_mu_p [1/Pa]."""
+    if not is_finite_mat33(t):
+        return wp.float64(wp.nan)
+    # symmetrise: the eigenvalue formula assumes it, and round-off in the update may break it
+    c = wp.identity(n=3, dtype=wp.float64) + lam_over_mu_p * wp.float64(0.5) * (t + wp.transpose(t))
+    e = symmetric_eigenvalues(c)
+    return wp.min(e[0], wp.min(e[1], e[2]))
+
+
 @wp.kernel
 def conformation_min_eigenvalue(
     tau: wp.array[wp.mat33d],
     lam_over_mu_p: wp.float64,
     out: wp.array[wp.float64],
 ):
-    """out_i = smallest eigenvalue of c_i = I + (lambda / mu_p) tau_i (METHOD.md §6.2: c must stay
-    positive definite). lam_over_mu_p [1/Pa]. A non-finite tau_i gives out_i = NaN, which the host
-    helper reports."""
+    """out_i = ``conformation_min`` of tau_i; a non-finite tau_i gives NaN, which the host helper
+    reports."""
     i = wp.tid()
-    t = tau[i]
-    if not is_finite_mat33(t):
-        out[i] = wp.float64(wp.nan)
-        return
-    # symmetrise: the eigenvalue formula assumes it, and round-off in the update may break it
-    c = wp.identity(n=3, dtype=wp.float64) + lam_over_mu_p * wp.float64(0.5) * (t + wp.transpose(t))
-    e = symmetric_eigenvalues(c)
-    out[i] = wp.min(e[0], wp.min(e[1], e[2]))
+    out[i] = conformation_min(tau[i], lam_over_mu_p)
 
 
 @wp.kernel
@@ -418,13 +422,7 @@ def conformation_min_reduce(
     """``conformation_min_eigenvalue`` reduced on the device: out[0] = min over the particles
     (from +inf), out[1] = -1 if any is not finite (from +inf). A minimum is the same whatever the
     order of the atomics."""
-    i = wp.tid()
-    t = tau[i]
-    e = wp.float64(wp.nan)
-    if is_finite_mat33(t):
-        c = wp.identity(n=3, dtype=wp.float64) + lam_over_mu_p * wp.float64(0.5) * (t + wp.transpose(t))
-        ev = symmetric_eigenvalues(c)
-        e = wp.min(ev[0], wp.min(ev[1], ev[2]))
+    e = conformation_min(tau[wp.tid()], lam_over_mu_p)
     if wp.isfinite(e):
         wp.atomic_min(out, 0, e)
     else:

@@ -185,16 +185,11 @@ class _WidenedFit:
         all-zero weights: a value fit that reproduces constants has sum_j |alpha_qj[0]| >= 1)."""
         nl = st.neighbors
         n = nl.n_queries
-        out = wp.empty((2, max(n, 1)), dtype=wp.float64, device=st.device)  # the sums and the pair counts: one copy back
-        if n and st.vec_type is kls.vec6:
-            wp.launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out[0]], device=st.device)
-            wp.launch(kls.row_lengths, n, inputs=[nl.offsets], outputs=[out[1]], device=st.device)
-            host = out.numpy()[:, :n]
-            leb, counts = host[0].copy(), host[1]
-        else:  # (3D fits: on the host)
-            a0 = np.abs(st.alpha.numpy()[: nl.nnz, 0])
-            counts = np.diff(nl.offsets.numpy())
-            leb = np.bincount(np.repeat(np.arange(len(counts)), counts), weights=a0, minlength=len(counts)).astype(float)
+        out = wp.zeros((2, max(n, 1)), dtype=wp.float64, device=st.device)  # the sums and the pair counts: one copy back
+        if n:
+            wp.launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
+        host = out.numpy()[:, :n]
+        leb, counts = host[0].copy(), host[1]
         leb[(counts == 0) | (leb < 0.5)] = np.inf
         return leb
 
@@ -278,7 +273,7 @@ class _WidenedFit:
         weights). Built and uploaded once per fit (issue #6: the implicit viscosity's surface
         entries are assembled from it on the device)."""
         if self._fit_rows is None or self._fit_rows[0] != nf:
-            if not self.retry.size and self.near.cloud.dim == 2:  # near fits only: built on the device, no copy back
+            if not self.retry.size:  # near fits only: built on the device, no copy back
                 self._fit_rows = (nf, self._device_fit_rows(nf))
                 return self._fit_rows[1]
             parts = []  # (row, particle, ghost, weights (k, 3))
@@ -1433,15 +1428,12 @@ class Simulation:
         return viscous_operator(stencil, nf, ns, fit_matrix=fit_matrix, mode=mode, parity=parity, re=self.re, reduced_fit=reduced), fit_matrix
 
     def _viscous_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
-        """Component c's viscous operator for the device assembly
-        (:func:`warp_lsmps.viscosity.viscous_rows`), the surface nodes' fits eliminated into its
-        surface rows (``(R, nf)``, :meth:`warp_lsmps.viscosity.ViscousRows.eliminated`), and that
-        fit's value matrix (None without surface nodes)."""
-        axi = self.axisymmetric
-        parity = PARITY[c] if axi else 1.0
-        mode = "planar" if not axi else ("scalar" if c == 1 else "vector")
-        vr = viscous_rows(stencil, nf, ns, mode=mode, parity=parity, re=self.re)
-        fit_matrix = fit.value_matrix(parity, nf) if ns else None
+        """Component c's viscous operator (:meth:`_component_viscous_rows`) with the surface nodes'
+        fits eliminated into its surface rows on the host (``(R, nf)``,
+        :meth:`warp_lsmps.viscosity.ViscousRows.eliminated`; the reference of the device
+        assembly), and that fit's value matrix (None without surface nodes)."""
+        vr = self._component_viscous_rows(stencil, c, nf, ns)
+        fit_matrix = fit.value_matrix(vr.parity, nf) if ns else None
         reduced = None
         if ns and vr.surface.reduced.nnz:
             reduced = _scale_columns(fit.value_matrix(1.0, nf), 1.0 / self._h("x")[:, 0])  # the fit of u / r

@@ -432,7 +432,7 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     Args:
         blocks: m :class:`ViscousRows` on the same neighbour lists (one per component).
         surface: the surface entries, either a :class:`DeviceSurface` (assembled on the device
-            from the fit and the surface slots, ``fill_surface_coupling``; issue #6) or, on the
+            from the fit and the stencils' surface slots, ``fill_surface_coupling``; issue #6) or, on the
             host, an m x m grid: ``surface[c][k]`` the ``(R_c, nf)`` entries of L on component k's
             particle values in component c's surface rows (``blocks[c].surface.rows``), or None
             [1/m^2]; e.g. :meth:`ViscousRows.eliminated` on the diagonal, the tangential
@@ -495,9 +495,10 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
     for c, sc in enumerate(surface.coupling):
         if sc.blocks.shape != (4, m) or sc.coef.shape != (4, m, ns, 3):
             raise ValueError(f"surface coupling of block {c}: tables of shape (4, {m}) and (4, {m}, {ns}, 3) expected; got {sc.blocks.shape}, {sc.coef.shape}")
-        part = np.concatenate([sc.blocks.astype(np.float64).ravel(), sc.parity.ravel(), sc.rhs.ravel(), sc.coef.ravel()])
-        parts.append(part), bases.append(at)
-        at += len(part)
+        if ns and nf:
+            part = np.concatenate([sc.blocks.astype(np.float64).ravel(), sc.parity.ravel(), sc.rhs.ravel(), sc.coef.ravel()])
+            parts.append(part), bases.append(at)
+            at += len(part)
     offsets = wp.zeros(n + 1, dtype=wp.int32, device=device)
     rhs = wp.zeros(n, dtype=wp.float64, device=device)
     if not (ns and nf):  # no surface slots
@@ -567,13 +568,16 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     the solve report. ``replay``: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept
     for this kind of system between steps (used on CUDA where the cycle is not). ``x0``: the
     initial guess [m/s] (default u^E; the solver passes u^E plus the previous step's viscous
-    correction). ``u_explicit``
+    correction); a device ``x0`` is the iterate itself, overwritten with u*. ``u_explicit``
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
     the device."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     on_device = isinstance(u_explicit, wp.array)
-    start = u_explicit if x0 is None else x0
-    x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
+    if isinstance(x0, wp.array):
+        x = x0  # the caller's own fresh array: no copy
+    else:
+        start = u_explicit if x0 is None else x0
+        x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
     report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
     return (x if on_device else x.numpy()), report
