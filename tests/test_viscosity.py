@@ -363,3 +363,33 @@ def test_kept_viscous_correction_cuts_iterations_not_accuracy():
     for key in ("velocity", "swirl", "pressure", "position"):
         x, y = np.asarray(a[key]), np.asarray(b[key])
         assert np.max(np.abs(x - y)) <= 1e-7 * np.max(np.abs(x)), key
+
+
+def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_system(monkeypatch):
+    """With multigrid for the implicit viscous solves (the floor nu dt / l0^2 lowered to 0 so that
+    W-B coarse, at 12.6, takes it), each system's hierarchy is built once and then refreshed with
+    the step's matrix (``Simulation._viscous_hierarchy``, a LaggedHierarchy; issue #6), and the
+    run ends in the state of a Jacobi run to the solves' tolerance: both stop at
+    ||r|| <= 1e-10 ||b|| of a well-conditioned matrix (measured 2e-12 m/s against 0.3 m/s in the
+    velocity after 3 steps; bound 1e-8 relative). The multigrid steps take fewer iterations
+    (measured 15.5 against 53.6 a step)."""
+    import warp_lsmps.viscosity as visc
+
+    runs = {}
+    for floor in (0.0, 1e9):
+        monkeypatch.setattr(visc, "VISCOUS_KEPT_AMG_MIN_DIFFUSION", floor)
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
+        iterations = 0
+        for _ in range(4):
+            sim.step()
+            iterations += sim.diagnostics().viscous_iterations
+        runs[floor] = (iterations, sim.state(), dict(sim._viscous_multigrid))
+    (mg_it, a, kept), (jac_it, b, none) = runs[0.0], runs[1e9]
+    assert set(kept) == {"coupled", 2}, kept  # the in-plane pair and the swirl
+    for system, h in kept.items():
+        assert h.builds == 1 and h.age == 3, (system, h.builds, h.age)
+    assert all(h.amg is None for h in none.values())  # above the floor: Jacobi, no hierarchy
+    assert mg_it < jac_it / 2, (mg_it, jac_it)
+    for key in ("velocity", "swirl", "pressure", "position"):
+        x, y = np.asarray(a[key]), np.asarray(b[key])
+        assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(x)), key

@@ -421,7 +421,9 @@ class LaggedHierarchy:
         self._base = self._last = None
         self.builds = 0
 
-    def _stale(self, A) -> bool:
+    def stale(self, A) -> bool:
+        """Whether :meth:`get` would build a new hierarchy for A (none kept, another shape or
+        device, too old, or the last solve's iterations grown past the test of the class doc)."""
         if self.amg is None or self.amg.shape != A.shape or self.amg.device != A.device or self.age >= self.max_age:
             return True
         if self._base is None or self._last is None:
@@ -431,7 +433,7 @@ class LaggedHierarchy:
     def get(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, **kwargs) -> AggregationAMG:
         """The hierarchy for A (arguments as :class:`AggregationAMG`'s): a new one, or the kept
         one refreshed with A."""
-        if self._stale(A):
+        if self.stale(A):
             self.amg = AggregationAMG(A, x, rows, spacing, **kwargs)
             self.age, self._base, self._last = 0, None, None
             self.builds += 1

@@ -575,6 +575,7 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
+        self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
@@ -1257,7 +1258,7 @@ class Simulation:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0)
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"))
             if device:
                 self._keep_viscous_correction("coupled", ue, u, dt)
         if not report.converged:
@@ -1490,6 +1491,11 @@ class Simulation:
             return None
         return self._replays.setdefault(system, ReplayedSolve())
 
+    def _viscous_hierarchy(self, system) -> LaggedHierarchy:
+        """The multigrid hierarchy of one implicit viscous system (``"coupled"`` or a component),
+        kept across steps as the PPE's (issue #6); dropped by :meth:`forget_kept_solvers`."""
+        return self._viscous_multigrid.setdefault(system, LaggedHierarchy())
+
     def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
         """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
         component (:meth:`_component_rows`); with the tangential stress balance the in-plane
@@ -1505,7 +1511,7 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
             on_device = isinstance(u_explicit, wp.array)
             x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0)
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c))
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
         if not report.converged:
@@ -2175,10 +2181,11 @@ class Simulation:
         return self._diag
 
     def forget_kept_solvers(self):
-        """Drop the PPE multigrid hierarchy and the implicit viscous solves' corrections kept
+        """Drop the PPE and implicit viscous multigrid hierarchies and the viscous solves' corrections kept
         across steps (the next step starts afresh), as a restart from a checkpoint does
         (:func:`warp_lsmps.checkpoint.save` calls it)."""
         self._ppe_multigrid = LaggedHierarchy()
+        self._viscous_multigrid = {}
         self._viscous_kept = {}
 
     def checkpoint(self, path: str) -> str:

@@ -49,7 +49,7 @@ import warp.sparse as wps
 
 from .kernels import integrate as ki
 from .linear_solvers import SolveReport, solve
-from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG
+from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import Role, TypeAStencil
 from .validation import PRECONDITIONERS
 
@@ -63,6 +63,7 @@ _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
 VISCOUS_AMG_MIN_DIFFUSION = 100.0  #: ... and from this nu dt / l0^2 on (W-B coarse, 11.5k particles, CPU: at 12.8 Jacobi 41 ms against 68, at 128 101 ms against 83)
+VISCOUS_KEPT_AMG_MIN_DIFFUSION = 100.0  #: the same floor for a hierarchy kept across steps (no set-up a step)
 
 
 @dataclass
@@ -544,24 +545,31 @@ def _surface_entries(blocks: list, surface: list, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
 
 
-def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, preconditioner: str = "auto") -> AggregationAMG | None:
+def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, preconditioner: str = "auto", kept: LaggedHierarchy | None = None) -> AggregationAMG | None:
     """The aggregation multigrid cycle (:mod:`warp_lsmps.multigrid`) for the stacked system
     (1 - nu dt L) u = b of :func:`viscous_system`, or None for Jacobi. ``"auto"``: multigrid from
-    AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION (below it the
-    matrix is close to the identity and Jacobi converges in a few iterations); the components'
-    unknowns are kept in separate aggregates."""
+    AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION, or
+    VISCOUS_KEPT_AMG_MIN_DIFFUSION with a ``kept`` hierarchy (below it the matrix is close to the
+    identity and Jacobi converges in a few iterations); the components' unknowns are kept in
+    separate aggregates. ``kept``: a :class:`warp_lsmps.multigrid.LaggedHierarchy` of this kind
+    of system, kept across time steps (its hierarchy refreshed with A instead of rebuilt)."""
     if preconditioner not in PRECONDITIONERS:
         raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
     st = blocks[0].stencil
     nf, m = blocks[0].nf, len(blocks)
-    if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < VISCOUS_AMG_MIN_DIFFUSION)):
+    floor = VISCOUS_AMG_MIN_DIFFUSION if kept is None else VISCOUS_KEPT_AMG_MIN_DIFFUSION
+    if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < floor)):
         return None
+    if kept is not None and not kept.stale(A):
+        return kept.get(A, None, None, st.rs)  # refreshed with A: no maps to upload
     rows = wp.array(np.tile(np.arange(nf, dtype=np.int32), m), dtype=wp.int32, device=A.device)
     block = wp.array(np.repeat(np.arange(m, dtype=np.int32), nf), dtype=wp.int32, device=A.device)
+    if kept is not None:
+        return kept.get(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None) -> tuple[np.ndarray, SolveReport]:
+def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None) -> tuple[np.ndarray, SolveReport]:
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
@@ -570,7 +578,8 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     initial guess [m/s] (default u^E; the solver passes u^E plus the previous step's viscous
     correction); a device ``x0`` is the iterate itself, overwritten with u*. ``u_explicit``
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
-    the device."""
+    the device. ``kept``: the system's :class:`warp_lsmps.multigrid.LaggedHierarchy`
+    (:func:`viscous_multigrid`), told the solve's iterations."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
     on_device = isinstance(u_explicit, wp.array)
     if isinstance(x0, wp.array):
@@ -578,6 +587,8 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     else:
         start = u_explicit if x0 is None else x0
         x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
-    amg = viscous_multigrid(blocks, A, nu_dt, preconditioner) if backend != "direct" else None
+    amg = viscous_multigrid(blocks, A, nu_dt, preconditioner, kept) if backend != "direct" else None
     report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
+    if kept is not None and amg is not None:
+        kept.record(report.iterations)
     return (x if on_device else x.numpy()), report
