@@ -16,6 +16,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import neighbors as kn
+from .launches import launch
 from .neighbors import as_vec3d
 
 __all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
@@ -197,7 +198,7 @@ def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.nd
         wp.copy(normal, as_vec3d(normals, device), dest_offset=nf, count=m)
     source = wp.empty(n, dtype=wp.int32, device=device)
     if n:
-        wp.launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
+        launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=np.arange(n, dtype=np.int32))
 
 
@@ -213,7 +214,7 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     slot = wp.zeros(n + 1, dtype=wp.int32, device=device)  # slot[i]: ghosts before point i; slot[n]: all
     ng = 0
     if n:
-        wp.launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
+        launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
         wp.utils.array_scan(flags, slot[1:], inclusive=True)
         ng = int(slot[n:].numpy()[0])
     if ng == 0:
@@ -225,6 +226,6 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     source = wp.empty(total, dtype=wp.int32, device=device)
     for dst, src in ((x, real.x), (normal, real.normal), (kind, real.kind), (source, real.source)):
         wp.copy(dst, src, count=n)
-    wp.launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)
+    launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)
     source_host = np.concatenate([np.arange(n, dtype=np.int32), source[n:].numpy()])
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=source_host)

@@ -13,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import integrate as kint
+from .launches import launch
 from .neighbors import NeighborSearch
 from .surface import polyline_distance_device
 from .walls import WallLine, _wall_arrays
@@ -57,27 +58,27 @@ def device_displacement(
     if shift and nf:
         grid = search.grid_over(x[: nf + ns])
         grad = wp.empty(nf, dtype=wp.vec3d, device=dev)
-        wp.launch(kint.shift_gradient, nf, inputs=[grid.id, x, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)
+        launch(kint.shift_gradient, nf, inputs=[grid.id, x, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)
         if len(surface) >= 2:
             plane = wp.empty(nf, dtype=wp.vec2d, device=dev)
-            wp.launch(kint.plane_points, nf, inputs=[x], outputs=[plane], device=dev)
+            launch(kint.plane_points, nf, inputs=[x], outputs=[plane], device=dev)
             dist, closest, normals = polyline_distance_device(plane, surface)
         else:  # a closed domain: every particle lies infinitely deep in the liquid
             dist = wp.full(nf, -np.inf, dtype=wp.float64, device=dev)
             closest, normals = wp.full(nf, -1, dtype=wp.int32, device=dev), wp.zeros(1, dtype=wp.vec2d, device=dev)
-        wp.launch(
+        launch(
             kint.shift_displacement, nf,
             inputs=[grad, u0, u1, wp.float64(dt), wp.float64(shift_coeff), wp.float64(shift_d_min), dist, closest, normals, wp.float64(re), wp.float64(shift_cap)],
             outputs=[shift_dr], device=dev,
         )  # fmt: skip
     dr = wp.empty(nf, dtype=wp.vec2d, device=dev)
     moved = wp.empty(nf, dtype=wp.vec2d, device=dev)
-    wp.launch(kint.advected_points, nf, inputs=[x, u0, u1, wp.float64(dt if moving else 0.0), shift_dr], outputs=[dr, moved], device=dev)
+    launch(kint.advected_points, nf, inputs=[x, u0, u1, wp.float64(dt if moving else 0.0), shift_dr], outputs=[dr, moved], device=dev)
     if len(surface_moved) >= 2 and nf:
         dist, closest, normals = polyline_distance_device(moved, surface_moved)
-        wp.launch(kint.surface_clearance_push, nf, inputs=[dist, closest, normals, wp.float64(surface_clearance)], outputs=[dr], device=dev)
+        launch(kint.surface_clearance_push, nf, inputs=[dist, closest, normals, wp.float64(surface_clearance)], outputs=[dr], device=dev)
     dr3 = wp.empty(nf, dtype=wp.vec3d, device=dev)
-    wp.launch(
+    launch(
         kint.wall_clearance_apply, nf,
         inputs=[x, *_walls(walls, dev), wp.float64(wall_clearance), wp.float64(axis_clearance)],
         outputs=[dr, dr3], device=dev,

@@ -46,6 +46,7 @@ import warp as wp
 
 from .device import resolve_device
 from .kernels import neighbors as kn
+from .launches import launch
 from .neighbors import hash_grid_dims
 
 __all__ = ["HoleSearch"]
@@ -138,10 +139,10 @@ class HoleSearch:
         """The cells (ix, iy) of width ``c`` within one cell of a point, each once."""
         n, dev = x.shape[0], self.device
         owned = wp.zeros(9 * n + 1, dtype=wp.int32, device=dev)
-        wp.launch(kn.claim_probe_cells, n, inputs=[cell_grid.id, x, wp.float64(c), owned], device=dev)
+        launch(kn.claim_probe_cells, n, inputs=[cell_grid.id, x, wp.float64(c), owned], device=dev)
         offsets, n_cells = self._compact(owned)
         cells = wp.empty(n_cells, dtype=wp.vec2i, device=dev)
-        wp.launch(kn.fill_probe_cells, n, inputs=[x, wp.float64(c), owned, offsets, cells], device=dev)
+        launch(kn.fill_probe_cells, n, inputs=[x, wp.float64(c), owned, offsets, cells], device=dev)
         return cells
 
     def _hole_probes(self, grid, cell_grid, x, cells, radius: float) -> tuple[wp.array, wp.array]:
@@ -157,13 +158,13 @@ class HoleSearch:
         flags = wp.zeros(n_probes + 1, dtype=wp.int32, device=dev)
         b = PROBES_PER_RADIUS  # blocks of b x b probes, one radius wide: one query each
         n_blocks = cells.shape[0] * (m // b) ** 2
-        wp.launch(kn.flag_hole_probes, n_blocks, inputs=[grid.id, x, cells, m, b, h, tau, flags], device=dev)
+        launch(kn.flag_hole_probes, n_blocks, inputs=[grid.id, x, cells, m, b, h, tau, flags], device=dev)
         offsets, n_holes = self._compact(flags)
         hole_x = wp.empty(n_holes, dtype=wp.vec3d, device=dev)
         hole_d = wp.empty(n_holes, dtype=wp.float64, device=dev)
         near, cap = wp.float64(NEAR_RADII * radius), wp.float64(CELL_RADII * radius)
         inputs = [grid.id, cell_grid.id, x, cells, m, h, near, cap, flags, offsets, hole_x, hole_d]
-        wp.launch(kn.fill_hole_probes, n_probes, inputs=inputs, device=dev)
+        launch(kn.fill_hole_probes, n_probes, inputs=inputs, device=dev)
         return hole_x, hole_d
 
     def _hole_centres(self, grid, cell_grid, x, hole_x, hole_d, radius: float, extent) -> tuple[np.ndarray, np.ndarray]:
@@ -174,10 +175,10 @@ class HoleSearch:
         probe_grid = self._grid("probes", extent, 1.5 * h, hole_x)  # the 8 lattice neighbours (h sqrt 2), not 2 h
         is_max = wp.zeros(n_holes, dtype=wp.int32, device=dev)
         inputs = [probe_grid.id, hole_x, hole_d, wp.float64(h), is_max]
-        wp.launch(kn.mark_clearance_maxima, n_holes, inputs=inputs, device=dev)
+        launch(kn.mark_clearance_maxima, n_holes, inputs=inputs, device=dev)
         centre = wp.zeros(n_holes, dtype=wp.vec3d, device=dev)
         r = wp.zeros(n_holes, dtype=wp.float64, device=dev)
         polish = [wp.float64(POLISH_REACH * h), wp.float64(radius), wp.float64(CELL_RADII * radius)]
         inputs = [grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r]
-        wp.launch(kn.polish_hole_centres, n_holes, inputs=inputs, device=dev)
+        launch(kn.polish_hole_centres, n_holes, inputs=inputs, device=dev)
         return centre.numpy()[:, :2], r.numpy()

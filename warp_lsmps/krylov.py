@@ -28,6 +28,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import krylov as kk
+from .launches import launch
 from .linear_solvers import SellMatrix
 
 __all__ = ["FusedBiCGSTAB", "GRID"]
@@ -61,27 +62,27 @@ class FusedBiCGSTAB:
         self._dinv = dinv if dinv is not None else vec()  # a placeholder the kernels do not read
 
     def _reduce(self, products: int):
-        wp.launch(kk.reduce_partials, (kk.REDUCE_WIDTH, products), inputs=[self.partial, self.G, products], outputs=[self.folded], device=self.device)
+        launch(kk.reduce_partials, (kk.REDUCE_WIDTH, products), inputs=[self.partial, self.G, products], outputs=[self.folded], device=self.device)
 
     def _iteration(self, x: wp.array, atol_sq: float, maxiter: int):
         A, n, G, dev = self.A, self.n, self.G, self.device
         sell = [A.slice_offsets, A.columns, A.values]
         jac = 1 if self.M is None else 0
-        wp.launch(kk.direction, G, inputs=[self.r, self.v, self._dinv, self.sc, n, G, jac], outputs=[self.p, self.y], device=dev)
+        launch(kk.direction, G, inputs=[self.r, self.v, self._dinv, self.sc, n, G, jac], outputs=[self.p, self.y], device=dev)
         if self.M is not None:
             self.M.apply(self.p, self.y)
-        wp.launch(kk.product_dot, G, inputs=[*sell, self.y, self.r0, n, G], outputs=[self.v, self.partial], device=dev)
+        launch(kk.product_dot, G, inputs=[*sell, self.y, self.r0, n, G], outputs=[self.v, self.partial], device=dev)
         self._reduce(1)
-        wp.launch(kk.alpha_scalar, 1, inputs=[self.folded], outputs=[self.sc], device=dev)
-        wp.launch(kk.half_step, G, inputs=[self.r, self.v, self._dinv, self.sc, n, G, jac], outputs=[self.s, self.z], device=dev)
+        launch(kk.alpha_scalar, 1, inputs=[self.folded], outputs=[self.sc], device=dev)
+        launch(kk.half_step, G, inputs=[self.r, self.v, self._dinv, self.sc, n, G, jac], outputs=[self.s, self.z], device=dev)
         if self.M is not None:
             self.M.apply(self.s, self.z)
-        wp.launch(kk.product_dots, G, inputs=[*sell, self.z, self.s, n, G], outputs=[self.t, self.partial], device=dev)
+        launch(kk.product_dots, G, inputs=[*sell, self.z, self.s, n, G], outputs=[self.t, self.partial], device=dev)
         self._reduce(2)
-        wp.launch(kk.omega_scalar, 1, inputs=[self.folded], outputs=[self.sc], device=dev)
-        wp.launch(kk.update, G, inputs=[self.y, self.z, self.s, self.t, self.r0, self.sc, n, G], outputs=[x, self.r, self.partial], device=dev)
+        launch(kk.omega_scalar, 1, inputs=[self.folded], outputs=[self.sc], device=dev)
+        launch(kk.update, G, inputs=[self.y, self.z, self.s, self.t, self.r0, self.sc, n, G], outputs=[x, self.r, self.partial], device=dev)
         self._reduce(2)
-        wp.launch(kk.end_scalars, 1, inputs=[self.folded, wp.float64(atol_sq), int(maxiter)], outputs=[self.sc, self.condition], device=dev)
+        launch(kk.end_scalars, 1, inputs=[self.folded, wp.float64(atol_sq), int(maxiter)], outputs=[self.sc, self.condition], device=dev)
 
     def solve(self, b: wp.array, x: wp.array, *, atol: float, maxiter: int) -> tuple[int, float]:
         """Iterate from ``x`` (in place) until ||b - A x|| <= atol by the recursive residual, or
@@ -94,9 +95,9 @@ class FusedBiCGSTAB:
             return 0, 0.0
         A = self.A
         atol_sq = float(atol) ** 2
-        wp.launch(kk.start, G, inputs=[A.slice_offsets, A.columns, A.values, b, x, n, G], outputs=[self.r, self.r0, self.p, self.v, self.partial], device=dev)
+        launch(kk.start, G, inputs=[A.slice_offsets, A.columns, A.values, b, x, n, G], outputs=[self.r, self.r0, self.p, self.v, self.partial], device=dev)
         self._reduce(1)
-        wp.launch(kk.start_scalars, 1, inputs=[self.folded, wp.float64(atol_sq), int(maxiter)], outputs=[self.sc, self.condition], device=dev)
+        launch(kk.start_scalars, 1, inputs=[self.folded, wp.float64(atol_sq), int(maxiter)], outputs=[self.sc, self.condition], device=dev)
 
         def body():
             self._iteration(x, atol_sq, maxiter)

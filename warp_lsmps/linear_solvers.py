@@ -21,6 +21,7 @@ import warp.sparse as wps
 
 from .kernels import krylov as kk
 from .kernels import multigrid as km
+from .launches import launch
 
 __all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedSolve"]
 
@@ -56,7 +57,7 @@ def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
     ~0.4 ms of Python a call, paid again at every capture of the Krylov loop)."""
 
     def matvec(x, y, z, alpha, beta):
-        wp.launch(km.csr_matvec_combine, A.nrow, inputs=[A.offsets, A.columns, A.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=A.device)
+        launch(km.csr_matvec_combine, A.nrow, inputs=[A.offsets, A.columns, A.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=A.device)
 
     return wpl.LinearOperator(A.shape, wp.float64, A.device, matvec)
 
@@ -83,7 +84,7 @@ class SellMatrix:
         width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
         self.slice_offsets = reuse.slice_offsets if fits else wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
         if n_slices:
-            wp.launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
+            launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
             wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
         self.padded_entries = int(self.slice_offsets[n_slices:].numpy()[0])  #: stored slots, padding included
         self.reused = bool(fits and reuse.columns.shape[0] >= max(self.padded_entries, 1))
@@ -94,11 +95,11 @@ class SellMatrix:
             self.columns = wp.empty(capacity, dtype=wp.int32, device=dev)
             self.values = wp.empty(capacity, dtype=wp.float64, device=dev)
         if n:
-            wp.launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, self.slice_offsets], outputs=[self.columns, self.values], device=dev)
+            launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, self.slice_offsets], outputs=[self.columns, self.values], device=dev)
 
     def matvec(self, x, y, z, alpha, beta):
         """z = alpha A x + beta y (z may be y, not x)."""
-        wp.launch(km.sell_matvec_combine, self.nrow, inputs=[self.slice_offsets, self.columns, self.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
+        launch(km.sell_matvec_combine, self.nrow, inputs=[self.slice_offsets, self.columns, self.values, x, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
 
     def operator(self) -> wpl.LinearOperator:
         """As the ``A`` (or ``M``) of ``warp.optim.linear``."""
@@ -125,7 +126,7 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
     if preconditioner is None:
         dinv = wp.empty(A.nrow, dtype=wp.float64, device=A.device)
         if A.nrow:
-            wp.launch(kk.jacobi_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[dinv], device=A.device)
+            launch(kk.jacobi_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[dinv], device=A.device)
     solver = FusedBiCGSTAB(sell, dinv=dinv, M=preconditioner)
     r = wp.empty_like(b)
     total = 0
@@ -202,7 +203,7 @@ class ReplayedSolve:
             self._sell = self._own
             if not self._own.reused:
                 self._graph = None
-            wp.launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
+            launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
             key = (n, float(tol), int(maxiter), None, 0)
         else:  # the hierarchy's finest SELL copy, refreshed with A by its holder
             self._sell = M.fine_sell
@@ -257,7 +258,7 @@ class ReplayedSolve:
     @staticmethod
     def _scaled(src: wp.array, c: float, dst: wp.array):
         """dst = c src (``kernels/multigrid.py::combine`` with beta = 0; c a power of two: exact)."""
-        wp.launch(km.combine, src.shape[0], inputs=[src, src, wp.float64(c), wp.float64(0.0)], outputs=[dst], device=src.device)
+        launch(km.combine, src.shape[0], inputs=[src, src, wp.float64(c), wp.float64(0.0)], outputs=[dst], device=src.device)
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:

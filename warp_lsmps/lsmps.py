@@ -21,6 +21,7 @@ import warp as wp
 from .cloud import GEOMETRIES, PointKind, make_cloud
 from .device import resolve_device
 from .kernels import lsmps as kls
+from .launches import launch
 from .neighbors import NeighborSearch
 from .stencil import Role, TypeAStencil, TypeBStencil, derivative_names, fallback_counts
 from .validation import is_real
@@ -214,11 +215,11 @@ class Operators:
     def _laplacian_of(self, D: wp.array) -> np.ndarray:
         out = wp.empty(self.n, dtype=wp.float64, device=self.device)
         if self.geometry == "planar":
-            wp.launch(kls.planar_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
+            launch(kls.planar_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
         elif self.geometry == "3d":
-            wp.launch(kls.volume_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
+            launch(kls.volume_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
         else:
-            wp.launch(kls.axisymmetric_laplacian, self.n, inputs=[D, self.cloud.x], outputs=[out], device=self.device)
+            launch(kls.axisymmetric_laplacian, self.n, inputs=[D, self.cloud.x], outputs=[out], device=self.device)
         return out.numpy()
 
     def _reduced(self, u_c: np.ndarray) -> wp.array:
@@ -240,7 +241,7 @@ class Operators:
         D_uz = self._value.apply(u[:, 2], parity=_AXIS_PARITY[2])
         out = wp.empty(self.n, dtype=wp.float64, device=self.device)
         urw = wp.array(ur, dtype=wp.float64, device=self.device)
-        wp.launch(
+        launch(
             kls.axisymmetric_divergence,
             self.n,
             inputs=[D_ur, self._reduced(ur), D_uz, self.cloud.x, urw, wp.float64(self.re)],
@@ -264,7 +265,7 @@ class Operators:
                 D_u = self._value.apply(u[:, c], parity=_AXIS_PARITY[c])
                 res = wp.empty(self.n, dtype=wp.float64, device=self.device)
                 uw = wp.array(u[:, c], dtype=wp.float64, device=self.device)
-                wp.launch(
+                launch(
                     kls.axisymmetric_vector_laplacian,
                     self.n,
                     inputs=[D_u, self._reduced(u[:, c]), self.cloud.x, uw, wp.float64(self.re)],

@@ -39,6 +39,7 @@ import warp.optim.linear as wpl
 import warp.sparse as wps
 
 from .kernels import multigrid as km
+from .launches import launch
 from .linear_solvers import SellMatrix, scipy_view
 
 __all__ = ["AggregationAMG", "LaggedHierarchy", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
@@ -95,7 +96,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     if n <= coarsest:
         return []
     box = wp.array(np.array([np.inf] * 3 + [-np.inf] * 3), dtype=wp.float64, device=dev)
-    wp.launch(km.bounding_box, n, inputs=[x, rows], outputs=[box], device=dev)
+    launch(km.bounding_box, n, inputs=[x, rows], outputs=[box], device=dev)
     lo, hi = np.split(box.numpy(), 2)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise FloatingPointError("aggregation_maps: non-finite point positions")
@@ -106,7 +107,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
             break
         h *= 2.0
     cell = wp.empty(n, dtype=wp.vec3i, device=dev)
-    wp.launch(km.bin_points, n, inputs=[x, rows, wp.vec3d(*lo), wp.float64(1.0 / h)], outputs=[cell], device=dev)
+    launch(km.bin_points, n, inputs=[x, rows, wp.vec3d(*lo), wp.float64(1.0 / h)], outputs=[cell], device=dev)
     if block is None:
         block, n_blocks = wp.zeros(n, dtype=wp.int32, device=dev), 1
     else:
@@ -117,12 +118,12 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     while n > coarsest and len(maps) < max_levels:
         if maps:  # the cells of this level are the previous level's halved
             halved = wp.empty(n, dtype=wp.vec3i, device=dev)
-            wp.launch(km.halve_cells, n, inputs=[cell], outputs=[halved], device=dev)
+            launch(km.halve_cells, n, inputs=[cell], outputs=[halved], device=dev)
             cell, dims = halved, (dims + 1) // 2
         total = int(np.prod(dims)) * n_blocks
         key = wp.empty(n, dtype=wp.int32, device=dev)
         occupied = wp.zeros(total, dtype=wp.int32, device=dev)
-        wp.launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
+        launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
         first = wp.empty(total, dtype=wp.int32, device=dev)
         wp.utils.array_scan(occupied, first, inclusive=True)
         nc = int(first[total - 1 : total].numpy()[0])  # the one host sync of the level
@@ -131,7 +132,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         agg = wp.empty(n, dtype=wp.int32, device=dev)
         coarse_cell = wp.empty(nc, dtype=wp.vec3i, device=dev)
         coarse_block = wp.empty(nc, dtype=wp.int32, device=dev)
-        wp.launch(km.assign_aggregates, n, inputs=[key, first, cell, block], outputs=[agg, coarse_cell, coarse_block], device=dev)
+        launch(km.assign_aggregates, n, inputs=[key, first, cell, block], outputs=[agg, coarse_cell, coarse_block], device=dev)
         maps.append((agg, nc))
         cell, block, n = coarse_cell, coarse_block, nc
     return maps
@@ -146,7 +147,7 @@ def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
     rows = A.uncompress_rows()[:nnz]
     r_c = wp.empty(nnz, dtype=wp.int32, device=dev)
     c_c = wp.empty(nnz, dtype=wp.int32, device=dev)
-    wp.launch(km.coarse_entries, nnz, inputs=[rows, A.columns, agg], outputs=[r_c, c_c], device=dev)
+    launch(km.coarse_entries, nnz, inputs=[rows, A.columns, agg], outputs=[r_c, c_c], device=dev)
     Ac = wps.bsr_zeros(nc, nc, wp.float64, device=dev)
     wps.bsr_set_from_triplets(Ac, r_c, c_c, A.values[:nnz], prune_numerical_zeros=False)
     return Ac, aggregate_members(agg, nc)
@@ -167,10 +168,10 @@ def aggregate_members(agg: wp.array, nc: int) -> Members:
     keys = wp.empty(2 * n, dtype=wp.int32, device=dev)  # radix_sort_pairs works in arrays of 2 n
     members = wp.empty(2 * n, dtype=wp.int32, device=dev)
     wp.copy(keys, agg, count=n)
-    wp.launch(km.index_range, n, outputs=[members], device=dev)
+    launch(km.index_range, n, outputs=[members], device=dev)
     wp.utils.radix_sort_pairs(keys, members, n)
     offsets = wp.empty(nc + 1, dtype=wp.int32, device=dev)
-    wp.launch(km.aggregate_starts, n, inputs=[keys[:n], nc], outputs=[offsets], device=dev)
+    launch(km.aggregate_starts, n, inputs=[keys[:n], nc], outputs=[offsets], device=dev)
     return Members(offsets, members[:n])
 
 
@@ -192,7 +193,7 @@ def _inverse_diagonal(mat, host: bool):
         d = mat.diagonal()
         return np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
     out = wp.empty(mat.nrow, dtype=wp.float64, device=mat.device)
-    wp.launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[out], device=mat.device)
+    launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[out], device=mat.device)
     return out
 
 
@@ -279,7 +280,7 @@ class AggregationAMG:
             return True
         L.A = A
         L.sell = SellMatrix(A, reuse=L.sell)
-        wp.launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[L.dinv], device=self.device)
+        launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[L.dinv], device=self.device)
         if not L.sell.reused:
             self.layout += 1
         return L.sell.reused
@@ -339,7 +340,7 @@ class AggregationAMG:
 
     def _sweep(self, L: _Level, r: wp.array, x: wp.array, x_out: wp.array):
         S = L.sell
-        wp.launch(km.sell_jacobi_sweep, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, L.dinv, r, x, wp.float64(JACOBI_WEIGHT)], outputs=[x_out], device=self.device)
+        launch(km.sell_jacobi_sweep, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, L.dinv, r, x, wp.float64(JACOBI_WEIGHT)], outputs=[x_out], device=self.device)
 
     def _cycle_warp(self, k: int, r: wp.array, out: wp.array):
         """out = the V-cycle of level k applied to r. One launch per damped-Jacobi sweep (on the level's
@@ -347,13 +348,13 @@ class AggregationAMG:
         between ``out`` and the level's spare vector so that the last sweep writes ``out``."""
         L, dev = self.levels[k], self.device
         if L.dense is not None:
-            wp.launch(km.dense_matvec, L.A.nrow, inputs=[L.dense, r], outputs=[out], device=dev)
+            launch(km.dense_matvec, L.A.nrow, inputs=[L.dense, r], outputs=[out], device=dev)
             return
         pre = 4 * SWEEPS - 1 if L.R is None else SWEEPS - 1
         post = 0 if L.R is None else SWEEPS
         buf = (out, L.t)
         cur = (pre + post) % 2  # the buffer the first sweep starts from, so that the last lands in out
-        wp.launch(km.jacobi_start, L.A.nrow, inputs=[r, L.dinv, wp.float64(JACOBI_WEIGHT)], outputs=[buf[cur]], device=dev)
+        launch(km.jacobi_start, L.A.nrow, inputs=[r, L.dinv, wp.float64(JACOBI_WEIGHT)], outputs=[buf[cur]], device=dev)
         for _ in range(pre):
             self._sweep(L, r, buf[cur], buf[1 - cur])
             cur = 1 - cur
@@ -361,10 +362,10 @@ class AggregationAMG:
             return
         A, S, C = L.A, L.sell, self.levels[k + 1]
         t = buf[1 - cur]  # the free buffer holds the residual until the restriction has read it
-        wp.launch(km.sell_residual, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, r, buf[cur]], outputs=[t], device=dev)
-        wp.launch(km.csr_gather_sum, C.A.nrow, inputs=[L.R.offsets, L.R.columns, t], outputs=[C.r], device=dev)
+        launch(km.sell_residual, S.nrow, inputs=[S.slice_offsets, S.columns, S.values, r, buf[cur]], outputs=[t], device=dev)
+        launch(km.csr_gather_sum, C.A.nrow, inputs=[L.R.offsets, L.R.columns, t], outputs=[C.r], device=dev)
         self._cycle_warp(k + 1, C.r, C.x)
-        wp.launch(km.prolong_add, A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[buf[cur]], device=dev)
+        launch(km.prolong_add, A.nrow, inputs=[C.x, L.agg, wp.float64(OVER_CORRECTION)], outputs=[buf[cur]], device=dev)
         for _ in range(post):
             self._sweep(L, r, buf[cur], buf[1 - cur])
             cur = 1 - cur
@@ -380,7 +381,7 @@ class AggregationAMG:
             self._cycle_warp(0, x, z)
             return
         self._cycle_warp(0, x, self._out)
-        wp.launch(km.combine, z.shape[0], inputs=[self._out, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
+        launch(km.combine, z.shape[0], inputs=[self._out, y, wp.float64(alpha), wp.float64(beta)], outputs=[z], device=self.device)
 
     def _matvec_host(self, x, y, z, alpha, beta):
         out = float(alpha) * self.apply_host(x.numpy())

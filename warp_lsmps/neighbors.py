@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
+from .launches import launch
 
 __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs", "grid_queries"]
 
@@ -68,7 +69,7 @@ class NeighborList:
         if n <= 0:
             return 0
         out = wp.zeros(1, dtype=wp.int32, device=self.offsets.device)
-        wp.launch(kn.max_count, n, inputs=[self.offsets], outputs=[out], device=self.offsets.device)
+        launch(kn.max_count, n, inputs=[self.offsets], outputs=[out], device=self.offsets.device)
         return int(out.numpy()[0])
 
     def to_lists(self) -> list[np.ndarray]:
@@ -104,7 +105,7 @@ class NeighborSearch:
         reduced on the device into one array: one download for all sets (issue #6)."""
         bounds = wp.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
         for points in point_sets:
-            wp.launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
+            launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
         b = bounds.numpy()
         return b[:3], b[3:]
 
@@ -159,29 +160,29 @@ class NeighborSearch:
         if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
             _, origin, s_x, grid = kept
             d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
-            wp.launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
+            launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
         else:
             lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
                 raise ValueError("point coordinates must be finite")
             origin = wp.vec3d(*(lo - self.re))
             s_x = wp.empty(n_src, dtype=wp.vec3d, device=self.device)
-            wp.launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
+            launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
             if exclude_self:
                 d_x = s_x
             else:
                 d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
-                wp.launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
+                launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
             grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
             grid.build(s_x, self.re)
             self._kept = (sources, origin, s_x, grid)  # holding sources keeps its identity its own
         re = wp.float64(self.re)
         counts = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
-        wp.launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
+        launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
         wp.utils.array_scan(counts, offsets, inclusive=False)
         nnz = int(offsets[n_q : n_q + 1].numpy()[0])
         indices = wp.empty(max(nnz, 1), dtype=wp.int32, device=self.device)
-        wp.launch(
+        launch(
             kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), offsets, indices], device=self.device
         )
         return NeighborList(offsets, indices, nnz)
@@ -211,7 +212,7 @@ def as_vec3d(x: np.ndarray, device) -> wp.array:
         return wp.array(x, dtype=wp.vec3d, device=device)
     out = wp.empty(len(x), dtype=wp.vec3d, device=device)
     if len(x):
-        wp.launch(kn.pad_to_vec3, len(x), inputs=[wp.array(x, dtype=wp.vec2d, device=device)], outputs=[out], device=device)
+        launch(kn.pad_to_vec3, len(x), inputs=[wp.array(x, dtype=wp.vec2d, device=device)], outputs=[out], device=device)
     return out
 
 
@@ -250,7 +251,7 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     dev = nl.offsets.device
     flags = wp.empty(n, dtype=wp.int32, device=dev)
     count = wp.zeros(1, dtype=wp.int32, device=dev)
-    wp.launch(kn.later_of_close_pairs, n, inputs=[nl.offsets, nl.indices], outputs=[flags, count], device=dev)
+    launch(kn.later_of_close_pairs, n, inputs=[nl.offsets, nl.indices], outputs=[flags, count], device=dev)
     if int(count.numpy()[0]) == 0:
         return np.zeros(0, dtype=np.int64)
     return np.flatnonzero(flags.numpy()).astype(np.int64)

@@ -44,6 +44,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import particle_surface as kps
+from .launches import launch
 from .neighbors import NeighborList
 
 __all__ = ["BETA", "ALPHA", "DENSITY_RE", "SurfaceParticles", "detect_surface", "lattice_number_density_3d"]
@@ -95,7 +96,7 @@ def detect_surface(points: wp.array, neighbors: NeighborList, l0: float, *, beta
     density = wp.empty(n, dtype=wp.float64, device=dev)
     offset = wp.empty(n, dtype=wp.vec3d, device=dev)
     re = wp.float64(DENSITY_RE * l0)
-    wp.launch(kps.number_density_offset, n, inputs=[points, neighbors.offsets, neighbors.indices, re], outputs=[density, offset], device=dev)
+    launch(kps.number_density_offset, n, inputs=[points, neighbors.offsets, neighbors.indices, re], outputs=[density, offset], device=dev)
     ratio = density.numpy() / lattice_number_density_3d()
     m = offset.numpy()
     size = np.linalg.norm(m, axis=1)

@@ -13,6 +13,7 @@ import warp.sparse as wps
 from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
+from .launches import launch
 from .linear_solvers import SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import TypeAStencil
@@ -63,9 +64,9 @@ class PressureSystem:
             self.row_point = wp.empty(n, dtype=wp.int32, device=self.device)
             self.unknown_index = wp.empty(cloud.n_real, dtype=wp.int32, device=self.device)
             if n:
-                wp.launch(kn.prefix_index, n, inputs=[n], outputs=[self.row_point], device=self.device)
+                launch(kn.prefix_index, n, inputs=[n], outputs=[self.row_point], device=self.device)
             if cloud.n_real:
-                wp.launch(kn.prefix_index, cloud.n_real, inputs=[n], outputs=[self.unknown_index], device=self.device)
+                launch(kn.prefix_index, cloud.n_real, inputs=[n], outputs=[self.unknown_index], device=self.device)
             largest = stencil.neighbors.max_count(n)
         else:
             unknown = np.asarray(unknown, dtype=bool)
@@ -101,7 +102,7 @@ class PressureSystem:
         n = self.n_unknowns
         A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
         overflow = wp.zeros(1, dtype=wp.int32, device=self.device)
-        wp.launch(
+        launch(
             self._assemble_kernel,
             n,
             inputs=[*self._inputs(), self.capacity],
@@ -122,7 +123,7 @@ class PressureSystem:
         """Number of rows whose diagonal is not negative (METHOD.md §1.7), counted on the device."""
         out = wp.zeros(1, dtype=wp.int32, device=self.device)
         if self.n_unknowns:
-            wp.launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[out], device=self.device)
+            launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[out], device=self.device)
         return int(out.numpy()[0])
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple["np.ndarray | wp.array", SolveReport]:
@@ -149,11 +150,11 @@ class PressureSystem:
         dw = self._device_field(dirichlet, n_real, "dirichlet", copy=True)  # becomes P: the caller's array stays
         gw = self._device_field(neumann, n_real, "neumann")
         sw = self._device_field(source_term, self.n_unknowns, "source_term")
-        wp.launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
+        launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
         if initial is not None:
             start = self._device_field(initial, n_real, "initial")
             self.solution = wp.empty(self.n_unknowns, dtype=wp.float64, device=self.device)
-            wp.launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
+            launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
             if self.multigrid is not None:
@@ -164,7 +165,7 @@ class PressureSystem:
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
         if self.multigrid is not None and amg is not None:
             self.multigrid.record(report.iterations)
-        wp.launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
+        launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return (dw.numpy() if host else dw), report
 

@@ -28,6 +28,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import stress as ks
+from .launches import launch
 
 __all__ = [
     "Newtonian",
@@ -247,12 +248,12 @@ class OldroydB:
         scale = wp.float64(self.lam / self.mu_p)
         if not per_particle and len(tau):  # reduced on the device: two numbers to the host (issue #6)
             red = wp.full(2, np.inf, dtype=wp.float64, device=tau.device)
-            wp.launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
+            launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
             m, flag = red.numpy()
             if flag == np.inf:
                 return float(m)
         out = wp.empty(len(tau), dtype=wp.float64, device=tau.device)
-        wp.launch(ks.conformation_min_eigenvalue, len(tau), inputs=[tau, scale], outputs=[out], device=tau.device)
+        launch(ks.conformation_min_eigenvalue, len(tau), inputs=[tau, scale], outputs=[out], device=tau.device)
         e = out.numpy()
         bad = np.flatnonzero(~np.isfinite(e))
         if bad.size:
@@ -360,7 +361,7 @@ class LogConformation:
         _require_mat33(tau=tau)
         out = wp.empty_like(tau)
         bad = wp.zeros(1, dtype=wp.int32, device=tau.device)
-        wp.launch(ks.stress_to_log_conformation, len(tau), inputs=[tau, wp.float64(self.model.lam / self.model.mu_p)], outputs=[out, bad], device=tau.device)
+        launch(ks.stress_to_log_conformation, len(tau), inputs=[tau, wp.float64(self.model.lam / self.model.mu_p)], outputs=[out, bad], device=tau.device)
         n = int(bad.numpy()[0])
         if n:
             raise FloatingPointError(f"log-conformation: c = I + (lam / mu_p) tau is not positive definite (or tau not finite) at {n} of {len(tau)} particles")
@@ -447,7 +448,7 @@ def _checked_launch(kernel, like: wp.array, inputs: list, out, nonfinite, what: 
     counter a fresh one is checked at once (:func:`raise_if_nonfinite`, message ``what``)."""
     out = wp.empty_like(like) if out is None else out
     counter = wp.zeros(1, dtype=wp.int32, device=like.device) if nonfinite is None else nonfinite
-    wp.launch(kernel, len(like), inputs=inputs, outputs=[out, counter], device=like.device)
+    launch(kernel, len(like), inputs=inputs, outputs=[out, counter], device=like.device)
     if nonfinite is None:
         raise_if_nonfinite(counter, what)
     return out

@@ -29,29 +29,50 @@ import scipy.sparse as sp
 import warp as wp
 from scipy.spatial import cKDTree
 
-from .case import CASE_DISPLACEMENTS, CaseSetup
 from .buffers import BufferPool, constant
+from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
+from .displacement import device_displacement
 from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
-from .linear_solvers import ReplayedSolve
-from .multigrid import LaggedHierarchy
 from .kernels import integrate as ki
-from .kernels import pressure as kp
 from .kernels import lsmps as kls
 from .kernels import multigrid as kmg
+from .kernels import pressure as kp
 from .kernels import stress as kst
+from .launches import launch
+from .linear_solvers import ReplayedSolve
+from .multigrid import LaggedHierarchy
 from .neighbors import NeighborSearch, close_pair_drops, empty_discs, grid_queries
 from .phases import PhaseClock
-from .displacement import device_displacement
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .state import ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
-from .surface import NodeTag, contact_on_extrapolation, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, keep_inside, redistribute, remesh, signed_distance
+from .surface import (
+    NodeTag,
+    contact_on_extrapolation,
+    correct_volume,
+    curvature_normal,
+    enclosed_volume,
+    filter_zigzag,
+    keep_inside,
+    redistribute,
+    remesh,
+    signed_distance,
+)
 from .validation import check_case, check_simulation_options
-from .viscosity import DeviceSurface, FitRows, SurfaceCoupling, coupled_viscous_solve, implicit_viscous_solve, solve_viscous_rows, viscous_operator, viscous_rows
+from .viscosity import (
+    DeviceSurface,
+    FitRows,
+    SurfaceCoupling,
+    coupled_viscous_solve,
+    implicit_viscous_solve,
+    solve_viscous_rows,
+    viscous_operator,
+    viscous_rows,
+)
 from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
@@ -187,7 +208,7 @@ class _WidenedFit:
         n = nl.n_queries
         out = wp.zeros((2, max(n, 1)), dtype=wp.float64, device=st.device)  # the sums and the pair counts: one copy back
         if n:
-            wp.launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
+            launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
         host = out.numpy()[:, :n]
         leb, counts = host[0].copy(), host[1]
         leb[(counts == 0) | (leb < 0.5)] = np.inf
@@ -332,9 +353,9 @@ class _WidenedFit:
         weights = wp.empty(size, dtype=wp.vec3d, device=dev)
         if self.n:
             counts = wp.empty(self.n, dtype=wp.int32, device=dev)
-            wp.launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
+            launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
             wp.utils.array_scan(counts, offsets[1:], inclusive=True)
-            wp.launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
+            launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
         return FitRows(offsets, ints[:size], ints[size:], weights, None if self.n else 0)
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
@@ -345,7 +366,7 @@ class _WidenedFit:
         ``out[offset:offset + n]`` must not overlap."""
         fr = self.fit_rows(self._sources)
         if self.n:
-            wp.launch(kls.fit_values_into, self.n, inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, f, wp.float64(parity), int(offset)], outputs=[out], device=f.device)
+            launch(kls.fit_values_into, self.n, inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, f, wp.float64(parity), int(offset)], outputs=[out], device=f.device)
 
     def apply_rows(self, fields: wp.array, parities) -> np.ndarray:
         """[phi, d_a phi, d_b phi] at the query points of every row c of ``fields`` (an
@@ -356,7 +377,7 @@ class _WidenedFit:
         m = fields.shape[0]
         out = wp.empty((m, self.n), dtype=wp.vec3d, device=fields.device)
         if self.n and m:
-            wp.launch(kls.fit_rows_apply, (m, self.n), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant([float(p) for p in parities], wp.float64, fields.device), fields], outputs=[out], device=fields.device)
+            launch(kls.fit_rows_apply, (m, self.n), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant([float(p) for p in parities], wp.float64, fields.device), fields], outputs=[out], device=fields.device)
         return out.numpy().reshape(m, self.n, 3)
 
     def _fits_of(self, f, parity: float, g=None) -> tuple:
@@ -869,7 +890,7 @@ class Simulation:
             tau_star = self._stress_predictor(U, poly, nf, dt)
         u_star = [wp.clone(U[c]) for c in comps]
         for c in comps:
-            wp.launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+            launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         # P^k at the particles, P_s at the surface nodes; g_w at the wall nodes (on the device)
         dirichlet = self._point_field(self._state.array("p"), p_surface, np.zeros(nwall))
         neumann_w = self._point_field(zero[:nf], None, g_w)  # the predictor's, the PPE's and the projection's
@@ -882,12 +903,12 @@ class Simulation:
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
             stage = [wp.clone(a) for a in u_star]
             for c in range(2):
-                wp.launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
+                launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
             A2 = self._acceleration(vel, visc, fit, stage, nf, zero, viscous=explicit_viscosity)
             if self.polymer is not None:  # tau stays at tau^k in both stages: its update is explicit Euler (§6.1)
                 A2 = self._add_polymer_force(A2, poly["force"])
             for c in comps:
-                wp.launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+                launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         viscous_iterations = 0
         if implicit and not self._viscous_reference:  # on the device (issue #6): the same algebra as the host path below
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4, as below)
@@ -897,14 +918,14 @@ class Simulation:
 
             def explicit_part(c, out, offset=0):  # u^E_c - coef d_c P^k at the particles, into out[offset:]
                 if lagged(c):
-                    wp.launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(coef)], outputs=[out[offset : offset + nf]], device=self.device)
+                    launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(coef)], outputs=[out[offset : offset + nf]], device=self.device)
                 else:
                     wp.copy(out, u_star[c], dest_offset=offset, count=nf)
                 return out
 
             def put_back(c, u, offset=0):  # u*_c = u_c + coef d_c P^k at the particles
                 if lagged(c):  # u - (-coef) g: the host path's u + coef g to the bit
-                    wp.launch(ki.pressure_stage, nf, inputs=[u[offset : offset + nf], Dp_k, c, wp.float64(-coef)], outputs=[u_star[c]], device=self.device)
+                    launch(ki.pressure_stage, nf, inputs=[u[offset : offset + nf], Dp_k, c, wp.float64(-coef)], outputs=[u_star[c]], device=self.device)
                 else:
                     wp.copy(u_star[c], u, src_offset=offset, count=nf)
 
@@ -967,7 +988,7 @@ class Simulation:
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(system.n_unknowns, 1))
         if self.gauge_particle is None:  # every particle is an unknown: the source on the device
             source = wp.empty(nf, dtype=wp.float64, device=self.device)
-            wp.launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
+            launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
         else:
             source = self.rho / dt * div_star.numpy()[unknown[:nf]]
         p_all, report = system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False)
@@ -981,7 +1002,7 @@ class Simulation:
         walls_next = self._array(np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1}, one upload
         u_tilde = [u_rows[c] for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
-            wp.launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
+            launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
         us_tilde = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps])[:, :, 0].T.copy()  # the surface nodes' fitted u~, one launch and one copy back
 
         self._clock.mark("projection")
@@ -1029,25 +1050,25 @@ class Simulation:
         new = []  # the new velocity stays on the device: the next step starts from it (issue #6)
         for c in comps:
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
-            wp.launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
+            launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
             new.append(out)
         if self.damping is not None and self.time < self.damping[1]:
             for c in range(2):  # METHOD.md §8 (b): damp u_r, u_z only
-                wp.launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
+                launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
-        wp.launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
+        launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         # max |u_plane|^2 and the non-finite counts of the new fields, one download (guards, issue #7)
         summary = wp.zeros(5, dtype=wp.float64, device=self.device)
         if nf:
-            wp.launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
+            launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
-                wp.launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
-        wp.launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
+                launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
+        launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
-            wp.launch(ki.count_nonfinite_points, nf, inputs=[dr_w, summary, 4], device=self.device)
+            launch(ki.count_nonfinite_points, nf, inputs=[dr_w, summary, 4], device=self.device)
         speed2, bad_u, bad_w, bad_p, bad_dr = summary.numpy()
         p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
         if bad_u or bad_w or bad_p or not all_finite(drs):
@@ -1070,7 +1091,7 @@ class Simulation:
             self.x = wrap_periodic(self._h("x") + dr, self.periodic)
         else:  # on the device (the host copy only when read)
             x_new = wp.empty(nf, dtype=wp.vec3d, device=self.device)
-            wp.launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
+            launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
             self._state.set_array("x", x_new)
         self._state.set_array("u", (new[0], new[1]))
         if axi:
@@ -1150,9 +1171,9 @@ class Simulation:
             V = [V0, visc[1].apply(Us[1], g_t[1], parity=PARITY[1]), V2]
             phi = [phi0, phi2]
         if not self.axisymmetric:
-            wp.launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
+            launch(ki.acceleration_planar, nf, inputs=[U[0], U[1], D[0], D[1], V[0], V[1], nu, g3, convect], outputs=out, device=dev)
             return out
-        wp.launch(
+        launch(
             ki.acceleration_axisymmetric, nf,
             inputs=[self._cloud_x, U[0], U[1], U[2], D[0], D[1], D[2], V[0], V[1], V[2], phi[0], phi[1], nu, g3, convect, wp.float64(self.re)],
             outputs=[out[0], out[1], out[2]], device=dev,
@@ -1459,14 +1480,14 @@ class Simulation:
         if (steps + 1, inserted, deleted, m) != self._viscous_key(n) or not (dt_prev > 0):
             return None
         x0 = wp.empty(n, dtype=wp.float64, device=self.device)
-        wp.launch(kmg.combine, n, inputs=[delta, u_explicit, wp.float64(dt / dt_prev), wp.float64(1.0)], outputs=[x0], device=self.device)
+        launch(kmg.combine, n, inputs=[delta, u_explicit, wp.float64(dt / dt_prev), wp.float64(1.0)], outputs=[x0], device=self.device)
         return x0
 
     def _keep_viscous_correction(self, system, u_explicit: wp.array, u: wp.array, dt: float) -> None:
         """Keep u* - u^E of this step's solve for the next step's initial guess (:meth:`_viscous_start`)."""
         n = u_explicit.shape[0]
         delta = wp.empty(n, dtype=wp.float64, device=self.device)
-        wp.launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
+        launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
         self._viscous_kept[system] = (self._viscous_key(n), float(dt), delta)
 
     def _viscous_atol(self, u_explicit, known) -> float:
@@ -1561,10 +1582,10 @@ class Simulation:
         if isinstance(tau, wp.array):  # a device tau: the components extracted on the device
             S = wp.empty((len(comps), npts), dtype=wp.float64, device=self.device)
             if npts:
-                wp.launch(ki.matrix_entries, (len(comps), npts), inputs=[tau, constant(np.ravel(comps), wp.int32, self.device), nf], outputs=[S], device=self.device)
+                launch(ki.matrix_entries, (len(comps), npts), inputs=[tau, constant(np.ravel(comps), wp.int32, self.device), nf], outputs=[S], device=self.device)
             if ne > nf:
                 fr = fit.fit_rows(nf)
-                wp.launch(kls.fit_values_into_rows, (len(comps), ne - nf), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant(STRESS_PARITY[geo], wp.float64, self.device), nf], outputs=[S], device=self.device)
+                launch(kls.fit_values_into_rows, (len(comps), ne - nf), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant(STRESS_PARITY[geo], wp.float64, self.device), nf], outputs=[S], device=self.device)
             return S
         arrays = []
         for i, j in comps:
@@ -1597,7 +1618,7 @@ class Simulation:
         out = wp.empty(n, dtype=wp.mat33d, device=self.device)
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if n:
-            wp.launch(kst.symmetric_from_derivatives, n, inputs=[D, constant(entry, wp.int32, self.device), d], outputs=[out], device=self.device)
+            launch(kst.symmetric_from_derivatives, n, inputs=[D, constant(entry, wp.int32, self.device), d], outputs=[out], device=self.device)
         return out
 
     def _stress_divergence(self, x, tau, d_a, d_b, *, host: bool = True):
@@ -1613,7 +1634,7 @@ class Simulation:
         xw = x if isinstance(x, wp.array) else wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
         out = wp.empty(n, dtype=wp.vec3d, device=dev)
         geometry = GEOMETRIES[self.case.geometry]
-        wp.launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
+        launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
         return out.numpy() if host else out
 
     def _velocity_gradient(self, vel, U, nf, zero, D: list | None = None) -> wp.array:
@@ -1625,9 +1646,9 @@ class Simulation:
         if D is None:
             D = self._velocity_derivatives(vel, U, zero)
         if self.axisymmetric:
-            wp.launch(kst.assemble_velocity_gradient_axisymmetric, nf, inputs=[self._cloud_x, U[0], U[2], D[0], D[1], D[2]], outputs=[L], device=dev)
+            launch(kst.assemble_velocity_gradient_axisymmetric, nf, inputs=[self._cloud_x, U[0], U[2], D[0], D[1], D[2]], outputs=[L], device=dev)
         else:
-            wp.launch(kst.assemble_velocity_gradient_planar, nf, inputs=[D[0], D[1]], outputs=[L], device=dev)
+            launch(kst.assemble_velocity_gradient_planar, nf, inputs=[D[0], D[1]], outputs=[L], device=dev)
         return L
 
     def _polymer_forces(self, cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u: list | None = None) -> dict:
@@ -1702,7 +1723,7 @@ class Simulation:
         device array of :meth:`_polymer_forces`."""
         out = [wp.empty_like(a) for a in A]
         for c, a in enumerate(A):
-            wp.launch(ki.add_component_quotient, a.shape[0], inputs=[a, force, c, wp.float64(self.rho)], outputs=[out[c]], device=self.device)
+            launch(ki.add_component_quotient, a.shape[0], inputs=[a, force, c, wp.float64(self.rho)], outputs=[out[c]], device=self.device)
         return out
 
     def _stress_predictor(self, U, poly, nf, dt) -> np.ndarray:
@@ -1721,7 +1742,7 @@ class Simulation:
         rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
         if self.convection == "eulerian":
             mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
-            wp.launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
+            launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
         out = explicit_stress_update(x, rate, dt, nonfinite=nonfinite)
         raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
         return out
@@ -1737,19 +1758,19 @@ class Simulation:
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry], stacked=True)
         cols = wp.empty((m, nf), dtype=wp.float64, device=self.device)
         if isinstance(T, wp.array) and nf:  # the stacked components: one launch
-            wp.launch(ki.taylor_remap_rows, (m, nf), inputs=[T, D, drw], outputs=[cols], device=self.device)
+            launch(ki.taylor_remap_rows, (m, nf), inputs=[T, D, drw], outputs=[cols], device=self.device)
         else:
             for c in range(m):
-                wp.launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
+                launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
         tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:
-            wp.launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
+            launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
             tau = self.polymer.from_transported(tau)
         bad = wp.zeros(1, dtype=wp.int32, device=self.device)
         if nf:
-            wp.launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
+            launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
         if int(bad.numpy()[0]):
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         return tau  # on the device: the next step starts from it
@@ -1770,14 +1791,14 @@ class Simulation:
             if D is None:
                 D = [vel[c].apply(U[c], zero) for c in range(2)]
             out = wp.empty(nf, dtype=wp.float64, device=self.device)
-            wp.launch(ki.planar_divergence, nf, inputs=[D[0], D[1]], outputs=[out], device=self.device)
+            launch(ki.planar_divergence, nf, inputs=[D[0], D[1]], outputs=[out], device=self.device)
             return out
         psi = wp.empty(U[0].shape[0], dtype=wp.float64, device=self.device)  # r u_r on the device
-        wp.launch(ki.times_radius, psi.shape[0], inputs=[U[0], self._cloud_x], outputs=[psi], device=self.device)
+        launch(ki.times_radius, psi.shape[0], inputs=[U[0], self._cloud_x], outputs=[psi], device=self.device)
         D_psi = vel[0].apply(psi, zero, parity=1.0)
         D_z = D[1] if D is not None else vel[1].apply(U[1], zero, parity=PARITY[1])
         out = wp.empty(nf, dtype=wp.float64, device=self.device)
-        wp.launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
+        launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out
 
     def _max_abs(self, a, n: int | None = None) -> float:
@@ -1790,14 +1811,14 @@ class Simulation:
         for b, m in arrays:
             m = b.shape[0] if m is None else int(m)
             if m > 0:
-                wp.launch(ki.max_abs, m, inputs=[b], outputs=[out], device=self.device)
+                launch(ki.max_abs, m, inputs=[b], outputs=[out], device=self.device)
                 launched = True
         return float(out.numpy()[0]) if launched else 0.0
 
     def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
         out = wp.empty(u.shape[0], dtype=wp.float64, device=self.device)
-        wp.launch(ki.reduced_field, u.shape[0], inputs=[u, self._cloud_x], outputs=[out], device=self.device)
+        launch(ki.reduced_field, u.shape[0], inputs=[u, self._cloud_x], outputs=[out], device=self.device)
         return out
 
     def _shift(self, u: np.ndarray, dt: float, active: np.ndarray) -> np.ndarray:
@@ -1816,7 +1837,7 @@ class Simulation:
         x3 = wp.array(np.column_stack([pts, np.zeros(len(pts))]), dtype=wp.vec3d, device=self.device)
         nl = self._search.build(x3, n_queries=nf)
         grad = wp.empty(nf, dtype=wp.vec3d, device=self.device)
-        wp.launch(ki.concentration_gradient, nf, inputs=[x3, nl.offsets, nl.indices, wp.float64(self.re), wp.float64(self._inv_n0)], outputs=[grad], device=self.device)
+        launch(ki.concentration_gradient, nf, inputs=[x3, nl.offsets, nl.indices, wp.float64(self.re), wp.float64(self._inv_n0)], outputs=[grad], device=self.device)
         gc = grad.numpy()[:, :2]
         D = np.maximum(SHIFT_A * self.l0 * np.linalg.norm(u, axis=1) * dt, SHIFT_D_MIN * self.l0**2)
         dr = -D[:, None] * gc

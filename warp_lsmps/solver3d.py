@@ -31,6 +31,7 @@ from .cloud import PointKind, make_cloud
 from .device import resolve_device
 from .kernels import integrate as ki
 from .kernels import integrate3d as ki3
+from .launches import launch
 from .linear_solvers import BACKENDS
 from .neighbors import NeighborSearch
 from .particle_surface import ALPHA, BETA, DENSITY_RE, detect_surface, lattice_number_density_3d
@@ -195,7 +196,7 @@ class Simulation3D:
         surface particles tangentially too diverged at T = 1.2, leaving them unshifted at 1.7."""
         nf = len(self.x)
         grad = wp.empty(nf, dtype=wp.vec3d, device=self.device)
-        wp.launch(ki.concentration_gradient, nf, inputs=[points, nl.offsets, nl.indices, wp.float64(self.re), wp.float64(self._inv_n0)], outputs=[grad], device=self.device)
+        launch(ki.concentration_gradient, nf, inputs=[points, nl.offsets, nl.indices, wp.float64(self.re), wp.float64(self._inv_n0)], outputs=[grad], device=self.device)
         D = np.maximum(SHIFT_A * self.l0 * np.linalg.norm(self.u, axis=1) * dt, SHIFT_D_MIN * self.l0**2)
         dr = -D[:, None] * grad.numpy()
         flagged = np.flatnonzero(surface.surface)
@@ -244,11 +245,11 @@ class Simulation3D:
         D = [vel[c].apply(U[c], zero) for c in range(3)]
         A = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in range(3)]
         g3 = wp.vec3d(*self.gravity)
-        wp.launch(ki3.acceleration_3d, nf, inputs=[U[0], U[1], U[2], D[0], D[1], D[2], wp.float64(self.mu / self.rho), g3, wp.float64(1.0 if self.convection == "eulerian" else 0.0)], outputs=A, device=dev)
+        launch(ki3.acceleration_3d, nf, inputs=[U[0], U[1], U[2], D[0], D[1], D[2], wp.float64(self.mu / self.rho), g3, wp.float64(1.0 if self.convection == "eulerian" else 0.0)], outputs=A, device=dev)
         u_star = []
         for c in range(3):
             out = wp.clone(U[c])
-            wp.launch(ki.euler_update, nf, inputs=[U[c], A[c], wp.float64(dt)], outputs=[out], device=dev)
+            launch(ki.euler_update, nf, inputs=[U[c], A[c], wp.float64(dt)], outputs=[out], device=dev)
             host = out.numpy().copy()
             host[nf:] = vw[:, c] + dt * self.gravity[c]
             u_star.append(self._array(host))
@@ -291,10 +292,10 @@ class Simulation3D:
         unew = np.empty((nf, 3))
         for c in range(3):
             out = wp.empty(nf, dtype=wp.float64, device=dev)
-            wp.launch(ki3.taylor_remap_3d, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=dev)
+            launch(ki3.taylor_remap_3d, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=dev)
             unew[:, c] = out.numpy()
         p_moved = wp.empty(nf, dtype=wp.float64, device=dev)
-        wp.launch(ki3.taylor_remap_3d, nf, inputs=[self._array(p_all[:nf]), Dp_w, self._vec3(dr)], outputs=[p_moved], device=dev)
+        launch(ki3.taylor_remap_3d, nf, inputs=[self._array(p_all[:nf]), Dp_w, self._vec3(dr)], outputs=[p_moved], device=dev)
         div = self._divergence(vel, u_tilde, zero, D=Dt)
         p_new = p_moved.numpy()
         if not (np.all(np.isfinite(unew)) and np.all(np.isfinite(p_new)) and np.all(np.isfinite(dr))):

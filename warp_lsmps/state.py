@@ -28,6 +28,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import integrate as ki
+from .launches import launch
 
 __all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS"]
 
@@ -147,7 +148,7 @@ class ParticleState:
         out = wp.empty(idx.shape[0], dtype=a.dtype, device=self.device)
         kernel = {wp.vec3d: ki.gather_points, wp.mat33d: ki.gather_matrices}.get(a.dtype, ki.gather_scalars)
         if idx.shape[0]:
-            wp.launch(kernel, idx.shape[0], inputs=[a, idx], outputs=[out], device=self.device)
+            launch(kernel, idx.shape[0], inputs=[a, idx], outputs=[out], device=self.device)
         return out
 
     def _joined(self, a: wp.array, b: wp.array) -> wp.array:

@@ -13,6 +13,7 @@ from .buffers import constant
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
 from .kernels import lsmps as kls
+from .launches import launch
 from .neighbors import NeighborList
 
 __all__ = ["Role", "TypeAStencil", "TypeBStencil", "derivative_names", "flavour_roles"]
@@ -110,7 +111,7 @@ class _Stencil:
         n = self._flags.shape[0]
         counts = wp.zeros(3, dtype=wp.int32, device=self.device)
         if n:
-            wp.launch(kls.count_flag_bits, n, inputs=[self._flags], outputs=[counts], device=self.device)
+            launch(kls.count_flag_bits, n, inputs=[self._flags], outputs=[counts], device=self.device)
         c = counts.numpy()
         return {"regularised": int(c[0]), "linear": int(c[1]), "isolated": int(c[2])}
 
@@ -172,7 +173,7 @@ class TypeAStencil(_Stencil):
                 wp.copy(dst, a)
             self._assembled, launch_n = mask, n
         if launch_n:
-            wp.launch(
+            launch(
                 assemble,
                 launch_n,
                 inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), none, mask],
@@ -209,10 +210,10 @@ class TypeAStencil(_Stencil):
             return wp.empty(0, dtype=wp.int32, device=self.device), b
         nl = self.neighbors
         differ = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
-        wp.launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
+        launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
         seen = wp.empty(self.n_eval, dtype=wp.int32, device=self.device)
         if self.n_eval:
-            wp.launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
+            launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
         return seen, b
 
     def _differing(self, base: "TypeAStencil") -> np.ndarray:
@@ -238,7 +239,7 @@ class TypeAStencil(_Stencil):
         if out is None:
             out = wp.empty(n, dtype=self.vec_type, device=self.device)
         nl = self.neighbors
-        wp.launch(
+        launch(
             self._apply,
             n,
             inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],
@@ -297,7 +298,7 @@ class TypeAStencil(_Stencil):
                 wp.copy(G[c], F[c] if gs_list[c] is None else self._field(gs_list[c]))
         out = wp.empty((m, self.n_eval), dtype=self.vec_type, device=self.device)
         nl = self.neighbors
-        wp.launch(
+        launch(
             _A_MANY[self.cloud.dim],
             self.n_eval,
             inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, constant(parities, wp.float64, self.device), self.alpha, F, G],
@@ -331,7 +332,7 @@ class TypeBStencil(_Stencil):
         self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
         self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
-        wp.launch(
+        launch(
             assemble,
             nq,
             inputs=[
@@ -349,7 +350,7 @@ class TypeBStencil(_Stencil):
         gw = fw if g is None else self._field(g)
         out = wp.empty(nq, dtype=self.vec_type, device=self.device)
         nl = self.neighbors
-        wp.launch(
+        launch(
             self._apply,
             nq,
             inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],

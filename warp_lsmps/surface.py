@@ -15,6 +15,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from .kernels import integrate as kint
+from .launches import launch
 
 __all__ = ["contact_on_extrapolation", "filter_zigzag", "NodeTag", "area_gradient", "curvature_normal", "enclosed_volume", "correct_volume"]
 
@@ -320,7 +321,7 @@ def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: boo
     packed = wp.array(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), dtype=wp.vec2d, device=device)
     part = lambda i, size: packed[i : i + size]  # noqa: E731
     normals = part(2 * m, m)
-    wp.launch(
+    launch(
         kint.polyline_distance, n,
         inputs=[points, part(0, m), part(m, m), normals, part(3 * m, m), part(4 * m, k), part(4 * m + k, k), chunk],
         outputs=[dist, closest], device=device,

@@ -48,6 +48,7 @@ import warp as wp
 import warp.sparse as wps
 
 from .kernels import integrate as ki
+from .launches import launch
 from .linear_solvers import SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import Role, TypeAStencil
@@ -392,14 +393,14 @@ def _surface_slots(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: f
     if ns and nf:
         cloud, nl = stencil.cloud, stencil.neighbors
         counts = wp.empty(nf, dtype=wp.int32, device=dev)
-        wp.launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
+        launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
         wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
         total = int(slot_offsets[nf:].numpy()[0])
     size = max(total, 1)
     ints = wp.empty(2 * size, dtype=wp.int32, device=dev)  # node, kind: one allocation
     weights = wp.empty(size, dtype=wp.float64, device=dev)
     if total:
-        wp.launch(
+        launch(
             ki.fill_surface_slots, nf,
             inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
             outputs=[ints[:size], ints[size:], weights], device=dev,
@@ -465,12 +466,12 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     known_w = [field(k) for k in known]
     capacity = wp.empty(n, dtype=wp.int32, device=device)
     for c, b in enumerate(blocks):
-        wp.launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
+        launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
     A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz)
     rhs = wp.empty(n, dtype=wp.float64, device=device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
-        wp.launch(
+        launch(
             ki.assemble_viscous_rows, nf,
             inputs=[st.neighbors.offsets, st.neighbors.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re), wp.float64(nu_dt), c * nf,
                     known_w[c], ue, e_rhs, e_off, e_col, e_val, A.offsets],
@@ -510,7 +511,7 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         nl = st.neighbors
-        wp.launch(
+        launch(
             ki.count_surface_coupling, nf,
             inputs=[nl.offsets, nl.indices, st.role, cloud.source, cloud.x, nf, ns, _MODES[b.mode], wp.float64(b.re), fit.offsets, table, bases[c], m, c * nf],
             outputs=[counts], device=device,
@@ -522,7 +523,7 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         nl = st.neighbors
-        wp.launch(
+        launch(
             ki.fill_surface_coupling, nf,
             inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re),
                     fit.offsets, fit.columns, fit.ghost, fit.weights, table, bases[c], m, c * nf, offsets],

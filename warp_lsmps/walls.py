@@ -14,6 +14,7 @@ import warp as wp
 
 from .buffers import constant
 from .kernels import integrate as kint
+from .launches import launch
 
 __all__ = ["WallLine", "WallNodes", "wall_nodes", "wall_bands", "wall_clearance", "SLIP_MODES", "SLIP_BAND"]
 
@@ -141,7 +142,7 @@ def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: flo
     device = wp.get_device(device)
     x = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
     bits = wp.empty(n, dtype=wp.int32, device=device)
-    wp.launch(kint.wall_bands, n, inputs=[x, *_wall_arrays(walls, device), float(d_lo), float(d_hi), float(s_pad)], outputs=[bits], device=device)
+    launch(kint.wall_bands, n, inputs=[x, *_wall_arrays(walls, device), float(d_lo), float(d_hi), float(s_pad)], outputs=[bits], device=device)
     return bits.numpy()
 
 
@@ -155,7 +156,7 @@ def count_escaped(x: wp.array, walls: list[WallLine], depth: float, lo, hi, devi
     device = wp.get_device(device)
     out = wp.zeros(1, dtype=wp.int32, device=device)
     lo, hi = (wp.vec2d(float(v[0]), float(v[1])) for v in (lo, hi))
-    wp.launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), -np.inf, float(depth), lo, hi], outputs=[out], device=device)
+    launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), -np.inf, float(depth), lo, hi], outputs=[out], device=device)
     return int(out.numpy()[0])
 
 
@@ -168,5 +169,5 @@ def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, 
     device = wp.get_device(device)
     x = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
     push = wp.empty(n, dtype=wp.vec2d, device=device)
-    wp.launch(kint.wall_clearance_push, n, inputs=[x, *_wall_arrays(walls, device), float(clearance)], outputs=[push], device=device)
+    launch(kint.wall_clearance_push, n, inputs=[x, *_wall_arrays(walls, device), float(clearance)], outputs=[push], device=device)
     return push.numpy()

@@ -1,0 +1,66 @@
+"""Replayed kernel launches (warp_lsmps.launches): the same results as ``wp.launch``.
+
+What can fail: a replay that keeps a stale argument (an array, a scalar or the launch dimension
+changed since the recorded launch and was not re-packed), two call sites sharing one record,
+a zero dimension launching anyway, a missing device not named.
+"""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warp_lsmps.launches import _CACHE, launch
+
+from conftest import DEVICE
+
+
+@wp.kernel
+def _axpy(x: wp.array[wp.float64], a: wp.float64, shift: int, out: wp.array[wp.float64]):
+    i = wp.tid()
+    out[i] = a * x[i] + wp.float64(shift)
+
+
+def _run(x, a, shift, out, n):
+    launch(_axpy, n, inputs=[x, wp.float64(a), shift], outputs=[out], device=DEVICE)
+
+
+def test_replay_repacks_every_changed_argument_and_the_dimension():
+    """One call site launched with, in turn, new scalars, another input array, another output
+    array, a shorter dimension and a view at an offset: every result is that of the formula (exact:
+    one multiply and one add of float64 values that are small integers)."""
+    rng = np.random.default_rng(0)
+    x1, x2 = (rng.integers(-50, 50, 16).astype(np.float64) for _ in range(2))
+    X1, X2 = (wp.array(v, dtype=wp.float64, device=DEVICE) for v in (x1, x2))
+    O1, O2 = (wp.zeros(16, dtype=wp.float64, device=DEVICE) for _ in range(2))
+    for x, X, a, shift, O, n in ((x1, X1, 2.0, 1, O1, 16), (x1, X1, -3.0, 1, O1, 16), (x1, X1, -3.0, 7, O1, 16), (x2, X2, -3.0, 7, O1, 16), (x2, X2, 0.5, 0, O2, 16), (x1, X1, 4.0, 2, O1, 5)):
+        O.zero_()
+        _run(X, a, shift, O, n)
+        want = np.zeros(16)
+        want[:n] = a * x[:n] + shift
+        assert np.array_equal(O.numpy(), want), (a, shift, n)
+    view = O2[4:12]  # same length as a fresh 8-element array, another pointer
+    O2.zero_()
+    _run(X1[8:16], 1.0, 0, view, 8)
+    assert np.array_equal(O2.numpy()[4:12], x1[8:16]) and not O2.numpy()[:4].any()
+
+
+def test_call_sites_are_recorded_apart_and_a_zero_dimension_launches_nothing():
+    X = wp.array(np.arange(4.0), dtype=wp.float64, device=DEVICE)
+    A, B = wp.zeros(4, dtype=wp.float64, device=DEVICE), wp.zeros(4, dtype=wp.float64, device=DEVICE)
+    before = len(_CACHE)
+    launch(_axpy, 4, inputs=[X, wp.float64(1.0), 1], outputs=[A], device=DEVICE)
+    launch(_axpy, 4, inputs=[X, wp.float64(2.0), 0], outputs=[B], device=DEVICE)
+    assert len(_CACHE) == before + 2
+    assert np.array_equal(A.numpy(), np.arange(4.0) + 1) and np.array_equal(B.numpy(), 2 * np.arange(4.0))
+    B.fill_(-1.0)
+    for n in (4, 0):  # recorded at 4, then a zero dimension: B keeps the fill
+        if n == 0:
+            B.fill_(-1.0)
+        launch(_axpy, n, inputs=[X, wp.float64(3.0), 0], outputs=[B], device=DEVICE)
+    assert np.array_equal(B.numpy(), np.full(4, -1.0))
+
+
+def test_a_launch_without_a_device_is_refused():
+    X = wp.zeros(2, dtype=wp.float64, device=DEVICE)
+    with pytest.raises(ValueError, match="device must be given"):
+        launch(_axpy, 2, inputs=[X, wp.float64(1.0), 0], outputs=[X])

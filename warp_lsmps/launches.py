@@ -1,0 +1,98 @@
+"""Kernel launches replayed from recorded commands (issue #6: the host cost of a launch).
+
+``wp.launch`` packs every argument into its C form on every call: ~30 us of Python for a kernel
+of ten arguments on either device (measured on this project's CPU machine), which is the larger
+part of a small step (the planar dam break at 800 particles launches ~105 kernels a step) and of
+the host time that keeps the GPU idle at W-B. :func:`launch` records the launch of each call site
+once (``wp.launch(..., record_cmd=True)``, a :class:`warp.Launch`) and later replays it,
+re-packing only the arguments that changed and resizing only when the launch dimension
+changed: ~5 us plus ~0.5 us per argument to compare.
+
+An argument is unchanged when it would pack to the same C value: an array with the same data
+pointer, shape, strides and dtype (whichever Python object holds it, so no reference to an
+array is kept and nothing outlives its owner), a Python or Warp scalar of the same type and
+value. Anything else (vectors, structs) is re-packed every time. A launch while the device's
+stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
+The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
+"""
+
+import sys
+
+import warp as wp
+
+__all__ = ["launch", "clear"]
+
+_CACHE: dict = {}  # (kernel, device, code, line) -> _Recorded
+_ALWAYS = object()  # the signature of an argument that is re-packed on every launch
+
+
+class _Recorded:
+    __slots__ = ("cmd", "dim", "sigs")
+
+    def __init__(self, cmd, dim, sigs):
+        self.cmd, self.dim, self.sigs = cmd, dim, sigs
+
+
+def _signature(v):
+    """What decides the packed C value of one kernel argument (see the module doc)."""
+    if isinstance(v, wp.array):
+        return (v.ptr, v.shape, v.strides, v.dtype)
+    t = type(v)
+    if t is int or t is float or t is bool:
+        return (t, v)
+    if v is None:
+        return (None,)
+    value = getattr(v, "value", _ALWAYS)  # wp.float64(x), wp.int32(k), ...
+    return _ALWAYS if value is _ALWAYS else (t, value)
+
+
+def _size(dim) -> int:
+    if type(dim) is int:
+        return dim
+    n = 1
+    for d in dim:
+        n *= int(d)
+    return n
+
+
+def launch(kernel, dim, inputs=(), outputs=(), device=None):
+    """``wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device)``, replayed from
+    this call site's recorded command (module doc). ``device`` must be given (a name or a
+    ``wp.Device``), as everywhere in this project."""
+    if device is None:
+        raise ValueError("launch: device must be given (a name such as 'cpu' or 'cuda:0', or a wp.Device)")
+    args = [*inputs, *outputs]
+    frame = sys._getframe(1)
+    key = (kernel, device if type(device) is str else device.alias, frame.f_code, frame.f_lineno)
+    rec = _CACHE.get(key)
+    if rec is not None and rec.cmd.device.is_cuda and rec.cmd.device.is_capturing:
+        wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device)
+        return
+    if rec is None or len(rec.sigs) != len(args):
+        cmd = wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device, record_cmd=True)
+        if cmd is None:  # nothing to launch (a zero dimension): nothing recorded
+            return
+        if cmd.device.is_cuda and cmd.device.is_capturing:  # not kept: replay it now only
+            cmd.launch()
+            return
+        cmd.fwd_args = cmd.adj_args = None  # hold no array (the packed pointers are all it needs)
+        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args])
+        cmd.launch()
+        return
+    if _size(dim) == 0:
+        return
+    cmd, sigs = rec.cmd, rec.sigs
+    if dim != rec.dim:
+        cmd.set_dim(dim)
+        rec.dim = dim
+    for i, a in enumerate(args):
+        s = _signature(a)
+        if s is _ALWAYS or s != sigs[i]:
+            cmd.set_param_at_index(i, a)
+            sigs[i] = s
+    cmd.launch()
+
+
+def clear():
+    """Forget every recorded launch (they are rebuilt on their next call)."""
+    _CACHE.clear()
