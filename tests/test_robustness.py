@@ -18,6 +18,7 @@ import time
 import h5py
 import numpy as np
 import pytest
+import warp as wp
 
 from warp_lsmps import checkpoint, cli, read_results
 from warp_lsmps.cases import dam_break, hydrostatic
@@ -95,6 +96,8 @@ def test_escaped_particles_are_counted_and_a_healthy_step_has_none():
     sim.x[3] = [-5 * sim.l0, 0.5 * sim.l0]  # behind the left wall
     sim.x[4] = [0.5 * sim.l0, 40 * sim.l0]  # far above the surface
     assert escaped_particles(sim) == 2
+    out = wp.zeros(3, dtype=wp.int32, device=DEVICE)  # the step's form: the count into a slot, no download
+    assert escaped_particles(sim, out=out[1:2]) is None and list(out.numpy()) == [0, 2, 0]
 
 
 # ---------------------------------------------------------------------------- command line
@@ -132,7 +135,12 @@ def test_validation_errors_exit_2_without_traceback(argv, named):
 def test_escaped_particles_are_reported_once_per_new_high(monkeypatch, tmp_path):
     import warp_lsmps.solver as solver
 
-    monkeypatch.setattr(solver, "escaped_particles", lambda sim: 3)
+    def three(sim, out=None):  # the count the step reads back with its other counts
+        if out is None:
+            return 3
+        out.fill_(3)
+
+    monkeypatch.setattr(solver, "escaped_particles", three)
     rc, _, err = run_cli(["run", "hydrostatic", "--coarse", "--t-end", "0.02", "--no-usd", "--device", DEVICE, "--out", str(tmp_path)])
     assert rc == 0 and err.count("3 particles outside the fluid domain") == 1, err
 

@@ -17,6 +17,7 @@ kept (and :meth:`Simulation.checkpoint` / the command line can still write it):
 """
 
 import numpy as np
+import warp as wp
 
 from .walls import count_escaped
 
@@ -98,13 +99,14 @@ def check_step(sim, dt: float, umax: float, displacement: np.ndarray | None, bad
         )
 
 
-def escaped_particles(sim) -> int:
+def escaped_particles(sim, out: wp.array | None = None) -> int | None:
     """Particles outside the fluid domain: more than ESCAPE_MARGIN l0 behind a wall line, or (with
     a surface mesh) outside the bounding box of the surface nodes and the closure grown by
     ESCAPE_MARGIN l0. Periodic axes are not bounded (particles wrap around). Counted on the device,
-    from the positions' device form (:class:`warp_lsmps.state.ParticleState`)."""
+    from the positions' device form (:class:`warp_lsmps.state.ParticleState`). ``out``: as
+    :func:`warp_lsmps.walls.count_escaped`'s (the count stays on the device; None returned)."""
     if sim._state.count() == 0:
-        return 0
+        return 0 if out is None else None
     margin = ESCAPE_MARGIN * sim.l0
     lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
     box = np.vstack([np.asarray(sim.xs).reshape(-1, 2), np.asarray(sim.case.closure).reshape(-1, 2)])
@@ -113,4 +115,4 @@ def escaped_particles(sim) -> int:
         for axis in range(2):
             if periodic[axis] is None:
                 lo[axis], hi[axis] = box[:, axis].min() - margin, box[:, axis].max() + margin
-    return count_escaped(sim._state.array("x"), sim.case.walls, margin, lo, hi, sim.device)
+    return count_escaped(sim._state.array("x"), sim.case.walls, margin, lo, hi, sim.device, out=out)

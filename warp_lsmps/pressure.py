@@ -119,12 +119,14 @@ class PressureSystem:
         """Matrix diagonal per unknown; rows with a non-negative diagonal mean a degraded cloud (§1.7)."""
         return wps.bsr_get_diag(self.matrix).numpy()
 
-    def bad_rows(self) -> int:
-        """Number of rows whose diagonal is not negative (METHOD.md §1.7), counted on the device."""
-        out = wp.zeros(1, dtype=wp.int32, device=self.device)
+    def bad_rows(self, out: wp.array | None = None) -> int | None:
+        """Number of rows whose diagonal is not negative (METHOD.md §1.7), counted on the device.
+        ``out``: a zeroed one-element int32 device array that takes the count instead (no copy to
+        the host; None returned)."""
+        counter = wp.zeros(1, dtype=wp.int32, device=self.device) if out is None else out
         if self.n_unknowns:
-            launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[out], device=self.device)
-        return int(out.numpy()[0])
+            launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[counter], device=self.device)
+        return int(counter.numpy()[0]) if out is None else None
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple["np.ndarray | wp.array", SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.

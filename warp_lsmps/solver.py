@@ -49,7 +49,7 @@ from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .state import ParticleState
-from .stencil import Role, TypeAStencil, TypeBStencil, flavour_roles
+from .stencil import Role, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
 from .surface import (
     NodeTag,
     contact_on_extrapolation,
@@ -1060,8 +1060,9 @@ class Simulation:
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
-        # max |u_plane|^2 and the non-finite counts of the new fields, one download (guards, issue #7)
-        summary = wp.zeros(5, dtype=wp.float64, device=self.device)
+        # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7) and max |div u~|
+        # (Diagnostics.max_divergence), one download
+        summary = wp.zeros(6, dtype=wp.float64, device=self.device)
         if nf:
             launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
@@ -1069,7 +1070,8 @@ class Simulation:
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
             launch(ki.count_nonfinite_points, nf, inputs=[dr_w, summary, 4], device=self.device)
-        speed2, bad_u, bad_w, bad_p, bad_dr = summary.numpy()
+            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[5:]], device=self.device)
+        speed2, bad_u, bad_w, bad_p, bad_dr, max_div = summary.numpy()
         p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
         if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
@@ -1111,14 +1113,20 @@ class Simulation:
         self._clock.mark("surface_mesh")
         self.time += dt
         self.steps += 1
+        # the fallback counts, bad PPE rows and escaped particles: counted on the device, one download
+        counts = wp.zeros(5, dtype=wp.int32, device=self.device)
+        vel[0].fallback_counts(out=counts[0:3])
+        system.bad_rows(out=counts[3:4])
+        escaped_particles(self, out=counts[4:5])
+        counts = counts.numpy()
         self._diag = Diagnostics(
             time=self.time, dt=dt, step=self.steps,
             volume_error=(self.volume() - self.volume0) / self.volume0,
-            max_divergence=self._max_abs(div, nf),
+            max_divergence=float(max_div),
             ppe_iterations=report.iterations, ppe_residual=report.residual,
-            fallbacks=vel[0].fallback_counts(), bad_pressure_rows=system.bad_rows(),
+            fallbacks=fallback_dict(counts[0:3]), bad_pressure_rows=int(counts[3]),
             min_conformation_eigenvalue=min_eig, viscous_iterations=viscous_iterations, volume_corrected=volume_corrected,
-            escaped=escaped_particles(self),
+            escaped=int(counts[4]),
         )  # fmt: skip
         self._clock.mark("diagnostics")
         return self._diag

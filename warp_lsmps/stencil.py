@@ -88,6 +88,11 @@ def fallback_counts(flags: np.ndarray) -> dict[str, int]:
     }
 
 
+def fallback_dict(counts) -> dict[str, int]:
+    """The three fallback counts of :meth:`_Stencil.fallback_counts` (bits 0, 1, 2) by name."""
+    return {"regularised": int(counts[0]), "linear": int(counts[1]), "isolated": int(counts[2])}
+
+
 class _Stencil:
     device: wp.Device
 
@@ -106,14 +111,16 @@ class _Stencil:
         """Number of least-squares rows (value plus Neumann neighbours) per evaluation point."""
         return self._rows.numpy()
 
-    def fallback_counts(self) -> dict[str, int]:
-        """:func:`fallback_counts` of the flags, counted on the device (three integers to the host)."""
+    def fallback_counts(self, out: wp.array | None = None) -> dict[str, int] | None:
+        """:func:`fallback_counts` of the flags, counted on the device (three integers to the host).
+        ``out``: a zeroed three-element int32 device array that takes the counts instead (no copy
+        to the host; None returned): the caller reads them with its other counts
+        (:func:`fallback_dict` makes the dict)."""
         n = self._flags.shape[0]
-        counts = wp.zeros(3, dtype=wp.int32, device=self.device)
+        counts = wp.zeros(3, dtype=wp.int32, device=self.device) if out is None else out
         if n:
             launch(kls.count_flag_bits, n, inputs=[self._flags], outputs=[counts], device=self.device)
-        c = counts.numpy()
-        return {"regularised": int(c[0]), "linear": int(c[1]), "isolated": int(c[2])}
+        return fallback_dict(counts.numpy()) if out is None else None
 
 
 class TypeAStencil(_Stencil):

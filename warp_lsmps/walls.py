@@ -146,18 +146,20 @@ def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: flo
     return bits.numpy()
 
 
-def count_escaped(x: wp.array, walls: list[WallLine], depth: float, lo, hi, device) -> int:
+def count_escaped(x: wp.array, walls: list[WallLine], depth: float, lo, hi, device, out: wp.array | None = None) -> int | None:
     """How many of the points ``x`` (``wp.array(vec3d)`` on ``device``) lie more than ``depth`` [m]
     behind a wall line (as :func:`warp_lsmps.validation.behind_walls`) or outside the box
-    ``lo <= x <= hi`` [m] (per axis; infinite bounds leave an axis open): one integer to the host."""
+    ``lo <= x <= hi`` [m] (per axis; infinite bounds leave an axis open): one integer to the host.
+    ``out``: a one-element int32 device array (zeroed by the caller) that takes the count
+    instead, and nothing is returned (no copy to the host: the caller reads it with others)."""
     n = x.shape[0]
     if n == 0:
-        return 0
+        return 0 if out is None else None
     device = wp.get_device(device)
-    out = wp.zeros(1, dtype=wp.int32, device=device)
+    counter = wp.zeros(1, dtype=wp.int32, device=device) if out is None else out
     lo, hi = (wp.vec2d(float(v[0]), float(v[1])) for v in (lo, hi))
-    launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), -np.inf, float(depth), lo, hi], outputs=[out], device=device)
-    return int(out.numpy()[0])
+    launch(kint.count_escaped, n, inputs=[x, *_wall_arrays(list(walls), device), -np.inf, float(depth), lo, hi], outputs=[counter], device=device)
+    return int(counter.numpy()[0]) if out is None else None
 
 
 def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, device=None) -> np.ndarray:
