@@ -155,31 +155,35 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
         xi = x[i]
         M = mat_t()
         rows = int(0)
+        # every pair accumulates (an excluded one with weight 0: the same sums bit for bit, as no
+        # sum starting at +0 becomes -0); a conditional accumulation carries the whole matrix
+        # through the branch in the generated code (measured 4.9 against 3.5 ms at 3600 points)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             rj = role[j]
-            if rj != ROLE_EXCLUDED:
-                d = x[j] - xi
-                w = lsmps_weight(wp.length(d), re)
-                p = basis(d, rs)
-                if rj == ROLE_NEUMANN:
-                    p = neumann_row(d, normal[j], rs)
-                M += w * wp.outer(p, p)
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row(d, normal[j], rs)
+            if rj == ROLE_EXCLUDED:
+                w = wp.float64(0.0)
+            else:
                 rows += 1
+            M = M + w * wp.outer(p, p)
         Minv, flag = inverse(M, k_full, k_linear, rows, k_full + 1, rows_min)
         h = scale(rs)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             rj = role[j]
-            coeff = vec_t()
-            if rj != ROLE_EXCLUDED:
-                d = x[j] - xi
-                w = lsmps_weight(wp.length(d), re)
-                p = basis(d, rs)
-                if rj == ROLE_NEUMANN:
-                    p = neumann_row(d, normal[j], rs) * rs
-                coeff = w * wp.cw_mul(h, Minv @ p)
-            alpha[k] = coeff
+            d = x[j] - xi
+            w = lsmps_weight(wp.length(d), re)
+            p = basis(d, rs)
+            if rj == ROLE_NEUMANN:
+                p = neumann_row(d, normal[j], rs) * rs
+            if rj == ROLE_EXCLUDED:
+                w = wp.float64(0.0)
+            alpha[k] = w * wp.cw_mul(h, Minv @ p) + vec_t()  # + 0: an excluded pair's exact +0
         flags[i] = wp.int32(flag)
         rows_out[i] = wp.int32(rows)
 
@@ -212,17 +216,19 @@ def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse,
         yq = d_x[q]
         M = mat_t()
         rows = int(0)
-        for k in range(offsets[q], offsets[q + 1]):
+        for k in range(offsets[q], offsets[q + 1]):  # every pair accumulates, as in the type-A assembly
             j = indices[k]
             rj = role[j]
-            if rj != ROLE_EXCLUDED:
-                d = s_x[j] - yq
-                w = lsmps_weight(wp.length(d), re)
-                p = hat(basis(d, rs), wp.float64(1.0))
-                if rj == ROLE_NEUMANN:
-                    p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0))
-                M += w * wp.outer(p, p)
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat(basis(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0))
+            if rj == ROLE_EXCLUDED:
+                w = wp.float64(0.0)
+            else:
                 rows += 1
+            M = M + w * wp.outer(p, p)
         k_fit = k_full
         if order == 1:
             k_fit = k_linear
@@ -231,15 +237,14 @@ def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse,
         for k in range(offsets[q], offsets[q + 1]):
             j = indices[k]
             rj = role[j]
-            coeff = vec_t()
-            if rj != ROLE_EXCLUDED:
-                d = s_x[j] - yq
-                w = lsmps_weight(wp.length(d), re)
-                p = hat(basis(d, rs), wp.float64(1.0))
-                if rj == ROLE_NEUMANN:
-                    p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0)) * rs
-                coeff = w * wp.cw_mul(h, Minv @ p)
-            alpha[k] = coeff
+            d = s_x[j] - yq
+            w = lsmps_weight(wp.length(d), re)
+            p = hat(basis(d, rs), wp.float64(1.0))
+            if rj == ROLE_NEUMANN:
+                p = hat(neumann_row(d, normal[j], rs), wp.float64(0.0)) * rs
+            if rj == ROLE_EXCLUDED:
+                w = wp.float64(0.0)
+            alpha[k] = w * wp.cw_mul(h, Minv @ p) + vec_t()  # + 0: an excluded pair's exact +0
         flags[q] = wp.int32(flag)
         rows_out[q] = wp.int32(rows)
 
@@ -280,7 +285,14 @@ def _make_apply(vec_t, centred: bool):
         g: wp.array[wp.float64],
         out: wp.array[vec_t],
     ):
-        """[D phi]_i = sum_j alpha_ij (phi_j - phi_i) + sum_b beta_ib g_b (seed eq. 25, §1.4)."""
+        """[D phi]_i = sum_j alpha_ij (phi_j - phi_i) + sum_b beta_ib g_b (seed eq. 25, §1.4).
+
+        One unconditional accumulation per pair, of alpha_ij times the pair's datum (0 for an
+        excluded neighbour, whose alpha_ij the assembly sets to 0): the same sums bit for bit
+        (adding a signed zero to an accumulator that starts at +0 leaves it unchanged), and 2x
+        faster on the CPU device than accumulating inside the role branches, where the
+        generated code carries the whole vector through each branch (measured 8.2 against 4.2 ns
+        a pair at 3300 points)."""
         i = wp.tid()
         fi = wp.float64(0.0)
         if wp.static(centred):
@@ -289,10 +301,12 @@ def _make_apply(vec_t, centred: bool):
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             rj = role[j]
+            v = wp.float64(0.0)
             if rj == ROLE_VALUE:
-                acc += alpha[k] * (source_value(j, f, source, n_real, parity) - fi)
+                v = source_value(j, f, source, n_real, parity) - fi
             elif rj == ROLE_NEUMANN:
-                acc += alpha[k] * source_value(j, g, source, n_real, parity)
+                v = source_value(j, g, source, n_real, parity)
+            acc = acc + alpha[k] * v
         out[i] = acc
 
     return apply
