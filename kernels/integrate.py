@@ -59,11 +59,10 @@ def concentration_term(xi: wp.vec3d, xj: wp.vec3d, re: wp.float64):
     """w'(r) (x_i - x_j) / r of the concentration gradient (METHOD.md §3.3), zero outside (0, r_e)."""
     d = xi - xj
     r = wp.length(d)
-    out = wp.vec3d()
+    s = wp.float64(0.0)  # a scalar factor, not a vector, through the branch (cheaper on the CPU device)
     if r > wp.float64(0.0) and r < re:
-        dw = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re
-        out = (dw / r) * d
-    return out
+        s = wp.float64(-2.0) * (wp.float64(1.0) - r / re) / re / r
+    return s * d
 
 
 @wp.kernel
@@ -570,9 +569,8 @@ def shift_gradient(
     i = wp.tid()
     xi = src[i]
     acc = wp.vec3d()
-    for j in wp.hash_grid_query(grid, xi, re):
-        if j != i:
-            acc += concentration_term(xi, src[j], re)
+    for j in wp.hash_grid_query(grid, xi, re):  # j = i adds the zero term (r = 0)
+        acc = acc + concentration_term(xi, src[j], re)
     nw = p0.shape[0]
     for k in range(nw):
         if not near_ghosts(xi, p0[k], normal[k], tangent[k], length[k], re):
