@@ -60,6 +60,18 @@ def test_call_sites_are_recorded_apart_and_a_zero_dimension_launches_nothing():
     assert np.array_equal(B.numpy(), np.full(4, -1.0))
 
 
+def test_numpy_and_tuple_dimensions_replay():
+    """A dimension given as a NumPy integer or a 1-tuple (as NumPy-derived sizes are) replays and
+    resizes like a Python int."""
+    X = wp.array(np.arange(6.0), dtype=wp.float64, device=DEVICE)
+    O = wp.zeros(6, dtype=wp.float64, device=DEVICE)
+    for n in (np.int64(6), np.int32(3), (4,), 6):
+        O.zero_()
+        launch(_axpy, n, inputs=[X, wp.float64(1.0), 0], outputs=[O], device=DEVICE)
+        k = int(n[0]) if isinstance(n, tuple) else int(n)
+        assert np.array_equal(O.numpy(), np.where(np.arange(6) < k, np.arange(6.0), 0.0)), n
+
+
 def test_a_launch_without_a_device_is_refused():
     X = wp.zeros(2, dtype=wp.float64, device=DEVICE)
     with pytest.raises(ValueError, match="device must be given"):

@@ -47,12 +47,13 @@ def _signature(v):
 
 
 def _size(dim) -> int:
-    if type(dim) is int:
-        return dim
-    n = 1
-    for d in dim:
-        n *= int(d)
-    return n
+    """Threads of a launch dimension (an integer of any kind, or a tuple / list of them)."""
+    if isinstance(dim, (tuple, list)):
+        n = 1
+        for d in dim:
+            n *= int(d)
+        return n
+    return int(dim)
 
 
 def launch(kernel, dim, inputs=(), outputs=(), device=None):
