@@ -35,7 +35,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import warp as wp  # noqa: E402
 import warp.sparse as wps  # noqa: E402
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 import warp_lsmps.viscosity as viscosity_module  # noqa: E402
 from warp_lsmps.cases import rod_climbing  # noqa: E402

@@ -24,16 +24,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 import warp_lsmps.viscosity as viscosity_module  # noqa: E402
-from warp_lsmps.cases import rod_climbing  # noqa: E402
+from viscous_assembly import CASES  # noqa: E402  (the same two W-B cases; this script's folder is on sys.path)
 from warp_lsmps.solver import Simulation  # noqa: E402
-
-CASES = {
-    "rod_climbing_wb_coarse": lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0),
-    "rod_climbing_wb": lambda: rod_climbing.make(variant="W-B", l0=6.25e-4, omega=5.0),
-}
 FLOORS = {"jacobi": float("inf"), "kept_multigrid": 0.0}
 
 
