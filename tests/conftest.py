@@ -18,6 +18,12 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 
 DEVICE = os.environ.get("WARP_LSMPS_TEST_DEVICE", "cpu")  # CI: cpu; set cuda:0 to run the suite on a GPU
 
+# every test runs with the step's scratch arrays poisoned (NaN) when the next step starts, so that
+# an array kept past its step (warp_lsmps.scratch's ownership rule) fails the guards or the physics
+import warp_lsmps.scratch  # noqa: E402
+
+warp_lsmps.scratch.POISON = True
+
 
 def jittered_lattice(n_per_axis, l0, dim=2, jitter=0.2, seed=0, offset=0.0):
     """Cell-centred lattice ``(i + 1/2) l0`` with uniform jitter of +-``jitter`` l0 per coordinate."""

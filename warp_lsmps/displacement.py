@@ -12,6 +12,7 @@ download of dr at the end. The shifting ghosts across the walls are not built: t
 import numpy as np
 import warp as wp
 
+from . import scratch
 from .kernels import integrate as kint
 from .launches import launch
 from .neighbors import NeighborSearch
@@ -54,13 +55,13 @@ def device_displacement(
             axis_clearance: r_min [m] of the axis reflection, 0 in planar geometry.
     """
     dev = x.device
-    shift_dr = wp.zeros(nf, dtype=wp.vec2d, device=dev)
+    shift_dr = scratch.zeros(nf, wp.vec2d, dev)
     if shift and nf:
         grid = search.grid_over(x[: nf + ns])
-        grad = wp.empty(nf, dtype=wp.vec3d, device=dev)
+        grad = scratch.empty(nf, wp.vec3d, dev)
         launch(kint.shift_gradient, nf, inputs=[grid.id, x, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)
         if len(surface) >= 2:
-            plane = wp.empty(nf, dtype=wp.vec2d, device=dev)
+            plane = scratch.empty(nf, wp.vec2d, dev)
             launch(kint.plane_points, nf, inputs=[x], outputs=[plane], device=dev)
             dist, closest, normals = polyline_distance_device(plane, surface)
         else:  # a closed domain: every particle lies infinitely deep in the liquid
@@ -71,13 +72,13 @@ def device_displacement(
             inputs=[grad, u0, u1, wp.float64(dt), wp.float64(shift_coeff), wp.float64(shift_d_min), dist, closest, normals, wp.float64(re), wp.float64(shift_cap)],
             outputs=[shift_dr], device=dev,
         )  # fmt: skip
-    dr = wp.empty(nf, dtype=wp.vec2d, device=dev)
-    moved = wp.empty(nf, dtype=wp.vec2d, device=dev)
+    dr = scratch.empty(nf, wp.vec2d, dev)
+    moved = scratch.empty(nf, wp.vec2d, dev)
     launch(kint.advected_points, nf, inputs=[x, u0, u1, wp.float64(dt if moving else 0.0), shift_dr], outputs=[dr, moved], device=dev)
     if len(surface_moved) >= 2 and nf:
         dist, closest, normals = polyline_distance_device(moved, surface_moved)
         launch(kint.surface_clearance_push, nf, inputs=[dist, closest, normals, wp.float64(surface_clearance)], outputs=[dr], device=dev)
-    dr3 = wp.empty(nf, dtype=wp.vec3d, device=dev)
+    dr3 = scratch.empty(nf, wp.vec3d, dev)
     launch(
         kint.wall_clearance_apply, nf,
         inputs=[x, *_walls(walls, dev), wp.float64(wall_clearance), wp.float64(axis_clearance)],

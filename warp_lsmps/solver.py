@@ -29,6 +29,7 @@ import scipy.sparse as sp
 import warp as wp
 from scipy.spatial import cKDTree
 
+from . import scratch
 from .buffers import BufferPool, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
@@ -48,6 +49,7 @@ from .neighbors import NeighborSearch, close_pair_drops, empty_discs, grid_queri
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
+from .scratch import StepScratch
 from .state import ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
 from .surface import (
@@ -594,6 +596,7 @@ class Simulation:
         self.case = case
         self.device = resolve_device(device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
+        self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
@@ -794,7 +797,12 @@ class Simulation:
         return wp.array(np.ascontiguousarray(a, dtype=np.float64), dtype=wp.float64, device=self.device)
 
     def step(self) -> Diagnostics:
-        """Advance one time step (seed eqs. 6-12)."""
+        """Advance one time step (seed eqs. 6-12). The step's temporaries are scratch arrays kept
+        for the next step (:mod:`warp_lsmps.scratch`; issue #6)."""
+        with self._scratch.step():
+            return self._step()
+
+    def _step(self) -> Diagnostics:
         self._clock.start()
         check_state(self)  # guard (issue #7): the carried fields are finite
         dt = self._dt()
@@ -847,7 +855,7 @@ class Simulation:
         visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
         pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
-        zero = wp.zeros(npts, dtype=wp.float64, device=self.device)
+        zero = scratch.zeros(npts, wp.float64, self.device)
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
         free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
 
@@ -888,7 +896,7 @@ class Simulation:
         if self.polymer is not None:
             A1 = self._add_polymer_force(A1, poly["force"])
             tau_star = self._stress_predictor(U, poly, nf, dt)
-        u_star = [wp.clone(U[c]) for c in comps]
+        u_star = [scratch.clone(U[c]) for c in comps]
         for c in comps:
             launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         # P^k at the particles, P_s at the surface nodes; g_w at the wall nodes (on the device)
@@ -901,7 +909,7 @@ class Simulation:
         if self.predictor == "heun" and self._pressure_known:
             # the intermediate stage carries the last pressure gradient, so that a balanced state
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
-            stage = [wp.clone(a) for a in u_star]
+            stage = [scratch.clone(a) for a in u_star]
             for c in range(2):
                 launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
             A2 = self._acceleration(vel, visc, fit, stage, nf, zero, viscous=explicit_viscosity)
@@ -931,7 +939,7 @@ class Simulation:
 
             coupled = bool(ns and self.surface_tangential_stress)
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
-                ue = wp.empty(2 * nf, dtype=wp.float64, device=self.device)
+                ue = scratch.empty(2 * nf, wp.float64, self.device)
                 explicit_part(0, ue)
                 explicit_part(1, ue, nf)
                 u_ab, rep_c = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt)
@@ -941,7 +949,7 @@ class Simulation:
             for c in comps:
                 if (coupled and c < 2) or not nf:
                     continue
-                u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, wp.empty(nf, dtype=wp.float64, device=self.device)), known_w[c], nf, ns, dt)
+                u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt)
                 put_back(c, u_c)
                 viscous_iterations += rep_c.iterations
             for c in range(2):
@@ -987,7 +995,7 @@ class Simulation:
         speed = max(self._max_abs(u_star, nf), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
         atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(system.n_unknowns, 1))
         if self.gauge_particle is None:  # every particle is an unknown: the source on the device
-            source = wp.empty(nf, dtype=wp.float64, device=self.device)
+            source = scratch.empty(nf, wp.float64, self.device)
             launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
         else:
             source = self.rho / dt * div_star.numpy()[unknown[:nf]]
@@ -998,7 +1006,7 @@ class Simulation:
         self._clock.mark("ppe_solve")
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
         Dp_w = pres.apply(system.pressure, neumann_w)
-        u_rows = wp.empty((len(comps), npts), dtype=wp.float64, device=self.device)
+        u_rows = scratch.empty((len(comps), npts), wp.float64, self.device)
         walls_next = self._array(np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1}, one upload
         u_tilde = [u_rows[c] for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
@@ -1062,7 +1070,7 @@ class Simulation:
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7) and max |div u~|
         # (Diagnostics.max_divergence), one download
-        summary = wp.zeros(6, dtype=wp.float64, device=self.device)
+        summary = scratch.zeros(6, wp.float64, self.device)
         if nf:
             launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
@@ -1159,7 +1167,7 @@ class Simulation:
         g3 = wp.vec3d(self.gravity[0], self.gravity[1], 0.0)
         convect = wp.float64(1.0 if self.convection == "eulerian" else 0.0)
         nu = wp.float64(self.mu_laplacian / self.rho if viscous else 0.0)
-        out = [wp.empty(nf, dtype=wp.float64, device=dev) for _ in U]
+        out = [scratch.empty(nf, wp.float64, dev) for _ in U]
         if D is None:
             D = self._velocity_derivatives(vel, U, zero)
         if not viscous:  # nu = 0: the kernels' viscous terms read the convection's derivatives (times 0), nothing else is made
@@ -1426,7 +1434,7 @@ class Simulation:
         ns = len(g_phi)
         out = []
         for col in (d_n[:, 0], d_n[:, 1], g_phi):  # zero on the device, the ns surface values uploaded
-            a = wp.zeros(npts, dtype=wp.float64, device=self.device)
+            a = scratch.zeros(npts, wp.float64, self.device)
             if ns:
                 a[nf : nf + ns].assign(np.ascontiguousarray(col, dtype=np.float64))  # one copy from the host
             out.append(a)
@@ -1487,7 +1495,7 @@ class Simulation:
         steps, inserted, deleted, m = key
         if (steps + 1, inserted, deleted, m) != self._viscous_key(n) or not (dt_prev > 0):
             return None
-        x0 = wp.empty(n, dtype=wp.float64, device=self.device)
+        x0 = scratch.empty(n, wp.float64, self.device)
         launch(kmg.combine, n, inputs=[delta, u_explicit, wp.float64(dt / dt_prev), wp.float64(1.0)], outputs=[x0], device=self.device)
         return x0
 
@@ -1588,7 +1596,7 @@ class Simulation:
         geo = self.case.geometry
         comps = STRESS_COMPONENTS[geo]
         if isinstance(tau, wp.array):  # a device tau: the components extracted on the device
-            S = wp.empty((len(comps), npts), dtype=wp.float64, device=self.device)
+            S = scratch.empty((len(comps), npts), wp.float64, self.device)
             if npts:
                 launch(ki.matrix_entries, (len(comps), npts), inputs=[tau, constant(np.ravel(comps), wp.int32, self.device), nf], outputs=[S], device=self.device)
             if ne > nf:
@@ -1606,7 +1614,7 @@ class Simulation:
         """Zero Neumann data for :meth:`TypeAStencil.apply_many` of m stress components: one
         ``(m, npts)`` zero array for a stacked device ``fields``, else m times ``zero``."""
         if isinstance(fields, wp.array):
-            return wp.zeros((m, zero.shape[0]), dtype=wp.float64, device=self.device)
+            return scratch.zeros((m, zero.shape[0]), wp.float64, self.device)
         return [zero] * m
 
     def _stress_matrices(self, columns: list, n: int) -> np.ndarray:
@@ -1623,7 +1631,7 @@ class Simulation:
         """Derivative d (0: d_a, 1: d_b) of the stress at the particles as (n,) ``wp.mat33d`` on the
         device, from the stacked ``apply_many`` of the carried components (the entries of
         :meth:`_stress_matrices`, gathered in a kernel instead of on the host)."""
-        out = wp.empty(n, dtype=wp.mat33d, device=self.device)
+        out = scratch.empty(n, wp.mat33d, self.device)
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if n:
             launch(kst.symmetric_from_derivatives, n, inputs=[D, constant(entry, wp.int32, self.device), d], outputs=[out], device=self.device)
@@ -1650,7 +1658,7 @@ class Simulation:
         the velocity stencils (walls: Dirichlet velocity; ``D``: their
         :meth:`_velocity_derivatives` where already computed)."""
         dev = self.device
-        L = wp.empty(nf, dtype=wp.mat33d, device=dev)
+        L = scratch.empty(nf, wp.mat33d, dev)
         if D is None:
             D = self._velocity_derivatives(vel, U, zero)
         if self.axisymmetric:
@@ -1764,7 +1772,7 @@ class Simulation:
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         m = len(STRESS_COMPONENTS[self.case.geometry])
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry], stacked=True)
-        cols = wp.empty((m, nf), dtype=wp.float64, device=self.device)
+        cols = scratch.empty((m, nf), wp.float64, self.device)
         if isinstance(T, wp.array) and nf:  # the stacked components: one launch
             launch(ki.taylor_remap_rows, (m, nf), inputs=[T, D, drw], outputs=[cols], device=self.device)
         else:
@@ -1798,14 +1806,14 @@ class Simulation:
         if not self.axisymmetric:
             if D is None:
                 D = [vel[c].apply(U[c], zero) for c in range(2)]
-            out = wp.empty(nf, dtype=wp.float64, device=self.device)
+            out = scratch.empty(nf, wp.float64, self.device)
             launch(ki.planar_divergence, nf, inputs=[D[0], D[1]], outputs=[out], device=self.device)
             return out
-        psi = wp.empty(U[0].shape[0], dtype=wp.float64, device=self.device)  # r u_r on the device
+        psi = scratch.empty(U[0].shape[0], wp.float64, self.device)  # r u_r on the device
         launch(ki.times_radius, psi.shape[0], inputs=[U[0], self._cloud_x], outputs=[psi], device=self.device)
         D_psi = vel[0].apply(psi, zero, parity=1.0)
         D_z = D[1] if D is not None else vel[1].apply(U[1], zero, parity=PARITY[1])
-        out = wp.empty(nf, dtype=wp.float64, device=self.device)
+        out = scratch.empty(nf, wp.float64, self.device)
         launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out
 
@@ -1814,7 +1822,7 @@ class Simulation:
         ``a`` may be a list of arrays: the maximum over all of them (``n`` None: each whole), still
         one download (issue #6: one host sync instead of one per array)."""
         arrays = [(a, n)] if isinstance(a, wp.array) else [(b, n) for b in a]
-        out = wp.zeros(1, dtype=wp.float64, device=self.device)
+        out = scratch.zeros(1, wp.float64, self.device)
         launched = False
         for b, m in arrays:
             m = b.shape[0] if m is None else int(m)
@@ -1825,7 +1833,7 @@ class Simulation:
 
     def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
-        out = wp.empty(u.shape[0], dtype=wp.float64, device=self.device)
+        out = scratch.empty(u.shape[0], wp.float64, self.device)
         launch(ki.reduced_field, u.shape[0], inputs=[u, self._cloud_x], outputs=[out], device=self.device)
         return out
 
@@ -1844,7 +1852,7 @@ class Simulation:
         pts = np.vstack([pts, periodic_images(pts, self.periodic, self.re)[0]])
         x3 = wp.array(np.column_stack([pts, np.zeros(len(pts))]), dtype=wp.vec3d, device=self.device)
         nl = self._search.build(x3, n_queries=nf)
-        grad = wp.empty(nf, dtype=wp.vec3d, device=self.device)
+        grad = scratch.empty(nf, wp.vec3d, self.device)
         launch(ki.concentration_gradient, nf, inputs=[x3, nl.offsets, nl.indices, wp.float64(self.re), wp.float64(self._inv_n0)], outputs=[grad], device=self.device)
         gc = grad.numpy()[:, :2]
         D = np.maximum(SHIFT_A * self.l0 * np.linalg.norm(u, axis=1) * dt, SHIFT_D_MIN * self.l0**2)
@@ -1912,7 +1920,7 @@ class Simulation:
         ``walls[:, c]`` at the wall nodes (one upload for all the walls' values)."""
         m, nw, ns = len(fluids), len(walls), len(self.xs)
         nf = fluids[0].shape[0] if m else 0
-        out = wp.zeros((m, nf + ns + nw), dtype=wp.float64, device=self.device)
+        out = scratch.zeros((m, nf + ns + nw), wp.float64, self.device)
         w = self._array(np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
         for c in range(m):
             if nf:
@@ -1926,7 +1934,7 @@ class Simulation:
         array), then ``surface`` at the surface nodes (host values, None: zeros) and ``walls`` at
         the wall nodes (host values)."""
         nf, ns, nw = fluid.shape[0], len(self.xs), len(walls)
-        out = wp.zeros(nf + ns + nw, dtype=wp.float64, device=self.device)
+        out = scratch.zeros(nf + ns + nw, wp.float64, self.device)
         if nf:
             wp.copy(out, fluid, count=nf)
         if surface is not None and ns:

@@ -9,6 +9,7 @@ The ``role`` of each real point (value, Neumann, excluded) selects the stencil f
 import numpy as np
 import warp as wp
 
+from . import scratch
 from .buffers import constant
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
@@ -244,7 +245,7 @@ class TypeAStencil(_Stencil):
         fw = self._field(f)
         gw = fw if g is None else self._field(g)
         if out is None:
-            out = wp.empty(n, dtype=self.vec_type, device=self.device)
+            out = scratch.empty(n, self.vec_type, self.device)
         nl = self.neighbors
         launch(
             self._apply,
@@ -303,7 +304,7 @@ class TypeAStencil(_Stencil):
             G = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
             for c in range(m):
                 wp.copy(G[c], F[c] if gs_list[c] is None else self._field(gs_list[c]))
-        out = wp.empty((m, self.n_eval), dtype=self.vec_type, device=self.device)
+        out = scratch.empty((m, self.n_eval), self.vec_type, self.device)
         nl = self.neighbors
         launch(
             _A_MANY[self.cloud.dim],

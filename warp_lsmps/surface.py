@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from . import scratch
 from .kernels import integrate as kint
 from .launches import launch
 
@@ -310,7 +311,7 @@ def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: boo
         raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
     a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
-    dist = wp.empty(n, dtype=wp.float64, device=device)
+    dist = scratch.empty(n, wp.float64, device)  # a step's temporary inside a step (warp_lsmps.scratch)
     closest = wp.empty(n, dtype=wp.int32, device=device)
     if not n:
         return dist, closest, wp.array(np.ascontiguousarray(seg_n, dtype=np.float64), dtype=wp.vec2d, device=device)

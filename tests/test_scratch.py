@@ -1,0 +1,81 @@
+"""The step's scratch arrays (warp_lsmps.scratch): reuse, views, regrowth, poison.
+
+What can fail: two requests of one step sharing an array, a request of the next step not getting
+the array of the same request (an allocation every step), a longer 1-D request not regrowing, a
+request outside a step or of an integer dtype being served from the slots, a dead array not
+poisoned (the test suite relies on it), and a simulation keeping a scratch array past its step
+(then the poisoned next step would not reproduce the unpoisoned run).
+"""
+
+import numpy as np
+import warp as wp
+
+import warp_lsmps.scratch as scratch
+from warp_lsmps.scratch import StepScratch
+
+from conftest import DEVICE
+
+
+def _requests(n, m):
+    a = scratch.empty(n, wp.float64, DEVICE)
+    b = scratch.zeros(m, wp.float64, DEVICE)  # another line: another slot
+    c = [scratch.empty(n, wp.vec3d, DEVICE) for _ in range(2)]  # one line, two requests
+    return a, b, c
+
+
+def test_the_same_request_of_the_next_step_gets_the_same_array_and_requests_of_a_step_are_apart():
+    s = StepScratch(DEVICE)
+    with s.step():
+        a1, b1, c1 = _requests(10, 4)
+    with s.step():
+        a2, b2, c2 = _requests(10, 4)
+    assert a2 is a1 and b2 is b1 and c2[0] is c1[0] and c2[1] is c1[1]
+    assert c1[0].ptr != c1[1].ptr and len({a1.ptr, b1.ptr, c1[0].ptr}) == 3
+    assert s.allocations == 4 and not np.any(b2.numpy())
+    with s.step():  # shorter: a view of the same memory; longer than the headroom: regrown
+        a3, _, _ = _requests(7, 4)
+        assert a3.ptr == a1.ptr and a3.shape == (7,)
+    with s.step():
+        a4, _, _ = _requests(100, 4)
+        assert a4.shape == (100,) and s.allocations == 4 + 3  # a, and the two vec3d slots
+
+
+def test_outside_a_step_and_for_integer_dtypes_arrays_are_fresh():
+    s = StepScratch(DEVICE)
+    x = scratch.empty(5, wp.float64, DEVICE)
+    with s.step():
+        i1 = scratch.empty(5, wp.int32, DEVICE)
+    with s.step():
+        i2 = scratch.empty(5, wp.int32, DEVICE)
+    assert i1.ptr != i2.ptr and s.allocations == 0 and x.shape == (5,)
+
+
+def test_a_dead_array_is_poisoned_when_the_next_step_starts(monkeypatch):
+    monkeypatch.setattr(scratch, "POISON", True)
+    s = StepScratch(DEVICE)
+    with s.step():
+        a = scratch.zeros(6, wp.float64, DEVICE)
+        v = scratch.zeros(3, wp.mat33d, DEVICE)
+    assert not np.any(a.numpy())
+    with s.step():
+        assert scratch.poisoned(a) and scratch.poisoned(v)
+
+
+def test_a_poisoned_run_is_the_unpoisoned_run(monkeypatch):
+    """The rotating cylinder (axisymmetric, swirl) and the dam break (planar, Heun, reseeding) a
+    few steps with the dead scratch arrays poisoned and without: bit-identical states, so no
+    array of a step is read in the next (a NaN would spread, or fail the guards)."""
+    from warp_lsmps.cases import dam_break, rotating_cylinder
+    from warp_lsmps.solver import Simulation
+
+    for make, steps in ((lambda: rotating_cylinder.make(l0=5e-3), 3), (lambda: dam_break.make(l0=0.146 / 16), 4)):
+        states = []
+        for poison in (False, True):
+            monkeypatch.setattr(scratch, "POISON", poison)
+            sim = Simulation(make(), device=DEVICE)
+            for _ in range(steps):
+                sim.step()
+            states.append(sim.state())
+        for key, value in states[0].items():
+            if isinstance(value, np.ndarray):
+                assert np.array_equal(value, states[1][key]), key

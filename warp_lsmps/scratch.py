@@ -1,0 +1,147 @@
+"""Scratch arrays of one time step, reused from step to step (issue #6: no allocation in the loop).
+
+A step makes ~100-200 temporary device arrays (derivatives, stage velocities, right-hand sides),
+each a fresh allocation (~10 us of Python on either device, allocator traffic on CUDA) whose new
+pointer also makes the step's recorded launches re-pack it (:mod:`warp_lsmps.launches`).
+:class:`StepScratch` hands them out instead: the n-th request of a step at a given line of code
+gets the array that the same request got in the previous step (the same object where the shape
+is the same; a view of it where a 1-D request is not longer; a new array, with headroom for
+1-D, where it is).
+
+Ownership rule: an array handed out during a step is the step's only, and dead when the next
+step starts: nothing that outlives the step (the particles' state, kept solver data, anything
+the caller returns to the user) may be a scratch array. Outside a step, and for integer dtypes,
+the functions allocate as ``wp.empty`` / ``wp.zeros`` do. ``POISON`` (the test suite sets it)
+fills every array of a step with NaN when the next step starts, so that an array kept past its
+step shows up as NaN in the next step's guards instead of as a silently shared buffer.
+"""
+
+import contextlib
+import math
+import sys
+
+import numpy as np
+import warp as wp
+
+__all__ = ["StepScratch", "empty", "zeros", "clone", "POISON"]
+
+POISON = False  #: fill each step's scratch arrays with NaN when the next step starts (tests)
+HEADROOM = 1.25  #: capacity factor of a regrown 1-D scratch array
+_ACTIVE: dict = {}  # device alias -> the StepScratch of the step in progress on it
+
+
+class _Slot:
+    __slots__ = ("backing", "view")
+
+    def __init__(self, backing, view):
+        self.backing, self.view = backing, view
+
+
+def _float_type(dtype) -> bool:
+    """Whether a dtype is made of floats (scalar, vector or matrix): the types scratch reuses."""
+    scalar = getattr(dtype, "_wp_scalar_type_", dtype)
+    return scalar in (wp.float64, wp.float32)
+
+
+def _nan_of(dtype):
+    length = getattr(dtype, "_length_", None)
+    if length is None:
+        return math.nan
+    return dtype(*([math.nan] * length))
+
+
+class StepScratch:
+    """The scratch arrays of one simulation on one device (module doc).
+
+    Args:
+        device: the Warp device of the arrays.
+    """
+
+    def __init__(self, device):
+        self.device = wp.get_device(device)
+        self._slots: dict = {}
+        self._count: dict = {}
+        self._handed: list = []
+        self.allocations = 0  #: arrays allocated so far (first use of a slot, or regrowth)
+
+    @contextlib.contextmanager
+    def step(self):
+        """The extent of one time step: requests inside it are served from the slots."""
+        alias = self.device.alias
+        outer = _ACTIVE.get(alias)
+        if POISON:
+            for a in self._handed:
+                a.fill_(_nan_of(a.dtype))
+        self._handed = []
+        self._count.clear()
+        _ACTIVE[alias] = self
+        try:
+            yield self
+        finally:
+            if outer is None:
+                _ACTIVE.pop(alias, None)
+            else:
+                _ACTIVE[alias] = outer
+
+    def get(self, site, shape: tuple, dtype) -> wp.array:
+        """The array of this step's next request at ``site`` (contents undefined)."""
+        k = self._count.get(site, 0)
+        self._count[site] = k + 1
+        key = (site, k)
+        slot = self._slots.get(key)
+        if slot is not None and slot.view.dtype == dtype and slot.view.shape == shape:
+            a = slot.view
+        elif slot is not None and len(shape) == 1 and slot.backing.ndim == 1 and slot.backing.dtype == dtype and slot.backing.shape[0] >= shape[0]:
+            a = slot.view = slot.backing[: shape[0]]
+        else:
+            cap = (int(shape[0] * HEADROOM) + 1,) if len(shape) == 1 else shape
+            backing = wp.empty(cap, dtype=dtype, device=self.device)
+            a = backing if cap == shape else backing[: shape[0]]
+            self._slots[key] = _Slot(backing, a)
+            self.allocations += 1
+        if POISON:
+            self._handed.append(a)
+        return a
+
+
+def _shape(shape) -> tuple:
+    return tuple(int(s) for s in shape) if isinstance(shape, (tuple, list)) else (int(shape),)
+
+
+def empty(shape, dtype, device) -> wp.array:
+    """``wp.empty(shape, dtype, device)`` for a temporary of the step in progress on ``device``
+    (a :class:`StepScratch` array, see the ownership rule), or a fresh array outside a step and
+    for non-float dtypes."""
+    scratch = _ACTIVE.get(device if type(device) is str else wp.get_device(device).alias) if _ACTIVE else None
+    if scratch is None or not _float_type(dtype):
+        return wp.empty(shape, dtype=dtype, device=device)
+    f = sys._getframe(1)
+    return scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
+
+
+def zeros(shape, dtype, device) -> wp.array:
+    """:func:`empty`, filled with zeros."""
+    scratch = _ACTIVE.get(device if type(device) is str else wp.get_device(device).alias) if _ACTIVE else None
+    if scratch is None or not _float_type(dtype):
+        return wp.zeros(shape, dtype=dtype, device=device)
+    f = sys._getframe(1)
+    a = scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
+    a.zero_()
+    return a
+
+
+def clone(a: wp.array) -> wp.array:
+    """``wp.clone(a)`` as a scratch array of the step in progress on ``a``'s device (:func:`empty`)."""
+    device = a.device
+    scratch = _ACTIVE.get(device.alias) if _ACTIVE else None
+    if scratch is None or not _float_type(a.dtype):
+        return wp.clone(a)
+    f = sys._getframe(1)
+    out = scratch.get((f.f_code, f.f_lineno), tuple(a.shape), a.dtype)
+    wp.copy(out, a)
+    return out
+
+
+def poisoned(a: wp.array) -> bool:
+    """Whether every value of ``a`` is NaN (what :data:`POISON` leaves in a dead scratch array)."""
+    return bool(np.all(np.isnan(a.numpy())))
