@@ -79,3 +79,14 @@ def test_a_poisoned_run_is_the_unpoisoned_run(monkeypatch):
         for key, value in states[0].items():
             if isinstance(value, np.ndarray):
                 assert np.array_equal(value, states[1][key]), key
+
+
+def test_a_device_named_otherwise_finds_the_step_in_progress():
+    """The step's scratch is found from any name of its device (a wp.Device, its alias)."""
+    s = StepScratch(DEVICE)
+    dev = wp.get_device(DEVICE)
+    got = []
+    for name in (dev, dev.alias):
+        with s.step():
+            got.append(scratch.empty(3, wp.float64, name))
+    assert got[0] is got[1] and s.allocations == 1

@@ -104,6 +104,15 @@ class StepScratch:
         return a
 
 
+def _active(device) -> "StepScratch | None":
+    """The scratch of the step in progress on ``device`` (a name such as "cuda", "cuda:0" or a
+    ``wp.Device``), or None."""
+    if not _ACTIVE:
+        return None
+    got = _ACTIVE.get(device) if type(device) is str else None
+    return got if got is not None else _ACTIVE.get(wp.get_device(device).alias)
+
+
 def _shape(shape) -> tuple:
     return tuple(int(s) for s in shape) if isinstance(shape, (tuple, list)) else (int(shape),)
 
@@ -112,7 +121,7 @@ def empty(shape, dtype, device) -> wp.array:
     """``wp.empty(shape, dtype, device)`` for a temporary of the step in progress on ``device``
     (a :class:`StepScratch` array, see the ownership rule), or a fresh array outside a step and
     for non-float dtypes."""
-    scratch = _ACTIVE.get(device if type(device) is str else wp.get_device(device).alias) if _ACTIVE else None
+    scratch = _active(device)
     if scratch is None or not _float_type(dtype):
         return wp.empty(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
@@ -121,7 +130,7 @@ def empty(shape, dtype, device) -> wp.array:
 
 def zeros(shape, dtype, device) -> wp.array:
     """:func:`empty`, filled with zeros."""
-    scratch = _ACTIVE.get(device if type(device) is str else wp.get_device(device).alias) if _ACTIVE else None
+    scratch = _active(device)
     if scratch is None or not _float_type(dtype):
         return wp.zeros(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
@@ -132,8 +141,7 @@ def zeros(shape, dtype, device) -> wp.array:
 
 def clone(a: wp.array) -> wp.array:
     """``wp.clone(a)`` as a scratch array of the step in progress on ``a``'s device (:func:`empty`)."""
-    device = a.device
-    scratch = _ACTIVE.get(device.alias) if _ACTIVE else None
+    scratch = _active(a.device)
     if scratch is None or not _float_type(a.dtype):
         return wp.clone(a)
     f = sys._getframe(1)
