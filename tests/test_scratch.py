@@ -40,14 +40,20 @@ def test_the_same_request_of_the_next_step_gets_the_same_array_and_requests_of_a
         assert a4.shape == (100,) and s.allocations == 4 + 3  # a, and the two vec3d slots
 
 
-def test_outside_a_step_and_for_integer_dtypes_arrays_are_fresh():
+def _one(dtype):
+    return scratch.empty(5, dtype, DEVICE)
+
+
+def test_outside_a_step_and_for_other_dtypes_arrays_are_fresh_and_integers_are_served():
     s = StepScratch(DEVICE)
-    x = scratch.empty(5, wp.float64, DEVICE)
-    with s.step():
-        i1 = scratch.empty(5, wp.int32, DEVICE)
-    with s.step():
-        i2 = scratch.empty(5, wp.int32, DEVICE)
-    assert i1.ptr != i2.ptr and s.allocations == 0 and x.shape == (5,)
+    outside = [_one(wp.float64) for _ in range(2)]
+    assert outside[0].ptr != outside[1].ptr and s.allocations == 0
+    got = []
+    for _ in range(2):
+        with s.step():
+            got.append((_one(wp.uint8), _one(wp.int32)))
+    assert got[0][0].ptr != got[1][0].ptr  # uint8: not a scratch type
+    assert got[0][1] is got[1][1] and s.allocations == 1  # int32 (index arrays): served
 
 
 def test_a_dead_array_is_poisoned_when_the_next_step_starts(monkeypatch):
@@ -56,9 +62,11 @@ def test_a_dead_array_is_poisoned_when_the_next_step_starts(monkeypatch):
     with s.step():
         a = scratch.zeros(6, wp.float64, DEVICE)
         v = scratch.zeros(3, wp.mat33d, DEVICE)
-    assert not np.any(a.numpy())
-    with s.step():
-        assert scratch.poisoned(a) and scratch.poisoned(v)
+        k = scratch.empty(4, wp.int32, DEVICE)
+        k.fill_(7)
+    assert not np.any(a.numpy()) and not scratch.poisoned(k)
+    with s.step():  # floats NaN, integers 0 (an index that stays in bounds)
+        assert scratch.poisoned(a) and scratch.poisoned(v) and scratch.poisoned(k)
 
 
 def test_a_poisoned_run_is_the_unpoisoned_run(monkeypatch):

@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from . import scratch
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
@@ -152,7 +153,7 @@ class NeighborSearch:
             n_q = n_src if n_queries is None else int(n_queries)
         else:
             n_q = queries.shape[0]
-        offsets = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
+        offsets = scratch.zeros(n_q + 1, wp.int32, self.device)  # the lists are the step's temporaries (warp_lsmps.scratch)
         if n_q == 0 or n_src == 0:
             return NeighborList(offsets, wp.zeros(1, dtype=wp.int32, device=self.device), 0)
 
@@ -177,11 +178,11 @@ class NeighborSearch:
             grid.build(s_x, self.re)
             self._kept = (sources, origin, s_x, grid)  # holding sources keeps its identity its own
         re = wp.float64(self.re)
-        counts = wp.zeros(n_q + 1, dtype=wp.int32, device=self.device)
+        counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
         wp.utils.array_scan(counts, offsets, inclusive=False)
         nnz = int(offsets[n_q : n_q + 1].numpy()[0])
-        indices = wp.empty(max(nnz, 1), dtype=wp.int32, device=self.device)
+        indices = scratch.empty(max(nnz, 1), wp.int32, self.device)
         launch(
             kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), offsets, indices], device=self.device
         )

@@ -12,8 +12,9 @@ Ownership rule: an array handed out during a step is the step's only, and dead w
 step starts: nothing that outlives the step (the particles' state, kept solver data, anything
 the caller returns to the user) may be a scratch array. Outside a step, and for integer dtypes,
 the functions allocate as ``wp.empty`` / ``wp.zeros`` do. ``POISON`` (the test suite sets it)
-fills every array of a step with NaN when the next step starts, so that an array kept past its
-step shows up as NaN in the next step's guards instead of as a silently shared buffer.
+fills every array of a step with NaN (floats) or 0 (integers) when the next step starts, so that
+an array kept past its step shows up as NaN in the next step's guards, or as wrong neighbours and
+empty rows in its results, instead of as a silently shared buffer.
 """
 
 import contextlib
@@ -37,17 +38,23 @@ class _Slot:
         self.backing, self.view = backing, view
 
 
-def _float_type(dtype) -> bool:
-    """Whether a dtype is made of floats (scalar, vector or matrix): the types scratch reuses."""
+_FLOATS = (wp.float64, wp.float32)
+_INTS = (wp.int32, wp.int64)
+
+
+def _reusable(dtype) -> bool:
+    """Whether scratch serves a dtype: scalars, vectors and matrices of float32/64, int32/64."""
     scalar = getattr(dtype, "_wp_scalar_type_", dtype)
-    return scalar in (wp.float64, wp.float32)
+    return scalar in _FLOATS or scalar in _INTS
 
 
-def _nan_of(dtype):
+def _poison_of(dtype):
+    """NaN for a float type; 0 for an integer type (an index or count of 0 stays in bounds,
+    so a stale read gives wrong neighbours or empty rows, which the tests see, not a crash)."""
+    scalar = getattr(dtype, "_wp_scalar_type_", dtype)
+    value = math.nan if scalar in _FLOATS else 0
     length = getattr(dtype, "_length_", None)
-    if length is None:
-        return math.nan
-    return dtype(*([math.nan] * length))
+    return value if length is None else dtype(*([value] * length))
 
 
 class StepScratch:
@@ -71,7 +78,7 @@ class StepScratch:
         outer = _ACTIVE.get(alias)
         if POISON:
             for a in self._handed:
-                a.fill_(_nan_of(a.dtype))
+                a.fill_(_poison_of(a.dtype))
         self._handed = []
         self._count.clear()
         _ACTIVE[alias] = self
@@ -122,7 +129,7 @@ def empty(shape, dtype, device) -> wp.array:
     (a :class:`StepScratch` array, see the ownership rule), or a fresh array outside a step and
     for non-float dtypes."""
     scratch = _active(device)
-    if scratch is None or not _float_type(dtype):
+    if scratch is None or not _reusable(dtype):
         return wp.empty(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
     return scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
@@ -131,7 +138,7 @@ def empty(shape, dtype, device) -> wp.array:
 def zeros(shape, dtype, device) -> wp.array:
     """:func:`empty`, filled with zeros."""
     scratch = _active(device)
-    if scratch is None or not _float_type(dtype):
+    if scratch is None or not _reusable(dtype):
         return wp.zeros(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
     a = scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
@@ -142,7 +149,7 @@ def zeros(shape, dtype, device) -> wp.array:
 def clone(a: wp.array) -> wp.array:
     """``wp.clone(a)`` as a scratch array of the step in progress on ``a``'s device (:func:`empty`)."""
     scratch = _active(a.device)
-    if scratch is None or not _float_type(a.dtype):
+    if scratch is None or not _reusable(a.dtype):
         return wp.clone(a)
     f = sys._getframe(1)
     out = scratch.get((f.f_code, f.f_lineno), tuple(a.shape), a.dtype)
@@ -151,5 +158,6 @@ def clone(a: wp.array) -> wp.array:
 
 
 def poisoned(a: wp.array) -> bool:
-    """Whether every value of ``a`` is NaN (what :data:`POISON` leaves in a dead scratch array)."""
-    return bool(np.all(np.isnan(a.numpy())))
+    """Whether ``a`` holds what :data:`POISON` leaves in a dead scratch array (all NaN or all 0)."""
+    v = a.numpy()
+    return bool(np.all(np.isnan(v))) if np.issubdtype(v.dtype, np.floating) else not np.any(v)

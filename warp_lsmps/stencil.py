@@ -74,7 +74,7 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
     are set there, only the rest is uploaded."""
     if not k0:
         return wp.array(role_host, dtype=wp.int32, device=device)
-    out = wp.zeros(len(role_host), dtype=wp.int32, device=device)
+    out = scratch.zeros(len(role_host), wp.int32, device)
     if len(role_host) > k0:
         out[k0:].assign(np.ascontiguousarray(role_host[k0:], dtype=np.int32))  # one copy from the host, no device temporary
     return out
@@ -217,9 +217,9 @@ class TypeAStencil(_Stencil):
         if len(differing[k]) == 0:
             return wp.empty(0, dtype=wp.int32, device=self.device), b
         nl = self.neighbors
-        differ = wp.zeros(len(self._role_host), dtype=wp.int32, device=self.device)
+        differ = scratch.zeros(len(self._role_host), wp.int32, self.device)
         launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
-        seen = wp.empty(self.n_eval, dtype=wp.int32, device=self.device)
+        seen = scratch.empty(self.n_eval, wp.int32, self.device)
         if self.n_eval:
             launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
         return seen, b
