@@ -2,7 +2,7 @@
 
 Two simulations of the same case step in turn, in alternating order (a shared machine's load
 falls on both alike): one whose implicit viscous solves take Jacobi-BiCGSTAB (the
-``VISCOUS_KEPT_AMG_MIN_DIFFUSION`` floor of ``warp_lsmps.viscosity`` raised above the case's
+``VISCOUS_AMG_MIN_DIFFUSION`` floor of ``warp_lsmps.viscosity`` raised above the case's
 nu dt / l0^2), one that takes the aggregation multigrid cycle with its hierarchy kept across
 steps (``Simulation._viscous_hierarchy``; the floor set to 0). Per path one JSON line: the wall
 time per step [ms] (the device synchronised after each step), the predictor phase
@@ -36,12 +36,12 @@ def run(case: str, device: str, steps: int, warmup: int) -> list:
     sims = {name: Simulation(CASES[case](), device=device, profile_phases=True) for name in FLOORS}
     wall = {name: 0.0 for name in FLOORS}
     iterations = {name: 0 for name in FLOORS}
-    saved = viscosity_module.VISCOUS_KEPT_AMG_MIN_DIFFUSION
+    saved = viscosity_module.VISCOUS_AMG_MIN_DIFFUSION
     try:
         for k in range(warmup + steps):
             order = list(FLOORS) if k % 2 == 0 else list(FLOORS)[::-1]
             for name in order:
-                viscosity_module.VISCOUS_KEPT_AMG_MIN_DIFFUSION = FLOORS[name]
+                viscosity_module.VISCOUS_AMG_MIN_DIFFUSION = FLOORS[name]
                 sim = sims[name]
                 if k == warmup:
                     sim._clock.reset()
@@ -53,7 +53,7 @@ def run(case: str, device: str, steps: int, warmup: int) -> list:
                     wall[name] += time.perf_counter() - t
                     iterations[name] += d.viscous_iterations
     finally:
-        viscosity_module.VISCOUS_KEPT_AMG_MIN_DIFFUSION = saved
+        viscosity_module.VISCOUS_AMG_MIN_DIFFUSION = saved
     u = {name: np.asarray(sims[name].state()["velocity"]) for name in FLOORS}
     du = float(np.max(np.abs(u["jacobi"] - u["kept_multigrid"])))
     out = []

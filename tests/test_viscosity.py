@@ -377,7 +377,7 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
 
     runs = {}
     for floor in (0.0, 1e9):
-        monkeypatch.setattr(visc, "VISCOUS_KEPT_AMG_MIN_DIFFUSION", floor)
+        monkeypatch.setattr(visc, "VISCOUS_AMG_MIN_DIFFUSION", floor)
         sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
         iterations = 0
         for _ in range(4):

@@ -64,7 +64,6 @@ _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki
 
 VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
 VISCOUS_AMG_MIN_DIFFUSION = 100.0  #: ... and from this nu dt / l0^2 on (W-B coarse, 11.5k particles, CPU: at 12.8 Jacobi 41 ms against 68, at 128 101 ms against 83)
-VISCOUS_KEPT_AMG_MIN_DIFFUSION = 100.0  #: the same floor for a hierarchy kept across steps (no set-up a step)
 
 
 @dataclass
@@ -549,17 +548,16 @@ def _surface_entries(blocks: list, surface: list, n: int) -> sp.csr_matrix:
 def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, preconditioner: str = "auto", kept: LaggedHierarchy | None = None) -> AggregationAMG | None:
     """The aggregation multigrid cycle (:mod:`warp_lsmps.multigrid`) for the stacked system
     (1 - nu dt L) u = b of :func:`viscous_system`, or None for Jacobi. ``"auto"``: multigrid from
-    AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION, or
-    VISCOUS_KEPT_AMG_MIN_DIFFUSION with a ``kept`` hierarchy (below it the matrix is close to the
-    identity and Jacobi converges in a few iterations); the components' unknowns are kept in
-    separate aggregates. ``kept``: a :class:`warp_lsmps.multigrid.LaggedHierarchy` of this kind
+    AMG_MIN_UNKNOWNS unknowns on, where nu dt / l0^2 >= VISCOUS_AMG_MIN_DIFFUSION (below it the
+    matrix is close to the identity and Jacobi converges in a few iterations; with a ``kept``
+    hierarchy too: on the CPU it cut W-B's iterations 52 -> 16 but not its step, 328 -> 357 ms);
+    the components' unknowns are kept in separate aggregates. ``kept``: a :class:`warp_lsmps.multigrid.LaggedHierarchy` of this kind
     of system, kept across time steps (its hierarchy refreshed with A instead of rebuilt)."""
     if preconditioner not in PRECONDITIONERS:
         raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
     st = blocks[0].stencil
     nf, m = blocks[0].nf, len(blocks)
-    floor = VISCOUS_AMG_MIN_DIFFUSION if kept is None else VISCOUS_KEPT_AMG_MIN_DIFFUSION
-    if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < floor)):
+    if preconditioner == "jacobi" or (preconditioner == "auto" and (m * nf < AMG_MIN_UNKNOWNS or nu_dt / st.rs**2 < VISCOUS_AMG_MIN_DIFFUSION)):
         return None
     if kept is not None and not kept.stale(A):
         return kept.get(A, None, None, st.rs)  # refreshed with A: no maps to upload
