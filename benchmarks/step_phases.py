@@ -11,7 +11,8 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   ``s_per_step`` less the loop overhead, see ``phases_sum_ms_per_step``);
 * ``ppe_iterations`` (mean over the timed steps), ``ppe_unknowns``, ``ppe_nnz`` (of the last step's
   matrix), ``viscous_iterations`` (mean; implicit viscosity only);
-* ``launch_ms_per_step``: {phase: ms per step spent inside ``wp.launch`` calls}: on the CPU the
+* ``launch_ms_per_step``: {phase: ms per step spent inside ``wp.launch`` calls and the replays of
+  recorded launches (``warp.Launch.launch``, :mod:`warp_lsmps.launches`)}: on the CPU the
   kernels run inside the call, so this is their run time and the rest of the phase is host code
   (numpy, SciPy, Python); on CUDA launches are asynchronous and it is the launch overhead only;
   ``launches_per_step``, ``to_device_per_step`` (``wp.array`` built from host data) and
@@ -39,6 +40,11 @@ l0 = L / sqrt(N / 2); ``require_particle_count`` caps N at 2e7, far above these)
 take longer (at least one step is timed), so that a run under a time limit still gets every line.
 
 ``--cprofile PREFIX`` also profiles the timed steps (cProfile) into ``PREFIX_<case>.txt``.
+
+``--sites`` also counts the timed steps' copies by call site (``to_host_sites_per_step`` and
+``to_device_sites_per_step``: {"file:line function <- file:line caller": copies per step}, the two
+innermost frames of the project): on CUDA each ``to_host`` is a synchronisation of the host with
+the device, the list says where they come from.
 
 ``--timeline`` (CUDA) runs as many steps again under Warp's CUDA activity timing and adds the GPU's
 busy time per step (``gpu_busy_ms_per_step``, by kind and the top kernels) beside their wall time:
@@ -96,35 +102,62 @@ class _Counters:
     the last phase mark; :class:`_CountingClock` files them under the phase that ends."""
 
     launch_s, launches, to_device, to_host, device_bytes, host_bytes = 0.0, 0, 0, 0, 0, 0
+    sites = None  #: with --sites: {("to_host" | "to_device", call site): count} while counting
+    _nested = False  # inside a counted launch (wp.launch with record_cmd replays its Launch)
+
+    @classmethod
+    def _site(cls, kind: str) -> None:
+        """File one copy under the two innermost frames of the project that led to it."""
+        f, names = sys._getframe(2), []
+        while f is not None and len(names) < 2:
+            path = f.f_code.co_filename
+            if "warp_lsmps" in path and "step_phases" not in path:
+                names.append(f"{os.path.basename(path)}:{f.f_lineno} {f.f_code.co_name}")
+            f = f.f_back
+        key = (kind, " <- ".join(names) or "?")
+        cls.sites[key] = cls.sites.get(key, 0) + 1
 
     @classmethod
     def install(cls) -> None:
         import warp._src.context as context
         import warp._src.types as types
 
-        launch, init, numpy = context.launch, types.array.__init__, types.array.numpy
+        launch, replay, init, numpy = context.launch, context.Launch.launch, types.array.__init__, types.array.numpy
 
-        def counted_launch(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return launch(*args, **kwargs)
-            finally:
-                cls.launch_s += time.perf_counter() - t0
-                cls.launches += 1
+        def timed(run):
+            def counted(*args, **kwargs):
+                if cls._nested:
+                    return run(*args, **kwargs)
+                cls._nested = True
+                t0 = time.perf_counter()
+                try:
+                    return run(*args, **kwargs)
+                finally:
+                    cls._nested = False
+                    cls.launch_s += time.perf_counter() - t0
+                    cls.launches += 1
+
+            return counted
 
         def counted_init(self, data=None, *args, **kwargs):
             if data is not None:
                 cls.to_device += 1
                 cls.device_bytes += int(getattr(data, "nbytes", 0))
+                if cls.sites is not None:
+                    cls._site("to_device")
             init(self, data, *args, **kwargs)
 
         def counted_numpy(self):
             cls.to_host += 1
+            if cls.sites is not None:
+                cls._site("to_host")
             out = numpy(self)
             cls.host_bytes += int(out.nbytes)
             return out
 
-        context.launch = wp.launch = counted_launch
+        # both entry points: wp.launch, and the replay of a recorded command (warp_lsmps.launches)
+        context.launch = wp.launch = timed(launch)
+        context.Launch.launch = timed(replay)
         types.array.__init__, types.array.numpy = counted_init, counted_numpy
 
     @classmethod
@@ -215,7 +248,7 @@ def gpu_timeline(sim, steps: int) -> dict:
     }
 
 
-def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto", cprofile: str | None = None, timeline: bool = False) -> dict:
+def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, preconditioner: str = "auto", cprofile: str | None = None, timeline: bool = False, sites: bool = False) -> dict:
     case = CASES[name]()
     sim = Simulation(case, device=dev, profile_phases=True, preconditioner=preconditioner)
     t_warm = 0.0
@@ -229,6 +262,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
     sim._clock.reset()
     ppe, visc = [], []
     prof = cProfile.Profile() if cprofile else None
+    _Counters.sites = {} if sites else None
     t0 = time.perf_counter()
     if prof:
         prof.enable()
@@ -239,6 +273,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
     if prof:
         prof.disable()
     wall = time.perf_counter() - t0
+    counted_sites, _Counters.sites = _Counters.sites, None
     if prof:  # where the host time of the timed steps goes, per function (the device syncs show as the waits)
         with open(f"{cprofile}_{name}.txt", "w") as f:
             for key in ("tottime", "cumulative"):
@@ -285,6 +320,10 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "backend": "warp" if wp.get_device(dev).is_cuda else "scipy",
         "warp": wp.config.version,
         "load_average": os.getloadavg()[0],
+        **({} if counted_sites is None else {
+            f"{kind}_sites_per_step": {k: v / n for (c, k), v in sorted(counted_sites.items(), key=lambda kv: -kv[1]) if c == kind}
+            for kind in ("to_host", "to_device")
+        }),  # fmt: skip
         **extra,
     }
 
@@ -315,6 +354,7 @@ def main(argv=None) -> int:
     ap.add_argument("--preconditioner", default="auto", help="of the PPE solve: auto (multigrid from 2000 unknowns), amg, jacobi")
     ap.add_argument("--cprofile", default=None, metavar="PREFIX", help="profile the timed steps with cProfile; writes PREFIX_<case>.txt (top functions by own and cumulative time)")
     ap.add_argument("--timeline", action="store_true", help="CUDA only: as many steps again under Warp's activity timing; adds gpu_busy_ms_per_step, gpu_ms_per_step_by_kind, gpu_top_kernels")
+    ap.add_argument("--sites", action="store_true", help="also count the timed steps' host-device copies per call site (to_host_sites_per_step, to_device_sites_per_step: the two innermost project frames)")
     args = ap.parse_args(argv)
     if args.ratio:
         ratio(*args.ratio)
@@ -330,7 +370,7 @@ def main(argv=None) -> int:
     status = 0
     for name in names:
         try:
-            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner, args.cprofile, args.timeline)
+            line = run_case(name, args.device, args.steps, args.warmup, args.max_case_seconds, args.preconditioner, args.cprofile, args.timeline, args.sites)
         except Exception as exc:  # a failing case still leaves the others' lines
             line, status = {"case": name, "device": args.device, "error": f"{type(exc).__name__}: {exc}"}, 1
         print(json.dumps(line), flush=True)
