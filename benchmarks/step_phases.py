@@ -323,7 +323,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         **({} if counted_sites is None else {
             f"{kind}_sites_per_step": {k: v / n for (c, k), v in sorted(counted_sites.items(), key=lambda kv: -kv[1]) if c == kind}
             for kind in ("to_host", "to_device")
-        }),  # fmt: skip
+        }),
         **extra,
     }
 
