@@ -453,6 +453,18 @@ def count_nonfinite_points(a: wp.array[wp.vec3d], out: wp.array[wp.float64], slo
 
 
 @wp.kernel
+def displacement_check(a: wp.array[wp.vec3d], out: wp.array[wp.float64], slot: int):
+    """out[slot] += 1 per point of a with a non-finite coordinate; out[slot + 1] = max |a|^2
+    over the others (the largest displacement, squared)."""
+    i = wp.tid()
+    p = a[i]
+    if wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2]):
+        wp.atomic_max(out, slot + 1, wp.dot(p, p))
+    else:
+        wp.atomic_add(out, slot, wp.float64(1.0))
+
+
+@wp.kernel
 def divide_by(a: wp.array[wp.float64], d: wp.float64):
     """a /= d in place (the start-up damping of METHOD.md §8 (b), numpy's division)."""
     i = wp.tid()

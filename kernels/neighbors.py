@@ -504,6 +504,26 @@ def later_of_close_pairs(offsets: wp.array[wp.int32], indices: wp.array[wp.int32
 
 
 @wp.kernel
+def later_of_close_moved(offsets: wp.array[wp.int32], indices: wp.array[wp.int32], x: wp.array[wp.vec3d], radius2: wp.float64, flags: wp.array[wp.int32], count: wp.array[wp.int32]):
+    """flags[i] = 1 where a point j < i of the CSR list of i lies within the radius at the
+    positions x (|x_j - x_i|^2 <= radius2), else 0; count[0] += the flags. The lists may be
+    those of earlier positions (candidates, a superset of the close pairs; indices >= len(x)
+    are other points and skipped): the deletion test of METHOD.md §4.7 on the step's own lists."""
+    i = wp.tid()
+    f = int(0)
+    xi = x[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        if j < i:
+            d = x[j] - xi
+            if wp.dot(d, d) <= radius2:
+                f = 1
+    flags[i] = f
+    if f == 1:
+        wp.atomic_add(count, 0, 1)
+
+
+@wp.kernel
 def pad_to_vec3(x: wp.array(dtype=wp.vec2d), out: wp.array(dtype=wp.vec3d)):
     """(x, y) -> (x, y, 0): planar / meridional points as the hash grid's vec3d (uploaded as
     vec2d, two thirds of the bytes)."""

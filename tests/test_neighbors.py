@@ -131,3 +131,30 @@ def test_close_pairs_and_empty_discs_grid_equals_kdtree(device):
     assert device_points(x, "cpu", method="kdtree") is None
     with pytest.raises(ValueError, match="method"):
         close_pair_drops(x, r, device, method="brute")
+
+
+def test_close_pairs_from_the_lists_of_earlier_positions_equal_a_fresh_search(device):
+    """The deletion test on the step's own lists (close_pairs_in_lists, issue #6): lists built at
+    positions x0 with radius re hold every pair within r at x1 = x0 + dr when r + 2 max|dr| < re,
+    so the later points of the close pairs at x1 are the k-d tree's, pair for pair. Points of
+    the cloud beyond the queries (here a second set, as the solver's surface and wall nodes) are
+    skipped."""
+    from warp_lsmps.neighbors import close_pair_drops, close_pairs_in_lists
+
+    rng = np.random.default_rng(5)
+    n, r = 2000, 0.5 * 0.05 / np.sqrt(2000)
+    x0 = rng.uniform(0.0, 0.05, (n, 2))
+    others = rng.uniform(0.0, 0.05, (300, 2))
+    dr = rng.uniform(-1.0, 1.0, (n, 2)) * 0.6 * r  # |dr| < 0.85 r
+    re = r + 2.0 * np.max(np.linalg.norm(dr, axis=1)) * 1.01
+    nl = NeighborSearch(re, 2, device=device).build(_embed(np.vstack([x0, others])), n_queries=n)
+    x1 = x0 + dr
+    tree = close_pair_drops(x1, r, device, method="kdtree")
+    assert len(tree) > 20  # the moves made new close pairs and parted others
+    assert not np.array_equal(tree, close_pair_drops(x0, r, device, method="kdtree"))
+    assert np.array_equal(close_pairs_in_lists(nl, _embed(x1), r), tree)
+    # lists of too small a radius miss pairs: the caller's test is what makes the answer exact
+    short = NeighborSearch(1.05 * r, 2, device=device).build(_embed(np.vstack([x0, others])), n_queries=n)
+    assert len(close_pairs_in_lists(short, _embed(x1), r)) < len(tree)
+    with pytest.raises(ValueError, match="lists cover"):
+        close_pairs_in_lists(nl, _embed(x1[:-1]), r)

@@ -21,7 +21,7 @@ from .device import resolve_device
 from .kernels import neighbors as kn
 from .launches import launch
 
-__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "empty_discs", "grid_queries"]
+__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "empty_discs", "grid_queries"]
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
@@ -253,6 +253,26 @@ def close_pair_drops(x: np.ndarray, radius: float, device=None, *, method: str =
     flags = wp.empty(n, dtype=wp.int32, device=dev)
     count = wp.zeros(1, dtype=wp.int32, device=dev)
     launch(kn.later_of_close_pairs, n, inputs=[nl.offsets, nl.indices], outputs=[flags, count], device=dev)
+    if int(count.numpy()[0]) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(flags.numpy()).astype(np.int64)
+
+
+def close_pairs_in_lists(nl: NeighborList, x: wp.array, radius: float) -> np.ndarray:
+    """:func:`close_pair_drops` of the points ``x`` (``wp.array[vec3d]``, the first
+    ``nl.n_queries`` points of the lists' cloud) from candidate lists ``nl`` (issue #6: no search
+    of its own): sorted indices of the later point of every pair with d <= ``radius`` [m] (the
+    k-d tree's test). Exact when every such pair is in the lists: the lists of earlier positions
+    with r_e >= radius + 2 max|x - x_earlier| (the caller's test)."""
+    n = x.shape[0]
+    if nl.n_queries != n:
+        raise ValueError(f"the lists cover {nl.n_queries} points; x has {n}")
+    if n < 2 or nl.nnz == 0:
+        return np.zeros(0, dtype=np.int64)
+    dev = x.device
+    flags = scratch.empty(n, wp.int32, dev)
+    count = scratch.zeros(1, wp.int32, dev)
+    launch(kn.later_of_close_moved, n, inputs=[nl.offsets, nl.indices, x, wp.float64(radius * radius)], outputs=[flags, count], device=dev)
     if int(count.numpy()[0]) == 0:
         return np.zeros(0, dtype=np.int64)
     return np.flatnonzero(flags.numpy()).astype(np.int64)

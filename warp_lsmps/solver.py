@@ -45,7 +45,7 @@ from .kernels import stress as kst
 from .launches import launch
 from .linear_solvers import ReplayedSolve
 from .multigrid import LaggedHierarchy
-from .neighbors import NeighborSearch, close_pair_drops, empty_discs, grid_queries
+from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
@@ -692,6 +692,7 @@ class Simulation:
         self._fit_search = NeighborSearch(self._fit_re, 2, device=self.device)
         self._holes = HoleSearch(device=self.device)  # interior holes (§4.7); keeps its hash grids
         # the deletion / insertion proximity queries (§4.7; used on CUDA), reused so that their hash grids are kept
+        self._moved_lists = None  #: (the step's neighbour lists, max |dr| [m]) for _reseed's deletion test, set by each step
         self._pair_search = NeighborSearch(0.5 * self.l0, 2, device=self.device)
         self._disc_search = NeighborSearch(1.0 * self.l0, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
@@ -1068,18 +1069,20 @@ class Simulation:
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
-        # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7) and max |div u~|
+        # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7), max |dr|^2
+        # (the reseed's deletion test on this step's lists) and max |div u~|
         # (Diagnostics.max_divergence), one download
-        summary = scratch.zeros(6, wp.float64, self.device)
+        summary = scratch.zeros(7, wp.float64, self.device)
         if nf:
             launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
                 launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
-            launch(ki.count_nonfinite_points, nf, inputs=[dr_w, summary, 4], device=self.device)
-            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[5:]], device=self.device)
-        speed2, bad_u, bad_w, bad_p, bad_dr, max_div = summary.numpy()
+            launch(ki.displacement_check, nf, inputs=[dr_w, summary, 4], device=self.device)
+            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[6:]], device=self.device)
+        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = summary.numpy()
+        self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
         p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
         if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
@@ -2076,7 +2079,13 @@ class Simulation:
         x_of = lambda: (None, st.array("x")) if grid else (self._h("x"), None)  # noqa: E731
         x_host, x_dev = x_of()
         method = "grid" if grid else "kdtree"
-        drop = close_pair_drops(x_host, 0.5 * l0, self.device, method=method, search=self._pair_search, x_device=x_dev)
+        lists, self._moved_lists = self._moved_lists, None
+        if lists is not None and lists[0].n_queries == st.count() and 0.5 * l0 + 2.0 * lists[1] < (1.0 - 1e-9) * self.re:
+            # the step's own lists (r^k, radius r_e) hold every pair closer than l0/2 at r^{k+1}:
+            # none moved more than (r_e - l0/2) / 2 (issue #6: no search of its own)
+            drop = close_pairs_in_lists(lists[0], st.array("x"), 0.5 * l0)
+        else:
+            drop = close_pair_drops(x_host, 0.5 * l0, self.device, method=method, search=self._pair_search, x_device=x_dev)
         if len(drop):
             keep = np.ones(st.count(), dtype=bool)
             keep[drop] = False
