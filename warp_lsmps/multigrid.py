@@ -38,6 +38,8 @@ import warp as wp
 import warp.optim.linear as wpl
 import warp.sparse as wps
 
+from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+
 from .kernels import multigrid as km
 from .launches import launch
 from .linear_solvers import SellMatrix, scipy_view
@@ -184,7 +186,46 @@ def galerkin_scipy(S: sp.csr_matrix, agg: np.ndarray, nc: int) -> tuple:
 
 
 class _Level:
-    __slots__ = ("A", "sell", "dinv", "R", "agg", "dense", "x", "r", "t")
+    __slots__ = ("A", "sell", "dinv", "R", "agg", "dense", "x", "r", "t", "host")
+
+
+class _HostLevel:
+    """What the SciPy cycle of one level reuses between applications: the weighted inverse
+    diagonal w D^-1 (the sweeps' factor, one product fewer a sweep) and the residual buffers, with
+    A's and R's CSR arrays for SciPy's own product kernel (``csr_matvec``, as ``A @ x`` calls it:
+    the same sums, without the operator's per-call checks and allocations)."""
+
+    __slots__ = ("wd", "A", "t", "R", "rc")
+
+    def __init__(self, L):
+        self.wd = JACOBI_WEIGHT * L.dinv
+        A = L.A
+        self.A = (A.shape[0], A.shape[1], A.indptr, A.indices, A.data)
+        self.t = np.empty(A.shape[0])
+        self.R = self.rc = None
+        if L.R is not None:
+            R = L.R
+            self.R = (R.shape[0], R.shape[1], R.indptr, R.indices, R.data)
+            self.rc = np.empty(R.shape[0])
+
+    def residual(self, r: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """t = r - A x (in the level's buffer t)."""
+        t = self.t
+        t.fill(0.0)
+        _csr_matvec(*self.A, x, t)
+        return np.subtract(r, t, out=t)
+
+    def sweep(self, r: np.ndarray, x: np.ndarray) -> None:
+        """x += w D^-1 (r - A x), in place."""
+        t = self.residual(r, x)
+        np.multiply(t, self.wd, out=t)
+        np.add(x, t, out=x)
+
+    def restrict(self, t: np.ndarray) -> np.ndarray:
+        """R t (in the buffer rc)."""
+        self.rc.fill(0.0)
+        _csr_matvec(*self.R, t, self.rc)
+        return self.rc
 
 
 def _inverse_diagonal(mat, host: bool):
@@ -228,7 +269,7 @@ class AggregationAMG:
         mat = scipy_view(A).copy() if self.host else A
         for agg, nc in maps:
             L = _Level()
-            L.A, L.dinv = mat, _inverse_diagonal(mat, self.host)
+            L.A, L.dinv, L.host = mat, _inverse_diagonal(mat, self.host), None
             if self.host:
                 L.agg = agg.numpy().copy()
                 mat, L.R = galerkin_scipy(mat, L.agg, nc)
@@ -238,7 +279,7 @@ class AggregationAMG:
             L.dense = None
             self.levels.append(L)
         last = _Level()
-        last.A, last.R, last.agg = mat, None, None
+        last.A, last.R, last.agg, last.host = mat, None, None, None
         n_last = mat.shape[0]
         if n_last > DENSE_MAX:  # coarsening stalled far above COARSEST: smooth only there
             last.dense, last.dinv = None, _inverse_diagonal(mat, self.host)
@@ -273,6 +314,7 @@ class AggregationAMG:
                 L.dense = _dense_inverse(L.A)
             else:
                 L.dinv = _inverse_diagonal(L.A, True)
+            L.host = None  # the cycle's prepared arrays follow the new matrix
             return True
         if L.dense is not None:  # a single dense level: invert the new matrix
             L.A = A
@@ -299,20 +341,25 @@ class AggregationAMG:
     # ---------------------------------------------------------------- SciPy (CPU) cycle
 
     def _cycle_host(self, k: int, r: np.ndarray) -> np.ndarray:
+        """The V-cycle from level k on: x += w D^-1 (r - A x) sweeps around the coarse
+        correction (the arrays of :class:`_HostLevel`; a new x each call: BiCGSTAB keeps two)."""
         L = self.levels[k]
         if L.dense is not None:
             return L.dense @ r
-        x = JACOBI_WEIGHT * L.dinv * r
+        h = L.host
+        if h is None or h.wd.shape != L.dinv.shape:
+            h = L.host = _HostLevel(L)
+        x = h.wd * r
         if L.R is None:  # stalled coarsest level: smoothing only
             for _ in range(4 * SWEEPS - 1):
-                x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
+                h.sweep(r, x)
             return x
         for _ in range(SWEEPS - 1):
-            x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
-        xc = self._cycle_host(k + 1, L.R @ (r - L.A @ x))
+            h.sweep(r, x)
+        xc = self._cycle_host(k + 1, h.restrict(h.residual(r, x)))
         x += OVER_CORRECTION * xc[L.agg]
         for _ in range(SWEEPS):
-            x += JACOBI_WEIGHT * L.dinv * (r - L.A @ x)
+            h.sweep(r, x)
         return x
 
     def apply_host(self, r: np.ndarray) -> np.ndarray:
