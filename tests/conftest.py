@@ -24,6 +24,12 @@ import warp_lsmps.scratch  # noqa: E402
 
 warp_lsmps.scratch.POISON = True
 
+# no heap freeze after each simulation's first step (warp_lsmps.heap): its full collection, ~65 ms
+# once per simulation, adds up over the suite's hundreds of short runs (tests/test_heap.py tests it)
+import warp_lsmps.heap  # noqa: E402
+
+warp_lsmps.heap.FREEZE = False
+
 
 def jittered_lattice(n_per_axis, l0, dim=2, jitter=0.2, seed=0, offset=0.0):
     """Cell-centred lattice ``(i + 1/2) l0`` with uniform jitter of +-``jitter`` l0 per coordinate."""

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import warp as wp
 from scipy.spatial import cKDTree
 
-from . import scratch
+from . import heap, scratch
 from .buffers import BufferPool, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
@@ -799,9 +799,12 @@ class Simulation:
 
     def step(self) -> Diagnostics:
         """Advance one time step (seed eqs. 6-12). The step's temporaries are scratch arrays kept
-        for the next step (:mod:`warp_lsmps.scratch`; issue #6)."""
+        for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
+        frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         with self._scratch.step():
-            return self._step()
+            diag = self._step()
+        heap.settle(self)  # after the first step: the long-lived heap out of the collector's full passes
+        return diag
 
     def _step(self) -> Diagnostics:
         self._clock.start()
