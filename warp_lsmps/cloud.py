@@ -15,6 +15,7 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
+from . import copies
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import as_vec3d
@@ -191,11 +192,11 @@ def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.nd
     kind = wp.zeros(n, dtype=wp.int32, device=device)  # PointKind.FLUID == 0
     normal = wp.zeros(n, dtype=wp.vec3d, device=device)
     if nf:
-        wp.copy(x, fluid, count=nf)
+        copies.copy(x, fluid, count=nf)
     if m:
-        wp.copy(x, as_vec3d(rest, device), dest_offset=nf, count=m)
-        wp.copy(kind, wp.array(np.asarray(kinds, dtype=np.int32), dtype=wp.int32, device=device), dest_offset=nf, count=m)
-        wp.copy(normal, as_vec3d(normals, device), dest_offset=nf, count=m)
+        copies.put(x, np.column_stack([rest, np.zeros(m)]), nf)
+        copies.put(kind, kinds, nf)
+        copies.put(normal, np.column_stack([normals, np.zeros(m)]), nf)
     source = wp.empty(n, dtype=wp.int32, device=device)
     if n:
         launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
@@ -225,7 +226,7 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     kind = wp.empty(total, dtype=wp.int32, device=device)
     source = wp.empty(total, dtype=wp.int32, device=device)
     for dst, src in ((x, real.x), (normal, real.normal), (kind, real.kind), (source, real.source)):
-        wp.copy(dst, src, count=n)
+        copies.copy(dst, src, count=n)
     launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)
     source_host = np.concatenate([np.arange(n, dtype=np.int32), source[n:].numpy()])
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=source_host)

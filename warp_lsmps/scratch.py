@@ -24,7 +24,9 @@ import sys
 import numpy as np
 import warp as wp
 
-__all__ = ["StepScratch", "empty", "zeros", "clone", "POISON"]
+from . import copies
+
+__all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "POISON"]
 
 POISON = False  #: fill each step's scratch arrays with NaN when the next step starts (tests)
 HEADROOM = 1.25  #: capacity factor of a regrown 1-D scratch array
@@ -153,7 +155,23 @@ def clone(a: wp.array) -> wp.array:
         return wp.clone(a)
     f = sys._getframe(1)
     out = scratch.get((f.f_code, f.f_lineno), tuple(a.shape), a.dtype)
-    wp.copy(out, a)
+    copies.copy(out, a)
+    return out
+
+
+def upload(values, dtype, device) -> wp.array:
+    """``wp.array(values, dtype=dtype, device=device)`` of host data (a scalar dtype: shape as
+    ``values``; a vector dtype: ``values`` of shape ``(..., k)``) as a scratch array of the step in
+    progress on ``device`` (:func:`empty`, the ownership rule), filled by one copy from the host
+    (:func:`warp_lsmps.copies.put`); a fresh array outside a step and for matrix dtypes."""
+    scratch = _active(device)
+    if scratch is None or not _reusable(dtype) or len(getattr(dtype, "_shape_", ())) > 1:
+        return wp.array(values, dtype=dtype, device=device)
+    host = np.ascontiguousarray(values, dtype=copies.host_dtype(dtype))
+    shape = host.shape if getattr(dtype, "_shape_", None) is None else host.shape[:-1]
+    f = sys._getframe(1)
+    out = scratch.get((f.f_code, f.f_lineno), shape, dtype)
+    copies.put(out, host)
     return out
 
 

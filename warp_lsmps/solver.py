@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import warp as wp
 from scipy.spatial import cKDTree
 
-from . import heap, scratch
+from . import copies, heap, scratch
 from .buffers import BufferPool, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
@@ -795,7 +795,7 @@ class Simulation:
     # ------------------------------------------------------------------ the step
 
     def _array(self, a):
-        return wp.array(np.ascontiguousarray(a, dtype=np.float64), dtype=wp.float64, device=self.device)
+        return scratch.upload(a, wp.float64, self.device)  # a temporary of the step
 
     def step(self) -> Diagnostics:
         """Advance one time step (seed eqs. 6-12). The step's temporaries are scratch arrays kept
@@ -932,14 +932,14 @@ class Simulation:
                 if lagged(c):
                     launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(coef)], outputs=[out[offset : offset + nf]], device=self.device)
                 else:
-                    wp.copy(out, u_star[c], dest_offset=offset, count=nf)
+                    copies.copy(out, u_star[c], dest_offset=offset, count=nf)
                 return out
 
             def put_back(c, u, offset=0):  # u*_c = u_c + coef d_c P^k at the particles
                 if lagged(c):  # u - (-coef) g: the host path's u + coef g to the bit
                     launch(ki.pressure_stage, nf, inputs=[u[offset : offset + nf], Dp_k, c, wp.float64(-coef)], outputs=[u_star[c]], device=self.device)
                 else:
-                    wp.copy(u_star[c], u, src_offset=offset, count=nf)
+                    copies.copy(u_star[c], u, src_offset=offset, count=nf)
 
             coupled = bool(ns and self.surface_tangential_stress)
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
@@ -958,7 +958,7 @@ class Simulation:
                 viscous_iterations += rep_c.iterations
             for c in range(2):
                 if nwall:
-                    wp.copy(u_star[c], self._array(vw[:, c] + dt * wall_star[:, c]), dest_offset=ne, count=nwall)
+                    copies.put(u_star[c], vw[:, c] + dt * wall_star[:, c], ne)
         elif implicit:  # the host reference (Simulation._viscous_reference)
             us_host = [a.numpy() for a in u_star]
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4):
@@ -985,7 +985,7 @@ class Simulation:
         else:  # explicit viscosity: only the wall entries change, on the device
             for c in range(2):
                 if nwall:
-                    wp.copy(u_star[c], self._array(vw[:, c] + dt * wall_star[:, c]), dest_offset=ne, count=nwall)
+                    copies.put(u_star[c], vw[:, c] + dt * wall_star[:, c], ne)
 
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
@@ -1442,7 +1442,7 @@ class Simulation:
         for col in (d_n[:, 0], d_n[:, 1], g_phi):  # zero on the device, the ns surface values uploaded
             a = scratch.zeros(npts, wp.float64, self.device)
             if ns:
-                a[nf : nf + ns].assign(np.ascontiguousarray(col, dtype=np.float64))  # one copy from the host
+                copies.put(a, col, nf)  # one copy from the host
             out.append(a)
         return out[:2], out[2]
 
@@ -1930,9 +1930,9 @@ class Simulation:
         w = self._array(np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
         for c in range(m):
             if nf:
-                wp.copy(out[c], fluids[c], count=nf)
+                copies.copy(out[c], fluids[c], count=nf)
             if nw:
-                wp.copy(out[c], w, dest_offset=nf + ns, src_offset=c * nw, count=nw)
+                copies.copy(out[c], w, dest_offset=nf + ns, src_offset=c * nw, count=nw)
         return out
 
     def _point_field(self, fluid: wp.array, surface, walls: np.ndarray) -> wp.array:
@@ -1942,11 +1942,11 @@ class Simulation:
         nf, ns, nw = fluid.shape[0], len(self.xs), len(walls)
         out = scratch.zeros(nf + ns + nw, wp.float64, self.device)
         if nf:
-            wp.copy(out, fluid, count=nf)
+            copies.copy(out, fluid, count=nf)
         if surface is not None and ns:
-            out[nf : nf + ns].assign(np.ascontiguousarray(surface, dtype=np.float64))  # one copy from the host each
+            copies.put(out, surface, nf)  # one copy from the host each
         if nw:
-            out[nf + ns :].assign(np.ascontiguousarray(walls, dtype=np.float64))
+            copies.put(out, walls, nf + ns)
         return out
 
     def _point_kinds(self, nf: int, ns: int, nwall: int) -> np.ndarray:
@@ -1980,7 +1980,7 @@ class Simulation:
             # on the device: a copy whose surface entries the fit writes (no host round trip);
             # the fit reads the particles' entries only
             src = a if isinstance(a, wp.array) else self._array(a)
-            d = wp.clone(src) if isinstance(a, wp.array) else src
+            d = scratch.clone(src) if isinstance(a, wp.array) else src
             if ne > nf:
                 fit.values_into(src, d, nf, parity=parity[c])
             out.append(d)

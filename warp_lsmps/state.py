@@ -27,6 +27,7 @@ in place; the solver's own reads pass ``written=False`` and never write into wha
 import numpy as np
 import warp as wp
 
+from . import copies
 from .kernels import integrate as ki
 from .launches import launch
 
@@ -155,9 +156,9 @@ class ParticleState:
         n, k = a.shape[0], b.shape[0]
         out = wp.empty(n + k, dtype=a.dtype, device=self.device)
         if n:
-            wp.copy(out, a, count=n)
+            copies.copy(out, a, count=n)
         if k:
-            wp.copy(out, b, dest_offset=n, count=k)
+            copies.copy(out, b, dest_offset=n, count=k)
         return out
 
     # ------------------------------------------------------------------ conversions

@@ -9,7 +9,7 @@ The ``role`` of each real point (value, Neumann, excluded) selects the stencil f
 import numpy as np
 import warp as wp
 
-from . import scratch
+from . import copies, scratch
 from .buffers import constant
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
@@ -76,7 +76,7 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
         return wp.array(role_host, dtype=wp.int32, device=device)
     out = scratch.zeros(len(role_host), wp.int32, device)
     if len(role_host) > k0:
-        out[k0:].assign(np.ascontiguousarray(role_host[k0:], dtype=np.int32))  # one copy from the host, no device temporary
+        copies.put(out, role_host[k0:], k0)  # one copy from the host, no device temporary
     return out
 
 
@@ -178,7 +178,7 @@ class TypeAStencil(_Stencil):
         else:  # the rows that see a differing role, found on the device: no copy to the host
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
             for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
-                wp.copy(dst, a)
+                copies.copy(dst, a)
             self._assembled, launch_n = mask, n
         if launch_n:
             launch(
@@ -218,7 +218,7 @@ class TypeAStencil(_Stencil):
             return wp.empty(0, dtype=wp.int32, device=self.device), b
         nl = self.neighbors
         differ = scratch.zeros(len(self._role_host), wp.int32, self.device)
-        launch(kls.mark_indices, len(differing[k]), inputs=[wp.array(differing[k].astype(np.int32), dtype=wp.int32, device=self.device)], outputs=[differ], device=self.device)
+        launch(kls.mark_indices, len(differing[k]), inputs=[scratch.upload(differing[k], wp.int32, self.device)], outputs=[differ], device=self.device)
         seen = scratch.empty(self.n_eval, wp.int32, self.device)
         if self.n_eval:
             launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
@@ -295,7 +295,7 @@ class TypeAStencil(_Stencil):
                 fw = self._field(fields[c])
                 if fw.shape[0] != n_pts:
                     raise ValueError(f"apply_many: field {c} has {fw.shape[0]} values; the cloud has {n_pts} real points")
-                wp.copy(F[c], fw)
+                copies.copy(F[c], fw)
         if two_d(gs):
             G = gs
         elif all(g is None for g in gs_list):
@@ -303,7 +303,7 @@ class TypeAStencil(_Stencil):
         else:
             G = wp.empty((m, n_pts), dtype=wp.float64, device=self.device)
             for c in range(m):
-                wp.copy(G[c], F[c] if gs_list[c] is None else self._field(gs_list[c]))
+                copies.copy(G[c], F[c] if gs_list[c] is None else self._field(gs_list[c]))
         out = scratch.empty((m, self.n_eval), self.vec_type, self.device)
         nl = self.neighbors
         launch(

@@ -1,0 +1,71 @@
+"""Array copies and host uploads at the cost of a memmove on the CPU device (issue #6: host time).
+
+``wp.copy`` validates and dispatches in Python (~5 us a call on this project's CPU machine),
+``array.assign`` of host data first wraps it in an array (~16 us), and a slice to assign into costs
+~7 us more; a step at 800 particles makes ~70 copies and ~30 uploads. On the CPU device both are
+byte copies between host buffers: :func:`copy` and :func:`put` do them with one ``memmove``
+(~1-3 us) where both sides are contiguous CPU arrays of the same element size, and fall back to
+``wp.copy`` everywhere else (CUDA, strided arrays, a graph capture). The bytes that land are the
+same either way.
+"""
+
+import ctypes
+
+import numpy as np
+import warp as wp
+from warp._src import context as _context
+from warp._src.types import type_size_in_bytes
+
+__all__ = ["copy", "put", "host_dtype"]
+
+
+def _fast(*arrays) -> bool:
+    """Whether a memmove may stand in for ``wp.copy`` between these arrays."""
+    if _context.runtime._apic_capture is not None:
+        return False
+    return all(a.device.is_cpu and a.is_contiguous for a in arrays)
+
+
+def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 0, count: int = 0) -> None:
+    """``wp.copy(dest, src, dest_offset, src_offset, count)`` (count 0: all of src), with the
+    same checks: a RuntimeError for offsets or a count out of range or element sizes that differ."""
+    if not _fast(dest, src):
+        wp.copy(dest, src, dest_offset=dest_offset, src_offset=src_offset, count=count)
+        return
+    es = type_size_in_bytes(src.dtype)
+    if type_size_in_bytes(dest.dtype) != es:
+        raise RuntimeError(f"Incompatible array data types: destination dtype={dest.dtype.__name__}, source dtype={src.dtype.__name__}")
+    count = src.size if count == 0 else int(count)
+    if src_offset < 0 or dest_offset < 0 or count < 0:
+        raise RuntimeError(f"copy offsets and count must be non-negative; got {dest_offset}, {src_offset}, {count}")
+    if src_offset + count > src.size or dest_offset + count > dest.size:
+        raise RuntimeError(f"copy of {count} elements from offset {src_offset} of {src.size} into offset {dest_offset} of {dest.size} is out of range")
+    if count:
+        ctypes.memmove(dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es)
+
+
+def host_dtype(dtype) -> np.dtype:
+    """The numpy scalar type of a Warp dtype's components (float64 for ``wp.vec3d``, ...)."""
+    return np.dtype(wp.dtype_to_numpy(getattr(dtype, "_wp_scalar_type_", dtype)))
+
+
+def put(dest: wp.array, values, offset: int = 0) -> None:
+    """dest[offset : offset + n] = host ``values`` (n elements of dest's dtype: an ``(n,)`` array for
+    a scalar dtype, ``(n, k)`` for a k-vector), one copy from the host."""
+    host = np.ascontiguousarray(values, dtype=host_dtype(dest.dtype))
+    length = getattr(dest.dtype, "_length_", 1)
+    n = host.size // length
+    if n * length != host.size:
+        raise ValueError(f"put: {host.size} values do not make whole elements of {dest.dtype.__name__}")
+    if offset < 0 or offset + n > dest.size:
+        raise ValueError(f"put: {n} elements at offset {offset} do not fit an array of {dest.size}")
+    if not n:
+        return
+    if _fast(dest):
+        ctypes.memmove(dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
+        return
+    tail = () if length == 1 else (length,)
+    if offset == 0 and n == dest.size:
+        dest.assign(host.reshape(tuple(dest.shape) + tail))
+    else:  # a 1-D destination's slice
+        dest[offset : offset + n].assign(host.reshape((n, *tail)))
