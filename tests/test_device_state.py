@@ -168,3 +168,32 @@ def test_the_device_axisymmetric_cloud_is_the_host_cloud():
             a, b = getattr(host, k).numpy(), getattr(dev, k).numpy()
             assert a.shape == b.shape and a.tobytes() == b.tobytes(), k  # bytes: -0.0 of a mirrored zero normal too
         assert np.array_equal(dev.source_host, host.source_host)
+
+
+def test_spare_buffers_alternate_and_never_alias_the_current_form():
+    """ParticleState.spare (double buffering, issue #6): the buffer handed out is never the
+    field's current device form; after two commits the two buffers alternate (no allocation), a
+    larger count regrows one, and a step's fields land in them."""
+    st, _ = _state(n=10)
+    ptrs = []
+    for _ in range(4):
+        cur = st.array("p")
+        out = st.spare("p", 10, wp.float64)
+        assert out.ptr != cur.ptr and out.shape == (10,)
+        st.set_array("p", out)
+        ptrs.append(out.ptr)
+    assert ptrs[2] == ptrs[0] and ptrs[3] == ptrs[1] and ptrs[0] != ptrs[1]
+    assert st.spare("p", 9, wp.float64).ptr in ptrs[:2]  # a shorter count: a view of a buffer
+    big = st.spare("p", 40, wp.float64)
+    assert big.shape == (40,) and big.ptr not in (st.array("p").ptr,)
+    assert len(st._spares[("p", 0)]) <= 2
+    # in a run: x, u, p alternate between two buffers each from the third step on
+    sim = Simulation(dam_break.make(l0=0.146 / 12), device=DEVICE)
+    seen = []
+    for _ in range(5):
+        sim.step()
+        if sim.deleted or sim.inserted:
+            pytest.skip("a reseed replaced the arrays")
+        st = sim._state
+        seen.append((st.array("x").ptr, st.array("u")[0].ptr, st.array("u")[1].ptr, st.array("p").ptr))
+    assert seen[2] == seen[4] and seen[3] != seen[2]

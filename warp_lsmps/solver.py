@@ -1060,15 +1060,15 @@ class Simulation:
         drw = dr_w if self.convection == "eulerian" else wp.array(np.column_stack([dr - dt * u_plane, np.zeros(nf)]), dtype=wp.vec3d, device=self.device)
         Dt = [vel[c].apply(u_tilde[c], zero, parity=PARITY[c] if axi else 1.0) for c in comps]
         new = []  # the new velocity stays on the device: the next step starts from it (issue #6)
-        for c in comps:
-            out = wp.empty(nf, dtype=wp.float64, device=self.device)
+        for c in comps:  # into the state's spare buffers (double buffering: no allocation; the current state stays intact)
+            out = self._state.spare("u", nf, wp.float64, c) if c < 2 else self._state.spare("w", nf, wp.float64)
             launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
             new.append(out)
         if self.damping is not None and self.time < self.damping[1]:
             for c in range(2):  # METHOD.md §8 (b): damp u_r, u_z only
                 launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
-        p_moved = wp.empty(nf, dtype=wp.float64, device=self.device)
+        p_moved = self._state.spare("p", nf, wp.float64)
         tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
@@ -1106,7 +1106,7 @@ class Simulation:
         if self.periodic:
             self.x = wrap_periodic(self._h("x") + dr, self.periodic)
         else:  # on the device (the host copy only when read)
-            x_new = wp.empty(nf, dtype=wp.vec3d, device=self.device)
+            x_new = self._state.spare("x", nf, wp.vec3d)
             launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
             self._state.set_array("x", x_new)
         self._state.set_array("u", (new[0], new[1]))
@@ -1784,7 +1784,7 @@ class Simulation:
         else:
             for c in range(m):
                 launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
-        tau = wp.empty(nf, dtype=wp.mat33d, device=self.device)  # the components into matrices on the device: one copy back
+        tau = self._state.spare("tau", nf, wp.mat33d)  # the components into matrices on the device: one copy back
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:
             launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)

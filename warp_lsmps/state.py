@@ -22,6 +22,11 @@ and, for viscoelastic fluids, the polymer stress ``tau``: ``(N, 3, 3)`` [Pa] on 
 The rule that keeps the two forms consistent: a host array handed out for writing (``host(name)``,
 the default; what ``Simulation.x`` returns) drops the device form, since its caller may change it
 in place; the solver's own reads pass ``written=False`` and never write into what they get.
+
+A step writes each field's next device form into :meth:`ParticleState.spare`: one of two buffers
+per field that alternate from step to step (double buffering), so that the step loop allocates no
+new state while the current form stays intact until the step commits it with ``set_array`` (a step
+that fails keeps the state it started from).
 """
 
 import numpy as np
@@ -31,12 +36,13 @@ from . import copies
 from .kernels import integrate as ki
 from .launches import launch
 
-__all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS"]
+__all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS", "HEADROOM"]
 
 FIELDS = ("x", "u", "w", "p")
 #: fields a state may hold or not: the polymer stress tau [Pa], ``(N, 3, 3)`` on the host,
 #: ``wp.array(mat33d)`` on the device (viscoelastic fluids only)
 OPTIONAL_FIELDS = ("tau",)
+HEADROOM = 1.25  #: capacity factor of a regrown spare buffer (insertions grow the particle count)
 
 
 class ParticleState:
@@ -50,6 +56,7 @@ class ParticleState:
         self.device = device
         self._host: dict = {}
         self._dev: dict = {}
+        self._spares: dict = {}  # (name, component) -> up to two buffers (spare)
 
     # ------------------------------------------------------------------ host side
 
@@ -91,6 +98,26 @@ class ParticleState:
             self._host.pop(name, None)
         else:
             self._host[name] = host
+
+    def spare(self, name: str, n: int, dtype, component: int = 0) -> wp.array:
+        """A device array of ``n`` elements of ``dtype`` for the next value of ``name`` (its
+        ``component``-th array for the tuple field u) that is not the field's current device form:
+        one of two buffers that alternate from step to step (module doc), a view of one where it is
+        longer, a new one with HEADROOM where neither fits. Contents undefined; hand it to
+        :meth:`set_array` (or drop it)."""
+        if n == 0:
+            return wp.empty(0, dtype=dtype, device=self.device)
+        front = self._dev.get(name)
+        if isinstance(front, tuple):
+            front = front[component]
+        busy = front.ptr if front is not None else None
+        bufs = self._spares.setdefault((name, component), [])
+        for b in bufs:
+            if b.dtype == dtype and b.shape[0] >= n and b.ptr != busy:
+                return b if b.shape[0] == n else b[:n]
+        new = wp.empty(int(n * HEADROOM) + 1, dtype=dtype, device=self.device)
+        bufs[:] = [b for b in bufs if b.ptr == busy][:1] + [new]  # the current form's buffer and the new one
+        return new[:n]
 
     def array(self, name: str):
         """The device form of ``name`` (module docstring), uploaded from the host form if it has none."""
