@@ -175,7 +175,7 @@ class _WidenedFit:
         dev = sim.device
         self.n = len(at)
         self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
-        q = wp.array(np.column_stack([at, np.zeros(self.n)]), dtype=wp.vec3d, device=dev)
+        q = scratch.upload(np.column_stack([at, np.zeros(self.n)]), wp.vec3d, dev)  # the fit lives for the step
         self.wide = None
         self.shepard = None  #: (indices, weights) per Shepard fallback row, or None
         self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
@@ -208,7 +208,7 @@ class _WidenedFit:
         all-zero weights: a value fit that reproduces constants has sum_j |alpha_qj[0]| >= 1)."""
         nl = st.neighbors
         n = nl.n_queries
-        out = wp.zeros((2, max(n, 1)), dtype=wp.float64, device=st.device)  # the sums and the pair counts: one copy back
+        out = scratch.zeros((2, max(n, 1)), wp.float64, st.device)  # the sums and the pair counts: one copy back
         if n:
             launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
         host = out.numpy()[:, :n]
@@ -1128,7 +1128,7 @@ class Simulation:
         self.time += dt
         self.steps += 1
         # the fallback counts, bad PPE rows and escaped particles: counted on the device, one download
-        counts = wp.zeros(5, dtype=wp.int32, device=self.device)
+        counts = scratch.zeros(5, wp.int32, self.device)
         vel[0].fallback_counts(out=counts[0:3])
         system.bad_rows(out=counts[3:4])
         escaped_particles(self, out=counts[4:5])

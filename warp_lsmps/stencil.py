@@ -80,6 +80,18 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
     return out
 
 
+_NONE: dict = {}  # device alias -> the empty int32 array of "no mask"
+
+
+def _none(device) -> wp.array:
+    """An empty int32 array on ``device`` (the assembly kernels' "no mask" argument), made once."""
+    key = device.alias
+    a = _NONE.get(key)
+    if a is None:
+        a = _NONE[key] = wp.empty(0, dtype=wp.int32, device=device)
+    return a
+
+
 def fallback_counts(flags: np.ndarray) -> dict[str, int]:
     """How often each fallback of METHOD.md §1.6 fired."""
     return {
@@ -165,7 +177,7 @@ class TypeAStencil(_Stencil):
         self._special = k0 + np.flatnonzero(self._role_host[k0:] != Role.VALUE)
         self.role = _device_roles(self._role_host, k0, self.device)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
-        none = wp.empty(0, dtype=wp.int32, device=self.device)
+        none = _none(self.device)
         mask = None
         if base is not None:
             mask, src = self._rows_to_assemble(base)
@@ -336,9 +348,9 @@ class TypeBStencil(_Stencil):
         self._role_host = _cloud_role_host(cloud, role)
         k0 = len(self._role_host) if role is None else int(min(max(value_prefix, 0), len(self._role_host)))
         self.role = _device_roles(self._role_host, k0, self.device)
-        self.alpha = wp.empty(max(neighbors.nnz, 1), dtype=vec_t, device=self.device)
-        self._flags = wp.empty(nq, dtype=wp.int32, device=self.device)
-        self._rows = wp.empty(nq, dtype=wp.int32, device=self.device)
+        self.alpha = scratch.empty(max(neighbors.nnz, 1), vec_t, self.device)  # the step's (a fit lives for its step)
+        self._flags = scratch.empty(nq, wp.int32, self.device)
+        self._rows = scratch.empty(nq, wp.int32, self.device)
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
         launch(
             assemble,
@@ -356,7 +368,7 @@ class TypeBStencil(_Stencil):
         nq = self.queries.shape[0]
         fw = self._field(f)
         gw = fw if g is None else self._field(g)
-        out = wp.empty(nq, dtype=self.vec_type, device=self.device)
+        out = scratch.empty(nq, self.vec_type, self.device)  # a temporary of the step in progress (warp_lsmps.scratch)
         nl = self.neighbors
         launch(
             self._apply,

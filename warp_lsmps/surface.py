@@ -312,14 +312,14 @@ def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: boo
     a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
     dist = scratch.empty(n, wp.float64, device)  # a step's temporary inside a step (warp_lsmps.scratch)
-    closest = wp.empty(n, dtype=wp.int32, device=device)
+    closest = scratch.empty(n, wp.int32, device)
     if not n:
         return dist, closest, wp.array(np.ascontiguousarray(seg_n, dtype=np.float64), dtype=wp.vec2d, device=device)
     chunk, lo, hi = _chunk_boxes(a, t)
     # one upload (issue #6): the segments' starts, tangents, normals, (|t|^2, 0) and the chunk boxes
     # stacked, handed to the kernel as views
     m, k = len(a), len(lo)
-    packed = wp.array(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), dtype=wp.vec2d, device=device)
+    packed = scratch.upload(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), wp.vec2d, device)
     part = lambda i, size: packed[i : i + size]  # noqa: E731
     normals = part(2 * m, m)
     launch(

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from . import scratch
 from .buffers import constant
 from .kernels import integrate as kint
 from .launches import launch
@@ -169,7 +170,7 @@ def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, 
     if n == 0 or not walls:
         return np.zeros((n, 2))
     device = wp.get_device(device)
-    x = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
-    push = wp.empty(n, dtype=wp.vec2d, device=device)
+    x = scratch.upload(points, wp.vec2d, device)
+    push = wp.empty(n, dtype=wp.vec2d, device=device)  # not scratch: its host view is returned
     launch(kint.wall_clearance_push, n, inputs=[x, *_wall_arrays(walls, device), float(clearance)], outputs=[push], device=device)
     return push.numpy()
