@@ -51,7 +51,7 @@ def host_dtype(dtype) -> np.dtype:
 
 def put(dest: wp.array, values, offset: int = 0) -> None:
     """dest[offset : offset + n] = host ``values`` (n elements of dest's dtype: an ``(n,)`` array for
-    a scalar dtype, ``(n, k)`` for a k-vector), one copy from the host."""
+    a scalar dtype, ``(n, k)`` for a k-vector, ``(n, r, c)`` for a matrix), one copy from the host."""
     host = np.ascontiguousarray(values, dtype=host_dtype(dest.dtype))
     length = getattr(dest.dtype, "_length_", 1)
     n = host.size // length
@@ -64,7 +64,7 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
     if _fast(dest):
         ctypes.memmove(dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
         return
-    tail = () if length == 1 else (length,)
+    tail = tuple(getattr(dest.dtype, "_shape_", None) or ())  # (k,) for a vector, (r, c) for a matrix
     if offset == 0 and n == dest.size:
         dest.assign(host.reshape(tuple(dest.shape) + tail))
     else:  # a 1-D destination's slice

@@ -10,6 +10,7 @@ import numpy as np
 import warp as wp
 import warp.sparse as wps
 
+from . import scratch
 from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
@@ -61,8 +62,8 @@ class PressureSystem:
             if not 0 <= n <= min(cloud.n_real, stencil.n_eval):
                 raise ValueError(f"unknown must be a count in [0, {min(cloud.n_real, stencil.n_eval)}] (the first real points) or a boolean mask; got {n}")
             self.n_unknowns = n
-            self.row_point = wp.empty(n, dtype=wp.int32, device=self.device)
-            self.unknown_index = wp.empty(cloud.n_real, dtype=wp.int32, device=self.device)
+            self.row_point = scratch.empty(n, wp.int32, self.device)  # inside a step: the step's (warp_lsmps.scratch)
+            self.unknown_index = scratch.empty(cloud.n_real, wp.int32, self.device)
             if n:
                 launch(kn.prefix_index, n, inputs=[n], outputs=[self.row_point], device=self.device)
             if cloud.n_real:
@@ -91,8 +92,8 @@ class PressureSystem:
             (kp.assemble_rows_2d, kp.boundary_rhs_2d) if cloud.dim == 2 else (kp.assemble_rows_3d, kp.boundary_rhs_3d)
         )
         self.matrix = self._assemble()
-        self.solution = wp.zeros(self.n_unknowns, dtype=wp.float64, device=self.device)
-        self.rhs = wp.zeros(self.n_unknowns, dtype=wp.float64, device=self.device)
+        self.solution = scratch.zeros(self.n_unknowns, wp.float64, self.device)
+        self.rhs = scratch.zeros(self.n_unknowns, wp.float64, self.device)
 
     def _inputs(self):
         st, nl = self.stencil, self.stencil.neighbors
@@ -101,7 +102,7 @@ class PressureSystem:
     def _assemble(self) -> wps.BsrMatrix:
         n = self.n_unknowns
         A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
-        overflow = wp.zeros(1, dtype=wp.int32, device=self.device)
+        overflow = scratch.zeros(1, wp.int32, self.device)
         launch(
             self._assemble_kernel,
             n,
@@ -155,7 +156,7 @@ class PressureSystem:
         launch(self._rhs_kernel, self.n_unknowns, inputs=[*self._inputs(), sw, dw, gw], outputs=[self.rhs], device=self.device)
         if initial is not None:
             start = self._device_field(initial, n_real, "initial")
-            self.solution = wp.empty(self.n_unknowns, dtype=wp.float64, device=self.device)
+            self.solution = scratch.empty(self.n_unknowns, wp.float64, self.device)
             launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
@@ -174,12 +175,12 @@ class PressureSystem:
     def _device_field(self, values, n: int, name: str, copy: bool = False) -> wp.array:
         """``values`` (host or device, None: zeros) as a float64 device array of length n."""
         if values is None:
-            return wp.zeros(n, dtype=wp.float64, device=self.device)
+            return scratch.zeros(n, wp.float64, self.device)
         if isinstance(values, wp.array):
             if values.shape != (n,) or values.dtype != wp.float64:
                 raise ValueError(f"{name} must be a float64 array of shape ({n},); got {values.dtype.__name__} {values.shape}")
-            return wp.clone(values) if copy else values
+            return scratch.clone(values) if copy else values
         a = np.asarray(values, dtype=np.float64)
         if a.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},); got {a.shape}")
-        return wp.array(a, dtype=wp.float64, device=self.device)
+        return scratch.upload(a, wp.float64, self.device)

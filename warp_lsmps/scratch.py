@@ -161,14 +161,15 @@ def clone(a: wp.array) -> wp.array:
 
 def upload(values, dtype, device) -> wp.array:
     """``wp.array(values, dtype=dtype, device=device)`` of host data (a scalar dtype: shape as
-    ``values``; a vector dtype: ``values`` of shape ``(..., k)``) as a scratch array of the step in
-    progress on ``device`` (:func:`empty`, the ownership rule), filled by one copy from the host
-    (:func:`warp_lsmps.copies.put`); a fresh array outside a step and for matrix dtypes."""
+    ``values``; a vector dtype: ``values`` of shape ``(..., k)``, a matrix ``(..., r, c)``) as a
+    scratch array of the step in progress on ``device`` (:func:`empty`, the ownership rule), filled
+    by one copy from the host (:func:`warp_lsmps.copies.put`); a fresh array outside a step."""
     scratch = _active(device)
-    if scratch is None or not _reusable(dtype) or len(getattr(dtype, "_shape_", ())) > 1:
+    if scratch is None or not _reusable(dtype):
         return wp.array(values, dtype=dtype, device=device)
     host = np.ascontiguousarray(values, dtype=copies.host_dtype(dtype))
-    shape = host.shape if getattr(dtype, "_shape_", None) is None else host.shape[:-1]
+    inner = len(getattr(dtype, "_shape_", None) or ())  # 1 for a vector, 2 for a matrix
+    shape = host.shape[: host.ndim - inner]
     f = sys._getframe(1)
     out = scratch.get((f.f_code, f.f_lineno), shape, dtype)
     copies.put(out, host)

@@ -349,12 +349,12 @@ class _WidenedFit:
         neighbour count (no integer copied back)."""
         st = self.near
         nl, cloud, dev = st.neighbors, st.cloud, st.device
-        offsets = wp.zeros(self.n + 1, dtype=wp.int32, device=dev)
+        offsets = scratch.zeros(self.n + 1, wp.int32, dev)  # the fit's (it lives for its step)
         size = max(nl.nnz, 1)
-        ints = wp.empty(2 * size, dtype=wp.int32, device=dev)  # columns, ghost flags: one allocation
-        weights = wp.empty(size, dtype=wp.vec3d, device=dev)
+        ints = scratch.empty(2 * size, wp.int32, dev)  # columns, ghost flags: one array
+        weights = scratch.empty(size, wp.vec3d, dev)
         if self.n:
-            counts = wp.empty(self.n, dtype=wp.int32, device=dev)
+            counts = scratch.empty(self.n, wp.int32, dev)
             launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
             wp.utils.array_scan(counts, offsets[1:], inclusive=True)
             launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
@@ -1652,9 +1652,9 @@ class Simulation:
         if n == 0:
             return np.zeros((0, 3)) if host else wp.empty(0, dtype=wp.vec3d, device=self.device)
         dev = self.device
-        mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
-        xw = x if isinstance(x, wp.array) else wp.array(np.column_stack([x, np.zeros(n)]), dtype=wp.vec3d, device=dev)
-        out = wp.empty(n, dtype=wp.vec3d, device=dev)
+        mat = lambda a: a if isinstance(a, wp.array) else scratch.upload(a, wp.mat33d, dev)  # noqa: E731
+        xw = x if isinstance(x, wp.array) else scratch.upload(np.column_stack([x, np.zeros(n)]), wp.vec3d, dev)
+        out = wp.empty(n, dtype=wp.vec3d, device=dev)  # not scratch: its host view may be returned
         geometry = GEOMETRIES[self.case.geometry]
         launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
         return out.numpy() if host else out
@@ -1743,7 +1743,7 @@ class Simulation:
     def _add_polymer_force(self, A: list, force: wp.array) -> list:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2); ``force`` the (nf,) vec3d
         device array of :meth:`_polymer_forces`."""
-        out = [wp.empty_like(a) for a in A]
+        out = [scratch.empty(a.shape, a.dtype, self.device) for a in A]
         for c, a in enumerate(A):
             launch(ki.add_component_quotient, a.shape[0], inputs=[a, force, c, wp.float64(self.rho)], outputs=[out[c]], device=self.device)
         return out

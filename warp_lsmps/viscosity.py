@@ -47,6 +47,7 @@ import scipy.sparse as sp
 import warp as wp
 import warp.sparse as wps
 
+from . import scratch
 from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import SolveReport, solve
@@ -463,11 +464,11 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
         e_rhs, extra_nnz = arr(extra_rhs, wp.float64), extra.nnz
     ue = field(u_explicit)
     known_w = [field(k) for k in known]
-    capacity = wp.empty(n, dtype=wp.int32, device=device)
+    capacity = scratch.empty(n, wp.int32, device)  # the step's temporaries (warp_lsmps.scratch)
     for c, b in enumerate(blocks):
         launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
     A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz)
-    rhs = wp.empty(n, dtype=wp.float64, device=device)
+    rhs = scratch.empty(n, wp.float64, device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         launch(
@@ -500,13 +501,13 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
             part = np.concatenate([sc.blocks.astype(np.float64).ravel(), sc.parity.ravel(), sc.rhs.ravel(), sc.coef.ravel()])
             parts.append(part), bases.append(at)
             at += len(part)
-    offsets = wp.zeros(n + 1, dtype=wp.int32, device=device)
-    rhs = wp.zeros(n, dtype=wp.float64, device=device)
+    offsets = scratch.zeros(n + 1, wp.int32, device)
+    rhs = scratch.zeros(n, wp.float64, device)
     if not (ns and nf):  # no surface slots
         empty = wp.empty(1, dtype=wp.int32, device=device)
         return offsets, empty, wp.empty(1, dtype=wp.float64, device=device), rhs, 0
-    table = wp.array(np.concatenate(parts), dtype=wp.float64, device=device)  # one upload for every block row
-    counts = wp.empty(n, dtype=wp.int32, device=device)  # every row written by its block's launch
+    table = scratch.upload(np.concatenate(parts), wp.float64, device)  # one upload for every block row
+    counts = scratch.empty(n, wp.int32, device)  # every row written by its block's launch
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         nl = st.neighbors
@@ -517,8 +518,8 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
         )  # fmt: skip
     wp.utils.array_scan(counts, offsets[1:], inclusive=True)
     nnz = int(offsets[n:].numpy()[0])
-    columns = wp.empty(max(nnz, 1), dtype=wp.int32, device=device)
-    values = wp.empty(max(nnz, 1), dtype=wp.float64, device=device)
+    columns = scratch.empty(max(nnz, 1), wp.int32, device)
+    values = scratch.empty(max(nnz, 1), wp.float64, device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         nl = st.neighbors
