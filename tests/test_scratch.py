@@ -98,3 +98,34 @@ def test_a_device_named_otherwise_finds_the_step_in_progress():
         with s.step():
             got.append(scratch.empty(3, wp.float64, name))
     assert got[0] is got[1] and s.allocations == 1
+
+
+def test_a_steady_step_allocates_only_the_arrays_left_to_it(monkeypatch):
+    """Issue #6's allocation-free step loop, as far as it goes: after the warm-up a planar step of
+    the dam break allocates only what is still made per step (measured 29 at L/20: the PPE
+    matrix's own arrays (7), the cloud (4), the neighbour searches' shifted points and bounds
+    (~6), the walls' pushes, the neighbour count maxima and a few host views), against 112 before
+    the scratch arrays and 65 before this session's. A step that allocates its temporaries again
+    (a scratch or spare buffer bypassed) exceeds the bound."""
+    from warp._src import types as warp_types
+
+    from warp_lsmps.cases import dam_break
+    from warp_lsmps.solver import Simulation
+
+    sim = Simulation(dam_break.make(l0=0.146 / 20), device=DEVICE)
+    for _ in range(6):
+        sim.step()
+    count = [0]
+    init_new = warp_types.array._init_new
+
+    def counted(self, *args, **kwargs):
+        count[0] += 1
+        return init_new(self, *args, **kwargs)
+
+    monkeypatch.setattr(warp_types.array, "_init_new", counted)
+    per_step = []
+    for _ in range(3):
+        count[0] = 0
+        sim.step()
+        per_step.append(count[0])
+    assert min(per_step) <= 40, per_step  # (29-31 measured)
