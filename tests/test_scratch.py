@@ -102,9 +102,9 @@ def test_a_device_named_otherwise_finds_the_step_in_progress():
 
 def test_a_steady_step_allocates_only_the_arrays_left_to_it(monkeypatch):
     """Issue #6's allocation-free step loop, as far as it goes: after the warm-up a planar step of
-    the dam break at L/20 allocates only what is still made per step (20 arrays measured: the PPE
-    matrix's own (about 7), the cloud (4), the neighbour searches' shifted points and bounds, the
-    walls' pushes, the neighbour count maxima), against 72 at the eighth session's start. A step
+    the dam break at L/20 allocates only what is still made per step (14 arrays measured: the cloud
+    (4), the neighbour searches' shifted points and bounds, the PPE matrix's row counts, the walls'
+    pushes, the neighbour count maxima), against 72 at the eighth session's start. A step
     that allocates its temporaries again (a scratch or spare buffer bypassed) exceeds the bound."""
     from warp._src import types as warp_types
 
@@ -127,4 +127,4 @@ def test_a_steady_step_allocates_only_the_arrays_left_to_it(monkeypatch):
         count[0] = 0
         sim.step()
         per_step.append(count[0])
-    assert min(per_step) <= 30, per_step  # 20 measured; the margin for a reseed's extra arrays
+    assert min(per_step) <= 24, per_step  # 14 measured; the margin for a reseed's extra arrays

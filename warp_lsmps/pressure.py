@@ -49,9 +49,12 @@ class PressureSystem:
         multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
             time steps, whose hierarchy serves the solves (refreshed with this matrix) instead of
             one built for this system.
+        storage: a float64 ``warp.sparse`` matrix on the same device (the previous step's
+            ``matrix``) whose arrays take this system's matrix where they fit (``bsr_set_zero``;
+            issue #6: no new matrix arrays every step); it is overwritten and becomes ``matrix``.
     """
 
-    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None):
+    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None, storage: wps.BsrMatrix | None = None):
         if preconditioner not in PRECONDITIONERS:
             raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
         self.stencil = stencil
@@ -91,7 +94,7 @@ class PressureSystem:
         self._assemble_kernel, self._rhs_kernel = (
             (kp.assemble_rows_2d, kp.boundary_rhs_2d) if cloud.dim == 2 else (kp.assemble_rows_3d, kp.boundary_rhs_3d)
         )
-        self.matrix = self._assemble()
+        self.matrix = self._assemble(storage)
         self.solution = scratch.zeros(self.n_unknowns, wp.float64, self.device)
         self.rhs = scratch.zeros(self.n_unknowns, wp.float64, self.device)
 
@@ -99,9 +102,13 @@ class PressureSystem:
         st, nl = self.stencil, self.stencil.neighbors
         return [self.row_point, self.unknown_index, nl.offsets, nl.indices, st.role, st.cloud.source, st.alpha, st.cloud.x, self.geometry]
 
-    def _assemble(self) -> wps.BsrMatrix:
+    def _assemble(self, storage: wps.BsrMatrix | None = None) -> wps.BsrMatrix:
         n = self.n_unknowns
-        A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
+        if storage is not None and storage.device == self.device and storage.scalar_type == wp.float64 and storage.block_shape == (1, 1):
+            A = storage
+            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.capacity)  # its arrays kept where they fit
+        else:
+            A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
         overflow = scratch.zeros(1, wp.int32, self.device)
         launch(
             self._assemble_kernel,

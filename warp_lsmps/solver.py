@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import warp as wp
+import warp.sparse as wps
 from scipy.spatial import cKDTree
 
 from . import copies, heap, scratch
@@ -599,6 +600,8 @@ class Simulation:
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
+        self._ppe_matrix = None  #: the last PPE matrix, whose arrays the next step's matrix reuses
+        self._viscous_storage = {}  #: the implicit viscous systems' matrices, reused likewise (_viscous_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
@@ -992,7 +995,8 @@ class Simulation:
         div_star = self._divergence(vel, u_star, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
         # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
-        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid)
+        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._ppe_matrix)
+        self._ppe_matrix = system.matrix  # its arrays take the next step's matrix
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
@@ -1301,7 +1305,7 @@ class Simulation:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"))
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._viscous_matrix("coupled"))
             if device:
                 self._keep_viscous_correction("coupled", ue, u, dt)
         if not report.converged:
@@ -1534,6 +1538,14 @@ class Simulation:
             return None
         return self._replays.setdefault(system, ReplayedSolve())
 
+    def _viscous_matrix(self, system) -> wps.BsrMatrix:
+        """The matrix object of one implicit viscous system, whose arrays each step's matrix of
+        that system reuses (:func:`warp_lsmps.viscosity.viscous_system`'s ``storage``)."""
+        A = self._viscous_storage.get(system)
+        if A is None:
+            A = self._viscous_storage[system] = wps.bsr_zeros(0, 0, wp.float64, device=self.device)
+        return A
+
     def _viscous_hierarchy(self, system) -> LaggedHierarchy:
         """The multigrid hierarchy of one implicit viscous system (``"coupled"`` or a component),
         kept across steps as the PPE's (issue #6); dropped by :meth:`forget_kept_solvers`."""
@@ -1554,7 +1566,7 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
             on_device = isinstance(u_explicit, wp.array)
             x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c))
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._viscous_matrix(c))
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
         if not report.converged:

@@ -425,7 +425,7 @@ def _host_surface_rows(slots: SurfaceSlots, ns: int) -> SurfaceRows:
     return SurfaceRows(rows, part(ki.SURFACE_SLOT_VALUE), part(ki.SURFACE_SLOT_REDUCED), part(ki.SURFACE_SLOT_NEUMANN), part(ki.SURFACE_SLOT_NEUMANN_PHI))
 
 
-def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device) -> tuple:
+def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, storage: wps.BsrMatrix | None = None) -> tuple:
     """(1 - nu dt L) u* = u^E + nu dt (K u_known + extra) on the device for m components solved
     together (METHOD.md §3.4, §4.3): block row c is component c's :class:`ViscousRows`, whose stencil
     part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the surface entries
@@ -444,8 +444,12 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
         u_explicit: ``(m nf,)`` u^E stacked [m/s].
         known: m arrays of the components' values at every real point (walls: u_w^{k+1}) [m/s].
         nu_dt: nu dt [m^2] (> 0).
+        storage: a float64 ``warp.sparse`` matrix on ``device`` (e.g. this kind of system's matrix
+            of the previous step) that becomes the matrix, its arrays kept where they fit
+            (``bsr_set_zero``; issue #6: no new matrix arrays every step).
     Returns:
-        (matrix: compact ``warp.sparse`` CSR, rows sorted and unique; right-hand side: ``wp.array``).
+        (matrix: compact ``warp.sparse`` CSR, rows sorted and unique (``storage`` where given);
+        right-hand side: ``wp.array``).
     """
     m = len(blocks)
     nf, ns = blocks[0].nf, blocks[0].ns
@@ -467,7 +471,12 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     capacity = scratch.empty(n, wp.int32, device)  # the step's temporaries (warp_lsmps.scratch)
     for c, b in enumerate(blocks):
         launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
-    A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz)
+    nnz_capacity = sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz
+    if storage is not None:
+        A = storage
+        wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=capacity, nnz_capacity=nnz_capacity)
+    else:
+        A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=nnz_capacity)
     rhs = scratch.empty(n, wp.float64, device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
@@ -569,7 +578,7 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None) -> tuple[np.ndarray, SolveReport]:
+def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None, storage=None) -> tuple[np.ndarray, SolveReport]:
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
@@ -579,8 +588,9 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     correction); a device ``x0`` is the iterate itself, overwritten with u*. ``u_explicit``
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
     the device. ``kept``: the system's :class:`warp_lsmps.multigrid.LaggedHierarchy`
-    (:func:`viscous_multigrid`), told the solve's iterations."""
-    A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device)
+    (:func:`viscous_multigrid`), told the solve's iterations. ``storage``: as
+    :func:`viscous_system`'s (the matrix's arrays)."""
+    A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device, storage=storage)
     on_device = isinstance(u_explicit, wp.array)
     if isinstance(x0, wp.array):
         x = x0  # the caller's own fresh array: no copy
