@@ -804,13 +804,13 @@ class Simulation:
         """Advance one time step (seed eqs. 6-12). The step's temporaries are scratch arrays kept
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
+        self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
         with self._scratch.step():
             diag = self._step()
         heap.settle(self)  # after the first step: the long-lived heap out of the collector's full passes
         return diag
 
     def _step(self) -> Diagnostics:
-        self._clock.start()
         check_state(self)  # guard (issue #7): the carried fields are finite
         dt = self._dt()
         axi = self.axisymmetric
