@@ -26,6 +26,8 @@ __all__ = ["PHASES", "PhaseClock"]
 #: ppe_solve: right-hand side and BiCGSTAB / direct solve; projection; displacement; remap: the
 #: Taylor remap (with tau and P), div u~ and the step guard; surface_mesh: new positions, surface
 #: move / remesh, volume correction, reseed; diagnostics: the step's Diagnostics record.
+#: (setup also holds the step's scratch bookkeeping, :mod:`warp_lsmps.scratch`: the clock starts at
+#: the top of ``Simulation.step``.)
 PHASES = ("setup", "neighbours", "lsmps", "boundary_data", "polymer", "predictor", "ppe_assembly", "ppe_solve", "projection", "displacement", "remap", "surface_mesh", "diagnostics")
 
 
