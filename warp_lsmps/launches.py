@@ -27,10 +27,11 @@ _ALWAYS = object()  # the signature of an argument that is re-packed on every la
 
 
 class _Recorded:
-    __slots__ = ("cmd", "dim", "sigs")
+    __slots__ = ("cmd", "dim", "sigs", "cuda")
 
     def __init__(self, cmd, dim, sigs):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
+        self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
 
 
 def _signature(v):
@@ -66,7 +67,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     frame = sys._getframe(1)
     key = (kernel, device if type(device) is str else device.alias, frame.f_code, frame.f_lineno)
     rec = _CACHE.get(key)
-    if rec is not None and rec.cmd.device.is_cuda and rec.cmd.device.is_capturing:
+    if rec is not None and rec.cuda and rec.cmd.device.is_capturing:
         wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device)
         return
     if rec is None or len(rec.sigs) != len(args):
@@ -80,17 +81,22 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args])
         cmd.launch()
         return
-    if _size(dim) == 0:
+    if (dim == 0) if type(dim) is int else (_size(dim) == 0):
         return
     cmd, sigs = rec.cmd, rec.sigs
     if dim != rec.dim:
         cmd.set_dim(dim)
         rec.dim = dim
-    for i, a in enumerate(args):
-        s = _signature(a)
+    i = 0
+    for a in args:
+        if type(a) is wp.array:  # the common case inline: _signature's array branch
+            s = (a.ptr, a.shape, a.strides, a.dtype)
+        else:
+            s = _signature(a)
         if s is _ALWAYS or s != sigs[i]:
             cmd.set_param_at_index(i, a)
             sigs[i] = s
+        i += 1
     cmd.launch()
 
 
