@@ -76,3 +76,22 @@ def test_a_launch_without_a_device_is_refused():
     X = wp.zeros(2, dtype=wp.float64, device=DEVICE)
     with pytest.raises(ValueError, match="device must be given"):
         launch(_axpy, 2, inputs=[X, wp.float64(1.0), 0], outputs=[X])
+
+
+def test_a_cpu_replay_runs_on_its_kept_argument_struct():
+    """On the CPU device a replay calls the kernel's entry point with the argument struct kept
+    since its first replay, the re-packed fields written into it (launches._cpu_struct): the
+    results follow every change, as Warp's own invoke would give them."""
+    if DEVICE != "cpu":
+        pytest.skip("the kept struct is the CPU path")
+    X = wp.array(np.arange(8.0), dtype=wp.float64, device=DEVICE)
+    Y = wp.array(10.0 * np.arange(8.0), dtype=wp.float64, device=DEVICE)
+    O = wp.zeros(8, dtype=wp.float64, device=DEVICE)
+    for k, (src, a, n) in enumerate([(X, 2.0, 8), (X, 2.0, 8), (Y, 3.0, 8), (X, -1.0, 5), (Y, 0.5, 8)]):
+        O.zero_()
+        launch(_axpy, n, inputs=[src, wp.float64(a), 0], outputs=[O], device=DEVICE)
+        expect = np.zeros(8)
+        expect[:n] = a * src.numpy()[:n]
+        assert np.array_equal(O.numpy(), expect), k
+    recs = [r for key, r in _CACHE.items() if key[0] is _axpy and key[2] is test_a_cpu_replay_runs_on_its_kept_argument_struct.__code__]
+    assert len(recs) == 1 and recs[0].struct is not None

@@ -14,11 +14,18 @@ array is kept and nothing outlives its owner), a Python or Warp scalar of the sa
 value. Anything else (vectors, structs) is re-packed every time. A launch while the device's
 stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
 The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
+
+On the CPU device a replay also skips Warp's per-call argument struct: ``invoke`` builds a ctypes
+struct of every packed argument on each call; :func:`_cpu_struct` builds it once per record and
+writes only the re-packed fields into it, and the replay calls the kernel's entry point on it
+(~10 against ~16 us a replay of a five-argument kernel, in one process, the modes alternating).
 """
 
+import ctypes
 import sys
 
 import warp as wp
+from warp._src import context as _context
 
 __all__ = ["launch", "clear"]
 
@@ -27,11 +34,32 @@ _ALWAYS = object()  # the signature of an argument that is re-packed on every la
 
 
 class _Recorded:
-    __slots__ = ("cmd", "dim", "sigs", "cuda")
+    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields")
 
     def __init__(self, cmd, dim, sigs):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
+        self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct)
+
+
+def _cpu_struct(rec: _Recorded):
+    """The argument struct that ``warp``'s CPU ``invoke`` builds afresh on every call (one ctypes
+    field per kernel argument, of the packed argument's type), built once per recorded launch and
+    then updated field by field as arguments are re-packed; None where the launch is not a plain
+    CPU one (blocks, an adjoint, a CPU graph capture) or Warp's internals are not as expected."""
+    cmd = rec.cmd
+    try:
+        if cmd.device.is_cuda or cmd.adjoint or cmd.block_dim > 1 or _context._get_apic_capture_for_device(cmd.device) is not None:
+            return None
+        fields = [(arg.label, type(cmd.params[1 + i])) for i, arg in enumerate(cmd.kernel.adj.args)]
+        struct = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})()
+        for i, (name, _) in enumerate(fields):
+            setattr(struct, name, cmd.params[1 + i])
+        cmd.hooks.forward  # noqa: B018  (present: the replay calls it)
+    except (AttributeError, TypeError, IndexError):
+        return None
+    rec.fields = fields
+    return struct
 
 
 def _signature(v):
@@ -87,6 +115,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     if dim != rec.dim:
         cmd.set_dim(dim)
         rec.dim = dim
+    struct = rec.struct
     i = 0
     for a in args:
         if type(a) is wp.array:  # the common case inline: _signature's array branch
@@ -96,8 +125,21 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         if s is _ALWAYS or s != sigs[i]:
             cmd.set_param_at_index(i, a)
             sigs[i] = s
+            if struct is not None:
+                name, t = rec.fields[i]
+                p = cmd.params[1 + i]
+                if type(p) is not t:  # another packed type: build the struct again
+                    struct = rec.struct = None
+                else:
+                    setattr(struct, name, p)
         i += 1
-    cmd.launch()
+    if struct is None and not rec.cuda:
+        struct = rec.struct = _cpu_struct(rec)
+    if struct is not None and _context._get_apic_capture_for_device(cmd.device) is None:
+        # CPU: the kernel's entry point on the kept struct (what Launch.launch -> invoke does with a new one)
+        cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
+    else:
+        cmd.launch()
 
 
 def clear():
