@@ -46,6 +46,7 @@ class BufferPool:
         self.device = device
         self.headroom = float(headroom)
         self._arrays: dict = {}
+        self._views: dict = {}  # key -> the last view handed out (the same object for the same n: no slice)
         self.allocations = 0  #: arrays allocated so far (first use of a key, or regrowth)
 
     def get(self, key, n: int, dtype) -> wp.array:
@@ -58,7 +59,10 @@ class BufferPool:
             a = wp.empty(int(n * self.headroom) + 1, dtype=dtype, device=self.device)
             self._arrays[key] = a
             self.allocations += 1
-        return a[:n]
+        v = self._views.get(key)
+        if v is None or v.shape[0] != n or v.ptr != a.ptr or v.dtype != dtype:
+            v = self._views[key] = a[:n]
+        return v
 
     def scope(self, prefix) -> "BufferScope":
         """The keys ``(prefix, name)`` of this pool, as one object to hand to a stencil."""

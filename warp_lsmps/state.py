@@ -57,6 +57,7 @@ class ParticleState:
         self._host: dict = {}
         self._dev: dict = {}
         self._spares: dict = {}  # (name, component) -> up to two buffers (spare)
+        self._views: dict = {}  # a spare buffer's pointer -> its last view (spare)
 
     # ------------------------------------------------------------------ host side
 
@@ -114,9 +115,16 @@ class ParticleState:
         bufs = self._spares.setdefault((name, component), [])
         for b in bufs:
             if b.dtype == dtype and b.shape[0] >= n and b.ptr != busy:
-                return b if b.shape[0] == n else b[:n]
+                if b.shape[0] == n:
+                    return b
+                v = self._views.get(b.ptr)  # the view of this buffer handed out last (no slice for the same n)
+                if v is None or v.shape[0] != n:
+                    v = self._views[b.ptr] = b[:n]
+                return v
         new = wp.empty(int(n * HEADROOM) + 1, dtype=dtype, device=self.device)
         bufs[:] = [b for b in bufs if b.ptr == busy][:1] + [new]  # the current form's buffer and the new one
+        live = {b.ptr for bs in self._spares.values() for b in bs}
+        self._views = {p: v for p, v in self._views.items() if p in live}  # a dropped buffer's view holds it: let both go
         return new[:n]
 
     def array(self, name: str):
