@@ -444,15 +444,6 @@ def count_nonfinite(a: wp.array[wp.float64], out: wp.array[wp.float64], slot: in
 
 
 @wp.kernel
-def count_nonfinite_points(a: wp.array[wp.vec3d], out: wp.array[wp.float64], slot: int):
-    """out[slot] += 1 per point of a with a non-finite coordinate."""
-    i = wp.tid()
-    p = a[i]
-    if not (wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2])):
-        wp.atomic_add(out, slot, wp.float64(1.0))
-
-
-@wp.kernel
 def displacement_check(a: wp.array[wp.vec3d], out: wp.array[wp.float64], slot: int):
     """out[slot] += 1 per point of a with a non-finite coordinate; out[slot + 1] = max |a|^2
     over the others (the largest displacement, squared)."""

@@ -39,7 +39,7 @@ class _Recorded:
     def __init__(self, cmd, dim, sigs):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
-        self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct)
+        self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct); False: none applies
 
 
 def _cpu_struct(rec: _Recorded):
@@ -125,7 +125,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         if s is _ALWAYS or s != sigs[i]:
             cmd.set_param_at_index(i, a)
             sigs[i] = s
-            if struct is not None:
+            if struct:
                 name, t = rec.fields[i]
                 p = cmd.params[1 + i]
                 if type(p) is not t:  # another packed type: build the struct again
@@ -134,8 +134,8 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
                     setattr(struct, name, p)
         i += 1
     if struct is None and not rec.cuda:
-        struct = rec.struct = _cpu_struct(rec)
-    if struct is not None and _context._get_apic_capture_for_device(cmd.device) is None:
+        struct = rec.struct = _cpu_struct(rec) or False  # False: not tried again
+    if struct and _context._get_apic_capture_for_device(cmd.device) is None:
         # CPU: the kernel's entry point on the kept struct (what Launch.launch -> invoke does with a new one)
         cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
     else:

@@ -49,9 +49,10 @@ class PressureSystem:
         multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
             time steps, whose hierarchy serves the solves (refreshed with this matrix) instead of
             one built for this system.
-        storage: a float64 ``warp.sparse`` matrix on the same device (the previous step's
-            ``matrix``) whose arrays take this system's matrix where they fit (``bsr_set_zero``;
-            issue #6: no new matrix arrays every step); it is overwritten and becomes ``matrix``.
+        storage: a float64 ``warp.sparse`` matrix on the same device (e.g. the previous step's
+            ``matrix``, or an empty one the first time) whose arrays take this system's matrix
+            where they fit (``bsr_set_zero``; issue #6: no new matrix arrays every step); it is
+            overwritten and becomes ``matrix``.
     """
 
     def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None, storage: wps.BsrMatrix | None = None):

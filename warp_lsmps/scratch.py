@@ -10,8 +10,9 @@ is the same; a view of it where a 1-D request is not longer; a new array, with h
 
 Ownership rule: an array handed out during a step is the step's only, and dead when the next
 step starts: nothing that outlives the step (the particles' state, kept solver data, anything
-the caller returns to the user) may be a scratch array. Outside a step, and for integer dtypes,
-the functions allocate as ``wp.empty`` / ``wp.zeros`` do. ``POISON`` (the test suite sets it)
+the caller returns to the user) may be a scratch array. Outside a step, and for dtypes other than
+float32/64 and int32/64 scalars, vectors and matrices, the functions allocate as ``wp.empty`` /
+``wp.zeros`` do. ``POISON`` (the test suite sets it)
 fills every array of a step with NaN (floats) or 0 (integers) when the next step starts, so that
 an array kept past its step shows up as NaN in the next step's guards, or as wrong neighbours and
 empty rows in its results, instead of as a silently shared buffer.
@@ -129,7 +130,7 @@ def _shape(shape) -> tuple:
 def empty(shape, dtype, device) -> wp.array:
     """``wp.empty(shape, dtype, device)`` for a temporary of the step in progress on ``device``
     (a :class:`StepScratch` array, see the ownership rule), or a fresh array outside a step and
-    for non-float dtypes."""
+    for a dtype scratch does not serve (:func:`_reusable`)."""
     scratch = _active(device)
     if scratch is None or not _reusable(dtype):
         return wp.empty(shape, dtype=dtype, device=device)

@@ -600,8 +600,7 @@ class Simulation:
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
-        self._ppe_matrix = None  #: the last PPE matrix, whose arrays the next step's matrix reuses
-        self._viscous_storage = {}  #: the implicit viscous systems' matrices, reused likewise (_viscous_matrix)
+        self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
@@ -995,8 +994,7 @@ class Simulation:
         div_star = self._divergence(vel, u_star, nf, zero)
         unknown = self._pressure_unknowns(kind, ns)
         # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
-        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._ppe_matrix)
-        self._ppe_matrix = system.matrix  # its arrays take the next step's matrix
+        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._kept_matrix("pressure"))
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
@@ -1305,7 +1303,7 @@ class Simulation:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._viscous_matrix("coupled"))
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"))
             if device:
                 self._keep_viscous_correction("coupled", ue, u, dt)
         if not report.converged:
@@ -1538,12 +1536,14 @@ class Simulation:
             return None
         return self._replays.setdefault(system, ReplayedSolve())
 
-    def _viscous_matrix(self, system) -> wps.BsrMatrix:
-        """The matrix object of one implicit viscous system, whose arrays each step's matrix of
-        that system reuses (:func:`warp_lsmps.viscosity.viscous_system`'s ``storage``)."""
-        A = self._viscous_storage.get(system)
+    def _kept_matrix(self, system) -> wps.BsrMatrix:
+        """The matrix object of one linear system (``"pressure"``, ``"coupled"`` or a viscous
+        component), refilled by each step's assembly of that system where its arrays fit (the
+        ``storage`` of :class:`warp_lsmps.pressure.PressureSystem` and
+        :func:`warp_lsmps.viscosity.viscous_system`; issue #6)."""
+        A = self._matrices.get(system)
         if A is None:
-            A = self._viscous_storage[system] = wps.bsr_zeros(0, 0, wp.float64, device=self.device)
+            A = self._matrices[system] = wps.bsr_zeros(0, 0, wp.float64, device=self.device)
         return A
 
     def _viscous_hierarchy(self, system) -> LaggedHierarchy:
@@ -1566,7 +1566,7 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
             on_device = isinstance(u_explicit, wp.array)
             x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._viscous_matrix(c))
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c))
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
         if not report.converged:
@@ -2082,6 +2082,7 @@ class Simulation:
         circle wider than HOLE_RADIUS l0 (:meth:`_hole_candidates`, every HOLE_EVERY steps). Particles carry no mass
         (§2.5), so this changes no conservation law: the volume is that of the surface mesh.
         """
+        lists, self._moved_lists = self._moved_lists, None  # this step's lists, or none (taken either way)
         if len(self.xs) == 0:
             # closed or periodic domain: nothing moves a surface inward, and no insertion could
             # refill the holes a deletion leaves (close pairs there come from the flow, e.g. the
@@ -2094,7 +2095,6 @@ class Simulation:
         x_of = lambda: (None, st.array("x")) if grid else (self._h("x"), None)  # noqa: E731
         x_host, x_dev = x_of()
         method = "grid" if grid else "kdtree"
-        lists, self._moved_lists = self._moved_lists, None
         if lists is not None and lists[0].n_queries == st.count() and 0.5 * l0 + 2.0 * lists[1] < (1.0 - 1e-9) * self.re:
             # the step's own lists (r^k, radius r_e) hold every pair closer than l0/2 at r^{k+1}:
             # none moved more than (r_e - l0/2) / 2 (issue #6: no search of its own)

@@ -56,8 +56,7 @@ class ParticleState:
         self.device = device
         self._host: dict = {}
         self._dev: dict = {}
-        self._spares: dict = {}  # (name, component) -> up to two buffers (spare)
-        self._views: dict = {}  # a spare buffer's pointer -> its last view (spare)
+        self._spares: dict = {}  # (name, component) -> up to two [buffer, its last view] slots (spare)
 
     # ------------------------------------------------------------------ host side
 
@@ -112,20 +111,16 @@ class ParticleState:
         if isinstance(front, tuple):
             front = front[component]
         busy = front.ptr if front is not None else None
-        bufs = self._spares.setdefault((name, component), [])
-        for b in bufs:
+        slots = self._spares.setdefault((name, component), [])
+        for slot in slots:
+            b, view = slot
             if b.dtype == dtype and b.shape[0] >= n and b.ptr != busy:
-                if b.shape[0] == n:
-                    return b
-                v = self._views.get(b.ptr)  # the view of this buffer handed out last (no slice for the same n)
-                if v is None or v.shape[0] != n:
-                    v = self._views[b.ptr] = b[:n]
-                return v
+                if view.shape[0] != n:  # the same view object while the count stays (no slice a call)
+                    view = slot[1] = b[:n]
+                return view
         new = wp.empty(int(n * HEADROOM) + 1, dtype=dtype, device=self.device)
-        bufs[:] = [b for b in bufs if b.ptr == busy][:1] + [new]  # the current form's buffer and the new one
-        live = {b.ptr for bs in self._spares.values() for b in bs}
-        self._views = {p: v for p, v in self._views.items() if p in live}  # a dropped buffer's view holds it: let both go
-        return new[:n]
+        slots[:] = [s for s in slots if s[0].ptr == busy][:1] + [[new, new[:n]]]  # the current form's buffer and the new one
+        return slots[-1][1]
 
     def array(self, name: str):
         """The device form of ``name`` (module docstring), uploaded from the host form if it has none."""

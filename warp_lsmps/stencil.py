@@ -80,18 +80,6 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
     return out
 
 
-_NONE: dict = {}  # device alias -> the empty int32 array of "no mask"
-
-
-def _none(device) -> wp.array:
-    """An empty int32 array on ``device`` (the assembly kernels' "no mask" argument), made once."""
-    key = device.alias
-    a = _NONE.get(key)
-    if a is None:
-        a = _NONE[key] = wp.empty(0, dtype=wp.int32, device=device)
-    return a
-
-
 def fallback_counts(flags: np.ndarray) -> dict[str, int]:
     """How often each fallback of METHOD.md §1.6 fired."""
     return {
@@ -177,7 +165,7 @@ class TypeAStencil(_Stencil):
         self._special = k0 + np.flatnonzero(self._role_host[k0:] != Role.VALUE)
         self.role = _device_roles(self._role_host, k0, self.device)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
-        none = _none(self.device)
+        none = constant((), wp.int32, self.device)  # the kernels' "no mask": one empty array per device
         mask = None
         if base is not None:
             mask, src = self._rows_to_assemble(base)
