@@ -226,3 +226,66 @@ def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64
     """1 / d, and 1 where d = 0 (as the SciPy path's Jacobi preconditioner)."""
     i = wp.tid()
     out[i] = wp.where(d[i] != wp.float64(0.0), wp.float64(1.0) / d[i], wp.float64(1.0))
+
+
+# ---- the replayed solve's scalars on the device (warp_lsmps.linear_solvers.ReplayedSolve; issue #6:
+# one download a solve). Its report array R: ||b||^2, the scale c, iterations, ||c b - A c x||^2, atol.
+R_BB, R_SCALE, R_ITERS, R_RR, R_ATOL = 0, 1, 2, 3, 4
+REPORT_SLOTS = 5
+
+
+@wp.kernel
+def replay_scale(top: wp.array(dtype=wp.float64), floor: wp.float64, scale: wp.float64, tol: wp.float64, R: wp.array(dtype=wp.float64)):
+    """The caller's floor atol = scale * max(top[0], floor) (NaN kept) and the power-of-two scale c
+    of ``linear_solvers._power_of_two_scale`` from ||b||^2 in R[R_BB]: c = 2^k with 1/c <= atol
+    (or <= tol ||b|| 2^-20 without a floor), and c = 0 where the system is not replayed (b not
+    finite, atol NaN, |k| > 400, c ||b|| outside (1e-100, 1e100)): its scaled copies are then
+    zeros, which the captured loop meets at once, and x is not written."""
+    t = top[0]
+    speed = floor
+    if not (t <= floor):  # t > floor, or t NaN
+        speed = t
+    atol = scale * speed
+    R[R_ATOL] = atol
+    bn = wp.sqrt(R[R_BB])
+    c = wp.float64(0.0)
+    if wp.isfinite(bn) and atol >= wp.float64(0.0):
+        target = atol
+        if atol == wp.float64(0.0):
+            target = tol * bn * wp.float64(9.5367431640625e-07)  # 2^-20
+        if wp.isfinite(target) and target > wp.float64(0.0):
+            k = wp.ceil(-wp.log2(target))
+            if wp.abs(k) <= wp.float64(400.0):
+                c = wp.pow(wp.float64(2.0), k)
+                if wp.float64(1.0) / c > target:
+                    c = c * wp.float64(2.0)
+                cb = c * bn
+                if not (cb > wp.float64(1e-100) and cb < wp.float64(1e100)):
+                    c = wp.float64(0.0)
+    R[R_SCALE] = c
+
+
+@wp.kernel
+def scaled_by_report(src: wp.array(dtype=wp.float64), R: wp.array(dtype=wp.float64), dst: wp.array(dtype=wp.float64)):
+    """dst = c src with c = R[R_SCALE] (a power of two: exact), zeros where c = 0."""
+    i = wp.tid()
+    c = R[R_SCALE]
+    if c == wp.float64(0.0):
+        dst[i] = wp.float64(0.0)
+    else:
+        dst[i] = c * src[i]
+
+
+@wp.kernel
+def unscaled_by_report(src: wp.array(dtype=wp.float64), R: wp.array(dtype=wp.float64), dst: wp.array(dtype=wp.float64)):
+    """dst = src / c (exact), left as it is where c = R[R_SCALE] = 0 (the system was not replayed)."""
+    i = wp.tid()
+    c = R[R_SCALE]
+    if c != wp.float64(0.0):
+        dst[i] = (wp.float64(1.0) / c) * src[i]
+
+
+@wp.kernel
+def report_iterations(iters: wp.array(dtype=wp.int32), R: wp.array(dtype=wp.float64)):
+    """R[R_ITERS] = the loop's iteration count."""
+    R[R_ITERS] = wp.float64(iters[0])

@@ -12,8 +12,9 @@ import scipy.sparse.linalg as spla
 import warp as wp
 import warp.sparse as wps
 
+from warp_lsmps.kernels import krylov as kk
 from warp_lsmps.krylov import FusedBiCGSTAB
-from warp_lsmps.linear_solvers import ReplayedSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
+from warp_lsmps.linear_solvers import DeviceFloor, ReplayedSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
 from warp_lsmps.multigrid import AggregationAMG, LaggedHierarchy
 
 from conftest import DEVICE
@@ -158,6 +159,93 @@ def test_power_of_two_scale_meets_the_callers_test():
     c = _power_of_two_scale(0.0, 1e-6)
     assert 1.0 / c <= 1e-6 * 2.0**-20
     assert _power_of_two_scale(0.0, 0.0) is None and _power_of_two_scale(1e-200, 1.0) is None
+
+
+def _replay_scale(bb, top, floor, scale, tol):
+    """kernels/krylov.py::replay_scale on DEVICE: (c, atol) for ||b||^2 = bb."""
+    R = _arr([bb, -1.0, 0.0, 0.0, -1.0])
+    wp.launch(kk.replay_scale, 1, inputs=[_arr([top]), wp.float64(floor), wp.float64(scale), wp.float64(tol)], outputs=[R], device=DEVICE)
+    h = R.numpy()
+    return h[kk.R_SCALE], h[kk.R_ATOL]
+
+
+def test_the_device_scale_is_the_host_scale():
+    """The replayed solve's scale, computed on the device from ||b||^2 and the floor
+    atol = scale max(top, floor), is :func:`_power_of_two_scale`'s bit for bit (a power of two),
+    0 where the host's is None or c ||b|| leaves (1e-100, 1e100), and 0 for a non-finite b or a
+    NaN floor (the solve is then not replayed)."""
+    cases = [(1e-9, 1e-6, 3.0), (3e-12, 1e-20, 0.5), (1.0, 0.5, 2.0), (0.7, 1e-3, 1e4), (2.0**-30, 1.0, 1.0), (0.0, 1e-8, 7.3), (0.0, 1e-8, 2.0**-40), (1e-200, 1.0, 1.0), (0.0, 1e-8, 0.0), (1e-3, 1e-8, 1e-99)]
+    for atol, tol, bn in cases:
+        c_host = _power_of_two_scale(atol, tol * bn)
+        if c_host is not None and not (1e-100 < c_host * bn < 1e100):
+            c_host = None
+        # the floor split as scale * max(top, floor): top above, at and below the floor
+        for top, floor, scale in [(atol, 0.0, 1.0), (0.0, atol, 1.0), (atol / 4, atol / 2, 2.0)]:
+            c, a = _replay_scale(bn * bn, top, floor, scale, tol)
+            assert a == scale * max(top, floor)
+            assert c == (0.0 if c_host is None else c_host), (atol, tol, bn, c, c_host)
+    assert _replay_scale(np.inf, 1.0, 0.0, 1.0, 1e-8)[0] == 0.0
+    assert _replay_scale(np.nan, 1.0, 0.0, 1.0, 1e-8)[0] == 0.0
+    c, a = _replay_scale(4.0, np.nan, 1.0, 1.0, 1e-8)  # NaN stays NaN through the max: no replay
+    assert c == 0.0 and np.isnan(a)
+
+
+def test_scaled_copies_of_an_unreplayed_system_are_zeros_and_leave_x():
+    """c = 0 (not replayed): the scaled copies are zeros (which the captured loop meets at once,
+    NaN entries included) and the unscaling leaves x as it was; else they are c v and v / c."""
+    v = _arr([1.5, -3.0, np.nan])
+    for c in (0.0, 2.0**-7):
+        R = _arr([0.0, c, 0.0, 0.0, 0.0])
+        scaled, back = wp.empty(3, dtype=wp.float64, device=DEVICE), _arr([9.0, 9.0, 9.0])
+        wp.launch(kk.scaled_by_report, 3, inputs=[v, R], outputs=[scaled], device=DEVICE)
+        wp.launch(kk.unscaled_by_report, 3, inputs=[scaled, R], outputs=[back], device=DEVICE)
+        if c == 0.0:
+            assert np.array_equal(scaled.numpy(), np.zeros(3)) and np.array_equal(back.numpy(), [9.0, 9.0, 9.0])
+        else:
+            assert np.array_equal(scaled.numpy()[:2], [1.5 * c, -3.0 * c]) and np.array_equal(back.numpy()[:2], [1.5, -3.0])
+
+
+def test_a_device_floor_solves_as_its_value_and_bad_floors_are_named(ppe):
+    """solve(atol=DeviceFloor) on a path that is not replayed takes the floor's value: the same
+    iterations and x as the float floor, bit for bit; a NaN floor raises as a NaN float does."""
+    _, A, S, b, _ = ppe
+    backend = "warp" if DEVICE.startswith("cuda") else "scipy"
+    floor = 1e-4 * np.linalg.norm(b)
+    x_float, x_dev = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+    a = solve(A, _arr(b), x_float, backend=backend, tol=TOL, atol=floor)
+    d = solve(A, _arr(b), x_dev, backend=backend, tol=TOL, atol=DeviceFloor(_arr([floor / 8]), floor / 2, 2.0))
+    assert a.iterations == d.iterations and np.array_equal(x_float.numpy(), x_dev.numpy())
+    assert DeviceFloor(_arr([3.0]), 1.0, 0.5).value() == 1.5 and DeviceFloor(_arr([0.5]), 1.0, 0.5).value() == 0.5
+    with pytest.raises(ValueError, match="atol must be >= 0"):
+        solve(A, _arr(b), x_dev, backend=backend, tol=TOL, atol=DeviceFloor(_arr([np.nan]), 1.0, 1.0))
+    with pytest.raises(ValueError, match="DeviceFloor.floor must be finite and >= 0"):
+        DeviceFloor(_arr([1.0]), -1.0, 1.0)
+    with pytest.raises(ValueError, match="DeviceFloor.top must be a one-element float64"):
+        DeviceFloor(_arr([1.0, 2.0]), 1.0, 1.0)
+
+
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
+def test_a_replayed_solve_syncs_the_host_once(ppe, monkeypatch):
+    """Issue #6: a replayed solve (from its third solve of a system on) copies to the host once,
+    with a floor that stays on the device (DeviceFloor): ||b||, the scale, the iteration count and
+    the true residual come back together. The PPE's path (a kept multigrid hierarchy, refreshed by
+    its holder before the solve) makes no other copy; with Jacobi the solve's own SELL-32 copy of A
+    reads its padded size once more."""
+    sys_, A, _, b, _ = ppe
+    floor = DeviceFloor(_arr([1e-3]), 0.0, 1e-14)
+    numpy = wp.array.numpy
+    for multigrid in (True, False):
+        lagged, replay = LaggedHierarchy(), ReplayedSolve()
+        for k in range(3):
+            amg = lagged.get(A, sys_.stencil.cloud.x, sys_.row_point, L0) if multigrid else None
+            rhs, x = _arr(b), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+            downloads = []
+            monkeypatch.setattr(wp.array, "numpy", lambda self: downloads.append(self.shape) or numpy(self))
+            rep = solve(A, rhs, x, tol=TOL, atol=floor, preconditioner=amg, replay=replay)
+            monkeypatch.undo()
+            assert rep.converged
+        assert replay.replays == 1 and downloads.count((kk.REPORT_SLOTS,)) == 1
+        assert len(downloads) == (1 if multigrid else 2), downloads
 
 
 @pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")

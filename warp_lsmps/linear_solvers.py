@@ -21,9 +21,10 @@ import warp.sparse as wps
 
 from .kernels import krylov as kk
 from .kernels import multigrid as km
+from .buffers import constant
 from .launches import launch
 
-__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedSolve"]
+__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedSolve", "DeviceFloor"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
 KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
@@ -42,6 +43,35 @@ class SolveReport:
     iterations: int
     residual: float  #: true relative residual ||b - A x|| / ||b|| (0 if b = 0)
     converged: bool
+
+
+class DeviceFloor:
+    """An absolute residual floor ``atol = scale * max(top[0], floor)`` whose speed scale ``top[0]``
+    is a device reduction (e.g. max |u*| [m/s]; issue #6): a :class:`ReplayedSolve` reads it on the
+    device, so the solve needs no host sync before it starts; every other path takes
+    :meth:`value`. A NaN in ``top`` makes atol NaN (rejected by :func:`solve`, as a NaN float is).
+
+    Args:
+        top: one-element float64 ``wp.array`` on the solve's device (the reduction's result).
+        floor: the lower bound of the speed scale [its units], finite, >= 0.
+        scale: the factor from the speed scale to the floor [units of b per unit of top], >= 0.
+    """
+
+    __slots__ = ("top", "floor", "scale")
+
+    def __init__(self, top: wp.array, floor: float, scale: float):
+        if not (isinstance(top, wp.array) and top.dtype == wp.float64 and top.shape == (1,)):
+            raise ValueError(f"DeviceFloor.top must be a one-element float64 wp.array; got {getattr(top, 'dtype', type(top))!r} {getattr(top, 'shape', '')}")
+        if not (np.isfinite(floor) and floor >= 0):
+            raise ValueError(f"DeviceFloor.floor must be finite and >= 0; got {floor!r}")
+        if not (np.isfinite(scale) and scale >= 0):
+            raise ValueError(f"DeviceFloor.scale must be finite and >= 0; got {scale!r}")
+        self.top, self.floor, self.scale = top, float(floor), float(scale)
+
+    def value(self) -> float:
+        """atol [units of b]: one download of ``top``."""
+        t = float(self.top.numpy()[0])
+        return self.scale * (t if not (t <= self.floor) else self.floor)
 
 
 def scipy_view(A: wps.BsrMatrix) -> sp.csr_matrix:
@@ -183,7 +213,7 @@ class ReplayedSolve:
     HEADROOM = 1.25
 
     def __init__(self):
-        self._sell = self._own = self._graph = self._key = self._M = self._dinv = None
+        self._sell = self._own = self._graph = self._key = self._M = self._dinv = self._report = None
         self._n = -1
         self.captures = 0
         self.replays = 0
@@ -192,6 +222,8 @@ class ReplayedSolve:
         """The step's matrix and preconditioner into the kept buffers: (the captured graph still
         applies, the system is the previous solve's: same size, buffers and preconditioner)."""
         n, dev = A.nrow, A.device
+        if self._report is None or self._report.device != dev:
+            self._report = wp.zeros(kk.REPORT_SLOTS, dtype=wp.float64, device=dev)
         if n != self._n:
             self._b, self._x, self._r = (wp.empty(n, dtype=wp.float64, device=dev) for _ in range(3))
             self._dinv = None
@@ -214,24 +246,32 @@ class ReplayedSolve:
         self._key, self._M = key, M  # holding M keeps its id from being reused by a new hierarchy
         return self._graph is not None, same
 
-    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, tol: float, atol: float, maxiter: int, preconditioner=None) -> SolveReport | None:
-        """As :func:`solve` with backend "warp" on CUDA (``bn`` = ||b||; ``preconditioner`` None
-        for Jacobi or a device :class:`warp_lsmps.multigrid.AggregationAMG` built on or refreshed
-        with A); None where the system cannot be replayed (b = 0, a scale that would leave
-        float64's comfortable range, a single dense multigrid level): the caller then solves
-        without it."""
-        goal = max(tol * bn, atol)
-        c = _power_of_two_scale(atol, tol * bn)
-        # the scaled system's dot products (~(c ||b||)^2) must stay far inside float64's range
-        if c is None or not (1e-100 < c * bn < 1e100) or A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
+    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None) -> SolveReport | None:
+        """As :func:`solve` with backend "warp" on CUDA (``preconditioner`` None for Jacobi or a
+        device :class:`warp_lsmps.multigrid.AggregationAMG` built on or refreshed with A; ``atol``
+        a float or a :class:`DeviceFloor`); None where the system cannot be replayed (b = 0, a
+        scale that would leave float64's comfortable range, a single dense multigrid level): the
+        caller then solves without it, from the same ``x``.
+
+        ||b||, the floor, the scale c (``kernels/krylov.py::replay_scale``, the device's
+        :func:`_power_of_two_scale`), the iteration count and the true residual stay on the
+        device until one download at the end: one host sync a solve (three before, and one more
+        for a floor reduced on the device)."""
+        if A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
         dev = A.device
         warm, same = self._ready(A, tol, maxiter, preconditioner)
-        self._scaled(b, c, self._b)
-        self._scaled(x, c, self._x)
-        if warm:
-            self.replays += 1
-        else:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
+        R = self._report
+        wp.utils.array_inner(b, b, out=R[kk.R_BB : kk.R_BB + 1])
+        if isinstance(atol, DeviceFloor):
+            top, floor, scale = atol.top, atol.floor, atol.scale
+        else:
+            top, floor, scale = constant((0.0,), wp.float64, dev), float(atol), 1.0
+        launch(kk.replay_scale, 1, inputs=[top, wp.float64(floor), wp.float64(scale), wp.float64(tol)], outputs=[R], device=dev)
+        n = A.nrow
+        launch(kk.scaled_by_report, n, inputs=[b, R], outputs=[self._b], device=dev)
+        launch(kk.scaled_by_report, n, inputs=[x, R], outputs=[self._x], device=dev)
+        if not warm:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
             M = preconditioner.operator() if preconditioner is not None else wpl.aslinearoperator(self._dinv)
             self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
         r = self._r
@@ -241,24 +281,38 @@ class ReplayedSolve:
                 wp.capture_launch(self._graph)
             else:
                 self._iters = self._state()[0]
-            total += int(self._iters.numpy()[0])
+            launch(kk.report_iterations, 1, inputs=[self._iters], outputs=[R], device=dev)
             if self._graph is None and same:  # a system seen twice in a row: captured (not run) for the next solves; it starts from the x of its launch
                 with wp.ScopedCapture(device=dev) as capture:
                     self._iters = self._state()[0]
                 self._graph = capture.graph
                 self.captures += 1
             self._sell.matvec(self._x, self._b, r, -1.0, 1.0)  # the true residual of the scaled system
-            rn = float(np.sqrt(wp.utils.array_inner(r, r))) / c
+            wp.utils.array_inner(r, r, out=R[kk.R_RR : kk.R_RR + 1])
+            launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
+            h = R.numpy()  # the solve's one host sync
+            bn, c = float(np.sqrt(h[kk.R_BB])), float(h[kk.R_SCALE])
+            if not np.isfinite(bn):  # nothing was iterated on (c = 0); x is untouched
+                return SolveReport("warp", 0, float("nan"), False)
+            if c == 0.0:  # not replayable (see replay_scale); x is untouched
+                return None
+            total += int(h[kk.R_ITERS])
+            goal = max(tol * bn, float(h[kk.R_ATOL]))
+            rn = float(np.sqrt(h[kk.R_RR])) / c
             res = rn / bn
             if rn <= goal * 1.01 or not np.isfinite(res):
                 break
-        self._scaled(self._x, 1.0 / c, x)
+        if warm:
+            self.replays += 1
         return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
 
-    @staticmethod
-    def _scaled(src: wp.array, c: float, dst: wp.array):
-        """dst = c src (``kernels/multigrid.py::combine`` with beta = 0; c a power of two: exact)."""
-        launch(km.combine, src.shape[0], inputs=[src, src, wp.float64(c), wp.float64(0.0)], outputs=[dst], device=src.device)
+
+def _floor_value(atol: "float | DeviceFloor") -> float:
+    """The floor as a float: a :class:`DeviceFloor` downloaded; NaN raises (as in :func:`solve`)."""
+    value = atol.value() if isinstance(atol, DeviceFloor) else atol
+    if not (value >= 0):
+        raise ValueError(f"atol must be >= 0; got {value!r}")
+    return float(value)
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -281,7 +335,8 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         atol: absolute floor on ||b - A x|| (>= 0, units of b): the solve has converged when
             ||b - A x|| <= max(tol ||b||, atol). A right-hand side that is itself round-off (an
             exactly divergence-free predictor) cannot be met to a relative tol; the caller states
-            what residual is round-off for its equation.
+            what residual is round-off for its equation. A :class:`DeviceFloor` is a floor from a
+            device reduction: read on the device by a replayed solve, downloaded elsewhere.
             A right-hand side with a non-finite entry returns at once, not converged (residual NaN).
         preconditioner: None (Jacobi) or a :class:`warp_lsmps.multigrid.AggregationAMG` built on
             A (its V-cycle is the ``M`` of either BiCGSTAB); ignored by ``"direct"``.
@@ -296,7 +351,10 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
     if not (tol > 0):
         raise ValueError(f"tol must be > 0; got {tol!r}")
-    if not (atol >= 0):
+    if isinstance(atol, DeviceFloor):
+        if atol.top.device != A.device:
+            raise ValueError(f"atol: a DeviceFloor on {atol.top.device}; the matrix is on {A.device}")
+    elif not (atol >= 0):
         raise ValueError(f"atol must be >= 0; got {atol!r}")
     n = A.nrow
     default_maxiter = maxiter is None
@@ -310,20 +368,21 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
     if preconditioner is not None and preconditioner.shape != A.shape:
         raise ValueError(f"preconditioner is built for a {preconditioner.shape} matrix; A is {A.shape}")
     if backend == "warp":
-        bn = float(np.sqrt(wp.utils.array_inner(b, b)))
-        if not np.isfinite(bn):  # nothing to iterate on (the device loop would run to maxiter)
-            return SolveReport("warp", 0, float("nan"), False)
         if default_maxiter:  # the device loop cannot be stopped from the host: bound it
             maxiter = min(maxiter, DEVICE_MAXITER)
-        goal = max(tol * bn, atol)
-        if krylov == "fused" and (preconditioner is None or not preconditioner.host):
-            return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
         amg = preconditioner is not None
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
-            report = replay.solve(A, b, x, bn=bn, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
+            report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
             if report is not None:
                 return report
+        atol = _floor_value(atol)
+        bn = float(np.sqrt(wp.utils.array_inner(b, b)))
+        if not np.isfinite(bn):  # nothing to iterate on (the device loop would run to maxiter)
+            return SolveReport("warp", 0, float("nan"), False)
+        goal = max(tol * bn, atol)
+        if krylov == "fused" and (preconditioner is None or not preconditioner.host):
+            return _solve_fused(A, b, x, bn=bn, goal=goal, maxiter=maxiter, preconditioner=preconditioner)
         M = preconditioner.operator() if amg else wpl.preconditioner(A, "diag")
         # on CUDA the whole loop is one captured graph with a device-side convergence test
         # (a conditional node, check_every=0): one Python pass over an iteration's launches and
@@ -350,6 +409,7 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             if rn <= goal * 1.01 or not np.isfinite(res):
                 break
         return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+    atol = _floor_value(atol)
     S = scipy_view(A)
     bb = b.numpy()
     xx = x.numpy()

@@ -44,7 +44,7 @@ from .kernels import multigrid as kmg
 from .kernels import pressure as kp
 from .kernels import stress as kst
 from .launches import launch
-from .linear_solvers import ReplayedSolve
+from .linear_solvers import DeviceFloor, ReplayedSolve
 from .multigrid import LaggedHierarchy
 from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
@@ -998,8 +998,9 @@ class Simulation:
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
-        speed = max(self._max_abs(u_star, nf), np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
-        atol = PPE_ROUNDOFF * self.rho / dt * speed / self.l0 * np.sqrt(max(system.n_unknowns, 1))
+        # (the speed scale max |u*| stays on the device: a replayed solve reads the floor there)
+        slowest = max(np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
+        atol = DeviceFloor(self._max_abs_device(u_star, nf), slowest, PPE_ROUNDOFF * self.rho / dt / self.l0 * np.sqrt(max(system.n_unknowns, 1)))
         if self.gauge_particle is None:  # every particle is an unknown: the source on the device
             source = scratch.empty(nf, wp.float64, self.device)
             launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
@@ -1514,20 +1515,18 @@ class Simulation:
         launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
         self._viscous_kept[system] = (self._viscous_key(n), float(dt), delta)
 
-    def _viscous_atol(self, u_explicit, known) -> float:
+    def _viscous_atol(self, u_explicit, known) -> "float | DeviceFloor":
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
         solver): a tank at rest has |u^E| ~ 1e-17 m/s, which no relative tolerance can meet; as for
         the PPE, PPE_ROUNDOFF of the flow's speed scale is round-off. ``u_explicit`` and ``known``:
-        host arrays, or a device array and a list of device arrays (maxima reduced on the device)."""
+        host arrays (a float returned), or a device array and a list of device arrays: their
+        maximum reduced on the device and left there (a :class:`DeviceFloor`; issue #6)."""
+        slowest = np.sqrt(np.linalg.norm(self.gravity) * self.l0)
         if isinstance(u_explicit, wp.array):
             known = known if isinstance(known, (list, tuple)) else [known]
-            top = self._max_abs([u_explicit, *known])
-            n = u_explicit.shape[0]
-        else:
-            top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
-            n = len(u_explicit)
-        speed = max(top, np.sqrt(np.linalg.norm(self.gravity) * self.l0))
-        return PPE_ROUNDOFF * speed * np.sqrt(max(n, 1))
+            return DeviceFloor(self._max_abs_device([u_explicit, *known]), slowest, PPE_ROUNDOFF * np.sqrt(max(u_explicit.shape[0], 1)))
+        top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
+        return PPE_ROUNDOFF * max(top, slowest) * np.sqrt(max(len(u_explicit), 1))
 
     def _replay(self, system) -> ReplayedSolve | None:
         """The kept solve of one system ("pressure", "coupled" or a viscous component c) on CUDA:
@@ -1835,19 +1834,18 @@ class Simulation:
         launch(kls.conservative_divergence, nf, inputs=[D_psi, D_z, self._cloud_x], outputs=[out], device=self.device)
         return out
 
-    def _max_abs(self, a, n: int | None = None) -> float:
-        """max |a[:n]| [units of a] by a device reduction (one scalar to the host; NaN if any is NaN).
-        ``a`` may be a list of arrays: the maximum over all of them (``n`` None: each whole), still
-        one download (issue #6: one host sync instead of one per array)."""
+    def _max_abs_device(self, a, n: int | None = None) -> wp.array:
+        """max |a[:n]| [units of a] by a device reduction, left on the device: a one-element
+        float64 array (0 for no values; NaN if any is NaN). ``a`` may be a list of arrays: the
+        maximum over all of them (``n`` None: each whole), in the same element (issue #6: no
+        host sync; a :class:`~warp_lsmps.linear_solvers.DeviceFloor` reads it)."""
         arrays = [(a, n)] if isinstance(a, wp.array) else [(b, n) for b in a]
         out = scratch.zeros(1, wp.float64, self.device)
-        launched = False
         for b, m in arrays:
             m = b.shape[0] if m is None else int(m)
             if m > 0:
                 launch(ki.max_abs, m, inputs=[b], outputs=[out], device=self.device)
-                launched = True
-        return float(out.numpy()[0]) if launched else 0.0
+        return out
 
     def _reduced(self, u: wp.array) -> wp.array:
         """phi = u / r (even across the axis, METHOD.md §2.4); zero where r = 0 (axis nodes, unused)."""
