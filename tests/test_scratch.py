@@ -100,12 +100,13 @@ def test_a_device_named_otherwise_finds_the_step_in_progress():
     assert got[0] is got[1] and s.allocations == 1
 
 
-def test_a_steady_step_allocates_only_the_arrays_left_to_it(monkeypatch):
-    """Issue #6's allocation-free step loop, as far as it goes: after the warm-up a planar step of
-    the dam break at L/20 allocates only what is still made per step (14 arrays measured: the cloud
-    (4), the neighbour searches' shifted points and bounds, the PPE matrix's row counts, the walls'
-    pushes, the neighbour count maxima), against 72 at the eighth session's start. A step
-    that allocates its temporaries again (a scratch or spare buffer bypassed) exceeds the bound."""
+def test_a_steady_step_allocates_nothing(monkeypatch):
+    """Issue #6's allocation-free step loop: after the warm-up most planar steps of the dam break
+    at L/20 allocate no array at all (measured: 0 on 9 of 12 steps, 14 on every step at the ninth
+    session's start, 72 at the eighth's); the others are those that rebuild the kept multigrid
+    hierarchy (every few steps: its aggregation maps, 11-18 arrays) or search for interior holes.
+    A step that allocates its temporaries again (a scratch or spare buffer bypassed) allocates on
+    every step and fails."""
     from warp._src import types as warp_types
 
     from warp_lsmps.cases import dam_break
@@ -123,8 +124,27 @@ def test_a_steady_step_allocates_only_the_arrays_left_to_it(monkeypatch):
 
     monkeypatch.setattr(warp_types.array, "_init_new", counted)
     per_step = []
-    for _ in range(3):
+    for _ in range(8):
         count[0] = 0
         sim.step()
         per_step.append(count[0])
-    assert min(per_step) <= 24, per_step  # 14 measured; the margin for a reseed's extra arrays
+    assert sorted(per_step)[len(per_step) // 2] == 0 and max(per_step) <= 40, per_step
+
+
+def test_requests_of_two_and_three_dimensions_take_views_of_one_buffer():
+    """A 2-D request whose shape changes (an (m, n_points) array as the cloud grows or shrinks) is a
+    view of the slot's 1-D buffer while it fits: no allocation, and the view has the shape asked."""
+    s = StepScratch(DEVICE)
+    shapes = [(3, 40), (3, 38), (2, 45), (3, 40), (3, 200)]
+    got = []
+    for shape in shapes:
+        with s.step():
+            a = scratch.zeros(shape, wp.float64, DEVICE)
+            got.append((a.shape, a.ptr, s.allocations))
+            assert not np.any(a.numpy())
+    assert [g[0] for g in got] == shapes
+    assert len({g[1] for g in got[:4]}) == 1 and [g[2] for g in got[:4]] == [1] * 4  # 120 * 1.25 elements hold the first four
+    assert got[4][2] == 2  # 600 do not: regrown
+    with s.step():
+        m = scratch.empty((2, 4), wp.mat33d, DEVICE)
+        assert m.shape == (2, 4) and m.dtype == wp.mat33d

@@ -15,7 +15,7 @@ from enum import IntEnum
 import numpy as np
 import warp as wp
 
-from . import copies
+from . import copies, scratch
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import as_vec3d
@@ -188,16 +188,18 @@ def make_planar_cloud(fluid: wp.array, rest: np.ndarray, *, device, kinds: np.nd
     """
     nf, m = fluid.shape[0], len(rest)
     n = nf + m
-    x = wp.empty(n, dtype=wp.vec3d, device=device)
-    kind = wp.zeros(n, dtype=wp.int32, device=device)  # PointKind.FLUID == 0
-    normal = wp.zeros(n, dtype=wp.vec3d, device=device)
+    # inside a step the step's arrays (warp_lsmps.scratch); x a new object every step all the same:
+    # a neighbour search keys the grid it keeps on its sources' identity
+    x = scratch.renamed(scratch.empty(n, wp.vec3d, device))
+    kind = scratch.zeros(n, wp.int32, device)  # PointKind.FLUID == 0
+    normal = scratch.zeros(n, wp.vec3d, device)
     if nf:
         copies.copy(x, fluid, count=nf)
     if m:
         copies.put(x, np.column_stack([rest, np.zeros(m)]), nf)
         copies.put(kind, kinds, nf)
         copies.put(normal, np.column_stack([normals, np.zeros(m)]), nf)
-    source = wp.empty(n, dtype=wp.int32, device=device)
+    source = scratch.empty(n, wp.int32, device)
     if n:
         launch(kn.prefix_index, n, inputs=[n], outputs=[source], device=device)
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=np.arange(n, dtype=np.int32))
@@ -211,8 +213,8 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     points up and the ghosts' source indices back (the host keeps ``source_host``)."""
     real = make_planar_cloud(fluid, rest, device=device, kinds=kinds, normals=normals)
     n = real.n_real
-    flags = wp.empty(n, dtype=wp.int32, device=device)
-    slot = wp.zeros(n + 1, dtype=wp.int32, device=device)  # slot[i]: ghosts before point i; slot[n]: all
+    flags = scratch.empty(n, wp.int32, device)
+    slot = scratch.zeros(n + 1, wp.int32, device)  # slot[i]: ghosts before point i; slot[n]: all
     ng = 0
     if n:
         launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
@@ -221,10 +223,10 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     if ng == 0:
         return real
     total = n + ng
-    x = wp.empty(total, dtype=wp.vec3d, device=device)
-    normal = wp.empty(total, dtype=wp.vec3d, device=device)
-    kind = wp.empty(total, dtype=wp.int32, device=device)
-    source = wp.empty(total, dtype=wp.int32, device=device)
+    x = scratch.renamed(scratch.empty(total, wp.vec3d, device))  # (a new object: as in make_planar_cloud)
+    normal = scratch.empty(total, wp.vec3d, device)
+    kind = scratch.empty(total, wp.int32, device)
+    source = scratch.empty(total, wp.int32, device)
     for dst, src in ((x, real.x), (normal, real.normal), (kind, real.kind), (source, real.source)):
         copies.copy(dst, src, count=n)
     launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)

@@ -16,7 +16,7 @@ import warp as wp
 from warp._src import context as _context
 from warp._src.types import type_size_in_bytes
 
-__all__ = ["copy", "put", "host_dtype"]
+__all__ = ["copy", "put", "host_dtype", "to_host"]
 
 
 def _fast(*arrays) -> bool:
@@ -69,3 +69,11 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
         dest.assign(host.reshape(tuple(dest.shape) + tail))
     else:  # a 1-D destination's slice
         dest[offset : offset + n].assign(host.reshape((n, *tail)))
+
+
+def to_host(a: wp.array) -> np.ndarray:
+    """``a.numpy()`` as a host array of the caller's own: copied on the CPU device too, where
+    ``numpy()`` is a view of a's memory (which a step scratch array hands to the next step,
+    :mod:`warp_lsmps.scratch`); on CUDA ``numpy()`` is already a copy."""
+    h = a.numpy()
+    return h.copy() if a.device.is_cpu else h

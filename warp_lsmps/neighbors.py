@@ -69,7 +69,7 @@ class NeighborList:
         n = self.n_queries if n is None else int(n)
         if n <= 0:
             return 0
-        out = wp.zeros(1, dtype=wp.int32, device=self.offsets.device)
+        out = scratch.zeros(1, wp.int32, self.offsets.device)
         launch(kn.max_count, n, inputs=[self.offsets], outputs=[out], device=self.offsets.device)
         return int(out.numpy()[0])
 
@@ -104,7 +104,7 @@ class NeighborSearch:
     def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
         reduced on the device into one array: one download for all sets (issue #6)."""
-        bounds = wp.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
+        bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
         for points in point_sets:
             launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
         b = bounds.numpy()
@@ -160,19 +160,19 @@ class NeighborSearch:
         kept = self._kept
         if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
             _, origin, s_x, grid = kept
-            d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
+            d_x = scratch.empty(n_q, wp.vec3d, self.device)
             launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
         else:
             lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
                 raise ValueError("point coordinates must be finite")
             origin = wp.vec3d(*(lo - self.re))
-            s_x = wp.empty(n_src, dtype=wp.vec3d, device=self.device)
+            s_x = scratch.empty(n_src, wp.vec3d, self.device)  # (kept with its sources, which are new every step)
             launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
             if exclude_self:
                 d_x = s_x
             else:
-                d_x = wp.empty(n_q, dtype=wp.vec3d, device=self.device)
+                d_x = scratch.empty(n_q, wp.vec3d, self.device)
                 launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
             grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
             grid.build(s_x, self.re)

@@ -134,7 +134,8 @@ class PressureSystem:
         the host; None returned)."""
         counter = wp.zeros(1, dtype=wp.int32, device=self.device) if out is None else out
         if self.n_unknowns:
-            launch(kp.count_nonnegative, self.n_unknowns, inputs=[wps.bsr_get_diag(self.matrix)], outputs=[counter], device=self.device)
+            diag = wps.bsr_get_diag(self.matrix, out=scratch.empty(self.n_unknowns, wp.float64, self.device))
+            launch(kp.count_nonnegative, self.n_unknowns, inputs=[diag], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple["np.ndarray | wp.array", SolveReport]:

@@ -27,6 +27,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import warp as wp
 
+from . import scratch
 from .kernels import stress as ks
 from .launches import launch
 
@@ -247,7 +248,8 @@ class OldroydB:
         _require_mat33(tau=tau)
         scale = wp.float64(self.lam / self.mu_p)
         if not per_particle and len(tau):  # reduced on the device: two numbers to the host (issue #6)
-            red = wp.full(2, np.inf, dtype=wp.float64, device=tau.device)
+            red = scratch.empty(2, wp.float64, tau.device)
+            red.fill_(np.inf)
             launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
             m, flag = red.numpy()
             if flag == np.inf:
@@ -446,8 +448,8 @@ def _checked_launch(kernel, like: wp.array, inputs: list, out, nonfinite, what: 
     """Launch a per-particle stress kernel whose outputs are (out, a one-element non-finite
     counter): ``out`` defaults to an array like ``like``; without a caller's ``nonfinite``
     counter a fresh one is checked at once (:func:`raise_if_nonfinite`, message ``what``)."""
-    out = wp.empty_like(like) if out is None else out
-    counter = wp.zeros(1, dtype=wp.int32, device=like.device) if nonfinite is None else nonfinite
+    out = wp.empty_like(like) if out is None else out  # (fresh: a caller may keep it, e.g. as the state)
+    counter = scratch.zeros(1, wp.int32, like.device) if nonfinite is None else nonfinite
     launch(kernel, len(like), inputs=inputs, outputs=[out, counter], device=like.device)
     if nonfinite is None:
         raise_if_nonfinite(counter, what)

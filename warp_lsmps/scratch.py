@@ -5,8 +5,8 @@ each a fresh allocation (~10 us of Python on either device, allocator traffic on
 pointer also makes the step's recorded launches re-pack it (:mod:`warp_lsmps.launches`).
 :class:`StepScratch` hands them out instead: the n-th request of a step at a given line of code
 gets the array that the same request got in the previous step (the same object where the shape
-is the same; a view of it where a 1-D request is not longer; a new array, with headroom for
-1-D, where it is).
+is the same; a view of it where the request is not larger: a slice for a 1-D request, a view of
+the shape asked for a 2-D or 3-D one; a new 1-D buffer, with headroom, where it is).
 
 Ownership rule: an array handed out during a step is the step's only, and dead when the next
 step starts: nothing that outlives the step (the particles' state, kept solver data, anything
@@ -27,7 +27,7 @@ import warp as wp
 
 from . import copies
 
-__all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "POISON"]
+__all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "renamed", "POISON"]
 
 POISON = False  #: fill each step's scratch arrays with NaN when the next step starts (tests)
 HEADROOM = 1.25  #: capacity factor of a regrown 1-D scratch array
@@ -99,14 +99,15 @@ class StepScratch:
         self._count[site] = k + 1
         key = (site, k)
         slot = self._slots.get(key)
+        size = math.prod(shape)
         if slot is not None and slot.view.dtype == dtype and slot.view.shape == shape:
             a = slot.view
-        elif slot is not None and len(shape) == 1 and slot.backing.ndim == 1 and slot.backing.dtype == dtype and slot.backing.shape[0] >= shape[0]:
-            a = slot.view = slot.backing[: shape[0]]
-        else:
-            cap = (int(shape[0] * HEADROOM) + 1,) if len(shape) == 1 else shape
-            backing = wp.empty(cap, dtype=dtype, device=self.device)
-            a = backing if cap == shape else backing[: shape[0]]
+        elif slot is not None and slot.backing.dtype == dtype and slot.backing.shape[0] >= size:
+            # a 1-D request: a slice of the backing; a 2-D or 3-D one: a view of its first elements
+            a = slot.view = slot.backing[:size] if len(shape) == 1 else wp.array(ptr=slot.backing.ptr, shape=shape, dtype=dtype, device=self.device)
+        else:  # the backing is 1-D, with headroom (a request of another shape may take it next step)
+            backing = wp.empty(int(size * HEADROOM) + 1, dtype=dtype, device=self.device)
+            a = backing[:size] if len(shape) == 1 else wp.array(ptr=backing.ptr, shape=shape, dtype=dtype, device=self.device)
             self._slots[key] = _Slot(backing, a)
             self.allocations += 1
         if POISON:
@@ -175,6 +176,16 @@ def upload(values, dtype, device) -> wp.array:
     out = scratch.get((f.f_code, f.f_lineno), shape, dtype)
     copies.put(out, host)
     return out
+
+
+def renamed(a: wp.array) -> wp.array:
+    """A new array object over ``a``'s memory (no allocation, no copy; ``a``'s owner keeps the
+    memory): for a scratch array whose identity must be new every step although its buffer is
+    not (a :class:`warp_lsmps.neighbors.NeighborSearch` keys the grid it keeps on its sources'
+    identity). Outside a step ``a`` itself (fresh already)."""
+    if _active(a.device) is None:
+        return a
+    return wp.array(ptr=a.ptr, shape=a.shape, dtype=a.dtype, device=a.device)
 
 
 def poisoned(a: wp.array) -> bool:

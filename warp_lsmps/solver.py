@@ -196,7 +196,7 @@ class _WidenedFit:
         self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
         self.retry = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
         if self.retry.size:
-            qw = wp.array(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), dtype=wp.vec3d, device=dev)
+            qw = scratch.upload(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), wp.vec3d, dev)
             self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
             bad = np.flatnonzero(self._lebesgue(self.wide) > FIT_MAX_LEBESGUE)
             if bad.size:
@@ -335,13 +335,13 @@ class _WidenedFit:
             row, col, ghost, wts = row[m][order], col[m][order], ghost[m][order], wts[m][order]
             offsets = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=self.n))])
             dev = self.near.device
-            i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
+            i32 = lambda a: scratch.upload(a, wp.int32, dev)  # noqa: E731
             nnz = len(col)
             size = max(nnz, 1)  # (no empty slices of the packed array)
             pad = lambda a: np.concatenate([a, np.zeros(size - nnz, dtype=a.dtype)])  # noqa: E731
             ints = i32(np.concatenate([offsets, pad(col), pad(ghost)]))  # one upload for the three index arrays
             a = self.n + 1
-            self._fit_rows = (nf, FitRows(ints[:a], ints[a : a + size], ints[a + size :], wp.array(np.ascontiguousarray(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), dtype=np.float64), dtype=wp.vec3d, device=dev), nnz))
+            self._fit_rows = (nf, FitRows(ints[:a], ints[a : a + size], ints[a + size :], scratch.upload(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), wp.vec3d, dev), nnz))
         return self._fit_rows[1]
 
     def _device_fit_rows(self, nf: int) -> FitRows:
@@ -378,10 +378,10 @@ class _WidenedFit:
         two launches and a copy per field (issue #6). Shepard rows have zero gradient."""
         fr = self.fit_rows(self._sources)
         m = fields.shape[0]
-        out = wp.empty((m, self.n), dtype=wp.vec3d, device=fields.device)
+        out = scratch.empty((m, self.n), wp.vec3d, fields.device)
         if self.n and m:
             launch(kls.fit_rows_apply, (m, self.n), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant([float(p) for p in parities], wp.float64, fields.device), fields], outputs=[out], device=fields.device)
-        return out.numpy().reshape(m, self.n, 3)
+        return copies.to_host(out).reshape(m, self.n, 3)
 
     def _fits_of(self, f, parity: float, g=None) -> tuple:
         """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
@@ -601,6 +601,7 @@ class Simulation:
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
+        self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
@@ -1511,7 +1512,9 @@ class Simulation:
     def _keep_viscous_correction(self, system, u_explicit: wp.array, u: wp.array, dt: float) -> None:
         """Keep u* - u^E of this step's solve for the next step's initial guess (:meth:`_viscous_start`)."""
         n = u_explicit.shape[0]
-        delta = wp.empty(n, dtype=wp.float64, device=self.device)
+        kept = self._viscous_kept.get(system)
+        # the previous step's correction is read (by _viscous_start) before this solve: its array takes this one's
+        delta = kept[2] if kept is not None and kept[2].shape[0] == n else wp.empty(n, dtype=wp.float64, device=self.device)
         launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
         self._viscous_kept[system] = (self._viscous_key(n), float(dt), delta)
 
@@ -1543,6 +1546,13 @@ class Simulation:
         A = self._matrices.get(system)
         if A is None:
             A = self._matrices[system] = wps.bsr_zeros(0, 0, wp.float64, device=self.device)
+        if A.row_counts is None:  # compact since its last compression, where Warp drops the row counts:
+            # the system's kept array takes them again (bsr_set_zero's padded topology would allocate)
+            need = int(max(A.nrow, 1) * scratch.HEADROOM) + 1
+            counts = self._row_counts.get(system)
+            if counts is None or counts.shape[0] < need:
+                counts = self._row_counts[system] = wp.empty(need, dtype=wp.int32, device=self.device)
+            A.row_counts = counts
         return A
 
     def _viscous_hierarchy(self, system) -> LaggedHierarchy:
@@ -1665,10 +1675,10 @@ class Simulation:
         dev = self.device
         mat = lambda a: a if isinstance(a, wp.array) else scratch.upload(a, wp.mat33d, dev)  # noqa: E731
         xw = x if isinstance(x, wp.array) else scratch.upload(np.column_stack([x, np.zeros(n)]), wp.vec3d, dev)
-        out = wp.empty(n, dtype=wp.vec3d, device=dev)  # not scratch: its host view may be returned
+        out = scratch.empty(n, wp.vec3d, dev)
         geometry = GEOMETRIES[self.case.geometry]
         launch(kst.stress_divergence, n, inputs=[xw, mat(tau), mat(d_a), mat(d_b), geometry, wp.float64(STRESS_AXIS_RADIUS * self.l0)], outputs=[out], device=dev)
-        return out.numpy() if host else out
+        return copies.to_host(out) if host else out
 
     def _velocity_gradient(self, vel, U, nf, zero, D: list | None = None) -> wp.array:
         """L_ij = d u_i / d x_j of u^k at the particles (METHOD.md §2.1), physical components, from
@@ -1771,12 +1781,12 @@ class Simulation:
         dev = self.device
         L = poly["L"]
         x = poly["x"]
-        nonfinite = wp.zeros(1, dtype=wp.int32, device=dev)
-        rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, nonfinite=nonfinite)
+        nonfinite = scratch.zeros(1, wp.int32, dev)
+        rate = self.polymer.transported_rate(L, x, geometry=self.case.geometry, out=scratch.empty(x.shape[0], wp.mat33d, dev), nonfinite=nonfinite)
         if self.convection == "eulerian":
             mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
             launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
-        out = explicit_stress_update(x, rate, dt, nonfinite=nonfinite)
+        out = explicit_stress_update(x, rate, dt, out=scratch.empty(x.shape[0], wp.mat33d, dev), nonfinite=nonfinite)  # tau* (or psi*): the step's, remapped into the state
         raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
         return out
 
@@ -1801,7 +1811,7 @@ class Simulation:
             launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
         if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
             tau = self.polymer.from_transported(tau)
-        bad = wp.zeros(1, dtype=wp.int32, device=self.device)
+        bad = scratch.zeros(1, wp.int32, self.device)
         if nf:
             launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
         if int(bad.numpy()[0]):

@@ -73,7 +73,7 @@ def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
     """The roles on the device; the first k0 are Role.VALUE (== 0) by the caller's promise and
     are set there, only the rest is uploaded."""
     if not k0:
-        return wp.array(role_host, dtype=wp.int32, device=device)
+        return scratch.upload(role_host, wp.int32, device)
     out = scratch.zeros(len(role_host), wp.int32, device)
     if len(role_host) > k0:
         copies.put(out, role_host[k0:], k0)  # one copy from the host, no device temporary
@@ -215,7 +215,7 @@ class TypeAStencil(_Stencil):
         k = int(np.argmin([len(d) for d in differing]))
         b = fits[k]
         if len(differing[k]) == 0:
-            return wp.empty(0, dtype=wp.int32, device=self.device), b
+            return constant((), wp.int32, self.device), b
         nl = self.neighbors
         differ = scratch.zeros(len(self._role_host), wp.int32, self.device)
         launch(kls.mark_indices, len(differing[k]), inputs=[scratch.upload(differing[k], wp.int32, self.device)], outputs=[differ], device=self.device)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from . import scratch
+from . import copies, scratch
 from .buffers import constant
 from .kernels import integrate as kint
 from .launches import launch
@@ -171,6 +171,6 @@ def wall_clearance(points: np.ndarray, walls: list[WallLine], clearance: float, 
         return np.zeros((n, 2))
     device = wp.get_device(device)
     x = scratch.upload(points, wp.vec2d, device)
-    push = wp.empty(n, dtype=wp.vec2d, device=device)  # not scratch: its host view is returned
+    push = scratch.empty(n, wp.vec2d, device)
     launch(kint.wall_clearance_push, n, inputs=[x, *_wall_arrays(walls, device), float(clearance)], outputs=[push], device=device)
-    return push.numpy()
+    return copies.to_host(push)
