@@ -44,6 +44,7 @@ of 20 punched lattices with five holes of 1.05-3 l0 (in the other 3, one particl
 import numpy as np
 import warp as wp
 
+from . import copies, scratch
 from .device import resolve_device
 from .kernels import neighbors as kn
 from .launches import launch
@@ -97,7 +98,8 @@ class HoleSearch:
         # cell and its ownership query stay clear of Warp's truncation at 0 (kernels/neighbors.py)
         origin = points.min(axis=0) - 2.0 * c
         extent = np.append(points.max(axis=0) - origin + 2.0 * c, 0.0)
-        x = wp.array(np.column_stack([points - origin, np.zeros(len(points))]), dtype=wp.vec3d, device=self.device)
+        # the search's arrays are temporaries of the step in progress (warp_lsmps.scratch; fresh outside one)
+        x = scratch.upload(np.column_stack([points - origin, np.zeros(len(points))]), wp.vec3d, self.device)
         cell_grid = self._grid("cells", extent, c, x)
         grid = self._grid("points", extent, radius, x)  # cell = the probes' query radius (NOTES §1.3)
         cells = self._probe_cells(cell_grid, x, c)
@@ -131,17 +133,17 @@ class HoleSearch:
 
     def _compact(self, flags: wp.array) -> tuple[wp.array, int]:
         """Exclusive scan of the 0/1 ``flags`` (whose last entry is a 0 pad) and the number set."""
-        offsets = wp.empty_like(flags)
+        offsets = scratch.empty(flags.shape[0], wp.int32, flags.device)
         wp.utils.array_scan(flags, offsets, inclusive=False)
         return offsets, int(offsets[-1:].numpy()[0])
 
     def _probe_cells(self, cell_grid: wp.HashGrid, x: wp.array, c: float) -> wp.array:
         """The cells (ix, iy) of width ``c`` within one cell of a point, each once."""
         n, dev = x.shape[0], self.device
-        owned = wp.zeros(9 * n + 1, dtype=wp.int32, device=dev)
+        owned = scratch.zeros(9 * n + 1, wp.int32, dev)
         launch(kn.claim_probe_cells, n, inputs=[cell_grid.id, x, wp.float64(c), owned], device=dev)
         offsets, n_cells = self._compact(owned)
-        cells = wp.empty(n_cells, dtype=wp.vec2i, device=dev)
+        cells = scratch.empty(n_cells, wp.vec2i, dev)
         launch(kn.fill_probe_cells, n, inputs=[x, wp.float64(c), owned, offsets, cells], device=dev)
         return cells
 
@@ -155,13 +157,13 @@ class HoleSearch:
         if n_probes >= 2**31 - 1:
             raise ValueError(f"{n_probes} probes exceed the int32 index of the kernels; split the points")
         tau = wp.float64(radius * (1.0 - 1.0 / (np.sqrt(2.0) * PROBES_PER_RADIUS)))
-        flags = wp.zeros(n_probes + 1, dtype=wp.int32, device=dev)
+        flags = scratch.zeros(n_probes + 1, wp.int32, dev)
         b = PROBES_PER_RADIUS  # blocks of b x b probes, one radius wide: one query each
         n_blocks = cells.shape[0] * (m // b) ** 2
         launch(kn.flag_hole_probes, n_blocks, inputs=[grid.id, x, cells, m, b, h, tau, flags], device=dev)
         offsets, n_holes = self._compact(flags)
-        hole_x = wp.empty(n_holes, dtype=wp.vec3d, device=dev)
-        hole_d = wp.empty(n_holes, dtype=wp.float64, device=dev)
+        hole_x = scratch.empty(n_holes, wp.vec3d, dev)
+        hole_d = scratch.empty(n_holes, wp.float64, dev)
         near, cap = wp.float64(NEAR_RADII * radius), wp.float64(CELL_RADII * radius)
         inputs = [grid.id, cell_grid.id, x, cells, m, h, near, cap, flags, offsets, hole_x, hole_d]
         launch(kn.fill_hole_probes, n_probes, inputs=inputs, device=dev)
@@ -173,12 +175,12 @@ class HoleSearch:
         n_holes = hole_x.shape[0]
         h = radius / PROBES_PER_RADIUS
         probe_grid = self._grid("probes", extent, 1.5 * h, hole_x)  # the 8 lattice neighbours (h sqrt 2), not 2 h
-        is_max = wp.zeros(n_holes, dtype=wp.int32, device=dev)
+        is_max = scratch.zeros(n_holes, wp.int32, dev)
         inputs = [probe_grid.id, hole_x, hole_d, wp.float64(h), is_max]
         launch(kn.mark_clearance_maxima, n_holes, inputs=inputs, device=dev)
-        centre = wp.zeros(n_holes, dtype=wp.vec3d, device=dev)
-        r = wp.zeros(n_holes, dtype=wp.float64, device=dev)
+        centre = scratch.zeros(n_holes, wp.vec3d, dev)
+        r = scratch.zeros(n_holes, wp.float64, dev)
         polish = [wp.float64(POLISH_REACH * h), wp.float64(radius), wp.float64(CELL_RADII * radius)]
         inputs = [grid.id, cell_grid.id, x, hole_x, hole_d, is_max, *polish, centre, r]
         launch(kn.polish_hole_centres, n_holes, inputs=inputs, device=dev)
-        return centre.numpy()[:, :2], r.numpy()
+        return copies.to_host(centre)[:, :2], copies.to_host(r)

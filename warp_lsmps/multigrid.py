@@ -40,6 +40,7 @@ import warp.sparse as wps
 
 from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
 
+from . import scratch
 from .kernels import multigrid as km
 from .launches import launch
 from .linear_solvers import SellMatrix, scipy_view
@@ -97,7 +98,8 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     n = rows.shape[0]
     if n <= coarsest:
         return []
-    box = wp.array(np.array([np.inf] * 3 + [-np.inf] * 3), dtype=wp.float64, device=dev)
+    # the temporaries are the step's (warp_lsmps.scratch; a rebuild inside a step allocates only the kept maps)
+    box = scratch.upload(np.array([np.inf] * 3 + [-np.inf] * 3), wp.float64, dev)
     launch(km.bounding_box, n, inputs=[x, rows], outputs=[box], device=dev)
     lo, hi = np.split(box.numpy(), 2)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -108,10 +110,10 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         if np.prod(dims) <= GRID_LIMIT * n + 4096:
             break
         h *= 2.0
-    cell = wp.empty(n, dtype=wp.vec3i, device=dev)
+    cell = scratch.empty(n, wp.vec3i, dev)
     launch(km.bin_points, n, inputs=[x, rows, wp.vec3d(*lo), wp.float64(1.0 / h)], outputs=[cell], device=dev)
     if block is None:
-        block, n_blocks = wp.zeros(n, dtype=wp.int32, device=dev), 1
+        block, n_blocks = scratch.zeros(n, wp.int32, dev), 1
     else:
         if block.shape[0] != n:
             raise ValueError(f"block must give one block index per unknown ({n}); got {block.shape[0]}")
@@ -119,21 +121,21 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     maps = []
     while n > coarsest and len(maps) < max_levels:
         if maps:  # the cells of this level are the previous level's halved
-            halved = wp.empty(n, dtype=wp.vec3i, device=dev)
+            halved = scratch.empty(n, wp.vec3i, dev)
             launch(km.halve_cells, n, inputs=[cell], outputs=[halved], device=dev)
             cell, dims = halved, (dims + 1) // 2
         total = int(np.prod(dims)) * n_blocks
-        key = wp.empty(n, dtype=wp.int32, device=dev)
-        occupied = wp.zeros(total, dtype=wp.int32, device=dev)
+        key = scratch.empty(n, wp.int32, dev)
+        occupied = scratch.zeros(total, wp.int32, dev)
         launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
-        first = wp.empty(total, dtype=wp.int32, device=dev)
+        first = scratch.empty(total, wp.int32, dev)
         wp.utils.array_scan(occupied, first, inclusive=True)
         nc = int(first[total - 1 : total].numpy()[0])  # the one host sync of the level
         if nc > STALL * n:
             break
-        agg = wp.empty(n, dtype=wp.int32, device=dev)
-        coarse_cell = wp.empty(nc, dtype=wp.vec3i, device=dev)
-        coarse_block = wp.empty(nc, dtype=wp.int32, device=dev)
+        agg = wp.empty(n, dtype=wp.int32, device=dev)  # (kept by the hierarchy: not scratch)
+        coarse_cell = scratch.empty(nc, wp.vec3i, dev)
+        coarse_block = scratch.empty(nc, wp.int32, dev)
         launch(km.assign_aggregates, n, inputs=[key, first, cell, block], outputs=[agg, coarse_cell, coarse_block], device=dev)
         maps.append((agg, nc))
         cell, block, n = coarse_cell, coarse_block, nc

@@ -351,7 +351,7 @@ def _signed_distance_kernel(points, nodes, closed, device) -> tuple[np.ndarray, 
     if n == 0:
         return np.zeros(0), np.zeros((0, 2))
     finite = np.all(np.isfinite(points), axis=1)
-    pts = wp.array(np.ascontiguousarray(points, dtype=np.float64), dtype=wp.vec2d, device=device)
+    pts = scratch.upload(points, wp.vec2d, device)  # (a temporary of the step in progress; fresh outside one)
     dist, closest, normals = polyline_distance_device(pts, nodes, closed=closed)
     d, k = dist.numpy(), closest.numpy()
     lost = (k < 0) | ~finite  # a non-finite point: no distance compares smaller than the initial bound
