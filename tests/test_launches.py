@@ -5,6 +5,8 @@ changed since the recorded launch and was not re-packed), two call sites sharing
 a zero dimension launching anyway, a missing device not named.
 """
 
+import contextlib
+
 import numpy as np
 import pytest
 import warp as wp
@@ -95,3 +97,38 @@ def test_a_cpu_replay_runs_on_its_kept_argument_struct():
         assert np.array_equal(O.numpy(), expect), k
     recs = [r for key, r in _CACHE.items() if key[0] is _axpy and key[2] is test_a_cpu_replay_runs_on_its_kept_argument_struct.__code__]
     assert len(recs) == 1 and recs[0].struct is not None
+
+
+def test_in_an_epoch_each_call_of_a_site_replays_its_own_record(monkeypatch):
+    """Inside launches.epoch() (a time step) the k-th call of a call site has its own record: a site
+    called for two fields a step re-packs nothing in the next step when the k-th call sees the k-th
+    call's arrays again (outside an epoch it re-packs at every call), and every result is the
+    formula's; past MAX_CALLS the calls share one record and re-pack as before."""
+    from warp._src import context
+
+    from warp_lsmps import launches
+
+    xs = [wp.array(np.arange(8, dtype=np.float64) + k, dtype=wp.float64, device=DEVICE) for k in range(2)]
+    outs = [wp.zeros(8, dtype=wp.float64, device=DEVICE) for _ in range(2)]
+    repacked = [0]
+    set_param = context.Launch.set_param_at_index
+    monkeypatch.setattr(context.Launch, "set_param_at_index", lambda self, *a, **k: repacked.__setitem__(0, repacked[0] + 1) or set_param(self, *a, **k))
+
+    def one_step(epoch: bool):
+        with launches.epoch() if epoch else contextlib.nullcontext():
+            for k in range(2):  # one call site, two fields
+                _run(xs[k], 2.0, k, outs[k], 8)
+        for k in range(2):
+            assert np.array_equal(outs[k].numpy(), 2.0 * (np.arange(8) + k) + k)
+
+    counts = []
+    for epoch in (False, False, True, True, True):
+        repacked[0] = 0
+        one_step(epoch)
+        counts.append(repacked[0])
+    assert counts[1] > 0 and counts[3] == counts[4] == 0, counts
+    assert launches._IN_EPOCH == [False] and not launches._CALLS  # left as found
+    with launches.epoch():
+        for k in range(launches.MAX_CALLS + 4):
+            _run(xs[k % 2], 2.0, k % 2, outs[k % 2], 8)
+    assert np.array_equal(outs[1].numpy(), 2.0 * (np.arange(8) + 1) + 1)

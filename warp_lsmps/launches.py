@@ -15,21 +15,31 @@ value. Anything else (vectors, structs) is re-packed every time. A launch while 
 stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
 The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
 
+Inside an :func:`epoch` (a time step) the k-th call of a call site has a record of its own: a site
+called for several fields a step (a stencil's apply, a loop over components) re-packed its
+arguments at every call against the previous call's; the k-th call of a step mostly sees the k-th
+call's arguments of the step before (the same scratch arrays), so it re-packs only what changed
+(re-packed arguments a step 281 -> 129 at L/20, 536 -> 106 at W-B coarse, counted on the CPU).
+
 On the CPU device a replay also skips Warp's per-call argument struct: ``invoke`` builds a ctypes
 struct of every packed argument on each call; :func:`_cpu_struct` builds it once per record and
 writes only the re-packed fields into it, and the replay calls the kernel's entry point on it
 (~10 against ~16 us a replay of a five-argument kernel, in one process, the modes alternating).
 """
 
+import contextlib
 import ctypes
 import sys
 
 import warp as wp
 from warp._src import context as _context
 
-__all__ = ["launch", "clear"]
+__all__ = ["launch", "clear", "epoch"]
 
-_CACHE: dict = {}  # (kernel, device, code, line) -> _Recorded
+_CACHE: dict = {}  # (kernel, device, code, line[, k]) -> _Recorded
+_CALLS: dict = {}  # inside an epoch: (kernel, device, code, line) -> calls so far
+_IN_EPOCH = [False]
+MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to this k; later ones share one
 _ALWAYS = object()  # the signature of an argument that is re-packed on every launch
 
 
@@ -94,6 +104,10 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     args = [*inputs, *outputs]
     frame = sys._getframe(1)
     key = (kernel, device if type(device) is str else device.alias, frame.f_code, frame.f_lineno)
+    if _IN_EPOCH[0]:
+        k = _CALLS.get(key, 0)
+        _CALLS[key] = k + 1
+        key = (*key, k if k < MAX_CALLS else MAX_CALLS)
     rec = _CACHE.get(key)
     if rec is not None and rec.cuda and rec.cmd.device.is_capturing:
         wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device)
@@ -145,3 +159,19 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
 def clear():
     """Forget every recorded launch (they are rebuilt on their next call)."""
     _CACHE.clear()
+
+
+@contextlib.contextmanager
+def epoch():
+    """The extent of one time step for the records (module doc): inside it the k-th call of a call
+    site replays the k-th record of that site. Nested epochs count on in the outer one."""
+    if _IN_EPOCH[0]:
+        yield
+        return
+    _CALLS.clear()
+    _IN_EPOCH[0] = True
+    try:
+        yield
+    finally:
+        _IN_EPOCH[0] = False
+        _CALLS.clear()

@@ -30,7 +30,7 @@ import warp as wp
 import warp.sparse as wps
 from scipy.spatial import cKDTree
 
-from . import copies, heap, scratch
+from . import copies, heap, launches, scratch
 from .buffers import BufferPool, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
@@ -805,7 +805,7 @@ class Simulation:
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
-        with self._scratch.step():
+        with self._scratch.step(), launches.epoch():
             diag = self._step()
         heap.settle(self)  # after the first step: the long-lived heap out of the collector's full passes
         return diag
