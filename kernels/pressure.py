@@ -8,8 +8,9 @@ With a_ij = s_lap . alpha_ij and b_ib = s_lap . beta_ib, where s_lap selects the
 
 Mirror ghosts carry the (even) pressure of their source, so their coefficient is added onto the
 source's column; a row's own ghost lands on its diagonal. Rows are written straight into a padded
-CSR matrix (fixed ``capacity`` per row, diagonal first, duplicates coalesced afterwards by
-``bsr_compress``); a row that would overflow sets ``overflow[0]``.
+CSR matrix (each row's capacity its point's neighbour count plus one, from the matrix's padded
+offsets; diagonal first, duplicates coalesced afterwards by ``bsr_compress``); a row that would
+overflow (it cannot: at most one entry per neighbour) sets ``overflow[0]``.
 """
 
 import warp as wp
@@ -49,7 +50,7 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         alpha: wp.array[vec_t],
         x: wp.array[wp.vec3d],
         geometry: int,
-        capacity: int,
+        row_offsets: wp.array[wp.int32],
         row_counts: wp.array[wp.int32],
         columns: wp.array[wp.int32],
         values: wp.array[wp.float64],
@@ -59,7 +60,8 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         row = wp.tid()
         i = row_point[row]
         r = x[i][0]
-        base = row * capacity
+        base = row_offsets[row]
+        capacity = row_offsets[row + 1] - base
         n = int(1)
         diag = wp.float64(0.0)
         for k in range(offsets[i], offsets[i + 1]):
@@ -112,6 +114,14 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         rhs[row] = acc
 
     return assemble_rows, boundary_rhs
+
+
+@wp.kernel
+def row_capacity(row_point: wp.array[wp.int32], offsets: wp.array[wp.int32], capacity: wp.array[wp.int32]):
+    """Slots of PPE row ``row``: the diagonal and one per neighbour of its point."""
+    row = wp.tid()
+    i = row_point[row]
+    capacity[row] = offsets[i + 1] - offsets[i] + 1
 
 
 assemble_rows_2d, boundary_rhs_2d = _make_pressure_kernels(vec5, laplacian_weight_2d)

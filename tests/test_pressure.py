@@ -155,7 +155,7 @@ def test_prefix_unknowns_and_device_data_give_the_same_system_and_solution():
     s, d, g = rng.normal(size=nf), rng.normal(size=len(pts)), rng.normal(size=len(pts))
     by_mask = PressureSystem(st, kind == PointKind.FLUID, preconditioner="jacobi", tol=1e-10)
     by_count = PressureSystem(st, nf, preconditioner="jacobi", tol=1e-10)
-    assert by_count.capacity == by_mask.capacity and by_count.bad_rows() == by_mask.bad_rows() == 0
+    assert np.array_equal(by_count.row_capacity.numpy(), by_mask.row_capacity.numpy()) and by_count.bad_rows() == by_mask.bad_rows() == 0
     assert np.array_equal(by_count.row_point.numpy(), by_mask.row_point.numpy())
     assert np.array_equal(by_count.unknown_index.numpy(), by_mask.unknown_index.numpy())
     for a, b in zip(_csr(by_count.matrix), _csr(by_mask.matrix)):  # the entries, not the spare capacity past nnz

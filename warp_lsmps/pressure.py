@@ -72,7 +72,6 @@ class PressureSystem:
                 launch(kn.prefix_index, n, inputs=[n], outputs=[self.row_point], device=self.device)
             if cloud.n_real:
                 launch(kn.prefix_index, cloud.n_real, inputs=[n], outputs=[self.unknown_index], device=self.device)
-            largest = stencil.neighbors.max_count(n)
         else:
             unknown = np.asarray(unknown, dtype=bool)
             if unknown.shape != (cloud.n_real,):
@@ -83,7 +82,6 @@ class PressureSystem:
             self.n_unknowns = rows.size
             self.row_point = wp.array(rows, dtype=wp.int32, device=self.device)
             self.unknown_index = wp.array(index, dtype=wp.int32, device=self.device)
-            largest = int(stencil.neighbors.counts()[rows].max(initial=0))
         self.geometry = kp.GEOMETRY_AXISYMMETRIC if axisymmetric else kp.GEOMETRY_PLANAR
         self.backend, self.tol = backend, tol
         self.multigrid = multigrid
@@ -91,7 +89,10 @@ class PressureSystem:
             preconditioner = "amg" if self.n_unknowns >= (KEPT_AMG_MIN_UNKNOWNS if multigrid is not None else AMG_MIN_UNKNOWNS) else "jacobi"
         self.preconditioner = preconditioner
         self._amg = None  #: the multigrid hierarchy, built at the first solve
-        self.capacity = largest + 1
+        # row capacities from the neighbour counts, on the device (no maximum to the host)
+        self.row_capacity = scratch.empty(self.n_unknowns, wp.int32, self.device)
+        if self.n_unknowns:
+            launch(kp.row_capacity, self.n_unknowns, inputs=[self.row_point, stencil.neighbors.offsets], outputs=[self.row_capacity], device=self.device)
         self._assemble_kernel, self._rhs_kernel = (
             (kp.assemble_rows_2d, kp.boundary_rhs_2d) if cloud.dim == 2 else (kp.assemble_rows_3d, kp.boundary_rhs_3d)
         )
@@ -105,21 +106,22 @@ class PressureSystem:
 
     def _assemble(self, storage: wps.BsrMatrix | None = None) -> wps.BsrMatrix:
         n = self.n_unknowns
+        slots = self.stencil.neighbors.nnz + n  # at least the rows' capacities' sum
         if storage is not None and storage.device == self.device and storage.scalar_type == wp.float64 and storage.block_shape == (1, 1):
             A = storage
-            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.capacity)  # its arrays kept where they fit
+            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)  # its arrays kept where they fit
         else:
-            A = wps.bsr_zeros(n, n, wp.float64, device=self.device, row_capacity=self.capacity)
-        overflow = scratch.zeros(1, wp.int32, self.device)
-        launch(
-            self._assemble_kernel,
-            n,
-            inputs=[*self._inputs(), self.capacity],
-            outputs=[A.row_counts, A.columns, A.values, overflow],
-            device=self.device,
-        )
-        if overflow.numpy()[0]:
-            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
+            A = wps.bsr_zeros(n, n, wp.float64, device=self.device, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)
+        # read with the solve's own download (solve); it cannot be set (capacity = neighbours + 1)
+        self._overflow = scratch.zeros(1, wp.int32, self.device)
+        if n:
+            launch(
+                self._assemble_kernel,
+                n,
+                inputs=[*self._inputs(), A.offsets],
+                outputs=[A.row_counts, A.columns, A.values, self._overflow],
+                device=self.device,
+            )
         A.notify_nnz_changed()
         wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
         return A
@@ -175,6 +177,8 @@ class PressureSystem:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
+        if self._overflow.numpy()[0]:  # (the GPU is idle after the solve's download: no wait)
+            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
         if self.multigrid is not None and amg is not None:
             self.multigrid.record(report.iterations)
         launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
