@@ -77,6 +77,7 @@ wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
 
 import warp_lsmps.solver as solver_module  # noqa: E402
+from warp_lsmps import launches  # noqa: E402
 from warp_lsmps.cases import dam_break, rod_climbing, rotating_cylinder  # noqa: E402
 from warp_lsmps.phases import PhaseClock  # noqa: E402
 from warp_lsmps.pressure import PressureSystem  # noqa: E402
@@ -155,9 +156,11 @@ class _Counters:
             cls.host_bytes += int(out.nbytes)
             return out
 
-        # both entry points: wp.launch, and the replay of a recorded command (warp_lsmps.launches)
+        # every entry point: wp.launch, the replay of a recorded command, and on the CPU device the
+        # replay on a kept argument struct (warp_lsmps.launches, which bypasses Launch.launch)
         context.launch = wp.launch = timed(launch)
         context.Launch.launch = timed(replay)
+        launches.CPU_REPLAY_TIMER = timed(lambda entry, *args: entry(*args))
         types.array.__init__, types.array.numpy = counted_init, counted_numpy
 
     @classmethod

@@ -132,3 +132,21 @@ def test_in_an_epoch_each_call_of_a_site_replays_its_own_record(monkeypatch):
         for k in range(launches.MAX_CALLS + 4):
             _run(xs[k % 2], 2.0, k % 2, outs[k % 2], 8)
     assert np.array_equal(outs[1].numpy(), 2.0 * (np.arange(8) + 1) + 1)
+
+
+def test_a_cpu_replay_timer_sees_every_struct_replay(monkeypatch):
+    """launches.CPU_REPLAY_TIMER (benchmarks/step_phases.py's counter) is called for each CPU replay
+    on a kept struct, which bypasses Launch.launch, and the replay still computes the formula."""
+    from warp_lsmps import launches
+
+    if not DEVICE.startswith("cpu"):
+        pytest.skip("the struct replay is the CPU device's")
+    x = wp.array(np.arange(6, dtype=np.float64), dtype=wp.float64, device=DEVICE)
+    out = wp.zeros(6, dtype=wp.float64, device=DEVICE)
+    _run(x, 3.0, 1, out, 6)  # the record
+    calls = []
+    monkeypatch.setattr(launches, "CPU_REPLAY_TIMER", lambda entry, *args: calls.append(1) or entry(*args))
+    for a in (2.0, 5.0):
+        _run(x, a, 1, out, 6)
+        assert np.array_equal(out.numpy(), a * np.arange(6) + 1)
+    assert len(calls) == 2

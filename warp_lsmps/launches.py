@@ -40,6 +40,9 @@ _CACHE: dict = {}  # (kernel, device, code, line[, k]) -> _Recorded
 _CALLS: dict = {}  # inside an epoch: (kernel, device, code, line) -> calls so far
 _IN_EPOCH = [False]
 MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to this k; later ones share one
+#: None, or a callable ``timer(entry, *args)`` that the CPU replays on a kept struct call instead of
+#: ``entry(*args)`` (benchmarks/step_phases.py counts and times them; they bypass ``Launch.launch``)
+CPU_REPLAY_TIMER = None
 _ALWAYS = object()  # the signature of an argument that is re-packed on every launch
 
 
@@ -151,7 +154,10 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         struct = rec.struct = _cpu_struct(rec) or False  # False: not tried again
     if struct and _context._get_apic_capture_for_device(cmd.device) is None:
         # CPU: the kernel's entry point on the kept struct (what Launch.launch -> invoke does with a new one)
-        cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
+        if CPU_REPLAY_TIMER is None:
+            cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
+        else:
+            CPU_REPLAY_TIMER(cmd.hooks.forward, ctypes.byref(cmd.params[0]), ctypes.byref(struct))
     else:
         cmd.launch()
 
