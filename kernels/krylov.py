@@ -237,8 +237,10 @@ REPORT_SLOTS = 5
 @wp.kernel
 def replay_scale(top: wp.array(dtype=wp.float64), floor: wp.float64, scale: wp.float64, tol: wp.float64, R: wp.array(dtype=wp.float64)):
     """The caller's floor atol = scale * max(top[0], floor) (NaN kept) and the power-of-two scale c
-    of ``linear_solvers._power_of_two_scale`` from ||b||^2 in R[R_BB]: c = 2^k with 1/c <= atol
-    (or <= tol ||b|| 2^-20 without a floor), and c = 0 where the system is not replayed (b not
+    of the replayed solve from ||b||^2 in R[R_BB]: its captured test is ||c b - A c x|| <= max(1,
+    tol ||c b||), so c = 2^k with 1/c <= atol (atol rounded down to a power of two: at most 2x
+    stricter) or, without a floor, 1/c <= tol ||b|| 2^-20 (tests/test_krylov.py holds the host
+    reference); c = 0 where the system is not replayed (b not
     finite, atol NaN, |k| > 400, c ||b|| outside (1e-100, 1e100)): its scaled copies are then
     zeros, which the captured loop meets at once, and x is not written."""
     t = top[0]

@@ -14,7 +14,7 @@ import warp.sparse as wps
 
 from warp_lsmps.kernels import krylov as kk
 from warp_lsmps.krylov import FusedBiCGSTAB
-from warp_lsmps.linear_solvers import DeviceFloor, ReplayedSolve, SellMatrix, _power_of_two_scale, scipy_view, solve
+from warp_lsmps.linear_solvers import DeviceFloor, ReplayedSolve, SellMatrix, scipy_view, solve
 from warp_lsmps.multigrid import AggregationAMG, LaggedHierarchy
 
 from conftest import DEVICE
@@ -147,6 +147,24 @@ def test_sell_matrix_reuses_its_buffers_where_the_entries_fit(ppe):
     wps.bsr_set_from_triplets(M, wp.array(rows, device=DEVICE), wp.array(cols, device=DEVICE), _arr(np.concatenate([T.data, np.full(len(rows) - T.nnz, 1e-3)])), prune_numerical_zeros=False)
     grown = SellMatrix(M, reuse=tight)
     assert not grown.reused and grown.padded_entries > tight.padded_entries
+
+
+def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
+    """The host reference of ``kernels/krylov.py::replay_scale``: the scale c = 2^k of a replayed
+    solve (``ReplayedSolve``), whose captured
+    stopping test is ||c b - A c x|| <= max(1, tol ||c b||): for the caller's
+    ||b - A x|| <= max(atol, tol ||b||) it needs 1 / c <= atol (the floor, rounded to a power of
+    two: at most 2x stricter) or, without a floor (atol = 0), 1 / c far below tol ||b||
+    (``rel_goal``; 2^-20 of it). Scaling by a power of two is exact, so the iterates are the
+    unscaled ones times c, bit for bit. None where c would leave float64's comfortable range."""
+    target = goal_floor if goal_floor > 0 else rel_goal * 2.0**-20
+    if not (np.isfinite(target) and target > 0):
+        return None
+    k = int(np.ceil(-np.log2(target)))
+    if abs(k) > 400:
+        return None
+    c = 2.0**k
+    return c if 1.0 / c <= target else 2.0 * c
 
 
 def test_power_of_two_scale_meets_the_callers_test():

@@ -171,23 +171,6 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
     return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
 
 
-def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
-    """The scale c = 2^k of a replayed solve (:class:`ReplayedSolve`), whose captured
-    stopping test is ||c b - A c x|| <= max(1, tol ||c b||): for the caller's
-    ||b - A x|| <= max(atol, tol ||b||) it needs 1 / c <= atol (the floor, rounded to a power of
-    two: at most 2x stricter) or, without a floor (atol = 0), 1 / c far below tol ||b||
-    (``rel_goal``; 2^-20 of it). Scaling by a power of two is exact, so the iterates are the
-    unscaled ones times c, bit for bit. None where c would leave float64's comfortable range."""
-    target = goal_floor if goal_floor > 0 else rel_goal * 2.0**-20
-    if not (np.isfinite(target) and target > 0):
-        return None
-    k = int(np.ceil(-np.log2(target)))
-    if abs(k) > 400:
-        return None
-    c = 2.0**k
-    return c if 1.0 / c <= target else 2.0 * c
-
-
 class ReplayedSolve:
     """The "warp" backend's BiCGSTAB on CUDA with its loop captured once and replayed (issue #6):
     the matrix (SELL-32), the preconditioner (the inverse diagonal, or a multigrid hierarchy kept
@@ -203,7 +186,7 @@ class ReplayedSolve:
     slots), another hierarchy, or one that changed its arrays (``AggregationAMG.layout``); a
     system whose preconditioner is new at every solve is never captured. The
     caller's absolute floor ``atol`` varies from step to step; the captured test has the floor 1
-    and the system is scaled by a power of two c (:func:`_power_of_two_scale`), exact in floating
+    and the system is scaled by a power of two c (``kernels/krylov.py::replay_scale``), exact in floating
     point (the preconditioners are linear): the iterates are those of the unreplayed solve, and
     the floor is atol rounded down to a power of two (at most 2x stricter). Use one object per
     kind of system (its buffers are that system's); ``captures`` counts the captures,
@@ -253,8 +236,7 @@ class ReplayedSolve:
         scale that would leave float64's comfortable range, a single dense multigrid level): the
         caller then solves without it, from the same ``x``.
 
-        ||b||, the floor, the scale c (``kernels/krylov.py::replay_scale``, the device's
-        :func:`_power_of_two_scale`), the iteration count and the true residual stay on the
+        ||b||, the floor, the scale c (``kernels/krylov.py::replay_scale``), the iteration count and the true residual stay on the
         device until one download at the end: one host sync a solve (three before, and one more
         for a floor reduced on the device)."""
         if A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
@@ -308,11 +290,14 @@ class ReplayedSolve:
 
 
 def _floor_value(atol: "float | DeviceFloor") -> float:
-    """The floor as a float: a :class:`DeviceFloor` downloaded; NaN raises (as in :func:`solve`)."""
-    value = atol.value() if isinstance(atol, DeviceFloor) else atol
+    """The floor as a float (a float was checked by :func:`solve`): a :class:`DeviceFloor`
+    downloaded, whose NaN raises as a NaN float does."""
+    if not isinstance(atol, DeviceFloor):
+        return float(atol)
+    value = atol.value()
     if not (value >= 0):
         raise ValueError(f"atol must be >= 0; got {value!r}")
-    return float(value)
+    return value
 
 
 def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
