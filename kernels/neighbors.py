@@ -19,22 +19,32 @@ def update_bounds(
     bounds: wp.array[wp.float64],
 ):
     """Atomic min/max of the positions into ``bounds[0:3]`` (lower) and ``bounds[3:6]`` (upper)
-    (order independent; several point sets may accumulate into one ``bounds``)."""
+    (order independent; several point sets may accumulate into one ``bounds``). A NaN coordinate
+    sets its upper bound to +inf: min and max pass NaN over, and the callers' finiteness check of
+    the bounds must see it."""
     i = wp.tid()
     p = x[i]
     for c in range(3):
-        wp.atomic_min(bounds, c, p[c])
-        wp.atomic_max(bounds, 3 + c, p[c])
+        v = p[c]
+        if wp.isnan(v):
+            wp.atomic_max(bounds, 3 + c, wp.float64(wp.inf))
+        else:
+            wp.atomic_min(bounds, c, v)
+            wp.atomic_max(bounds, 3 + c, v)
 
 
 @wp.kernel
-def shift_points(
+def shift_points_by_bounds(
     x: wp.array[wp.vec3d],
-    origin: wp.vec3d,
+    bounds: wp.array[wp.float64],
+    margin: wp.float64,
     x_shifted: wp.array[wp.vec3d],
 ):
-    """``x_shifted = x - origin``: non-negative coordinates for the hash grid."""
+    """``x_shifted = x - origin`` with ``origin = bounds[0:3] - margin`` read on the device (the
+    lower corner of :func:`update_bounds`; the same float64 subtraction as the host's, so the
+    shifted positions are the same bits) -- no download of the bounds first (issue #6)."""
     i = wp.tid()
+    origin = wp.vec3d(bounds[0] - margin, bounds[1] - margin, bounds[2] - margin)
     x_shifted[i] = x[i] - origin
 
 

@@ -99,6 +99,57 @@ def test_isolated_point_and_empty_lists():
     assert empty.nnz == 0 and empty.n_queries == 0
 
 
+def test_a_reused_search_gives_a_fresh_searchs_lists_in_the_same_order():
+    """A search that builds again takes its previous grid dimensions and checks them against the
+    new bounds only after counting (issue #6: one wait for the device a build). A cloud that grows
+    past, or shrinks inside, the previous grid is counted again on a grid of its own size, so the
+    lists equal those of a fresh search entry for entry, order included (the order sets the
+    floating-point sums of every stencil), through both paths and a grid_over in between."""
+    rng = np.random.default_rng(11)
+    re = 0.05
+    search = NeighborSearch(re, 2, device=DEVICE)
+    base = rng.uniform(0.0, 1.0, (1500, 2))
+    for scale in (1.0, 1.0, 1.7, 0.6, 0.6):  # same dims, grown, shrunk, same again
+        pts = base * scale
+        other = _embed(rng.uniform(-3.0, 3.0, (400, 2)))  # another extent: another kept grid
+        search.grid_over(other)
+        got = search.build(_embed(pts))
+        fresh = NeighborSearch(re, 2, device=DEVICE).build(_embed(pts))
+        assert got.nnz == fresh.nnz
+        np.testing.assert_array_equal(got.offsets.numpy(), fresh.offsets.numpy())
+        np.testing.assert_array_equal(got.indices.numpy()[: got.nnz], fresh.indices.numpy()[: fresh.nnz])
+        _assert_same(got, _reference_lists(pts, pts, re, True))
+
+
+def test_grids_are_kept_by_their_dimensions():
+    """Alternating builds over point sets of different extents (the step's cloud, the shift's
+    grid_over) reuse one hash grid per extent instead of making a new one each time."""
+    rng = np.random.default_rng(12)
+    search = NeighborSearch(0.05, 2, device=DEVICE)
+    small, large = _embed(rng.uniform(0, 0.5, (500, 2))), _embed(rng.uniform(0, 3.0, (500, 2)))
+    g_small = search.grid_over(small)
+    search.build(large)
+    g_large = search._grid
+    assert g_large is not g_small
+    assert search.grid_over(small) is g_small
+    search.build(large)
+    assert search._grid is g_large
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_coordinates_are_rejected_on_a_reused_search(bad):
+    """The finiteness check of the bounds holds on the first build and on later ones, whose
+    bounds are read after the count."""
+    pts = np.random.default_rng(13).uniform(0, 1, (300, 2))
+    search = NeighborSearch(0.1, 2, device=DEVICE)
+    search.build(_embed(pts))
+    pts[7, 1] = bad
+    with pytest.raises(ValueError, match="point coordinates must be finite"):
+        search.build(_embed(pts))
+    with pytest.raises(ValueError, match="point coordinates must be finite"):
+        NeighborSearch(0.1, 2, device=DEVICE).build(_embed(pts))
+
+
 @pytest.mark.parametrize("re", [0.0, -1.0, float("nan")])
 def test_bad_radius_is_rejected(re):
     with pytest.raises(ValueError, match="re must be"):

@@ -25,6 +25,8 @@ __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
+#: Hash grids a search keeps, by their dimensions (its builds and grid_over calls a step).
+_KEPT_GRIDS = 4
 
 
 def hash_grid_dims(extent, cell: float, n_points: int, dim: int) -> tuple[int, int, int]:
@@ -99,23 +101,37 @@ class NeighborSearch:
         self.device = resolve_device(device)
         self._grid = None
         self._grid_dims = None
-        self._kept = None  #: (sources, origin, shifted sources, grid) of the last build: a query build on the same sources reuses them
+        self._grids = {}  #: dims -> wp.HashGrid, the most recently used last
+        self._build_dims = None  #: the grid dimensions of the last build(): the next one's guess
+        self._kept = None  #: (sources, device bounds, shifted sources, grid) of the last build: a query build on the same sources reuses them
 
     def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
         reduced on the device into one array: one download for all sets (issue #6)."""
+        return _corners(self._device_bounds(*point_sets))
+
+    def _device_bounds(self, *point_sets: wp.array) -> wp.array:
+        """:meth:`_bounds` left on the device: ``[lower corner, upper corner]`` as six float64 [m]."""
         bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
         for points in point_sets:
             launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
-        b = bounds.numpy()
-        return b[:3], b[3:]
+        return bounds
 
     def _grid_for(self, extent: np.ndarray, n_points: int) -> wp.HashGrid:
-        dims = hash_grid_dims(extent, self.re, n_points, self.dim)
-        if self._grid is None or self._grid_dims != dims:
-            self._grid = wp.HashGrid(*dims, device=self.device, dtype=wp.float64)
-            self._grid_dims = dims
-        return self._grid
+        return self._grid_of(hash_grid_dims(extent, self.re, n_points, self.dim))
+
+    def _grid_of(self, dims: tuple[int, int, int]) -> wp.HashGrid:
+        """This search's hash grid of ``dims`` cells, made current: kept by its dimensions (the
+        last _KEPT_GRIDS of them), so that a step's builds and :meth:`grid_over` on point sets of
+        other extents do not make a new grid each (issue #6: two a step before)."""
+        grid = self._grids.pop(dims, None)
+        if grid is None:
+            grid = wp.HashGrid(*dims, device=self.device, dtype=wp.float64)
+        self._grids[dims] = grid  # the most recent last
+        while len(self._grids) > _KEPT_GRIDS:
+            self._grids.pop(next(iter(self._grids)))
+        self._grid, self._grid_dims = grid, dims
+        return grid
 
     def grid_over(self, points: wp.array) -> wp.HashGrid:
         """The hash grid (cell r_e) built over ``points`` (``wp.array[wp.vec3d]``, unshifted: Warp's
@@ -158,35 +174,71 @@ class NeighborSearch:
             return NeighborList(offsets, wp.zeros(1, dtype=wp.int32, device=self.device), 0)
 
         kept = self._kept
-        if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
-            _, origin, s_x, grid = kept
-            d_x = scratch.empty(n_q, wp.vec3d, self.device)
-            launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
-        else:
-            lo, hi = self._bounds(sources) if exclude_self else self._bounds(sources, queries)
-            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-                raise ValueError("point coordinates must be finite")
-            origin = wp.vec3d(*(lo - self.re))
-            s_x = scratch.empty(n_src, wp.vec3d, self.device)  # (kept with its sources, which are new every step)
-            launch(kn.shift_points, n_src, inputs=[sources, origin, s_x], device=self.device)
-            if exclude_self:
-                d_x = s_x
-            else:
-                d_x = scratch.empty(n_q, wp.vec3d, self.device)
-                launch(kn.shift_points, n_q, inputs=[queries, origin, d_x], device=self.device)
-            grid = self._grid_for(hi - lo + 2.0 * self.re, n_src)
-            grid.build(s_x, self.re)
-            self._kept = (sources, origin, s_x, grid)  # holding sources keeps its identity its own
         re = wp.float64(self.re)
+        if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
+            _, bounds, s_x, grid = kept
+            d_x = scratch.empty(n_q, wp.vec3d, self.device)
+            launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
+            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, self._count(grid, s_x, d_x, n_q, exclude_self, offsets))
+        # the bounds stay on the device: the points are shifted by them there, and the grid takes
+        # the previous build's dimensions. They are downloaded after the list size, when nothing
+        # is queued (one wait for the device a build instead of two); where they ask for other
+        # dimensions, the grid and the lists are built again, so that the lists (and their order)
+        # are those of a grid sized from this build's own bounds, always (issue #6).
+        bounds = self._device_bounds(sources) if exclude_self else self._device_bounds(sources, queries)
+        guess = self._build_dims
+        if guess is None:  # the first build: no dimensions to take, so the bounds first
+            dims = self._checked_dims(bounds, n_src)
+        s_x = scratch.empty(n_src, wp.vec3d, self.device)  # (kept with its sources, which are new every step)
+        launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
+        if exclude_self:
+            d_x = s_x
+        else:
+            d_x = scratch.empty(n_q, wp.vec3d, self.device)
+            launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
+        grid = self._grid_of(guess if guess is not None else dims)
+        grid.build(s_x, self.re)
+        self._kept = None
+        nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)
+        if guess is not None:
+            dims = self._checked_dims(bounds, n_src)  # nothing queued now: a copy, not a wait
+            if dims != guess:  # the cloud outgrew (or shrank from) the previous grid: count again
+                grid = self._grid_of(dims)
+                grid.build(s_x, self.re)
+                nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)
+        self._kept = (sources, bounds, s_x, grid)  # holding sources keeps its identity its own
+        self._build_dims = dims
+        return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
+
+    def _checked_dims(self, bounds: wp.array, n_src: int) -> tuple[int, int, int]:
+        """The grid dimensions for the downloaded ``bounds`` of ``n_src`` sources; a ValueError
+        where a coordinate is not finite."""
+        lo, hi = _corners(bounds)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("point coordinates must be finite")
+        return hash_grid_dims(hi - lo + 2.0 * self.re, self.re, n_src, self.dim)
+
+    def _count(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array) -> int:
+        """The list size of the queries ``d_x`` among the sources ``s_x`` (both shifted) on
+        ``grid``: count -> exclusive scan into ``offsets``, and its one download."""
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
-        launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), counts], device=self.device)
+        launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), counts], device=self.device)
         wp.utils.array_scan(counts, offsets, inclusive=False)
-        nnz = int(offsets[n_q : n_q + 1].numpy()[0])
+        return int(offsets[n_q : n_q + 1].numpy()[0])
+
+    def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int) -> NeighborList:
+        """The lists counted by :meth:`_count`."""
         indices = scratch.empty(max(nnz, 1), wp.int32, self.device)
         launch(
-            kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, int(exclude_self), offsets, indices], device=self.device
+            kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), offsets, indices], device=self.device
         )
         return NeighborList(offsets, indices, nnz)
+
+
+def _corners(bounds: wp.array) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) corners of a device bounds array (:meth:`NeighborSearch._device_bounds`)."""
+    b = bounds.numpy()
+    return b[:3], b[3:]
 
 
 def _use_grid(device, method: str) -> bool:
