@@ -140,6 +140,28 @@ def test_extension_with_a_large_step_keeps_c_positive_definite():
     assert abs(log[0, 1]) < 1e-12 * G and abs(log[2, 2]) < 1e-12 * G  # 0 on the CPU; CUDA's eig3 leaves a 2e-45 denormal (H200)
 
 
+def test_outputs_given_or_in_place_equal_the_new_arrays():
+    """to_transported / from_transported into a caller's array (the solver's scratch and state
+    buffers: no allocation a step, issue #6), or in place, give the same bits as into new arrays;
+    an output of another length is refused, naming it."""
+    m = LogConformation(OldroydB(lam=LAM, mu_p=MU_P))
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(5, 3, 3))
+    tau = G * 0.2 * (a + np.transpose(a, (0, 2, 1)))  # symmetric, c = I + tau / G positive definite
+    psi = m.to_transported(mat33(tau)).numpy()
+    back = m.from_transported(mat33(psi)).numpy()
+    out = mat33(np.zeros((5, 3, 3)))
+    assert m.to_transported(mat33(tau), out=out) is out
+    np.testing.assert_array_equal(out.numpy(), psi)
+    inplace = mat33(tau)
+    np.testing.assert_array_equal(m.to_transported(inplace, out=inplace).numpy(), psi)
+    np.testing.assert_array_equal(m.from_transported(inplace, out=inplace).numpy(), back)
+    with pytest.raises(ValueError, match="out must have shape"):
+        m.from_transported(mat33(psi), out=mat33(np.zeros((4, 3, 3))))
+    with pytest.raises(TypeError, match="out must be a wp.array of wp.mat33d"):
+        m.to_transported(mat33(tau), out=wp.zeros(5, dtype=wp.float64, device=DEVICE))
+
+
 def test_bad_input_is_reported():
     m = LogConformation(OldroydB(lam=LAM, mu_p=MU_P))
     bad = np.zeros((3, 3, 3))

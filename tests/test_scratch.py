@@ -8,6 +8,7 @@ poisoned (the test suite relies on it), and a simulation keeping a scratch array
 """
 
 import numpy as np
+import pytest
 import warp as wp
 
 import warp_lsmps.scratch as scratch
@@ -100,19 +101,25 @@ def test_a_device_named_otherwise_finds_the_step_in_progress():
     assert got[0] is got[1] and s.allocations == 1
 
 
-def test_a_steady_step_allocates_nothing(monkeypatch):
-    """Issue #6's allocation-free step loop: after the warm-up most planar steps of the dam break
-    at L/20 allocate no array at all (measured: 0 on 9 of 12 steps, 14 on every step at the ninth
-    session's start, 72 at the eighth's); the others are those that rebuild the kept multigrid
-    hierarchy (every few steps: its aggregation maps, 11-18 arrays) or search for interior holes.
-    A step that allocates its temporaries again (a scratch or spare buffer bypassed) allocates on
-    every step and fails."""
+@pytest.mark.parametrize("case", ["dam_break", "rod_climbing_log"])
+def test_a_steady_step_allocates_nothing(monkeypatch, case):
+    """Issue #6's allocation-free step loop: after the warm-up most steps allocate no array at
+    all. The planar dam break at L/20 (measured: 0 on 9 of 12 steps, 14 on every step at the
+    ninth session's start, 72 at the eighth's) and the axisymmetric viscoelastic W-B rod climbing
+    (coarse) in the log-conformation form (0 on 11 of 12 steps; psi = log c and its tau allocated
+    3 arrays every step before the tenth session). The others are the steps that rebuild a kept
+    multigrid hierarchy (every few steps: its aggregation maps, 3-18 arrays) or search for
+    interior holes. A step that allocates its temporaries again (a scratch or spare buffer
+    bypassed) allocates on every step and fails."""
     from warp._src import types as warp_types
 
-    from warp_lsmps.cases import dam_break
+    from warp_lsmps.cases import dam_break, rod_climbing
     from warp_lsmps.solver import Simulation
 
-    sim = Simulation(dam_break.make(l0=0.146 / 20), device=DEVICE)
+    if case == "dam_break":
+        sim = Simulation(dam_break.make(l0=0.146 / 20), device=DEVICE)
+    else:
+        sim = Simulation(rod_climbing.make(variant="W-B", coarse=True, omega=2.0, log_conformation=True), device=DEVICE)
     for _ in range(6):
         sim.step()
     count = [0]

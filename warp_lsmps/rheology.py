@@ -357,22 +357,26 @@ class LogConformation:
             raise AttributeError(name)
         return getattr(self.model, name)
 
-    def to_transported(self, tau: wp.array) -> wp.array:
+    def to_transported(self, tau: wp.array, *, out: wp.array | None = None) -> wp.array:
         """psi = log(I + (lambda / mu_p) tau) [-]; raises FloatingPointError (naming how many
-        particles) where c is not positive definite or tau not finite."""
+        particles) where c is not positive definite or tau not finite. ``out``: optional output
+        (a mat33d array of tau's length, which may be tau itself; default a new one)."""
         _require_mat33(tau=tau)
-        out = wp.empty_like(tau)
-        bad = wp.zeros(1, dtype=wp.int32, device=tau.device)
+        out = wp.empty_like(tau) if out is None else _same_length("out", out, tau)
+        bad = scratch.zeros(1, wp.int32, tau.device)
         launch(ks.stress_to_log_conformation, len(tau), inputs=[tau, wp.float64(self.model.lam / self.model.mu_p)], outputs=[out, bad], device=tau.device)
         n = int(bad.numpy()[0])
         if n:
             raise FloatingPointError(f"log-conformation: c = I + (lam / mu_p) tau is not positive definite (or tau not finite) at {n} of {len(tau)} particles")
         return out
 
-    def from_transported(self, psi: wp.array, *, nonfinite: wp.array | None = None) -> wp.array:
-        """tau = (mu_p / lambda)(e^psi - I) [Pa]."""
+    def from_transported(self, psi: wp.array, *, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
+        """tau = (mu_p / lambda)(e^psi - I) [Pa]. ``out``: optional output (a mat33d array of
+        psi's length, which may be psi itself; default a new one)."""
         _require_mat33(psi=psi)
-        return _checked_launch(ks.log_conformation_to_stress, psi, [psi, wp.float64(self.model.mu_p / self.model.lam)], None, nonfinite, "log-conformation: tau from psi")
+        if out is not None:
+            _same_length("out", out, psi)
+        return _checked_launch(ks.log_conformation_to_stress, psi, [psi, wp.float64(self.model.mu_p / self.model.lam)], out, nonfinite, "log-conformation: tau from psi")
 
     def transported_rate(self, L: wp.array, psi: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array:
         """d psi / dt along a meridional path [1/s] (``kernels/stress.py::log_conformation_rate``;
@@ -468,6 +472,14 @@ def _geometry(geometry: str) -> int:
         return GEOMETRIES[geometry]
     except KeyError:
         raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {geometry!r}") from None
+
+
+def _same_length(name: str, out, like: wp.array) -> wp.array:
+    """``out`` checked as an output for ``like``: a mat33d ``wp.array`` of its length and device."""
+    _require_mat33(**{name: out})
+    if out.shape != like.shape or out.device != like.device:
+        raise ValueError(f"{name} must have shape {like.shape} on {like.device}; got {out.shape} on {out.device}")
+    return out
 
 
 def _require_mat33(**arrays):

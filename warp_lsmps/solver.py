@@ -1759,7 +1759,7 @@ class Simulation:
         psi = log c (:class:`~warp_lsmps.rheology.LogConformation`), on the device."""
         if self.polymer.transported == "stress":
             return tau
-        return self.polymer.to_transported(tau)
+        return self.polymer.to_transported(tau, out=scratch.empty(tau.shape[0], wp.mat33d, self.device))  # the step's
 
     def _add_polymer_force(self, A: list, force: wp.array) -> list:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2); ``force`` the (nf,) vec3d
@@ -1805,12 +1805,14 @@ class Simulation:
         else:
             for c in range(m):
                 launch(ki.taylor_remap, nf, inputs=[T[c], D[c], drw], outputs=[cols[c]], device=self.device)
-        tau = self._state.spare("tau", nf, wp.mat33d)  # the components into matrices on the device: one copy back
+        log = self.polymer.transported != "stress"
+        # the components into matrices on the device: tau (the next state), or psi, a temporary
+        tau = scratch.empty(nf, wp.mat33d, self.device) if log else self._state.spare("tau", nf, wp.mat33d)
         entry = _SYMMETRIC_ENTRY[self.case.geometry]
         if nf:
             launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
-        if self.polymer.transported != "stress":  # the remapped psi -> tau (log-conformation)
-            tau = self.polymer.from_transported(tau)
+        if log:  # the remapped psi -> tau (log-conformation), into the state's spare buffer
+            tau = self.polymer.from_transported(tau, out=self._state.spare("tau", nf, wp.mat33d))
         bad = scratch.zeros(1, wp.int32, self.device)
         if nf:
             launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
