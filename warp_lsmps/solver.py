@@ -132,7 +132,8 @@ FIT_MAX_LEBESGUE = 10.0  #: a type-B fit whose value weights sum to more than th
 #: l0 has empty circles of radius l0 / sqrt(2) = 0.71 l0, so it never triggers.
 HOLE_RADIUS = 1.0
 #: the interior holes are looked for every this many steps: the holes open over hundreds of steps
-#: (the search costs ~1 ms per 1e3 points on one CPU core, docs/performance.md; the Delaunay
+#: (the search costs ~1-1.5 us per point on one CPU core at 1e4-1e6 points, more below: 2.5 ms at 1e3,
+#: ~7 ms on the L/20 dam break's 900 points and open surface; docs/performance.md; the Delaunay
 #: triangulation it replaced ~30 ms at 3.2k points and ~1 s at 50k)
 HOLE_EVERY = 10
 
