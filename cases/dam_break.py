@@ -5,7 +5,9 @@ Physics: a column of water L wide and 2L high (n^2 = 2) stands against the left 
 (1952) measured the front position Z = z/L against T = t sqrt(2g/L) (for n^2 = 2 this is their
 n t sqrt(g/a)); data in :data:`MARTIN_MOYCE` (PySPH ``db_exp_data.py``). The surface mesh carries the
 free surface; its end nodes are contact nodes on the floor (the front) and on the left wall.
-Compare up to the first impact on the right wall (Z = 4); the mesh has no topology changes.
+Compare up to the first impact on the right wall (Z = 4); the mesh has no topology changes, so
+the case ends there (``CaseSetup.end``: the front node within l0 of the right wall, T ~ 2.9,
+t ~ 0.25 s at L = 0.146 m; ``warp-lsmps run`` stops there as a complete run), before t_end.
 The walls are free-slip and the predictor is Heun (see :func:`make`; docs/validation.md).
 
 Acceptance (CASES.md, L = 0.146 m, l0 = L/40): front within 5 % of Martin-Moyce up to impact.
@@ -31,7 +33,7 @@ PARAMETERS = {
     "rho": (1000.0, "kg/m^3", "density"),
     "mu": (1.0e-3, "Pa s", "dynamic viscosity"),
     "g": (9.81, "m/s^2", "gravity"),
-    "t_end": (0.4, "s", "end time (about the first impact for L = 0.146 m)"),
+    "t_end": (0.4, "s", "latest end time: the case ends at the first impact on the right wall (T ~ 2.9, t ~ 0.25 s at L = 0.146 m)"),
 }
 
 
@@ -73,6 +75,15 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
         z_mm = float(np.interp(T, MARTIN_MOYCE[:, 0], MARTIN_MOYCE[:, 1])) if T >= MARTIN_MOYCE[0, 0] else float("nan")
         return {"T": float(T), "Z": float(Z), "Z_martin_moyce": z_mm, "front_error": float(Z / z_mm - 1) if z_mm == z_mm else float("nan")}
 
+    def end(sim) -> str | None:
+        """The first impact: the front (the floor contact node) within l0 of the right wall."""
+        x_front = sim.xs[0, 0]
+        if x_front < 4 * L - l0:
+            return None
+        T = sim.time * np.sqrt(2 * g / L)
+        return (f"the front reached the right wall at T = {T:.3f} (t = {sim.time:.4g} s, Z = {x_front / L:.3f}): the first impact, "
+                "where the case ends (its surface mesh keeps one contact line on the floor and does not follow the liquid up the wall)")
+
     return CaseSetup(
         name="dam_break",
         geometry="planar",
@@ -90,6 +101,7 @@ def make(*, L=0.146, l0=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end=0.4, coarse=F
         t_end=t_end,
         params=params,
         report=report,
+        end=end,
         # Heun (METHOD.md §3.4): at L/40 with free-slip walls Euler diverged at T = 2.16 (a jet
         # from the head behind the front), Heun reaches the impact (Z = 4 at T = 2.9)
         predictor="heun",

@@ -171,6 +171,32 @@ def test_run_without_a_case_runs_the_default_case(tmp_path, capsys):
     assert lines[-1]["out"] == str(out) and (out / "fields.h5").exists()
 
 
+def test_the_dam_break_ends_at_its_first_impact_as_a_complete_run(tmp_path, capsys):
+    """``run dam_break`` to its default t_end (0.4 s, T = 4.6) failed on the Courant guard at the
+    far-wall impact (T = 3.03 at L/10) before the tenth session: the surface mesh keeps one contact
+    line on the floor. The case's end (``CaseSetup.end``: the front within l0 of the right wall)
+    now stops the run there: exit 0, complete outputs, the last line and stderr name the impact."""
+    from warp_lsmps.case import CaseSetup
+
+    out = tmp_path / "db"
+    rc = cli.main(["run", "dam_break", "--coarse", "--device", "cpu", "--no-usd", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    last = json.loads(captured.out.strip().splitlines()[-1])
+    assert "first impact" in last["ended"] and "the case ends at t =" in captured.err
+    l0_over_L = 0.1  # --coarse: l0 = L/10
+    assert 4 - l0_over_L <= last["final"]["Z"] < 4 and 2.6 < last["final"]["T"] < 3.0  # the front at the wall, near T = 2.9
+    assert last["t"] < 0.3 and read_results(str(out)).metadata["complete"]
+    from warp_lsmps.cases import dam_break
+    from warp_lsmps.solver import Simulation
+
+    sim = Simulation(dam_break.make(coarse=True), device="cpu")
+    sim.run(1.0)  # Simulation.run stops at the case's end as well
+    assert "first impact" in sim.ended and sim.steps == last["steps"] and sim.time == last["t"]
+    with pytest.raises(ValueError, match="end must be None or a callable"):
+        CaseSetup(name="x", geometry="planar", l0=0.1, fluid=None, gravity=(0.0, 0.0), particles=np.zeros((0, 2)), velocity=np.zeros((0, 2)), surface=np.zeros((0, 2)), surface_tags=np.zeros(0), surface_walls=(None, None), closure=np.zeros((0, 2)), walls=[], t_end=1.0, end=3.0)
+
+
 def test_cutbacks_rewind_the_outputs_to_one_history(tmp_path, capsys, monkeypatch):
     """``run --cutbacks N``: an injected failure (the solver's FloatingPointError once past T_FAIL
     while dt > dt0 / 3) makes two cut-backs, each back to the t = 0 snapshot (the snapshots are 100

@@ -114,6 +114,11 @@ class CaseSetup:
             that stays finite (so the solver's own guards miss it), or None: the time-step
             cut-back (:mod:`warp_lsmps.cutback`, ``warp-lsmps run --cutbacks N``) counts a message
             as a failed step; a run without cut-backs does not call it.
+        end: ``end(sim) -> str | None``, where the case ends before its ``t_end``: None while it
+            goes on, else why it ends (e.g. the dam break's first impact on the far wall, past
+            which the surface mesh, one contact line on the floor, does not follow the liquid).
+            ``warp-lsmps run`` checks it after every step and stops there as a complete run (its
+            last line gives the reason); ``Simulation.step()`` does not call it.
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),
@@ -147,6 +152,7 @@ class CaseSetup:
     contact_pressure: bool | None = None
     displacement: str | None = None
     guard: object = None
+    end: object = None
 
     def __post_init__(self):
         if self.predictor not in ("auto", "euler", "heun"):
@@ -159,6 +165,8 @@ class CaseSetup:
             raise ValueError(f"displacement must be None or one of {CASE_DISPLACEMENTS}; got {self.displacement!r}")
         if self.guard is not None and not callable(self.guard):
             raise ValueError(f"guard must be None or a callable guard(sim) -> str | None; got {self.guard!r}")
+        if self.end is not None and not callable(self.end):
+            raise ValueError(f"end must be None or a callable end(sim) -> str | None; got {self.end!r}")
         if self.geometry not in ("planar", "axisymmetric"):
             raise ValueError(f"geometry must be 'planar' or 'axisymmetric'; got {self.geometry!r}")
         if not (np.isfinite(self.l0) and self.l0 > 0):

@@ -89,7 +89,7 @@ SOLVER_OPTIONS = {
 #: Attributes that Simulation.__init__ derives again from the case and the options (not saved).
 DERIVED_ATTRIBUTES = frozenset(
     {
-        "case", "device", "displacement", "cfl", "dt_max", "backend", "preconditioner", "convection", "predictor", "axisymmetric",
+        "case", "ended", "device", "displacement", "cfl", "dt_max", "backend", "preconditioner", "convection", "predictor", "axisymmetric",
         "damping", "l0", "re", "surface_filter", "surface_fit", "periodic", "rho", "mu", "sigma", "polymer",
         "both_sides_diffusion", "mu_laplacian", "gravity", "walls", "gauge_particle", "_swirl_slip", "_search",
         "_fit_re", "_fit_search", "_holes", "_moved_lists", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "contact_pressure", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock", "_buffers", "_replays", "_ppe_multigrid", "_kinds_seen",

@@ -298,10 +298,14 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
             progress.clear()
             _print_frame(s, out)
 
+    case_end = getattr(sim, "case_ended", None)  # where the case ends before t_end (CaseSetup.end; the 3D solver has none)
+    ended = None
     # SIGINT / SIGTERM finish the step in progress, then the outputs and a checkpoint are written (issue #7)
     with deferred_signals() as stop:
         try:
             while sim.time < t_end * (1 - 1e-12) and stop.signal is None:
+                if case_end is not None and (ended := case_end()):
+                    break
                 if runner is None:
                     sim.step()
                     on_step(sim)
@@ -339,8 +343,11 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
             return exit_status(stop.signal)
     progress.close(sim)
     out.close()
+    if ended:
+        print(f"the case ends at t = {sim.time:g} s, before --t-end {t_end:g} s: {ended}", file=sys.stderr)
     cut = {"cutbacks": [dataclasses.asdict(c) for c in runner.history]} if runner is not None else {}
-    print(json.dumps(to_jsonable({"final": out.report(), "t": float(sim.time), "steps": sim.steps, "frames": out.frames, "out": folder, **cut})), flush=True)
+    end = {"ended": ended} if ended else {}
+    print(json.dumps(to_jsonable({"final": out.report(), "t": float(sim.time), "steps": sim.steps, "frames": out.frames, "out": folder, **end, **cut})), flush=True)
     return 0
 
 

@@ -127,11 +127,11 @@ class CutbackRunner:
             callback(sim)
 
     def run(self, t_end: float, callback=None):
-        """Step until ``t_end`` [s]; ``callback(sim)`` after every step taken. Returns the
-        simulation's diagnostics."""
+        """Step until ``t_end`` [s], or until the case ends before it (``Simulation.case_ended``);
+        ``callback(sim)`` after every step taken. Returns the simulation's diagnostics."""
         sim = self.sim
         if not (np.isfinite(t_end) and t_end >= sim.time):
             raise ValueError(f"t_end must be a time >= the current time {sim.time} s; got {t_end!r}")
-        while sim.time < t_end * (1 - 1e-12):
+        while sim.time < t_end * (1 - 1e-12) and not sim.case_ended():
             self.step(callback)
         return sim.diagnostics()

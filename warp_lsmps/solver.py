@@ -596,6 +596,7 @@ class Simulation:
         if dt_max is not None and not (np.isfinite(dt_max) and dt_max > 0):
             raise ValueError(f"dt_max must be a time > 0 s; got {dt_max!r}")
         self.case = case
+        self.ended = None  #: why the case ended (CaseSetup.end) when run() or case_ended() last looked; None while it goes on
         self.device = resolve_device(device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
@@ -2211,7 +2212,9 @@ class Simulation:
         self.xs, self.tags = nodes, tags
 
     def run(self, t_end: float, callback=None, *, cutbacks: int = 0) -> Diagnostics:
-        """Step until ``t_end`` [s]; ``callback(sim)`` after every step.
+        """Step until ``t_end`` [s], or until the case ends before it (``CaseSetup.end``, e.g.
+        the dam break at its first impact: :attr:`ended` then says why); ``callback(sim)`` after
+        every step.
 
         ``cutbacks`` > 0: on a run-time failure (``FloatingPointError``) go back 100-200 steps
         (of the starting dt) and continue with ``dt_max`` at half the last good step's dt, at most that many times
@@ -2224,11 +2227,18 @@ class Simulation:
             return CutbackRunner(self, cutbacks=cutbacks).run(t_end, callback)
         if not (np.isfinite(t_end) and t_end >= self.time):
             raise ValueError(f"t_end must be a time >= the current time {self.time} s; got {t_end!r}")
-        while self.time < t_end * (1 - 1e-12):
+        while self.time < t_end * (1 - 1e-12) and not self.case_ended():
             self.step()
             if callback is not None:
                 callback(self)
         return self._diag
+
+    def case_ended(self) -> str | None:
+        """Why the case ends at the current state (``CaseSetup.end``), or None while it goes on
+        (and for cases without an end); also kept as :attr:`ended`."""
+        end = getattr(self.case, "end", None)
+        self.ended = end(self) if end is not None else None
+        return self.ended
 
     def state(self) -> dict:
         """Numpy copies of the particle and surface-node fields (SI).
