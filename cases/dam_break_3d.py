@@ -36,7 +36,7 @@ PARAMETERS = {
     "rho": (1000.0, "kg/m^3", "density"),
     "mu": (1.0e-3, "Pa s", "dynamic viscosity"),
     "g": (9.81, "m/s^2", "gravity (along -z)"),
-    "t_end": (0.4, "s", "end time (about the first impact for L = 0.146 m)"),
+    "t_end": (0.4, "s", "end time (T = 4.6; the front reaches the far wall, the first impact, at T ~ 3, where the Martin-Moyce comparison ends)"),
 }
 
 
@@ -59,11 +59,16 @@ def make(*, L=0.146, l0=None, breadth=None, rho=1000.0, mu=1.0e-3, g=9.81, t_end
     params = dict(L=L, l0=l0, breadth=breadth, rho=rho, mu=mu, g=g, t_end=t_end)
 
     def report(sim) -> dict:
-        """Front Z = (max x + l0/2) / L at T = t sqrt(2 g / L), and its error against Martin-Moyce."""
+        """Front Z = (max x + l0/2) / L at T = t sqrt(2 g / L), and its error against Martin-Moyce:
+        NaN once the front is within l0 of the far wall (the first impact; the experiment's tank
+        was longer, so its front went on), with ``impact`` True from then on."""
         T = sim.time * np.sqrt(2 * g / L)
-        Z = (float(np.max(sim.x[:, 0])) + 0.5 * l0) / L
+        x_front = float(np.max(sim.x[:, 0]))
+        Z = (x_front + 0.5 * l0) / L
+        impact = x_front >= 4 * L - l0
         z_mm = float(np.interp(T, MARTIN_MOYCE[:, 0], MARTIN_MOYCE[:, 1])) if T >= MARTIN_MOYCE[0, 0] else float("nan")
-        return {"T": float(T), "Z": Z, "Z_martin_moyce": z_mm, "front_error": float(Z / z_mm - 1) if z_mm == z_mm else float("nan")}
+        error = float(Z / z_mm - 1) if z_mm == z_mm and not impact else float("nan")
+        return {"T": float(T), "Z": Z, "Z_martin_moyce": z_mm, "front_error": error, "impact": bool(impact)}
 
     return CaseSetup3D(
         name="dam_break_3d",

@@ -142,6 +142,11 @@ def test_quasi_2d_dam_break_front_follows_martin_moyce_until_impact():
     assert fronts[-1] > 2.5 and np.all(np.diff(fronts) > -0.05)  # advances (noise of one particle)
     assert abs(sim.diagnostics().density_error) < 0.07
     assert np.max(np.abs(sim.u[:, 1])) < 0.15 * np.max(np.linalg.norm(sim.u, axis=1))
+    assert not r["impact"]
+    while sim.time < 0.3:  # past the impact (T = 3.5): the front stands at the wall, no comparison
+        sim.step()
+    r = case.report(sim)
+    assert r["impact"] and np.isnan(r["front_error"]) and 3.95 < r["Z"] < 4.1
 
 
 def test_bad_parameters_are_rejected_with_their_name():
