@@ -121,6 +121,36 @@ def test_a_reused_search_gives_a_fresh_searchs_lists_in_the_same_order():
         _assert_same(got, _reference_lists(pts, pts, re, True))
 
 
+def test_a_query_build_in_a_later_step_does_not_take_the_earlier_steps_shifted_sources():
+    """The query build on the previous build's very sources reuses its shifted sources, which are
+    step scratch. A later step that passes the same array object again (a double-buffered state
+    array comes back as the same view, with new positions) must search afresh: with the kept
+    path keyed on identity alone it found the old positions' neighbours (here wrong lists)."""
+    from warp_lsmps import scratch
+    from warp_lsmps.scratch import StepScratch
+
+    rng = np.random.default_rng(14)
+    re = 0.1
+    src = _embed(rng.uniform(0, 1, (400, 2)))
+    qry = rng.uniform(0, 1, (50, 2))
+    search = NeighborSearch(re, 2, device=DEVICE)
+    steps = StepScratch(DEVICE)
+    for k in range(2):
+        pts = rng.uniform(0, 1, (400, 2))
+        src.assign(wp.array(np.column_stack([pts, np.zeros(400)]), dtype=wp.vec3d, device=DEVICE))  # same object, new positions
+        with steps.step():
+            search.build(src)
+            scratch.zeros(400, wp.vec3d, DEVICE)  # the step's other scratch
+            got = search.build(src, _embed(qry))
+            _assert_same(got, _reference_lists(pts, qry, re, False))
+        with steps.step():  # a step whose only build is the query one, on the same object moved again
+            pts = rng.uniform(0, 1, (400, 2))
+            src.assign(wp.array(np.column_stack([pts, np.zeros(400)]), dtype=wp.vec3d, device=DEVICE))
+            scratch.zeros(400, wp.vec3d, DEVICE)  # takes the slot the earlier step's shifted sources were in
+            got = search.build(src, _embed(qry))
+            _assert_same(got, _reference_lists(pts, qry, re, False))
+
+
 def test_grids_are_kept_by_their_dimensions():
     """Alternating builds over point sets of different extents (the step's cloud, the shift's
     grid_over) reuse one hash grid per extent instead of making a new one each time."""

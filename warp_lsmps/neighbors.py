@@ -103,7 +103,7 @@ class NeighborSearch:
         self._grid_dims = None
         self._grids = {}  #: dims -> wp.HashGrid, the most recently used last
         self._build_dims = None  #: the grid dimensions of the last build(): the next one's guess
-        self._kept = None  #: (sources, device bounds, shifted sources, grid) of the last build: a query build on the same sources reuses them
+        self._kept = None  #: (sources, device bounds, shifted sources, grid, scratch generation) of the last build: a query build on the same sources in the same step reuses them
 
     def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
@@ -155,9 +155,9 @@ class NeighborSearch:
                 ``n_queries`` sources themselves, each excluded from its own list (type A).
             n_queries: with ``queries=None``, how many leading sources are queries (default all).
 
-        A build with ``queries`` on the very ``sources`` array of the previous build (e.g. a
-        fit's query points among the step's cloud after the cloud's own lists) reuses that
-        build's shifted sources and hash grid (issue #6: one grid a step instead of one per
+        A build with ``queries`` on the very ``sources`` array of the previous build in the same
+        time step (:func:`warp_lsmps.scratch.generation`; e.g. a fit's query points among the
+        step's cloud after the cloud's own lists) reuses that build's shifted sources and hash grid (issue #6: one grid a step instead of one per
         query set); the lists are the same sets, and for queries inside the sources' bounding box
         (the solver's fits: surface and wall nodes are points of the cloud) the same lists. The
         reuse skips the bounds, and with them the finiteness check, of the queries: a non-finite
@@ -175,8 +175,8 @@ class NeighborSearch:
 
         kept = self._kept
         re = wp.float64(self.re)
-        if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid:
-            _, bounds, s_x, grid = kept
+        if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid and kept[4] == scratch.generation():
+            _, bounds, s_x, grid, _ = kept
             d_x = scratch.empty(n_q, wp.vec3d, self.device)
             launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
             return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, self._count(grid, s_x, d_x, n_q, exclude_self, offsets))
@@ -206,7 +206,9 @@ class NeighborSearch:
                 grid = self._grid_of(dims)
                 grid.build(s_x, self.re)
                 nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)
-        self._kept = (sources, bounds, s_x, grid)  # holding sources keeps its identity its own
+        # holding sources keeps its identity its own; the step's generation keeps a later step's
+        # (double-buffered) state array of the same identity from taking this step's scratch
+        self._kept = (sources, bounds, s_x, grid, scratch.generation())
         self._build_dims = dims
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 

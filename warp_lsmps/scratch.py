@@ -27,11 +27,12 @@ import warp as wp
 
 from . import copies
 
-__all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "renamed", "POISON"]
+__all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "renamed", "generation", "POISON"]
 
 POISON = False  #: fill each step's scratch arrays with NaN when the next step starts (tests)
 HEADROOM = 1.25  #: capacity factor of a regrown 1-D scratch array
 _ACTIVE: dict = {}  # device alias -> the StepScratch of the step in progress on it
+_GENERATION = [0]  # steps begun (any StepScratch): what a step's scratch array belongs to
 
 
 class _Slot:
@@ -79,6 +80,7 @@ class StepScratch:
         """The extent of one time step: requests inside it are served from the slots."""
         alias = self.device.alias
         outer = _ACTIVE.get(alias)
+        _GENERATION[0] += 1
         if POISON:
             for a in self._handed:
                 a.fill_(_poison_of(a.dtype))
@@ -113,6 +115,12 @@ class StepScratch:
         if POISON:
             self._handed.append(a)
         return a
+
+
+def generation() -> int:
+    """How many steps have begun (every :class:`StepScratch`): a value kept beside a step's
+    scratch array tells, later, whether that array is still of the step in progress."""
+    return _GENERATION[0]
 
 
 def _active(device) -> "StepScratch | None":
