@@ -134,6 +134,7 @@ class Simulation3D:
             raise ValueError(f"collision_distance must lie in [0, 1) (a length in l0; 0 disables collisions); got {collision_distance!r}")
         self.collision_distance = float(collision_distance)
         self.case = case
+        self.ended = None  #: why the case ended (case_ended); None while it goes on
         self.device = resolve_device(device)
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, float(cfl), dt_max, backend
         self.convection = convection
@@ -353,6 +354,7 @@ class Simulation3D:
     # ------------------------------------------------------------------ public API
 
     run = Simulation.run  #: step until ``t_end`` [s], ``callback(sim)`` after every step (the 2D solver's loop)
+    case_ended = Simulation.case_ended  #: why the case ends before t_end (``end`` of its case, if any), or None
 
     def state(self) -> dict:
         """Numpy copies of the particle fields (SI).
