@@ -259,6 +259,11 @@ def replay_scale(top: wp.array(dtype=wp.float64), floor: wp.float64, scale: wp.f
             k = wp.ceil(-wp.log2(target))
             if wp.abs(k) <= wp.float64(400.0):
                 c = wp.pow(wp.float64(2.0), k)
+                # the smallest power of two with 1/c <= target, whatever log2's last bit: CUDA's
+                # float64 log2 is within 1 ulp, so at an exact power of two (a floor of 2^-30 in
+                # the tests, which failed on an H100) the ceil can come out one too high
+                if wp.float64(2.0) / c <= target:
+                    c = c * wp.float64(0.5)
                 if wp.float64(1.0) / c > target:
                     c = c * wp.float64(2.0)
                 cb = c * bn

@@ -164,6 +164,8 @@ def _power_of_two_scale(goal_floor: float, rel_goal: float) -> float | None:
     if abs(k) > 400:
         return None
     c = 2.0**k
+    if 2.0 / c <= target:  # the smallest power of two with 1/c <= target, whatever log2's last bit
+        c *= 0.5
     return c if 1.0 / c <= target else 2.0 * c
 
 
