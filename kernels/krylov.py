@@ -258,10 +258,16 @@ def replay_scale(top: wp.array(dtype=wp.float64), floor: wp.float64, scale: wp.f
         if wp.isfinite(target) and target > wp.float64(0.0):
             k = wp.ceil(-wp.log2(target))
             if wp.abs(k) <= wp.float64(400.0):
-                c = wp.pow(wp.float64(2.0), k)
-                # the smallest power of two with 1/c <= target, whatever log2's last bit: CUDA's
-                # float64 log2 is within 1 ulp, so at an exact power of two (a floor of 2^-30 in
-                # the tests, which failed on an H100) the ceil can come out one too high
+                # 2^k by exact doublings: CUDA's float64 pow(2, k) is not exact (an H100 gave
+                # 549755813887.99994 for 2^39), and c must be a power of two for exact scaling
+                c = wp.float64(1.0)
+                step = wp.float64(2.0)
+                if k < wp.float64(0.0):
+                    step = wp.float64(0.5)
+                for _i in range(int(wp.abs(k))):
+                    c = c * step
+                # the smallest power of two with 1/c <= target, whatever log2's last bit (CUDA's
+                # float64 log2 is within 1 ulp: at an exact power of two the ceil can be one off)
                 if wp.float64(2.0) / c <= target:
                     c = c * wp.float64(0.5)
                 if wp.float64(1.0) / c > target:

@@ -65,3 +65,42 @@ def test_upload_is_a_scratch_array_inside_a_step_with_the_host_values():
             assert m.shape == (2,) and np.array_equal(m.numpy(), np.arange(18.0).reshape(2, 3, 3) + k)
             got.append((a.ptr, b.ptr, m.ptr))
     assert got[0] == got[1] and s.allocations == 3
+
+
+def test_download_is_numpy_of_the_range_without_a_new_warp_array(monkeypatch):
+    """copies.download(a, start, count) equals a.numpy()[start : start + count] (any dtype, 2-D
+    arrays whole), is the caller's own copy, and makes no new Warp array once its staging buffer
+    exists (issue #6: a.numpy() made a host wp.array at every CUDA download); ranges out of bounds
+    and non-contiguous arrays are refused, naming the problem."""
+    from warp._src import types as warp_types
+
+    rng = np.random.default_rng(3)
+    v = wp.array(rng.normal(size=(50, 3)), dtype=wp.vec3d, device=DEVICE)
+    i = wp.array(rng.integers(0, 99, 40).astype(np.int32), dtype=wp.int32, device=DEVICE)
+    m = wp.array(rng.normal(size=(3, 7)), dtype=wp.float64, device=DEVICE)
+    copies.download(v)  # the staging buffers of these dtypes (CUDA), made once
+    copies.download(i)
+    copies.download(m)
+    made = [0]
+    init_new = warp_types.array._init_new
+
+    def counted(self, *args, **kwargs):
+        made[0] += 1
+        return init_new(self, *args, **kwargs)
+
+    monkeypatch.setattr(warp_types.array, "_init_new", counted)
+    np.testing.assert_array_equal(copies.download(v, 5, 7), v.numpy()[5:12])
+    np.testing.assert_array_equal(copies.download(i, 39, 1), i.numpy()[39:])
+    np.testing.assert_array_equal(copies.download(i), i.numpy())
+    np.testing.assert_array_equal(copies.download(m), m.numpy())
+    assert copies.download(i, 3, 0).shape == (0,)
+    assert made[0] == 0
+    own = copies.download(i)
+    own[:] = -1
+    assert np.all(i.numpy() >= 0)  # a copy, not a view
+    with pytest.raises(ValueError, match="out of range"):
+        copies.download(i, 30, 11)
+    with pytest.raises(ValueError, match="start and count are for a 1-D array"):
+        copies.download(m, 1, 2)
+    with pytest.raises(ValueError, match="contiguous"):
+        copies.download(m[:, 1:3])

@@ -219,7 +219,7 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     if n:
         launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
         wp.utils.array_scan(flags, slot[1:], inclusive=True)
-        ng = int(slot[n:].numpy()[0])
+        ng = int(copies.download(slot, n, 1)[0])
     if ng == 0:
         return real
     total = n + ng

@@ -16,7 +16,7 @@ import warp as wp
 from warp._src import context as _context
 from warp._src.types import type_size_in_bytes
 
-__all__ = ["copy", "put", "host_dtype", "to_host"]
+__all__ = ["copy", "put", "host_dtype", "to_host", "download"]
 
 
 def _fast(*arrays) -> bool:
@@ -74,6 +74,41 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
 def to_host(a: wp.array) -> np.ndarray:
     """``a.numpy()`` as a host array of the caller's own: copied on the CPU device too, where
     ``numpy()`` is a view of a's memory (which a step scratch array hands to the next step,
-    :mod:`warp_lsmps.scratch`); on CUDA ``numpy()`` is already a copy."""
+    :mod:`warp_lsmps.scratch`); on CUDA through :func:`download` where ``a`` is contiguous."""
+    if a.is_contiguous:
+        return download(a)
     h = a.numpy()
     return h.copy() if a.device.is_cpu else h
+
+
+_STAGING: dict = {}  # (device alias, dtype) -> pinned host wp.array: the downloads' landing place
+
+
+def download(a: wp.array, start: int = 0, count: int | None = None) -> np.ndarray:
+    """``a.numpy()`` as a host array of the caller's own, without a new Warp array (issue #6: no
+    allocation in the step loop): on CUDA the elements land in a pinned host buffer kept per
+    device and dtype (grown with headroom), the stream is synchronized and they are copied out
+    (``a.numpy()`` made a new host ``wp.array`` at every call, and a slice of ``a`` one more); on
+    the CPU device a copy of the view. ``a`` contiguous; for a 1-D ``a``, ``start`` and ``count``
+    (None: to the end) take ``a.numpy()[start : start + count]`` without slicing ``a``."""
+    if not a.is_contiguous:
+        raise ValueError(f"download takes a contiguous array; got strides {a.strides} for shape {a.shape}")
+    if a.ndim != 1 and (start or count is not None):
+        raise ValueError("download: start and count are for a 1-D array")
+    n = a.size
+    count = n - start if count is None else int(count)
+    if start < 0 or count < 0 or start + count > n:
+        raise ValueError(f"download of {count} elements from {start} is out of range for {n}")
+    if a.device.is_cpu:
+        h = a.numpy()
+        return (h[start : start + count] if a.ndim == 1 else h).copy()
+    key = (a.device.alias, a.dtype)
+    buf = _STAGING.get(key)
+    if buf is None or buf.shape[0] < count:
+        buf = _STAGING[key] = wp.empty(max(int(count * 1.5), 64), dtype=a.dtype, device="cpu", pinned=True)
+    if count:
+        flat = a if a.ndim == 1 else wp.array(ptr=a.ptr, shape=(n,), dtype=a.dtype, device=a.device)
+        wp.copy(buf, flat, dest_offset=0, src_offset=start, count=count)
+        wp.synchronize_stream(a.device.stream)
+    h = buf.numpy()[:count].copy()
+    return h if a.ndim == 1 else h.reshape(tuple(a.shape) + h.shape[1:])

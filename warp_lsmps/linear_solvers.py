@@ -19,6 +19,7 @@ import warp as wp
 import warp.optim.linear as wpl
 import warp.sparse as wps
 
+from . import copies, scratch
 from .kernels import krylov as kk
 from .kernels import multigrid as km
 from .buffers import constant
@@ -111,12 +112,12 @@ class SellMatrix:
         n, dev = A.nrow, A.device
         n_slices = (n + km.SELL_C - 1) // km.SELL_C
         fits = reuse is not None and reuse.nrow == n and reuse.device == dev
-        width = wp.zeros(max(n_slices, 1), dtype=wp.int32, device=dev)
+        width = scratch.zeros(max(n_slices, 1), wp.int32, dev)  # (the step's: only the scan reads it)
         self.slice_offsets = reuse.slice_offsets if fits else wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
         if n_slices:
             launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
             wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
-        self.padded_entries = int(self.slice_offsets[n_slices:].numpy()[0])  #: stored slots, padding included
+        self.padded_entries = int(copies.download(self.slice_offsets, n_slices, 1)[0])  #: stored slots, padding included
         self.reused = bool(fits and reuse.columns.shape[0] >= max(self.padded_entries, 1))
         if self.reused:
             self.columns, self.values = reuse.columns, reuse.values
@@ -218,7 +219,7 @@ class ReplayedSolve:
             self._sell = self._own
             if not self._own.reused:
                 self._graph = None
-            launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A)], outputs=[self._dinv], device=dev)
+            launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A, out=scratch.empty(n, wp.float64, dev))], outputs=[self._dinv], device=dev)
             key = (n, float(tol), int(maxiter), None, 0)
         else:  # the hierarchy's finest SELL copy, refreshed with A by its holder
             self._sell = M.fine_sell
@@ -272,7 +273,7 @@ class ReplayedSolve:
             self._sell.matvec(self._x, self._b, r, -1.0, 1.0)  # the true residual of the scaled system
             wp.utils.array_inner(r, r, out=R[kk.R_RR : kk.R_RR + 1])
             launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
-            h = R.numpy()  # the solve's one host sync
+            h = copies.download(R)  # the solve's one host sync
             bn, c = float(np.sqrt(h[kk.R_BB])), float(h[kk.R_SCALE])
             if not np.isfinite(bn):  # nothing was iterated on (c = 0); x is untouched
                 return SolveReport("warp", 0, float("nan"), False)

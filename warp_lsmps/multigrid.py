@@ -324,7 +324,7 @@ class AggregationAMG:
             return True
         L.A = A
         L.sell = SellMatrix(A, reuse=L.sell)
-        launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[L.dinv], device=self.device)
+        launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A, out=scratch.empty(A.nrow, wp.float64, self.device))], outputs=[L.dinv], device=self.device)
         if not L.sell.reused:
             self.layout += 1
         return L.sell.reused

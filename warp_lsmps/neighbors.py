@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
-from . import scratch
+from . import copies, scratch
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
@@ -226,7 +226,7 @@ class NeighborSearch:
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), counts], device=self.device)
         wp.utils.array_scan(counts, offsets, inclusive=False)
-        return int(offsets[n_q : n_q + 1].numpy()[0])
+        return int(copies.download(offsets, n_q, 1)[0])
 
     def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int) -> NeighborList:
         """The lists counted by :meth:`_count`."""
@@ -239,7 +239,7 @@ class NeighborSearch:
 
 def _corners(bounds: wp.array) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) corners of a device bounds array (:meth:`NeighborSearch._device_bounds`)."""
-    b = bounds.numpy()
+    b = copies.download(bounds)
     return b[:3], b[3:]
 
 
@@ -327,9 +327,9 @@ def close_pairs_in_lists(nl: NeighborList, x: wp.array, radius: float) -> np.nda
     flags = scratch.empty(n, wp.int32, dev)
     count = scratch.zeros(1, wp.int32, dev)
     launch(kn.later_of_close_moved, n, inputs=[nl.offsets, nl.indices, x, wp.float64(radius * radius)], outputs=[flags, count], device=dev)
-    if int(count.numpy()[0]) == 0:
+    if int(copies.download(count)[0]) == 0:
         return np.zeros(0, dtype=np.int64)
-    return np.flatnonzero(flags.numpy()).astype(np.int64)
+    return np.flatnonzero(copies.download(flags)).astype(np.int64)
 
 
 def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, method: str = "auto", search: "NeighborSearch | None" = None, x_device: wp.array | None = None) -> np.ndarray:
@@ -341,5 +341,6 @@ def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, me
     if not _use_grid(device, method):
         dist, _ = cKDTree(x).query(at)
         return dist > radius
-    nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device, as_vec3d(at, device))
-    return np.diff(nl.offsets.numpy()) == 0
+    queries = scratch.upload(np.column_stack([np.asarray(at, dtype=np.float64)[:, :2], np.zeros(len(at))]) if np.shape(at)[1] == 2 else at, wp.vec3d, device)
+    nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device, queries)
+    return np.diff(copies.download(nl.offsets)) == 0

@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 import warp.sparse as wps
 
-from . import scratch
+from . import copies, scratch
 from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
@@ -177,7 +177,7 @@ class PressureSystem:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
-        if self._overflow.numpy()[0]:  # (the GPU is idle after the solve's download: no wait)
+        if copies.download(self._overflow)[0]:  # (the GPU is idle after the solve's download: no wait)
             raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
         if self.multigrid is not None and amg is not None:
             self.multigrid.record(report.iterations)

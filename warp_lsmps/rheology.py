@@ -27,7 +27,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import warp as wp
 
-from . import scratch
+from . import copies, scratch
 from .kernels import stress as ks
 from .launches import launch
 
@@ -251,7 +251,7 @@ class OldroydB:
             red = scratch.empty(2, wp.float64, tau.device)
             red.fill_(np.inf)
             launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
-            m, flag = red.numpy()
+            m, flag = copies.download(red)
             if flag == np.inf:
                 return float(m)
         out = wp.empty(len(tau), dtype=wp.float64, device=tau.device)
@@ -365,7 +365,7 @@ class LogConformation:
         out = wp.empty_like(tau) if out is None else _same_length("out", out, tau)
         bad = scratch.zeros(1, wp.int32, tau.device)
         launch(ks.stress_to_log_conformation, len(tau), inputs=[tau, wp.float64(self.model.lam / self.model.mu_p)], outputs=[out, bad], device=tau.device)
-        n = int(bad.numpy()[0])
+        n = int(copies.download(bad)[0])
         if n:
             raise FloatingPointError(f"log-conformation: c = I + (lam / mu_p) tau is not positive definite (or tau not finite) at {n} of {len(tau)} particles")
         return out
@@ -462,7 +462,7 @@ def _checked_launch(kernel, like: wp.array, inputs: list, out, nonfinite, what: 
 
 def raise_if_nonfinite(nonfinite: wp.array, what: str) -> None:
     """Raise FloatingPointError if the device counter ``nonfinite[0]`` of a stress kernel is non-zero."""
-    n = int(nonfinite.numpy()[0])
+    n = int(copies.download(nonfinite)[0])
     if n:
         raise FloatingPointError(f"{what}: {n} particle(s) produced a non-finite stress (check dt against time_step_limit, and the velocity gradient)")
 

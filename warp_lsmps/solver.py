@@ -213,7 +213,7 @@ class _WidenedFit:
         out = scratch.zeros((2, max(n, 1)), wp.float64, st.device)  # the sums and the pair counts: one copy back
         if n:
             launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
-        host = out.numpy()[:, :n]
+        host = copies.download(out)[:, :n]
         leb, counts = host[0].copy(), host[1]
         leb[(counts == 0) | (leb < 0.5)] = np.inf
         return leb
@@ -403,7 +403,7 @@ class _WidenedFit:
     def apply(self, f, g=None, *, parity: float = 1.0) -> np.ndarray:
         """[phi, d_x phi, d_y phi, ...] at the query points (host array, width 6)."""
         near, wide = self._fits_of(f, parity, g)
-        out = near.numpy().reshape(self.n, self.near.vec_type._length_)
+        out = copies.download(near).reshape(self.n, self.near.vec_type._length_)
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
             part = out[self.retry] if wide is None else wide.numpy().reshape(self.retry.size, -1)
             if self.shepard is not None:
@@ -1090,9 +1090,9 @@ class Simulation:
         if nf:
             launch(ki.displacement_check, nf, inputs=[dr_w, summary, 4], device=self.device)
             launch(ki.max_abs, nf, inputs=[div], outputs=[summary[6:]], device=self.device)
-        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = summary.numpy()
+        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = copies.download(summary)
         self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
-        p_surface_new = p_all[nf:ne].numpy() if ns else np.zeros(0)
+        p_surface_new = copies.download(p_all, nf, ns) if ns else np.zeros(0)
         if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         umax_new = float(np.sqrt(speed2))
@@ -1138,7 +1138,7 @@ class Simulation:
         vel[0].fallback_counts(out=counts[0:3])
         system.bad_rows(out=counts[3:4])
         escaped_particles(self, out=counts[4:5])
-        counts = counts.numpy()
+        counts = copies.download(counts)
         self._diag = Diagnostics(
             time=self.time, dt=dt, step=self.steps,
             volume_error=(self.volume() - self.volume0) / self.volume0,
@@ -1722,7 +1722,10 @@ class Simulation:
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        if isinstance(T, wp.array):  # only the surface nodes' entries copied back, in one copy
+        if isinstance(T, wp.array) and T.is_contiguous:  # only the surface nodes' entries copied back, a row each (no new array)
+            T_flat = wp.array(ptr=T.ptr, shape=(T.size,), dtype=T.dtype, device=T.device)
+            at_surface = [copies.download(T_flat, c * T.shape[1] + nf, ns) for c in range(m)] if ns else [np.zeros(0)] * m
+        elif isinstance(T, wp.array):
             at_surface = list(T[:, nf:ne].numpy()) if ns else [np.zeros(0)] * m
         else:
             at_surface = [t[nf:ne] for t in T]

@@ -47,7 +47,7 @@ import scipy.sparse as sp
 import warp as wp
 import warp.sparse as wps
 
-from . import scratch
+from . import copies, scratch
 from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import SolveReport, solve
@@ -526,7 +526,7 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
             outputs=[counts], device=device,
         )  # fmt: skip
     wp.utils.array_scan(counts, offsets[1:], inclusive=True)
-    nnz = int(offsets[n:].numpy()[0])
+    nnz = int(copies.download(offsets, n, 1)[0])
     columns = scratch.empty(max(nnz, 1), wp.int32, device)
     values = scratch.empty(max(nnz, 1), wp.float64, device)
     for c, b in enumerate(blocks):
