@@ -88,13 +88,16 @@ def test_download_is_numpy_of_the_range_without_a_new_warp_array(monkeypatch):
         made[0] += 1
         return init_new(self, *args, **kwargs)
 
+    v_ref, i_ref, m_ref = v.numpy(), i.numpy(), m.numpy()  # (on CUDA each a new host array: before the count)
     monkeypatch.setattr(warp_types.array, "_init_new", counted)
-    np.testing.assert_array_equal(copies.download(v, 5, 7), v.numpy()[5:12])
-    np.testing.assert_array_equal(copies.download(i, 39, 1), i.numpy()[39:])
-    np.testing.assert_array_equal(copies.download(i), i.numpy())
-    np.testing.assert_array_equal(copies.download(m), m.numpy())
-    assert copies.download(i, 3, 0).shape == (0,)
+    got = [copies.download(v, 5, 7), copies.download(i, 39, 1), copies.download(i), copies.download(m), copies.download(i, 3, 0)]
     assert made[0] == 0
+    monkeypatch.undo()
+    np.testing.assert_array_equal(got[0], v_ref[5:12])
+    np.testing.assert_array_equal(got[1], i_ref[39:])
+    np.testing.assert_array_equal(got[2], i_ref)
+    np.testing.assert_array_equal(got[3], m_ref)
+    assert got[4].shape == (0,)
     own = copies.download(i)
     own[:] = -1
     assert np.all(i.numpy() >= 0)  # a copy, not a view

@@ -251,16 +251,29 @@ def test_a_replayed_solve_syncs_the_host_once(ppe, monkeypatch):
     the true residual come back together. The PPE's path (a kept multigrid hierarchy, refreshed by
     its holder before the solve) makes no other copy; with Jacobi the solve's own SELL-32 copy of A
     reads its padded size once more."""
+    from warp_lsmps import copies
+
     sys_, A, _, b, _ = ppe
     floor = DeviceFloor(_arr([1e-3]), 0.0, 1e-14)
-    numpy = wp.array.numpy
+    numpy, download = wp.array.numpy, copies.download
     for multigrid in (True, False):
         lagged, replay = LaggedHierarchy(), ReplayedSolve()
         for k in range(3):
             amg = lagged.get(A, sys_.stencil.cloud.x, sys_.row_point, L0) if multigrid else None
             rhs, x = _arr(b), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-            downloads = []
-            monkeypatch.setattr(wp.array, "numpy", lambda self: downloads.append(self.shape) or numpy(self))
+            downloads = []  # the device arrays copied to the host: a.numpy() or copies.download(a) (its pinned landing buffer is the host's)
+
+            def counted_numpy(self):
+                if not self.device.is_cpu:
+                    downloads.append(self.shape)
+                return numpy(self)
+
+            def counted_download(a, *args, **kwargs):
+                downloads.append(a.shape)
+                return download(a, *args, **kwargs)
+
+            monkeypatch.setattr(wp.array, "numpy", counted_numpy)
+            monkeypatch.setattr(copies, "download", counted_download)
             rep = solve(A, rhs, x, tol=TOL, atol=floor, preconditioner=amg, replay=replay)
             monkeypatch.undo()
             assert rep.converged

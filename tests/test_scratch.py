@@ -135,7 +135,10 @@ def test_a_steady_step_allocates_nothing(monkeypatch, case):
         count[0] = 0
         sim.step()
         per_step.append(count[0])
-    assert sorted(per_step)[len(per_step) // 2] == 0 and max(per_step) <= 40, per_step
+    # a rebuild step's bound: the hierarchy's aggregation maps (CPU, 3-18 arrays); on CUDA also its
+    # Galerkin matrices, SELL-32 copies and work vectors (70-90, measured on an H200)
+    bound = 40 if wp.get_device(DEVICE).is_cpu else 120
+    assert sorted(per_step)[len(per_step) // 2] == 0 and max(per_step) <= bound, per_step
 
 
 def test_requests_of_two_and_three_dimensions_take_views_of_one_buffer():

@@ -1821,7 +1821,7 @@ class Simulation:
         bad = scratch.zeros(1, wp.int32, self.device)
         if nf:
             launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
-        if int(bad.numpy()[0]):
+        if int(copies.download(bad)[0]):
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         return tau  # on the device: the next step starts from it
 
