@@ -26,7 +26,7 @@ has() { case " $STAGES " in *" $1 "*) return 0 ;; esac; return 1; }
 left() { echo $((B - $1 - SECONDS)); }
 if has tests; then
     tests=${@:-tests/test_surface_fast.py tests/test_neighbors.py}
-    rm -rf /tmp/t && mkdir -p /tmp/t && cp -r tests /tmp/t/ && (cd /tmp/t && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout ${TEST_S:-170} python -m pytest -q -p no:cacheprovider -c /dev/null --rootdir /tmp/t $tests 2>&1 | tail -15 > $OUT/tests.txt)
+    rm -rf /tmp/t && mkdir -p /tmp/t && cp -r tests /tmp/t/ && (cd /tmp/t && WARP_LSMPS_TEST_DEVICE=cuda:0 timeout ${TEST_S:-170} python -m pytest -q -p no:cacheprovider -c /dev/null --rootdir /tmp/t $tests -rs 2>&1 | grep -v "^\.\.\.\|^  " | tail -60 > $OUT/tests.txt)
 fi
 if has steps; then
     l=$(left 130); [ $l -gt 280 ] && l=280
