@@ -117,8 +117,9 @@ class CaseSetup:
         end: ``end(sim) -> str | None``, where the case ends before its ``t_end``: None while it
             goes on, else why it ends (e.g. the dam break's first impact on the far wall, past
             which the surface mesh, one contact line on the floor, does not follow the liquid).
-            ``warp-lsmps run`` checks it after every step and stops there as a complete run (its
-            last line gives the reason); ``Simulation.step()`` does not call it.
+            ``warp-lsmps run`` and ``Simulation.run`` check it before every step and stop there as a
+            complete run (the CLI's last line gives the reason, ``Simulation.ended`` holds it);
+            ``Simulation.step()`` does not call it.
 
     A closed domain has no surface mesh: ``surface`` is ``(0, 2)``, ``surface_tags`` empty,
     ``surface_walls = (None, None)`` and ``closure`` the whole boundary polygon (counter-clockwise),

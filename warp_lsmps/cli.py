@@ -298,13 +298,12 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
             progress.clear()
             _print_frame(s, out)
 
-    case_end = getattr(sim, "case_ended", None)  # where the case ends before t_end (CaseSetup.end; the 3D solver has none)
-    ended = None
+    ended = None  # why the case ends before t_end (Simulation.case_ended, CaseSetup.end)
     # SIGINT / SIGTERM finish the step in progress, then the outputs and a checkpoint are written (issue #7)
     with deferred_signals() as stop:
         try:
             while sim.time < t_end * (1 - 1e-12) and stop.signal is None:
-                if case_end is not None and (ended := case_end()):
+                if ended := sim.case_ended():
                     break
                 if runner is None:
                     sim.step()

@@ -107,7 +107,7 @@ def download(a: wp.array, start: int = 0, count: int | None = None) -> np.ndarra
     if buf is None or buf.shape[0] < count:
         buf = _STAGING[key] = wp.empty(max(int(count * 1.5), 64), dtype=a.dtype, device="cpu", pinned=True)
     if count:
-        flat = a if a.ndim == 1 else wp.array(ptr=a.ptr, shape=(n,), dtype=a.dtype, device=a.device)
+        flat = a.flatten()
         wp.copy(buf, flat, dest_offset=0, src_offset=start, count=count)
         wp.synchronize_stream(a.device.stream)
     h = buf.numpy()[:count].copy()

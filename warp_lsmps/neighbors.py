@@ -100,25 +100,17 @@ class NeighborSearch:
         self.dim = dim
         self.device = resolve_device(device)
         self._grid = None
-        self._grid_dims = None
         self._grids = {}  #: dims -> wp.HashGrid, the most recently used last
         self._build_dims = None  #: the grid dimensions of the last build(): the next one's guess
         self._kept = None  #: (sources, device bounds, shifted sources, grid, scratch generation) of the last build: a query build on the same sources in the same step reuses them
 
-    def _bounds(self, *point_sets: wp.array) -> tuple[np.ndarray, np.ndarray]:
-        """(lower, upper) corners [m] of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``),
-        reduced on the device into one array: one download for all sets (issue #6)."""
-        return _corners(self._device_bounds(*point_sets))
-
     def _device_bounds(self, *point_sets: wp.array) -> wp.array:
-        """:meth:`_bounds` left on the device: ``[lower corner, upper corner]`` as six float64 [m]."""
+        """The corners of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``), reduced on the
+        device into one array: ``[lower corner, upper corner]`` as six float64 [m]."""
         bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
         for points in point_sets:
             launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
         return bounds
-
-    def _grid_for(self, extent: np.ndarray, n_points: int) -> wp.HashGrid:
-        return self._grid_of(hash_grid_dims(extent, self.re, n_points, self.dim))
 
     def _grid_of(self, dims: tuple[int, int, int]) -> wp.HashGrid:
         """This search's hash grid of ``dims`` cells, made current: kept by its dimensions (the
@@ -130,7 +122,7 @@ class NeighborSearch:
         self._grids[dims] = grid  # the most recent last
         while len(self._grids) > _KEPT_GRIDS:
             self._grids.pop(next(iter(self._grids)))
-        self._grid, self._grid_dims = grid, dims
+        self._grid = grid
         return grid
 
     def grid_over(self, points: wp.array) -> wp.HashGrid:
@@ -139,10 +131,7 @@ class NeighborSearch:
         (e.g. the mirrored shifting ghosts, ``kernels.integrate.shift_gradient``). The grid is this
         search's own, reused by the next :meth:`build`."""
         self._kept = None  # the grid no longer holds the last build's sources
-        lo, hi = self._bounds(points)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError("point coordinates must be finite")
-        grid = self._grid_for(hi - lo + 2.0 * self.re, points.shape[0])
+        grid = self._grid_of(self._checked_dims(self._device_bounds(points), points.shape[0]))
         grid.build(points, self.re)
         return grid
 

@@ -1722,11 +1722,9 @@ class Simulation:
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        if isinstance(T, wp.array) and T.is_contiguous:  # only the surface nodes' entries copied back, a row each (no new array)
-            T_flat = wp.array(ptr=T.ptr, shape=(T.size,), dtype=T.dtype, device=T.device)
+        if isinstance(T, wp.array):  # only the surface nodes' entries copied back, a row each (no new array; T is a contiguous scratch array)
+            T_flat = T.flatten()  # (a view; Warp refuses a non-contiguous T)
             at_surface = [copies.download(T_flat, c * T.shape[1] + nf, ns) for c in range(m)] if ns else [np.zeros(0)] * m
-        elif isinstance(T, wp.array):
-            at_surface = list(T[:, nf:ne].numpy()) if ns else [np.zeros(0)] * m
         else:
             at_surface = [t[nf:ne] for t in T]
         surface_full = self._stress_matrices(at_surface, ns)
