@@ -305,3 +305,55 @@ def test_refreshed_scipy_and_warp_hierarchies_are_the_same_operator():
     assert np.max(np.abs(z.numpy() - zh)) <= 1e-12 * np.max(np.abs(zh))
     fresh = AggregationAMG(M, *args[1:], galerkin="scipy").apply_host(r)
     assert np.max(np.abs(zh - fresh)) > 0.0  # the coarse levels are lagged: another operator
+
+
+def _cycle(amg, r):
+    z = wp.zeros(amg.shape[0], dtype=wp.float64, device=DEVICE)
+    amg.apply(wp.array(r, dtype=wp.float64, device=DEVICE), z)
+    return z.numpy()
+
+
+def test_a_rebuilt_hierarchy_fills_the_arrays_of_the_one_it_replaces(monkeypatch):
+    """Issue #6 (no allocation in the step loop): a LaggedHierarchy's rebuild takes over the arrays
+    of the Warp hierarchy it replaces (its HierarchyStore). A rebuild for a smaller system (a
+    cloud that lost particles) allocates no array at all, and one for a larger system only the
+    arrays it outgrew; either is the same operator, to the bit, as a hierarchy built afresh with
+    new arrays (the same kernels on the same entries, in the same order)."""
+    from warp._src import types as warp_types
+
+    from warp_lsmps.scratch import StepScratch
+
+    big, *_ = planar_system(60, 50)
+    small, *_ = planar_system(58, 49)
+    bigger, *_ = planar_system(70, 60)
+    lagged = LaggedHierarchy(max_age=0)  # a rebuild at every get
+    args = lambda s: (s.matrix, s.stencil.cloud.x, s.row_point, L0)  # noqa: E731
+    steps = StepScratch(DEVICE)  # the solver's rebuilds run inside a step: their temporaries are its scratch
+    with steps.step():
+        first = lagged.get(*args(big), galerkin="warp")
+    fine_sell = first.levels[0].sell.columns.ptr
+    count = [0]
+    init_new = warp_types.array._init_new
+
+    def counted(self, *a, **k):
+        count[0] += 1
+        return init_new(self, *a, **k)
+
+    for s, fits in ((small, True), (bigger, False)):
+        s.matrix.nnz_sync()  # (a new matrix object's first read of its size allocates Warp's transfer buffer)
+        monkeypatch.setattr(warp_types.array, "_init_new", counted)
+        count[0] = 0
+        with steps.step():
+            amg = lagged.get(*args(s), galerkin="warp")
+        monkeypatch.setattr(warp_types.array, "_init_new", init_new)
+        assert amg is not first and lagged.builds == (2 if fits else 3)
+        if fits:  # everything in the store's arrays: the finest SELL-32 copy at the same address
+            assert count[0] == 0 and amg.levels[0].sell.columns.ptr == fine_sell
+        else:
+            assert count[0] > 0
+        fresh = AggregationAMG(*args(s), galerkin="warp")
+        assert amg.sizes == fresh.sizes and len(fresh.sizes) >= 3
+        r = np.random.default_rng(3).standard_normal(s.n_unknowns)
+        assert np.array_equal(_cycle(amg, r), _cycle(fresh, r))
+        for La, Lf in zip(amg.levels[1:], fresh.levels[1:]):
+            assert abs(_host_csr(La.A) - _host_csr(Lf.A)).max() == 0.0

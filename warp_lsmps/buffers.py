@@ -13,7 +13,7 @@ The solver asks for each stencil's key once per step, and no stencil outlives it
 
 import warp as wp
 
-__all__ = ["BufferPool", "constant"]
+__all__ = ["BufferPool", "constant", "reserve_matrix"]
 
 _CONSTANTS: dict = {}  # (device, dtype, values) -> a small read-only device array (constant)
 
@@ -82,3 +82,24 @@ class BufferScope:
 
     def get(self, name, n: int, dtype) -> wp.array:
         return self.pool.get((self.prefix, name), n, dtype)
+
+
+def reserve_matrix(A, nrow: int, nnz: int, headroom: float = 1.25) -> None:
+    """Grow a kept ``warp.sparse`` matrix's arrays, with headroom, so that the padded refill that
+    follows (``bsr_set_zero(A, nrow, nrow, topology="padded", ..., nnz_capacity=nnz)``) allocates
+    nothing while the system stays within them (issue #6). Warp regrows them to the exact size
+    asked: ``offsets`` (nrow + 1) and ``columns`` / ``values`` (nnz) whenever a step needs one
+    more, and on CUDA the snapshot of the padded offsets it keeps for graph replays
+    (``_offsets_capacity``, nrow + 1: one new array a step while a cloud grew by a particle).
+    Contents are not kept (the refill overwrites them)."""
+    dev = A.offsets.device
+    if A.offsets.size < nrow + 1:
+        A.offsets = wp.empty(int((nrow + 1) * headroom) + 1, dtype=A.offsets.dtype, device=dev)
+    if A.columns.size < nnz:
+        A.columns = wp.empty(int(nnz * headroom) + 1, dtype=A.columns.dtype, device=dev)
+    if A.values.size < nnz:
+        A.values = wp.empty(int(nnz * headroom) + 1, dtype=A.values.dtype, device=dev)
+    if dev.is_cuda:  # Warp 1.19's snapshot (sparse.BsrMatrix._refresh_capacity_snapshot); absent elsewhere: nothing to do
+        snap = getattr(A, "_offsets_capacity", None)
+        if hasattr(A, "_capacity_snapshot_if_any") and (snap is None or snap.device != dev or snap.size < nrow + 1):
+            type(A).__setattr__(A, "_offsets_capacity", wp.empty(int((nrow + 1) * headroom) + 1, dtype=wp.int32, device=dev))

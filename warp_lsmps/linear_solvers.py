@@ -102,18 +102,26 @@ class SellMatrix:
     sum each row in the CSR order, then exact zeros (the padding): the CSR kernel's bits. Building
     it costs one host sync (the padded size)."""
 
-    def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0):
+    def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0, buffers=None):
         """``reuse``: a SellMatrix of a matrix with as many rows on the same device whose arrays
         this one takes and overwrites where the new entries fit (the arrays keep their addresses,
         so a CUDA graph captured on them stays valid; :attr:`reused` tells); ``headroom``: the
         factor (>= 1) of spare entry slots a fresh allocation gets, so that later matrices of a
-        few more entries still fit."""
+        few more entries still fit; ``buffers``: where the arrays that are not reused come from
+        (a :class:`warp_lsmps.buffers.BufferScope`, whose earlier arrays under the same names
+        this one overwrites), or None for new ones."""
         self.shape, self.nrow, self.device = A.shape, A.nrow, A.device
         n, dev = A.nrow, A.device
         n_slices = (n + km.SELL_C - 1) // km.SELL_C
         fits = reuse is not None and reuse.nrow == n and reuse.device == dev
         width = scratch.zeros(max(n_slices, 1), wp.int32, dev)  # (the step's: only the scan reads it)
-        self.slice_offsets = reuse.slice_offsets if fits else wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
+        if fits:
+            self.slice_offsets = reuse.slice_offsets
+        elif buffers is not None:
+            self.slice_offsets = buffers.get("slice_offsets", n_slices + 1, wp.int32)
+            self.slice_offsets.zero_()
+        else:
+            self.slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
         if n_slices:
             launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
             wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
@@ -123,8 +131,11 @@ class SellMatrix:
             self.columns, self.values = reuse.columns, reuse.values
         else:
             capacity = max(int(np.ceil(self.padded_entries * max(float(headroom), 1.0))), 1)
-            self.columns = wp.empty(capacity, dtype=wp.int32, device=dev)
-            self.values = wp.empty(capacity, dtype=wp.float64, device=dev)
+            if buffers is not None:
+                self.columns, self.values = buffers.get("columns", capacity, wp.int32), buffers.get("values", capacity, wp.float64)
+            else:
+                self.columns = wp.empty(capacity, dtype=wp.int32, device=dev)
+                self.values = wp.empty(capacity, dtype=wp.float64, device=dev)
         if n:
             launch(km.sell_fill, n, inputs=[A.offsets, A.columns, A.values, self.slice_offsets], outputs=[self.columns, self.values], device=dev)
 

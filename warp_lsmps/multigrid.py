@@ -40,12 +40,13 @@ import warp.sparse as wps
 
 from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
 
-from . import scratch
+from . import copies, scratch
+from .buffers import BufferPool, reserve_matrix
 from .kernels import multigrid as km
 from .launches import launch
 from .linear_solvers import SellMatrix, scipy_view
 
-__all__ = ["AggregationAMG", "LaggedHierarchy", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
+__all__ = ["AggregationAMG", "LaggedHierarchy", "HierarchyStore", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 
 #: the pressure and viscous solves use the cycle from this many unknowns on (below it Jacobi-BiCGSTAB
 #: converges in a few dozen cheap iterations and the setup would dominate: at 800 unknowns 5.1 ms
@@ -79,7 +80,52 @@ def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
     return np.linalg.pinv(dense)
 
 
-def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS) -> list:
+def _host_csr(A: wps.BsrMatrix) -> sp.csr_matrix:
+    """A compact scalar ``warp.sparse`` matrix as a SciPy CSR matrix on the host: a zero-copy view
+    on the CPU device, three downloads through :func:`warp_lsmps.copies.download` on CUDA (no new
+    host array: ``numpy()`` makes one there)."""
+    if A.device.is_cpu:
+        return scipy_view(A)
+    nnz, n = A.nnz_sync(), A.nrow
+    data = (copies.download(A.values, 0, nnz), copies.download(A.columns, 0, nnz), copies.download(A.offsets, 0, n + 1))
+    return sp.csr_matrix(data, shape=A.shape)
+
+
+class HierarchyStore:
+    """The arrays and coarse matrices that the successive hierarchies of one
+    :class:`LaggedHierarchy` take over from each other (issue #6: no allocation in the step loop):
+    a rebuild fills those of the hierarchy it replaces, which is discarded, and allocates only
+    where a level outgrew them (with headroom, :class:`warp_lsmps.buffers.BufferPool`).
+
+    Args:
+        device: the Warp device of the hierarchies.
+    """
+
+    def __init__(self, device):
+        self.device = wp.get_device(device)
+        self.pool = BufferPool(self.device)
+        self._matrices: dict = {}  # level -> the coarse matrix A_{k+1} built from level k
+        self._maps: dict = {}  # level -> the BsrTripletMap of that matrix's triplet sum (its work arrays)
+
+    def array(self, key, n: int, dtype) -> wp.array:
+        """A view of n elements of the array kept under ``key`` (contents undefined)."""
+        return self.pool.get(key, n, dtype)
+
+    def matrix(self, level: int, n: int, nnz: int) -> tuple:
+        """(the kept n x n float64 matrix of ``level``, emptied, with room for nnz entries; the
+        ``BsrTripletMap`` whose arrays its triplet sum reuses)."""
+        A = self._matrices.get(level)
+        if A is None:
+            A = self._matrices[level] = wps.bsr_zeros(n, n, wp.float64, device=self.device)
+        reserve_matrix(A, n, nnz, self.pool.headroom)
+        wps.bsr_set_zero(A, n, n)
+        mapping = self._maps.get(level)
+        if mapping is None or mapping.capacity < nnz:
+            mapping = self._maps[level] = wps.BsrTripletMap(int(nnz * self.pool.headroom) + 1, device=self.device)
+        return A, mapping
+
+
+def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, coarsest: int = COARSEST, max_levels: int = MAX_LEVELS, keep: HierarchyStore | None = None) -> list:
     """Aggregates of each level: ``[(agg_k, n_{k+1}), ...]``, agg_k (int32, on x's device) the
     aggregate of each unknown of level k, level 0 being the points ``x[rows]``.
 
@@ -91,6 +137,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
             blocks (the components of a stacked system) never share an aggregate.
         n_blocks: the number of blocks, max(block) + 1 (read from the device when None).
         coarsest: stop once a level has at most this many unknowns.
+        keep: the store whose arrays the maps are (None: new arrays).
     """
     if not (np.isfinite(spacing) and spacing > 0):
         raise ValueError(f"spacing must be a length > 0 m; got {spacing!r}")
@@ -101,7 +148,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     # the temporaries are the step's (warp_lsmps.scratch; a rebuild inside a step allocates only the kept maps)
     box = scratch.upload(np.array([np.inf] * 3 + [-np.inf] * 3), wp.float64, dev)
     launch(km.bounding_box, n, inputs=[x, rows], outputs=[box], device=dev)
-    lo, hi = np.split(box.numpy(), 2)
+    lo, hi = np.split(copies.download(box), 2)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise FloatingPointError("aggregation_maps: non-finite point positions")
     h = AGGREGATE_CELL * spacing
@@ -130,10 +177,11 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
         first = scratch.empty(total, wp.int32, dev)
         wp.utils.array_scan(occupied, first, inclusive=True)
-        nc = int(first[total - 1 : total].numpy()[0])  # the one host sync of the level
+        nc = int(copies.download(first, total - 1, 1)[0])  # the one host sync of the level
         if nc > STALL * n:
             break
-        agg = wp.empty(n, dtype=wp.int32, device=dev)  # (kept by the hierarchy: not scratch)
+        # (kept by the hierarchy: not scratch)
+        agg = keep.array(("agg", len(maps)), n, wp.int32) if keep is not None else wp.empty(n, dtype=wp.int32, device=dev)
         coarse_cell = scratch.empty(nc, wp.vec3i, dev)
         coarse_block = scratch.empty(nc, wp.int32, dev)
         launch(km.assign_aggregates, n, inputs=[key, first, cell, block], outputs=[agg, coarse_cell, coarse_block], device=dev)
@@ -142,19 +190,22 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
     return maps
 
 
-def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int) -> tuple:
+def galerkin_warp(A: wps.BsrMatrix, agg: wp.array, nc: int, *, keep: HierarchyStore | None = None, level: int = 0) -> tuple:
     """(P^T A P as a ``warp.sparse`` matrix, R = P^T as :class:`Members`) for the piecewise-constant
     P of ``agg``: the entries of A summed over pairs of aggregates (``bsr_set_from_triplets`` sums
-    duplicates)."""
+    duplicates). With ``keep``, the matrix and the work arrays are that store's of ``level``."""
     dev = A.device
     nnz = A.nnz_sync()
-    rows = A.uncompress_rows()[:nnz]
-    r_c = wp.empty(nnz, dtype=wp.int32, device=dev)
-    c_c = wp.empty(nnz, dtype=wp.int32, device=dev)
+    new = lambda name: keep.array((name, level), nnz, wp.int32) if keep is not None else wp.empty(nnz, dtype=wp.int32, device=dev)  # noqa: E731
+    rows = A.uncompress_rows(out=new("rows") if keep is not None else None)[:nnz]
+    r_c, c_c = new("coarse_rows"), new("coarse_columns")
     launch(km.coarse_entries, nnz, inputs=[rows, A.columns, agg], outputs=[r_c, c_c], device=dev)
-    Ac = wps.bsr_zeros(nc, nc, wp.float64, device=dev)
-    wps.bsr_set_from_triplets(Ac, r_c, c_c, A.values[:nnz], prune_numerical_zeros=False)
-    return Ac, aggregate_members(agg, nc)
+    if keep is None:
+        Ac, mapping = wps.bsr_zeros(nc, nc, wp.float64, device=dev), None
+    else:
+        Ac, mapping = keep.matrix(level, nc, nnz)
+    wps.bsr_set_from_triplets(Ac, r_c, c_c, A.values[:nnz], prune_numerical_zeros=False, build_mapping=mapping)
+    return Ac, aggregate_members(agg, nc, keep=keep, level=level)
 
 
 class Members:
@@ -165,16 +216,18 @@ class Members:
         self.offsets, self.columns = offsets, columns
 
 
-def aggregate_members(agg: wp.array, nc: int) -> Members:
+def aggregate_members(agg: wp.array, nc: int, *, keep: HierarchyStore | None = None, level: int = 0) -> Members:
     """:class:`Members` of the aggregates ``agg`` (each of the nc ids has a member): a stable radix
-    sort of the ids, so the members come out ascending, as the rows of a sorted CSR P^T."""
+    sort of the ids, so the members come out ascending, as the rows of a sorted CSR P^T. With
+    ``keep``, the arrays are that store's of ``level``."""
     dev, n = agg.device, agg.shape[0]
-    keys = wp.empty(2 * n, dtype=wp.int32, device=dev)  # radix_sort_pairs works in arrays of 2 n
-    members = wp.empty(2 * n, dtype=wp.int32, device=dev)
+    new = lambda name, m: keep.array((name, level), m, wp.int32) if keep is not None else wp.empty(m, dtype=wp.int32, device=dev)  # noqa: E731
+    keys = new("sort_keys", 2 * n)  # radix_sort_pairs works in arrays of 2 n
+    members = new("members", 2 * n)
     wp.copy(keys, agg, count=n)
     launch(km.index_range, n, outputs=[members], device=dev)
     wp.utils.radix_sort_pairs(keys, members, n)
-    offsets = wp.empty(nc + 1, dtype=wp.int32, device=dev)
+    offsets = new("member_offsets", nc + 1)
     launch(km.aggregate_starts, n, inputs=[keys[:n], nc], outputs=[offsets], device=dev)
     return Members(offsets, members[:n])
 
@@ -230,13 +283,15 @@ class _HostLevel:
         return self.rc
 
 
-def _inverse_diagonal(mat, host: bool):
-    """1 / diag(mat), 0 where the diagonal is 0 (numpy for a SciPy matrix, else on the device)."""
+def _inverse_diagonal(mat, host: bool, out: wp.array | None = None):
+    """1 / diag(mat), 0 where the diagonal is 0 (numpy for a SciPy matrix, else on the device,
+    into ``out`` where given)."""
     if host:
         d = mat.diagonal()
         return np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
-    out = wp.empty(mat.nrow, dtype=wp.float64, device=mat.device)
-    launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat)], outputs=[out], device=mat.device)
+    if out is None:
+        out = wp.empty(mat.nrow, dtype=wp.float64, device=mat.device)
+    launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat, out=scratch.empty(mat.nrow, wp.float64, mat.device))], outputs=[out], device=mat.device)
     return out
 
 
@@ -253,9 +308,11 @@ class AggregationAMG:
         n_blocks: their number (read from the device when None).
         galerkin: ``"auto"`` (SciPy for the CPU device, Warp on CUDA), ``"warp"`` or ``"scipy"``
             (CPU only): where the coarse matrices are built and the cycle runs.
+        keep: a :class:`HierarchyStore` on A's device whose arrays this hierarchy fills (those of
+            the store's previous hierarchy, which must not be used again), or None for new arrays.
     """
 
-    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, galerkin: str = "auto", coarsest: int = COARSEST):
+    def __init__(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, *, block: wp.array | None = None, n_blocks: int | None = None, galerkin: str = "auto", coarsest: int = COARSEST, keep: HierarchyStore | None = None):
         if galerkin not in ("auto", "warp", "scipy"):
             raise ValueError(f"galerkin must be 'auto', 'warp' or 'scipy'; got {galerkin!r}")
         if rows.shape[0] != A.nrow or A.nrow != A.ncol:
@@ -264,40 +321,65 @@ class AggregationAMG:
         self.host = galerkin == "scipy" or (galerkin == "auto" and self.device.is_cpu)
         if self.host and self.device.is_cuda:
             raise ValueError("galerkin 'scipy' runs on the CPU device only")
+        if keep is not None and keep.device != self.device:
+            raise ValueError(f"keep must be a HierarchyStore on the matrix's device {self.device}; got one on {keep.device}")
         self.shape = A.shape
         self.layout = 0  #: changes when an array of the Warp cycle changes its address (refresh)
-        maps = aggregation_maps(x, rows, spacing, block=block, n_blocks=n_blocks, coarsest=coarsest)
+        self._keep = keep
+        maps = aggregation_maps(x, rows, spacing, block=block, n_blocks=n_blocks, coarsest=coarsest, keep=keep)
         self.levels = []
         mat = scipy_view(A).copy() if self.host else A
-        for agg, nc in maps:
+        for k, (agg, nc) in enumerate(maps):
             L = _Level()
-            L.A, L.dinv, L.host = mat, _inverse_diagonal(mat, self.host), None
+            L.A, L.dinv, L.host = mat, _inverse_diagonal(mat, self.host, out=self._vector("dinv", k, mat)), None
             if self.host:
                 L.agg = agg.numpy().copy()
                 mat, L.R = galerkin_scipy(mat, L.agg, nc)
             else:
                 L.agg = agg
-                mat, L.R = galerkin_warp(mat, agg, nc)
+                mat, L.R = galerkin_warp(mat, agg, nc, keep=keep, level=k)
             L.dense = None
             self.levels.append(L)
         last = _Level()
         last.A, last.R, last.agg, last.host = mat, None, None, None
         n_last = mat.shape[0]
         if n_last > DENSE_MAX:  # coarsening stalled far above COARSEST: smooth only there
-            last.dense, last.dinv = None, _inverse_diagonal(mat, self.host)
+            last.dense, last.dinv = None, _inverse_diagonal(mat, self.host, out=self._vector("dinv", len(maps), mat))
         else:
-            inv = _dense_inverse(mat if self.host else scipy_view(mat))
-            last.dense = inv if self.host else wp.array(inv, dtype=wp.float64, device=self.device)
+            inv = _dense_inverse(mat if self.host else _host_csr(mat))
+            last.dense = inv if self.host else self._dense(inv)
         self.levels.append(last)
         if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)
+            sells = (lambda k: keep.pool.scope(("sell", k))) if keep is not None else (lambda k: None)  # noqa: E731
             for k, L in enumerate(self.levels):
                 m = L.A.nrow
                 # the sweeps' products; the finest with spare slots for the later matrices of refresh()
-                L.sell = SellMatrix(L.A, headroom=FINE_HEADROOM if k == 0 else 1.0) if L.dense is None else None
-                L.x = wp.zeros(m, dtype=wp.float64, device=self.device)
-                L.t = wp.zeros(m, dtype=wp.float64, device=self.device)
-                L.r = wp.zeros(m, dtype=wp.float64, device=self.device) if k else None
-            self._out = wp.zeros(self.shape[0], dtype=wp.float64, device=self.device)
+                L.sell = SellMatrix(L.A, headroom=FINE_HEADROOM if k == 0 else 1.0, buffers=sells(k)) if L.dense is None else None
+                L.x, L.t = self._zeros(("x", k), m), self._zeros(("t", k), m)
+                L.r = self._zeros(("r", k), m) if k else None
+            self._out = self._zeros(("out",), self.shape[0])
+
+    def _vector(self, name: str, k: int, mat):
+        """The kept inverse-diagonal vector of level k (None: a new one, or the SciPy path's)."""
+        return None if (self.host or self._keep is None) else self._keep.array((name, k), mat.nrow, wp.float64)
+
+    def _zeros(self, key, m: int) -> wp.array:
+        """A zeroed float64 work vector of the Warp cycle (kept under ``key`` where there is a store)."""
+        if self._keep is None:
+            return wp.zeros(m, dtype=wp.float64, device=self.device)
+        a = self._keep.array(key, m, wp.float64)
+        a.zero_()
+        return a
+
+    def _dense(self, inv: np.ndarray) -> wp.array:
+        """The coarsest level's dense inverse on the device (in the store's array where there is one)."""
+        if self._keep is None:
+            return wp.array(inv, dtype=wp.float64, device=self.device)
+        m = inv.shape[0]
+        flat = self._keep.array(("dense",), m * m, wp.float64)
+        dense = wp.array(ptr=flat.ptr, shape=(m, m), dtype=wp.float64, device=self.device)
+        copies.put(flat, inv.ravel())
+        return dense
 
     def refresh(self, A: wps.BsrMatrix) -> bool:
         """Take A, a later matrix of the same system (as many unknowns, the same aggregates),
@@ -320,7 +402,7 @@ class AggregationAMG:
             return True
         if L.dense is not None:  # a single dense level: invert the new matrix
             L.A = A
-            L.dense.assign(wp.array(_dense_inverse(scipy_view(A)), dtype=wp.float64, device=self.device))
+            copies.put(L.dense.flatten(), _dense_inverse(_host_csr(A)).ravel())
             return True
         L.A = A
         L.sell = SellMatrix(A, reuse=L.sell)
@@ -457,6 +539,10 @@ class LaggedHierarchy:
     The aggregates follow the unknowns' indices, so a particle set renumbered at an equal count
     (one particle removed and one added) only costs iterations until that test rebuilds.
 
+    A new hierarchy fills the arrays of the one it replaces (a :class:`HierarchyStore` per
+    device): a rebuild allocates only where a level outgrew them, so a hierarchy handed out by
+    :meth:`get` must not be used after the next :meth:`get` that rebuilds.
+
     ``builds`` counts the set-ups.
     """
 
@@ -470,6 +556,7 @@ class LaggedHierarchy:
         self.age = 0
         self._base = self._last = None
         self.builds = 0
+        self._stores: dict = {}  # device alias -> HierarchyStore
 
     def stale(self, A) -> bool:
         """Whether :meth:`get` would build a new hierarchy for A (none kept, another shape or
@@ -484,7 +571,11 @@ class LaggedHierarchy:
         """The hierarchy for A (arguments as :class:`AggregationAMG`'s): a new one, or the kept
         one refreshed with A."""
         if self.stale(A):
-            self.amg = AggregationAMG(A, x, rows, spacing, **kwargs)
+            keep = self._stores.get(A.device.alias)
+            if keep is None:
+                keep = self._stores[A.device.alias] = HierarchyStore(A.device)
+            self.amg = None  # (its arrays are the store's, which the new one fills)
+            self.amg = AggregationAMG(A, x, rows, spacing, keep=keep, **kwargs)
             self.age, self._base, self._last = 0, None, None
             self.builds += 1
         else:

@@ -11,6 +11,7 @@ import warp as wp
 import warp.sparse as wps
 
 from . import copies, scratch
+from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
@@ -109,7 +110,8 @@ class PressureSystem:
         slots = self.stencil.neighbors.nnz + n  # at least the rows' capacities' sum
         if storage is not None and storage.device == self.device and storage.scalar_type == wp.float64 and storage.block_shape == (1, 1):
             A = storage
-            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)  # its arrays kept where they fit
+            reserve_matrix(A, n, slots)  # its arrays kept, with headroom, where they fit
+            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)
         else:
             A = wps.bsr_zeros(n, n, wp.float64, device=self.device, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)
         # read with the solve's own download (solve); it cannot be set (capacity = neighbours + 1)
@@ -122,7 +124,8 @@ class PressureSystem:
                 outputs=[A.row_counts, A.columns, A.values, self._overflow],
                 device=self.device,
             )
-        A.notify_nnz_changed()
+        # A.nnz is bsr_set_zero's nnz_capacity, an upper bound of the rows' capacities (the compression
+        # takes an upper bound): no nnz_sync here, which was a wait for the device every assembly (issue #6)
         wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
         return A
 

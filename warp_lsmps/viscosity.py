@@ -48,6 +48,7 @@ import warp as wp
 import warp.sparse as wps
 
 from . import copies, scratch
+from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import SolveReport, solve
@@ -474,6 +475,7 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     nnz_capacity = sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz
     if storage is not None:
         A = storage
+        reserve_matrix(A, n, nnz_capacity)  # its arrays kept, with headroom, where they fit
         wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=capacity, nnz_capacity=nnz_capacity)
     else:
         A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=nnz_capacity)
@@ -486,7 +488,8 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
                     known_w[c], ue, e_rhs, e_off, e_col, e_val, A.offsets],
             outputs=[A.row_counts, A.columns, A.values, rhs], device=device,
         )  # fmt: skip
-    A.notify_nnz_changed()
+    # A.nnz is bsr_set_zero's nnz_capacity, an upper bound of the rows' capacities (the compression
+    # takes an upper bound): no nnz_sync here, which was a wait for the device every assembly (issue #6)
     wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
     return A, rhs
 
