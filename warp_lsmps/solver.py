@@ -1722,9 +1722,15 @@ class Simulation:
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
-        if isinstance(T, wp.array):  # only the surface nodes' entries copied back, a row each (no new array; T is a contiguous scratch array)
+        if isinstance(T, wp.array):  # only the surface nodes' entries copied back (no new array; T is a contiguous scratch array)
             T_flat = T.flatten()  # (a view; Warp refuses a non-contiguous T)
-            at_surface = [copies.download(T_flat, c * T.shape[1] + nf, ns) for c in range(m)] if ns else [np.zeros(0)] * m
+            if ns:  # gathered on the device, a row each, then one download (one wait for the device, not m)
+                rows = scratch.empty(m * ns, wp.float64, self.device)
+                for c in range(m):
+                    copies.copy(rows, T_flat, dest_offset=c * ns, src_offset=c * T.shape[1] + nf, count=ns)
+                at_surface = list(copies.download(rows).reshape(m, ns))
+            else:
+                at_surface = [np.zeros(0)] * m
         else:
             at_surface = [t[nf:ne] for t in T]
         surface_full = self._stress_matrices(at_surface, ns)
