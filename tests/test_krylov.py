@@ -337,6 +337,31 @@ def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe):
     assert lagged.builds == 1 and (replay.captures, replay.replays) == (1, 2)
 
 
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
+def test_a_rebuilt_kept_hierarchy_is_captured_at_its_first_solve(ppe):
+    """A LaggedHierarchy's rebuild (here after every refresh, max_age=1) is a new hierarchy that
+    will be refreshed: once the ReplayedSolve has run a solve, its first solve is captured and
+    launched at once (a new system's first solve runs ordinarily and its second captures),
+    bit for bit the ordinary solve, and the BiCGSTAB state, its work vectors, is kept."""
+    sys_, A, S, b, _ = ppe
+    rng = np.random.default_rng(6)
+    lagged, replay = LaggedHierarchy(max_age=1), ReplayedSolve()
+    for k in range(4):
+        M = A if k == 0 else _perturbed(A, S, 1e-3 * k, 20 + k)[0]
+        rhs = b * (1 + 0.01 * rng.standard_normal(A.nrow))
+        amg = lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0)
+        x_fresh, x_replay = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
+        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+        assert kept.converged and kept.iterations == fresh.iterations
+        assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
+        if k == 0:
+            state = replay._state
+        # k = 0 ordinary, 1 captured (the same system again), 2 a rebuild: captured at once, 3 replayed
+        assert (replay.captures, replay.replays) == ((0, 1, 2, 2)[k], (0, 0, 0, 1)[k])
+    assert lagged.builds == 2 and replay._state is state
+
+
 def scipy_view_host(A):
     """A as a SciPy CSR matrix on the host, from any device."""
     import scipy.sparse as sp

@@ -196,7 +196,13 @@ class ReplayedSolve:
     buffers and preconditioner (the first runs as an ordinary solve), and captured again after a
     change of any of them: a matrix that outgrew its buffers (allocated with HEADROOM spare entry
     slots), another hierarchy, or one that changed its arrays (``AggregationAMG.layout``); a
-    system whose preconditioner is new at every solve is never captured. The
+    system whose preconditioner is new at every solve is never captured, and one whose new
+    hierarchy is a kept one (``AggregationAMG.kept``: a :class:`warp_lsmps.multigrid.LaggedHierarchy`'s,
+    to be refreshed for the next solves) is captured at its first solve once this object has run
+    a solve (its kernels loaded). A capture is launched at once (a captured solve is not run).
+    The BiCGSTAB state (its work vectors) is kept while the size, tol and iteration cap are, and
+    takes each new matrix and preconditioner as operators (no allocation when a hierarchy is
+    rebuilt). The
     caller's absolute floor ``atol`` varies from step to step; the captured test has the floor 1
     and the system is scaled by a power of two c (``kernels/krylov.py::replay_scale``), exact in floating
     point (the preconditioners are linear): the iterates are those of the unreplayed solve, and
@@ -209,6 +215,8 @@ class ReplayedSolve:
 
     def __init__(self):
         self._sell = self._own = self._graph = self._key = self._M = self._dinv = self._report = None
+        self._state = self._state_key = self._ops = None
+        self._loaded = False  #: a solve has run: every kernel of the loop is loaded (a capture may come first)
         self._n = -1
         self.captures = 0
         self.replays = 0
@@ -265,22 +273,30 @@ class ReplayedSolve:
         n = A.nrow
         launch(kk.scaled_by_report, n, inputs=[b, R], outputs=[self._b], device=dev)
         launch(kk.scaled_by_report, n, inputs=[x, R], outputs=[self._x], device=dev)
-        if not warm:  # a new state: its first run is an ordinary solve (it loads every kernel it launches)
+        if not warm:  # new operators (a first run is an ordinary solve: it loads every kernel it launches)
             M = preconditioner.operator() if preconditioner is not None else wpl.aslinearoperator(self._dinv)
-            self._state = wpl.BiCGSTAB(self._sell.operator(), self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
+            A_op, key = self._sell.operator(), (n, float(tol), int(maxiter))
+            if self._state is None or self._state_key != key:  # its work vectors: kept while the size is
+                self._state = wpl.BiCGSTAB(A_op, self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
+                self._state_key = key
+            self._ops = (A_op, M)
+        # a system seen twice in a row, or a kept hierarchy's first solve: captured now for this solve
+        # and the next ones (a capture starts from the x of its launch)
+        capture = not warm and (same or (self._loaded and getattr(preconditioner, "kept", False)))
         r = self._r
         total = 0
         for attempt in range(1 + RESTARTS):
+            if self._graph is None and capture:
+                with wp.ScopedCapture(device=dev) as captured:
+                    self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
+                self._graph = captured.graph
+                self.captures += 1
             if self._graph is not None:
                 wp.capture_launch(self._graph)
             else:
-                self._iters = self._state()[0]
+                self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
+                self._loaded = True
             launch(kk.report_iterations, 1, inputs=[self._iters], outputs=[R], device=dev)
-            if self._graph is None and same:  # a system seen twice in a row: captured (not run) for the next solves; it starts from the x of its launch
-                with wp.ScopedCapture(device=dev) as capture:
-                    self._iters = self._state()[0]
-                self._graph = capture.graph
-                self.captures += 1
             self._sell.matvec(self._x, self._b, r, -1.0, 1.0)  # the true residual of the scaled system
             wp.utils.array_inner(r, r, out=R[kk.R_RR : kk.R_RR + 1])
             launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)

@@ -325,6 +325,7 @@ class AggregationAMG:
             raise ValueError(f"keep must be a HierarchyStore on the matrix's device {self.device}; got one on {keep.device}")
         self.shape = A.shape
         self.layout = 0  #: changes when an array of the Warp cycle changes its address (refresh)
+        self.kept = False  #: a LaggedHierarchy's, refreshed for later matrices (ReplayedSolve captures its first solve)
         self._keep = keep
         maps = aggregation_maps(x, rows, spacing, block=block, n_blocks=n_blocks, coarsest=coarsest, keep=keep)
         self.levels = []
@@ -576,6 +577,7 @@ class LaggedHierarchy:
                 keep = self._stores[A.device.alias] = HierarchyStore(A.device)
             self.amg = None  # (its arrays are the store's, which the new one fills)
             self.amg = AggregationAMG(A, x, rows, spacing, keep=keep, **kwargs)
+            self.amg.kept = self.max_age > 0  # refreshed for the next matrices: worth a graph capture at once
             self.age, self._base, self._last = 0, None, None
             self.builds += 1
         else:
