@@ -34,6 +34,13 @@ def update_bounds(
 
 
 @wp.kernel
+def list_size_into_bounds(offsets: wp.array[wp.int32], n: int, bounds: wp.array[wp.float64]):
+    """``bounds[6] = offsets[n]`` (the lists' size, exact in float64): the size and the corners of
+    a build come back in one download (issue #6: one wait for the device a build)."""
+    bounds[6] = wp.float64(offsets[n])
+
+
+@wp.kernel
 def shift_points_by_bounds(
     x: wp.array[wp.vec3d],
     bounds: wp.array[wp.float64],

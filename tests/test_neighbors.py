@@ -121,6 +121,32 @@ def test_a_reused_search_gives_a_fresh_searchs_lists_in_the_same_order():
         _assert_same(got, _reference_lists(pts, pts, re, True))
 
 
+def test_a_build_on_the_previous_grid_downloads_once(monkeypatch):
+    """The list size and the bounds of a build come back in one download (the size in the
+    bounds' seventh slot; issue #6: one wait for the device a build): after the first build (the
+    bounds, then the size), a build of a cloud on the previous grid's dimensions downloads once,
+    and one that outgrew them once more (the recount's size)."""
+    from warp_lsmps import copies
+
+    rng = np.random.default_rng(12)
+    search = NeighborSearch(0.05, 2, device=DEVICE)
+    base = rng.uniform(0.0, 1.0, (800, 2))
+    got = []
+    download = copies.download
+
+    def counted(a, *args, **kwargs):
+        got.append(a.shape)
+        return download(a, *args, **kwargs)
+
+    for scale, downloads in ((1.0, 2), (1.0, 1), (1.7, 2)):  # first, on the same grid, outgrown
+        monkeypatch.setattr(copies, "download", counted)
+        got.clear()
+        nl = search.build(_embed(base * scale))
+        monkeypatch.undo()
+        _assert_same(nl, _reference_lists(base * scale, base * scale, 0.05, True))
+        assert len(got) == downloads, got
+
+
 def test_a_query_build_in_a_later_step_does_not_take_the_earlier_steps_shifted_sources():
     """The query build on the previous build's very sources reuses its shifted sources, which are
     step scratch. A later step that passes the same array object again (a double-buffered state

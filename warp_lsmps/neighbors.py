@@ -106,8 +106,9 @@ class NeighborSearch:
 
     def _device_bounds(self, *point_sets: wp.array) -> wp.array:
         """The corners of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``), reduced on the
-        device into one array: ``[lower corner, upper corner]`` as six float64 [m]."""
-        bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
+        device into one array: ``[lower corner, upper corner]`` as six float64 [m], and a seventh
+        slot for the size of the lists built on them (:meth:`_count`)."""
+        bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3 + [0.0], wp.float64, self.device))
         for points in point_sets:
             launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
         return bounds
@@ -168,7 +169,7 @@ class NeighborSearch:
             _, bounds, s_x, grid, _ = kept
             d_x = scratch.empty(n_q, wp.vec3d, self.device)
             launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
-            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, self._count(grid, s_x, d_x, n_q, exclude_self, offsets))
+            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, self._count(grid, s_x, d_x, n_q, exclude_self, offsets)[0])
         # the bounds stay on the device: the points are shifted by them there, and the grid takes
         # the previous build's dimensions. They are downloaded after the list size, when nothing
         # is queued (one wait for the device a build instead of two); where they ask for other
@@ -188,34 +189,41 @@ class NeighborSearch:
         grid = self._grid_of(guess if guess is not None else dims)
         grid.build(s_x, self.re)
         self._kept = None
-        nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)
+        # the list size and, with a guessed grid, the bounds: one download
+        nnz, corners = self._count(grid, s_x, d_x, n_q, exclude_self, offsets, bounds=bounds if guess is not None else None)
         if guess is not None:
-            dims = self._checked_dims(bounds, n_src)  # nothing queued now: a copy, not a wait
+            dims = self._checked_dims(bounds, n_src, downloaded=corners)
             if dims != guess:  # the cloud outgrew (or shrank from) the previous grid: count again
                 grid = self._grid_of(dims)
                 grid.build(s_x, self.re)
-                nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)
+                nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)[0]
         # holding sources keeps its identity its own; the step's generation keeps a later step's
         # (double-buffered) state array of the same identity from taking this step's scratch
         self._kept = (sources, bounds, s_x, grid, scratch.generation())
         self._build_dims = dims
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 
-    def _checked_dims(self, bounds: wp.array, n_src: int) -> tuple[int, int, int]:
-        """The grid dimensions for the downloaded ``bounds`` of ``n_src`` sources; a ValueError
-        where a coordinate is not finite."""
-        lo, hi = _corners(bounds)
+    def _checked_dims(self, bounds: wp.array, n_src: int, downloaded: np.ndarray | None = None) -> tuple[int, int, int]:
+        """The grid dimensions for the ``bounds`` of ``n_src`` sources (downloaded here, or the
+        host copy ``downloaded`` of them); a ValueError where a coordinate is not finite."""
+        lo, hi = _corners(bounds) if downloaded is None else (downloaded[:3], downloaded[3:6])
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise ValueError("point coordinates must be finite")
         return hash_grid_dims(hi - lo + 2.0 * self.re, self.re, n_src, self.dim)
 
-    def _count(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array) -> int:
-        """The list size of the queries ``d_x`` among the sources ``s_x`` (both shifted) on
-        ``grid``: count -> exclusive scan into ``offsets``, and its one download."""
+    def _count(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, bounds: wp.array | None = None) -> tuple:
+        """(the list size of the queries ``d_x`` among the sources ``s_x`` (both shifted) on
+        ``grid``, and the host copy of ``bounds`` or None): count -> exclusive scan into
+        ``offsets``, and one download (of the size alone, or of ``bounds`` with the size in its
+        seventh slot)."""
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), counts], device=self.device)
         wp.utils.array_scan(counts, offsets, inclusive=False)
-        return int(copies.download(offsets, n_q, 1)[0])
+        if bounds is None:
+            return int(copies.download(offsets, n_q, 1)[0]), None
+        launch(kn.list_size_into_bounds, 1, inputs=[offsets, n_q, bounds], device=self.device)
+        host = copies.download(bounds)
+        return int(host[6]), host
 
     def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int) -> NeighborList:
         """The lists counted by :meth:`_count`."""
@@ -229,7 +237,7 @@ class NeighborSearch:
 def _corners(bounds: wp.array) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) corners of a device bounds array (:meth:`NeighborSearch._device_bounds`)."""
     b = copies.download(bounds)
-    return b[:3], b[3:]
+    return b[:3], b[3:6]
 
 
 def _use_grid(device, method: str) -> bool:

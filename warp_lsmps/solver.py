@@ -1080,8 +1080,8 @@ class Simulation:
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7), max |dr|^2
         # (the reseed's deletion test on this step's lists) and max |div u~|
-        # (Diagnostics.max_divergence), one download
-        summary = scratch.zeros(7, wp.float64, self.device)
+        # (Diagnostics.max_divergence), and the surface nodes' new pressure after them: one download
+        summary = scratch.zeros(7 + ns, wp.float64, self.device)
         if nf:
             launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
             if axi:
@@ -1089,10 +1089,13 @@ class Simulation:
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
             launch(ki.displacement_check, nf, inputs=[dr_w, summary, 4], device=self.device)
-            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[6:]], device=self.device)
-        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = copies.download(summary)
+            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[6:7]], device=self.device)
+        if ns:
+            copies.copy(summary, p_all, dest_offset=7, src_offset=nf, count=ns)
+        host = copies.download(summary)
+        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = host[:7]
         self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
-        p_surface_new = copies.download(p_all, nf, ns) if ns else np.zeros(0)
+        p_surface_new = host[7:]
         if bad_u or bad_w or bad_p or not all_finite(drs):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         umax_new = float(np.sqrt(speed2))
