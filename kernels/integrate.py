@@ -502,20 +502,6 @@ def matrix_entries(a: wp.array[wp.mat33d], entries: wp.array[wp.int32], nf: int,
 
 
 @wp.kernel
-def count_nonfinite_matrices(a: wp.array[wp.mat33d], out: wp.array[wp.int32]):
-    """out[0] += 1 per matrix of a with a non-finite entry."""
-    k = wp.tid()
-    m = a[k]
-    bad = int(0)
-    for i in range(3):
-        for j in range(3):
-            if not wp.isfinite(m[i, j]):
-                bad = 1
-    if bad == 1:
-        wp.atomic_add(out, 0, 1)
-
-
-@wp.kernel
 def pressure_stage(u: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, out: wp.array[wp.float64]):
     """out = u - coef d_c P at the particles: Heun's intermediate stage and the implicit viscous
     solve's incremental form (coef = dt / rho: u^E - dt grad P^k / rho; coef = -dt / rho adds it

@@ -237,6 +237,12 @@ def test_non_finite_stress_is_reported_not_passed_on():
     tau[3, 0, 1] = np.nan
     with pytest.raises(FloatingPointError, match=r"1 of 5 particles \(first index 3\)"):
         MODEL.conformation_min_eigenvalue(mat33(tau))
+    # the device reduction the solver reads with the remapped stress's check: the flag, and the
+    # minimum over the finite particles (tau = 0 there: c = I)
+    m, flag = MODEL.conformation_min_reduce(mat33(tau), wp.zeros(2, dtype=wp.float64, device=DEVICE)).numpy()
+    assert flag == -1.0 and m == pytest.approx(1.0, abs=1e-15)
+    m, flag = MODEL.conformation_min_reduce(mat33(np.zeros((5, 3, 3))), wp.zeros(2, dtype=wp.float64, device=DEVICE)).numpy()
+    assert flag == np.inf and m == pytest.approx(1.0, abs=1e-15)
     L = np.full((2, 3, 3), 1e300)
     with pytest.raises(FloatingPointError, match="Oldroyd-B stress source: 2 particle"):
         source(L, np.full((2, 3, 3), 1e300), "planar")

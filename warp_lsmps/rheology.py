@@ -231,6 +231,18 @@ class OldroydB:
         """The rate of the carried field: :meth:`stress_source`."""
         return self.stress_source(L, x, geometry=geometry, out=out, nonfinite=nonfinite)
 
+    def conformation_min_reduce(self, tau: wp.array, out: wp.array) -> wp.array:
+        """:meth:`conformation_min_eigenvalue` reduced on the device into ``out`` (two float64, filled
+        here): out[0] the minimum over the particles (+inf for none), out[1] +inf where every one
+        is finite, else -1. No download: the caller reads the two numbers with its own (the
+        solver with the remapped stress's check, issue #6)."""
+        self._require_viscoelastic()
+        _require_mat33(tau=tau)
+        out.fill_(np.inf)
+        if len(tau):
+            launch(ks.conformation_min_reduce, len(tau), inputs=[tau, wp.float64(self.lam / self.mu_p)], outputs=[out], device=tau.device)
+        return out
+
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False):
         """Smallest eigenvalue of c = I + (lambda / mu_p) tau over all particles (METHOD.md §6.2).
 
@@ -248,10 +260,7 @@ class OldroydB:
         _require_mat33(tau=tau)
         scale = wp.float64(self.lam / self.mu_p)
         if not per_particle and len(tau):  # reduced on the device: two numbers to the host (issue #6)
-            red = scratch.empty(2, wp.float64, tau.device)
-            red.fill_(np.inf)
-            launch(ks.conformation_min_reduce, len(tau), inputs=[tau, scale], outputs=[red], device=tau.device)
-            m, flag = copies.download(red)
+            m, flag = copies.download(self.conformation_min_reduce(tau, scratch.empty(2, wp.float64, tau.device)))
             if flag == np.inf:
                 return float(m)
         out = wp.empty(len(tau), dtype=wp.float64, device=tau.device)
@@ -427,6 +436,8 @@ class PolymerModel(Protocol):
     def stress_source(self, L: wp.array, tau: wp.array, *, geometry: str, out: wp.array | None = None, nonfinite: wp.array | None = None) -> wp.array: ...
 
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False): ...
+
+    def conformation_min_reduce(self, tau: wp.array, out: wp.array) -> wp.array: ...
 
     def time_step_limit(self, *, rho: float, l0: float) -> float: ...
 

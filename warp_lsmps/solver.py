@@ -1075,7 +1075,7 @@ class Simulation:
                 launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = self._state.spare("p", nf, wp.float64)
-        tau_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else None
+        tau_new, min_eig_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else (None, None)
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7), max |dr|^2
@@ -1110,7 +1110,7 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None
         if self.polymer is not None:
-            min_eig = self.polymer.conformation_min_eigenvalue(tau_new)
+            min_eig = min_eig_new  # of tau_new (_remap_stress: reduced with its check)
             self._state.set_array("tau", tau_new)
         if self.periodic:
             self.x = wrap_periodic(self._h("x") + dr, self.periodic)
@@ -1802,12 +1802,13 @@ class Simulation:
         raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
         return out
 
-    def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> np.ndarray:
-        """tau^{k+1}: the Taylor remap (seed eqs. 11-12) of each component of tau* to r^{k+1},
-        with derivatives from the free stencil at r^k (METHOD.md §3.1 step 7). The physical
-        components need no basis rotation: points move in (r, z) only. With the log-conformation
-        form ``tau_star`` is psi*, remapped the same way (the same parities: psi is an isotropic
-        function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3)."""
+    def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> tuple:
+        """(tau^{k+1}, the smallest eigenvalue of its conformation tensor): the Taylor remap (seed
+        eqs. 11-12) of each component of tau* to r^{k+1}, with derivatives from the free stencil at
+        r^k (METHOD.md §3.1 step 7). The physical components need no basis rotation: points move
+        in (r, z) only. With the log-conformation form ``tau_star`` is psi*, remapped the same way
+        (the same parities: psi is an isotropic function of tau) and turned into tau^{k+1} =
+        (mu_p / lambda)(e^psi - I) (§6.3). A FloatingPointError where tau^{k+1} is not finite."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         m = len(STRESS_COMPONENTS[self.case.geometry])
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry], stacked=True)
@@ -1825,12 +1826,13 @@ class Simulation:
             launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
         if log:  # the remapped psi -> tau (log-conformation), into the state's spare buffer
             tau = self.polymer.from_transported(tau, out=self._state.spare("tau", nf, wp.mat33d))
-        bad = scratch.zeros(1, wp.int32, self.device)
-        if nf:
-            launch(ki.count_nonfinite_matrices, nf, inputs=[tau], outputs=[bad], device=self.device)
-        if int(copies.download(bad)[0]):
+        # the check of the new stress and the smallest conformation eigenvalue (Diagnostics), one download:
+        # the reduction flags a particle whose c = I + (lambda / mu_p) tau has a non-finite eigenvalue,
+        # which a finite tau cannot give
+        m, flag = copies.download(self.polymer.conformation_min_reduce(tau, scratch.empty(2, wp.float64, self.device)))
+        if flag != np.inf:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
-        return tau  # on the device: the next step starts from it
+        return tau, float(m)  # tau on the device: the next step starts from it
 
     def _divergence(self, vel, U, nf, zero, D=None) -> wp.array:
         """div u at the particles (seed eq. 7 source, METHOD.md §2.1), on the device.
