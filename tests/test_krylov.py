@@ -368,3 +368,24 @@ def scipy_view_host(A):
 
     nnz = A.nnz_sync()
     return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: A.nrow + 1]), shape=A.shape)
+
+
+def test_a_replayed_solve_keeps_its_bicgstab_state_for_a_new_hierarchy(ppe):
+    """ReplayedSolve hands its kept BiCGSTAB state (the work vectors) each new matrix and
+    preconditioner as operators (warp.optim's call with substitutes) instead of making a new
+    state for each hierarchy: the solves, ordinary ones here (two hierarchies built afresh, not
+    kept: no capture; on the CPU device too), give bit for bit what a new ReplayedSolve (a new
+    state) gives."""
+    sys_, A, S, b, _ = ppe
+    replay = ReplayedSolve()
+    states = []
+    for k in range(2):
+        M = A if k == 0 else _perturbed(A, S, 1e-3, 31)[0]
+        amg = AggregationAMG(M, sys_.stencil.cloud.x, sys_.row_point, L0, galerkin="warp")
+        x_new, x_kept = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+        new = ReplayedSolve().solve(M, _arr(b), x_new, tol=TOL, atol=1e-14, maxiter=30, preconditioner=amg)
+        kept = replay.solve(M, _arr(b), x_kept, tol=TOL, atol=1e-14, maxiter=30, preconditioner=amg)
+        assert kept.converged and (kept.iterations, kept.residual) == (new.iterations, new.residual)
+        assert np.array_equal(x_kept.numpy(), x_new.numpy())
+        states.append(replay._state)
+    assert states[0] is states[1] and replay.captures == 0

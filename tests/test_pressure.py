@@ -174,3 +174,41 @@ def test_prefix_unknowns_and_device_data_give_the_same_system_and_solution():
         PressureSystem(st, len(pts) + 1)
     with pytest.raises(ValueError, match="dirichlet must be a float64 array of shape"):
         by_count.solve(arr(s), dirichlet=arr(d[:-1]))
+
+
+def test_a_kept_matrix_grows_with_headroom_and_its_refill_allocates_nothing(monkeypatch):
+    """buffers.reserve_matrix (issue #6: no allocation in the step loop): a kept matrix's arrays
+    grow with headroom, so that the refills of the next, slightly larger systems allocate no array
+    (Warp's bsr_set_zero regrows them to the exact size asked: one new array a step while a cloud
+    grows). The CUDA snapshot of the padded offsets that Warp 1.19 keeps for graph replays is
+    grown where Warp reads it (the matrix class refuses attributes it does not declare, so this
+    is set as Warp sets it; checked on any device)."""
+    import warp as wp
+    import warp.sparse as wps
+    from warp._src import types as warp_types
+
+    from warp_lsmps.buffers import reserve_matrix, reserve_offsets_snapshot
+
+    A = wps.bsr_zeros(0, 0, wp.float64, device=DEVICE)
+    A.row_counts = wp.empty(400, dtype=wp.int32, device=DEVICE)  # (Simulation._kept_matrix keeps it)
+    count = [0]
+    init_new = warp_types.array._init_new
+
+    def counted(self, *a, **k):
+        count[0] += 1
+        return init_new(self, *a, **k)
+
+    for k, n in enumerate((200, 210, 240, 320)):  # within 1.25 x of the first, then beyond it
+        reserve_matrix(A, n, 10 * n)
+        monkeypatch.setattr(warp_types.array, "_init_new", counted)
+        count[0] = 0
+        wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=10, nnz_capacity=10 * n)
+        monkeypatch.undo()
+        assert A.nrow == n and A.columns.size >= 10 * n and A.offsets.size >= n + 1
+        if 0 < k < 3:  # (the first refill makes Warp's one-element status array)
+            assert count[0] == 0
+    reserve_offsets_snapshot(A, 500)
+    snap = A._capacity_snapshot_if_any()
+    assert snap is not None and snap.size >= 501 and snap.dtype == wp.int32
+    reserve_offsets_snapshot(A, 400)  # fits: kept
+    assert A._capacity_snapshot_if_any() is snap

@@ -12,8 +12,9 @@ The solver asks for each stencil's key once per step, and no stencil outlives it
 """
 
 import warp as wp
+import warp.sparse as wps
 
-__all__ = ["BufferPool", "constant", "reserve_matrix"]
+__all__ = ["BufferPool", "constant", "reserve_matrix", "reserve_offsets_snapshot"]
 
 _CONSTANTS: dict = {}  # (device, dtype, values) -> a small read-only device array (constant)
 
@@ -99,7 +100,18 @@ def reserve_matrix(A, nrow: int, nnz: int, headroom: float = 1.25) -> None:
         A.columns = wp.empty(int(nnz * headroom) + 1, dtype=A.columns.dtype, device=dev)
     if A.values.size < nnz:
         A.values = wp.empty(int(nnz * headroom) + 1, dtype=A.values.dtype, device=dev)
-    if dev.is_cuda:  # Warp 1.19's snapshot (sparse.BsrMatrix._refresh_capacity_snapshot); absent elsewhere: nothing to do
-        snap = getattr(A, "_offsets_capacity", None)
-        if hasattr(A, "_capacity_snapshot_if_any") and (snap is None or snap.device != dev or snap.size < nrow + 1):
-            type(A).__setattr__(A, "_offsets_capacity", wp.empty(int((nrow + 1) * headroom) + 1, dtype=wp.int32, device=dev))
+    if dev.is_cuda:
+        reserve_offsets_snapshot(A, nrow, headroom)
+
+
+def reserve_offsets_snapshot(A, nrow: int, headroom: float = 1.25) -> None:
+    """Grow, with headroom, the snapshot of the padded offsets that Warp 1.19 keeps on a CUDA
+    matrix for graph replays (``warp.sparse.BsrMatrix._refresh_capacity_snapshot``, which regrows
+    it to exactly nrow + 1 and copies into it); nothing where Warp keeps none. Warp's own
+    attribute, set as Warp sets it (the matrix class refuses attributes it does not declare)."""
+    if not hasattr(A, "_capacity_snapshot_if_any"):
+        return
+    dev = A.offsets.device
+    snap = A._capacity_snapshot_if_any()
+    if snap is None or snap.device != dev or snap.size < nrow + 1:
+        wps.BsrMatrix.__setattr__(A, "_offsets_capacity", wp.empty(int((nrow + 1) * headroom) + 1, dtype=wp.int32, device=dev))
