@@ -107,9 +107,10 @@ def test_a_steady_step_allocates_nothing(monkeypatch, case):
     all. The planar dam break at L/20 (measured: 0 on 9 of 12 steps, 14 on every step at the
     ninth session's start, 72 at the eighth's) and the axisymmetric viscoelastic W-B rod climbing
     (coarse) in the log-conformation form (0 on 11 of 12 steps; psi = log c and its tau allocated
-    3 arrays every step before the tenth session). The others are the steps that rebuild a kept
-    multigrid hierarchy (every few steps: its aggregation maps, 3-18 arrays) or search for
-    interior holes. A step that allocates its temporaries again (a scratch or spare buffer
+    3 arrays every step before the tenth session). The others are the steps that regrow an
+    array (a scratch slot, or a kept multigrid hierarchy's store, first used at a larger size;
+    since the eleventh session a rebuild fills the arrays of the hierarchy it replaces) and the
+    interior-hole search. A step that allocates its temporaries again (a scratch or spare buffer
     bypassed) allocates on every step and fails."""
     from warp._src import types as warp_types
 
@@ -135,9 +136,9 @@ def test_a_steady_step_allocates_nothing(monkeypatch, case):
         count[0] = 0
         sim.step()
         per_step.append(count[0])
-    # a rebuild step's bound: the hierarchy's aggregation maps (CPU, 3-18 arrays); on CUDA also its
-    # Galerkin matrices, SELL-32 copies and work vectors (70-90, measured on an H200)
-    bound = 40 if wp.get_device(DEVICE).is_cpu else 120
+    # a regrowth step's bound: up to 18 arrays measured on the CPU (40 steps at L/20), 33 on CUDA
+    # (an H200, 12 steps; 70-120 before the hierarchies filled their predecessors' arrays)
+    bound = 40 if wp.get_device(DEVICE).is_cpu else 50
     assert sorted(per_step)[len(per_step) // 2] == 0 and max(per_step) <= bound, per_step
 
 

@@ -252,13 +252,14 @@ class _WidenedFit:
         cache = self._pairs
         if id(st) not in cache:
             nl, cloud = st.neighbors, st.cloud
-            off = nl.offsets.numpy()
-            idx = nl.indices.numpy()[: off[-1]]
+            # (copies.download: no new host array on CUDA, where numpy() makes one a call)
+            off = copies.download(nl.offsets)
+            idx = copies.download(nl.indices, 0, int(off[-1]))
             keep = st._role_host[idx] == Role.VALUE
-            src_all = cloud.source_host if cloud.source_host is not None else cloud.source.numpy()
+            src_all = cloud.source_host if cloud.source_host is not None else copies.download(cloud.source)
             r = np.repeat(np.arange(len(off) - 1), np.diff(off))[keep]
             idx = idx[keep]
-            cache[id(st)] = (r, idx, src_all[idx], idx >= cloud.n_real, st.alpha.numpy()[: off[-1]][keep])
+            cache[id(st)] = (r, idx, src_all[idx], idx >= cloud.n_real, copies.download(st.alpha, 0, int(off[-1]))[keep])
         return cache[id(st)]
 
     def _value_matrix(self, parity: float, nf: int, column: int) -> sp.csr_matrix:
@@ -405,9 +406,9 @@ class _WidenedFit:
         near, wide = self._fits_of(f, parity, g)
         out = copies.download(near).reshape(self.n, self.near.vec_type._length_)
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
-            part = out[self.retry] if wide is None else wide.numpy().reshape(self.retry.size, -1)
+            part = out[self.retry] if wide is None else copies.download(wide).reshape(self.retry.size, -1)
             if self.shepard is not None:
-                fv = f.numpy() if isinstance(f, wp.array) else np.asarray(f)
+                fv = copies.download(f) if isinstance(f, wp.array) else np.asarray(f)
                 for row, (idx, w) in zip(self.shepard_rows, self.shepard):
                     part[row] = 0.0
                     part[row, 0] = w @ fv[idx]
