@@ -135,7 +135,7 @@ class HoleSearch:
         """Exclusive scan of the 0/1 ``flags`` (whose last entry is a 0 pad) and the number set."""
         offsets = scratch.empty(flags.shape[0], wp.int32, flags.device)
         wp.utils.array_scan(flags, offsets, inclusive=False)
-        return offsets, int(offsets[-1:].numpy()[0])
+        return offsets, int(copies.download(offsets, offsets.shape[0] - 1, 1)[0])  # (no host array of its own on CUDA)
 
     def _probe_cells(self, cell_grid: wp.HashGrid, x: wp.array, c: float) -> wp.array:
         """The cells (ix, iy) of width ``c`` within one cell of a point, each once."""
