@@ -107,26 +107,3 @@ def test_download_is_numpy_of_the_range_without_a_new_warp_array(monkeypatch):
         copies.download(m, 1, 2)
     with pytest.raises(ValueError, match="contiguous"):
         copies.download(m[:, 1:3])
-
-
-def test_the_upload_arena_never_overwrites_a_staged_upload_before_a_wait():
-    """UploadArena (CUDA uploads staged in pinned memory, issue #6): uploads are taken in order
-    from the front, each holding its bytes until the arena waits for the device and starts
-    again from the front (counted in ``waits``); an upload larger than the arena replaces it
-    with a larger one. Exercised on the CPU device (the same bookkeeping; pinned only on CUDA)."""
-    from warp_lsmps.copies import UploadArena
-
-    arena = UploadArena("cpu", 256)
-    rng = np.random.default_rng(2)
-    staged = []
-    for k in range(3):  # 3 x 10 float64 = 3 x 80 bytes, 64-byte aligned: 0, 128 ... the third wraps
-        v = rng.standard_normal(10)
-        staged.append((v, arena.stage(v, wp.float64, 10)))
-    assert arena.waits == 1 and staged[2][1].ptr == arena.buffer.ptr  # the third starts again from the front
-    assert staged[1][1].ptr == arena.buffer.ptr + 128
-    np.testing.assert_array_equal(staged[1][1].numpy(), staged[1][0])  # the second still holds its bytes
-    np.testing.assert_array_equal(staged[2][1].numpy(), staged[2][0])
-    vecs = rng.standard_normal((20, 3))  # 480 bytes: larger than the arena
-    got = arena.stage(vecs, wp.vec3d, 20)
-    assert arena.bytes.size >= 480 and got.dtype == wp.vec3d and got.shape == (20,)
-    np.testing.assert_array_equal(got.numpy(), vecs)

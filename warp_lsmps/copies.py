@@ -7,11 +7,6 @@ byte copies between host buffers: :func:`copy` and :func:`put` do them with one 
 (~1-3 us) where both sides are contiguous CPU arrays of the same element size, and fall back to
 ``wp.copy`` everywhere else (CUDA, strided arrays, a graph capture). The bytes that land are the
 same either way.
-
-On CUDA an upload is staged in pinned host memory (:class:`UploadArena`, one per device) and
-copied from there: a copy from pageable memory, which ``assign`` of a NumPy array makes, may wait
-for the device's stream to drain first (the CUDA runtime's rule for pageable transfers), and a
-step makes ~40 of them (W-B 6.25e-4).
 """
 
 import ctypes
@@ -21,7 +16,7 @@ import warp as wp
 from warp._src import context as _context
 from warp._src.types import type_size_in_bytes
 
-__all__ = ["copy", "put", "host_dtype", "to_host", "download", "UploadArena"]
+__all__ = ["copy", "put", "host_dtype", "to_host", "download"]
 
 
 def _fast(*arrays) -> bool:
@@ -69,10 +64,6 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
     if _fast(dest):
         ctypes.memmove(dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
         return
-    if dest.device.is_cuda and dest.is_contiguous and not dest.device.is_capturing and _context.runtime._apic_capture is None:
-        src = UploadArena.of(dest.device).stage(host, dest.dtype, n)
-        wp.copy(dest, src, dest_offset=offset, count=n)  # asynchronous: from pinned memory
-        return
     tail = tuple(getattr(dest.dtype, "_shape_", None) or ())  # (k,) for a vector, (r, c) for a matrix
     if offset == 0 and n == dest.size:
         dest.assign(host.reshape(tuple(dest.shape) + tail))
@@ -88,55 +79,6 @@ def to_host(a: wp.array) -> np.ndarray:
         return download(a)
     h = a.numpy()
     return h.copy() if a.device.is_cpu else h
-
-
-class UploadArena:
-    """Pinned host memory that :func:`put` stages uploads in, taken in order from the front; an
-    upload that does not fit behind the last one waits for the device (every copy staged
-    earlier has then landed) and starts again from the front, and one larger than the whole
-    arena replaces it with one twice its size. So the bytes of a pending copy are never
-    overwritten, and a step of a few dozen small uploads waits for none of them.
-
-    Args:
-        device: the device the uploads go to (its copies are the ones waited for).
-        nbytes: the arena's size [bytes].
-    """
-
-    SIZE = 1 << 22  #: bytes of a new arena (4 MiB: ~100 steps of W-B 6.25e-4's uploads)
-    _ARENAS: dict = {}  # device alias -> UploadArena
-
-    def __init__(self, device, nbytes: int = SIZE):
-        self.device = wp.get_device(device)
-        self.buffer = wp.empty(int(nbytes), dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
-        self.bytes = self.buffer.numpy()  # (a view of the pinned memory)
-        self.used = 0
-        self.waits = 0  #: times an upload waited for the device to reuse the front
-
-    @classmethod
-    def of(cls, device) -> "UploadArena":
-        """The arena of ``device`` (made at the first upload)."""
-        device = wp.get_device(device)
-        arena = cls._ARENAS.get(device.alias)
-        if arena is None:
-            arena = cls._ARENAS[device.alias] = cls(device)
-        return arena
-
-    def stage(self, host: np.ndarray, dtype, n: int) -> wp.array:
-        """The contiguous ``host`` values copied into the arena, as a CPU ``wp.array`` of n
-        elements of ``dtype`` over them (to copy from; valid until the arena wraps round)."""
-        nbytes = host.nbytes
-        if nbytes > self.bytes.size:  # larger than the arena: a larger one (the old one's copies first)
-            wp.synchronize_device(self.device)
-            grown = type(self)(self.device, max(2 * nbytes, 2 * self.bytes.size))
-            self.buffer, self.bytes, self.used = grown.buffer, grown.bytes, 0
-        start = (self.used + 63) & ~63
-        if start + nbytes > self.bytes.size:
-            wp.synchronize_device(self.device)
-            self.waits += 1
-            start = 0
-        self.bytes[start : start + nbytes] = host.reshape(-1).view(np.uint8)
-        self.used = start + nbytes
-        return wp.array(ptr=self.buffer.ptr + start, shape=(n,), dtype=dtype, device="cpu", pinned=self.buffer.pinned, copy=False)
 
 
 _STAGING: dict = {}  # (device alias, dtype) -> pinned host wp.array: the downloads' landing place
