@@ -256,7 +256,7 @@ class _WidenedFit:
             off = copies.download(nl.offsets)
             idx = copies.download(nl.indices, 0, int(off[-1]))
             keep = st._role_host[idx] == Role.VALUE
-            src_all = cloud.source_host if cloud.source_host is not None else copies.download(cloud.source)
+            src_all = cloud.source_host if cloud.source_host is not None else copies.to_host(cloud.source)
             r = np.repeat(np.arange(len(off) - 1), np.diff(off))[keep]
             idx = idx[keep]
             cache[id(st)] = (r, idx, src_all[idx], idx >= cloud.n_real, copies.download(st.alpha, 0, int(off[-1]))[keep])
@@ -408,7 +408,7 @@ class _WidenedFit:
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
             part = out[self.retry] if wide is None else copies.download(wide).reshape(self.retry.size, -1)
             if self.shepard is not None:
-                fv = copies.download(f) if isinstance(f, wp.array) else np.asarray(f)
+                fv = copies.to_host(f) if isinstance(f, wp.array) else np.asarray(f)
                 for row, (idx, w) in zip(self.shepard_rows, self.shepard):
                     part[row] = 0.0
                     part[row, 0] = w @ fv[idx]
