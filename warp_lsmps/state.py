@@ -207,11 +207,11 @@ class ParticleState:
         return wp.array(np.ascontiguousarray(h), dtype=wp.float64, device=dev)
 
     def _download(self, name: str) -> np.ndarray:
-        d = self._dev[name]  # (copies.download: no new host array on CUDA, where numpy() makes one)
+        d = self._dev[name]  # (copies.to_host: no new host array on CUDA, where numpy() makes one)
         if name == "x":
-            return copies.download(d)[:, :2].copy()
+            return copies.to_host(d)[:, :2].copy()
         if name == "u":
-            return np.column_stack([copies.download(a) for a in d])
+            return np.column_stack([copies.to_host(a) for a in d])
         if name == "tau":
-            return copies.download(d).reshape(-1, 3, 3)
-        return copies.download(d)
+            return copies.to_host(d).reshape(-1, 3, 3)
+        return copies.to_host(d)
