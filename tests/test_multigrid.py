@@ -144,9 +144,9 @@ def test_viscous_multigrid_keeps_the_components_apart_and_cuts_the_iterations():
     """The coupled in-plane backward-Euler system (1 - nu dt L) [u_a; u_b] = b of the rotating
     cylinder (3200 particles, 6400 unknowns, tangential stress coupling in the surface rows) at
     nu dt = 1000 l0^2 (a polymer melt's Laplacian-dominated regime): multigrid and Jacobi reach the
-    same solution (both to VISCOUS_TOL = 1e-10; the matrix is well conditioned, so 1e-8 of the
-    solution's size bounds their difference), multigrid in at most a quarter of the iterations
-    (measured 10 against 130), and no aggregate mixes the two components."""
+    same solution (both to VISCOUS_TOL = 1e-8; measured 2.8e-7 of the solution's size apart, bound
+    2e-6: the residual tolerance times a condition number of a few tens), multigrid in at most a
+    quarter of the iterations (measured 8 against 110), and no aggregate mixes the two components."""
     from test_viscosity import _frozen_step_operators
     from warp_lsmps.cases import rotating_cylinder
     from warp_lsmps.linear_solvers import solve
@@ -173,7 +173,7 @@ def test_viscous_multigrid_keeps_the_components_apart_and_cuts_the_iterations():
         rep = solve(A, b, x, tol=VISCOUS_TOL, preconditioner=pc)
         assert rep.converged
         out[name] = (x.numpy(), rep.iterations)
-    assert np.max(np.abs(out["amg"][0] - out["jacobi"][0])) <= 1e-8 * np.max(np.abs(out["jacobi"][0]))
+    assert np.max(np.abs(out["amg"][0] - out["jacobi"][0])) <= 2e-6 * np.max(np.abs(out["jacobi"][0]))
     assert 4 * out["amg"][1] <= out["jacobi"][1], (out["amg"][1], out["jacobi"][1])
     assert viscous_multigrid(blocks, A, 10.0 * sim.l0**2) is None  # "auto": Jacobi below nu dt = 100 l0^2
 

@@ -129,8 +129,8 @@ def test_coupled_implicit_solve_imposes_the_tangential_stress_of_its_own_solutio
     component, u*_c - nu dt (A_c u*_c + K_c u_w + N_c d_n u*_c [+ N_phi g_phi(u*)]) = u^E_c with
     d_n u* from ``_tangential_neumann`` applied to u* itself (the data of the solution, not of
     u^E). Checked at nu dt / l0^2 = 10 (stiff, as W-B's 13), where lagged data would differ by
-    O(1): residual measured ~1e-11 of |u^E|; bound 1e-7 (the solve's relative tolerance is 1e-10,
-    times the conditioning of 1 + nu dt L at this nu dt)."""
+    O(1): residual measured <= 1.5e-8 of |u^E|; bound 1e-7 (the solve's relative tolerance
+    VISCOUS_TOL = 1e-8, times the conditioning of 1 + nu dt L at this nu dt)."""
     sim = Simulation(make(), device=DEVICE, surface_tangential_stress=True)
     for _ in range(2):
         sim.step()
@@ -178,7 +178,7 @@ def test_backward_euler_decay_of_the_taylor_green_mode_beyond_the_explicit_bound
     one eigenvalue), so one explicit step of 1e-4 s gives that eigenvalue exactly:
     f = 1 - nu lambda_h dt. Then 10 implicit steps of 4e-3 s (10x the bound, nu lambda_h dt = 0.30)
     must give backward Euler's 1 / (1 + nu lambda_h dt) per step: measured within 2e-9, bound
-    1e-6 (the solve's tolerance is 1e-10; the O(Re = 0.01) convection and its pressure are not
+    1e-6 (the solve's tolerance is 1e-8; the O(Re = 0.01) convection and its pressure are not
     exactly zero); the continuous exp(-nu lambda_h dt) differs by 3.7 %. lambda_h itself lies 5.7 % below 2 k^2 (the p = 2
     LSMPS truncation at k l0 = 0.39)."""
     nu, dt = 1.0, 4.0e-3
@@ -323,8 +323,8 @@ def test_device_and_host_assembly_give_the_same_steps():
     reference (``Simulation._viscous_reference``) must end in the same state. On the CPU with the
     direct solver (the solves add only round-off times the condition number): measured 2e-15
     relative, bound 1e-11. With the iterative solvers (CUDA: Warp BiCGSTAB) both runs agree only
-    to the solves' tolerances (PPE 1e-8, viscous 1e-10): a 1e-15 perturbation of the start moved
-    W-B's velocity by 8e-8 after 4 steps on the CPU; bound 1e-6."""
+    to the solves' tolerances (PPE and viscous 1e-8): with SciPy's BiCGSTAB on the CPU the two
+    runs differ by 3.7e-9 (the swirl) after these two steps; bound 1e-6."""
     direct = DEVICE == "cpu"
     states = []
     for reference in (True, False):
@@ -344,9 +344,9 @@ def test_kept_viscous_correction_cuts_iterations_not_accuracy():
     """The implicit viscous solves start from u^E plus the previous step's correction u* - u^E
     (``Simulation._viscous_start``; issue #6). Given W-B coarse (nu dt / l0^2 = 12.6, ~60 Jacobi
     iterations a step), six steps with it must take fewer viscous iterations than six steps that
-    drop it before every step (measured 264 against 301 over steps 2-6), and end in the same state
-    to the solves' tolerance (both stop at ||r|| <= 1e-10 ||b||; measured 1.2e-9 relative in the
-    swirl, 2e-10 in the velocity; bound 1e-7)."""
+    drop it before every step (measured 201 against 236 over steps 2-6), and end in the same state
+    to the solves' tolerance (both stop at ||r|| <= 1e-8 ||b||; measured 9.5e-8 relative in the
+    swirl, 1.6e-8 in the velocity; bound 1e-6)."""
     runs = []
     for keep in (True, False):
         sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
@@ -362,7 +362,7 @@ def test_kept_viscous_correction_cuts_iterations_not_accuracy():
     assert kept_it < fresh_it
     for key in ("velocity", "swirl", "pressure", "position"):
         x, y = np.asarray(a[key]), np.asarray(b[key])
-        assert np.max(np.abs(x - y)) <= 1e-7 * np.max(np.abs(x)), key
+        assert np.max(np.abs(x - y)) <= 1e-6 * np.max(np.abs(x)), key
 
 
 def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_system(monkeypatch):
@@ -370,9 +370,9 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
     W-B coarse, at 12.6, takes it), each system's hierarchy is built once and then refreshed with
     the step's matrix (``Simulation._viscous_hierarchy``, a LaggedHierarchy; issue #6), and the
     run ends in the state of a Jacobi run to the solves' tolerance: both stop at
-    ||r|| <= 1e-10 ||b|| of a well-conditioned matrix (measured 2e-12 m/s against 0.3 m/s in the
-    velocity after 3 steps; bound 1e-8 relative). The multigrid steps take fewer iterations
-    (measured 15.5 against 53.6 a step)."""
+    ||r|| <= 1e-8 ||b|| of a well-conditioned matrix (measured 7.7e-8 relative in the swirl, 4e-9
+    in the velocity after 4 steps; bound 1e-6). The multigrid steps take fewer iterations
+    (measured 12.5 against 41.3 a step)."""
     import warp_lsmps.viscosity as visc
 
     runs = {}
@@ -392,4 +392,4 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
     assert mg_it < jac_it / 2, (mg_it, jac_it)
     for key in ("velocity", "swirl", "pressure", "position"):
         x, y = np.asarray(a[key]), np.asarray(b[key])
-        assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(x)), key
+        assert np.max(np.abs(x - y)) <= 1e-6 * np.max(np.abs(x)), key

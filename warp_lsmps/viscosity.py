@@ -35,7 +35,7 @@ SciPy products over the slots (:class:`SurfaceSlots` gathered on the device, :cl
 host assembly of the operator over all rows, are the references of the tests. The solve goes through
 :func:`warp_lsmps.linear_solvers.solve` (SciPy BiCGSTAB on the CPU, Warp BiCGSTAB on CUDA), Jacobi
 preconditioned, warm-started (from u^E, or from u^E plus the previous step's correction: the
-solver's ``x0``), relative tolerance 1e-10. The matrix is an M-matrix-like
+solver's ``x0``), relative tolerance VISCOUS_TOL (1e-8). The matrix is an M-matrix-like
 shift of the viscous Laplacian, diagonally dominant for dt nu / l0^2 of order 1, so a few tens of
 iterations suffice.
 """
@@ -64,7 +64,10 @@ __all__ = [
 
 _MODES = {"planar": ki.VISCOUS_PLANAR, "scalar": ki.VISCOUS_SCALAR, "vector": ki.VISCOUS_VECTOR}
 
-VISCOUS_TOL = 1e-10  #: relative residual of the implicit viscous solves
+#: relative residual of the implicit viscous solves, the PPE's (1e-8): 1e-10 until the eleventh
+#: session; on W-B coarse (Omega = 4, 40 steps on the CPU) 48.2 -> 37.2 iterations a step, and the
+#: rod height moved 2e-8 relative, five orders below the discretisation error (docs/performance.md)
+VISCOUS_TOL = 1e-8
 VISCOUS_AMG_MIN_DIFFUSION = 100.0  #: ... and from this nu dt / l0^2 on (W-B coarse, 11.5k particles, CPU: at 12.8 Jacobi 41 ms against 68, at 128 101 ms against 83)
 
 
