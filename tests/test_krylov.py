@@ -316,6 +316,16 @@ def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
     assert replay.captures == 2
 
 
+def _fresh_and_replayed(M, rhs, amg, replay):
+    """(ordinary solve, replayed solve) of M x = rhs from zero with the hierarchy ``amg``, their
+    x checked equal bit for bit."""
+    x_fresh, x_replay = wp.zeros(M.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(M.nrow, dtype=wp.float64, device=DEVICE)
+    fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
+    kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+    assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
+    return fresh, kept
+
+
 @pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
 def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe):
     """The PPE's path: a LaggedHierarchy hands out one hierarchy refreshed with each matrix, and
@@ -327,13 +337,9 @@ def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe):
     for k in range(4):
         M = A if k == 0 else _perturbed(A, S, 1e-3 * k, 10 + k)[0]
         rhs = b * (1 + 0.01 * rng.standard_normal(A.nrow))
-        amg = lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0)
-        x_fresh, x_replay = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
-        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+        fresh, kept = _fresh_and_replayed(M, rhs, lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0), replay)
         lagged.record(kept.iterations)
         assert kept.converged and kept.iterations == fresh.iterations <= 15
-        assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
     assert lagged.builds == 1 and (replay.captures, replay.replays) == (1, 2)
 
 
@@ -349,12 +355,8 @@ def test_a_rebuilt_kept_hierarchy_is_captured_at_its_first_solve(ppe):
     for k in range(4):
         M = A if k == 0 else _perturbed(A, S, 1e-3 * k, 20 + k)[0]
         rhs = b * (1 + 0.01 * rng.standard_normal(A.nrow))
-        amg = lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0)
-        x_fresh, x_replay = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
-        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+        fresh, kept = _fresh_and_replayed(M, rhs, lagged.get(M, sys_.stencil.cloud.x, sys_.row_point, L0), replay)
         assert kept.converged and kept.iterations == fresh.iterations
-        assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
         if k == 0:
             state = replay._state
         # k = 0 ordinary, 1 captured (the same system again), 2 a rebuild: captured at once, 3 replayed

@@ -76,10 +76,14 @@ class DeviceFloor:
 
 
 def scipy_view(A: wps.BsrMatrix) -> sp.csr_matrix:
-    """CSR view of a compact CPU ``warp.sparse`` matrix of 1x1 float64 blocks (zero-copy on the CPU)."""
+    """A compact ``warp.sparse`` matrix of 1x1 float64 blocks as a SciPy CSR matrix: a zero-copy
+    view on the CPU device; on CUDA three downloads through :func:`warp_lsmps.copies.download`
+    (no new host array: ``numpy()`` makes one there)."""
     nnz = A.nnz_sync()
     n = A.nrow
-    return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
+    if A.device.is_cpu:
+        return sp.csr_matrix((A.values.numpy()[:nnz], A.columns.numpy()[:nnz], A.offsets.numpy()[: n + 1]), shape=A.shape)
+    return sp.csr_matrix((copies.download(A.values, 0, nnz), copies.download(A.columns, 0, nnz), copies.download(A.offsets, 0, n + 1)), shape=A.shape)
 
 
 def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:

@@ -80,17 +80,6 @@ def _dense_inverse(S: sp.csr_matrix) -> np.ndarray:
     return np.linalg.pinv(dense)
 
 
-def _host_csr(A: wps.BsrMatrix) -> sp.csr_matrix:
-    """A compact scalar ``warp.sparse`` matrix as a SciPy CSR matrix on the host: a zero-copy view
-    on the CPU device, three downloads through :func:`warp_lsmps.copies.download` on CUDA (no new
-    host array: ``numpy()`` makes one there)."""
-    if A.device.is_cpu:
-        return scipy_view(A)
-    nnz, n = A.nnz_sync(), A.nrow
-    data = (copies.download(A.values, 0, nnz), copies.download(A.columns, 0, nnz), copies.download(A.offsets, 0, n + 1))
-    return sp.csr_matrix(data, shape=A.shape)
-
-
 class HierarchyStore:
     """The arrays and coarse matrices that the successive hierarchies of one
     :class:`LaggedHierarchy` take over from each other (issue #6: no allocation in the step loop):
@@ -332,7 +321,7 @@ class AggregationAMG:
         mat = scipy_view(A).copy() if self.host else A
         for k, (agg, nc) in enumerate(maps):
             L = _Level()
-            L.A, L.dinv, L.host = mat, _inverse_diagonal(mat, self.host, out=self._vector("dinv", k, mat)), None
+            L.A, L.dinv, L.host = mat, _inverse_diagonal(mat, self.host, out=self._kept_dinv(k, mat)), None
             if self.host:
                 L.agg = agg.numpy().copy()
                 mat, L.R = galerkin_scipy(mat, L.agg, nc)
@@ -345,9 +334,9 @@ class AggregationAMG:
         last.A, last.R, last.agg, last.host = mat, None, None, None
         n_last = mat.shape[0]
         if n_last > DENSE_MAX:  # coarsening stalled far above COARSEST: smooth only there
-            last.dense, last.dinv = None, _inverse_diagonal(mat, self.host, out=self._vector("dinv", len(maps), mat))
+            last.dense, last.dinv = None, _inverse_diagonal(mat, self.host, out=self._kept_dinv(len(maps), mat))
         else:
-            inv = _dense_inverse(mat if self.host else _host_csr(mat))
+            inv = _dense_inverse(mat if self.host else scipy_view(mat))
             last.dense = inv if self.host else self._dense(inv)
         self.levels.append(last)
         if not self.host:  # work vectors of the Warp cycle, allocated once (none inside a captured graph)
@@ -360,9 +349,9 @@ class AggregationAMG:
                 L.r = self._zeros(("r", k), m) if k else None
             self._out = self._zeros(("out",), self.shape[0])
 
-    def _vector(self, name: str, k: int, mat):
-        """The kept inverse-diagonal vector of level k (None: a new one, or the SciPy path's)."""
-        return None if (self.host or self._keep is None) else self._keep.array((name, k), mat.nrow, wp.float64)
+    def _kept_dinv(self, k: int, mat):
+        """The store's inverse-diagonal vector of level k (None: a new one, or the SciPy path's)."""
+        return None if (self.host or self._keep is None) else self._keep.array(("dinv", k), mat.nrow, wp.float64)
 
     def _zeros(self, key, m: int) -> wp.array:
         """A zeroed float64 work vector of the Warp cycle (kept under ``key`` where there is a store)."""
@@ -403,11 +392,11 @@ class AggregationAMG:
             return True
         if L.dense is not None:  # a single dense level: invert the new matrix
             L.A = A
-            copies.put(L.dense.flatten(), _dense_inverse(_host_csr(A)).ravel())
+            copies.put(L.dense.flatten(), _dense_inverse(scipy_view(A)).ravel())
             return True
         L.A = A
         L.sell = SellMatrix(A, reuse=L.sell)
-        launch(km.safe_inverse, A.nrow, inputs=[wps.bsr_get_diag(A, out=scratch.empty(A.nrow, wp.float64, self.device))], outputs=[L.dinv], device=self.device)
+        _inverse_diagonal(A, False, out=L.dinv)
         if not L.sell.reused:
             self.layout += 1
         return L.sell.reused
@@ -575,7 +564,6 @@ class LaggedHierarchy:
             keep = self._stores.get(A.device.alias)
             if keep is None:
                 keep = self._stores[A.device.alias] = HierarchyStore(A.device)
-            self.amg = None  # (its arrays are the store's, which the new one fills)
             self.amg = AggregationAMG(A, x, rows, spacing, keep=keep, **kwargs)
             self.amg.kept = self.max_age > 0  # refreshed for the next matrices: worth a graph capture at once
             self.age, self._base, self._last = 0, None, None
