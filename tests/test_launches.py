@@ -95,7 +95,7 @@ def test_a_cpu_replay_runs_on_its_kept_argument_struct():
         expect = np.zeros(8)
         expect[:n] = a * src.numpy()[:n]
         assert np.array_equal(O.numpy(), expect), k
-    recs = [r for key, r in _CACHE.items() if key[0] is _axpy and key[2] is test_a_cpu_replay_runs_on_its_kept_argument_struct.__code__]
+    recs = [r for key, r in _CACHE.items() if key[0] is _axpy and r.code is test_a_cpu_replay_runs_on_its_kept_argument_struct.__code__]
     assert len(recs) == 1 and recs[0].struct is not None
 
 
@@ -150,3 +150,30 @@ def test_a_cpu_replay_timer_sees_every_struct_replay(monkeypatch):
         _run(x, a, 1, out, 6)
         assert np.array_equal(out.numpy(), a * np.arange(6) + 1)
     assert len(calls) == 2
+
+
+def test_a_site_is_keyed_by_its_code_objects_identity_which_its_record_keeps_alive():
+    """Sites are keyed by ``id(code)`` (hashing a code object walks its constants). A function
+    compiled at run time and dropped after its launch must not free its code object while its
+    record exists (a new function's code at the same address would replay the dead site's
+    record): the record holds it, and a second function of the same source at the same lines
+    (an equal code object, not the same one) records a site of its own."""
+    import gc
+    import weakref
+
+    X = wp.array(np.arange(4.0), dtype=wp.float64, device=DEVICE)
+    O = wp.zeros(4, dtype=wp.float64, device=DEVICE)
+    src = "def site(X, O, a):\n    launch(_axpy, 4, inputs=[X, wp.float64(a), 0], outputs=[O], device=DEVICE)\n"
+    made = []
+    for a in (2.0, 3.0):
+        scope = {"launch": launch, "_axpy": _axpy, "wp": wp, "DEVICE": DEVICE}
+        exec(compile(src, "<generated site>", "exec"), scope)
+        made.append(weakref.ref(scope["site"].__code__))
+        before = len(_CACHE)
+        scope["site"](X, O, a)
+        assert len(_CACHE) == before + 1  # its own record, although its code equals the last one's
+        assert np.array_equal(O.numpy(), a * np.arange(4.0))
+        del scope
+        gc.collect()
+    assert all(r() is not None for r in made)  # the records hold the dropped functions' code
+    assert made[0]() == made[1]() and made[0]() is not made[1]()

@@ -159,3 +159,22 @@ def test_requests_of_two_and_three_dimensions_take_views_of_one_buffer():
     with s.step():
         m = scratch.empty((2, 4), wp.mat33d, DEVICE)
         assert m.shape == (2, 4) and m.dtype == wp.mat33d
+
+
+def test_a_slot_keeps_its_requesting_code_alive():
+    """Slots are keyed by ``id(code)`` of the requesting line (hashing a code object walks its
+    constants): a function compiled at run time and dropped after its request keeps its code
+    object alive through its slot, so no later function's code can take its address and be
+    served the dead site's array."""
+    import gc
+    import weakref
+
+    s = StepScratch(DEVICE)
+    scope = {"scratch": scratch, "wp": wp, "DEVICE": DEVICE}
+    exec(compile("def site():\n    return scratch.empty(5, wp.float64, DEVICE)\n", "<generated site>", "exec"), scope)
+    code = weakref.ref(scope["site"].__code__)
+    with s.step():
+        a = scope["site"]()
+    del scope
+    gc.collect()
+    assert code() is not None and s.allocations == 1 and a.shape == (5,)

@@ -36,7 +36,7 @@ from warp._src import context as _context
 
 __all__ = ["launch", "clear", "epoch"]
 
-_CACHE: dict = {}  # (kernel, device, code, line[, k]) -> _Recorded
+_CACHE: dict = {}  # (kernel, device, id(code), line[, k]) -> _Recorded (which holds the code)
 _CALLS: dict = {}  # inside an epoch: (kernel, device, code, line) -> calls so far
 _IN_EPOCH = [False]
 MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to this k; later ones share one
@@ -47,10 +47,11 @@ _ALWAYS = object()  # the signature of an argument that is re-packed on every la
 
 
 class _Recorded:
-    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields")
+    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields", "code")
 
-    def __init__(self, cmd, dim, sigs):
+    def __init__(self, cmd, dim, sigs, code):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
+        self.code = code  #: the call site's code object, held so that its id (in the key) is not reused
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
         self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct); False: none applies
 
@@ -106,7 +107,8 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         raise ValueError("launch: device must be given (a name such as 'cpu' or 'cuda:0', or a wp.Device)")
     args = [*inputs, *outputs]
     frame = sys._getframe(1)
-    key = (kernel, device if type(device) is str else device.alias, frame.f_code, frame.f_lineno)
+    code = frame.f_code  # keyed by id: hashing a code object walks its constants (~4 us for Simulation._step)
+    key = (kernel, device if type(device) is str else device.alias, id(code), frame.f_lineno)
     if _IN_EPOCH[0]:
         k = _CALLS.get(key, 0)
         _CALLS[key] = k + 1
@@ -123,7 +125,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
             cmd.launch()
             return
         cmd.fwd_args = cmd.adj_args = None  # hold no array (the packed pointers are all it needs)
-        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args])
+        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args], code)
         cmd.launch()
         return
     if (dim == 0) if type(dim) is int else (_size(dim) == 0):

@@ -36,10 +36,11 @@ _GENERATION = [0]  # steps begun (any StepScratch): what a step's scratch array 
 
 
 class _Slot:
-    __slots__ = ("backing", "view")
+    __slots__ = ("backing", "view", "code")
 
-    def __init__(self, backing, view):
+    def __init__(self, backing, view, code=None):
         self.backing, self.view = backing, view
+        self.code = code  #: the requesting site's code object, held so that its id (in the key) is not reused
 
 
 _FLOATS = (wp.float64, wp.float32)
@@ -95,8 +96,10 @@ class StepScratch:
             else:
                 _ACTIVE[alias] = outer
 
-    def get(self, site, shape: tuple, dtype) -> wp.array:
-        """The array of this step's next request at ``site`` (contents undefined)."""
+    def get(self, site, shape: tuple, dtype, code=None) -> wp.array:
+        """The array of this step's next request at ``site`` (any hashable; the helpers below pass
+        ``(id(code), line)`` of their caller with ``code``, which the slot holds: hashing a code
+        object walks its constants, ~4 us for ``Simulation._step``) (contents undefined)."""
         k = self._count.get(site, 0)
         self._count[site] = k + 1
         key = (site, k)
@@ -110,7 +113,7 @@ class StepScratch:
         else:  # the backing is 1-D, with headroom (a request of another shape may take it next step)
             backing = wp.empty(int(size * HEADROOM) + 1, dtype=dtype, device=self.device)
             a = backing[:size] if len(shape) == 1 else wp.array(ptr=backing.ptr, shape=shape, dtype=dtype, device=self.device)
-            self._slots[key] = _Slot(backing, a)
+            self._slots[key] = _Slot(backing, a, code)
             self.allocations += 1
         if POISON:
             self._handed.append(a)
@@ -144,7 +147,7 @@ def empty(shape, dtype, device) -> wp.array:
     if scratch is None or not _reusable(dtype):
         return wp.empty(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
-    return scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
+    return scratch.get((id(f.f_code), f.f_lineno), _shape(shape), dtype, f.f_code)
 
 
 def zeros(shape, dtype, device) -> wp.array:
@@ -153,7 +156,7 @@ def zeros(shape, dtype, device) -> wp.array:
     if scratch is None or not _reusable(dtype):
         return wp.zeros(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
-    a = scratch.get((f.f_code, f.f_lineno), _shape(shape), dtype)
+    a = scratch.get((id(f.f_code), f.f_lineno), _shape(shape), dtype, f.f_code)
     a.zero_()
     return a
 
@@ -164,7 +167,7 @@ def clone(a: wp.array) -> wp.array:
     if scratch is None or not _reusable(a.dtype):
         return wp.clone(a)
     f = sys._getframe(1)
-    out = scratch.get((f.f_code, f.f_lineno), tuple(a.shape), a.dtype)
+    out = scratch.get((id(f.f_code), f.f_lineno), tuple(a.shape), a.dtype, f.f_code)
     copies.copy(out, a)
     return out
 
@@ -181,7 +184,7 @@ def upload(values, dtype, device) -> wp.array:
     inner = len(getattr(dtype, "_shape_", None) or ())  # 1 for a vector, 2 for a matrix
     shape = host.shape[: host.ndim - inner]
     f = sys._getframe(1)
-    out = scratch.get((f.f_code, f.f_lineno), shape, dtype)
+    out = scratch.get((id(f.f_code), f.f_lineno), shape, dtype, f.f_code)
     copies.put(out, host)
     return out
 
