@@ -12,7 +12,8 @@ from conftest import DEVICE
 @pytest.mark.parametrize("dtype", [wp.float64, wp.int32, wp.vec3d, wp.mat33d])
 def test_copy_and_put_land_the_bytes_of_wp_copy_and_assign(dtype):
     """Offsets, counts and vector element types: the same array contents as Warp's own calls
-    (on the CPU device the fast path is a memmove; elsewhere they are Warp's calls)."""
+    (on the CPU device the fast path is a memmove; on CUDA, outside a capture, Warp's native copy
+    calls made directly)."""
     rng = np.random.default_rng(0)
     inner = tuple(getattr(dtype, "_shape_", None) or ())  # (3,) for vec3d, (3, 3) for mat33d
     shape = (50, *inner)
@@ -31,6 +32,22 @@ def test_copy_and_put_land_the_bytes_of_wp_copy_and_assign(dtype):
         a[offset : offset + n].assign(vals)
         copies.put(b, vals, offset)
         assert np.array_equal(a.numpy(), b.numpy())
+
+
+def test_a_cuda_copy_inside_a_graph_capture_goes_into_the_graph():
+    """Outside a capture copies.copy makes the native device-to-device call itself; inside one it
+    goes through wp.copy, so the graph holds it: replayed, it copies what the source holds then."""
+    if DEVICE == "cpu":
+        pytest.skip("graph capture is the CUDA path")
+    a = wp.array(np.arange(6.0), dtype=wp.float64, device=DEVICE)
+    b = wp.zeros(6, dtype=wp.float64, device=DEVICE)
+    copies.copy(b, a, dest_offset=1, src_offset=2, count=3)
+    assert np.array_equal(b.numpy(), [0.0, 2.0, 3.0, 4.0, 0.0, 0.0])
+    with wp.ScopedCapture(device=DEVICE) as captured:
+        copies.copy(b, a)
+    a.assign(np.arange(6.0) * 10.0)
+    wp.capture_launch(captured.graph)
+    assert np.array_equal(b.numpy(), np.arange(6.0) * 10.0)
 
 
 def test_copy_and_put_refuse_what_does_not_fit():

@@ -152,6 +152,37 @@ def test_a_cpu_replay_timer_sees_every_struct_replay(monkeypatch):
     assert len(calls) == 2
 
 
+def test_a_cuda_replay_makes_the_native_call_itself_and_a_capture_still_records_it():
+    """On CUDA a replay outside a capture makes Warp's native launch call itself (launches._cuda_direct):
+    the results follow every change of arguments and dimension; the same site launched inside a
+    graph capture goes into the graph (a replay of the graph runs it again, on the arrays as
+    they are then), and after the capture the site replays directly again."""
+    if DEVICE == "cpu":
+        pytest.skip("the native launch call is the CUDA path")
+    X = wp.array(np.arange(8.0), dtype=wp.float64, device=DEVICE)
+    O = wp.zeros(8, dtype=wp.float64, device=DEVICE)
+
+    def site(src, a, n):
+        launch(_axpy, n, inputs=[src, wp.float64(a), 0], outputs=[O], device=DEVICE)
+
+    for a, n in ((2.0, 8), (2.0, 8), (-1.0, 5), (0.5, 8)):
+        O.zero_()
+        site(X, a, n)
+        assert np.array_equal(O.numpy(), np.where(np.arange(8) < n, a * np.arange(8.0), 0.0)), (a, n)
+    recs = [r for key, r in _CACHE.items() if key[0] is _axpy and r.code is site.__code__]
+    assert len(recs) == 1 and recs[0].direct is not None
+    with wp.ScopedCapture(device=DEVICE) as captured:
+        site(X, 3.0, 8)
+    O.zero_()
+    wp.synchronize_device(DEVICE)
+    assert not O.numpy().any()  # captured, not run
+    X.assign(np.arange(8.0) + 1.0)
+    wp.capture_launch(captured.graph)
+    assert np.array_equal(O.numpy(), 3.0 * (np.arange(8.0) + 1.0))
+    site(X, 1.0, 4)
+    assert np.array_equal(O.numpy(), np.concatenate([np.arange(4.0) + 1.0, 3.0 * (np.arange(4.0, 8.0) + 1.0)]))
+
+
 def test_a_site_is_keyed_by_its_code_objects_identity_which_its_record_keeps_alive():
     """Sites are keyed by ``id(code)`` (hashing a code object walks its constants). A function
     compiled at run time and dropped after its launch must not free its code object while its

@@ -4,9 +4,12 @@
 ``array.assign`` of host data first wraps it in an array (~16 us), and a slice to assign into costs
 ~7 us more; a step at 800 particles makes ~70 copies and ~30 uploads. On the CPU device both are
 byte copies between host buffers: :func:`copy` and :func:`put` do them with one ``memmove``
-(~1-3 us) where both sides are contiguous CPU arrays of the same element size, and fall back to
-``wp.copy`` everywhere else (CUDA, strided arrays, a graph capture). The bytes that land are the
-same either way.
+(~1-3 us) where both sides are contiguous CPU arrays of the same element size. On CUDA, outside a graph capture, :func:`copy` between contiguous arrays of one
+device and :func:`put` make Warp's native copy call themselves (``wp_memcpy_d2d`` / ``wp_memcpy_h2d``
+on the device's current stream, what ``wp.copy`` calls after its checks: ~15-25 us of Python
+less a call; a W-B step makes ~50 device copies and ~45 uploads); inside a capture they are
+``wp.copy`` and ``assign``, which the graph records. Everywhere else (strided arrays, copies
+between devices) they fall back to ``wp.copy``. The bytes that land are the same either way.
 """
 
 import ctypes
@@ -26,12 +29,18 @@ def _fast(*arrays) -> bool:
     return all(a.device.is_cpu and a.is_contiguous for a in arrays)
 
 
-def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 0, count: int = 0) -> None:
-    """``wp.copy(dest, src, dest_offset, src_offset, count)`` (count 0: all of src), with the
-    same checks: a RuntimeError for offsets or a count out of range or element sizes that differ."""
-    if not _fast(dest, src):
-        wp.copy(dest, src, dest_offset=dest_offset, src_offset=src_offset, count=count)
-        return
+def _cuda_plain(dest: wp.array, src=None) -> bool:
+    """Whether ``wp.copy`` would make one native copy on dest's CUDA device and its current stream
+    with nothing else to do: contiguous arrays (src on the same device, or None for host data),
+    no graph capture open (nor an APIC recording)."""
+    rt = _context.runtime
+    if rt.captures or rt._apic_capture is not None or not dest.device.is_cuda or not dest.is_contiguous:
+        return False
+    return src is None or (src.device == dest.device and src.is_contiguous)
+
+
+def _checked_bytes(dest: wp.array, src: wp.array, dest_offset: int, src_offset: int, count: int) -> tuple:
+    """(bytes per element, elements) of a copy, with ``wp.copy``'s checks."""
     es = type_size_in_bytes(src.dtype)
     if type_size_in_bytes(dest.dtype) != es:
         raise RuntimeError(f"Incompatible array data types: destination dtype={dest.dtype.__name__}, source dtype={src.dtype.__name__}")
@@ -40,6 +49,25 @@ def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 
         raise RuntimeError(f"copy offsets and count must be non-negative; got {dest_offset}, {src_offset}, {count}")
     if src_offset + count > src.size or dest_offset + count > dest.size:
         raise RuntimeError(f"copy of {count} elements from offset {src_offset} of {src.size} into offset {dest_offset} of {dest.size} is out of range")
+    return es, count
+
+
+def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 0, count: int = 0) -> None:
+    """``wp.copy(dest, src, dest_offset, src_offset, count)`` (count 0: all of src), with the
+    same checks: a RuntimeError for offsets or a count out of range or element sizes that differ.
+    Between contiguous arrays of one CUDA device outside a capture it makes ``wp.copy``'s native
+    call itself (``wp_memcpy_d2d`` on the device's current stream; ~15 us of Python less)."""
+    if _cuda_plain(dest, src):
+        es, count = _checked_bytes(dest, src, dest_offset, src_offset, count)
+        if count:
+            dev = dest.device
+            if not _context.runtime.core.wp_memcpy_d2d(dev.context, dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es, dev._stream.cuda_stream):
+                raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
+        return
+    if not _fast(dest, src):
+        wp.copy(dest, src, dest_offset=dest_offset, src_offset=src_offset, count=count)
+        return
+    es, count = _checked_bytes(dest, src, dest_offset, src_offset, count)
     if count:
         ctypes.memmove(dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es)
 
@@ -63,6 +91,11 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
         return
     if _fast(dest):
         ctypes.memmove(dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
+        return
+    if _cuda_plain(dest):  # wp.copy's native call from the host buffer itself (assign wraps it in an array first)
+        dev = dest.device
+        if not _context.runtime.core.wp_memcpy_h2d(dev.context, dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes, dev._stream.cuda_stream):
+            raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
         return
     tail = tuple(getattr(dest.dtype, "_shape_", None) or ())  # (k,) for a vector, (r, c) for a matrix
     if offset == 0 and n == dest.size:
@@ -107,8 +140,13 @@ def download(a: wp.array, start: int = 0, count: int | None = None) -> np.ndarra
     if buf is None or buf.shape[0] < count:
         buf = _STAGING[key] = wp.empty(max(int(count * 1.5), 64), dtype=a.dtype, device="cpu", pinned=True)
     if count:
-        flat = a.flatten()
-        wp.copy(buf, flat, dest_offset=0, src_offset=start, count=count)
-        wp.synchronize_stream(a.device.stream)
+        dev = a.device
+        if _cuda_plain(a):  # wp.copy's native call itself (and no flattened view of a)
+            es = type_size_in_bytes(a.dtype)
+            if not _context.runtime.core.wp_memcpy_d2h(dev.context, buf.ptr, a.ptr + start * es, count * es, dev._stream.cuda_stream):
+                raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
+        else:
+            wp.copy(buf, a.flatten(), dest_offset=0, src_offset=start, count=count)
+        wp.synchronize_stream(dev.stream)
     h = buf.numpy()[:count].copy()
     return h if a.ndim == 1 else h.reshape(tuple(a.shape) + h.shape[1:])

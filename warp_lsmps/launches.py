@@ -47,13 +47,14 @@ _ALWAYS = object()  # the signature of an argument that is re-packed on every la
 
 
 class _Recorded:
-    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields", "code")
+    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields", "code", "direct")
 
     def __init__(self, cmd, dim, sigs, code):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
         self.code = code  #: the call site's code object, held so that its id (in the key) is not reused
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
         self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct); False: none applies
+        self.direct = _cuda_direct(cmd) if self.cuda else None  #: CUDA: the launch call's fixed arguments (see _cuda_direct)
 
 
 def _cpu_struct(rec: _Recorded):
@@ -74,6 +75,40 @@ def _cpu_struct(rec: _Recorded):
         return None
     rec.fields = fields
     return struct
+
+
+def _cuda_direct(cmd):
+    """The fixed arguments of the native launch call that ``Launch.launch`` makes for a forward
+    CUDA kernel outside a capture (``wp_cuda_launch_kernel(context, entry, threads, max_blocks,
+    block_dim, grid_stride, cluster_dim, shared_bytes, params, stream, None)``), or None where the
+    replay is to go through ``Launch.launch`` (an adjoint; Warp's internals not as expected).
+    ``Launch.launch`` costs ~10 us of Python a replay: device and stream properties, a
+    capture query to the driver, the call's argument conversion; :func:`_launch_direct` makes
+    only the call (the W-B step replays ~430 launches, docs/performance.md)."""
+    try:
+        if cmd.adjoint or not cmd.params_addr:
+            return None
+        context = cmd.device.context
+        cmd.device._stream.cuda_stream  # noqa: B018  (present: the replay reads it)
+        return (context, cmd.hooks.forward, int(cmd.max_blocks), int(cmd.block_dim), int(cmd.grid_stride), int(cmd.cluster_dim), int(cmd.hooks.forward_smem_bytes))
+    except (AttributeError, TypeError):
+        return None
+
+
+def _launch_direct(rec: _Recorded) -> None:
+    """``rec.cmd.launch()`` for a CUDA replay outside any capture (:func:`_cuda_direct`): the same
+    native call with the same arguments, on the device's current stream."""
+    cmd = rec.cmd
+    context, entry, max_blocks, block_dim, grid_stride, cluster_dim, smem = rec.direct
+    if _context.runtime.core.wp_cuda_launch_kernel(context, entry, cmd.bounds.size, max_blocks, block_dim, grid_stride, cluster_dim, smem, cmd.params_addr, cmd.device._stream.cuda_stream, None):
+        _context._raise_cuda_launch_error(cmd.kernel, cmd.device, cmd.hooks, False)
+
+
+def _capturing(device) -> bool:
+    """Whether ``device`` may be capturing a graph: only while Warp has a capture open anywhere
+    (``runtime.captures``, or an APIC recording) is the device asked (a driver query)."""
+    rt = _context.runtime
+    return bool(rt.captures or rt._apic_capture is not None) and device.is_capturing
 
 
 def _signature(v):
@@ -114,7 +149,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
         _CALLS[key] = k + 1
         key = (*key, k if k < MAX_CALLS else MAX_CALLS)
     rec = _CACHE.get(key)
-    if rec is not None and rec.cuda and rec.cmd.device.is_capturing:
+    if rec is not None and rec.cuda and _capturing(rec.cmd.device):
         wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=device)
         return
     if rec is None or len(rec.sigs) != len(args):
@@ -160,6 +195,8 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
             cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
         else:
             CPU_REPLAY_TIMER(cmd.hooks.forward, ctypes.byref(cmd.params[0]), ctypes.byref(struct))
+    elif rec.direct is not None and not (_context.runtime.captures or _context.runtime._apic_capture is not None):
+        _launch_direct(rec)
     else:
         cmd.launch()
 
