@@ -77,7 +77,7 @@ wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
 
 import warp_lsmps.solver as solver_module  # noqa: E402
-from warp_lsmps import launches  # noqa: E402
+from warp_lsmps import copies, launches  # noqa: E402
 from warp_lsmps.cases import dam_break, rod_climbing, rotating_cylinder  # noqa: E402
 from warp_lsmps.phases import PhaseClock  # noqa: E402
 from warp_lsmps.pressure import PressureSystem  # noqa: E402
@@ -105,6 +105,7 @@ class _Counters:
     launch_s, launches, to_device, to_host, device_bytes, host_bytes = 0.0, 0, 0, 0, 0, 0
     sites = None  #: with --sites: {("to_host" | "to_device", call site): count} while counting
     _nested = False  # inside a counted launch (wp.launch with record_cmd replays its Launch)
+    _in_put = False  # inside copies.put (counted there: on CUDA it uploads without a host wp.array)
 
     @classmethod
     def _site(cls, kind: str) -> None:
@@ -141,7 +142,7 @@ class _Counters:
             return counted
 
         def counted_init(self, data=None, *args, **kwargs):
-            if data is not None:
+            if data is not None and not cls._in_put:
                 cls.to_device += 1
                 cls.device_bytes += int(getattr(data, "nbytes", 0))
                 if cls.sites is not None:
@@ -161,7 +162,22 @@ class _Counters:
         context.launch = wp.launch = timed(launch)
         context.Launch.launch = timed(replay)
         launches.CPU_REPLAY_TIMER = timed(lambda entry, *args: entry(*args))
+        launches._launch_direct = timed(launches._launch_direct)  # the CUDA replay's own native call
         types.array.__init__, types.array.numpy = counted_init, counted_numpy
+        put = copies.put
+
+        def counted_put(dest, values, offset=0):  # one upload, however it is made (an assign wraps a host array)
+            cls.to_device += 1
+            cls.device_bytes += int(getattr(values, "nbytes", 0))
+            if cls.sites is not None:
+                cls._site("to_device")
+            cls._in_put = True
+            try:
+                return put(dest, values, offset)
+            finally:
+                cls._in_put = False
+
+        copies.put = counted_put
 
     @classmethod
     def take(cls) -> tuple:
