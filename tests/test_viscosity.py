@@ -393,3 +393,26 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
     for key in ("velocity", "swirl", "pressure", "position"):
         x, y = np.asarray(a[key]), np.asarray(b[key])
         assert np.max(np.abs(x - y)) <= 1e-6 * np.max(np.abs(x)), key
+
+
+def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
+    """On CUDA the coupled in-plane viscous solve's replayed graph runs on a second stream while
+    the host assembles and solves the swirl (Simulation._side_stream); the consumers of u*_a,
+    u*_b wait for it. The run must be the one-stream run: the same kernels on the same inputs.
+    Tolerance: any two CUDA runs of this step may differ in the order of float atomics (round-off
+    ~1e-16 relative a step, carried through solves converged to 1e-8), so 1e-9 relative; a
+    consumer that read u* before the side stream's graph had written it would be off by O(1)."""
+    if DEVICE == "cpu":
+        pytest.skip("the second stream is the CUDA path")
+    runs = []
+    for overlap in (False, True):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
+        sim._overlap = overlap
+        for _ in range(8):
+            sim.step()
+        runs.append((np.array(sim.x), np.array(sim.u), np.array(sim.w), np.array(sim.tau), np.array(sim.xs), sim._replays["coupled"].side_runs))
+    (x0, u0, w0, t0, s0, side0), (x1, u1, w1, t1, s1, side1) = runs
+    assert side0 == 0 and side1 >= 5  # replays from the third solve or so, then every step
+    for a, b in ((x0, x1), (u0, u1), (w0, w1), (t0, t1), (s0, s1)):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))))

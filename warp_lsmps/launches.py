@@ -44,6 +44,7 @@ MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to 
 #: ``entry(*args)`` (benchmarks/step_phases.py counts and times them; they bypass ``Launch.launch``)
 CPU_REPLAY_TIMER = None
 _ALWAYS = object()  # the signature of an argument that is re-packed on every launch
+_ARRAY = wp.array  # (a module global: the replay's loop tests every argument's type against it)
 
 
 class _Recorded:
@@ -172,7 +173,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     struct = rec.struct
     i = 0
     for a in args:
-        if type(a) is wp.array:  # the common case inline: _signature's array branch
+        if type(a) is _ARRAY:  # the common case inline: _signature's array branch
             s = (a.ptr, a.shape, a.strides, a.dtype)
         else:
             s = _signature(a)

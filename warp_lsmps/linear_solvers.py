@@ -25,7 +25,7 @@ from .kernels import multigrid as km
 from .buffers import constant
 from .launches import launch
 
-__all__ = ["SolveReport", "solve", "BACKENDS", "scipy_view", "ReplayedSolve", "DeviceFloor"]
+__all__ = ["SolveReport", "PendingSolve", "solve", "BACKENDS", "scipy_view", "ReplayedSolve", "DeviceFloor"]
 
 BACKENDS = ("auto", "warp", "scipy", "direct")
 KRYLOV = ("warp", "fused")  #: the BiCGSTAB of the "warp" backend
@@ -224,6 +224,7 @@ class ReplayedSolve:
         self._n = -1
         self.captures = 0
         self.replays = 0
+        self.side_runs = 0  #: replayed graphs run on a second stream (start's ``stream``)
 
     def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int, M) -> tuple[bool, bool]:
         """The step's matrix and preconditioner into the kept buffers: (the captured graph still
@@ -263,6 +264,18 @@ class ReplayedSolve:
         ||b||, the floor, the scale c (``kernels/krylov.py::replay_scale``), the iteration count and the true residual stay on the
         device until one download at the end: one host sync a solve (three before, and one more
         for a floor reduced on the device)."""
+        started = self.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
+        return None if started is None else self.finish(started)
+
+    def start(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None, stream: "wp.Stream | None" = None):
+        """The first attempt of :meth:`solve`, enqueued, not waited for: a handle for
+        :meth:`finish`, or None where the system cannot be replayed (as :meth:`solve`). With
+        ``stream`` (a second stream of A's device) a replayed graph and the kernels after it run
+        there, after the device's current stream's work so far (``wp.ScopedStream``), so that
+        the host's next work and its downloads on the current stream need not wait for the
+        Krylov loop (issue #6: one W-B run alone waits ~5 ms a step for its three solves);
+        :meth:`finish` makes the current stream wait for it again. A first run or a capture
+        runs on the current stream."""
         if A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
         dev = A.device
@@ -287,23 +300,45 @@ class ReplayedSolve:
         # a system seen twice in a row, or a kept hierarchy's first solve: captured now for this solve
         # and the next ones (a capture starts from the x of its launch)
         capture = not warm and (same or (self._loaded and getattr(preconditioner, "kept", False)))
-        r = self._r
+        side = stream if (stream is not None and self._graph is not None and not capture) else None
+        if side is not None:
+            with wp.ScopedStream(side):  # (it waits for the current stream's work on entering)
+                self._attempt(x, n, dev, capture)
+            self.side_runs += 1
+        else:
+            self._attempt(x, n, dev, capture)
+        return _Started(x, n, dev, capture, warm, float(tol), side)
+
+    def _attempt(self, x: wp.array, n: int, dev, capture: bool) -> None:
+        """One Krylov run from the scaled iterate, then its report and the unscaled x (enqueued)."""
+        R = self._report
+        if self._graph is None and capture:
+            with wp.ScopedCapture(device=dev) as captured:
+                self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
+            self._graph = captured.graph
+            self.captures += 1
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
+            self._loaded = True
+        launch(kk.report_iterations, 1, inputs=[self._iters], outputs=[R], device=dev)
+        self._sell.matvec(self._x, self._b, self._r, -1.0, 1.0)  # the true residual of the scaled system
+        wp.utils.array_inner(self._r, self._r, out=R[kk.R_RR : kk.R_RR + 1])
+        launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
+
+    def finish(self, started: "_Started") -> SolveReport | None:
+        """The report of a :meth:`start`: the device's current stream first waits for a side
+        stream's work, then one download; restarts from the current iterate (on the current
+        stream) while the true residual is above the goal, at most RESTARTS times."""
+        x, n, dev, capture, tol = started.x, started.n, started.device, started.capture, started.tol
+        if started.side is not None:
+            dev.stream.wait_stream(started.side)
+        R = self._report
         total = 0
         for attempt in range(1 + RESTARTS):
-            if self._graph is None and capture:
-                with wp.ScopedCapture(device=dev) as captured:
-                    self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
-                self._graph = captured.graph
-                self.captures += 1
-            if self._graph is not None:
-                wp.capture_launch(self._graph)
-            else:
-                self._iters = self._state(A=self._ops[0], M=self._ops[1])[0]
-                self._loaded = True
-            launch(kk.report_iterations, 1, inputs=[self._iters], outputs=[R], device=dev)
-            self._sell.matvec(self._x, self._b, r, -1.0, 1.0)  # the true residual of the scaled system
-            wp.utils.array_inner(r, r, out=R[kk.R_RR : kk.R_RR + 1])
-            launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
+            if attempt:
+                self._attempt(x, n, dev, capture)
             h = copies.download(R)  # the solve's one host sync
             bn, c = float(np.sqrt(h[kk.R_BB])), float(h[kk.R_SCALE])
             if not np.isfinite(bn):  # nothing was iterated on (c = 0); x is untouched
@@ -316,9 +351,53 @@ class ReplayedSolve:
             res = rn / bn
             if rn <= goal * 1.01 or not np.isfinite(res):
                 break
-        if warm:
+        if started.warm:
             self.replays += 1
         return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+
+
+class PendingSolve:
+    """A solve of :func:`solve` with ``defer``: :meth:`result` is its :class:`SolveReport` (a
+    replayed solve in flight is finished there; one that turns out not replayable is solved
+    then, from the same x; any other had run already)."""
+
+    __slots__ = ("_replay", "_started", "_fallback", "_report", "_then")
+
+    def __init__(self, replay, started, fallback):
+        self._replay, self._started, self._fallback, self._report, self._then = replay, started, fallback, None, []
+
+    @classmethod
+    def done(cls, report: SolveReport) -> "PendingSolve":
+        p = cls(None, None, None)
+        p._report = report
+        return p
+
+    def then(self, fn) -> "PendingSolve":
+        """Call ``fn(report)`` when the report is known (at once if it is); returns self."""
+        if self._report is not None:
+            fn(self._report)
+        else:
+            self._then.append(fn)
+        return self
+
+    def result(self) -> SolveReport:
+        if self._report is None:
+            report = self._replay.finish(self._started)
+            self._report = report if report is not None else self._fallback()
+            self._replay = self._started = self._fallback = None
+            for fn in self._then:
+                fn(self._report)
+            self._then = []
+        return self._report
+
+
+class _Started:
+    """A :meth:`ReplayedSolve.start` in flight (what :meth:`ReplayedSolve.finish` needs)."""
+
+    __slots__ = ("x", "n", "device", "capture", "warm", "tol", "side")
+
+    def __init__(self, x, n, device, capture, warm, tol, side):
+        self.x, self.n, self.device, self.capture, self.warm, self.tol, self.side = x, n, device, capture, warm, tol, side
 
 
 def _floor_value(atol: "float | DeviceFloor") -> float:
@@ -337,7 +416,7 @@ def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedSolve | None" = None) -> SolveReport:
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedSolve | None" = None, defer: "wp.Stream | None" = None) -> "SolveReport | PendingSolve":
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
@@ -363,9 +442,16 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         replay: a :class:`ReplayedSolve` that keeps this kind of system's buffers and captured
             graph between calls: used by the "warp" backend with Warp's BiCGSTAB on CUDA (Jacobi,
             or a device multigrid hierarchy), ignored elsewhere.
+        defer: a second stream of A's device, or None. Given, the call returns a
+            :class:`PendingSolve` whose ``result()`` is the report: a replayed solve then runs its
+            graph on that stream and is not waited for until then (:meth:`ReplayedSolve.start`);
+            x must not be read, nor b, A or the preconditioner changed, before ``result()``.
+            Every other solve has run when the call returns.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
+    if defer is not None and not (A.device.is_cuda and replay is not None and backend in ("warp", "auto")):
+        return PendingSolve.done(solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=replay))
     if not (tol > 0):
         raise ValueError(f"tol must be > 0; got {tol!r}")
     if isinstance(atol, DeviceFloor):
@@ -390,6 +476,11 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         amg = preconditioner is not None
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
+            if defer is not None:
+                started = replay.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, stream=defer)
+                if started is not None:  # (if it cannot be replayed after all, the ordinary solve from the same x)
+                    return PendingSolve(replay, started, lambda: solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov))
+                return PendingSolve.done(solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov))
             report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
             if report is not None:
                 return report

@@ -602,6 +602,8 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
+        self._side = None  # CUDA: the second stream that the coupled viscous solve's graph runs on (_side_stream)
+        self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
         self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
@@ -948,19 +950,32 @@ class Simulation:
                     copies.copy(u_star[c], u, src_offset=offset, count=nf)
 
             coupled = bool(ns and self.surface_tangential_stress)
+            finish = None
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
                 ue = scratch.empty(2 * nf, wp.float64, self.device)
                 explicit_part(0, ue)
                 explicit_part(1, ue, nf)
-                u_ab, rep_c = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt)
+                # with a swirl to solve besides, on CUDA the coupled solve's Krylov graph runs on a
+                # second stream while the host assembles and solves the swirl's system (its waits
+                # then do not wait for that graph): the swirl reads neither u*_a nor u*_b
+                side = self._side_stream() if (self._overlap and self.device.is_cuda and 2 in comps) else None
+                started = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt, defer=side)
+                finish = started if callable(started) else (lambda: started)  # (the host reference path does not defer)
+            try:
+                for c in comps:
+                    if (coupled and c < 2) or not nf:
+                        continue
+                    u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt)
+                    put_back(c, u_c)
+                    viscous_iterations += rep_c.iterations
+            except BaseException:
+                if finish is not None and self._side is not None:  # the coupled graph may still run: nothing may follow it unordered
+                    self.device.stream.wait_stream(self._side)
+                raise
+            if finish is not None:
+                u_ab, rep_c = finish()
                 put_back(0, u_ab[0])
                 put_back(1, u_ab[1])
-                viscous_iterations += rep_c.iterations
-            for c in comps:
-                if (coupled and c < 2) or not nf:
-                    continue
-                u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt)
-                put_back(c, u_c)
                 viscous_iterations += rep_c.iterations
             for c in range(2):
                 if nwall:
@@ -1292,14 +1307,17 @@ class Simulation:
         P = [combine(Q[k], k) for k in range(2)] if axi else [None, None]
         return M, m0, P, p0
 
-    def _implicit_viscosity_coupled(self, visc, fit, u_explicit: list, known: list, nf: int, ns: int, dt: float):
+    def _implicit_viscosity_coupled(self, visc, fit, u_explicit: list, known: list, nf: int, ns: int, dt: float, defer=None):
         """u*_a, u*_b from one backward-Euler solve of both in-plane components, with the tangential
         stress balance's Neumann data (:meth:`_tangential_neumann`) implicit: they depend on the
         tangential derivatives of both components, so the rows of u_a carry u_b's surface fit and
         the reverse (:meth:`_coupled_rows`, :func:`warp_lsmps.viscosity.solve_viscous_rows`). With
         the data lagged (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a
         fixed boundary flux and brought the rod heights 40-50 % below the theory. Raises
-        FloatingPointError if the solve does not converge."""
+        FloatingPointError if the solve does not converge. ``defer`` (a second stream of the
+        device, u^E on the device): the solve is started, not waited for, and a function is
+        returned that finishes it and returns what the call returns otherwise
+        (:func:`warp_lsmps.linear_solvers.solve`)."""
         device = isinstance(u_explicit, wp.array)  # the stacked (2 nf,) u^E on the device, known as device arrays
         ue = u_explicit if device else np.concatenate(u_explicit)
         atol = self._viscous_atol(ue, known if device else np.concatenate(known))
@@ -1311,9 +1329,19 @@ class Simulation:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"))
-            if device:
-                self._keep_viscous_correction("coupled", ue, u, dt)
+            defer = defer if device else None
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=defer)
+
+            def finished(report):
+                if device:
+                    self._keep_viscous_correction("coupled", ue, u, dt)
+                return self._coupled_result(u, report, nf)
+
+            return (lambda: finished(report.result())) if defer is not None else finished(report)
+        return self._coupled_result(u, report, nf)
+
+    def _coupled_result(self, u, report, nf: int):
+        """([u*_a, u*_b], report) of :meth:`_implicit_viscosity_coupled`, or its FloatingPointError."""
         if not report.converged:
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): coupled implicit viscous solve of the in-plane components did not converge (relative residual {report.residual:.3e}); the state is kept")
         return [u[:nf], u[nf:]], report
@@ -1536,6 +1564,14 @@ class Simulation:
             return DeviceFloor(self._max_abs_device([u_explicit, *known]), slowest, PPE_ROUNDOFF * np.sqrt(max(u_explicit.shape[0], 1)))
         top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
         return PPE_ROUNDOFF * max(top, slowest) * np.sqrt(max(len(u_explicit), 1))
+
+    def _side_stream(self) -> wp.Stream:
+        """The simulation's second CUDA stream (made once): a replayed Krylov graph runs there
+        while the host goes on with work that does not need its result (the predictor's swirl
+        solve beside the coupled one)."""
+        if self._side is None:
+            self._side = wp.Stream(self.device)
+        return self._side
 
     def _replay(self, system) -> ReplayedSolve | None:
         """The kept solve of one system ("pressure", "coupled" or a viscous component c) on CUDA:

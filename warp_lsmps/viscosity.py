@@ -51,7 +51,7 @@ from . import copies, scratch
 from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .launches import launch
-from .linear_solvers import SolveReport, solve
+from .linear_solvers import PendingSolve, SolveReport, solve  # noqa: F401  (PendingSolve: the deferred report's type)
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import Role, TypeAStencil
 from .validation import PRECONDITIONERS
@@ -584,7 +584,7 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None, storage=None) -> tuple[np.ndarray, SolveReport]:
+def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None, storage=None, defer=None) -> "tuple[np.ndarray, SolveReport | PendingSolve]":
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
@@ -595,7 +595,10 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
     the device. ``kept``: the system's :class:`warp_lsmps.multigrid.LaggedHierarchy`
     (:func:`viscous_multigrid`), told the solve's iterations. ``storage``: as
-    :func:`viscous_system`'s (the matrix's arrays)."""
+    :func:`viscous_system`'s (the matrix's arrays). ``defer``: a second stream of the device
+    (:func:`warp_lsmps.linear_solvers.solve`): the report is then a
+    :class:`warp_lsmps.linear_solvers.PendingSolve`, and u* is not to be read before its
+    ``result()``."""
     A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device, storage=storage)
     on_device = isinstance(u_explicit, wp.array)
     if isinstance(x0, wp.array):
@@ -604,7 +607,12 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
         start = u_explicit if x0 is None else x0
         x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner, kept) if backend != "direct" else None
-    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay)
+    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay, defer=defer)
     if kept is not None and amg is not None:
-        kept.record(report.iterations)
+        if defer is not None:
+            report.then(lambda r: kept.record(r.iterations))
+        else:
+            kept.record(report.iterations)
+    if defer is not None:
+        return x, report
     return (x if on_device else x.numpy()), report
