@@ -409,15 +409,36 @@ def planar_divergence(Da: wp.array[vec5], Db: wp.array[vec5], out: wp.array[wp.f
     out[i] = Da[i][0] + Db[i][1]
 
 
+REDUCE_THREADS = 4096  #: threads of a strided reduction (max_abs, neighbors.update_bounds): ~11 values each at 46 000
+
+
 @wp.kernel
-def max_abs(a: wp.array[wp.float64], out: wp.array[wp.float64]):
-    """out[0] = max |a| (out initialised to 0; NaN entries propagate as NaN)."""
+def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
+    """out[0] = max |a[:n]| (out initialised to 0; any NaN entry makes it NaN). Thread i takes
+    a[i], a[i + stride], ... and makes one compare-and-swap loop (launch min(n, stride) threads,
+    e.g. REDUCE_THREADS): a float64 atomic max is such a loop on CUDA, and one a value on a
+    single address took ~70 us at 46 000 values (H100, issue #6); max is exact in any order."""
     i = wp.tid()
-    v = wp.abs(a[i])
-    if wp.isnan(v):
-        out[0] = v
-    else:
-        wp.atomic_max(out, 0, v)
+    m = wp.float64(0.0)
+    nan = bool(False)
+    j = i
+    while j < n:
+        v = wp.abs(a[j])
+        if wp.isnan(v):
+            nan = True
+        elif v > m:
+            m = v
+        j += stride
+    if nan:
+        m = wp.float64(wp.nan)
+    # max with a NaN that stays (an atomic max passes a NaN over: a later thread's value would
+    # replace it): compare-and-swap until out holds a NaN or a value >= m
+    old = out[0]
+    while not wp.isnan(old) and (wp.isnan(m) or m > old):
+        prev = wp.atomic_cas(out, 0, old, m)
+        if prev == old:
+            break
+        old = prev
 
 
 # ---------------------------------------------------------------- the carried state on the device (issue #6)

@@ -16,21 +16,35 @@ wp.set_module_options({"enable_backward": False})
 @wp.kernel
 def update_bounds(
     x: wp.array[wp.vec3d],
+    n: int,
+    stride: int,
     bounds: wp.array[wp.float64],
 ):
-    """Atomic min/max of the positions into ``bounds[0:3]`` (lower) and ``bounds[3:6]`` (upper)
-    (order independent; several point sets may accumulate into one ``bounds``). A NaN coordinate
-    sets its upper bound to +inf: min and max pass NaN over, and the callers' finiteness check of
-    the bounds must see it."""
+    """Atomic min/max of the positions x[:n] into ``bounds[0:3]`` (lower) and ``bounds[3:6]``
+    (upper) (order independent; several point sets may accumulate into one ``bounds``). Thread i
+    takes x[i], x[i + stride], ... and makes six atomics (launch min(n, stride) threads): float64
+    atomics are compare-and-swap loops on CUDA, and six a point on six addresses took ~60 us at
+    46 000 points (H100, issue #6). A NaN coordinate sets its upper bound to +inf: min and max
+    pass NaN over, and the callers' finiteness check of the bounds must see it."""
     i = wp.tid()
-    p = x[i]
+    lo = wp.vec3d(wp.float64(wp.inf), wp.float64(wp.inf), wp.float64(wp.inf))
+    hi = wp.vec3d(wp.float64(-wp.inf), wp.float64(-wp.inf), wp.float64(-wp.inf))
+    j = i
+    while j < n:
+        p = x[j]
+        for c in range(3):
+            v = p[c]
+            if wp.isnan(v):
+                hi[c] = wp.float64(wp.inf)
+            else:
+                lo[c] = wp.min(lo[c], v)
+                hi[c] = wp.max(hi[c], v)
+        j += stride
     for c in range(3):
-        v = p[c]
-        if wp.isnan(v):
-            wp.atomic_max(bounds, 3 + c, wp.float64(wp.inf))
-        else:
-            wp.atomic_min(bounds, c, v)
-            wp.atomic_max(bounds, 3 + c, v)
+        if lo[c] < wp.float64(wp.inf):
+            wp.atomic_min(bounds, c, lo[c])
+        if hi[c] > wp.float64(-wp.inf):
+            wp.atomic_max(bounds, 3 + c, hi[c])
 
 
 @wp.kernel

@@ -265,3 +265,31 @@ def test_close_pairs_from_the_lists_of_earlier_positions_equal_a_fresh_search(de
     assert len(close_pairs_in_lists(short, _embed(x1), r)) < len(tree)
     with pytest.raises(ValueError, match="lists cover"):
         close_pairs_in_lists(nl, _embed(x1[:-1]), r)
+
+
+@pytest.mark.parametrize("n", [1, 7, 4095, 4096, 4097, 9000])
+def test_the_strided_reductions_are_numpys_min_max_and_keep_a_nan(n):
+    """The device bounds (kernels/neighbors.py::update_bounds) and max |a| (kernels/integrate.py::
+    max_abs) reduce REDUCE_THREADS strided slices, one atomic each: exactly numpy's min, max and
+    max |a| (exact in any order) for sizes on both sides of the stride, two point sets accumulating
+    into one bounds; a NaN coordinate makes its upper bound +inf, a NaN value makes max |a| NaN
+    wherever it lies (an atomic max let a later thread's value replace it)."""
+    from warp_lsmps.kernels import integrate as ki
+    from warp_lsmps.launches import launch
+
+    rng = np.random.default_rng(n)
+    p, q = rng.normal(size=(n, 3)) * 5.0, rng.normal(size=(3, 3)) + 40.0
+    search = NeighborSearch(1.0, 3, device=DEVICE)
+    b = search._device_bounds(*(wp.array(v, dtype=wp.vec3d, device=DEVICE) for v in (p, q))).numpy()
+    both = np.vstack([p, q])
+    assert np.array_equal(b[:3], both.min(axis=0)) and np.array_equal(b[3:6], both.max(axis=0))
+    p[n // 2, 1] = np.nan
+    b = search._device_bounds(wp.array(p, dtype=wp.vec3d, device=DEVICE)).numpy()
+    assert b[4] == np.inf and b[3] == np.nanmax(p[:, 0]) and (n == 1 or b[1] == np.nanmin(p[:, 1]))  # (n = 1: no finite y)
+    a = rng.normal(size=n)
+    for vals in (a, np.where(np.arange(n) == n // 3, np.nan, a)):  # (a NaN before later finite values: an atomic max lost it)
+        out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
+        A = wp.array(vals, dtype=wp.float64, device=DEVICE)
+        launch(ki.max_abs, min(n, ki.REDUCE_THREADS), inputs=[A, n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
+        got = out.numpy()[0]
+        assert (np.isnan(got) if np.isnan(vals).any() else got == np.max(np.abs(vals)))

@@ -19,6 +19,7 @@ from . import copies, scratch
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
+from .kernels.integrate import REDUCE_THREADS
 from .launches import launch
 
 __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "empty_discs", "grid_queries"]
@@ -110,7 +111,8 @@ class NeighborSearch:
         slot for the size of the lists built on them (:meth:`_count`)."""
         bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3 + [0.0], wp.float64, self.device))
         for points in point_sets:
-            launch(kn.update_bounds, points.shape[0], inputs=[points, bounds], device=self.device)
+            n = points.shape[0]
+            launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, bounds], device=self.device)
         return bounds
 
     def _grid_of(self, dims: tuple[int, int, int]) -> wp.HashGrid:

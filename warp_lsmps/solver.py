@@ -1105,7 +1105,7 @@ class Simulation:
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
             launch(ki.displacement_check, nf, inputs=[dr_w, summary, 4], device=self.device)
-            launch(ki.max_abs, nf, inputs=[div], outputs=[summary[6:7]], device=self.device)
+            launch(ki.max_abs, min(nf, ki.REDUCE_THREADS), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
         if ns:
             copies.copy(summary, p_all, dest_offset=7, src_offset=nf, count=ns)
         host = copies.download(summary)
@@ -1907,7 +1907,7 @@ class Simulation:
         for b, m in arrays:
             m = b.shape[0] if m is None else int(m)
             if m > 0:
-                launch(ki.max_abs, m, inputs=[b], outputs=[out], device=self.device)
+                launch(ki.max_abs, min(m, ki.REDUCE_THREADS), inputs=[b, m, ki.REDUCE_THREADS], outputs=[out], device=self.device)
         return out
 
     def _reduced(self, u: wp.array) -> wp.array:
