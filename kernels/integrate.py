@@ -445,15 +445,24 @@ def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float
 
 
 @wp.kernel
-def plane_speed_check(a: wp.array[wp.float64], b: wp.array[wp.float64], out: wp.array[wp.float64]):
-    """out[0] = max (a^2 + b^2) over the finite entries (max |u_plane|^2, in numpy's order of
-    operations: the same number), out[1] += 1 per point whose a or b is not finite."""
+def plane_speed_check(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
+    """out[0] = max (a^2 + b^2) over the finite entries of the first n (max |u_plane|^2, in
+    numpy's order of operations: the same number), out[1] += 1 per point whose a or b is not
+    finite. Strided as :func:`max_abs` (launch min(n, stride) threads): one atomic a thread."""
     i = wp.tid()
-    s = a[i] * a[i] + b[i] * b[i]
-    if wp.isfinite(a[i]) and wp.isfinite(b[i]):
-        wp.atomic_max(out, 0, s)
-    else:
-        wp.atomic_add(out, 1, wp.float64(1.0))
+    m = wp.float64(0.0)
+    bad = wp.float64(0.0)
+    j = i
+    while j < n:
+        s = a[j] * a[j] + b[j] * b[j]
+        if wp.isfinite(a[j]) and wp.isfinite(b[j]):
+            m = wp.max(m, s)
+        else:
+            bad += wp.float64(1.0)
+        j += stride
+    wp.atomic_max(out, 0, m)
+    if bad > wp.float64(0.0):
+        wp.atomic_add(out, 1, bad)
 
 
 @wp.kernel
@@ -465,15 +474,23 @@ def count_nonfinite(a: wp.array[wp.float64], out: wp.array[wp.float64], slot: in
 
 
 @wp.kernel
-def displacement_check(a: wp.array[wp.vec3d], out: wp.array[wp.float64], slot: int):
-    """out[slot] += 1 per point of a with a non-finite coordinate; out[slot + 1] = max |a|^2
-    over the others (the largest displacement, squared)."""
+def displacement_check(a: wp.array[wp.vec3d], n: int, stride: int, out: wp.array[wp.float64], slot: int):
+    """out[slot] += 1 per point of a[:n] with a non-finite coordinate; out[slot + 1] = max |a|^2
+    over the others (the largest displacement, squared). Strided as :func:`max_abs`."""
     i = wp.tid()
-    p = a[i]
-    if wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2]):
-        wp.atomic_max(out, slot + 1, wp.dot(p, p))
-    else:
-        wp.atomic_add(out, slot, wp.float64(1.0))
+    m = wp.float64(0.0)
+    bad = wp.float64(0.0)
+    j = i
+    while j < n:
+        p = a[j]
+        if wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2]):
+            m = wp.max(m, wp.dot(p, p))
+        else:
+            bad += wp.float64(1.0)
+        j += stride
+    wp.atomic_max(out, slot + 1, m)
+    if bad > wp.float64(0.0):
+        wp.atomic_add(out, slot, bad)
 
 
 @wp.kernel

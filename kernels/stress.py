@@ -417,15 +417,29 @@ def conformation_min_eigenvalue(
 def conformation_min_reduce(
     tau: wp.array[wp.mat33d],
     lam_over_mu_p: wp.float64,
+    n: int,
+    stride: int,
     out: wp.array[wp.float64],
 ):
-    """``conformation_min_eigenvalue`` reduced on the device: out[0] = min over the particles
-    (from +inf), out[1] = -1 if any is not finite (from +inf). A minimum is the same whatever the
-    order of the atomics."""
-    e = conformation_min(tau[wp.tid()], lam_over_mu_p)
-    if wp.isfinite(e):
-        wp.atomic_min(out, 0, e)
-    else:
+    """``conformation_min_eigenvalue`` reduced on the device: out[0] = min over the first n
+    particles (from +inf), out[1] = -1 if any is not finite (from +inf). A minimum is the same
+    whatever the order of the atomics. Thread i takes tau[i], tau[i + stride], ... (launch
+    min(n, stride) threads): one atomic a thread, not one a particle (float64 atomics are
+    compare-and-swap loops on CUDA)."""
+    i = wp.tid()
+    m = wp.float64(wp.inf)
+    bad = bool(False)
+    j = i
+    while j < n:
+        e = conformation_min(tau[j], lam_over_mu_p)
+        if wp.isfinite(e):
+            m = wp.min(m, e)
+        else:
+            bad = True
+        j += stride
+    if m < wp.float64(wp.inf):
+        wp.atomic_min(out, 0, m)
+    if bad:
         wp.atomic_min(out, 1, wp.float64(-1.0))
 
 

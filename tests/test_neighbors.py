@@ -293,3 +293,29 @@ def test_the_strided_reductions_are_numpys_min_max_and_keep_a_nan(n):
         launch(ki.max_abs, min(n, ki.REDUCE_THREADS), inputs=[A, n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
         got = out.numpy()[0]
         assert (np.isnan(got) if np.isnan(vals).any() else got == np.max(np.abs(vals)))
+
+
+@pytest.mark.parametrize("n", [3, 4096, 5000])
+def test_the_strided_step_checks_count_and_reduce_as_numpy(n):
+    """plane_speed_check and displacement_check (kernels/integrate.py), strided like max_abs:
+    max |u|^2 and max |dr|^2 over the finite points as numpy, and the non-finite points
+    counted (exact integers in float64), for sizes on both sides of the stride."""
+    from warp_lsmps.kernels import integrate as ki
+    from warp_lsmps.launches import launch
+
+    rng = np.random.default_rng(n)
+    a, b = rng.normal(size=n), rng.normal(size=n)
+    a[n // 2] = np.inf
+    b[-1] = np.nan
+    dr = rng.normal(size=(n, 3))
+    dr[0, 2] = np.nan
+    out = wp.zeros(7, dtype=wp.float64, device=DEVICE)
+    m = min(n, ki.REDUCE_THREADS)
+    launch(ki.plane_speed_check, m, inputs=[wp.array(a, dtype=wp.float64, device=DEVICE), wp.array(b, dtype=wp.float64, device=DEVICE), n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
+    launch(ki.displacement_check, m, inputs=[wp.array(dr, dtype=wp.vec3d, device=DEVICE), n, ki.REDUCE_THREADS, out, 4], device=DEVICE)
+    h = out.numpy()
+    ok = np.isfinite(a) & np.isfinite(b)
+    fin = np.isfinite(dr).all(axis=1)
+    # the maxima to an ulp or two (CUDA may fuse a * a + b * b into one fma), the counts exactly
+    assert np.isclose(h[0], np.max(a[ok] * a[ok] + b[ok] * b[ok]), rtol=1e-15, atol=0) and h[1] == np.count_nonzero(~ok)
+    assert h[4] == np.count_nonzero(~fin) and np.isclose(h[5], np.max(np.einsum("ij,ij->i", dr[fin], dr[fin])), rtol=1e-15, atol=0)

@@ -29,6 +29,7 @@ import warp as wp
 
 from . import copies, scratch
 from .kernels import stress as ks
+from .kernels.integrate import REDUCE_THREADS
 from .launches import launch
 
 __all__ = [
@@ -240,7 +241,8 @@ class OldroydB:
         _require_mat33(tau=tau)
         out.fill_(np.inf)
         if len(tau):
-            launch(ks.conformation_min_reduce, len(tau), inputs=[tau, wp.float64(self.lam / self.mu_p)], outputs=[out], device=tau.device)
+            n = len(tau)
+            launch(ks.conformation_min_reduce, min(n, REDUCE_THREADS), inputs=[tau, wp.float64(self.lam / self.mu_p), n, REDUCE_THREADS], outputs=[out], device=tau.device)
         return out
 
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False):

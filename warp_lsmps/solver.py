@@ -1099,12 +1099,12 @@ class Simulation:
         # (Diagnostics.max_divergence), and the surface nodes' new pressure after them: one download
         summary = scratch.zeros(7 + ns, wp.float64, self.device)
         if nf:
-            launch(ki.plane_speed_check, nf, inputs=[new[0], new[1]], outputs=[summary], device=self.device)
+            launch(ki.plane_speed_check, min(nf, ki.REDUCE_THREADS), inputs=[new[0], new[1], nf, ki.REDUCE_THREADS], outputs=[summary], device=self.device)
             if axi:
                 launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
-            launch(ki.displacement_check, nf, inputs=[dr_w, summary, 4], device=self.device)
+            launch(ki.displacement_check, min(nf, ki.REDUCE_THREADS), inputs=[dr_w, nf, ki.REDUCE_THREADS, summary, 4], device=self.device)
             launch(ki.max_abs, min(nf, ki.REDUCE_THREADS), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
         if ns:
             copies.copy(summary, p_all, dest_offset=7, src_offset=nf, count=ns)
