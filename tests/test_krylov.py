@@ -391,3 +391,20 @@ def test_a_replayed_solve_keeps_its_bicgstab_state_for_a_new_hierarchy(ppe):
         assert np.array_equal(x_kept.numpy(), x_new.numpy())
         states.append(replay._state)
     assert states[0] is states[1] and replay.captures == 0
+
+
+def test_a_deferred_solve_that_runs_at_once_is_the_plain_solve(ppe):
+    """``solve(defer=...)`` where no replayed graph starts (the CPU device; on CUDA, a solve with no
+    ReplayedSolve): a PendingSolve whose report and x are those of the plain solve, bit for bit,
+    and whose ``then`` callbacks see that report."""
+    from warp_lsmps.linear_solvers import PendingSolve
+
+    _, A, S, b, _ = ppe
+    plain, deferred = (wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE) for _ in range(2))
+    want = solve(A, _arr(b), plain, tol=TOL)
+    side = wp.Stream(DEVICE) if wp.get_device(DEVICE).is_cuda else object()  # (the CPU path never uses it)
+    got = solve(A, _arr(b), deferred, tol=TOL, defer=side)
+    seen = []
+    assert isinstance(got, PendingSolve) and got.then(seen.append) is got
+    assert got.result() == want and seen == [want]
+    assert np.array_equal(deferred.numpy(), plain.numpy())

@@ -19,6 +19,8 @@ import warp as wp
 from warp._src import context as _context
 from warp._src.types import type_size_in_bytes
 
+from .launches import capture_open
+
 __all__ = ["copy", "put", "host_dtype", "to_host", "download"]
 
 
@@ -33,10 +35,17 @@ def _cuda_plain(dest: wp.array, src=None) -> bool:
     """Whether ``wp.copy`` would make one native copy on dest's CUDA device and its current stream
     with nothing else to do: contiguous arrays (src on the same device, or None for host data),
     no graph capture open (nor an APIC recording)."""
-    rt = _context.runtime
-    if rt.captures or rt._apic_capture is not None or not dest.device.is_cuda or not dest.is_contiguous:
+    if capture_open() or not dest.device.is_cuda or not dest.is_contiguous:
         return False
     return src is None or (src.device == dest.device and src.is_contiguous)
+
+
+def _native_copy(name: str, device, dst_ptr: int, src_ptr: int, nbytes: int) -> None:
+    """Warp's native copy ``name`` (``wp_memcpy_d2d``, ``_h2d``, ``_d2h``) on ``device``'s current
+    stream, as ``wp.copy`` calls it (:func:`_cuda_plain`); a RuntimeError where it fails."""
+    rt = _context.runtime
+    if not getattr(rt.core, name)(device.context, dst_ptr, src_ptr, nbytes, device._stream.cuda_stream):
+        raise RuntimeError(f"Warp copy error: {rt.get_error_string()}")
 
 
 def _checked_bytes(dest: wp.array, src: wp.array, dest_offset: int, src_offset: int, count: int) -> tuple:
@@ -60,9 +69,7 @@ def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 
     if _cuda_plain(dest, src):
         es, count = _checked_bytes(dest, src, dest_offset, src_offset, count)
         if count:
-            dev = dest.device
-            if not _context.runtime.core.wp_memcpy_d2d(dev.context, dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es, dev._stream.cuda_stream):
-                raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
+            _native_copy("wp_memcpy_d2d", dest.device, dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es)
         return
     if not _fast(dest, src):
         wp.copy(dest, src, dest_offset=dest_offset, src_offset=src_offset, count=count)
@@ -93,9 +100,7 @@ def put(dest: wp.array, values, offset: int = 0) -> None:
         ctypes.memmove(dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
         return
     if _cuda_plain(dest):  # wp.copy's native call from the host buffer itself (assign wraps it in an array first)
-        dev = dest.device
-        if not _context.runtime.core.wp_memcpy_h2d(dev.context, dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes, dev._stream.cuda_stream):
-            raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
+        _native_copy("wp_memcpy_h2d", dest.device, dest.ptr + offset * type_size_in_bytes(dest.dtype), host.ctypes.data, host.nbytes)
         return
     tail = tuple(getattr(dest.dtype, "_shape_", None) or ())  # (k,) for a vector, (r, c) for a matrix
     if offset == 0 and n == dest.size:
@@ -140,13 +145,11 @@ def download(a: wp.array, start: int = 0, count: int | None = None) -> np.ndarra
     if buf is None or buf.shape[0] < count:
         buf = _STAGING[key] = wp.empty(max(int(count * 1.5), 64), dtype=a.dtype, device="cpu", pinned=True)
     if count:
-        dev = a.device
         if _cuda_plain(a):  # wp.copy's native call itself (and no flattened view of a)
             es = type_size_in_bytes(a.dtype)
-            if not _context.runtime.core.wp_memcpy_d2h(dev.context, buf.ptr, a.ptr + start * es, count * es, dev._stream.cuda_stream):
-                raise RuntimeError(f"Warp copy error: {_context.runtime.get_error_string()}")
+            _native_copy("wp_memcpy_d2h", a.device, buf.ptr, a.ptr + start * es, count * es)
         else:
             wp.copy(buf, a.flatten(), dest_offset=0, src_offset=start, count=count)
-        wp.synchronize_stream(dev.stream)
+        wp.synchronize_stream(a.device.stream)
     h = buf.numpy()[:count].copy()
     return h if a.ndim == 1 else h.reshape(tuple(a.shape) + h.shape[1:])

@@ -34,7 +34,7 @@ import sys
 import warp as wp
 from warp._src import context as _context
 
-__all__ = ["launch", "clear", "epoch"]
+__all__ = ["launch", "clear", "epoch", "capture_open"]
 
 _CACHE: dict = {}  # (kernel, device, id(code), line[, k]) -> _Recorded (which holds the code)
 _CALLS: dict = {}  # inside an epoch: (kernel, device, code, line) -> calls so far
@@ -105,11 +105,17 @@ def _launch_direct(rec: _Recorded) -> None:
         _context._raise_cuda_launch_error(cmd.kernel, cmd.device, cmd.hooks, False)
 
 
-def _capturing(device) -> bool:
-    """Whether ``device`` may be capturing a graph: only while Warp has a capture open anywhere
-    (``runtime.captures``, or an APIC recording) is the device asked (a driver query)."""
+def capture_open() -> bool:
+    """Whether Warp has a graph capture open on any device (``runtime.captures``) or an APIC
+    recording: while none is, a launch or copy may make Warp's native call itself."""
     rt = _context.runtime
-    return bool(rt.captures or rt._apic_capture is not None) and device.is_capturing
+    return bool(rt.captures) or rt._apic_capture is not None
+
+
+def _capturing(device) -> bool:
+    """Whether ``device`` may be capturing a graph: asked (a driver query) only while
+    :func:`capture_open`."""
+    return capture_open() and device.is_capturing
 
 
 def _signature(v):
@@ -196,7 +202,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
             cmd.hooks.forward(ctypes.byref(cmd.params[0]), ctypes.byref(struct))
         else:
             CPU_REPLAY_TIMER(cmd.hooks.forward, ctypes.byref(cmd.params[0]), ctypes.byref(struct))
-    elif rec.direct is not None and not (_context.runtime.captures or _context.runtime._apic_capture is not None):
+    elif rec.direct is not None and not capture_open():
         _launch_direct(rec)
     else:
         cmd.launch()

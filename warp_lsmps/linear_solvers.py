@@ -448,10 +448,17 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             x must not be read, nor b, A or the preconditioner changed, before ``result()``.
             Every other solve has run when the call returns.
     """
+    report = _solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=replay, defer=defer)
+    if defer is not None and not isinstance(report, PendingSolve):  # solved already (not a replayed graph)
+        return PendingSolve.done(report)
+    return report
+
+
+def _solve(A, b, x, *, backend, tol, maxiter, atol, preconditioner, krylov, replay, defer):
+    """:func:`solve`; with ``defer``, a :class:`PendingSolve` where a replayed graph was started,
+    else the report of the solve made."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
-    if defer is not None and not (A.device.is_cuda and replay is not None and backend in ("warp", "auto")):
-        return PendingSolve.done(solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=replay))
     if not (tol > 0):
         raise ValueError(f"tol must be > 0; got {tol!r}")
     if isinstance(atol, DeviceFloor):
@@ -478,12 +485,12 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
             if defer is not None:
                 started = replay.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, stream=defer)
-                if started is not None:  # (if it cannot be replayed after all, the ordinary solve from the same x)
-                    return PendingSolve(replay, started, lambda: solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov))
-                return PendingSolve.done(solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov))
-            report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
-            if report is not None:
-                return report
+                if started is not None:  # (if it turns out not replayable, the ordinary solve from the same x)
+                    return PendingSolve(replay, started, lambda: _solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=None, defer=None))
+            else:
+                report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
+                if report is not None:
+                    return report
         atol = _floor_value(atol)
         bn = float(np.sqrt(wp.utils.array_inner(b, b)))
         if not np.isfinite(bn):  # nothing to iterate on (the device loop would run to maxiter)

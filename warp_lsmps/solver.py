@@ -960,7 +960,7 @@ class Simulation:
                 # then do not wait for that graph): the swirl reads neither u*_a nor u*_b
                 side = self._side_stream() if (self._overlap and self.device.is_cuda and 2 in comps) else None
                 started = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt, defer=side)
-                finish = started if callable(started) else (lambda: started)  # (the host reference path does not defer)
+                finish = started if side is not None else (lambda: started)
             try:
                 for c in comps:
                     if (coupled and c < 2) or not nf:
@@ -1329,16 +1329,18 @@ class Simulation:
             blocks = [self._component_viscous_rows(visc[c], c, nf, ns) for c in range(2)]
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
-            defer = defer if device else None
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=defer)
+            stream = defer if device else None  # (host arrays: solved now)
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=stream)
 
-            def finished(report):
+            def finished():
+                rep = report.result() if stream is not None else report
                 if device:
                     self._keep_viscous_correction("coupled", ue, u, dt)
-                return self._coupled_result(u, report, nf)
+                return self._coupled_result(u, rep, nf)
 
-            return (lambda: finished(report.result())) if defer is not None else finished(report)
-        return self._coupled_result(u, report, nf)
+            return finished if defer is not None else finished()
+        result = self._coupled_result(u, report, nf)  # (the host reference: solved already)
+        return (lambda: result) if defer is not None else result
 
     def _coupled_result(self, u, report, nf: int):
         """([u*_a, u*_b], report) of :meth:`_implicit_viscosity_coupled`, or its FloatingPointError."""

@@ -51,7 +51,7 @@ from . import copies, scratch
 from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .launches import launch
-from .linear_solvers import PendingSolve, SolveReport, solve  # noqa: F401  (PendingSolve: the deferred report's type)
+from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import Role, TypeAStencil
 from .validation import PRECONDITIONERS
