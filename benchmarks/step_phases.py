@@ -6,7 +6,9 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
 
 * ``case``, ``device`` (Warp's name, with the CPU model or the ``nvidia-smi`` name), ``particles``
   (fluid particles at the end), ``surface_nodes``, ``steps``, ``s_per_step`` (wall time of the timed
-  steps), ``particle_steps_per_s``;
+  steps), ``particle_steps_per_s``; ``s_per_step_unprofiled``: as many steps again with the clock
+  off (no synchronisation at the phase marks: on CUDA the host's work then overlaps the device's
+  queue as in a run alone, so this is the figure that compares with one);
 * ``phases_ms_per_step``: {phase: ms per step} (:data:`warp_lsmps.phases.PHASES`; they sum to
   ``s_per_step`` less the loop overhead, see ``phases_sum_ms_per_step``);
 * ``ppe_iterations`` (mean over the timed steps), ``ppe_unknowns``, ``ppe_nnz`` (of the last step's
@@ -106,6 +108,7 @@ class _Counters:
     sites = None  #: with --sites: {("to_host" | "to_device", call site): count} while counting
     _nested = False  # inside a counted launch (wp.launch with record_cmd replays its Launch)
     _in_put = False  # inside copies.put (counted there: on CUDA it uploads without a host wp.array)
+    _in_download = False  # inside copies.download (counted there: its numpy() views the whole pinned staging buffer on CUDA)
 
     @classmethod
     def _site(cls, kind: str) -> None:
@@ -150,6 +153,8 @@ class _Counters:
             init(self, data, *args, **kwargs)
 
         def counted_numpy(self):
+            if cls._in_download:  # (counted by counted_download: numpy() there views the whole staging buffer)
+                return numpy(self)
             cls.to_host += 1
             if cls.sites is not None:
                 cls._site("to_host")
@@ -178,6 +183,21 @@ class _Counters:
                 cls._in_put = False
 
         copies.put = counted_put
+        download = copies.download
+
+        def counted_download(a, *args, **kwargs):  # one download, of the bytes it returns
+            cls.to_host += 1
+            if cls.sites is not None:
+                cls._site("to_host")
+            cls._in_download = True
+            try:
+                out = download(a, *args, **kwargs)
+            finally:
+                cls._in_download = False
+            cls.host_bytes += int(out.nbytes)
+            return out
+
+        copies.download = counted_download
 
     @classmethod
     def take(cls) -> tuple:
@@ -309,6 +329,16 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
     bytes_iter = 24 * nnz + 312 * unknowns if jacobi else None  # the byte model is Jacobi-BiCGSTAB's
     dname = device_name(dev)
     extra = gpu_timeline(sim, steps) if (timeline and wp.get_device(dev).is_cuda) else {}
+    # as many steps again with the clock off: its marks synchronise the device, which on CUDA
+    # takes away the overlap of host work with the device's queue (a run alone has no marks)
+    clock, sim._clock = sim._clock, PhaseClock(False)
+    wp.synchronize_device(sim.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    unprofiled = (time.perf_counter() - t0) / steps
+    sim._clock = clock
     return {
         "case": name,
         "l0": case.l0,
@@ -318,6 +348,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "steps": n,
         "warmup_steps": warmup,
         "s_per_step": wall / n,
+        "s_per_step_unprofiled": unprofiled,
         "particle_steps_per_s": len(sim.x) * n / wall,
         "phases_ms_per_step": {k: round(v, 4) for k, v in phases.items()},
         "phases_sum_ms_per_step": round(sum(phases.values()), 4),
