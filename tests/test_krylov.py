@@ -408,3 +408,26 @@ def test_a_deferred_solve_that_runs_at_once_is_the_plain_solve(ppe):
     assert isinstance(got, PendingSolve) and got.then(seen.append) is got
     assert got.result() == want and seen == [want]
     assert np.array_equal(deferred.numpy(), plain.numpy())
+
+
+@pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
+def test_a_replayed_solve_deferred_on_the_current_stream_is_the_waited_one(ppe):
+    """``solve(defer=<the device's current stream>)`` (the swirl's viscous solve while the PPE is
+    assembled): the replayed graph runs on that stream, only the wait for its report is deferred.
+    From the third solve on (a replay) x and the report are those of the same replay not deferred,
+    bit for bit (same graph, same buffers, same order on one stream), and no side stream is used."""
+    _, A, S, b, _ = ppe
+    dev = wp.get_device(DEVICE)
+    runs = []
+    for deferred in (False, True):
+        replay, got = ReplayedSolve(), []
+        for k in range(4):
+            x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+            rep = solve(A, _arr(b), x, tol=TOL, atol=1e-14, replay=replay, defer=dev.stream if deferred else None)
+            rep = rep.result() if deferred else rep
+            got.append((rep.iterations, rep.residual, x.numpy().copy()))
+        runs.append((got, replay.replays, replay.side_runs))
+    (plain, replays0, side0), (late, replays1, side1) = runs
+    assert replays0 == replays1 >= 1 and side0 == side1 == 0
+    for (i0, r0, x0), (i1, r1, x1) in zip(plain, late):
+        assert (i0, r0) == (i1, r1) and np.array_equal(x0, x1)

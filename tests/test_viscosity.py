@@ -398,7 +398,8 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
 def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
     """On CUDA the coupled in-plane viscous solve's replayed graph runs on a second stream while
     the host assembles and solves the swirl (Simulation._side_stream); the consumers of u*_a,
-    u*_b wait for it. The run must be the one-stream run: the same kernels on the same inputs.
+    u*_b wait for it. The swirl's solve is waited for only after the PPE's assembly. The run must
+    be the one-stream run: the same kernels on the same inputs.
     Tolerance: any two CUDA runs of this step may differ in the order of float atomics (round-off
     ~1e-16 relative a step, carried through solves converged to 1e-8), so 1e-9 relative; a
     consumer that read u* before the side stream's graph had written it would be off by O(1)."""
@@ -410,9 +411,10 @@ def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
         sim._overlap = overlap
         for _ in range(8):
             sim.step()
-        runs.append((np.array(sim.x), np.array(sim.u), np.array(sim.w), np.array(sim.tau), np.array(sim.xs), sim._replays["coupled"].side_runs))
-    (x0, u0, w0, t0, s0, side0), (x1, u1, w1, t1, s1, side1) = runs
+        runs.append((np.array(sim.x), np.array(sim.u), np.array(sim.w), np.array(sim.tau), np.array(sim.xs), sim._replays["coupled"].side_runs, sim._replays[2].side_runs, sim._replays[2].replays))
+    (x0, u0, w0, t0, s0, side0, _, swirl0), (x1, u1, w1, t1, s1, side1, swirl_side, swirl1) = runs
     assert side0 == 0 and side1 >= 5  # replays from the third solve or so, then every step
+    assert swirl_side == 0 and swirl1 == swirl0 >= 5  # the swirl's replays: deferred on the current stream
     for a, b in ((x0, x1), (u0, u1), (w0, w1), (t0, t1), (s0, s1)):
         assert a.shape == b.shape
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))))

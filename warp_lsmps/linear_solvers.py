@@ -300,7 +300,8 @@ class ReplayedSolve:
         # a system seen twice in a row, or a kept hierarchy's first solve: captured now for this solve
         # and the next ones (a capture starts from the x of its launch)
         capture = not warm and (same or (self._loaded and getattr(preconditioner, "kept", False)))
-        side = stream if (stream is not None and self._graph is not None and not capture) else None
+        # (the current stream as ``stream``: the graph runs there, only the wait is deferred)
+        side = stream if (stream is not None and self._graph is not None and not capture and stream.cuda_stream != dev.stream.cuda_stream) else None
         if side is not None:
             with wp.ScopedStream(side):  # (it waits for the current stream's work on entering)
                 self._attempt(x, n, dev, capture)
@@ -442,9 +443,10 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
         replay: a :class:`ReplayedSolve` that keeps this kind of system's buffers and captured
             graph between calls: used by the "warp" backend with Warp's BiCGSTAB on CUDA (Jacobi,
             or a device multigrid hierarchy), ignored elsewhere.
-        defer: a second stream of A's device, or None. Given, the call returns a
-            :class:`PendingSolve` whose ``result()`` is the report: a replayed solve then runs its
-            graph on that stream and is not waited for until then (:meth:`ReplayedSolve.start`);
+        defer: a second stream of A's device, its current stream, or None. Given, the call
+            returns a :class:`PendingSolve` whose ``result()`` is the report: a replayed solve
+            then runs its graph on that stream (on the current one: after the work enqueued so
+            far, as without ``defer``) and is not waited for until then (:meth:`ReplayedSolve.start`);
             x must not be read, nor b, A or the preconditioner changed, before ``result()``.
             Every other solve has run when the call returns.
     """

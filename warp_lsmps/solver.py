@@ -930,6 +930,7 @@ class Simulation:
             for c in comps:
                 launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         viscous_iterations = 0
+        system = None  # the PPE's matrix (step 4)
         if implicit and not self._viscous_reference:  # on the device (issue #6): the same algebra as the host path below
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4, as below)
             known_w = [self._point_field(zero[:nf], None, vw[:, c]) for c in comps]
@@ -950,6 +951,7 @@ class Simulation:
                     copies.copy(u_star[c], u, src_offset=offset, count=nf)
 
             coupled = bool(ns and self.surface_tangential_stress)
+            overlap = self._overlap and self.device.is_cuda
             finish = None
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
                 ue = scratch.empty(2 * nf, wp.float64, self.device)
@@ -958,14 +960,26 @@ class Simulation:
                 # with a swirl to solve besides, on CUDA the coupled solve's Krylov graph runs on a
                 # second stream while the host assembles and solves the swirl's system (its waits
                 # then do not wait for that graph): the swirl reads neither u*_a nor u*_b
-                side = self._side_stream() if (self._overlap and self.device.is_cuda and 2 in comps) else None
+                side = self._side_stream() if (overlap and 2 in comps) else None
                 started = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt, defer=side)
                 finish = started if side is not None else (lambda: started)
+            pending = []  # (c, what waits for component c's solve)
             try:
                 for c in comps:
                     if (coupled and c < 2) or not nf:
                         continue
-                    u_c, rep_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt)
+                    # on CUDA the other solves are waited for after the PPE's assembly (below),
+                    # which reads none of u*: their Krylov graphs run while the host assembles it
+                    started_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt, defer=self.device.stream if overlap else None)
+                    pending.append((c, started_c if overlap else (lambda done=started_c: done)))
+                self._clock.mark("predictor")
+                # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7): the matrix
+                unknown = self._pressure_unknowns(kind, ns)
+                # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
+                system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._kept_matrix("pressure"))
+                self._clock.mark("ppe_assembly")
+                for c, wait in pending:
+                    u_c, rep_c = wait()
                     put_back(c, u_c)
                     viscous_iterations += rep_c.iterations
             except BaseException:
@@ -980,6 +994,7 @@ class Simulation:
             for c in range(2):
                 if nwall:
                     copies.put(u_star[c], vw[:, c] + dt * wall_star[:, c], ne)
+            self._clock.mark("predictor")
         elif implicit:  # the host reference (Simulation._viscous_reference)
             us_host = [a.numpy() for a in u_star]
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4):
@@ -1011,9 +1026,10 @@ class Simulation:
         self._clock.mark("predictor")
         # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7)
         div_star = self._divergence(vel, u_star, nf, zero)
-        unknown = self._pressure_unknowns(kind, ns)
-        # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
-        system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._kept_matrix("pressure"))
+        if system is None:  # (the device's implicit viscosity assembled it while its solves ran)
+            unknown = self._pressure_unknowns(kind, ns)
+            # no gauge: the unknowns are the particles, the first nf points (index arrays made on the device)
+            system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._kept_matrix("pressure"))
         self._clock.mark("ppe_assembly")
         # a divergence of PPE_ROUNDOFF U / l0 per particle is round-off: the residual floor for a
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
@@ -1604,13 +1620,16 @@ class Simulation:
         kept across steps as the PPE's (issue #6); dropped by :meth:`forget_kept_solvers`."""
         return self._viscous_multigrid.setdefault(system, LaggedHierarchy())
 
-    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt):
+    def _implicit_viscosity(self, stencil, fit, c, u_explicit, known, nf, ns, dt, defer=None):
         """u*_c from (1 - dt nu L_h) u*_c = u^E_c (:mod:`warp_lsmps.viscosity`, METHOD.md §3.4), one
         component (:meth:`_component_rows`); with the tangential stress balance the in-plane
         components go through :meth:`_implicit_viscosity_coupled` instead. Raises
-        FloatingPointError if the solve does not converge."""
+        FloatingPointError if the solve does not converge. ``defer`` (the device's current
+        stream, u^E on the device): the solve is enqueued, not waited for, and a function is
+        returned that waits for it and returns what the call returns otherwise."""
         atol = self._viscous_atol(u_explicit, known)
         nu_dt = self.mu_laplacian / self.rho * dt
+        on_device = False
         if self._viscous_reference:
             op, A, extra = self._component_operator(stencil, fit, c, nf, ns)
             u, report = implicit_viscous_solve(op, u_explicit, known, nu_dt=nu_dt, device=self.device, backend=self.backend, A=A, extra=extra, atol=atol)
@@ -1619,12 +1638,17 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
             on_device = isinstance(u_explicit, wp.array)
             x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c))
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c), defer=defer if on_device else None)
+
+        def finished():
+            rep = report.result() if (on_device and defer is not None) else report
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
-        if not report.converged:
-            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {report.residual:.3e}); the state is kept")
-        return u, report
+            if not rep.converged:
+                raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {rep.residual:.3e}); the state is kept")
+            return u, rep
+
+        return finished if defer is not None else finished()
 
     def _component_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
         """Component c's system of :meth:`_implicit_viscosity` with its surface entries built on the

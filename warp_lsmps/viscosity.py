@@ -595,7 +595,7 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     and ``known`` may be device arrays (``wp.array(float64)``; issue #6): u* is then returned on
     the device. ``kept``: the system's :class:`warp_lsmps.multigrid.LaggedHierarchy`
     (:func:`viscous_multigrid`), told the solve's iterations. ``storage``: as
-    :func:`viscous_system`'s (the matrix's arrays). ``defer``: a second stream of the device
+    :func:`viscous_system`'s (the matrix's arrays). ``defer``: a second stream of the device or its current one
     (:func:`warp_lsmps.linear_solvers.solve`): the report is then a
     :class:`warp_lsmps.linear_solvers.PendingSolve`, and u* is not to be read before its
     ``result()``."""
