@@ -1019,12 +1019,15 @@ def fill_surface_coupling(
     W rhs[kind, s] to the constant part ``extra_rhs``. The tables lie in ``table`` from ``base``:
     blocks (4 m, nonzero: coupled), parity (4 m), rhs (4 ns), coef (4 m ns 3); ``parity`` is the
     row component's own (its stencil's ghosts). Written in neighbour order, one entry per
-    (slot, block, fit pair): ``bsr_compress`` coalesces them with the stencil's."""
+    (slot, block, fit pair): ``bsr_compress`` coalesces them with the stencil's. A row writes no
+    entry at or past ``extra_offsets[row + 1]`` (offsets clamped to a capacity sized from an
+    earlier step: the caller sees the overflow and assembles again)."""
     i = wp.tid()
     row = block + i
     r = x[i][0]
     reg = regularised_row(r, mode, re)
     e = int(extra_offsets[row])
+    end = int(extra_offsets[row + 1])  # (offsets clamped to a lagged capacity: entries past it are dropped, clamp_offsets)
     constant = wp.float64(0.0)
     p_base = base + 4 * m
     r_base = p_base + 4 * m
@@ -1048,7 +1051,8 @@ def fill_surface_coupling(
                             v = v * par
                         if kind == SURFACE_SLOT_REDUCED:
                             v = v * (wp.float64(1.0) / x[jj][0])
-                        extra_columns[e] = wp.int32(k * nf + jj)
-                        extra_values[e] = w * v
+                        if e < end:
+                            extra_columns[e] = wp.int32(k * nf + jj)
+                            extra_values[e] = w * v
                         e += 1
     extra_rhs[row] = constant

@@ -201,6 +201,20 @@ def sell_slice_width(offsets: wp.array(dtype=wp.int32), n: int, width: wp.array(
 
 
 @wp.kernel
+def clamp_offsets(offsets: wp.array(dtype=wp.int32), n: int, capacity: int, need: wp.array(dtype=wp.int32), slot: int):
+    """Offsets (n + 1 of them, from a scan) clamped to ``capacity``, the slots of arrays sized
+    before the count was known (issue #6: no host wait for it); need[slot] = offsets[n] before
+    clamping, the slots the arrays needed (> capacity: what was written is incomplete, the
+    caller sizes again). Clamped offsets stay non-decreasing, so every reader stays in bounds."""
+    i = wp.tid()
+    v = offsets[i]
+    if i == n:
+        need[slot] = v
+    if v > capacity:
+        offsets[i] = capacity
+
+
+@wp.kernel
 def sell_fill(offsets: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), slice_offsets: wp.array(dtype=wp.int32), sell_columns: wp.array(dtype=wp.int32), sell_values: wp.array(dtype=wp.float64)):
     """Row i's entries into its lane of its slice; the padding points at the row itself with value 0."""
     i = wp.tid()

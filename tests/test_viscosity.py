@@ -418,3 +418,63 @@ def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
     for a, b in ((x0, x1), (u0, u1), (w0, w1), (t0, t1), (s0, s1)):
         assert a.shape == b.shape
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))))
+
+
+def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_run():
+    """Issue #6: the implicit viscous systems size their surface entries from earlier steps'
+    counts (warp_lsmps.buffers.LaggedSizes, no host wait for the count), the offsets clamped to
+    that room. A room made too small (halved before step 4, below any count) must be seen after
+    the solve (``overflowed``) and the system assembled and solved again with exact sizes: the
+    state is then the untouched run's bit for bit (the same entries in the same order, the same
+    initial guess), and the room has grown back. On CUDA the replayed Jacobi solves' SELL-32
+    arrays (sized likewise) are cut to half as well; there two runs may differ by the order of
+    float atomics (round-off carried through solves converged to 1e-8), so 1e-9 relative."""
+    cuda = DEVICE.startswith("cuda")
+    runs = []
+    for shrink in (False, True):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device=DEVICE)
+        for k in range(5):
+            if shrink and k == 3:
+                for s in sim._sizes.values():
+                    s.room[s.SURFACE] //= 2
+                for r in sim._replays.values() if cuda else ():
+                    if r._own is not None:  # (views of half their length: the lagged SELL's capacity)
+                        half = r._own.columns.shape[0] // 2
+                        r._own.columns, r._own.values = r._own.columns[:half], r._own.values[:half]
+            sim.step()
+        runs.append((sim, {name: (list(s.room), s.overflows) for name, s in sim._sizes.items()}))
+    (plain, plain_sizes), (cut, cut_sizes) = runs
+    assert set(plain_sizes) == {"coupled", 2}  # the coupled in-plane system and the swirl
+    for name, (room, overflows) in cut_sizes.items():
+        assert overflows == 1 and plain_sizes[name][1] == 0
+        assert room[0] == plain_sizes[name][0][0] > 0  # counted exactly again, with the same headroom
+    for key in ("x", "u", "w", "tau", "xs"):
+        a, b = np.asarray(getattr(plain, key)), np.asarray(getattr(cut, key))
+        if cuda:
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=key)
+        else:
+            assert np.array_equal(b, a), key
+
+
+def test_clamp_offsets_keeps_readers_in_bounds_and_reports_the_need():
+    """``clamp_offsets`` (kernels/multigrid.py) through LaggedSizes: offsets past the capacity
+    become the capacity (still non-decreasing), need[slot] is the unclamped total, and
+    ``overflowed`` tells need > capacity once, then nothing until the next clamp."""
+    import warp as wp
+
+    from warp_lsmps.buffers import LaggedSizes
+
+    sizes = LaggedSizes(DEVICE)
+    assert sizes.exact(sizes.SURFACE) and not sizes.overflowed()  # nothing counted, nothing clamped
+    offsets = np.array([0, 3, 3, 7, 12, 20], dtype=np.int32)
+    for capacity, over in ((20, False), (25, False), (9, True)):
+        dev = wp.array(offsets, dtype=wp.int32, device=DEVICE)
+        sizes.clamp(dev, len(offsets) - 1, sizes.SURFACE, capacity)
+        assert np.array_equal(dev.numpy(), np.minimum(offsets, capacity))
+        assert sizes.overflowed() is over and not sizes.overflowed()
+        assert int(sizes.need.numpy()[sizes.SURFACE]) == 20
+    assert sizes.exact(sizes.SURFACE) and sizes.overflows == 1  # the overflowed slot is counted exactly next
+    sizes.counted(sizes.SURFACE, 20)
+    assert not sizes.exact(sizes.SURFACE) and sizes.room[sizes.SURFACE] == 25
+    with pytest.raises(ValueError, match="headroom must be >= 1"):
+        LaggedSizes(DEVICE, headroom=0.5)

@@ -11,10 +11,16 @@ Ownership rule: an array handed out under a key is valid until the same key is a
 The solver asks for each stencil's key once per step, and no stencil outlives its step.
 """
 
+import math
+
 import warp as wp
 import warp.sparse as wps
 
-__all__ = ["BufferPool", "constant", "reserve_matrix", "reserve_offsets_snapshot"]
+from . import copies
+from .kernels import multigrid as km
+from .launches import launch
+
+__all__ = ["BufferPool", "LaggedSizes", "constant", "reserve_matrix", "reserve_offsets_snapshot"]
 
 _CONSTANTS: dict = {}  # (device, dtype, values) -> a small read-only device array (constant)
 
@@ -115,3 +121,69 @@ def reserve_offsets_snapshot(A, nrow: int, headroom: float = 1.25) -> None:
     snap = A._capacity_snapshot_if_any()
     if snap is None or snap.device != dev or snap.size < nrow + 1:
         wps.BsrMatrix.__setattr__(A, "_offsets_capacity", wp.empty(int((nrow + 1) * headroom) + 1, dtype=wp.int32, device=dev))
+
+
+class LaggedSizes:
+    """Sizes of one linear system's device-built arrays taken from earlier steps instead of
+    waited for (issue #6: a count scanned on the device cost a host wait for it every step; at W-B
+    6.25e-4 on an H100 the surface entries' count waited 3.5 ms a step, the device's backlog).
+
+    A slot is one array family sized by the last offset of a device scan: ``SURFACE`` (the
+    implicit viscosity's surface entries, :func:`warp_lsmps.viscosity.viscous_system`), ``SELL``
+    (the SELL-32 slots of a replayed Jacobi solve, :class:`warp_lsmps.linear_solvers.SellMatrix`).
+    Its arrays get :attr:`room` slots (the last exact count times ``headroom``); :meth:`clamp`
+    launches ``clamp_offsets``, which keeps every reader of the offsets inside them and writes the
+    slots that were needed to the device. After the solve, whose report is a host wait already,
+    :meth:`overflowed` downloads those (one small copy on an idle stream) and tells whether any
+    slot overflowed; an overflowed slot is sized exactly next time (:meth:`exact`), and the
+    caller assembles and solves that system again. Nothing is clamped before the first exact
+    count of a slot.
+
+    Args:
+        device: the Warp device of the arrays.
+        headroom: factor >= 1 of spare slots over an exact count.
+    """
+
+    SURFACE, SELL = 0, 1
+    SLOTS = 2
+
+    def __init__(self, device, headroom: float = 1.25):
+        if not (headroom >= 1.0):
+            raise ValueError(f"headroom must be >= 1; got {headroom!r}")
+        self.device, self.headroom = wp.get_device(device), float(headroom)
+        self.need = wp.zeros(self.SLOTS, dtype=wp.int32, device=self.device)  #: slots needed, per slot (written by clamp_offsets)
+        self.room = [0] * self.SLOTS  #: slots to give a slot's arrays (0: none known yet: count exactly)
+        self._clamped = [None] * self.SLOTS  # the capacity a slot was clamped to since the last check
+        self._exact = [False] * self.SLOTS
+        self.overflows = 0  #: checks that found an overflow (each cost the system a second assembly and solve)
+
+    def exact(self, slot: int) -> bool:
+        """Whether slot's next arrays are to be sized by an exact count (none known yet, or the
+        last check found it overflowed)."""
+        return self._exact[slot] or self.room[slot] <= 0
+
+    def counted(self, slot: int, count: int) -> None:
+        """An exact count of the slot: its arrays get ``count`` times the headroom from now on."""
+        self.room[slot] = max(int(math.ceil(int(count) * self.headroom)), 1)
+        self._exact[slot] = False
+
+    def clamp(self, offsets: wp.array, n: int, slot: int, capacity: int) -> None:
+        """``clamp_offsets`` on the n + 1 scanned ``offsets`` of arrays of ``capacity`` slots."""
+        launch(km.clamp_offsets, n + 1, inputs=[offsets, int(n), int(capacity), self.need, int(slot)], device=offsets.device)
+        self._clamped[slot] = int(capacity)
+
+    def overflowed(self) -> bool:
+        """Whether a slot clamped since the last call needed more than its capacity (one download
+        where any was clamped); such a slot is counted exactly next time. Call it after the work
+        that read the clamped arrays (e.g. the solve's report)."""
+        clamped = [(k, c) for k, c in enumerate(self._clamped) if c is not None]
+        if not clamped:
+            return False
+        need = copies.download(self.need)
+        self._clamped = [None] * self.SLOTS
+        over = False
+        for k, c in clamped:
+            if int(need[k]) > c:
+                self._exact[k] = over = True
+        self.overflows += over
+        return over

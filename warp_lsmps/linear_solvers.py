@@ -106,14 +106,18 @@ class SellMatrix:
     sum each row in the CSR order, then exact zeros (the padding): the CSR kernel's bits. Building
     it costs one host sync (the padded size)."""
 
-    def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0, buffers=None):
+    def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0, buffers=None, lagged=None):
         """``reuse``: a SellMatrix of a matrix with as many rows on the same device whose arrays
         this one takes and overwrites where the new entries fit (the arrays keep their addresses,
         so a CUDA graph captured on them stays valid; :attr:`reused` tells); ``headroom``: the
         factor (>= 1) of spare entry slots a fresh allocation gets, so that later matrices of a
         few more entries still fit; ``buffers``: where the arrays that are not reused come from
         (a :class:`warp_lsmps.buffers.BufferScope`, whose earlier arrays under the same names
-        this one overwrites), or None for new ones."""
+        this one overwrites), or None for new ones; ``lagged``: a
+        :class:`warp_lsmps.buffers.LaggedSizes` whose SELL slot may take ``reuse``'s arrays
+        without the host wait for the padded size (the slice offsets clamped to them;
+        :attr:`padded_entries` is then None, and ``lagged.overflowed()`` after the products
+        tells whether they held every slot)."""
         self.shape, self.nrow, self.device = A.shape, A.nrow, A.device
         n, dev = A.nrow, A.device
         n_slices = (n + km.SELL_C - 1) // km.SELL_C
@@ -129,8 +133,15 @@ class SellMatrix:
         if n_slices:
             launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
             wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
-        self.padded_entries = int(copies.download(self.slice_offsets, n_slices, 1)[0])  #: stored slots, padding included
-        self.reused = bool(fits and reuse.columns.shape[0] >= max(self.padded_entries, 1))
+        if lagged is not None and fits and reuse.columns.shape[0] >= 1 and not lagged.exact(lagged.SELL):
+            lagged.clamp(self.slice_offsets, n_slices, lagged.SELL, reuse.columns.shape[0])
+            self.padded_entries = None  #: stored slots, padding included (None: not waited for, ``lagged``)
+            self.reused = True
+        else:
+            self.padded_entries = int(copies.download(self.slice_offsets, n_slices, 1)[0])
+            self.reused = bool(fits and reuse.columns.shape[0] >= max(self.padded_entries, 1))
+            if lagged is not None:
+                lagged.counted(lagged.SELL, self.padded_entries)
         if self.reused:
             self.columns, self.values = reuse.columns, reuse.values
         else:
@@ -226,7 +237,7 @@ class ReplayedSolve:
         self.replays = 0
         self.side_runs = 0  #: replayed graphs run on a second stream (start's ``stream``)
 
-    def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int, M) -> tuple[bool, bool]:
+    def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int, M, sizes=None) -> tuple[bool, bool]:
         """The step's matrix and preconditioner into the kept buffers: (the captured graph still
         applies, the system is the previous solve's: same size, buffers and preconditioner)."""
         n, dev = A.nrow, A.device
@@ -239,7 +250,7 @@ class ReplayedSolve:
         if M is None:  # Jacobi: this object's own SELL copy and inverse diagonal
             if self._dinv is None:
                 self._dinv = wp.empty(n, dtype=wp.float64, device=dev)
-            self._own = SellMatrix(A, reuse=self._own, headroom=self.HEADROOM)
+            self._own = SellMatrix(A, reuse=self._own, headroom=self.HEADROOM, lagged=sizes)
             self._sell = self._own
             if not self._own.reused:
                 self._graph = None
@@ -254,7 +265,7 @@ class ReplayedSolve:
         self._key, self._M = key, M  # holding M keeps its id from being reused by a new hierarchy
         return self._graph is not None, same
 
-    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None) -> SolveReport | None:
+    def solve(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None, sizes=None) -> SolveReport | None:
         """As :func:`solve` with backend "warp" on CUDA (``preconditioner`` None for Jacobi or a
         device :class:`warp_lsmps.multigrid.AggregationAMG` built on or refreshed with A; ``atol``
         a float or a :class:`DeviceFloor`); None where the system cannot be replayed (b = 0, a
@@ -264,10 +275,10 @@ class ReplayedSolve:
         ||b||, the floor, the scale c (``kernels/krylov.py::replay_scale``), the iteration count and the true residual stay on the
         device until one download at the end: one host sync a solve (three before, and one more
         for a floor reduced on the device)."""
-        started = self.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
+        started = self.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, sizes=sizes)
         return None if started is None else self.finish(started)
 
-    def start(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None, stream: "wp.Stream | None" = None):
+    def start(self, A: wps.BsrMatrix, b: wp.array, x: wp.array, *, tol: float, atol: "float | DeviceFloor", maxiter: int, preconditioner=None, stream: "wp.Stream | None" = None, sizes=None):
         """The first attempt of :meth:`solve`, enqueued, not waited for: a handle for
         :meth:`finish`, or None where the system cannot be replayed (as :meth:`solve`). With
         ``stream`` (a second stream of A's device) a replayed graph and the kernels after it run
@@ -279,7 +290,7 @@ class ReplayedSolve:
         if A.nrow == 0 or (preconditioner is not None and preconditioner.fine_sell is None):
             return None
         dev = A.device
-        warm, same = self._ready(A, tol, maxiter, preconditioner)
+        warm, same = self._ready(A, tol, maxiter, preconditioner, sizes)
         R = self._report
         wp.utils.array_inner(b, b, out=R[kk.R_BB : kk.R_BB + 1])
         if isinstance(atol, DeviceFloor):
@@ -417,7 +428,7 @@ def _relative_residual(S: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     return float(np.linalg.norm(b - S @ x) / nb) if nb > 0 else float(np.linalg.norm(S @ x))
 
 
-def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedSolve | None" = None, defer: "wp.Stream | None" = None) -> "SolveReport | PendingSolve":
+def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", tol: float = 1e-8, maxiter: int | None = None, atol: float = 0.0, preconditioner=None, krylov: str = "warp", replay: "ReplayedSolve | None" = None, defer: "wp.Stream | None" = None, sizes=None) -> "SolveReport | PendingSolve":
     """Solve ``A x = b`` in place in ``x`` (its content is the initial guess).
 
     Args:
@@ -449,14 +460,17 @@ def solve(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, backend: str = "auto", 
             far, as without ``defer``) and is not waited for until then (:meth:`ReplayedSolve.start`);
             x must not be read, nor b, A or the preconditioner changed, before ``result()``.
             Every other solve has run when the call returns.
+        sizes: a :class:`warp_lsmps.buffers.LaggedSizes` for a replayed Jacobi solve's SELL-32
+            copy of A (its slots sized from earlier solves, not waited for); the caller asks
+            ``sizes.overflowed()`` after the report and solves again where True.
     """
-    report = _solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=replay, defer=defer)
+    report = _solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=replay, defer=defer, sizes=sizes)
     if defer is not None and not isinstance(report, PendingSolve):  # solved already (not a replayed graph)
         return PendingSolve.done(report)
     return report
 
 
-def _solve(A, b, x, *, backend, tol, maxiter, atol, preconditioner, krylov, replay, defer):
+def _solve(A, b, x, *, backend, tol, maxiter, atol, preconditioner, krylov, replay, defer, sizes=None):
     """:func:`solve`; with ``defer``, a :class:`PendingSolve` where a replayed graph was started,
     else the report of the solve made."""
     if backend not in BACKENDS:
@@ -486,11 +500,11 @@ def _solve(A, b, x, *, backend, tol, maxiter, atol, preconditioner, krylov, repl
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
         if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
             if defer is not None:
-                started = replay.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, stream=defer)
+                started = replay.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, stream=defer, sizes=sizes)
                 if started is not None:  # (if it turns out not replayable, the ordinary solve from the same x)
                     return PendingSolve(replay, started, lambda: _solve(A, b, x, backend=backend, tol=tol, maxiter=maxiter, atol=atol, preconditioner=preconditioner, krylov=krylov, replay=None, defer=None))
             else:
-                report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner)
+                report = replay.solve(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, sizes=sizes)
                 if report is not None:
                     return report
         atol = _floor_value(atol)

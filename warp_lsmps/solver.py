@@ -31,7 +31,7 @@ import warp.sparse as wps
 from scipy.spatial import cKDTree
 
 from . import copies, heap, launches, scratch
-from .buffers import BufferPool, constant
+from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
 from .device import resolve_device
@@ -602,6 +602,7 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
+        self._sizes = {}  # the implicit viscous systems' array sizes from earlier steps (LaggedSizes), per system (issue #6)
         self._side = None  # CUDA: the second stream that the coupled viscous solve's graph runs on (_side_stream)
         self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
@@ -1346,10 +1347,13 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), self._coupled_coupling(nf, ns))
             x0 = self._viscous_start("coupled", ue, dt) if device else None
             stream = defer if device else None  # (host arrays: solved now)
-            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=stream)
+            sizes = self._lagged_sizes("coupled") if device else None
+            u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=stream, sizes=sizes)
 
             def finished():
                 rep = report.result() if stream is not None else report
+                if device and sizes.overflowed():  # arrays sized from earlier steps were too small: again, sized exactly
+                    return self._implicit_viscosity_coupled(visc, fit, u_explicit, known, nf, ns, dt)
                 if device:
                     self._keep_viscous_correction("coupled", ue, u, dt)
                 return self._coupled_result(u, rep, nf)
@@ -1615,6 +1619,15 @@ class Simulation:
             A.row_counts = counts
         return A
 
+    def _lagged_sizes(self, system) -> LaggedSizes:
+        """The sizes of one implicit viscous system's device-built arrays (its surface entries, a
+        replayed Jacobi solve's SELL-32 slots) taken from earlier steps, not waited for (issue #6;
+        :class:`warp_lsmps.buffers.LaggedSizes`; sizes only: the values solved do not depend on them)."""
+        sizes = self._sizes.get(system)
+        if sizes is None:
+            sizes = self._sizes[system] = LaggedSizes(self.device)
+        return sizes
+
     def _viscous_hierarchy(self, system) -> LaggedHierarchy:
         """The multigrid hierarchy of one implicit viscous system (``"coupled"`` or a component),
         kept across steps as the PPE's (issue #6); dropped by :meth:`forget_kept_solvers`."""
@@ -1638,10 +1651,13 @@ class Simulation:
             surface = DeviceSurface(fit.fit_rows(nf), [self._component_coupling(c, ns)])
             on_device = isinstance(u_explicit, wp.array)
             x0 = self._viscous_start(c, u_explicit, dt) if on_device else None
-            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c), defer=defer if on_device else None)
+            sizes = self._lagged_sizes(c) if on_device else None
+            u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c), defer=defer if on_device else None, sizes=sizes)
 
         def finished():
             rep = report.result() if (on_device and defer is not None) else report
+            if on_device and sizes.overflowed():  # arrays sized from earlier steps were too small: again, sized exactly
+                return self._implicit_viscosity(stencil, fit, c, u_explicit, known, nf, ns, dt)
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
             if not rep.converged:

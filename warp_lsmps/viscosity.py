@@ -429,7 +429,7 @@ def _host_surface_rows(slots: SurfaceSlots, ns: int) -> SurfaceRows:
     return SurfaceRows(rows, part(ki.SURFACE_SLOT_VALUE), part(ki.SURFACE_SLOT_REDUCED), part(ki.SURFACE_SLOT_NEUMANN), part(ki.SURFACE_SLOT_NEUMANN_PHI))
 
 
-def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, storage: wps.BsrMatrix | None = None) -> tuple:
+def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, storage: wps.BsrMatrix | None = None, sizes=None) -> tuple:
     """(1 - nu dt L) u* = u^E + nu dt (K u_known + extra) on the device for m components solved
     together (METHOD.md §3.4, §4.3): block row c is component c's :class:`ViscousRows`, whose stencil
     part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the surface entries
@@ -451,6 +451,9 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
         storage: a float64 ``warp.sparse`` matrix on ``device`` (e.g. this kind of system's matrix
             of the previous step) that becomes the matrix, its arrays kept where they fit
             (``bsr_set_zero``; issue #6: no new matrix arrays every step).
+        sizes: this kind of system's :class:`warp_lsmps.buffers.LaggedSizes` (a
+            :class:`DeviceSurface` only): the surface entries sized from earlier steps, not
+            waited for; the caller checks ``sizes.overflowed()`` once the matrix was used.
     Returns:
         (matrix: compact ``warp.sparse`` CSR, rows sorted and unique (``storage`` where given);
         right-hand side: ``wp.array``).
@@ -461,7 +464,7 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     arr = lambda a, t: wp.array(np.ascontiguousarray(a), dtype=t, device=device)  # noqa: E731
     field = lambda a: a if isinstance(a, wp.array) else arr(np.asarray(a, dtype=np.float64), wp.float64)  # noqa: E731  (device arrays as they are)
     if isinstance(surface, DeviceSurface):
-        e_off, e_col, e_val, e_rhs, extra_nnz = _device_surface_entries(blocks, surface, device)
+        e_off, e_col, e_val, e_rhs, extra_nnz = _device_surface_entries(blocks, surface, device, sizes)
     else:
         extra = _surface_entries(blocks, surface, n)
         extra_rhs = np.zeros(n)
@@ -497,13 +500,16 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     return A, rhs
 
 
-def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tuple:
+def _device_surface_entries(blocks: list, surface: DeviceSurface, device, sizes=None) -> tuple:
     """The surface entries of :func:`viscous_system` assembled on the device (issue #6), straight
     from the ``visc`` stencils (their surface slots found in the kernels, not gathered first):
     per block row, ``count_surface_coupling`` sizes each row's entries, one scan over the m nf
     rows gives their CSR offsets (one integer to the host, their number) and
     ``fill_surface_coupling`` writes them and the rows' constant parts. Returns (offsets,
-    columns, values, constant part, nnz)."""
+    columns, values, constant part, nnz). With ``sizes`` (the system's
+    :class:`warp_lsmps.buffers.LaggedSizes`) the arrays get the room of earlier steps' counts and
+    the offsets are clamped to it, without the host wait; nnz is then that room (an upper
+    bound), and ``sizes.overflowed()`` after the solve tells whether the entries were cut."""
     m = len(blocks)
     nf, ns = blocks[0].nf, blocks[0].ns
     n = m * nf
@@ -532,7 +538,13 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device) -> tup
             outputs=[counts], device=device,
         )  # fmt: skip
     wp.utils.array_scan(counts, offsets[1:], inclusive=True)
-    nnz = int(copies.download(offsets, n, 1)[0])
+    if sizes is not None and not sizes.exact(sizes.SURFACE):  # arrays sized from earlier steps: no wait for the count
+        nnz = sizes.room[sizes.SURFACE]
+        sizes.clamp(offsets, n, sizes.SURFACE, nnz)
+    else:
+        nnz = int(copies.download(offsets, n, 1)[0])
+        if sizes is not None:
+            sizes.counted(sizes.SURFACE, nnz)
     columns = scratch.empty(max(nnz, 1), wp.int32, device)
     values = scratch.empty(max(nnz, 1), wp.float64, device)
     for c, b in enumerate(blocks):
@@ -584,7 +596,7 @@ def viscous_multigrid(blocks: list, A: wps.BsrMatrix, nu_dt: float, precondition
     return AggregationAMG(A, st.cloud.x, rows, st.rs, block=block, n_blocks=m)
 
 
-def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None, storage=None, defer=None) -> "tuple[np.ndarray, SolveReport | PendingSolve]":
+def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, backend: str = "auto", atol: float = 0.0, preconditioner: str = "auto", replay=None, x0=None, kept=None, storage=None, defer=None, sizes=None) -> "tuple[np.ndarray, SolveReport | PendingSolve]":
     """u* from the system of :func:`viscous_system` (arguments as there), solved as
     :func:`coupled_viscous_solve` does (warm start from u^E, VISCOUS_TOL, ``atol`` the absolute
     residual floor [m/s]), preconditioned by :func:`viscous_multigrid`. Returns u* stacked and
@@ -598,8 +610,11 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
     :func:`viscous_system`'s (the matrix's arrays). ``defer``: a second stream of the device or its current one
     (:func:`warp_lsmps.linear_solvers.solve`): the report is then a
     :class:`warp_lsmps.linear_solvers.PendingSolve`, and u* is not to be read before its
-    ``result()``."""
-    A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device, storage=storage)
+    ``result()``. ``sizes``: the system's :class:`warp_lsmps.buffers.LaggedSizes` (its surface
+    entries and a replayed Jacobi solve's SELL-32 slots sized from earlier steps); after the
+    report the caller asks ``sizes.overflowed()`` and, where True, solves again (the overflowed
+    arrays are then sized exactly)."""
+    A, b = viscous_system(blocks, surface, surface_rhs, u_explicit, known, nu_dt=nu_dt, device=device, storage=storage, sizes=sizes)
     on_device = isinstance(u_explicit, wp.array)
     if isinstance(x0, wp.array):
         x = x0  # the caller's own fresh array: no copy
@@ -607,7 +622,7 @@ def solve_viscous_rows(blocks: list, surface, surface_rhs: list | None, u_explic
         start = u_explicit if x0 is None else x0
         x = wp.clone(start) if isinstance(start, wp.array) else wp.array(np.ascontiguousarray(start, dtype=np.float64), dtype=wp.float64, device=device)
     amg = viscous_multigrid(blocks, A, nu_dt, preconditioner, kept) if backend != "direct" else None
-    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay, defer=defer)
+    report = solve(A, b, x, backend=backend, tol=VISCOUS_TOL, atol=atol, preconditioner=amg, replay=replay, defer=defer, sizes=sizes)
     if kept is not None and amg is not None:
         if defer is not None:
             report.then(lambda r: kept.record(r.iterations))
