@@ -318,6 +318,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
             for key in ("tottime", "cumulative"):
                 pstats.Stats(prof, stream=f).sort_stats(key).print_stats(45)
     times = sim.phase_times()
+    counts = {k: tuple(c) for k, c in sim._clock.counts.items()}  # (the timed steps': --timeline steps on with the same clock)
     n = times["steps"]
     phases = {k: 1e3 * v / n for k, v in times["seconds"].items()}
     system = _LastSystem.last
@@ -352,12 +353,12 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "particle_steps_per_s": len(sim.x) * n / wall,
         "phases_ms_per_step": {k: round(v, 4) for k, v in phases.items()},
         "phases_sum_ms_per_step": round(sum(phases.values()), 4),
-        "launch_ms_per_step": {k: round(1e3 * c[0] / n, 4) for k, c in sim._clock.counts.items()},
-        "launches_per_step": {k: c[1] / n for k, c in sim._clock.counts.items()},
-        "to_device_per_step": {k: c[2] / n for k, c in sim._clock.counts.items()},
-        "to_host_per_step": {k: c[3] / n for k, c in sim._clock.counts.items()},
-        "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in sim._clock.counts.items()},
-        "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in sim._clock.counts.items()},
+        "launch_ms_per_step": {k: round(1e3 * c[0] / n, 4) for k, c in counts.items()},
+        "launches_per_step": {k: c[1] / n for k, c in counts.items()},
+        "to_device_per_step": {k: c[2] / n for k, c in counts.items()},
+        "to_host_per_step": {k: c[3] / n for k, c in counts.items()},
+        "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in counts.items()},
+        "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in counts.items()},
         "ppe_iterations": iters,
         "ppe_unknowns": unknowns,
         "ppe_nnz": nnz,
