@@ -96,7 +96,7 @@ def main() -> None:
             bound = args.meridional_guard * abs(case.params["omega"]) * case.params["a"]
 
             def guard(s, bound=bound):
-                speed = float(np.max(np.linalg.norm(s.u, axis=1), initial=0.0))
+                speed = s.max_plane_speed()
                 return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s (--meridional-guard)" if speed > bound else None
 
         runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=guard)

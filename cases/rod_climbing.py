@@ -211,7 +211,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         if h_visc is not None:
             out["rod_height_viscometric"] = float(h_visc)
             out["rod_height_error_viscometric"] = float((h[-1] - h_visc) / abs(h_visc)) if h_visc != 0 else float("nan")
-        if sim.tau is not None:
+        if sim.polymer is not None:  # (not sim.tau: reading it hands out a writable copy, and the next step uploads tau again)
             out["min_conformation_eigenvalue"] = sim.diagnostics().min_conformation_eigenvalue
         return out
 
@@ -221,7 +221,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         stay below 0.01 Omega a, and at dt = 1e-3 s the burst stays finite and slow (0.09 m/s at
         Omega = 4, a Courant number of 0.07), so the solver's own guards miss it."""
         bound = MERIDIONAL_GUARD * abs(omega) * a
-        speed = float(np.max(np.linalg.norm(sim.u, axis=1), initial=0.0))
+        speed = sim.max_plane_speed()  # (not sim.u: that hands out a writable copy, and the next step uploads u again)
         return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s ({MERIDIONAL_GUARD:g} Omega a, the rod contact-corner burst)" if speed > bound else None
 
     return CaseSetup(

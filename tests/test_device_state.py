@@ -119,6 +119,25 @@ def test_a_step_leaves_its_fields_on_the_device_and_reads_them_back():
         sim.step()
 
 
+def test_the_read_only_accessors_leave_the_fields_on_the_device():
+    """Simulation.max_plane_speed and Simulation.field (a per-step guard's and a snapshot's reads)
+    give what the attributes give, as copies, and keep every device form (reading ``sim.u`` made
+    the next step upload the velocity again); a name outside the carried fields is refused."""
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    for _ in range(2):
+        sim.step()
+    st = sim._state
+    speed = sim.max_plane_speed()
+    fields = {k: sim.field(k) for k in ("x", "u", "w", "p")}
+    assert sim.field("tau") is None  # Newtonian
+    assert all(st.has_array(k) for k in ("x", "u", "p"))
+    fields["u"][0, 0] = 123.0  # a copy: the solver's own form is untouched
+    assert np.max(np.linalg.norm(sim.u, axis=1)) == pytest.approx(speed, rel=1e-15, abs=0.0)
+    assert sim.u[0, 0] != 123.0 and np.array_equal(fields["x"], sim.x) and np.array_equal(fields["p"], sim.p)
+    with pytest.raises(ValueError, match="name must be one of"):
+        sim.field("velocity")
+
+
 def test_a_displacement_counted_non_finite_on_the_device_stops_the_step():
     from warp_lsmps.guards import check_step
 

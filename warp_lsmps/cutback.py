@@ -43,6 +43,9 @@ class Cutback:
     dt_max: float
 
 
+_CARRIED = ("x", "u", "w", "p", "tau")  #: the particle fields Simulation keeps on the device between steps
+
+
 def _copy(value):
     return value.copy() if isinstance(value, np.ndarray) else value
 
@@ -86,7 +89,8 @@ class CutbackRunner:
 
     def _snapshot(self):
         sim = self.sim
-        state = {name: _copy(getattr(sim, name)) for name in STATE_ATTRIBUTES}
+        # the particle fields through Simulation.field: copies that leave their device forms in place
+        state = {name: sim.field(name) if name in _CARRIED else _copy(getattr(sim, name)) for name in STATE_ATTRIBUTES}
         self._snapshots.append((state, sim.diagnostics()))
         self._next_snapshot = sim.time + self.interval
 

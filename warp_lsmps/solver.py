@@ -2353,6 +2353,23 @@ class Simulation:
     def diagnostics(self) -> Diagnostics:
         return self._diag
 
+    def max_plane_speed(self) -> float:
+        """max |u| over the particles of the in-plane velocity [m/s] ((u_x, u_y) or (u_r, u_z)):
+        what ``np.max(np.linalg.norm(sim.u, axis=1))`` gives, read without taking the velocity
+        off the device (reading ``sim.u`` hands out a writable host copy, so the next step uploads
+        the velocity again: a per-step guard on it cost a download and an upload a step; issue #6)."""
+        return self._plane_speed()
+
+    def field(self, name: str) -> np.ndarray:
+        """A host copy of the carried field ``name`` ("x", "u", "w", "p" or "tau"; SI as the
+        attributes of those names), leaving the device form in place (the attribute itself hands
+        out the solver's host array, writable, and drops the device form)."""
+        if name not in ("x", "u", "w", "p", "tau"):
+            raise ValueError(f"name must be one of 'x', 'u', 'w', 'p', 'tau'; got {name!r}")
+        if name == "tau" and not self._state.holds("tau"):
+            return None
+        return self._h(name).copy()
+
     def forget_kept_solvers(self):
         """Drop the PPE and implicit viscous multigrid hierarchies and the viscous solves' corrections kept
         across steps (the next step starts afresh), as a restart from a checkpoint does
