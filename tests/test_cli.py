@@ -253,7 +253,8 @@ def test_rod_climbing_guard_flags_the_contact_corner_burst():
     case = rod_climbing.make(variant="W-B", omega=4.0, coarse=True)
     bound = rod_climbing.MERIDIONAL_GUARD * 4.0 * case.params["a"]
     u = np.zeros((5, 2))
+    sim = SimpleNamespace(max_plane_speed=lambda: float(np.max(np.linalg.norm(u, axis=1))))  # (Simulation.max_plane_speed)
     u[2] = [0.6 * bound, 0.79 * bound]  # |u| = 0.99 bound
-    assert case.guard(SimpleNamespace(u=u)) is None
+    assert case.guard(sim) is None
     u[3, 1] = 1.01 * bound
-    assert "meridional speed" in case.guard(SimpleNamespace(u=u))
+    assert "meridional speed" in case.guard(sim)

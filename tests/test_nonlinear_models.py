@@ -183,7 +183,7 @@ def _report_without_a_run(case):
     from types import SimpleNamespace
 
     state = {"surface_position": case.surface, "velocity": np.zeros((1, 2))}
-    return case.report(SimpleNamespace(state=lambda: state, time=0.0, tau=None))
+    return case.report(SimpleNamespace(state=lambda: state, time=0.0, polymer=None))
 
 
 def test_rod_climbing_theory_takes_the_second_normal_stress_difference():

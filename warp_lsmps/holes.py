@@ -96,10 +96,16 @@ class HoleSearch:
         c = CELL_RADII * radius
         # non-negative coordinates with two cells to spare: the 3 x 3 probe block around a point's
         # cell and its ownership query stay clear of Warp's truncation at 0 (kernels/neighbors.py)
-        origin = points.min(axis=0) - 2.0 * c
-        extent = np.append(points.max(axis=0) - origin + 2.0 * c, 0.0)
+        # (per column: NumPy's min / max over axis 0 of an (N, 2) array ran ~25x slower, 0.24 ms a
+        # call at W-B 6.25e-4 on the GPU machine's host, py-spy; the same numbers)
+        lo = np.array([points[:, 0].min(), points[:, 1].min()])
+        hi = np.array([points[:, 0].max(), points[:, 1].max()])
+        origin = lo - 2.0 * c
+        extent = np.append(hi - origin + 2.0 * c, 0.0)
         # the search's arrays are temporaries of the step in progress (warp_lsmps.scratch; fresh outside one)
-        x = scratch.upload(np.column_stack([points - origin, np.zeros(len(points))]), wp.vec3d, self.device)
+        x3 = np.zeros((len(points), 3))
+        np.subtract(points, origin, out=x3[:, :2])
+        x = scratch.upload(x3, wp.vec3d, self.device)
         cell_grid = self._grid("cells", extent, c, x)
         grid = self._grid("points", extent, radius, x)  # cell = the probes' query radius (NOTES §1.3)
         cells = self._probe_cells(cell_grid, x, c)
