@@ -155,3 +155,27 @@ def test_bad_input_is_rejected():
     with pytest.raises(ValueError, match="points must be"):
         search.find(np.zeros((4, 3)), L0)
     assert search.find(np.zeros((2, 2)), L0)[0].shape == (0, 2)
+
+
+@pytest.mark.parametrize("split", [0, 700, None])
+def test_points_given_on_the_device_find_the_host_points_discs(split):
+    """``find(rest, r, device_points=first)`` (the solver hands the particles in their device form)
+    is ``find(np.vstack([first, rest]), r)`` bit for bit: the device's bounds are exact min / max,
+    its shift the host's float64 subtraction (split 0: every point on the device but none on the
+    host; None: all on the host, none on the device, as before). Bad device points are named."""
+    import warp as wp
+
+    pts, _, _ = punched_lattice(3, offset=-0.07)
+    search = HoleSearch(device=DEVICE)
+    want = search.find(pts, L0)
+    k = len(pts) if split == 0 else (split or 0)
+    first = wp.array(np.column_stack([pts[:k], np.zeros(k)]), dtype=wp.vec3d, device=DEVICE) if k else None
+    got = search.find(pts[k:], L0, device_points=first)
+    assert len(want[0]) >= len(HOLES)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    bad = np.column_stack([pts[:5], np.zeros(5)])
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="device_points must be finite"):
+        search.find(pts[5:], L0, device_points=wp.array(bad, dtype=wp.vec3d, device=DEVICE))
+    with pytest.raises(ValueError, match="device_points must be a wp.array of wp.vec3d"):
+        search.find(pts, L0, device_points=wp.zeros(4, dtype=wp.vec2d, device=DEVICE))

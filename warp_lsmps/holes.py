@@ -45,8 +45,10 @@ import numpy as np
 import warp as wp
 
 from . import copies, scratch
+from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
+from .kernels.integrate import REDUCE_THREADS
 from .launches import launch
 from .neighbors import hash_grid_dims
 
@@ -83,29 +85,49 @@ class HoleSearch:
         self.device = resolve_device(device)
         self._grids = {}
 
-    def find(self, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    def find(self, points: np.ndarray, radius: float, *, device_points: wp.array | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Centres ``(n, 2)`` [m] and radii ``(n,)`` [m] of the empty discs wider than ``radius`` [m]
-        among ``points`` ``(N, 2)`` [m], widest first (ties by position, so the order is reproducible)."""
+        among ``points`` ``(N, 2)`` [m], widest first (ties by position, so the order is reproducible).
+        ``device_points``: more points, first, as a ``wp.array[wp.vec3d]`` on the search's device
+        (z = 0; e.g. the particles' positions in their device form: no copy to the host and back,
+        issue #6): the discs of ``np.vstack([device_points[:, :2], points])``, the same numbers."""
         points = np.asarray(points, dtype=np.float64)
         if not (np.isfinite(radius) and radius > 0):
             raise ValueError(f"radius must be a finite length > 0 m; got {radius!r}")
         if points.ndim != 2 or points.shape[1] != 2 or not np.all(np.isfinite(points)):
             raise ValueError(f"points must be a finite (N, 2) array; got shape {points.shape}")
-        if len(points) < 3:
+        if device_points is not None and (device_points.dtype != wp.vec3d or device_points.device != self.device):
+            raise ValueError(f"device_points must be a wp.array of wp.vec3d on {self.device}; got {device_points.dtype.__name__} on {device_points.device}")
+        n_dev = 0 if device_points is None else device_points.shape[0]
+        if n_dev + len(points) < 3:
             return np.zeros((0, 2)), np.zeros(0)
         c = CELL_RADII * radius
         # non-negative coordinates with two cells to spare: the 3 x 3 probe block around a point's
         # cell and its ownership query stay clear of Warp's truncation at 0 (kernels/neighbors.py)
         # (per column: NumPy's min / max over axis 0 of an (N, 2) array ran ~25x slower, 0.24 ms a
         # call at W-B 6.25e-4 on the GPU machine's host, py-spy; the same numbers)
-        lo = np.array([points[:, 0].min(), points[:, 1].min()])
-        hi = np.array([points[:, 0].max(), points[:, 1].max()])
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        if len(points):
+            lo = np.array([points[:, 0].min(), points[:, 1].min()])
+            hi = np.array([points[:, 0].max(), points[:, 1].max()])
+        if n_dev:  # their bounds reduced on the device (min and max are exact in any order): one small copy back
+            bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
+            launch(kn.update_bounds, min(n_dev, REDUCE_THREADS), inputs=[device_points, n_dev, REDUCE_THREADS, bounds], device=self.device)
+            b = copies.download(bounds)
+            if not np.all(np.isfinite(b[[0, 1, 3, 4]])):
+                raise ValueError("device_points must be finite")
+            lo, hi = np.minimum(lo, b[:2]), np.maximum(hi, b[3:5])
         origin = lo - 2.0 * c
         extent = np.append(hi - origin + 2.0 * c, 0.0)
         # the search's arrays are temporaries of the step in progress (warp_lsmps.scratch; fresh outside one)
-        x3 = np.zeros((len(points), 3))
-        np.subtract(points, origin, out=x3[:, :2])
-        x = scratch.upload(x3, wp.vec3d, self.device)
+        x = scratch.empty(n_dev + len(points), wp.vec3d, self.device)
+        if n_dev:  # x - origin on the device: the host's float64 subtraction, the same bits (z: 0 - 0)
+            corner = scratch.upload(np.array([lo[0], lo[1], 2.0 * c]), wp.float64, self.device)
+            launch(kn.shift_points_by_bounds, n_dev, inputs=[device_points, corner, wp.float64(2.0 * c), x[:n_dev]], device=self.device)
+        if len(points):
+            x3 = np.zeros((len(points), 3))
+            np.subtract(points, origin, out=x3[:, :2])
+            copies.put(x, x3, n_dev)
         cell_grid = self._grid("cells", extent, c, x)
         grid = self._grid("points", extent, radius, x)  # cell = the probes' query radius (NOTES §1.3)
         cells = self._probe_cells(cell_grid, x, c)

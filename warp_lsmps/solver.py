@@ -2250,8 +2250,9 @@ class Simulation:
         The insertion beside the surface only looks l0 below the surface nodes. The caller
         keeps only candidates inside the liquid and off the walls."""
         active, _ = self._active_walls()
-        pts = np.vstack([self._h("x"), self.xs, self.walls.x[active]])
-        centres, _ = self._holes.find(pts, radius)
+        # the particles from their device form (no copy to the host and back; issue #6), the
+        # surface and wall nodes from the host
+        centres, _ = self._holes.find(np.vstack([self.xs, self.walls.x[active]]), radius, device_points=self._state.array("x"))
         return centres
 
     def _shepard_stress(self, at: np.ndarray) -> np.ndarray:
