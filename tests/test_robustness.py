@@ -61,6 +61,27 @@ def test_a_forced_huge_time_step_stops_on_the_courant_guard_and_keeps_the_state(
     np.testing.assert_array_equal(sim.u, u)
 
 
+def test_a_step_failing_past_the_case_end_says_the_case_had_ended(monkeypatch):
+    """Given the coarse dam break with dt forced 10x up after 4 steps (the Courant guard fails the
+    step), when the case's end test (``CaseSetup.end``: the impact) says the case had ended, then
+    the error says so after the step's own message (a run stepped by hand past the impact failed
+    with a bare PPE error; ``run()`` stops there); when it had not ended, or the end test itself
+    fails, the step's own message alone."""
+    forced_dt(monkeypatch)
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    for _ in range(FORCE_AFTER):
+        sim.step()
+    messages = []
+    for end in (lambda s: "the front reached the right wall", lambda s: None, lambda s: 1 / 0):
+        sim.case.end = end
+        with pytest.raises(FloatingPointError) as exc:
+            sim.step()
+        messages.append(str(exc.value))
+    ended, going, broken = messages
+    assert "Courant number" in ended and ended.endswith("(the case had ended before this step: the front reached the right wall; past CaseSetup.end the case is not validated, and run() stops there)")
+    assert "Courant number" in going and "had ended" not in going and broken == going
+
+
 def test_the_courant_limit_is_one_or_four_times_the_cfl_number():
     assert courant_limit(0.2) == 1.0 and courant_limit(0.9) == 3.6
 

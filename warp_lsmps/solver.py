@@ -811,8 +811,18 @@ class Simulation:
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
-        with self._scratch.step(), launches.epoch():
-            diag = self._step()
+        try:
+            with self._scratch.step(), launches.epoch():
+                diag = self._step()
+        except FloatingPointError as exc:
+            end = getattr(self.case, "end", None)
+            try:
+                why = end(self) if end is not None else None  # (on the state the step started from)
+            except Exception:  # (the end test must not hide the step's own error)
+                why = None
+            if why:  # a run stepped by hand past its case's end (run() stops there): say so
+                raise FloatingPointError(f"{exc} (the case had ended before this step: {why}; past CaseSetup.end the case is not validated, and run() stops there)") from exc
+            raise
         heap.settle(self)  # after the first step: the long-lived heap out of the collector's full passes
         return diag
 
