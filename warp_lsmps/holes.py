@@ -45,12 +45,10 @@ import numpy as np
 import warp as wp
 
 from . import copies, scratch
-from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
-from .kernels.integrate import REDUCE_THREADS
 from .launches import launch
-from .neighbors import hash_grid_dims
+from .neighbors import device_bounds, hash_grid_dims
 
 __all__ = ["HoleSearch"]
 
@@ -111,9 +109,7 @@ class HoleSearch:
             lo = np.array([points[:, 0].min(), points[:, 1].min()])
             hi = np.array([points[:, 0].max(), points[:, 1].max()])
         if n_dev:  # their bounds reduced on the device (min and max are exact in any order): one small copy back
-            bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3, wp.float64, self.device))
-            launch(kn.update_bounds, min(n_dev, REDUCE_THREADS), inputs=[device_points, n_dev, REDUCE_THREADS, bounds], device=self.device)
-            b = copies.download(bounds)
+            b = copies.download(device_bounds(self.device, device_points))
             if not np.all(np.isfinite(b[[0, 1, 3, 4]])):
                 raise ValueError("device_points must be finite")
             lo, hi = np.minimum(lo, b[:2]), np.maximum(hi, b[3:5])

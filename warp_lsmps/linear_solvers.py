@@ -104,7 +104,8 @@ class SellMatrix:
     entries apart: y = A x at 1e6 unknowns (21 nnz a row) ran at 2657 GB/s against 1275 for
     ``bsr_mv`` and 580 for a row-per-thread CSR kernel (H100, docs/performance.md). The products
     sum each row in the CSR order, then exact zeros (the padding): the CSR kernel's bits. Building
-    it costs one host sync (the padded size)."""
+    it costs one host sync (the padded size), except into a reused copy's arrays sized from
+    earlier steps (``lagged``)."""
 
     def __init__(self, A: wps.BsrMatrix, *, reuse: "SellMatrix | None" = None, headroom: float = 1.0, buffers=None, lagged=None):
         """``reuse``: a SellMatrix of a matrix with as many rows on the same device whose arrays

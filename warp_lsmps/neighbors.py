@@ -22,7 +22,7 @@ from .kernels import neighbors as kn
 from .kernels.integrate import REDUCE_THREADS
 from .launches import launch
 
-__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "empty_discs", "grid_queries"]
+__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
@@ -106,14 +106,8 @@ class NeighborSearch:
         self._kept = None  #: (sources, device bounds, shifted sources, grid, scratch generation) of the last build: a query build on the same sources in the same step reuses them
 
     def _device_bounds(self, *point_sets: wp.array) -> wp.array:
-        """The corners of the union of ``point_sets`` (non-empty ``wp.array[vec3d]``), reduced on the
-        device into one array: ``[lower corner, upper corner]`` as six float64 [m], and a seventh
-        slot for the size of the lists built on them (:meth:`_count`)."""
-        bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3 + [0.0], wp.float64, self.device))
-        for points in point_sets:
-            n = points.shape[0]
-            launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, bounds], device=self.device)
-        return bounds
+        """:func:`device_bounds` on this search's device."""
+        return device_bounds(self.device, *point_sets)
 
     def _grid_of(self, dims: tuple[int, int, int]) -> wp.HashGrid:
         """This search's hash grid of ``dims`` cells, made current: kept by its dimensions (the
@@ -268,6 +262,18 @@ def as_vec3d(x: np.ndarray, device) -> wp.array:
     if len(x):
         launch(kn.pad_to_vec3, len(x), inputs=[wp.array(x, dtype=wp.vec2d, device=device)], outputs=[out], device=device)
     return out
+
+
+def device_bounds(device, *point_sets: wp.array) -> wp.array:
+    """The corners of the union of ``point_sets`` (non-empty ``wp.array[vec3d]`` on ``device``),
+    reduced on the device into one array (``update_bounds``): ``[lower corner, upper corner]`` as
+    six float64 [m] (a NaN coordinate makes its upper bound +inf), and a seventh slot for the size
+    of the lists built on them (:meth:`NeighborSearch._count`)."""
+    bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3 + [0.0], wp.float64, device))
+    for points in point_sets:
+        n = points.shape[0]
+        launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, bounds], device=device)
+    return bounds
 
 
 def grid_queries(device, method: str = "auto") -> bool:

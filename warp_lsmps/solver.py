@@ -51,7 +51,7 @@ from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .scratch import StepScratch
-from .state import ParticleState
+from .state import FIELDS, OPTIONAL_FIELDS, ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
 from .surface import (
     NodeTag,
@@ -77,6 +77,8 @@ from .viscosity import (
     viscous_rows,
 )
 from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
+
+CARRIED_FIELDS = FIELDS + OPTIONAL_FIELDS  #: the particle fields kept in Simulation._state (x, u, w, p; tau where the fluid has one)
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 
@@ -2375,8 +2377,8 @@ class Simulation:
         """A host copy of the carried field ``name`` ("x", "u", "w", "p" or "tau"; SI as the
         attributes of those names), leaving the device form in place (the attribute itself hands
         out the solver's host array, writable, and drops the device form)."""
-        if name not in ("x", "u", "w", "p", "tau"):
-            raise ValueError(f"name must be one of 'x', 'u', 'w', 'p', 'tau'; got {name!r}")
+        if name not in CARRIED_FIELDS:
+            raise ValueError(f"name must be one of {', '.join(map(repr, CARRIED_FIELDS))}; got {name!r}")
         if name == "tau" and not self._state.holds("tau"):
             return None
         return self._h(name).copy()
