@@ -132,6 +132,8 @@ def test_the_read_only_accessors_leave_the_fields_on_the_device():
     assert sim.field("tau") is None  # Newtonian
     assert all(st.has_array(k) for k in ("x", "u", "p"))
     fields["u"][0, 0] = 123.0  # a copy: the solver's own form is untouched
+    # (the step's kept figure is sqrt(max |u|^2), the attribute's max |u| by np.linalg.norm: the same
+    # formula in another order, so equal to a rounding of float64, hence 1e-15 relative)
     assert np.max(np.linalg.norm(sim.u, axis=1)) == pytest.approx(speed, rel=1e-15, abs=0.0)
     assert sim.u[0, 0] != 123.0 and np.array_equal(fields["x"], sim.x) and np.array_equal(fields["p"], sim.p)
     with pytest.raises(ValueError, match="name must be one of"):
