@@ -1,8 +1,19 @@
-"""Device selection shared by every public object ("cpu", "cuda", "cuda:N")."""
+"""Device selection shared by every public object ("cpu", "cuda", "cuda:N"), and the kernels'
+first load on a device."""
+
+import importlib
+import os
+from pathlib import Path
 
 import warp as wp
 
-__all__ = ["resolve_device"]
+__all__ = ["resolve_device", "preload_kernels", "PLANAR_MODULES"]
+
+#: the kernel modules (``kernels/``) that every planar or axisymmetric step launches on either
+#: device, and the one more (the replayed Krylov loops) that it launches on CUDA
+PLANAR_MODULES = ("neighbors", "lsmps", "stress", "integrate", "multigrid", "pressure")
+CUDA_MODULES = ("krylov",)
+_PRELOADED: set = set()  # (device alias, module names) loaded by preload_kernels in this process
 
 
 def resolve_device(device=None) -> wp.Device:
@@ -27,3 +38,34 @@ def resolve_device(device=None) -> wp.Device:
     except Exception:
         available = ", ".join(d.alias for d in wp.get_devices())
         raise ValueError(f"device {device!r} is not available; available devices: {available}") from None
+
+
+def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None) -> list:
+    """Load (compile on a cold kernel cache) the kernel modules ``names`` of ``kernels/`` on
+    ``device`` at once, ``max_workers`` at a time (default: one per core, at most one per module),
+    plus ``CUDA_MODULES`` on a CUDA device; returns the modules' names.
+
+    A step loads each module at its first launch, one after another; on a cold cache (a fresh
+    machine or container) that is the first step's ~20 s of NVRTC on an H200 and ~24 s of LLVM on
+    one CPU core for the W-B case (issue #6), most of it in two modules. Loaded together the
+    compiles overlap (NVRTC and LLVM run outside the GIL). With a warm cache each module's load is
+    a few ms. A module already loaded on the device is not loaded again (Warp keeps it); a second
+    call for the same device and names returns at once."""
+    from . import kernels  # (the package maps kernels/ to warp_lsmps.kernels)
+
+    names = tuple(names)
+    known = sorted(p.stem for p in Path(kernels.__file__).parent.glob("*.py") if p.stem != "__init__")
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"names: unknown kernel module(s) {unknown}; the modules of kernels/ are {known}")
+    dev = resolve_device(device)
+    names += tuple(n for n in CUDA_MODULES if dev.is_cuda and n not in names)
+    key = (dev.alias, names)
+    if key in _PRELOADED:
+        return list(names)
+    modules = [wp.get_module(importlib.import_module(f"warp_lsmps.kernels.{n}").__name__) for n in names]
+    if max_workers is None:
+        max_workers = min(len(modules), os.cpu_count() or 1)
+    wp.force_load(device=dev, modules=modules, max_workers=max_workers)
+    _PRELOADED.add(key)
+    return list(names)

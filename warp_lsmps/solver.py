@@ -34,7 +34,7 @@ from . import copies, heap, launches, scratch
 from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
-from .device import resolve_device
+from .device import preload_kernels, resolve_device
 from .displacement import device_displacement
 from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
@@ -601,6 +601,7 @@ class Simulation:
         self.case = case
         self.ended = None  #: why the case ended (CaseSetup.end) when run() or case_ended() last looked; None while it goes on
         self.device = resolve_device(device)
+        preload_kernels(self.device)  # the step's kernel modules compiled side by side on a cold cache, not one by one in the first step
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
