@@ -420,6 +420,31 @@ def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))))
 
 
+def test_viscous_reports_read_after_the_ppe_solve_give_the_run_that_waits_before_it():
+    """On CUDA the viscous solves' reports are read after the PPE solve's (Simulation._late_checks):
+    u* goes into the PPE from the solves' arrays in stream order, and the one host wait of the
+    PPE's report covers them. The run must be the run that waits for each report before the PPE:
+    the same kernels on the same inputs. Tolerance as the overlap test's: two CUDA runs may differ
+    by the order of float atomics, 1e-9 relative; a PPE that read u* before a solve had written it
+    would be off by O(1)."""
+    if DEVICE == "cpu":
+        pytest.skip("the late reports are the CUDA path")
+    runs = []
+    for late in (False, True):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
+        sim._late_checks = late
+        for _ in range(8):
+            sim.step()
+        runs.append((sim, {k: r.restarts for k, r in sim._replays.items()}))
+    (waited, restarts0), (late, restarts1) = runs
+    assert waited._late["steps"] == 0 and late._late["steps"] == 8
+    assert late._late["moves"] <= sum(restarts1.values())  # a PPE solved again only after a restart (no size was cut)
+    for key in ("x", "u", "w", "tau", "xs"):
+        a, b = np.asarray(getattr(waited, key)), np.asarray(getattr(late, key))
+        assert a.shape == b.shape, key
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=key)
+
+
 def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_run():
     """Issue #6: the implicit viscous systems size their surface entries from earlier steps'
     counts (warp_lsmps.buffers.LaggedSizes, no host wait for the count), the offsets clamped to
@@ -427,8 +452,9 @@ def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_
     the solve (``overflowed``) and the system assembled and solved again with exact sizes: the
     state is then the untouched run's bit for bit (the same entries in the same order, the same
     initial guess), and the room has grown back. On CUDA the replayed Jacobi solves' SELL-32
-    arrays (sized likewise) are cut to half as well; there two runs may differ by the order of
-    float atomics (round-off carried through solves converged to 1e-8), so 1e-9 relative."""
+    arrays (sized likewise) are cut to half as well, and the PPE's kept hierarchy's finest
+    SELL-32 copy; there two runs may differ by the order of float atomics (round-off carried
+    through solves converged to 1e-8), so 1e-9 relative."""
     cuda = DEVICE.startswith("cuda")
     runs = []
     for shrink in (False, True):
@@ -437,17 +463,23 @@ def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_
             if shrink and k == 3:
                 for s in sim._sizes.values():
                     s.room[s.SURFACE] //= 2
-                for r in sim._replays.values() if cuda else ():
-                    if r._own is not None:  # (views of half their length: the lagged SELL's capacity)
-                        half = r._own.columns.shape[0] // 2
-                        r._own.columns, r._own.values = r._own.columns[:half], r._own.values[:half]
+                sells = [r._own for r in sim._replays.values() if r._own is not None] if cuda else []
+                if cuda:  # and the PPE's: its kept hierarchy's finest SELL-32 copy (sized from earlier steps too)
+                    sells.append(sim._ppe_multigrid.amg.fine_sell)
+                for sell in sells:  # (views of half their length: the lagged SELL's capacity)
+                    half = sell.columns.shape[0] // 2
+                    sell.columns, sell.values = sell.columns[:half], sell.values[:half]
             sim.step()
         runs.append((sim, {name: (list(s.room), s.overflows) for name, s in sim._sizes.items()}))
     (plain, plain_sizes), (cut, cut_sizes) = runs
-    assert set(plain_sizes) == {"coupled", 2}  # the coupled in-plane system and the swirl
+    # the coupled in-plane system and the swirl; on CUDA the PPE too (its SELL-32 copy only)
+    assert set(plain_sizes) == ({"coupled", 2, "pressure"} if cuda else {"coupled", 2})
     for name, (room, overflows) in cut_sizes.items():
-        assert overflows == 1 and plain_sizes[name][1] == 0
-        assert room[0] == plain_sizes[name][0][0] > 0  # counted exactly again, with the same headroom
+        assert overflows == 1 and plain_sizes[name][1] == 0, name
+        if name != "pressure":
+            assert room[0] == plain_sizes[name][0][0] > 0  # counted exactly again, with the same headroom
+    if cuda:  # on CUDA the viscous reports are read after the PPE's: the cut solves wrote u* again, so the PPE was solved again
+        assert cut._late["moves"] == 1 and plain._late["moves"] == 0
     for key in ("x", "u", "w", "tau", "xs"):
         a, b = np.asarray(getattr(plain, key)), np.asarray(getattr(cut, key))
         if cuda:

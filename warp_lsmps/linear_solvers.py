@@ -44,6 +44,7 @@ class SolveReport:
     iterations: int
     residual: float  #: true relative residual ||b - A x|| / ||b|| (0 if b = 0)
     converged: bool
+    restarts: int = 0  #: Krylov runs after the first (a replayed solve's, from its current iterate)
 
 
 class DeviceFloor:
@@ -237,6 +238,7 @@ class ReplayedSolve:
         self.captures = 0
         self.replays = 0
         self.side_runs = 0  #: replayed graphs run on a second stream (start's ``stream``)
+        self.restarts = 0  #: Krylov runs after the first, over all solves (:meth:`finish`)
 
     def _ready(self, A: wps.BsrMatrix, tol: float, maxiter: int, M, sizes=None) -> tuple[bool, bool]:
         """The step's matrix and preconditioner into the kept buffers: (the captured graph still
@@ -366,18 +368,22 @@ class ReplayedSolve:
                 break
         if started.warm:
             self.replays += 1
-        return SolveReport("warp", total, res, bool(rn <= goal * 1.01))
+        self.restarts += attempt
+        return SolveReport("warp", total, res, bool(rn <= goal * 1.01), attempt)
 
 
 class PendingSolve:
     """A solve of :func:`solve` with ``defer``: :meth:`result` is its :class:`SolveReport` (a
     replayed solve in flight is finished there; one that turns out not replayable is solved
-    then, from the same x; any other had run already)."""
+    then, from the same x; any other had run already). After :meth:`result`, :attr:`moved`
+    tells whether x was written again there (a restart, or that solve from the same x): work
+    enqueued between the start and the result read the first run's x."""
 
-    __slots__ = ("_replay", "_started", "_fallback", "_report", "_then")
+    __slots__ = ("_replay", "_started", "_fallback", "_report", "_then", "moved")
 
     def __init__(self, replay, started, fallback):
         self._replay, self._started, self._fallback, self._report, self._then = replay, started, fallback, None, []
+        self.moved = False
 
     @classmethod
     def done(cls, report: SolveReport) -> "PendingSolve":
@@ -397,6 +403,7 @@ class PendingSolve:
         if self._report is None:
             report = self._replay.finish(self._started)
             self._report = report if report is not None else self._fallback()
+            self.moved = report is None or report.restarts > 0
             self._replay = self._started = self._fallback = None
             for fn in self._then:
                 fn(self._report)

@@ -371,14 +371,17 @@ class AggregationAMG:
         copies.put(flat, inv.ravel())
         return dense
 
-    def refresh(self, A: wps.BsrMatrix) -> bool:
+    def refresh(self, A: wps.BsrMatrix, sizes=None) -> bool:
         """Take A, a later matrix of the same system (as many unknowns, the same aggregates),
         as the finest level's: its smoother and residual use A exactly, the coarse levels keep
         the Galerkin matrices of the matrix the hierarchy was built on (a lagged coarse
         correction: still a fixed linear operator, so a valid preconditioner; the Krylov
         iteration count tells how good). On CUDA the finest SELL-32 copy and inverse diagonal are
         overwritten in place where A fits; returns True where every array of the cycle kept its
-        address (a captured graph of the cycle stays valid)."""
+        address (a captured graph of the cycle stays valid). ``sizes``: a
+        :class:`warp_lsmps.buffers.LaggedSizes` whose SELL slot sizes that copy from earlier
+        steps, without the host wait for its padded size (:class:`SellMatrix`'s ``lagged``: the
+        caller checks ``sizes.overflowed()`` after the solve and refreshes again if it did)."""
         if A.shape != self.shape:
             raise ValueError(f"refresh needs a {self.shape} matrix; got {A.shape}")
         L = self.levels[0]
@@ -395,7 +398,7 @@ class AggregationAMG:
             copies.put(L.dense.flatten(), _dense_inverse(scipy_view(A)).ravel())
             return True
         L.A = A
-        L.sell = SellMatrix(A, reuse=L.sell)
+        L.sell = SellMatrix(A, reuse=L.sell, lagged=sizes)
         _inverse_diagonal(A, False, out=L.dinv)
         if not L.sell.reused:
             self.layout += 1
@@ -557,9 +560,9 @@ class LaggedHierarchy:
             return False
         return self._last > self._base + max(2.0, self.growth * self._base)
 
-    def get(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, **kwargs) -> AggregationAMG:
+    def get(self, A: wps.BsrMatrix, x: wp.array, rows: wp.array, spacing: float, sizes=None, **kwargs) -> AggregationAMG:
         """The hierarchy for A (arguments as :class:`AggregationAMG`'s): a new one, or the kept
-        one refreshed with A."""
+        one refreshed with A (``sizes`` as :meth:`AggregationAMG.refresh`'s)."""
         if self.stale(A):
             keep = self._stores.get(A.device.alias)
             if keep is None:
@@ -569,7 +572,7 @@ class LaggedHierarchy:
             self.age, self._base, self._last = 0, None, None
             self.builds += 1
         else:
-            self.amg.refresh(A)
+            self.amg.refresh(A, sizes=sizes)
             self.age += 1
         return self.amg
 

@@ -143,7 +143,7 @@ class PressureSystem:
             launch(kp.count_nonnegative, self.n_unknowns, inputs=[diag], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True) -> tuple["np.ndarray | wp.array", SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None) -> tuple["np.ndarray | wp.array", SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -157,6 +157,11 @@ class PressureSystem:
             replay: a :class:`warp_lsmps.linear_solvers.ReplayedSolve` kept across time steps
                 (CUDA: the solve's captured graph is replayed while its arrays stay in place).
             host: return P as a host array (default), else as the device array ``self.pressure``.
+            sizes: a :class:`warp_lsmps.buffers.LaggedSizes` of this system (CUDA, a kept
+                ``multigrid``): a refreshed hierarchy's finest SELL-32 copy is sized from earlier
+                steps instead of waited for; where it turns out too small (one small download
+                after the solve's) the copy is made again, sized exactly, and the system solved
+                again from the same start (issue #6).
         Each of ``source_term``, ``dirichlet``, ``neumann`` and ``initial`` may be a host array or a
         ``wp.array(float64)`` on the system's device (no copy to the host; issue #6); none is written.
         Returns:
@@ -174,12 +179,22 @@ class PressureSystem:
             launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
         amg = None
         if self.preconditioner == "amg" and self.backend != "direct":
-            if self.multigrid is not None:
-                self._amg = self.multigrid.get(self.matrix, cloud.x, self.row_point, self.stencil.rs)
+            if self.multigrid is not None and self._amg is None:  # (a second solve of this matrix: the hierarchy the first got)
+                self._amg = self.multigrid.get(self.matrix, cloud.x, self.row_point, self.stencil.rs, sizes=sizes)
             elif self._amg is None:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
-        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay)
+        jacobi_sizes = sizes if amg is None else None  # (a replayed Jacobi solve's own SELL-32 copy: sized likewise)
+        start_copy = scratch.clone(self.solution) if (sizes is not None and initial is None) else None  # the start, for a solve again (the solve overwrites it)
+        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
+        if sizes is not None and sizes.overflowed():  # a SELL-32 copy sized from earlier steps was too small: again, sized exactly
+            if amg is not None:
+                amg.refresh(self.matrix, sizes=sizes)
+            if initial is not None:
+                launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
+            else:
+                copies.copy(self.solution, start_copy)
+            report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
         if copies.download(self._overflow)[0]:  # (the GPU is idle after the solve's download: no wait)
             raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
         if self.multigrid is not None and amg is not None:

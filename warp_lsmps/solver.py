@@ -149,6 +149,20 @@ def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
     return float(np.sum((1 - r / re_factor) ** 2))
 
 
+class _Deferred:
+    """An implicit viscous solve enqueued, not waited for (CUDA, issue #6): ``u`` the device
+    array it writes (``[u_a, u_b]`` for the coupled solve), valid in stream order; ``finish()``
+    reads its report and returns what the undeferred call returns (raising as it does). After
+    ``finish()``, ``moved`` tells whether u was written again there (a Krylov restart, a solve
+    again with exact sizes, a fallback solve): work enqueued since the start read the first
+    run's u, and the u returned is the one to use."""
+
+    __slots__ = ("u", "finish", "moved")
+
+    def __init__(self, u, finish=None):
+        self.u, self.finish, self.moved = u, finish, False
+
+
 def _scale_rows(v: np.ndarray, M: sp.spmatrix) -> sp.csr_matrix:
     """diag(v) @ M for a CSR M: each stored entry times its row's v (the product of one term,
     so the same values as SciPy's product, without building the diagonal matrix; zero rows keep
@@ -608,6 +622,8 @@ class Simulation:
         self._sizes = {}  # the implicit viscous systems' array sizes from earlier steps (LaggedSizes), per system (issue #6)
         self._side = None  # CUDA: the second stream that the coupled viscous solve's graph runs on (_side_stream)
         self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
+        self._late_checks = True  # CUDA with _overlap: the viscous solves' reports read after the PPE's (False: before it; tests compare)
+        self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
         self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
@@ -945,6 +961,7 @@ class Simulation:
                 launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
         viscous_iterations = 0
         system = None  # the PPE's matrix (step 4)
+        late = []  # CUDA: (components, _Deferred) of the viscous solves whose reports are read after the PPE's
         if implicit and not self._viscous_reference:  # on the device (issue #6): the same algebra as the host path below
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4, as below)
             known_w = [self._point_field(zero[:nf], None, vw[:, c]) for c in comps]
@@ -966,6 +983,9 @@ class Simulation:
 
             coupled = bool(ns and self.surface_tangential_stress)
             overlap = self._overlap and self.device.is_cuda
+            # CUDA: the viscous solves' reports are read after the PPE solve's, whose one host wait
+            # covers them: u* goes into the PPE from the solves' arrays in stream order (late)
+            late_checks = overlap and self._late_checks
             finish = None
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
                 ue = scratch.empty(2 * nf, wp.float64, self.device)
@@ -993,15 +1013,24 @@ class Simulation:
                 system = PressureSystem(pres, nf if self.gauge_particle is None else unknown, axisymmetric=axi, backend=self.backend, preconditioner=self.preconditioner, multigrid=self._ppe_multigrid, storage=self._kept_matrix("pressure"))
                 self._clock.mark("ppe_assembly")
                 for c, wait in pending:
-                    u_c, rep_c = wait()
+                    if late_checks:  # u*_c from the solve's array in stream order; its report after the PPE's (below)
+                        put_back(c, wait.u)
+                        late.append(((c,), wait))
+                        continue
+                    u_c, rep_c = wait.finish() if overlap else wait()
                     put_back(c, u_c)
                     viscous_iterations += rep_c.iterations
             except BaseException:
                 if finish is not None and self._side is not None:  # the coupled graph may still run: nothing may follow it unordered
                     self.device.stream.wait_stream(self._side)
                 raise
-            if finish is not None:
-                u_ab, rep_c = finish()
+            if isinstance(finish, _Deferred) and late_checks:  # the current stream waits for the coupled graph on the device, not the host
+                self.device.stream.wait_stream(self._side)
+                put_back(0, finish.u[0])
+                put_back(1, finish.u[1])
+                late.append(((0, 1), finish))
+            elif finish is not None:
+                u_ab, rep_c = finish.finish() if isinstance(finish, _Deferred) else finish()
                 put_back(0, u_ab[0])
                 put_back(1, u_ab[1])
                 viscous_iterations += rep_c.iterations
@@ -1049,13 +1078,31 @@ class Simulation:
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         # (the speed scale max |u*| stays on the device: a replayed solve reads the floor there)
         slowest = max(np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
-        atol = DeviceFloor(self._max_abs_device(u_star, nf), slowest, PPE_ROUNDOFF * self.rho / dt / self.l0 * np.sqrt(max(system.n_unknowns, 1)))
-        if self.gauge_particle is None:  # every particle is an unknown: the source on the device
-            source = scratch.empty(nf, wp.float64, self.device)
-            launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
-        else:
-            source = self.rho / dt * div_star.numpy()[unknown[:nf]]
-        p_all, report = system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False)
+        ppe_sizes = self._lagged_sizes("pressure") if self.device.is_cuda else None
+
+        def pressure_solve(div_star):
+            atol = DeviceFloor(self._max_abs_device(u_star, nf), slowest, PPE_ROUNDOFF * self.rho / dt / self.l0 * np.sqrt(max(system.n_unknowns, 1)))
+            if self.gauge_particle is None:  # every particle is an unknown: the source on the device
+                source = scratch.empty(nf, wp.float64, self.device)
+                launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
+            else:
+                source = self.rho / dt * div_star.numpy()[unknown[:nf]]
+            return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes)
+
+        p_all, report = pressure_solve(div_star)
+        if late:  # the viscous solves' reports: no wait now (the PPE's report was one for all of them)
+            self._late["steps"] += 1
+            moved = False
+            for comps_k, d in late:
+                u_k, rep_k = d.finish()  # (raises FloatingPointError where it did not converge: the state is kept)
+                viscous_iterations += rep_k.iterations
+                if d.moved:  # u written again after the PPE read it (a restart, exact sizes): back into u*
+                    for j, c in enumerate(comps_k):
+                        put_back(c, u_k[j] if len(comps_k) > 1 else u_k)
+                    moved = True
+            if moved:  # and the PPE solved again on that u* (as the step that waits for each solve)
+                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero))
+                self._late["moves"] += 1
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
@@ -1345,9 +1392,9 @@ class Simulation:
         the data lagged (explicit, from u^E) a stiff solve (W-B: nu dt / l0^2 = 13) took them as a
         fixed boundary flux and brought the rod heights 40-50 % below the theory. Raises
         FloatingPointError if the solve does not converge. ``defer`` (a second stream of the
-        device, u^E on the device): the solve is started, not waited for, and a function is
-        returned that finishes it and returns what the call returns otherwise
-        (:func:`warp_lsmps.linear_solvers.solve`)."""
+        device, u^E on the device): the solve is started, not waited for, and a
+        :class:`_Deferred` is returned whose ``finish()`` finishes it and returns what the call
+        returns otherwise (:func:`warp_lsmps.linear_solvers.solve`)."""
         device = isinstance(u_explicit, wp.array)  # the stacked (2 nf,) u^E on the device, known as device arrays
         ue = u_explicit if device else np.concatenate(u_explicit)
         atol = self._viscous_atol(ue, known if device else np.concatenate(known))
@@ -1363,17 +1410,24 @@ class Simulation:
             sizes = self._lagged_sizes("coupled") if device else None
             u, report = solve_viscous_rows(blocks, surface, None, ue, known, nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay("coupled"), x0=x0, kept=self._viscous_hierarchy("coupled"), storage=self._kept_matrix("coupled"), defer=stream, sizes=sizes)
 
+            deferred = _Deferred([u[:nf], u[nf:]])
+
             def finished():
                 rep = report.result() if stream is not None else report
                 if device and sizes.overflowed():  # arrays sized from earlier steps were too small: again, sized exactly
+                    deferred.moved = True
                     return self._implicit_viscosity_coupled(visc, fit, u_explicit, known, nf, ns, dt)
+                deferred.moved = bool(getattr(report, "moved", False))
                 if device:
                     self._keep_viscous_correction("coupled", ue, u, dt)
                 return self._coupled_result(u, rep, nf)
 
-            return finished if defer is not None else finished()
+            if defer is None:
+                return finished()
+            deferred.finish = finished
+            return deferred
         result = self._coupled_result(u, report, nf)  # (the host reference: solved already)
-        return (lambda: result) if defer is not None else result
+        return _Deferred(result[0], lambda: result) if defer is not None else result
 
     def _coupled_result(self, u, report, nf: int):
         """([u*_a, u*_b], report) of :meth:`_implicit_viscosity_coupled`, or its FloatingPointError."""
@@ -1633,9 +1687,11 @@ class Simulation:
         return A
 
     def _lagged_sizes(self, system) -> LaggedSizes:
-        """The sizes of one implicit viscous system's device-built arrays (its surface entries, a
-        replayed Jacobi solve's SELL-32 slots) taken from earlier steps, not waited for (issue #6;
-        :class:`warp_lsmps.buffers.LaggedSizes`; sizes only: the values solved do not depend on them)."""
+        """The sizes of one linear system's device-built arrays (an implicit viscous system's
+        surface entries, a replayed Jacobi solve's SELL-32 slots; ``"pressure"``: the PPE's
+        SELL-32 copy, its kept hierarchy's finest or its Jacobi solve's) taken from earlier
+        steps, not waited for (issue #6; :class:`warp_lsmps.buffers.LaggedSizes`; sizes only:
+        the values solved do not depend on them)."""
         sizes = self._sizes.get(system)
         if sizes is None:
             sizes = self._sizes[system] = LaggedSizes(self.device)
@@ -1651,8 +1707,9 @@ class Simulation:
         component (:meth:`_component_rows`); with the tangential stress balance the in-plane
         components go through :meth:`_implicit_viscosity_coupled` instead. Raises
         FloatingPointError if the solve does not converge. ``defer`` (the device's current
-        stream, u^E on the device): the solve is enqueued, not waited for, and a function is
-        returned that waits for it and returns what the call returns otherwise."""
+        stream, u^E on the device): the solve is enqueued, not waited for, and a
+        :class:`_Deferred` is returned whose ``finish()`` waits for it and returns what the call
+        returns otherwise."""
         atol = self._viscous_atol(u_explicit, known)
         nu_dt = self.mu_laplacian / self.rho * dt
         on_device = False
@@ -1667,17 +1724,24 @@ class Simulation:
             sizes = self._lagged_sizes(c) if on_device else None
             u, report = solve_viscous_rows([vr], surface, None, u_explicit, [known], nu_dt=nu_dt, device=self.device, backend=self.backend, atol=atol, preconditioner=self.preconditioner, replay=self._replay(c), x0=x0, kept=self._viscous_hierarchy(c), storage=self._kept_matrix(c), defer=defer if on_device else None, sizes=sizes)
 
+        deferred = _Deferred(u)
+
         def finished():
             rep = report.result() if (on_device and defer is not None) else report
             if on_device and sizes.overflowed():  # arrays sized from earlier steps were too small: again, sized exactly
+                deferred.moved = True
                 return self._implicit_viscosity(stencil, fit, c, u_explicit, known, nf, ns, dt)
+            deferred.moved = bool(getattr(report, "moved", False))
             if on_device:
                 self._keep_viscous_correction(c, u_explicit, u, dt)
             if not rep.converged:
                 raise FloatingPointError(f"step {self.steps} (t = {self.time} s): implicit viscous solve of component {c} did not converge (relative residual {rep.residual:.3e}); the state is kept")
             return u, rep
 
-        return finished if defer is not None else finished()
+        if defer is None:
+            return finished()
+        deferred.finish = finished
+        return deferred
 
     def _component_rows(self, stencil, fit, c: int, nf: int, ns: int) -> tuple:
         """Component c's system of :meth:`_implicit_viscosity` with its surface entries built on the
