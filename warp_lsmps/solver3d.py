@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from .case3d import CaseSetup3D
 from .cloud import PointKind, make_cloud
-from .device import resolve_device
+from .device import THREE_D_MODULES, preload_kernels, resolve_device
 from .kernels import integrate as ki
 from .kernels import integrate3d as ki3
 from .launches import launch
@@ -136,6 +136,7 @@ class Simulation3D:
         self.case = case
         self.ended = None  #: why the case ended (case_ended); None while it goes on
         self.device = resolve_device(device)
+        preload_kernels(self.device, THREE_D_MODULES)  # compiled side by side on a cold cache (warp_lsmps.device)
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, float(cfl), dt_max, backend
         self.convection = convection
         self.beta, self.alpha = float(surface_beta), float(surface_alpha)
