@@ -459,6 +459,7 @@ def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_
     runs = []
     for shrink in (False, True):
         sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device=DEVICE)
+        sim._late_checks = True  # (CUDA: the viscous reports after the PPE's, the PPE's copy sized from earlier steps)
         for k in range(5):
             if shrink and k == 3:
                 for s in sim._sizes.values():

@@ -622,7 +622,10 @@ class Simulation:
         self._sizes = {}  # the implicit viscous systems' array sizes from earlier steps (LaggedSizes), per system (issue #6)
         self._side = None  # CUDA: the second stream that the coupled viscous solve's graph runs on (_side_stream)
         self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
-        self._late_checks = True  # CUDA with _overlap: the viscous solves' reports read after the PPE's (False: before it; tests compare)
+        # CUDA with _overlap: the viscous solves' reports read after the PPE's, and the PPE's SELL-32 copy
+        # sized from earlier steps (False: reports before the PPE, its copy's size waited for; tests compare).
+        # Off until the late path has run on CUDA (it was written in a session without a GPU: docs/performance.md)
+        self._late_checks = False
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
@@ -1078,7 +1081,7 @@ class Simulation:
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         # (the speed scale max |u*| stays on the device: a replayed solve reads the floor there)
         slowest = max(np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
-        ppe_sizes = self._lagged_sizes("pressure") if self.device.is_cuda else None
+        ppe_sizes = self._lagged_sizes("pressure") if (self.device.is_cuda and self._late_checks) else None
 
         def pressure_solve(div_star):
             atol = DeviceFloor(self._max_abs_device(u_star, nf), slowest, PPE_ROUNDOFF * self.rho / dt / self.l0 * np.sqrt(max(system.n_unknowns, 1)))
