@@ -445,6 +445,49 @@ def test_viscous_reports_read_after_the_ppe_solve_give_the_run_that_waits_before
         np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=key)
 
 
+def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
+    """The late viscous reports (Simulation._late_checks, a CUDA path) run on the CPU device
+    (``_defer_on_cpu``: its solves have run when they return, so only the order of the host's
+    reads changes): the state is the waiting run's bit for bit. A solve that says, when its
+    report is read, that it wrote u* again after the PPE read it (a Krylov restart on CUDA;
+    forced here at one step) is put back into u* and the PPE solved again from the same start:
+    the same u*, so the same state bit for bit, and one such step counted."""
+    if DEVICE != "cpu":
+        pytest.skip("the CPU device standing in for CUDA's deferred solves")
+
+    def run(late, force_at=None):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device="cpu")
+        sim._defer_on_cpu = sim._late_checks = late
+        plain = sim._implicit_viscosity
+
+        def forced(*args, **kwargs):  # the swirl's deferred solve says it moved, at one step
+            d = plain(*args, **kwargs)
+            if kwargs.get("defer") is not None and sim.steps == force_at:
+                finish = d.finish
+
+                def moved():
+                    out = finish()
+                    d.moved = True
+                    return out
+
+                d.finish = moved
+            return d
+
+        sim._implicit_viscosity = forced
+        for _ in range(6):
+            sim.step()
+        return sim
+
+    waited, late, forced = run(False), run(True), run(True, force_at=3)
+    assert waited._late == {"steps": 0, "moves": 0}
+    assert late._late == {"steps": 6, "moves": 0}
+    assert forced._late == {"steps": 6, "moves": 1}
+    for key in ("x", "u", "w", "p", "tau", "xs"):
+        a = np.asarray(getattr(waited, key))
+        assert np.array_equal(np.asarray(getattr(late, key)), a), key
+        assert np.array_equal(np.asarray(getattr(forced, key)), a), key
+
+
 def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_run():
     """Issue #6: the implicit viscous systems size their surface entries from earlier steps'
     counts (warp_lsmps.buffers.LaggedSizes, no host wait for the count), the offsets clamped to

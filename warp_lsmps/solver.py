@@ -149,6 +149,9 @@ def lattice_number_density(re_factor: float = RE_FACTOR) -> float:
     return float(np.sum((1 - r / re_factor) ** 2))
 
 
+_HOST_DEFER = "host"  #: what a deferred solve on the CPU device is given for a stream (its solves have run when they return)
+
+
 class _Deferred:
     """An implicit viscous solve enqueued, not waited for (CUDA, issue #6): ``u`` the device
     array it writes (``[u_a, u_b]`` for the coupled solve), valid in stream order; ``finish()``
@@ -626,6 +629,7 @@ class Simulation:
         # sized from earlier steps (False: reports before the PPE, its copy's size waited for; tests compare).
         # Off until the late path has run on CUDA (it was written in a session without a GPU: docs/performance.md)
         self._late_checks = False
+        self._defer_on_cpu = False  # the CPU device takes the deferred path too (its solves have run when they return; tests of the path's bookkeeping)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
@@ -985,7 +989,7 @@ class Simulation:
                     copies.copy(u_star[c], u, src_offset=offset, count=nf)
 
             coupled = bool(ns and self.surface_tangential_stress)
-            overlap = self._overlap and self.device.is_cuda
+            overlap = self._overlap and (self.device.is_cuda or self._defer_on_cpu)
             # CUDA: the viscous solves' reports are read after the PPE solve's, whose one host wait
             # covers them: u* goes into the PPE from the solves' arrays in stream order (late)
             late_checks = overlap and self._late_checks
@@ -997,7 +1001,7 @@ class Simulation:
                 # with a swirl to solve besides, on CUDA the coupled solve's Krylov graph runs on a
                 # second stream while the host assembles and solves the swirl's system (its waits
                 # then do not wait for that graph): the swirl reads neither u*_a nor u*_b
-                side = self._side_stream() if (overlap and 2 in comps) else None
+                side = (self._side_stream() if self.device.is_cuda else _HOST_DEFER) if (overlap and 2 in comps) else None
                 started = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt, defer=side)
                 finish = started if side is not None else (lambda: started)
             pending = []  # (c, what waits for component c's solve)
@@ -1007,7 +1011,7 @@ class Simulation:
                         continue
                     # on CUDA the other solves are waited for after the PPE's assembly (below),
                     # which reads none of u*: their Krylov graphs run while the host assembles it
-                    started_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt, defer=self.device.stream if overlap else None)
+                    started_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt, defer=(self.device.stream if self.device.is_cuda else _HOST_DEFER) if overlap else None)
                     pending.append((c, started_c if overlap else (lambda done=started_c: done)))
                 self._clock.mark("predictor")
                 # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7): the matrix
@@ -1028,7 +1032,8 @@ class Simulation:
                     self.device.stream.wait_stream(self._side)
                 raise
             if isinstance(finish, _Deferred) and late_checks:  # the current stream waits for the coupled graph on the device, not the host
-                self.device.stream.wait_stream(self._side)
+                if self.device.is_cuda:
+                    self.device.stream.wait_stream(self._side)
                 put_back(0, finish.u[0])
                 put_back(1, finish.u[1])
                 late.append(((0, 1), finish))
