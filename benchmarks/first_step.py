@@ -1,0 +1,74 @@
+"""The first step on a cold kernel cache (issue #6): a fresh machine or container compiles every
+kernel module a step launches. ``Simulation`` loads its step's modules side by side
+(``warp_lsmps.device.preload_kernels``); this times the construction and the first step of a case
+in a fresh process on an empty ``WARP_CACHE_PATH``, with that preload and without it (the
+modules then compile one after another at their first launches), and once more on the warm
+cache. One JSON line per run, with the device name.
+
+Usage: python benchmarks/first_step.py [--case rod_climbing_wb_coarse] [--device cpu|cuda:0] [--modes cold,serial,warm]
+
+Modes: ``cold`` (empty cache, preload on), ``serial`` (empty cache, preload off), ``warm`` (the
+cache ``cold`` left, preload on).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+_CHILD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import warp as wp
+wp.config.quiet = True
+sys.path.insert(0, {bench!r})
+from step_phases import CASES, device_name
+import warp_lsmps.solver as solver_module
+if not {preload}:
+    solver_module.preload_kernels = lambda *a, **k: []
+t1 = time.perf_counter()
+sim = solver_module.Simulation(CASES[{case!r}](), device={device!r})
+t2 = time.perf_counter()
+sim.step()
+wp.synchronize()
+t3 = time.perf_counter()
+print(json.dumps({{"s_import": t1 - t0, "s_construct": t2 - t1, "s_first_step": t3 - t2, "device": device_name({device!r})}}))
+"""
+
+
+def run(case: str, device: str, cache: str, preload: bool) -> dict:
+    code = _CHILD.format(bench=os.path.dirname(os.path.abspath(__file__)), case=case, device=device, preload=preload)
+    env = {**os.environ, "WARP_CACHE_PATH": cache}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800)
+    if out.returncode != 0:
+        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--case", default="rod_climbing_wb_coarse", help="a case of benchmarks/step_phases.py's CASES")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--modes", default="cold,serial,warm", help="comma-separated, of cold, serial, warm (run in that order)")
+    args = ap.parse_args(argv)
+    modes = [m for m in args.modes.split(",") if m]
+    bad = [m for m in modes if m not in ("cold", "serial", "warm")]
+    if bad:
+        ap.error(f"--modes: unknown {bad}; the modes are cold, serial, warm")
+    with tempfile.TemporaryDirectory() as root:
+        for mode in modes:
+            cache = os.path.join(root, "serial" if mode == "serial" else "preload")
+            if mode == "warm" and not os.path.isdir(cache):
+                run(args.case, args.device, cache, True)  # (fill it first)
+            rec = run(args.case, args.device, cache, mode != "serial")
+            rec = {"case": args.case, "mode": mode, "cache": "warm" if mode == "warm" else "cold", "preload": mode != "serial", "cpus": os.cpu_count(), **rec}
+            if "s_construct" in rec:
+                rec["s_to_first_step_end"] = rec["s_construct"] + rec["s_first_step"]
+            print(json.dumps(rec), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
