@@ -398,7 +398,7 @@ class AggregationAMG:
             copies.put(L.dense.flatten(), _dense_inverse(scipy_view(A)).ravel())
             return True
         L.A = A
-        L.sell = SellMatrix(A, reuse=L.sell, lagged=sizes)
+        L.sell = SellMatrix(A, reuse=L.sell, headroom=FINE_HEADROOM, lagged=sizes)  # (a copy made anew gets the spare slots of the build's)
         _inverse_diagonal(A, False, out=L.dinv)
         if not L.sell.reused:
             self.layout += 1
