@@ -395,6 +395,18 @@ def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_sys
         assert np.max(np.abs(x - y)) <= 1e-6 * np.max(np.abs(x)), key
 
 
+def _wb_runs_with(flag: str, steps: int = 8) -> list:
+    """W-B at l0 = 1.25e-3, Omega = 5, stepped ``steps`` times with the Simulation flag off, then on."""
+    sims = []
+    for value in (False, True):
+        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
+        setattr(sim, flag, value)
+        for _ in range(steps):
+            sim.step()
+        sims.append(sim)
+    return sims
+
+
 def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
     """On CUDA the coupled in-plane viscous solve's replayed graph runs on a second stream while
     the host assembles and solves the swirl (Simulation._side_stream); the consumers of u*_a,
@@ -405,13 +417,7 @@ def test_the_coupled_solve_beside_the_swirl_solve_gives_the_one_stream_run():
     consumer that read u* before the side stream's graph had written it would be off by O(1)."""
     if DEVICE == "cpu":
         pytest.skip("the second stream is the CUDA path")
-    runs = []
-    for overlap in (False, True):
-        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
-        sim._overlap = overlap
-        for _ in range(8):
-            sim.step()
-        runs.append((np.array(sim.x), np.array(sim.u), np.array(sim.w), np.array(sim.tau), np.array(sim.xs), sim._replays["coupled"].side_runs, sim._replays[2].side_runs, sim._replays[2].replays))
+    runs = [(np.array(sim.x), np.array(sim.u), np.array(sim.w), np.array(sim.tau), np.array(sim.xs), sim._replays["coupled"].side_runs, sim._replays[2].side_runs, sim._replays[2].replays) for sim in _wb_runs_with("_overlap")]
     (x0, u0, w0, t0, s0, side0, _, swirl0), (x1, u1, w1, t1, s1, side1, swirl_side, swirl1) = runs
     assert side0 == 0 and side1 >= 5  # replays from the third solve or so, then every step
     assert swirl_side == 0 and swirl1 == swirl0 >= 5  # the swirl's replays: deferred on the current stream
@@ -429,16 +435,11 @@ def test_viscous_reports_read_after_the_ppe_solve_give_the_run_that_waits_before
     would be off by O(1)."""
     if DEVICE == "cpu":
         pytest.skip("the late reports are the CUDA path")
-    runs = []
-    for late in (False, True):
-        sim = Simulation(rod_climbing.make(variant="W-B", l0=1.25e-3, omega=5.0), device=DEVICE)
-        sim._late_checks = late
-        for _ in range(8):
-            sim.step()
-        runs.append((sim, {k: r.restarts for k, r in sim._replays.items()}))
-    (waited, restarts0), (late, restarts1) = runs
+    waited, late = _wb_runs_with("_late_checks")
+    restarts1 = {k: r.restarts for k, r in late._replays.items()}
     assert waited._late["steps"] == 0 and late._late["steps"] == 8
-    assert late._late["moves"] <= sum(restarts1.values())  # a PPE solved again only after a restart (no size was cut)
+    # a PPE solved again only after a restart or an overflow of sizes from earlier steps (none cut here)
+    assert late._late["moves"] <= sum(restarts1.values()) + sum(z.overflows for z in late._sizes.values())
     for key in ("x", "u", "w", "tau", "xs"):
         a, b = np.asarray(getattr(waited, key)), np.asarray(getattr(late, key))
         assert a.shape == b.shape, key
