@@ -286,6 +286,22 @@ def test_lagged_hierarchy_refreshes_its_finest_level_and_rebuilds_when_it_must()
         LaggedHierarchy(max_age=-1)
     with pytest.raises(ValueError, match="refresh needs a"):
         lagged.amg.refresh(A)
+    # a solve discarded and solved again (record(..., replaces=True)): its iterations stand in for
+    # the discarded one's, the base too where that one set it (a first solve of 40 iterations on a
+    # spoiled right-hand side would otherwise keep the growth test off until max_age)
+    lagged.get(A, x, rows, L0)  # (a new hierarchy: builds 5)
+    lagged.record(40)
+    lagged.record(5, replaces=True)
+    lagged.get(A, x, rows, L0)
+    lagged.record(8)  # 8 > 5 + max(2, 2.5): rebuilt at the next get
+    lagged.get(A, x, rows, L0)
+    assert lagged.builds == 6
+    lagged.record(5)
+    lagged.get(A, x, rows, L0)
+    lagged.record(7)
+    lagged.record(9, replaces=True)  # replaces the 7 only: the base stays 5, so 9 > 7.5 rebuilds
+    lagged.get(A, x, rows, L0)
+    assert lagged.builds == 7
 
 
 @pytest.mark.skipif(not ON_CPU, reason="compares the SciPy hierarchy (CPU only) with the Warp one")

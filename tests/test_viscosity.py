@@ -456,7 +456,7 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
     if DEVICE != "cpu":
         pytest.skip("the CPU device standing in for CUDA's deferred solves")
 
-    def run(late, force_at=None):
+    def run(late, force_at=None, cut_at=None):
         sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device="cpu")
         sim._defer_on_cpu = sim._late_checks = late
         plain = sim._implicit_viscosity
@@ -475,18 +475,52 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
             return d
 
         sim._implicit_viscosity = forced
-        for _ in range(6):
+        for k in range(6):
+            if k == cut_at:  # the surface entries' room below any count: both solves overflow, are solved again into new arrays
+                for z in sim._sizes.values():
+                    z.room[z.SURFACE] //= 2
             sim.step()
         return sim
 
-    waited, late, forced = run(False), run(True), run(True, force_at=3)
+    waited, late, forced, cut = run(False), run(True), run(True, force_at=3), run(True, cut_at=3)
     assert waited._late == {"steps": 0, "moves": 0}
     assert late._late == {"steps": 6, "moves": 0}
     assert forced._late == {"steps": 6, "moves": 1}
+    assert cut._late == {"steps": 6, "moves": 1} and {k: z.overflows for k, z in cut._sizes.items()} == {"coupled": 1, 2: 1}
     for key in ("x", "u", "w", "p", "tau", "xs"):
         a = np.asarray(getattr(waited, key))
         assert np.array_equal(np.asarray(getattr(late, key)), a), key
         assert np.array_equal(np.asarray(getattr(forced, key)), a), key
+        assert np.array_equal(np.asarray(getattr(cut, key)), a), key  # (the new arrays put back, for [u_a, u_b] and u_theta)
+
+
+def test_a_late_viscous_failure_is_told_before_the_ppe_that_it_spoiled():
+    """With the viscous reports read after the PPE's (CUDA's path, run on the CPU device), a
+    viscous solve that failed with NaN makes the PPE fail first (its residual floor, max |u*|,
+    is NaN: a ValueError); the step must still raise the viscous solve's FloatingPointError,
+    as the step that waits for each report does (the cut-back and the CLI catch that one)."""
+    if DEVICE != "cpu":
+        pytest.skip("the CPU device standing in for CUDA's deferred solves")
+    sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device="cpu")
+    sim._defer_on_cpu = sim._late_checks = True
+    plain = sim._implicit_viscosity
+
+    def failing(*args, **kwargs):  # the swirl's solve at step 2: a NaN result, its report not converged
+        d = plain(*args, **kwargs)
+        if kwargs.get("defer") is not None and sim.steps == 2:
+            d.u.fill_(float("nan"))
+
+            def finish():
+                raise FloatingPointError("implicit viscous solve of component 2 did not converge (relative residual nan)")
+
+            d.finish = finish
+        return d
+
+    sim._implicit_viscosity = failing
+    sim.step()
+    sim.step()
+    with pytest.raises(FloatingPointError, match="implicit viscous solve of component 2"):
+        sim.step()
 
 
 def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_run():

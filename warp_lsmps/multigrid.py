@@ -548,6 +548,7 @@ class LaggedHierarchy:
         self.amg = None
         self.age = 0
         self._base = self._last = None
+        self._base_set_by_last = False
         self.builds = 0
         self._stores: dict = {}  # device alias -> HierarchyStore
 
@@ -576,8 +577,13 @@ class LaggedHierarchy:
             self.age += 1
         return self.amg
 
-    def record(self, iterations: int):
-        """The iterations of the solve just preconditioned by :meth:`get`'s hierarchy."""
-        if self._base is None:
+    def record(self, iterations: int, replaces: bool = False):
+        """The iterations of the solve just preconditioned by :meth:`get`'s hierarchy;
+        ``replaces``: they stand for the last recorded solve's (discarded and solved again),
+        which set the base too if it was the hierarchy's first."""
+        if self._base is None or (replaces and self._base_set_by_last):
             self._base = int(iterations)
+            self._base_set_by_last = True
+        else:
+            self._base_set_by_last = False
         self._last = int(iterations)

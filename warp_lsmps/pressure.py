@@ -143,7 +143,7 @@ class PressureSystem:
             launch(kp.count_nonnegative, self.n_unknowns, inputs=[diag], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None) -> tuple["np.ndarray | wp.array", SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None, again: bool = False) -> tuple["np.ndarray | wp.array", SolveReport]:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -162,6 +162,9 @@ class PressureSystem:
                 steps instead of waited for; where it turns out too small (one small download
                 after the solve's) the copy is made again, sized exactly, and the system solved
                 again from the same start (issue #6).
+            again: this solve replaces this system's previous one (the same matrix, another
+                right-hand side): the kept hierarchy is told its iterations in place of that
+                solve's (``LaggedHierarchy.record(..., replaces=True)``).
         Each of ``source_term``, ``dirichlet``, ``neumann`` and ``initial`` may be a host array or a
         ``wp.array(float64)`` on the system's device (no copy to the host; issue #6); none is written.
         Returns:
@@ -198,7 +201,7 @@ class PressureSystem:
         if copies.download(self._overflow)[0]:  # (the GPU is idle after the solve's download: no wait)
             raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
         if self.multigrid is not None and amg is not None:
-            self.multigrid.record(report.iterations)
+            self.multigrid.record(report.iterations, replaces=again)
         launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return (dw.numpy() if host else dw), report

@@ -1086,18 +1086,26 @@ class Simulation:
         # predictor that is divergence-free to round-off (e.g. start-up Poiseuille, a fluid at rest)
         # (the speed scale max |u*| stays on the device: a replayed solve reads the floor there)
         slowest = max(np.sqrt(np.linalg.norm(self.gravity) * self.l0), float(np.max(np.abs(vw), initial=0.0)))
-        ppe_sizes = self._lagged_sizes("pressure") if (self.device.is_cuda and self._late_checks) else None
+        ppe_sizes = self._lagged_sizes("pressure") if (self.device.is_cuda and self._overlap and self._late_checks) else None
 
-        def pressure_solve(div_star):
+        def pressure_solve(div_star, again=False):
             atol = DeviceFloor(self._max_abs_device(u_star, nf), slowest, PPE_ROUNDOFF * self.rho / dt / self.l0 * np.sqrt(max(system.n_unknowns, 1)))
             if self.gauge_particle is None:  # every particle is an unknown: the source on the device
                 source = scratch.empty(nf, wp.float64, self.device)
                 launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
             else:
                 source = self.rho / dt * div_star.numpy()[unknown[:nf]]
-            return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes)
+            return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes, again=again)
 
-        p_all, report = pressure_solve(div_star)
+        try:
+            p_all, report = pressure_solve(div_star)
+        except Exception:
+            # a PPE that failed on a u* whose viscous solve failed (e.g. NaN: the PPE's floor is
+            # then NaN, a ValueError) tells that solve's FloatingPointError, as the step that
+            # waits for each report before the PPE does
+            for _, d in late:
+                d.finish()
+            raise
         if late:  # the viscous solves' reports: no wait now (the PPE's report was one for all of them)
             self._late["steps"] += 1
             moved = False
@@ -1109,7 +1117,7 @@ class Simulation:
                         put_back(c, u_k[j] if len(comps_k) > 1 else u_k)
                     moved = True
             if moved:  # and the PPE solved again on that u* (as the step that waits for each solve)
-                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero))
+                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=True)
                 self._late["moves"] += 1
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
