@@ -49,3 +49,14 @@ def test_a_second_call_loads_nothing(monkeypatch):
 def test_an_unknown_module_is_named():
     with pytest.raises(ValueError, match=r"names: unknown kernel module\(s\) \['nope'\]; the modules of kernels/ are \[.*'lsmps'"):
         wdev.preload_kernels("cpu", names=("lsmps", "nope"))
+
+
+def test_a_failed_preload_warns_and_leaves_the_loads_to_the_first_launches(monkeypatch):
+    def fail(**kw):
+        raise RuntimeError("NVRTC out of memory")
+
+    monkeypatch.setattr(wp, "force_load", fail)
+    monkeypatch.setattr(wdev, "_PRELOADED", set())
+    with pytest.warns(RuntimeWarning, match=r"preload_kernels: loading \['stress'\] on cpu side by side failed \(RuntimeError: NVRTC out of memory\); each module loads at its first launch"):
+        assert wdev.preload_kernels("cpu", names=("stress",)) == ["stress"]
+    assert not wdev._PRELOADED  # not marked loaded: a later call tries again

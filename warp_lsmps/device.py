@@ -3,6 +3,7 @@ first load on a device."""
 
 import importlib
 import os
+import warnings
 from pathlib import Path
 
 import warp as wp
@@ -52,7 +53,8 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     one CPU core for the W-B case (issue #6), most of it in two modules. Loaded together the
     compiles overlap (NVRTC and LLVM run outside the GIL). With a warm cache each module's load is
     a few ms. A module already loaded on the device is not loaded again (Warp keeps it); a second
-    call for the same device and names returns at once."""
+    call for the same device and names returns at once. Should the load fail, a RuntimeWarning
+    says so and each module loads at its first launch, as without this call."""
     from . import kernels  # (the package maps kernels/ to warp_lsmps.kernels)
 
     names = tuple(names)
@@ -68,6 +70,10 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     modules = [wp.get_module(importlib.import_module(f"warp_lsmps.kernels.{n}").__name__) for n in names]
     if max_workers is None:
         max_workers = min(len(modules), os.cpu_count() or 1)
-    wp.force_load(device=dev, modules=modules, max_workers=max_workers)
+    try:
+        wp.force_load(device=dev, modules=modules, max_workers=max_workers)
+    except Exception as error:  # (a module that fails here fails again, with its own message, at its first launch)
+        warnings.warn(f"preload_kernels: loading {list(names)} on {dev.alias} side by side failed ({type(error).__name__}: {error}); each module loads at its first launch instead", RuntimeWarning, stacklevel=2)
+        return list(names)
     _PRELOADED.add(key)
     return list(names)
