@@ -993,7 +993,7 @@ class Simulation:
             # CUDA: the viscous solves' reports are read after the PPE solve's, whose one host wait
             # covers them: u* goes into the PPE from the solves' arrays in stream order (late)
             late_checks = overlap and self._late_checks
-            finish = None
+            finish, side = None, None
             if coupled and nf:  # the tangential stress balance implicit: u_a and u_b in one solve
                 ue = scratch.empty(2 * nf, wp.float64, self.device)
                 explicit_part(0, ue)
@@ -1001,9 +1001,9 @@ class Simulation:
                 # with a swirl to solve besides, on CUDA the coupled solve's Krylov graph runs on a
                 # second stream while the host assembles and solves the swirl's system (its waits
                 # then do not wait for that graph): the swirl reads neither u*_a nor u*_b
-                side = (self._side_stream() if self.device.is_cuda else _HOST_DEFER) if (overlap and 2 in comps) else None
+                side = self._defer_target(side=True) if (overlap and 2 in comps) else None
                 started = self._implicit_viscosity_coupled(visc, fit, ue, known_w[:2], nf, ns, dt, defer=side)
-                finish = started if side is not None else (lambda: started)
+                finish = started if side is not None else _Deferred(started[0], lambda: started)
             pending = []  # (c, what waits for component c's solve)
             try:
                 for c in comps:
@@ -1011,8 +1011,8 @@ class Simulation:
                         continue
                     # on CUDA the other solves are waited for after the PPE's assembly (below),
                     # which reads none of u*: their Krylov graphs run while the host assembles it
-                    started_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt, defer=(self.device.stream if self.device.is_cuda else _HOST_DEFER) if overlap else None)
-                    pending.append((c, started_c if overlap else (lambda done=started_c: done)))
+                    started_c = self._implicit_viscosity(visc[c], fit, c, explicit_part(c, scratch.empty(nf, wp.float64, self.device)), known_w[c], nf, ns, dt, defer=self._defer_target() if overlap else None)
+                    pending.append((c, started_c if overlap else _Deferred(started_c[0], lambda done=started_c: done)))
                 self._clock.mark("predictor")
                 # 4. pressure Poisson equation nabla^2 P = (rho/dt) div u* (seed eq. 7, §1.7): the matrix
                 unknown = self._pressure_unknowns(kind, ns)
@@ -1024,21 +1024,21 @@ class Simulation:
                         put_back(c, wait.u)
                         late.append(((c,), wait))
                         continue
-                    u_c, rep_c = wait.finish() if overlap else wait()
+                    u_c, rep_c = wait.finish()
                     put_back(c, u_c)
                     viscous_iterations += rep_c.iterations
             except BaseException:
                 if finish is not None and self._side is not None:  # the coupled graph may still run: nothing may follow it unordered
                     self.device.stream.wait_stream(self._side)
                 raise
-            if isinstance(finish, _Deferred) and late_checks:  # the current stream waits for the coupled graph on the device, not the host
+            if side is not None and late_checks:  # the current stream waits for the coupled graph on the device, not the host
                 if self.device.is_cuda:
                     self.device.stream.wait_stream(self._side)
                 put_back(0, finish.u[0])
                 put_back(1, finish.u[1])
                 late.append(((0, 1), finish))
             elif finish is not None:
-                u_ab, rep_c = finish.finish() if isinstance(finish, _Deferred) else finish()
+                u_ab, rep_c = finish.finish()
                 put_back(0, u_ab[0])
                 put_back(1, u_ab[1])
                 viscous_iterations += rep_c.iterations
@@ -1669,6 +1669,14 @@ class Simulation:
             return DeviceFloor(self._max_abs_device([u_explicit, *known]), slowest, PPE_ROUNDOFF * np.sqrt(max(u_explicit.shape[0], 1)))
         top = max(float(np.max(np.abs(u_explicit), initial=0.0)), float(np.max(np.abs(known), initial=0.0)))
         return PPE_ROUNDOFF * max(top, slowest) * np.sqrt(max(len(u_explicit), 1))
+
+    def _defer_target(self, side: bool = False):
+        """What a deferred solve is given to run on: on CUDA the device's current stream, or with
+        ``side`` the second stream (:meth:`_side_stream`); on the CPU device (``_defer_on_cpu``)
+        a token, its solves having run when they return."""
+        if not self.device.is_cuda:
+            return _HOST_DEFER
+        return self._side_stream() if side else self.device.stream
 
     def _side_stream(self) -> wp.Stream:
         """The simulation's second CUDA stream (made once): a replayed Krylov graph runs there
