@@ -3,9 +3,10 @@ kernel module a step launches. ``Simulation`` loads its step's modules side by s
 (``warp_lsmps.device.preload_kernels``); this times the construction and the first step of a case
 in a fresh process on an empty ``WARP_CACHE_PATH``, with that preload and without it (the
 modules then compile one after another at their first launches), and once more on the warm
-cache. One JSON line per run, with the device name.
+cache. One JSON line per run, with the device name. With ``--steps N`` the N - 1 steps after the
+first are timed too (``s_next_steps``): on CUDA a module or a graph capture may first come there.
 
-Usage: python benchmarks/first_step.py [--case rod_climbing_wb_coarse] [--device cpu|cuda:0] [--modes cold,serial,warm]
+Usage: python benchmarks/first_step.py [--case rod_climbing_wb_coarse] [--device cpu|cuda:0] [--modes cold,serial,warm] [--steps 1]
 
 Modes: ``cold`` (empty cache, preload on), ``serial`` (empty cache, preload off), ``warm`` (the
 cache ``cold`` left, preload on).
@@ -34,14 +35,20 @@ t2 = time.perf_counter()
 sim.step()
 wp.synchronize()
 t3 = time.perf_counter()
-print(json.dumps({{"s_import": t1 - t0, "s_construct": t2 - t1, "s_first_step": t3 - t2, "device": device_name({device!r})}}))
+for _ in range({steps} - 1):
+    sim.step()
+wp.synchronize()
+t4 = time.perf_counter()
+print(json.dumps({{"s_import": t1 - t0, "s_construct": t2 - t1, "s_first_step": t3 - t2, "steps": {steps}, "s_next_steps": t4 - t3, "device": device_name({device!r})}}))
 """
 
 
-def run(case: str, device: str, cache: str, preload: bool) -> dict:
-    code = _CHILD.format(bench=os.path.dirname(os.path.abspath(__file__)), case=case, device=device, preload=preload)
+def run(case: str, device: str, cache: str, preload: bool, steps: int = 1) -> dict:
+    code = _CHILD.format(bench=os.path.dirname(os.path.abspath(__file__)), case=case, device=device, preload=preload, steps=steps)
     env = {**os.environ, "WARP_CACHE_PATH": cache}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800)
+    # (run beside the cache, not in the checkout: there "-c" would import the source tree's
+    # warp_lsmps, whose kernels/ only an install maps to warp_lsmps.kernels)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800, cwd=os.path.dirname(cache))
     if out.returncode != 0:
         return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -52,7 +59,10 @@ def main(argv=None) -> int:
     ap.add_argument("--case", default="rod_climbing_wb_coarse", help="a case of benchmarks/step_phases.py's CASES")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--modes", default="cold,serial,warm", help="comma-separated, of cold, serial, warm (run in that order)")
+    ap.add_argument("--steps", type=int, default=1, help="steps a run (>= 1): the first timed alone, the others together")
     args = ap.parse_args(argv)
+    if args.steps < 1:
+        ap.error(f"--steps must be >= 1; got {args.steps}")
     modes = [m for m in args.modes.split(",") if m]
     bad = [m for m in modes if m not in ("cold", "serial", "warm")]
     if bad:
@@ -61,11 +71,12 @@ def main(argv=None) -> int:
         for mode in modes:
             cache = os.path.join(root, "serial" if mode == "serial" else "preload")
             if mode == "warm" and not os.path.isdir(cache):
-                run(args.case, args.device, cache, True)  # (fill it first)
-            rec = run(args.case, args.device, cache, mode != "serial")
+                run(args.case, args.device, cache, True, args.steps)  # (fill it first)
+            rec = run(args.case, args.device, cache, mode != "serial", args.steps)
             rec = {"case": args.case, "mode": mode, "cache": "warm" if mode == "warm" else "cold", "preload": mode != "serial", "cpus": os.cpu_count(), **rec}
             if "s_construct" in rec:
                 rec["s_to_first_step_end"] = rec["s_construct"] + rec["s_first_step"]
+                rec["s_to_last_step_end"] = rec["s_to_first_step_end"] + rec["s_next_steps"]
             print(json.dumps(rec), flush=True)
     return 0
 

@@ -9,6 +9,7 @@ states as the explicit scheme.
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import warp as wp
 
 from warp_lsmps.cases import couette, dam_break, droplet, rod_climbing, rotating_cylinder, taylor_green
 from warp_lsmps.cloud import PointKind, make_cloud
@@ -452,21 +453,27 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
     reads changes): the state is the waiting run's bit for bit. A solve that says, when its
     report is read, that it wrote u* again after the PPE read it (a Krylov restart on CUDA;
     forced here at one step) is put back into u* and the PPE solved again from the same start:
-    the same u*, so the same state bit for bit, and one such step counted."""
+    the same u*, so the same state bit for bit, and one such step counted. Likewise where its
+    first result was NaN until the report (CUDA's first steps: arrays sized from earlier steps,
+    too small) and the PPE failed on it (its floor max |u*| NaN): solved again, not raised."""
     if DEVICE != "cpu":
         pytest.skip("the CPU device standing in for CUDA's deferred solves")
 
-    def run(late, force_at=None, cut_at=None):
+    def run(late, force_at=None, cut_at=None, garbage_at=None):
         sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device="cpu")
         sim._defer_on_cpu = sim._late_checks = late
         plain = sim._implicit_viscosity
 
         def forced(*args, **kwargs):  # the swirl's deferred solve says it moved, at one step
             d = plain(*args, **kwargs)
-            if kwargs.get("defer") is not None and sim.steps == force_at:
+            if kwargs.get("defer") is not None and sim.steps in (force_at, garbage_at):
                 finish = d.finish
+                true_u = wp.clone(d.u)
+                if sim.steps == garbage_at:  # its first result NaN until the report (CUDA's first steps, sizes too small)
+                    d.u.fill_(float("nan"))
 
                 def moved():
+                    wp.copy(d.u, true_u)
                     out = finish()
                     d.moved = True
                     return out
@@ -482,16 +489,18 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
             sim.step()
         return sim
 
-    waited, late, forced, cut = run(False), run(True), run(True, force_at=3), run(True, cut_at=3)
+    waited, late, forced, cut, garbage = run(False), run(True), run(True, force_at=3), run(True, cut_at=3), run(True, garbage_at=3)
     assert waited._late == {"steps": 0, "moves": 0}
     assert late._late == {"steps": 6, "moves": 0}
     assert forced._late == {"steps": 6, "moves": 1}
+    assert garbage._late == {"steps": 6, "moves": 1}  # the PPE failed on the NaN u* (its floor): solved again, not raised
     assert cut._late == {"steps": 6, "moves": 1} and {k: z.overflows for k, z in cut._sizes.items()} == {"coupled": 1, 2: 1}
     for key in ("x", "u", "w", "p", "tau", "xs"):
         a = np.asarray(getattr(waited, key))
         assert np.array_equal(np.asarray(getattr(late, key)), a), key
         assert np.array_equal(np.asarray(getattr(forced, key)), a), key
         assert np.array_equal(np.asarray(getattr(cut, key)), a), key  # (the new arrays put back, for [u_a, u_b] and u_theta)
+        assert np.array_equal(np.asarray(getattr(garbage, key)), a), key
 
 
 def test_a_late_viscous_failure_is_told_before_the_ppe_that_it_spoiled():

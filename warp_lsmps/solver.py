@@ -1097,15 +1097,18 @@ class Simulation:
                 source = self.rho / dt * div_star.numpy()[unknown[:nf]]
             return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes, again=again)
 
+        failed = None  # the late path: a PPE that failed on a u* that its viscous solves then rewrote
         try:
             p_all, report = pressure_solve(div_star)
-        except Exception:
-            # a PPE that failed on a u* whose viscous solve failed (e.g. NaN: the PPE's floor is
-            # then NaN, a ValueError) tells that solve's FloatingPointError, as the step that
-            # waits for each report before the PPE does
-            for _, d in late:
-                d.finish()
-            raise
+        except Exception as error:
+            if not late:
+                raise
+            # the PPE read u* before the viscous reports: a u* that a solve rewrites at its report
+            # (arrays sized from earlier steps too small: the first result may be garbage, NaN on
+            # CUDA's first steps) may have failed the PPE (its floor max |u*| NaN, a ValueError);
+            # a solve that failed (NaN) tells its FloatingPointError below, as the step that waits
+            # for each report before the PPE does
+            failed = error
         if late:  # the viscous solves' reports: no wait now (the PPE's report was one for all of them)
             self._late["steps"] += 1
             moved = False
@@ -1116,8 +1119,11 @@ class Simulation:
                     for j, c in enumerate(comps_k):
                         put_back(c, u_k[j] if len(comps_k) > 1 else u_k)
                     moved = True
-            if moved:  # and the PPE solved again on that u* (as the step that waits for each solve)
-                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=True)
+            if failed is not None and not moved:  # the PPE failed on the u* that stands
+                raise failed
+            if moved:  # and the PPE solved again on that u* (as the step that waits for each solve);
+                # a failed first solve recorded nothing: this one is the system's first
+                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=failed is None)
                 self._late["moves"] += 1
         if not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
