@@ -1,6 +1,6 @@
 """The viscous solves' reports read after the PPE's against before it (issue #6; CUDA).
 
-``Simulation._late_checks`` (off by default until measured): two W-B 6.25e-4 runs at Ω = 4 from
+``Simulation._late_checks`` (on by default since the fifteenth session): two W-B 6.25e-4 runs at Ω = 4 from
 the theory surface in one process on one GPU, one with the late reports and one without,
 stepped in alternating blocks (the same host, the same hour: only the flag differs). Prints one
 JSON line: the device, ms a step per block of each, the late run's counters (steps read late,

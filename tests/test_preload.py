@@ -60,3 +60,17 @@ def test_a_failed_preload_warns_and_leaves_the_loads_to_the_first_launches(monke
     with pytest.warns(RuntimeWarning, match=r"preload_kernels: loading \['stress'\] on cpu side by side failed \(RuntimeError: NVRTC out of memory\); each module loads at its first launch"):
         assert wdev.preload_kernels("cpu", names=("stress",)) == ["stress"]
     assert not wdev._PRELOADED  # not marked loaded: a later call tries again
+
+
+def test_a_simulation_preloads_on_the_cpu_only(monkeypatch):
+    """Simulation loads its modules side by side on the CPU (LLVM compiles ~25 s on one core);
+    on CUDA it leaves them to their first launches (the side-by-side load there preceded CUDA
+    error 906 at later graph captures on an H200; warp_lsmps.device.preload_kernels)."""
+    from conftest import DEVICE
+    from warp_lsmps import solver
+    from warp_lsmps.cases import rotating_cylinder
+
+    calls = []
+    monkeypatch.setattr(solver, "preload_kernels", lambda device, *a, **k: calls.append(str(device)))
+    solver.Simulation(rotating_cylinder.make(l0=1e-2), device=DEVICE)  # (a coarse cloud: the constructor only)
+    assert calls == (["cpu"] if DEVICE == "cpu" else [])

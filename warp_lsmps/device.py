@@ -49,10 +49,18 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     plus ``CUDA_MODULES`` on a CUDA device; returns the modules' names.
 
     A step loads each module at its first launch, one after another; on a cold cache (a fresh
-    machine or container) that is the first step's ~20 s of NVRTC on an H200 and ~24 s of LLVM on
-    one CPU core for the W-B case (issue #6), most of it in two modules. Loaded together the
-    compiles overlap (NVRTC and LLVM run outside the GIL). With a warm cache each module's load is
-    a few ms. A module already loaded on the device is not loaded again (Warp keeps it); a second
+    machine or container) that is ~25 s of LLVM on one CPU core for the W-B case (issue #6), most
+    of it in two modules. Loaded together the compiles overlap (LLVM runs outside the GIL): 27.3 →
+    21.5 s to the W-B coarse case's fifth step on this 2-core machine. With a warm cache each
+    module's load is a few ms.
+
+    On a CUDA device the modules load one after another whatever ``max_workers``, and
+    :class:`warp_lsmps.solver.Simulation` does not call this there: with the side-by-side load in
+    its constructor, 3 of 4 W-B runs on an H200 (fifteenth session) failed at a later graph capture
+    (CUDA error 906 in a memset: "the legacy stream would depend on a capturing blocking stream"),
+    none without it (a bare parallel load followed by a capture did not fail, so the cause is not
+    pinned down); and NVRTC is quick: the W-B 6.25e-4 case's first 40 steps took 7.5 s on a cold
+    cache, 5.9 s of it the first step. A module already loaded on the device is not loaded again (Warp keeps it); a second
     call for the same device and names returns at once. Should the load fail, a RuntimeWarning
     says so and each module loads at its first launch, as without this call."""
     from . import kernels  # (the package maps kernels/ to warp_lsmps.kernels)
@@ -70,6 +78,8 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     modules = [wp.get_module(importlib.import_module(f"warp_lsmps.kernels.{n}").__name__) for n in names]
     if max_workers is None:
         max_workers = min(len(modules), os.cpu_count() or 1)
+    if dev.is_cuda:  # (see above: one at a time, in this thread)
+        max_workers = 1
     try:
         wp.force_load(device=dev, modules=modules, max_workers=max_workers)
     except Exception as error:  # (a module that fails here fails again, with its own message, at its first launch)

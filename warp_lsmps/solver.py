@@ -618,7 +618,8 @@ class Simulation:
         self.case = case
         self.ended = None  #: why the case ended (CaseSetup.end) when run() or case_ended() last looked; None while it goes on
         self.device = resolve_device(device)
-        preload_kernels(self.device)  # the step's kernel modules compiled side by side on a cold cache, not one by one in the first step
+        if self.device.is_cpu:  # the step's kernel modules compiled side by side on a cold cache, not one by one in the first step (LLVM: ~25 s on one core)
+            preload_kernels(self.device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
@@ -627,8 +628,8 @@ class Simulation:
         self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
         # CUDA with _overlap: the viscous solves' reports read after the PPE's, and the PPE's SELL-32 copy
         # sized from earlier steps (False: reports before the PPE, its copy's size waited for; tests compare).
-        # Off until the late path has run on CUDA (it was written in a session without a GPU: docs/performance.md)
-        self._late_checks = False
+        # On since it ran on CUDA (an H200, fifteenth session: the waiting run's state, 2496 W-B steps; docs/performance.md)
+        self._late_checks = True
         self._defer_on_cpu = False  # the CPU device takes the deferred path too (its solves have run when they return; tests of the path's bookkeeping)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
