@@ -1,5 +1,5 @@
 """The first step on a cold kernel cache (issue #6): a fresh machine or container compiles every
-kernel module a step launches. ``Simulation`` loads its step's modules side by side
+kernel module a step launches. ``Simulation`` loads its step's modules side by side on the CPU
 (``warp_lsmps.device.preload_kernels``); this times the construction and the first step of a case
 in a fresh process on an empty ``WARP_CACHE_PATH``, with that preload and without it (the
 modules then compile one after another at their first launches), and once more on the warm
@@ -9,7 +9,9 @@ first are timed too (``s_next_steps``): on CUDA a module or a graph capture may 
 Usage: python benchmarks/first_step.py [--case rod_climbing_wb_coarse] [--device cpu|cuda:0] [--modes cold,serial,warm] [--steps 1]
 
 Modes: ``cold`` (empty cache, preload on), ``serial`` (empty cache, preload off), ``warm`` (the
-cache ``cold`` left, preload on).
+cache ``cold`` left, preload on). ``Simulation`` preloads on the CPU only (on CUDA Warp's parallel
+load preceded graph-capture failures, ``warp_lsmps.device.preload_kernels``), so on CUDA ``cold``
+and ``serial`` run the same code.
 """
 
 import argparse

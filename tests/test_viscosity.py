@@ -532,6 +532,31 @@ def test_a_late_viscous_failure_is_told_before_the_ppe_that_it_spoiled():
         sim.step()
 
 
+def test_a_late_ppe_failure_that_no_viscous_solve_explains_is_raised(monkeypatch):
+    """With the viscous reports read after the PPE's (CUDA's path, run on the CPU device), a PPE
+    that fails is solved again only where a viscous solve then rewrote u* (its first result was
+    garbage); where none did, the PPE's own error must reach the caller, not be swallowed."""
+    if DEVICE != "cpu":
+        pytest.skip("the CPU device standing in for CUDA's deferred solves")
+    from warp_lsmps import pressure
+
+    sim = Simulation(rod_climbing.make(variant="W-B", l0=2.5e-3, omega=5.0), device="cpu")
+    sim._defer_on_cpu = sim._late_checks = True
+    plain = pressure.PressureSystem.solve
+
+    def failing(self, *args, **kwargs):  # the PPE fails at step 2
+        if sim.steps == 2:
+            raise ValueError("atol must be >= 0; got nan")
+        return plain(self, *args, **kwargs)
+
+    monkeypatch.setattr(pressure.PressureSystem, "solve", failing)
+    sim.step()
+    sim.step()
+    with pytest.raises(ValueError, match="atol must be >= 0"):
+        sim.step()
+    assert sim._late["moves"] == 0
+
+
 def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_run():
     """Issue #6: the implicit viscous systems size their surface entries from earlier steps'
     counts (warp_lsmps.buffers.LaggedSizes, no host wait for the count), the offsets clamped to

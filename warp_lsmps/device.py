@@ -55,13 +55,15 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     module's load is a few ms.
 
     On a CUDA device the modules load one after another whatever ``max_workers``, and
-    :class:`warp_lsmps.solver.Simulation` does not call this there: with the side-by-side load in
+    :class:`warp_lsmps.solver.Simulation` does not call this there. With the side-by-side load in
     its constructor, 3 of 4 W-B runs on an H200 (fifteenth session) failed at a later graph capture
     (CUDA error 906 in a memset: "the legacy stream would depend on a capturing blocking stream"),
-    none without it (a bare parallel load followed by a capture did not fail, so the cause is not
-    pinned down); and NVRTC is quick: the W-B 6.25e-4 case's first 40 steps took 7.5 s on a cold
-    cache, 5.9 s of it the first step. A module already loaded on the device is not loaded again (Warp keeps it); a second
-    call for the same device and names returns at once. Should the load fail, a RuntimeWarning
+    and none without it. A bare parallel load followed by a capture did not fail, so the cause is
+    not pinned down. A cold cache's first W-B 6.25e-4 step then costs 5.9 s on an H200 and 27.6 s
+    on an H100 (NVRTC, one module after another).
+
+    A module already loaded on the device is not loaded again (Warp keeps it); a second call for
+    the same device and names returns at once. Should the load fail, a RuntimeWarning
     says so and each module loads at its first launch, as without this call."""
     from . import kernels  # (the package maps kernels/ to warp_lsmps.kernels)
 
