@@ -172,10 +172,6 @@ class LaggedSizes:
         launch(km.clamp_offsets, n + 1, inputs=[offsets, int(n), int(capacity), self.need, int(slot)], device=offsets.device)
         self._clamped[slot] = int(capacity)
 
-    def pending(self) -> bool:
-        """Whether a slot was clamped since the last :meth:`overflowed` (a check is due)."""
-        return any(c is not None for c in self._clamped)
-
     def overflowed(self) -> bool:
         """Whether a slot clamped since the last call needed more than its capacity (one download
         where any was clamped); such a slot is counted exactly next time. Call it after the work

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checkpoint import STATE_ATTRIBUTES
-from .state import FIELDS, OPTIONAL_FIELDS
+from .state import CARRIED_FIELDS
 
 __all__ = ["Cutback", "CutbackRunner"]
 
@@ -88,7 +88,7 @@ class CutbackRunner:
     def _snapshot(self):
         sim = self.sim
         # the particle fields through Simulation.field: copies that leave their device forms in place
-        state = {name: sim.field(name) if name in FIELDS + OPTIONAL_FIELDS else _copy(getattr(sim, name)) for name in STATE_ATTRIBUTES}
+        state = {name: sim.field(name) if name in CARRIED_FIELDS else _copy(getattr(sim, name)) for name in STATE_ATTRIBUTES}
         self._snapshots.append((state, sim.diagnostics()))
         self._next_snapshot = sim.time + self.interval
 

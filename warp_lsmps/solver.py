@@ -51,7 +51,7 @@ from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .scratch import StepScratch
-from .state import FIELDS, OPTIONAL_FIELDS, ParticleState
+from .state import CARRIED_FIELDS, ParticleState
 from .stencil import Role, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
 from .surface import (
     NodeTag,
@@ -77,8 +77,6 @@ from .viscosity import (
     viscous_rows,
 )
 from .walls import SLIP_BAND, WallLine, wall_bands, wall_clearance, wall_nodes
-
-CARRIED_FIELDS = FIELDS + OPTIONAL_FIELDS  #: the particle fields kept in Simulation._state (x, u, w, p; tau where the fluid has one)
 
 __all__ = ["Simulation", "Diagnostics", "DISPLACEMENTS"]
 

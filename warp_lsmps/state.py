@@ -36,12 +36,13 @@ from . import copies
 from .kernels import integrate as ki
 from .launches import launch
 
-__all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS", "HEADROOM"]
+__all__ = ["ParticleState", "FIELDS", "OPTIONAL_FIELDS", "CARRIED_FIELDS", "HEADROOM"]
 
 FIELDS = ("x", "u", "w", "p")
 #: fields a state may hold or not: the polymer stress tau [Pa], ``(N, 3, 3)`` on the host,
 #: ``wp.array(mat33d)`` on the device (viscoelastic fluids only)
 OPTIONAL_FIELDS = ("tau",)
+CARRIED_FIELDS = FIELDS + OPTIONAL_FIELDS  #: every field a state can carry between steps
 HEADROOM = 1.25  #: capacity factor of a regrown spare buffer (insertions grow the particle count)
 
 
