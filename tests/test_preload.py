@@ -62,10 +62,9 @@ def test_a_failed_preload_warns_and_leaves_the_loads_to_the_first_launches(monke
     assert not wdev._PRELOADED  # not marked loaded: a later call tries again
 
 
-def test_a_simulation_preloads_on_the_cpu_only(monkeypatch):
-    """Simulation loads its modules side by side on the CPU (LLVM compiles ~25 s on one core);
-    on CUDA it leaves them to their first launches (the side-by-side load there preceded CUDA
-    error 906 at later graph captures on an H200; warp_lsmps.device.preload_kernels)."""
+def test_a_simulation_preloads_on_its_device(monkeypatch):
+    """Simulation compiles its modules side by side on either device (LLVM on the CPU, NVRTC on
+    CUDA: warp_lsmps.device.preload_kernels), before its first step."""
     from conftest import DEVICE
     from warp_lsmps import solver
     from warp_lsmps.cases import rotating_cylinder
@@ -73,4 +72,92 @@ def test_a_simulation_preloads_on_the_cpu_only(monkeypatch):
     calls = []
     monkeypatch.setattr(solver, "preload_kernels", lambda device, *a, **k: calls.append(str(device)))
     solver.Simulation(rotating_cylinder.make(l0=1e-2), device=DEVICE)  # (a coarse cloud: the constructor only)
-    assert calls == (["cpu"] if DEVICE == "cpu" else [])
+    assert calls == [str(wp.get_device(DEVICE))]
+
+
+class _FakeCuda:
+    """A stand-in CUDA device: preload_kernels' CUDA branch, checked on the CPU with the compile
+    and the load recorded instead of run."""
+
+    is_cuda, is_cpu, alias = True, False, "cuda:fake"
+
+
+def _record_cuda_preload(monkeypatch, fail=None):
+    import threading
+    import time
+
+    events = []
+
+    def compile_aot_module(module, device=None):
+        assert device is _FakeCuda
+        if module.name == fail:
+            raise RuntimeError("NVRTC error: out of memory")
+        time.sleep(0.05)  # (long enough for the pool to hand the next module to another thread)
+        events.append(("compile", module.name.rsplit(".", 1)[-1], threading.get_ident()))
+
+    def force_load(device=None, modules=(), max_workers=None):
+        events.append(("load", [m.name.rsplit(".", 1)[-1] for m in modules], threading.get_ident(), max_workers))
+
+    monkeypatch.setattr(wdev, "resolve_device", lambda device: _FakeCuda)
+    monkeypatch.setattr(wp, "compile_aot_module", compile_aot_module)
+    monkeypatch.setattr(wp, "force_load", force_load)
+    monkeypatch.setattr(wdev, "_PRELOADED", set())
+    return events
+
+
+def test_on_cuda_the_modules_compile_in_threads_and_load_one_at_a_time_in_the_callers(monkeypatch):
+    """On CUDA Warp's side-by-side load (its threads load the CUDA modules) preceded CUDA error
+    906 at later graph captures in 6 of 7 runs (H100, H200); preload_kernels compiles in worker
+    threads and loads in the calling thread, one module at a time, after every compile."""
+    import threading
+
+    events = _record_cuda_preload(monkeypatch)
+    names = wdev.preload_kernels("cuda", max_workers=4)
+    assert names == list(wdev.PLANAR_MODULES) + ["krylov"]  # the Krylov graphs' module on CUDA
+    compiles = [e for e in events if e[0] == "compile"]
+    assert sorted(e[1] for e in compiles) == sorted(names)  # each module compiled once
+    assert threading.get_ident() not in {e[2] for e in compiles}  # in worker threads
+    assert len({e[2] for e in compiles}) > 1  # side by side (7 modules, 4 workers)
+    assert events[-1] == ("load", names, threading.get_ident(), 1)  # then one serial load, here, after them all
+    assert len(events) == len(names) + 1
+
+
+def test_on_cuda_a_failed_compile_warns_and_leaves_the_loads_to_the_first_launches(monkeypatch):
+    events = _record_cuda_preload(monkeypatch, fail="warp_lsmps.kernels.lsmps")
+    with pytest.warns(RuntimeWarning, match=r"preload_kernels: loading \['lsmps', 'krylov'\] on cuda:fake side by side failed \(RuntimeError: NVRTC error: out of memory\)"):
+        assert wdev.preload_kernels("cuda", names=("lsmps",)) == ["lsmps", "krylov"]
+    assert not [e for e in events if e[0] == "load"]  # nothing loaded: each module at its first launch
+    assert not wdev._PRELOADED
+
+
+_CUDA_PROBE = """
+import json
+import warp as wp
+wp.config.log_level = wp.LOG_WARNING
+from warp_lsmps.cases import rod_climbing
+from warp_lsmps.device import preload_kernels
+from warp_lsmps.solver import Simulation
+dev = wp.get_device({device!r})
+names = preload_kernels(dev)
+loaded = [n for n in names if any(k[0] == dev.context for k in wp.get_module("warp_lsmps.kernels." + n).execs)]
+sim = Simulation(rod_climbing.make(variant="W-B", coarse=True), device=dev)
+for _ in range(3):
+    sim.step()
+wp.synchronize()
+print(json.dumps({{"names": names, "loaded": loaded, "steps": sim.steps}}))
+"""
+
+
+@pytest.mark.skipif(not wp.get_device(os.environ.get("WARP_LSMPS_TEST_DEVICE", "cpu")).is_cuda, reason="the CUDA compile and load on an empty kernel cache (run with WARP_LSMPS_TEST_DEVICE=cuda:0)")
+def test_on_cuda_a_cold_preload_then_captured_steps_run(tmp_path):
+    """On an empty kernel cache the side-by-side compile and the serial load leave the W-B
+    case's Krylov graph captures working (with Warp's side-by-side load they failed with CUDA
+    error 906/901 at the first step)."""
+    from conftest import DEVICE
+
+    code = _CUDA_PROBE.format(device=DEVICE)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env={**os.environ, "WARP_CACHE_PATH": str(tmp_path / "cache")}, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["loaded"] == got["names"] == list(wdev.PLANAR_MODULES) + ["krylov"]
+    assert got["steps"] == 3

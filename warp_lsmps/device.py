@@ -54,13 +54,15 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     21.5 s to the W-B coarse case's fifth step on this 2-core machine. With a warm cache each
     module's load is a few ms.
 
-    On a CUDA device the modules load one after another whatever ``max_workers``, and
-    :class:`warp_lsmps.solver.Simulation` does not call this there. With the side-by-side load in
-    its constructor, 3 of 4 W-B runs on an H200 (fifteenth session) failed at a later graph capture
-    (CUDA error 906 in a memset: "the legacy stream would depend on a capturing blocking stream"),
-    and none without it. A bare parallel load followed by a capture did not fail, so the cause is
-    not pinned down. A cold cache's first W-B 6.25e-4 step then costs 5.9 s on an H200 and 27.6 s
-    on an H100 (NVRTC, one module after another).
+    On a CUDA device the modules are compiled side by side (NVRTC, ``wp.compile_aot_module`` into
+    the kernel cache, one thread per module) and then loaded one after another in this thread,
+    from the cache. Warp's own side-by-side load (``wp.force_load(max_workers > 1)``, which also
+    loads the CUDA modules in its threads) made the later graph captures fail (CUDA error 906 in
+    a memset: "the legacy stream would depend on a capturing blocking stream", then 901) in 3 of
+    3 runs on an H100 and 3 of 4 on the H200s; the compile in threads and the serial load did not,
+    on the same machine. On a cold cache on an H100 (sixteenth session) that takes the seven
+    modules from 24.9 s one after another to 10.8 s (the longest, ``lsmps``, alone is 10.7 s), and
+    the W-B 6.25e-4 case from 37.0 to 22.1 s to the end of its 40th step.
 
     A module already loaded on the device is not loaded again (Warp keeps it); a second call for
     the same device and names returns at once. Should the load fail, a RuntimeWarning
@@ -80,12 +82,29 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     modules = [wp.get_module(importlib.import_module(f"warp_lsmps.kernels.{n}").__name__) for n in names]
     if max_workers is None:
         max_workers = min(len(modules), os.cpu_count() or 1)
-    if dev.is_cuda:  # (see above: one at a time, in this thread)
-        max_workers = 1
     try:
+        if dev.is_cuda:  # (see above: compiled side by side, loaded one at a time in this thread)
+            _compile_side_by_side(dev, modules, max_workers)
+            max_workers = 1
         wp.force_load(device=dev, modules=modules, max_workers=max_workers)
     except Exception as error:  # (a module that fails here fails again, with its own message, at its first launch)
         warnings.warn(f"preload_kernels: loading {list(names)} on {dev.alias} side by side failed ({type(error).__name__}: {error}); each module loads at its first launch instead", RuntimeWarning, stacklevel=2)
         return list(names)
     _PRELOADED.add(key)
     return list(names)
+
+
+def _compile_side_by_side(dev, modules, max_workers: int) -> None:
+    """Compile ``modules`` for the CUDA device ``dev`` into the kernel cache, ``max_workers`` at a
+    time in worker threads, without loading them (NVRTC runs outside the GIL; a module already in
+    the cache is not compiled again). The load that follows finds the binaries there. An error
+    in a thread is raised here."""
+    if max_workers <= 1 or len(modules) == 1:
+        for m in modules:
+            wp.compile_aot_module(m, device=dev)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=max_workers) as pool:
+        for done in [pool.submit(wp.compile_aot_module, m, device=dev) for m in modules]:
+            done.result()

@@ -616,8 +616,9 @@ class Simulation:
         self.case = case
         self.ended = None  #: why the case ended (CaseSetup.end) when run() or case_ended() last looked; None while it goes on
         self.device = resolve_device(device)
-        if self.device.is_cpu:  # the step's kernel modules compiled side by side on a cold cache, not one by one in the first step (LLVM: ~25 s on one core)
-            preload_kernels(self.device)
+        # the step's kernel modules compiled side by side on a cold cache, not one by one in the first
+        # step (LLVM on the CPU: ~25 s on one core; NVRTC on an H100: 24.9 -> 10.8 s; warp_lsmps.device)
+        preload_kernels(self.device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)

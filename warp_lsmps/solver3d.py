@@ -136,8 +136,7 @@ class Simulation3D:
         self.case = case
         self.ended = None  #: why the case ended (case_ended); None while it goes on
         self.device = resolve_device(device)
-        if self.device.is_cpu:  # compiled side by side on a cold cache (warp_lsmps.device; CUDA loads them at first launch)
-            preload_kernels(self.device, THREE_D_MODULES)
+        preload_kernels(self.device, THREE_D_MODULES)  # compiled side by side on a cold cache (warp_lsmps.device)
         self.displacement, self.cfl, self.dt_max, self.backend = displacement, float(cfl), dt_max, backend
         self.convection = convection
         self.beta, self.alpha = float(surface_beta), float(surface_alpha)
