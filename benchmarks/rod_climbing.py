@@ -5,7 +5,8 @@
 
 Each run prints progress lines (``"progress": true``) every ``--report-every`` s and a final line
 with the case report (rod and outer heights against the annulus theory and eq. (28)), the steps,
-the wall time and the device name; ``--out DIR`` also writes the final surface profile and its
+the wall time of the stepping (``wall_s``) and of the construction before it (``construct_s``:
+on a cold kernel cache the construction compiles the step's kernels) and the device name; ``--out DIR`` also writes the final surface profile and its
 theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the state at
 every report, at the end and on SIGINT / SIGTERM (``--restart FILE --t-end T`` continues one run
 from it). ``--jobs N`` runs a sweep's runs N at a time, each in its own process on the same device,
@@ -70,6 +71,7 @@ def main() -> None:
     from warp_lsmps.viscoelastic_theory import annulus_surface
 
     for lam, omega in runs:
+        t_construct = time.perf_counter()  # (the construction compiles the kernels on a cold cache: construct_s)
         kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, start=args.start, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
         kw = {k: v for k, v in kw.items() if v is not None}
         if args.restart:
@@ -81,6 +83,7 @@ def main() -> None:
             sim = Simulation(case, device=args.device, surface_tangential_stress=flag, dt_max=args.dt_max, surface_filter=args.surface_filter)
         device = wp.get_device(sim.device).name
         t0 = time.perf_counter()
+        construct_s = round(t0 - t_construct, 1)  # (wall_s counts from here: the run's time to steady state is construct_s + wall_s)
         nxt = sim.time + args.report_every
         status = "ok"
         p = case.params
@@ -130,7 +133,7 @@ def main() -> None:
         rep = case.report(sim)
         d = sim.diagnostics()
         print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
-                          "wall_s": round(time.perf_counter() - t0, 1), "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max,
+                          "wall_s": round(time.perf_counter() - t0, 1), "construct_s": construct_s, "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max,
                               **({"steady_tol": args.steady_tol, "t_steady": t_steady} if args.steady_tol is not None else {}), **rep}), flush=True)  # fmt: skip
         if ck_path and not status.startswith("diverged"):
             sim.checkpoint(ck_path)
