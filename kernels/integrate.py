@@ -1056,3 +1056,21 @@ def fill_surface_coupling(
                             extra_values[e] = w * v
                         e += 1
     extra_rhs[row] = constant
+
+
+@wp.kernel
+def wrapped_points(x: wp.array[wp.vec3d], axis: int, lo: wp.float64, hi: wp.float64):
+    """Points leaving a periodic box along ``axis`` re-enter on the opposite side, in place:
+    lo + (x_axis - lo) mod L, and lo where that rounds up to hi (``cloud.wrap_periodic``; a floor
+    modulo as NumPy's: C's fmod plus L for a negative remainder)."""
+    i = wp.tid()
+    p = x[i]
+    length = hi - lo
+    r = wp.mod(p[axis] - lo, length)
+    if r < wp.float64(0.0):
+        r = r + length
+    a = lo + r
+    if a >= hi:
+        a = lo
+    p[axis] = a
+    x[i] = p

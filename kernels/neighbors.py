@@ -614,3 +614,49 @@ def append_mirror_ghosts(
         normal[g] = wp.vec3d(m[0] * flip, m[1], m[2])
         kind[g] = ghost_kind
         source[g] = i
+
+
+@wp.kernel
+def flag_periodic_images(x: wp.array[wp.vec3d], m: int, axis: int, lo: wp.float64, hi: wp.float64, re: wp.float64, flags: wp.array[wp.int32]):
+    """For the first m points: flags[i] = 1 when x_axis < lo + re (an image at x_axis + L) and
+    flags[m + i] = 1 when x_axis >= hi - re (one at x_axis - L), else 0 (``cloud.periodic_images``,
+    one axis; its scan puts every up image before every down image, each in its sources' order)."""
+    i = wp.tid()
+    a = x[i][axis]
+    flags[i] = wp.where(a < lo + re, 1, 0)
+    flags[m + i] = wp.where(a >= hi - re, 1, 0)
+
+
+@wp.kernel
+def append_periodic_images(
+    flags: wp.array[wp.int32],
+    slot: wp.array[wp.int32],
+    m: int,
+    axis: int,
+    length: wp.float64,
+    x: wp.array[wp.vec3d],
+    normal: wp.array[wp.vec3d],
+    kind: wp.array[wp.int32],
+    source: wp.array[wp.int32],
+    ghost_kind: int,
+):
+    """Launched over 2 m flags (``flag_periodic_images``): flag j set puts the image of point
+    i = j mod m at m + slot[j] (slot: the exclusive scan of the flags): x_axis + L for j < m,
+    x_axis - L beyond, the source's normal, kind ``ghost_kind`` and the source's own source (an
+    image of an image copies the real point). x, normal, kind and source hold the m points first.
+    With ``kind`` of length 0 only x and source are written (the shift's sources)."""
+    j = wp.tid()
+    if flags[j] != 0:
+        i = j
+        shift = length
+        if j >= m:
+            i = j - m
+            shift = -length
+        g = m + slot[j]
+        p = x[i]
+        p[axis] = p[axis] + shift
+        x[g] = p
+        source[g] = source[i]
+        if kind.shape[0] > 0:
+            normal[g] = normal[i]
+            kind[g] = ghost_kind

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from warp_lsmps import checkpoint
-from warp_lsmps.cases import couette, dam_break, hydrostatic, rotating_cylinder
+from warp_lsmps.cases import couette, dam_break, hydrostatic, poiseuille_startup, rotating_cylinder
 from warp_lsmps.solver import Simulation
 
 CASES = {  # name: (case, Simulation keyword arguments)
@@ -17,6 +17,9 @@ CASES = {  # name: (case, Simulation keyword arguments)
     "couette_implicit_viscosity": (lambda: couette.make(coarse=True), {"viscosity": "implicit"}),
     # 3200 PPE unknowns: the multigrid preconditioner, whose hierarchy the run keeps across steps
     "dam_break_multigrid": (lambda: dam_break.make(l0=0.146 / 40), {}),
+    # periodic in x (images made on the device), polymer stress; the case's params hold quantities
+    # derived from make()'s arguments (lam, mu_s, mu_p, u_bar), which the restart recomputes
+    "poiseuille_startup": (lambda: poiseuille_startup.make(coarse=True), {}),
 }
 
 
@@ -87,6 +90,19 @@ def test_checkpoint_is_written_atomically(device, tmp_path, monkeypatch):
     with h5py.File(path, "r") as f:
         assert int(f["state/steps"][()]) == 0
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_a_checkpoint_whose_derived_parameters_differ_is_refused(device, tmp_path):
+    """A case parameter that make() does not take is derived from the others: the restart
+    rebuilds the case without it and refuses a checkpoint whose stored value differs, naming it."""
+    a = Simulation(poiseuille_startup.make(coarse=True), device=device)
+    path = a.checkpoint(str(tmp_path / "ck.h5"))
+    with h5py.File(path, "r+") as f:
+        params = checkpoint.loads(f.attrs["params"])
+        params["lam"] *= 2.0
+        f.attrs["params"] = checkpoint.dumps(params)
+    with pytest.raises(ValueError, match=r"checkpoint of case 'poiseuille_startup': its derived parameter\(s\) \['lam'\]"):
+        Simulation.from_checkpoint(path, device=device)
 
 
 def test_not_a_checkpoint_is_refused(tmp_path):

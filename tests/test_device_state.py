@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 from warp_lsmps.cases import dam_break
-from warp_lsmps.cloud import make_axisymmetric_cloud, make_cloud
+from warp_lsmps.cloud import make_axisymmetric_cloud, make_cloud, make_periodic_cloud, wrap_periodic
 
 import warp_lsmps.solver as solver_module
 from warp_lsmps.guards import ESCAPE_MARGIN, escaped_particles
@@ -189,6 +189,54 @@ def test_the_device_axisymmetric_cloud_is_the_host_cloud():
             a, b = getattr(host, k).numpy(), getattr(dev, k).numpy()
             assert a.shape == b.shape and a.tobytes() == b.tobytes(), k  # bytes: -0.0 of a mirrored zero normal too
         assert np.array_equal(dev.source_host, host.source_host)
+
+
+@pytest.mark.parametrize("periodic", [((0.0, 0.2), (-0.05, 0.1)), ((0.0, 0.2), None), (None, (-0.05, 0.1))])
+def test_the_device_periodic_cloud_is_the_host_cloud(periodic):
+    """make_periodic_cloud (the particles from the device, the periodic images made there, one
+    axis after the other) against make_cloud on the host arrays: the same points in the same order,
+    normals, kinds and sources, bit for bit, singly and doubly periodic (the corner images of a
+    doubly periodic box once each), with points exactly at lo + re and hi - re (the band edges: an
+    image at hi - re, none at lo + re) and just inside them."""
+    rng = np.random.default_rng(2)
+    re, nf, m = 0.031, 400, 12
+    lo = np.array([b[0] if b else 0.0 for b in periodic])
+    hi = np.array([b[1] if b else 0.1 for b in periodic])
+    for _ in range(3):
+        x = rng.uniform(lo, hi, size=(nf, 2))
+        x[:4, 0] = [lo[0] + re, lo[0] + re * (1 - 1e-12), hi[0] - re, hi[0] - re * (1 - 1e-12)]
+        x[4:8, 1] = [lo[1] + re, lo[1] + re * (1 - 1e-12), hi[1] - re, hi[1] - re * (1 - 1e-12)]
+        rest = rng.uniform(lo, hi, size=(m, 2))  # (wall nodes: they get images too)
+        kinds = rng.integers(1, 3, m).astype(np.int32)
+        normals = rng.normal(size=(m, 2))
+        host = make_cloud(np.vstack([x, rest]), "planar", re, device=DEVICE, kinds=np.concatenate([np.zeros(nf, np.int32), kinds]), normals=np.vstack([np.zeros((nf, 2)), normals]), periodic=periodic)
+        dev = make_periodic_cloud(wp.array(np.column_stack([x, np.zeros(nf)]), dtype=wp.vec3d, device=DEVICE), rest, re, periodic, device=DEVICE, kinds=kinds, normals=normals)
+        assert dev.n_real == host.n_real and dev.n_total == host.n_total > host.n_real
+        for k in ("x", "normal", "kind", "source"):
+            a, b = getattr(host, k).numpy(), getattr(dev, k).numpy()
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), k
+        assert np.array_equal(dev.source_host, host.source_host)
+
+
+def test_the_device_periodic_wrap_is_the_host_wrap():
+    """kernels.integrate.wrapped_points against cloud.wrap_periodic, bit for bit: points inside, one
+    box length and a bit out on either side, exactly at lo and hi (hi wraps to lo), and a point just
+    below lo whose floor modulo rounds up to L (it goes to lo, not to hi)."""
+    from warp_lsmps.kernels import integrate as ki
+
+    box = ((-0.05, 0.15), (0.0, 0.3))
+    rng = np.random.default_rng(3)
+    x = np.column_stack([rng.uniform(-0.3, 0.4, 200), rng.uniform(-0.5, 0.8, 200)])
+    x[:4, 0] = [-0.05, 0.15, 0.15 + 1e-16, -0.05 - 1e-17]
+    x[4:7, 1] = [0.0, 0.3, -1e-20]
+    host = wrap_periodic(x, box)
+    xd = wp.array(np.column_stack([x, np.zeros(len(x))]), dtype=wp.vec3d, device=DEVICE)
+    for axis, (lo, hi) in enumerate(box):
+        wp.launch(ki.wrapped_points, len(x), inputs=[xd, axis, wp.float64(lo), wp.float64(hi)], device=DEVICE)
+    got = xd.numpy()[:, :2]
+    assert np.all((got >= np.array([b[0] for b in box])) & (got < np.array([b[1] for b in box])))
+    assert got[6, 1] == 0.0 and got[5, 1] == 0.0  # -1e-20 + L rounds to L: lo, as hi itself
+    assert got.tobytes() == host.tobytes()
 
 
 def test_spare_buffers_alternate_and_never_alias_the_current_form():

@@ -49,3 +49,26 @@ def test_device_displacement_matches_the_host_path_in_axisymmetric_geometry(tmp_
     l0, (host, dev) = _one_step_each(rotating_cylinder.make(l0=0.01), tmp_path, 4)
     assert np.max(np.abs(host["position"] - dev["position"])) <= 1e-12 * l0
     assert np.max(np.abs(host["velocity"] - dev["velocity"])) <= 1e-12 * max(np.max(np.abs(host["velocity"])), 1e-3)
+
+
+def test_device_displacement_matches_the_host_path_in_a_doubly_periodic_box(tmp_path):
+    """The Taylor-Green vortex (L/16) after 3 steps, quasi-Lagrangian with shifting: the shift's
+    sources carry their periodic images on the device (cloud.periodic_images_device) as the host
+    path's explicit images, the corners of the box included; the moved particles wrap back into it."""
+    from warp_lsmps.cases import taylor_green
+
+    l0, (host, dev) = _one_step_each(taylor_green.make(l0=1.0 / 16), tmp_path, 3, displacement="quasi-lagrangian")
+    assert np.max(np.abs(host["position"] - dev["position"])) <= 1e-12 * l0
+    assert np.max(np.abs(host["velocity"] - dev["velocity"])) <= 1e-12 * max(np.max(np.abs(host["velocity"])), 1e-3)
+
+
+def test_device_displacement_matches_the_host_path_in_a_periodic_channel_with_walls(tmp_path):
+    """The start-up Poiseuille channel (periodic in x, no-slip walls y = -h and +h), moved
+    quasi-Lagrangian with shifting after 3 steps: the mirror ghosts across the walls of the
+    periodic images are the host's periodic images of its wall ghosts (the corners where the
+    periodic sides meet the walls)."""
+    from warp_lsmps.cases import poiseuille_startup
+
+    l0, (host, dev) = _one_step_each(poiseuille_startup.make(coarse=True), tmp_path, 3, displacement="quasi-lagrangian")
+    assert np.max(np.abs(host["position"] - dev["position"])) <= 1e-12 * l0
+    assert np.max(np.abs(host["velocity"] - dev["velocity"])) <= 1e-12 * max(np.max(np.abs(host["velocity"])), 1e-3)

@@ -194,12 +194,29 @@ def read(path: str) -> dict:
 
 
 def rebuild_case(name: str, params: dict):
-    """``warp_lsmps.cases.<name>.make(**params)``."""
+    """``warp_lsmps.cases.<name>.make(**params)`` with the entries of ``params`` that ``make``
+    takes; the others are quantities the case derives from them (e.g. the start-up Poiseuille
+    channel's lam, mu_s, mu_p, u_bar from E, beta, eta0, h), and must come out as stored: else
+    ValueError naming them (a checkpoint of another version of the case)."""
     try:
         module = importlib.import_module(f"warp_lsmps.cases.{name}")
     except ModuleNotFoundError:
         raise ValueError(f"checkpoint names case {name!r}, which is not in warp_lsmps.cases") from None
-    return module.make(**params)
+    takes = inspect.signature(module.make).parameters
+    case = module.make(**{k: v for k, v in params.items() if k in takes})
+    derived = [k for k in params if k not in takes]
+    differ = [k for k in derived if not _same(case.params.get(k), params[k])]
+    if differ:
+        raise ValueError(f"checkpoint of case {name!r}: its derived parameter(s) {differ} = {[params[k] for k in differ]} differ from the case rebuilt from its other parameters ({[case.params.get(k) for k in differ]})")
+    return case
+
+
+def _same(a, b) -> bool:
+    """Equal values (arrays and nested sequences elementwise), for :func:`rebuild_case`."""
+    try:
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    except (TypeError, ValueError):
+        return a == b
 
 
 def load(path: str, *, device=None, case=None, **overrides):

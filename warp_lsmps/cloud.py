@@ -20,7 +20,7 @@ from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import as_vec3d
 
-__all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "periodic_images", "wrap_periodic", "GEOMETRIES"]
+__all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "make_periodic_cloud", "periodic_images", "periodic_images_device", "wrap_periodic", "GEOMETRIES"]
 
 GEOMETRIES = ("planar", "axisymmetric", "3d")
 
@@ -231,4 +231,55 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
         copies.copy(dst, src, count=n)
     launch(kn.append_mirror_ghosts, n, inputs=[flags, slot, n, x, normal, kind, source, int(PointKind.GHOST)], device=device)
     source_host = np.concatenate([np.arange(n, dtype=np.int32), source[n:].numpy()])
+    return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=source_host)
+
+
+def periodic_images_device(x: wp.array, source: wp.array, periodic, re: float, *, normal: wp.array | None = None, kind: wp.array | None = None) -> tuple:
+    """:func:`periodic_images` on the device: the points ``x`` (``wp.array[wp.vec3d]``, inside the
+    box) followed by their images, in the same order, one axis after the other (two launches, a
+    scan and one count download an axis). Returns ``(x, source, normal, kind)`` of the grown
+    cloud (new step arrays; ``source`` maps each image to its real point; ``normal`` and ``kind``
+    None when not given, otherwise the source's normal and :attr:`PointKind.GHOST`); the inputs
+    themselves when no point has an image."""
+    dev = x.device
+    m = x.shape[0]
+    with_tags = kind is not None
+    for axis, box in enumerate(periodic or ()):
+        if box is None or m == 0:
+            continue
+        lo, hi = float(box[0]), float(box[1])
+        flags = scratch.empty(2 * m, wp.int32, dev)
+        slot = scratch.zeros(2 * m + 1, wp.int32, dev)  # slot[j]: images before flag j; slot[2 m]: all
+        launch(kn.flag_periodic_images, m, inputs=[x, m, axis, wp.float64(lo), wp.float64(hi), wp.float64(re)], outputs=[flags], device=dev)
+        wp.utils.array_scan(flags, slot[1:], inclusive=True)
+        k = int(copies.download(slot, 2 * m, 1)[0])
+        if k == 0:
+            continue
+        grown = [scratch.renamed(scratch.empty(m + k, wp.vec3d, dev)), scratch.empty(m + k, wp.int32, dev)]
+        if with_tags:
+            grown += [scratch.empty(m + k, wp.vec3d, dev), scratch.empty(m + k, wp.int32, dev)]
+        for dst, src in zip(grown, (x, source, normal, kind)):
+            copies.copy(dst, src, count=m)
+        gx, gsrc = grown[0], grown[1]
+        gnormal, gkind = (grown[2], grown[3]) if with_tags else (gx, scratch.empty(0, wp.int32, dev))
+        launch(kn.append_periodic_images, 2 * m, inputs=[flags, slot, m, axis, wp.float64(hi - lo), gx, gnormal, gkind, gsrc, int(PointKind.GHOST)], device=dev)
+        x, source = gx, gsrc
+        if with_tags:
+            normal, kind = gnormal, gkind
+        m += k
+    return x, source, normal, kind
+
+
+def make_periodic_cloud(fluid: wp.array, rest: np.ndarray, re: float, periodic, *, device, kinds: np.ndarray, normals: np.ndarray) -> Cloud:
+    """:func:`make_planar_cloud` with the periodic images of :func:`make_cloud` appended on the
+    device (issue #6: the particles' positions stay there): the same cloud as
+    ``make_cloud(np.vstack([fluid, rest]), "planar", re, periodic=periodic, ...)``; what travels is
+    the rest points up, one count an axis and the images' source indices back (the host keeps
+    ``source_host``)."""
+    real = make_planar_cloud(fluid, rest, device=device, kinds=kinds, normals=normals)
+    n = real.n_real
+    x, source, normal, kind = periodic_images_device(real.x, real.source, periodic, re, normal=real.normal, kind=real.kind)
+    if x is real.x:
+        return real
+    source_host = np.concatenate([np.arange(n, dtype=np.int32), copies.download(source, n)])
     return Cloud(x=x, source=source, kind=kind, normal=normal, n_real=n, dim=2, source_host=source_host)

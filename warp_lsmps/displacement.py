@@ -13,7 +13,9 @@ import numpy as np
 import warp as wp
 
 from . import scratch
+from .cloud import periodic_images_device
 from .kernels import integrate as kint
+from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import NeighborSearch
 from .surface import polyline_distance_device
@@ -36,7 +38,7 @@ def device_displacement(
     moving: bool, shift: bool, shift_walls: list, surface: np.ndarray, surface_moved: np.ndarray,
     walls: list, l0: float, re: float, inv_n0: float, shift_coeff: float, shift_d_min: float,
     shift_cap: float, surface_clearance: float, wall_clearance: float, axis_clearance: float,
-    host: bool = True,
+    host: bool = True, periodic=None,
 ) -> tuple[np.ndarray | None, wp.array]:
     """Displacement of the nf particles: ``(dr (nf, 2) [m] on the host, (dr, 0) as wp.vec3d)``;
     with ``host=False`` the host copy is not made (None in its place).
@@ -53,13 +55,22 @@ def device_displacement(
         shift_coeff: A l0 [m]; shift_d_min: D_min [m^2]; shift_cap: |dr_shift| bound [m].
         surface_clearance, wall_clearance: distances [m] kept from the moved surface and the walls;
             axis_clearance: r_min [m] of the axis reflection, 0 in planar geometry.
+        periodic: per axis ``None`` or ``(lo, hi)`` [m] of a periodic box (planar, no surface
+            mesh): the shift's sources get their periodic images (``cloud.periodic_images_device``;
+            their mirror ghosts across the walls are then the images of the ghosts, as in
+            ``Simulation._shift``'s images of its explicit ghosts for walls along the box).
     """
     dev = x.device
     shift_dr = scratch.zeros(nf, wp.vec2d, dev)
     if shift and nf:
-        grid = search.grid_over(x[: nf + ns])
+        src = x[: nf + ns]
+        if periodic is not None and any(b is not None for b in periodic):
+            index = scratch.empty(nf + ns, wp.int32, dev)
+            launch(kn.prefix_index, nf + ns, inputs=[nf + ns], outputs=[index], device=dev)
+            src = periodic_images_device(src, index, periodic, re)[0]  # (a prefix slice: contiguous)
+        grid = search.grid_over(src)
         grad = scratch.empty(nf, wp.vec3d, dev)
-        launch(kint.shift_gradient, nf, inputs=[grid.id, x, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)
+        launch(kint.shift_gradient, nf, inputs=[grid.id, src, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)
         if len(surface) >= 2:
             plane = scratch.empty(nf, wp.vec2d, dev)
             launch(kint.plane_points, nf, inputs=[x], outputs=[plane], device=dev)

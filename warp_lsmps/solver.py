@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from . import copies, heap, launches, scratch
 from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
-from .cloud import PointKind, make_axisymmetric_cloud, make_cloud, make_planar_cloud, periodic_images, wrap_periodic
+from .cloud import PointKind, make_axisymmetric_cloud, make_periodic_cloud, make_planar_cloud, periodic_images
 from .device import preload_kernels, resolve_device
 from .displacement import device_displacement
 from .guards import all_finite, check_state, check_step, escaped_particles
@@ -868,25 +868,18 @@ class Simulation:
         sn, kappa = self._surface_geometry()
         self._step_normals, self._swirl_traction, self._surface_plane_stress = sn, None, None
         comps = range(3 if axi else 2)  # in-plane a, b (x, y or r, z), then the swirl
-        # a cloud without periodic images takes the particles' positions from the device (issue #6;
-        # the axisymmetric mirror ghosts are made there too); periodic images are found on the host
-        on_device = not self.periodic
-        if not on_device:
-            pts = np.vstack([self._h("x"), self.xs, xw])
-            # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
-            normals = np.vstack([np.zeros((nf, 2)), sn.reshape(ns, 2), nw])
-
         self._clock.mark("setup")
-        # 1. neighbours and stencils on the frozen configuration r^k
-        if on_device:
-            # surface nodes carry their outward normal: the swirl's zero-shear Neumann rows use it
-            rest, rest_normals = np.vstack([self.xs, xw]), np.vstack([sn.reshape(ns, 2), nw])
-            if axi:
-                cloud = make_axisymmetric_cloud(self._state.array("x"), rest, self.re, device=self.device, kinds=kind[nf:], normals=rest_normals)
-            else:
-                cloud = make_planar_cloud(self._state.array("x"), rest, device=self.device, kinds=kind[nf:], normals=rest_normals)
+        # 1. neighbours and stencils on the frozen configuration r^k; the cloud takes the particles'
+        # positions from the device, where the axisymmetric mirror ghosts and the periodic images
+        # are made too (issue #6); surface nodes carry their outward normal: the swirl's zero-shear
+        # Neumann rows use it
+        rest, rest_normals = np.vstack([self.xs, xw]), np.vstack([sn.reshape(ns, 2), nw])
+        if axi:
+            cloud = make_axisymmetric_cloud(self._state.array("x"), rest, self.re, device=self.device, kinds=kind[nf:], normals=rest_normals)
+        elif self.periodic:
+            cloud = make_periodic_cloud(self._state.array("x"), rest, self.re, self.periodic, device=self.device, kinds=kind[nf:], normals=rest_normals)
         else:
-            cloud = make_cloud(pts, self.case.geometry, self.re, device=self.device, kinds=kind, normals=normals, periodic=self.periodic)
+            cloud = make_planar_cloud(self._state.array("x"), rest, device=self.device, kinds=kind[nf:], normals=rest_normals)
         self._cloud_x = cloud.x
         nl = self._search.build(cloud.x, n_queries=nf)
         self._clock.mark("neighbours")
@@ -1140,7 +1133,7 @@ class Simulation:
 
         self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
-        host_displacement = self._displacement_reference or bool(self.periodic)  # periodic images: the host path
+        host_displacement = self._displacement_reference
         u_plane = np.column_stack([u_tilde[0].numpy()[:nf], u_tilde[1].numpy()[:nf]]) if (host_displacement or self.convection != "eulerian") else None
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
         shifting = self.displacement in ("quasi-lagrangian", "ale")
@@ -1173,7 +1166,7 @@ class Simulation:
                 shift_walls=self._shift_walls(active), surface=self.xs, surface_moved=self.xs + drs, walls=self.case.walls,
                 l0=self.l0, re=self.re, inv_n0=self._inv_n0, shift_coeff=SHIFT_A * self.l0, shift_d_min=SHIFT_D_MIN * self.l0**2,
                 shift_cap=SHIFT_CAP * self.l0, surface_clearance=0.5 * self.l0, wall_clearance=WALL_CLEARANCE * self.l0,
-                axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0, host=self.convection != "eulerian" or bool(self.periodic),
+                axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0, host=self.convection != "eulerian", periodic=self.periodic,
             )  # fmt: skip
 
         self._clock.mark("displacement")
@@ -1227,12 +1220,13 @@ class Simulation:
         if self.polymer is not None:
             min_eig = min_eig_new  # of tau_new (_remap_stress: reduced with its check)
             self._state.set_array("tau", tau_new)
-        if self.periodic:
-            self.x = wrap_periodic(self._h("x") + dr, self.periodic)
-        else:  # on the device (the host copy only when read)
-            x_new = self._state.spare("x", nf, wp.vec3d)
-            launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
-            self._state.set_array("x", x_new)
+        # on the device (the host copy only when read); leaving a periodic box, re-entering it
+        x_new = self._state.spare("x", nf, wp.vec3d)
+        launch(ki.moved_points, nf, inputs=[self._state.array("x"), dr_w], outputs=[x_new], device=self.device)
+        for axis, box in enumerate(self.periodic or ()):
+            if box is not None and nf:
+                launch(ki.wrapped_points, nf, inputs=[x_new, axis, wp.float64(box[0]), wp.float64(box[1])], device=self.device)
+        self._state.set_array("x", x_new)
         self._state.set_array("u", (new[0], new[1]))
         if axi:
             self._state.set_array("w", new[2])
@@ -2389,7 +2383,7 @@ class Simulation:
         is built from the device forms of the fields (:meth:`step`), mirror ghosts and all."""
         st = self._state
         if self.periodic:
-            cloud = make_cloud(self._h("x"), self.case.geometry, self.re, device=self.device, periodic=self.periodic)
+            cloud = make_periodic_cloud(st.array("x"), np.zeros((0, 2)), self.re, self.periodic, device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
         elif self.axisymmetric:
             cloud = make_axisymmetric_cloud(st.array("x"), np.zeros((0, 2)), self.re, device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
         else:
