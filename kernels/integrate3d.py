@@ -9,7 +9,7 @@ the concentration gradient of the shifting do not depend on the dimension and st
 
 import warp as wp
 
-from .lsmps import vec9
+from .lsmps3d import vec9
 
 wp.set_module_options({"enable_backward": False})
 

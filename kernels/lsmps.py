@@ -33,8 +33,6 @@ ROLE_EXCLUDED = wp.constant(2)
 
 mat55, vec5, inverse5 = make_moment_solver(5)
 mat66, vec6, inverse6 = make_moment_solver(6)
-mat99, vec9, inverse9 = make_moment_solver(9)
-mat1010, vec10, inverse10 = make_moment_solver(10)
 
 
 @wp.func
@@ -82,51 +80,13 @@ def hat_2d(p: vec5, c0: wp.float64):
 # ----------------------------------------------------------------------------- 3D basis (§1.1)
 
 
-@wp.func
-def basis_3d(d: wp.vec3d, rs: wp.float64):
-    """p_ij = [x, y, z, x^2, xy, xz, y^2, yz, z^2] scaled by r_s (METHOD.md §1.1)."""
-    x = d[0] / rs
-    y = d[1] / rs
-    z = d[2] / rs
-    return vec9(x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
-
-
-@wp.func
-def neumann_row_3d(d: wp.vec3d, n: wp.vec3d, rs: wp.float64):
-    """q_ib = r_s n_b . grad p at x_b, 3D basis (METHOD.md §1.4)."""
-    x = d[0] / rs
-    y = d[1] / rs
-    z = d[2] / rs
-    two = wp.float64(2.0)
-    return vec9(
-        n[0], n[1], n[2],
-        two * x * n[0], y * n[0] + x * n[1], z * n[0] + x * n[2],
-        two * y * n[1], z * n[1] + y * n[2], two * z * n[2],
-    )  # fmt: skip
-
-
-@wp.func
-def scale_3d(rs: wp.float64):
-    """Diagonal of H in 3D: 1/r_s on first-order terms, 2/r_s^2 squares, 1/r_s^2 mixed."""
-    a = wp.float64(1.0) / rs
-    b = a * a
-    two = wp.float64(2.0)
-    return vec9(a, a, a, two * b, b, b, two * b, b, two * b)
-
-
-@wp.func
-def hat_3d(p: vec9, c0: wp.float64):
-    """Type-B basis (c0, p) in 3D."""
-    return vec10(c0, p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8])
-
-
 # ----------------------------------------------------------------------------- assembly
 
 
-def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_full: int, k_linear: int):
+def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_full: int, k_linear: int, module=None):
     rows_min = k_linear + 1
 
-    @wp.kernel
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def assemble(
         x: wp.array[wp.vec3d],
         offsets: wp.array[wp.int32],
@@ -190,10 +150,10 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
     return assemble
 
 
-def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse, k_full: int, k_linear: int):
+def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse, k_full: int, k_linear: int, module=None):
     rows_min = k_linear
 
-    @wp.kernel
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def assemble(
         s_x: wp.array[wp.vec3d],
         d_x: wp.array[wp.vec3d],
@@ -252,9 +212,7 @@ def _make_assemble_type_b(mat_t, vec_t, basis, neumann_row, scale, hat, inverse,
 
 
 assemble_type_a_2d = _make_assemble_type_a(mat55, vec5, basis_2d, neumann_row_2d, scale_2d, inverse5, 5, 2)
-assemble_type_a_3d = _make_assemble_type_a(mat99, vec9, basis_3d, neumann_row_3d, scale_3d, inverse9, 9, 3)
 assemble_type_b_2d = _make_assemble_type_b(mat66, vec6, basis_2d, neumann_row_2d, scale_2d, hat_2d, inverse6, 6, 3)
-assemble_type_b_3d = _make_assemble_type_b(mat1010, vec10, basis_3d, neumann_row_3d, scale_3d, hat_3d, inverse10, 10, 4)
 
 
 # ----------------------------------------------------------------------------- application
@@ -271,8 +229,8 @@ def source_value(
     return v
 
 
-def _make_apply(vec_t, centred: bool):
-    @wp.kernel
+def _make_apply(vec_t, centred: bool, module=None):
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def apply(
         offsets: wp.array[wp.int32],
         indices: wp.array[wp.int32],
@@ -314,12 +272,10 @@ def _make_apply(vec_t, centred: bool):
 
 apply_type_a_2d = _make_apply(vec5, True)
 apply_type_b_2d = _make_apply(vec6, False)
-apply_type_a_3d = _make_apply(vec9, True)
-apply_type_b_3d = _make_apply(vec10, False)
 
 
-def _make_apply_many(vec_t):
-    @wp.kernel
+def _make_apply_many(vec_t, module=None):
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def apply_many(
         offsets: wp.array[wp.int32],
         indices: wp.array[wp.int32],
@@ -363,7 +319,6 @@ def _make_apply_many(vec_t):
 
 
 apply_many_type_a_2d = _make_apply_many(vec5)
-apply_many_type_a_3d = _make_apply_many(vec9)
 
 
 # ----------------------------------------------------------------------------- compositions
@@ -376,11 +331,6 @@ def planar_laplacian(D: wp.array[vec5], out: wp.array[wp.float64]):
     out[i] = D[i][2] + D[i][4]
 
 
-@wp.kernel
-def volume_laplacian(D: wp.array[vec9], out: wp.array[wp.float64]):
-    """3D Laplacian phi_xx + phi_yy + phi_zz."""
-    i = wp.tid()
-    out[i] = D[i][3] + D[i][6] + D[i][8]
 
 
 @wp.func

@@ -15,7 +15,8 @@ overflow (it cannot: at most one entry per neighbour) sets ``overflow[0]``.
 
 import warp as wp
 
-from .lsmps import ROLE_NEUMANN, ROLE_VALUE, vec5, vec9
+from .lsmps import ROLE_NEUMANN, ROLE_VALUE, vec5
+from .lsmps3d import vec9
 
 wp.set_module_options({"enable_backward": False})
 

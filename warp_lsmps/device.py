@@ -14,7 +14,7 @@ __all__ = ["resolve_device", "preload_kernels", "PLANAR_MODULES", "THREE_D_MODUL
 #: device, and the one more (the replayed Krylov loops) that it launches on CUDA
 PLANAR_MODULES = ("neighbors", "lsmps", "stress", "integrate", "multigrid", "pressure")
 #: those of a 3D step (:class:`warp_lsmps.solver3d.Simulation3D`)
-THREE_D_MODULES = ("neighbors", "lsmps", "integrate", "integrate3d", "particle_surface", "multigrid", "pressure")
+THREE_D_MODULES = ("neighbors", "lsmps", "lsmps3d", "integrate", "integrate3d", "particle_surface", "multigrid", "pressure")
 CUDA_MODULES = ("krylov",)
 _PRELOADED: set = set()  # (device alias, module names) loaded by preload_kernels in this process
 

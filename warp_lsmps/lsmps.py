@@ -21,6 +21,7 @@ import warp as wp
 from .cloud import GEOMETRIES, PointKind, make_cloud
 from .device import resolve_device
 from .kernels import lsmps as kls
+from .kernels import lsmps3d as kls3
 from .launches import launch
 from .neighbors import NeighborSearch
 from .stencil import Role, TypeAStencil, TypeBStencil, derivative_names, fallback_counts
@@ -217,7 +218,7 @@ class Operators:
         if self.geometry == "planar":
             launch(kls.planar_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
         elif self.geometry == "3d":
-            launch(kls.volume_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
+            launch(kls3.volume_laplacian, self.n, inputs=[D], outputs=[out], device=self.device)
         else:
             launch(kls.axisymmetric_laplacian, self.n, inputs=[D, self.cloud.x], outputs=[out], device=self.device)
         return out.numpy()

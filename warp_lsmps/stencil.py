@@ -14,6 +14,7 @@ from .buffers import constant
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
 from .kernels import lsmps as kls
+from .kernels import lsmps3d as kls3
 from .launches import launch
 from .neighbors import NeighborList
 
@@ -46,9 +47,9 @@ def flavour_roles(kind: np.ndarray, flavour: str) -> np.ndarray:
     return role
 
 
-_A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls.vec9, kls.assemble_type_a_3d, kls.apply_type_a_3d)}
-_A_MANY = {2: kls.apply_many_type_a_2d, 3: kls.apply_many_type_a_3d}
-_B = {2: (kls.vec6, kls.assemble_type_b_2d, kls.apply_type_b_2d), 3: (kls.vec10, kls.assemble_type_b_3d, kls.apply_type_b_3d)}
+_A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls3.vec9, kls3.assemble_type_a_3d, kls3.apply_type_a_3d)}
+_A_MANY = {2: kls.apply_many_type_a_2d, 3: kls3.apply_many_type_a_3d}
+_B = {2: (kls.vec6, kls.assemble_type_b_2d, kls.apply_type_b_2d), 3: (kls3.vec10, kls3.assemble_type_b_3d, kls3.apply_type_b_3d)}
 
 
 def derivative_names(dim: int) -> tuple[str, ...]:
