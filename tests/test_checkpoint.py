@@ -105,6 +105,29 @@ def test_a_checkpoint_whose_derived_parameters_differ_is_refused(device, tmp_pat
         Simulation.from_checkpoint(path, device=device)
 
 
+def test_rebuild_case_passes_every_parameter_to_a_make_that_takes_any_keyword(monkeypatch):
+    """A make(**params) derives nothing: every stored parameter goes to it (none is dropped as
+    derived), and a derived parameter missing from the rebuilt case is refused."""
+    import types
+
+    seen = []
+
+    def make_any(**kw):
+        seen.append(kw)
+        return types.SimpleNamespace(params=dict(kw))
+
+    def make_fixed(*, a=1.0):
+        return types.SimpleNamespace(params={"a": a})
+
+    fake = {"any": types.SimpleNamespace(make=make_any), "fixed": types.SimpleNamespace(make=make_fixed)}
+    monkeypatch.setattr(checkpoint.importlib, "import_module", lambda name: fake[name.rsplit(".", 1)[-1]])
+    checkpoint.rebuild_case("any", {"a": 2.0, "b": [1, 2]})
+    assert seen == [{"a": 2.0, "b": [1, 2]}]
+    assert checkpoint.rebuild_case("fixed", {"a": 3.0}).params == {"a": 3.0}
+    with pytest.raises(ValueError, match=r"derived parameter\(s\) \['b'\]"):
+        checkpoint.rebuild_case("fixed", {"a": 3.0, "b": None})
+
+
 def test_not_a_checkpoint_is_refused(tmp_path):
     path = tmp_path / "other.h5"
     with h5py.File(path, "w") as f:

@@ -239,6 +239,35 @@ def test_the_device_periodic_wrap_is_the_host_wrap():
     assert got.tobytes() == host.tobytes()
 
 
+def test_a_periodic_step_makes_its_images_on_the_device(monkeypatch):
+    """A Taylor-Green step (doubly periodic, quasi-Lagrangian with shifting) neither builds a host
+    cloud nor takes the host displacement: with the host functions made to fail it steps, and
+    its particles stay in the box (wrapped on the device)."""
+    import warp_lsmps.cloud as cloud_module
+    from warp_lsmps.cases import taylor_green
+
+    def fail(*a, **k):
+        raise AssertionError("host periodic images in a device step")
+
+    monkeypatch.setattr(cloud_module, "periodic_images", fail)
+    monkeypatch.setattr(solver_module, "periodic_images", fail)
+    monkeypatch.setattr(cloud_module, "wrap_periodic", fail)
+    sim = Simulation(taylor_green.make(l0=1.0 / 16), device=DEVICE, displacement="quasi-lagrangian")
+    for _ in range(3):
+        sim.step()
+    x = sim.x
+    assert np.all((x >= 0.0) & (x < 1.0))
+
+
+def test_device_periodic_images_need_normal_and_kind_together():
+    from warp_lsmps.cloud import periodic_images_device
+
+    x = wp.zeros(4, dtype=wp.vec3d, device=DEVICE)
+    src = wp.zeros(4, dtype=wp.int32, device=DEVICE)
+    with pytest.raises(ValueError, match="normal and kind are given together"):
+        periodic_images_device(x, src, ((0.0, 1.0), None), 0.3, kind=src)
+
+
 def test_spare_buffers_alternate_and_never_alias_the_current_form():
     """ParticleState.spare (double buffering, issue #6): the buffer handed out is never the
     field's current device form; after two commits the two buffers alternate (no allocation), a

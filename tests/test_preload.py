@@ -69,10 +69,17 @@ def test_a_simulation_preloads_on_its_device(monkeypatch):
     from warp_lsmps import solver
     from warp_lsmps.cases import rotating_cylinder
 
+    from warp_lsmps import solver3d
+    from warp_lsmps.cases import hydrostatic_3d
+
     calls = []
-    monkeypatch.setattr(solver, "preload_kernels", lambda device, *a, **k: calls.append(str(device)))
+    monkeypatch.setattr(solver, "preload_kernels", lambda device, *a, **k: calls.append((str(device), a)))
+    monkeypatch.setattr(solver3d, "preload_kernels", lambda device, *a, **k: calls.append((str(device), a)))
     solver.Simulation(rotating_cylinder.make(l0=1e-2), device=DEVICE)  # (a coarse cloud: the constructor only)
-    assert calls == [str(wp.get_device(DEVICE))]
+    solver3d.Simulation3D(hydrostatic_3d.make(coarse=True), device=DEVICE)
+    dev = str(wp.get_device(DEVICE))
+    assert calls == [(dev, ()), (dev, (wdev.THREE_D_MODULES,))]
+    assert "lsmps3d" in wdev.THREE_D_MODULES and "lsmps3d" not in wdev.PLANAR_MODULES  # (the 3D kernels: their own module)
 
 
 class _FakeCuda:
@@ -124,10 +131,20 @@ def test_on_cuda_the_modules_compile_in_threads_and_load_one_at_a_time_in_the_ca
 
 def test_on_cuda_a_failed_compile_warns_and_leaves_the_loads_to_the_first_launches(monkeypatch):
     events = _record_cuda_preload(monkeypatch, fail="warp_lsmps.kernels.lsmps")
-    with pytest.warns(RuntimeWarning, match=r"preload_kernels: loading \['lsmps', 'krylov'\] on cuda:fake side by side failed \(RuntimeError: NVRTC error: out of memory\)"):
+    with pytest.warns(RuntimeWarning, match=r"preload_kernels: loading \['lsmps', 'krylov'\] on cuda:fake side by side failed \(RuntimeError: compiling warp_lsmps.kernels.lsmps: RuntimeError: NVRTC error: out of memory\)"):
         assert wdev.preload_kernels("cuda", names=("lsmps",)) == ["lsmps", "krylov"]
     assert not [e for e in events if e[0] == "load"]  # nothing loaded: each module at its first launch
     assert not wdev._PRELOADED
+    assert [e[1] for e in events] == ["krylov"]  # the other module's compile ran to its end
+
+
+def test_on_cuda_without_the_kernel_cache_the_modules_are_only_loaded(monkeypatch):
+    """With wp.config.cache_kernels off a load compiles again: no compile beforehand (it would be
+    done twice), one serial load."""
+    events = _record_cuda_preload(monkeypatch)
+    monkeypatch.setattr(wp.config, "cache_kernels", False)
+    names = wdev.preload_kernels("cuda")
+    assert [e[0] for e in events] == ["load"] and events[0][1] == names and events[0][3] == 1
 
 
 _CUDA_PROBE = """
@@ -137,14 +154,25 @@ wp.config.log_level = wp.LOG_WARNING
 from warp_lsmps.cases import rod_climbing
 from warp_lsmps.device import preload_kernels
 from warp_lsmps.solver import Simulation
+import threading
+from warp._src import context as C
+compiled = []  # (module, compiled?, in the caller's thread?) of every compile of ours
+orig = C.Module._compile
+def traced(self, *a, **k):
+    out = orig(self, *a, **k)
+    if self.name.startswith("warp_lsmps."):
+        compiled.append((self.name, bool(out), threading.current_thread() is threading.main_thread()))
+    return out
+C.Module._compile = traced
 dev = wp.get_device({device!r})
 names = preload_kernels(dev)
+C.Module._compile = orig
 loaded = [n for n in names if any(k[0] == dev.context for k in wp.get_module("warp_lsmps.kernels." + n).execs)]
 sim = Simulation(rod_climbing.make(variant="W-B", coarse=True), device=dev)
 for _ in range(3):
     sim.step()
 wp.synchronize()
-print(json.dumps({{"names": names, "loaded": loaded, "steps": sim.steps}}))
+print(json.dumps({{"names": names, "loaded": loaded, "steps": sim.steps, "compiled": compiled}}))
 """
 
 
@@ -161,3 +189,6 @@ def test_on_cuda_a_cold_preload_then_captured_steps_run(tmp_path):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["loaded"] == got["names"] == list(wdev.PLANAR_MODULES) + ["krylov"]
     assert got["steps"] == 3
+    done = [(m, here) for m, did, here in got["compiled"] if did]
+    assert sorted(m for m, _ in done) == sorted("warp_lsmps.kernels." + n for n in got["names"])  # each compiled once
+    assert not any(here for _, here in done)  # in the worker threads: the serial load found them in the cache

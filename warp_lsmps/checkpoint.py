@@ -203,19 +203,27 @@ def rebuild_case(name: str, params: dict):
     except ModuleNotFoundError:
         raise ValueError(f"checkpoint names case {name!r}, which is not in warp_lsmps.cases") from None
     takes = inspect.signature(module.make).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in takes.values()):
+        return module.make(**params)  # (a make() that takes any keyword: nothing is derived)
     case = module.make(**{k: v for k, v in params.items() if k in takes})
     derived = [k for k in params if k not in takes]
-    differ = [k for k in derived if not _same(case.params.get(k), params[k])]
+    differ = [k for k in derived if k not in case.params or not _same(case.params[k], params[k])]
     if differ:
         raise ValueError(f"checkpoint of case {name!r}: its derived parameter(s) {differ} = {[params[k] for k in differ]} differ from the case rebuilt from its other parameters ({[case.params.get(k) for k in differ]})")
     return case
 
 
 def _same(a, b) -> bool:
-    """Equal values (arrays and nested sequences elementwise), for :func:`rebuild_case`."""
+    """Exactly equal values (arrays and nested sequences elementwise, NaN equal to NaN), for
+    :func:`rebuild_case`: a derived parameter is recomputed by the same arithmetic."""
     try:
-        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
-    except (TypeError, ValueError):
+        return bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
+    except TypeError:  # (equal_nan on non-numeric arrays)
+        try:
+            return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+        except (TypeError, ValueError):
+            return a == b
+    except ValueError:
         return a == b
 
 

@@ -241,6 +241,8 @@ def periodic_images_device(x: wp.array, source: wp.array, periodic, re: float, *
     cloud (new step arrays; ``source`` maps each image to its real point; ``normal`` and ``kind``
     None when not given, otherwise the source's normal and :attr:`PointKind.GHOST`); the inputs
     themselves when no point has an image."""
+    if (normal is None) != (kind is None):
+        raise ValueError("periodic_images_device: normal and kind are given together (a cloud's) or not at all (points only)")
     dev = x.device
     m = x.shape[0]
     with_tags = kind is not None

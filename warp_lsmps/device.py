@@ -55,8 +55,9 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     module's load is a few ms.
 
     On a CUDA device the modules are compiled side by side (NVRTC, ``wp.compile_aot_module`` into
-    the kernel cache, one thread per module) and then loaded one after another in this thread,
-    from the cache. Warp's own side-by-side load (``wp.force_load(max_workers > 1)``, which also
+    the kernel cache, ``max_workers`` threads) and then loaded one after another in this thread,
+    from the cache (with ``wp.config.cache_kernels`` off a load compiles again, so there they are
+    only loaded, one after another). Warp's own side-by-side load (``wp.force_load(max_workers > 1)``, which also
     loads the CUDA modules in its threads) made the later graph captures fail (CUDA error 906 in
     a memset: "the legacy stream would depend on a capturing blocking stream", then 901) in 3 of
     3 runs on an H100 and 3 of 4 on the H200s; the compile in threads and the serial load did not,
@@ -84,7 +85,8 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
         max_workers = min(len(modules), os.cpu_count() or 1)
     try:
         if dev.is_cuda:  # (see above: compiled side by side, loaded one at a time in this thread)
-            _compile_side_by_side(dev, modules, max_workers)
+            if wp.config.cache_kernels:
+                _compile_side_by_side(dev, modules, max_workers)
             max_workers = 1
         wp.force_load(device=dev, modules=modules, max_workers=max_workers)
     except Exception as error:  # (a module that fails here fails again, with its own message, at its first launch)
@@ -97,14 +99,13 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
 def _compile_side_by_side(dev, modules, max_workers: int) -> None:
     """Compile ``modules`` for the CUDA device ``dev`` into the kernel cache, ``max_workers`` at a
     time in worker threads, without loading them (NVRTC runs outside the GIL; a module already in
-    the cache is not compiled again). The load that follows finds the binaries there. An error
-    in a thread is raised here."""
-    if max_workers <= 1 or len(modules) == 1:
-        for m in modules:
-            wp.compile_aot_module(m, device=dev)
-        return
+    the cache is not compiled again). The load that follows finds the binaries there. Errors in
+    the threads are raised here, after every compile has ended: a RuntimeError naming each module
+    that failed and its error."""
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=max_workers) as pool:
-        for done in [pool.submit(wp.compile_aot_module, m, device=dev) for m in modules]:
-            done.result()
+    with ThreadPoolExecutor(max_workers=max(1, min(max_workers, len(modules)))) as pool:
+        futures = [(m.name, pool.submit(wp.compile_aot_module, m, device=dev)) for m in modules]
+    failed = [f"{name}: {type(f.exception()).__name__}: {f.exception()}" for name, f in futures if f.exception() is not None]
+    if failed:
+        raise RuntimeError("compiling " + "; ".join(failed))

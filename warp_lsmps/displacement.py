@@ -67,7 +67,7 @@ def device_displacement(
         if periodic is not None and any(b is not None for b in periodic):
             index = scratch.empty(nf + ns, wp.int32, dev)
             launch(kn.prefix_index, nf + ns, inputs=[nf + ns], outputs=[index], device=dev)
-            src = periodic_images_device(src, index, periodic, re)[0]  # (a prefix slice: contiguous)
+            src = periodic_images_device(src, index, periodic, re)[0]  # (its input, a prefix slice, is contiguous)
         grid = search.grid_over(src)
         grad = scratch.empty(nf, wp.vec3d, dev)
         launch(kint.shift_gradient, nf, inputs=[grid.id, src, *_walls(shift_walls, dev), wp.float64(re), wp.float64(inv_n0)], outputs=[grad], device=dev)

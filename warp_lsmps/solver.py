@@ -598,7 +598,7 @@ class Simulation:
     _viscous_reference = False
     #: compute the displacement (shift, keep-inside, wall clearance) with the host path (numpy and
     #: explicit shifting ghosts) instead of :func:`warp_lsmps.displacement.device_displacement`;
-    #: the same displacements to round-off, kept as the tests' reference (periodic cases use it)
+    #: the same displacements to round-off, kept as the tests' reference
     _displacement_reference = False
 
     def __init__(self, case: CaseSetup, *, device=None, displacement: str | None = None, cfl: float = 0.2, dt_max=None, backend: str = "auto", convection: str = "eulerian", predictor: str = "auto", damping=None, re_factor: float = RE_FACTOR, surface_filter=None, surface_fit: str = "auto", both_sides_diffusion: bool = False, viscosity=None, volume_correction=None, surface_viscous_stress=None, surface_tangential_stress=None, contact_pressure=None, profile_phases: bool = False, preconditioner: str = "auto"):
@@ -2379,8 +2379,8 @@ class Simulation:
 
     def _interpolate(self, at: np.ndarray, parity: tuple) -> np.ndarray:
         """Linear type-B fit of the particles' u_a, u_b, u_theta and P (with their axis parities)
-        at new points (METHOD.md §1.3): ``(len(at), 4)``. A planar cloud without periodic images
-        is built from the device forms of the fields (:meth:`step`), mirror ghosts and all."""
+        at new points (METHOD.md §1.3): ``(len(at), 4)``. The cloud is built from the device forms
+        of the fields (:meth:`step`), mirror ghosts and periodic images and all."""
         st = self._state
         if self.periodic:
             cloud = make_periodic_cloud(st.array("x"), np.zeros((0, 2)), self.re, self.periodic, device=self.device, kinds=np.zeros(0, dtype=np.int32), normals=np.zeros((0, 2)))
