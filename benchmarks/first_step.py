@@ -2,7 +2,7 @@
 kernel module a step launches. ``Simulation`` compiles its step's modules side by side
 (``warp_lsmps.device.preload_kernels``: LLVM on the CPU, NVRTC in threads then a serial load on
 CUDA); this times the construction and the first step of a case in a fresh process on an empty
-``WARP_CACHE_PATH``, with that preload and without it (the modules then compile one after another
+``WARP_CACHE_PATH`` (and an empty driver cache, ``CUDA_CACHE_PATH``), with that preload and without it (the modules then compile one after another
 at their first launches), and once more on the warm cache. One JSON line per run, with the
 device name. With ``--steps N`` the N - 1 steps after the first are timed too (``s_next_steps``):
 on CUDA a module or a graph capture may first come there.
@@ -55,7 +55,10 @@ print(json.dumps({{"s_import": t1 - t0, "s_construct": t2 - t1, "s_first_step": 
 
 def run(case: str, device: str, cache: str, preload: bool, steps: int = 1, parallel: bool = False) -> dict:
     code = _CHILD.format(bench=os.path.dirname(os.path.abspath(__file__)), case=case, device=device, preload=preload, steps=steps, parallel=parallel)
-    env = {**os.environ, "WARP_CACHE_PATH": cache}
+    # the driver's compute cache too (CUDA_CACHE_PATH, by default ~/.nv/ComputeCache, shared by
+    # every process): with it left warm by an earlier run, a run on an empty Warp cache took 4.2 s
+    # to its first step's end against 25.7 s on an empty one (H100, sixteenth session)
+    env = {**os.environ, "WARP_CACHE_PATH": cache, "CUDA_CACHE_PATH": cache + "_driver"}
     # (run beside the cache, not in the checkout: there "-c" would import the source tree's
     # warp_lsmps, whose kernels/ only an install maps to warp_lsmps.kernels)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800, cwd=os.path.dirname(cache))
