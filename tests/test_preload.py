@@ -122,11 +122,11 @@ def test_on_cuda_the_modules_compile_in_threads_and_load_one_at_a_time_in_the_ca
     names = wdev.preload_kernels("cuda", max_workers=4)
     assert names == list(wdev.PLANAR_MODULES) + ["krylov"]  # the Krylov graphs' module on CUDA
     compiles = [e for e in events if e[0] == "compile"]
-    assert sorted(e[1] for e in compiles) == sorted(names)  # each module compiled once
+    assert sorted(e[1] for e in compiles) == sorted(names + [n.rsplit(".", 1)[-1] for n in wdev.CUDA_WARP_MODULES])  # each module compiled once, Warp's BSR and BiCGSTAB modules too
     assert threading.get_ident() not in {e[2] for e in compiles}  # in worker threads
     assert len({e[2] for e in compiles}) > 1  # side by side (7 modules, 4 workers)
-    assert events[-1] == ("load", names, threading.get_ident(), 1)  # then one serial load, here, after them all
-    assert len(events) == len(names) + 1
+    assert events[-1] == ("load", names + ["sparse", "linear"], threading.get_ident(), 1)  # then one serial load, here, after them all
+    assert len(events) == len(names) + len(wdev.CUDA_WARP_MODULES) + 1
 
 
 def test_on_cuda_a_failed_compile_warns_and_leaves_the_loads_to_the_first_launches(monkeypatch):
@@ -135,7 +135,7 @@ def test_on_cuda_a_failed_compile_warns_and_leaves_the_loads_to_the_first_launch
         assert wdev.preload_kernels("cuda", names=("lsmps",)) == ["lsmps", "krylov"]
     assert not [e for e in events if e[0] == "load"]  # nothing loaded: each module at its first launch
     assert not wdev._PRELOADED
-    assert [e[1] for e in events] == ["krylov"]  # the other module's compile ran to its end
+    assert sorted(e[1] for e in events) == ["krylov", "linear", "sparse"]  # the others' compiles ran to their ends (side by side: in any order)
 
 
 def test_on_cuda_without_the_kernel_cache_the_modules_are_only_loaded(monkeypatch):
@@ -144,7 +144,7 @@ def test_on_cuda_without_the_kernel_cache_the_modules_are_only_loaded(monkeypatc
     events = _record_cuda_preload(monkeypatch)
     monkeypatch.setattr(wp.config, "cache_kernels", False)
     names = wdev.preload_kernels("cuda")
-    assert [e[0] for e in events] == ["load"] and events[0][1] == names and events[0][3] == 1
+    assert [e[0] for e in events] == ["load"] and events[0][1] == names + ["sparse", "linear"] and events[0][3] == 1
 
 
 _CUDA_PROBE = """
@@ -160,13 +160,12 @@ compiled = []  # (module, compiled?, in the caller's thread?) of every compile o
 orig = C.Module._compile
 def traced(self, *a, **k):
     out = orig(self, *a, **k)
-    if self.name.startswith("warp_lsmps."):
+    if self.name.startswith("warp_lsmps.") or self.name in ("warp.sparse", "warp.optim.linear"):
         compiled.append((self.name, bool(out), threading.current_thread() is threading.main_thread()))
     return out
 C.Module._compile = traced
 dev = wp.get_device({device!r})
 names = preload_kernels(dev)
-C.Module._compile = orig
 loaded = [n for n in names if any(k[0] == dev.context for k in wp.get_module("warp_lsmps.kernels." + n).execs)]
 sim = Simulation(rod_climbing.make(variant="W-B", coarse=True), device=dev)
 for _ in range(3):
@@ -190,5 +189,7 @@ def test_on_cuda_a_cold_preload_then_captured_steps_run(tmp_path):
     assert got["loaded"] == got["names"] == list(wdev.PLANAR_MODULES) + ["krylov"]
     assert got["steps"] == 3
     done = [(m, here) for m, did, here in got["compiled"] if did]
-    assert sorted(m for m, _ in done) == sorted("warp_lsmps.kernels." + n for n in got["names"])  # each compiled once
-    assert not any(here for _, here in done)  # in the worker threads: the serial load found them in the cache
+    ours = ["warp_lsmps.kernels." + n for n in got["names"]]
+    assert sorted(m for m, _ in done if m.startswith("warp_lsmps.")) == sorted(ours)  # each compiled once, no other of ours in the steps
+    assert sorted(m for m, _ in done if not m.startswith("warp_lsmps.")) == sorted(wdev.CUDA_WARP_MODULES)  # Warp's: once, in the preload (their hashes kept)
+    assert not any(here for _, here in done)  # in the worker threads: the serial load and the steps found them in the cache

@@ -16,6 +16,10 @@ PLANAR_MODULES = ("neighbors", "lsmps", "stress", "integrate", "multigrid", "pre
 #: those of a 3D step (:class:`warp_lsmps.solver3d.Simulation3D`)
 THREE_D_MODULES = ("neighbors", "lsmps", "lsmps3d", "integrate", "integrate3d", "particle_surface", "multigrid", "pressure")
 CUDA_MODULES = ("krylov",)
+#: Warp's own modules that every CUDA step loads (the BSR matrices, the BiCGSTAB state): compiled
+#: side by side with ours; their hashes do not change at their first use (checked on the W-B
+#: case), so the step's load finds them in the cache (~3.9 s of NVRTC in the first step before)
+CUDA_WARP_MODULES = ("warp.sparse", "warp.optim.linear")
 _PRELOADED: set = set()  # (device alias, module names) loaded by preload_kernels in this process
 
 
@@ -46,7 +50,8 @@ def resolve_device(device=None) -> wp.Device:
 def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None) -> list:
     """Load (compile on a cold kernel cache) the kernel modules ``names`` of ``kernels/`` on
     ``device`` at once, ``max_workers`` at a time (default: one per core, at most one per module),
-    plus ``CUDA_MODULES`` on a CUDA device; returns the modules' names.
+    plus ``CUDA_MODULES`` and Warp's ``CUDA_WARP_MODULES`` on a CUDA device; returns the names
+    of the modules of ``kernels/``.
 
     A step loads each module at its first launch, one after another; on a cold cache (a fresh
     machine or container) that is ~25 s of LLVM on one CPU core for the W-B case (issue #6), most
@@ -81,6 +86,8 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     if key in _PRELOADED:
         return list(names)
     modules = [wp.get_module(importlib.import_module(f"warp_lsmps.kernels.{n}").__name__) for n in names]
+    if dev.is_cuda:
+        modules += [wp.get_module(importlib.import_module(n).__name__) for n in CUDA_WARP_MODULES]
     if max_workers is None:
         max_workers = min(len(modules), os.cpu_count() or 1)
     try:
