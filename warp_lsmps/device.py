@@ -66,9 +66,9 @@ def preload_kernels(device, names=PLANAR_MODULES, max_workers: int | None = None
     loads the CUDA modules in its threads) made the later graph captures fail (CUDA error 906 in
     a memset: "the legacy stream would depend on a capturing blocking stream", then 901) in 3 of
     3 runs on an H100 and 3 of 4 on the H200s; the compile in threads and the serial load did not,
-    on the same machine. On a cold cache on an H100 (sixteenth session) that takes the seven
-    modules from 24.9 s one after another to 10.8 s (the longest, ``lsmps``, alone is 10.7 s), and
-    the W-B 6.25e-4 case from 37.0 to 22.1 s to the end of its 40th step.
+    on the same machine. Warp's own ``CUDA_WARP_MODULES`` are compiled with them. With the kernel
+    and the driver caches empty on an H100 (sixteenth session), the W-B 6.25e-4 case reaches the
+    end of its 40th step in 9.8 s, against 26.0 s with each module compiled at its first launch.
 
     A module already loaded on the device is not loaded again (Warp keeps it); a second call for
     the same device and names returns at once. Should the load fail, a RuntimeWarning

@@ -617,7 +617,7 @@ class Simulation:
         self.ended = None  #: why the case ended (CaseSetup.end) when run() or case_ended() last looked; None while it goes on
         self.device = resolve_device(device)
         # the step's kernel modules compiled side by side on a cold cache, not one by one in the first
-        # step (LLVM on the CPU: ~25 s on one core; NVRTC on an H100: 24.9 -> 10.8 s; warp_lsmps.device)
+        # step (LLVM on the CPU: ~25 s on one core; NVRTC on an H100: 26.0 -> 9.8 s to the W-B 40th step; warp_lsmps.device)
         preload_kernels(self.device)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
