@@ -77,10 +77,8 @@ def hat_2d(p: vec5, c0: wp.float64):
     return vec6(c0, p[0], p[1], p[2], p[3], p[4])
 
 
-# ----------------------------------------------------------------------------- 3D basis (§1.1)
-
-
 # ----------------------------------------------------------------------------- assembly
+# (the 3D basis and its kernels: kernels/lsmps3d.py, from the factories below)
 
 
 def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_full: int, k_linear: int, module=None):
@@ -329,8 +327,6 @@ def planar_laplacian(D: wp.array[vec5], out: wp.array[wp.float64]):
     """Planar Laplacian phi_xx + phi_yy (METHOD.md §1.2)."""
     i = wp.tid()
     out[i] = D[i][2] + D[i][4]
-
-
 
 
 @wp.func

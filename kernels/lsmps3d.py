@@ -4,7 +4,7 @@ type-B assemblies and applications of ``kernels/lsmps.py``'s factories for the 3
 
 A module of their own: Warp compiles a module whole, so a planar or axisymmetric run, which never
 launches them, would compile them with the 2D kernels (issue #6: on a cold kernel cache they were
-~30 % of the lsmps module's compile, 9.9 -> 6.8 s of LLVM on this project's CPU machine).
+~30 % of the lsmps module's compile: 9.9 -> 7.1 s of LLVM on this project's CPU machine).
 :class:`warp_lsmps.solver3d.Simulation3D` preloads both modules.
 """
 

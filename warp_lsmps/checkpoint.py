@@ -214,17 +214,9 @@ def rebuild_case(name: str, params: dict):
 
 
 def _same(a, b) -> bool:
-    """Exactly equal values (arrays and nested sequences elementwise, NaN equal to NaN), for
-    :func:`rebuild_case`: a derived parameter is recomputed by the same arithmetic."""
-    try:
-        return bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
-    except TypeError:  # (equal_nan on non-numeric arrays)
-        try:
-            return bool(np.array_equal(np.asarray(a), np.asarray(b)))
-        except (TypeError, ValueError):
-            return a == b
-    except ValueError:
-        return a == b
+    """Exactly equal values for :func:`rebuild_case` (a derived parameter is recomputed by the same
+    arithmetic): their JSON, the form the checkpoint stores (arrays as lists, NaN as NaN)."""
+    return dumps(a) == dumps(b)
 
 
 def load(path: str, *, device=None, case=None, **overrides):
