@@ -8,11 +8,13 @@ from pathlib import Path
 
 import warp as wp
 
-__all__ = ["resolve_device", "preload_kernels", "PLANAR_MODULES", "THREE_D_MODULES"]
+__all__ = ["resolve_device", "preload_kernels", "PLANAR_MODULES", "SURFACE_MESH_MODULES", "THREE_D_MODULES"]
 
 #: the kernel modules (``kernels/``) that every planar or axisymmetric step launches on either
 #: device, and the one more (the replayed Krylov loops) that it launches on CUDA
 PLANAR_MODULES = ("neighbors", "lsmps", "stress", "integrate", "multigrid", "pressure")
+#: the surface mesh's kernels (:mod:`warp_lsmps.surface_device`; a planar or axisymmetric step on the CPU device)
+SURFACE_MESH_MODULES = ("surface_mesh",)
 #: those of a 3D step (:class:`warp_lsmps.solver3d.Simulation3D`)
 THREE_D_MODULES = ("neighbors", "lsmps", "lsmps3d", "integrate", "integrate3d", "particle_surface", "multigrid", "pressure")
 CUDA_MODULES = ("krylov",)

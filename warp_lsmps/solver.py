@@ -34,7 +34,7 @@ from . import copies, heap, launches, scratch
 from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_periodic_cloud, make_planar_cloud, periodic_images
-from .device import preload_kernels, resolve_device
+from .device import PLANAR_MODULES, SURFACE_MESH_MODULES, preload_kernels, resolve_device
 from .displacement import device_displacement
 from .guards import all_finite, check_state, check_step, escaped_particles
 from .holes import HoleSearch
@@ -65,6 +65,7 @@ from .surface import (
     remesh,
     signed_distance,
 )
+from .surface_device import DeviceSurfaceMesh
 from .validation import check_case, check_simulation_options
 from .viscosity import (
     DeviceSurface,
@@ -618,7 +619,7 @@ class Simulation:
         self.device = resolve_device(device)
         # the step's kernel modules compiled side by side on a cold cache, not one by one in the first
         # step (LLVM on the CPU: ~25 s on one core; NVRTC on an H100: 26.0 -> 9.8 s to the W-B 40th step; warp_lsmps.device)
-        preload_kernels(self.device)
+        preload_kernels(self.device, PLANAR_MODULES + (SURFACE_MESH_MODULES if self.device.is_cpu else ()))  # (the surface mesh's kernels: CPU only for now, below)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
@@ -736,6 +737,14 @@ class Simulation:
         self._step_normals = None  #: outward surface normals of the current step's configuration
         self._swirl_traction = None  #: (tau . n)_theta at the surface nodes of the current step (Oldroyd-B)
         self._surface_plane_stress = None  #: in-plane block of tau at the surface nodes of the current step (Oldroyd-B)
+        # the surface mesh's geometry and per-step move as kernels (issue #6; kernels/surface_mesh.py):
+        # on the CPU device for now. On CUDA the kernels agree with the host functions (the tests run
+        # there too), but the coarse rotating cylinder stepped with them diverged in its third step on
+        # an H100 (max |u| 1e138; with the same kernels run and the host's results used, and with the
+        # host path's state perturbed by 1e-15, it did not): not understood yet, so CUDA keeps the
+        # host functions (docs/performance.md, seventeenth session)
+        self._surface_device = DeviceSurfaceMesh(self.device, axisymmetric=self.axisymmetric, walls=case.walls, end_walls=self._end_walls(), closure=case.closure, wall_margin=SURFACE_WALL_MARGIN * self.l0) if (len(self.xs) and self.device.is_cpu) else None
+        self._geometry = None  #: (xs, tags, normals, kappa, zero-length segment) of the last surface geometry (_surface_geometry)
 
     x = _carried("x", "particle positions (N, 2) [m]: (x, y) planar, (r, z) axisymmetric")
     u = _carried("u", "in-plane particle velocity (N, 2) [m/s]: (u_x, u_y) or (u_r, u_z)")
@@ -791,10 +800,22 @@ class Simulation:
         return active, slip
 
     def _surface_geometry(self):
+        """Outward normals and curvatures of the surface nodes (METHOD.md §4.2): the device's
+        (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`), kept from the step's move of the mesh or
+        the last call while the nodes and tags are the same (the setup of a step and the reseed
+        before it see the same mesh). ValueError on a zero-length segment."""
         if len(self.xs) == 0:  # closed domain
             return np.zeros((0, 2)), np.zeros(0)
-        wn = [(0.0, 0.0) if w is None else w.normal for w in self._end_walls()]
-        return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
+        g = self._geometry
+        if g is None or not (np.array_equal(g[0], self.xs) and np.array_equal(g[1], self.tags)):
+            if len(self.xs) < 2 or self._surface_device is None:
+                wn = [(0.0, 0.0) if w is None else w.normal for w in self._end_walls()]
+                return curvature_normal(self.xs, self.tags, axisymmetric=self.axisymmetric, wall_normals=wn)
+            normals, kappa = self._surface_device.geometry(self.xs, self.tags)
+            g = self._geometry = (self.xs.copy(), self.tags.copy(), normals, kappa, False)
+        if g[4]:
+            raise ValueError("surface mesh has a zero-length segment")
+        return g[2].copy(), g[3].copy()  # (the caller's own: the kept ones serve the next call)
 
     def _plane_speed(self) -> float:
         """max |u_plane| over the particles [m/s]: the step's own figure while its velocity is
@@ -1210,11 +1231,19 @@ class Simulation:
         check_step(self, dt, umax_new, dr, bad_dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
 
         self._clock.mark("remap")
-        # 8. move, redistribute the surface nodes (§4.6), record
-        xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
-        if not self.contact_pressure:  # out of the pressure stencils, a contact node's offset is neutral
-            xs_new = contact_on_extrapolation(xs_new, self.tags, self._end_walls())
-        if not np.all(np.isfinite(xs_new)):
+        # 8. move, redistribute the surface nodes (§4.6), record: on the device (one download; the
+        # host functions where the kept node arrays are too small for a remeshing, once)
+        moved_mesh = None
+        if self._surface_device is not None and ns >= 2:
+            moved_mesh = self._surface_device.advance(
+                self.xs, self.tags, drs, sn, strength=self.surface_filter, target=self.l0, contact_extrapolation=not self.contact_pressure,
+                volume0=self.volume0 if self.volume_correction else None,
+            )  # fmt: skip
+        if moved_mesh is None:
+            xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
+            if not self.contact_pressure:  # out of the pressure stencils, a contact node's offset is neutral
+                xs_new = contact_on_extrapolation(xs_new, self.tags, self._end_walls())
+        if (not np.all(np.isfinite(xs_new))) if moved_mesh is None else moved_mesh.nonfinite:
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None
         if self.polymer is not None:
@@ -1235,9 +1264,17 @@ class Simulation:
         self._state.set_array("p", p_moved)
         self.ps = p_surface_new
         self._pressure_known = True
-        self._move_surface(xs_new)
         volume_corrected = 0.0
-        if self.volume_correction and len(self.xs):
+        if moved_mesh is not None:  # (its volume correction and the new nodes' geometry included)
+            if moved_mesh.near is not None:  # node fields for output: from the nearest old node
+                self.us, self.ps = self.us[moved_mesh.near], self.ps[moved_mesh.near]
+            self.xs, self.tags = moved_mesh.xs, moved_mesh.tags
+            self._geometry = (self.xs.copy(), self.tags.copy(), moved_mesh.normals, moved_mesh.kappa, moved_mesh.zero_segment)
+            if self.volume_correction:
+                volume_corrected = (self.volume0 - moved_mesh.volume) / self.volume0
+        else:
+            self._move_surface(xs_new)
+        if moved_mesh is None and self.volume_correction and len(self.xs):
             volume_corrected = (self.volume0 - self.volume()) / self.volume0
             tangents = [None if w is None else w.tangent for w in self._end_walls()]
             self.xs = self._clip_to_walls(correct_volume(self.xs, self.tags, self.case.closure, self.volume0, axisymmetric=axi, wall_tangents=tangents))

@@ -1,0 +1,211 @@
+"""The surface mesh's geometry and per-step move on the device (warp_lsmps.surface_device,
+kernels/surface_mesh.py) against the host functions of warp_lsmps.surface (METHOD.md §4.2, §4.5,
+§4.6; issue #6).
+
+Tolerances: the kernels repeat the host functions' floating-point operations in their order, so
+the geometry agrees to the last bits (1e-13 relative leaves room for a compiler that contracts
+a * b + c into one FMA). The move agrees to 1e-11 l0: the enclosed volume is one sum over the
+polygon, summed in order on the device and pairwise by NumPy (relative round-off ~1e-16 times
+the node count), and the volume correction turns that into a shift V / A_free ~ 1e3 l0 times it.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import warp_lsmps.solver as solver_module
+from warp_lsmps.cases import dam_break, rod_climbing, rotating_cylinder
+from warp_lsmps.solver import Simulation
+from warp_lsmps.surface import NodeTag, contact_on_extrapolation, correct_volume, curvature_normal, enclosed_volume, filter_zigzag, redistribute, remesh
+from warp_lsmps.surface_device import DeviceSurfaceMesh
+from warp_lsmps.walls import WallLine, wall_clearance
+
+CASES = {
+    "rod_climbing": lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0),  # axisymmetric, two contact ends
+    "rotating_cylinder": lambda: rotating_cylinder.make(l0=5e-3),  # axisymmetric, axis and contact end
+    "dam_break": lambda: dam_break.make(l0=0.146 / 20),  # planar, contact ends on perpendicular walls
+}
+
+
+def _end_walls(case):
+    return [None if w is None else case.walls[w] for w in case.surface_walls]
+
+
+def _mesh(case, device):
+    return DeviceSurfaceMesh(device, axisymmetric=case.geometry == "axisymmetric", walls=case.walls, end_walls=_end_walls(case), closure=case.closure, wall_margin=0.1 * case.l0)
+
+
+def _host_advance(case, xs, tags, drs, normals, strength, contact, volume0):
+    """Simulation's step 8 with the host functions (the reference)."""
+    axi = case.geometry == "axisymmetric"
+    walls, ends = case.walls, _end_walls(case)
+
+    def clip(x, tg):
+        x = x.copy()
+        free = tg == NodeTag.FREE
+        x[free] += wall_clearance(x[free], walls, 0.1 * case.l0, "cpu")
+        return x
+
+    moved = clip(xs + filter_zigzag(drs, tags, normals, strength), tags)
+    if contact:
+        moved = contact_on_extrapolation(moved, tags, ends)
+    nodes, tg = remesh(redistribute(moved, tags), tags, case.l0)
+    near = cKDTree(moved).query(nodes)[1] if len(nodes) != len(moved) else None
+    volume = np.nan
+    if volume0 is not None:
+        volume = enclosed_volume(np.vstack([nodes, case.closure]), axisymmetric=axi)
+        nodes = clip(correct_volume(nodes, tg, case.closure, volume0, axisymmetric=axi, wall_tangents=[None if w is None else w.tangent for w in ends]), tg)
+    wn = [(0.0, 0.0) if w is None else w.normal for w in ends]
+    nrm, kappa = curvature_normal(nodes, tg, axisymmetric=axi, wall_normals=wn)
+    return nodes, tg, near, nrm, kappa, volume
+
+
+def _wall_normals(case):
+    return [(0.0, 0.0) if w is None else w.normal for w in _end_walls(case)]
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_geometry_is_the_host_curvature_normal(name, device):
+    """Normals and curvatures of the cases' surfaces, as built and jittered, against
+    surface.curvature_normal (contact ends mirrored across their walls, axis ends)."""
+    case = CASES[name]()
+    mesh = _mesh(case, device)
+    rng = np.random.default_rng(7)
+    axi = case.geometry == "axisymmetric"
+    for trial in range(4):
+        xs = case.surface + (trial > 0) * rng.normal(0.0, 0.1 * case.l0, case.surface.shape)
+        nh, kh = curvature_normal(xs, case.surface_tags, axisymmetric=axi, wall_normals=_wall_normals(case))
+        nd, kd = mesh.geometry(xs, case.surface_tags)
+        np.testing.assert_allclose(nd, nh, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(kd, kh, rtol=1e-13, atol=1e-13 * np.max(np.abs(kh)))
+
+
+def test_geometry_is_exact_on_a_sphere_and_a_planar_symmetry_line(device):
+    """kappa = 2/R on a polyline inscribed in a sphere, axis nodes included (METHOD.md §4.2, as
+    the host form), and 1/R on a planar arc whose end on x = 0 is a symmetry line (AXIS, mirrored)."""
+    R = 0.01
+    th = np.linspace(np.pi, 0.0, 41)
+    nodes = R * np.column_stack([np.sin(th), np.cos(th)])
+    tags = np.full(41, NodeTag.FREE, dtype=np.int32)
+    tags[[0, -1]] = NodeTag.AXIS
+    mesh = DeviceSurfaceMesh(device, axisymmetric=True, walls=[], end_walls=[None, None], closure=np.zeros((0, 2)), wall_margin=0.0)
+    nrm, kappa = mesh.geometry(nodes, tags)
+    np.testing.assert_allclose(kappa, 2.0 / R, rtol=1e-12)
+    np.testing.assert_allclose(nrm, nodes / R, atol=1e-12)
+    # planar: an arc counter-clockwise from the right up to x = 0, where it meets its mirror image
+    th = np.linspace(1.2, 0.0, 30)
+    arc = R * np.column_stack([np.sin(th), np.cos(th)])
+    tg = np.full(30, NodeTag.FREE, dtype=np.int32)
+    tg[-1] = NodeTag.AXIS
+    planar = DeviceSurfaceMesh(device, axisymmetric=False, walls=[], end_walls=[None, None], closure=np.zeros((0, 2)), wall_margin=0.0)
+    nrm, kappa = planar.geometry(arc, tg)
+    _, host = curvature_normal(arc, tg, axisymmetric=False)
+    np.testing.assert_allclose(kappa, host, rtol=1e-13, atol=1e-13 / R)  # (the one-sided end's 0 may come out as ~1e-14 / R with FMA)
+    np.testing.assert_allclose(kappa[1:], 1.0 / R, rtol=1e-12)  # (the free first end is one-sided)
+    np.testing.assert_allclose(nrm[1:], arc[1:] / R, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_advance_is_the_host_step(name, device):
+    """One step's move (filter, wall clip, contact extrapolation, redistribution, remeshing,
+    volume correction, new geometry) against the host functions, over jittered surfaces and
+    displacements large enough to split and merge segments."""
+    case = CASES[name]()
+    mesh = _mesh(case, device)
+    rng = np.random.default_rng(3)
+    axi = case.geometry == "axisymmetric"
+    volume0 = enclosed_volume(np.vstack([case.surface, case.closure]), axisymmetric=axi)
+    tags = case.surface_tags
+    remeshed = 0
+    for trial in range(12):
+        xs = case.surface + (trial > 0) * rng.normal(0.0, 0.05 * case.l0, case.surface.shape)
+        xs[[0, -1]] = case.surface[[0, -1]]
+        normals, _ = curvature_normal(xs, tags, axisymmetric=axi, wall_normals=_wall_normals(case))
+        drs = rng.normal(0.0, 0.1 if trial % 3 else 0.5, xs.shape) * case.l0
+        contact, correct, strength = bool(trial % 2), bool(trial % 4 >= 2), (1.0 / 16 if trial % 3 else 0.0)
+        v0 = volume0 if correct else None
+        nodes, tg, near, nrm, kappa, volume = _host_advance(case, xs, tags, drs, normals, strength, contact, v0)
+        got = mesh.advance(xs, tags, drs, normals, strength=strength, target=case.l0, contact_extrapolation=contact, volume0=v0)
+        assert got is not None and not got.nonfinite and not got.zero_segment
+        np.testing.assert_array_equal(got.tags, tg)
+        np.testing.assert_allclose(got.xs, nodes, rtol=0, atol=1e-11 * case.l0)
+        np.testing.assert_allclose(got.normals, nrm, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got.kappa, kappa, rtol=1e-9, atol=1e-9 * np.max(np.abs(kappa)))
+        if near is None:
+            assert got.near is None
+        else:
+            remeshed += 1
+            np.testing.assert_array_equal(got.near, near)
+        if correct:
+            assert abs(got.volume - volume) <= 1e-13 * abs(volume0)  # (the volume before the correction)
+    assert remeshed >= 3, "the trials should split or merge segments"
+
+
+def test_a_fold_is_redistributed_as_on_the_host(device):
+    """A node off the minor arc of its neighbours (a fold) takes the centre-and-radius branch."""
+    xs = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.6, 0.9], [2.1, 0.2], [3.0, 0.0], [4.0, 0.0], [5.0, 0.0]]) * 1e-3
+    tags = np.full(len(xs), NodeTag.FREE, dtype=np.int32)
+    tags[[0, -1]] = NodeTag.PINNED
+    wall = WallLine((-1.0, -1.0), (-1.0, 1.0), (-1.0, 0.0))  # far away: no push
+    mesh = DeviceSurfaceMesh(device, axisymmetric=False, walls=[wall], end_walls=[None, None], closure=np.zeros((0, 2)), wall_margin=1e-4)
+    host = remesh(redistribute(xs, tags), tags, 1e-3)
+    got = mesh.advance(xs, tags, np.zeros_like(xs), np.zeros_like(xs), strength=0.0, target=1e-3, contact_extrapolation=False, volume0=None)
+    np.testing.assert_array_equal(got.tags, host[1])
+    np.testing.assert_allclose(got.xs, host[0], rtol=0, atol=1e-15)
+
+
+def test_a_remesh_past_the_capacity_returns_none_then_fits(device):
+    """Two nodes 200 target apart need 199 splits: more than the kept arrays hold (3 n, at least
+    64); advance returns None, regrows them, and the next call gives the host's remesh."""
+    xs = np.array([[0.0, 0.0], [0.2, 0.0]])
+    tags = np.array([NodeTag.PINNED, NodeTag.PINNED], dtype=np.int32)
+    mesh = DeviceSurfaceMesh(device, axisymmetric=False, walls=[], end_walls=[None, None], closure=np.zeros((0, 2)), wall_margin=0.0)
+    args = dict(strength=0.0, target=1e-3, contact_extrapolation=False, volume0=None)
+    assert mesh.advance(xs, tags, np.zeros_like(xs), np.zeros_like(xs), **args) is None
+    assert mesh.host_fallbacks == 1
+    got = mesh.advance(xs, tags, np.zeros_like(xs), np.zeros_like(xs), **args)
+    nodes, tg = remesh(xs, tags, 1e-3)
+    assert len(got.xs) == len(nodes) > 64
+    np.testing.assert_array_equal(got.tags, tg)
+    np.testing.assert_allclose(got.xs, nodes, rtol=0, atol=1e-15)
+
+
+def test_non_finite_moves_and_zero_segments_are_reported(device):
+    """A NaN displacement is flagged (the step then stops), a zero-length segment raises as the
+    host curvature_normal does."""
+    case = CASES["dam_break"]()
+    mesh = _mesh(case, device)
+    xs, tags = case.surface, case.surface_tags
+    normals, _ = mesh.geometry(xs, tags)
+    drs = np.zeros_like(xs)
+    drs[5] = np.nan
+    got = mesh.advance(xs, tags, drs, normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=False, volume0=None)
+    assert got.nonfinite
+    bad = xs.copy()
+    bad[4] = bad[3]
+    with pytest.raises(ValueError, match="zero-length segment"):
+        mesh.geometry(bad, tags)
+
+
+def test_the_step_moves_the_mesh_with_the_kernels(monkeypatch):
+    """A rod-climbing step on the CPU device takes the kernels' path: the host functions of step 8
+    are not called, and the move's geometry serves the reseed and the next step's setup. (CUDA
+    keeps the host functions for now: Simulation.__init__ says why.)"""
+
+    def fail(*args, **kwargs):
+        raise AssertionError("host surface function called")
+
+    sim = Simulation(CASES["rod_climbing"](), device="cpu")
+    sim.step()
+    for name in ("filter_zigzag", "contact_on_extrapolation", "redistribute", "remesh", "correct_volume", "curvature_normal"):
+        monkeypatch.setattr(solver_module, name, fail)
+    calls = []
+    geometry = sim._surface_device.geometry
+    monkeypatch.setattr(sim._surface_device, "geometry", lambda *a: calls.append(1) or geometry(*a))
+    for _ in range(3):
+        sim.step()
+    assert calls == []  # the move's own geometry served the reseed and the next setup
+    nh, kh = sim._surface_geometry()
+    ref_n, ref_k = curvature_normal(sim.xs, sim.tags, axisymmetric=sim.axisymmetric, wall_normals=_wall_normals(sim.case))
+    np.testing.assert_allclose(kh, ref_k, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref_k)))
+    np.testing.assert_allclose(nh, ref_n, rtol=0, atol=1e-13)

@@ -1,0 +1,209 @@
+"""The moving surface mesh's geometry and per-step update as Warp kernels (issue #6).
+
+:class:`DeviceSurfaceMesh` runs the kernels of ``kernels/surface_mesh.py``, which are the host
+functions of :mod:`warp_lsmps.surface` operation for operation, on one device. ``Simulation``
+uses it on the CPU device (a launch each replaces ~100 NumPy calls on arrays of a few hundred
+nodes: the L/20 dam break's setup and surface phases ~2 ms a step shorter); on CUDA it keeps the
+host functions for now (``Simulation.__init__`` says why), though the kernels and their tests run
+there as well:
+
+* :meth:`DeviceSurfaceMesh.geometry`: outward normals and curvatures of the nodes (METHOD.md §4.2,
+  :func:`~warp_lsmps.surface.curvature_normal`);
+* :meth:`DeviceSurfaceMesh.advance`: one step's move of the surface mesh (the solver's step 8): the
+  displacement's zigzag filter (:func:`~warp_lsmps.surface.filter_zigzag`), the free nodes kept
+  off the wall lines, the contact nodes on the extrapolated surface
+  (:func:`~warp_lsmps.surface.contact_on_extrapolation`, optional), the tangential redistribution
+  and the split / merge remeshing (§4.6, :func:`~warp_lsmps.surface.redistribute`,
+  :func:`~warp_lsmps.surface.remesh`), the volume correction (§4.5,
+  :func:`~warp_lsmps.surface.correct_volume`, optional) and the new nodes' normals and
+  curvatures, with one download for all of it.
+
+The node arrays are kept with a capacity (regrown with headroom when the surface grows, not in
+every step); a remesh that would need more nodes than that returns None and the caller takes the
+host functions for that step. The results agree with the host functions to round-off (the
+sums of the volume and the FMA contractions of a compiler may differ in the last bits;
+``tests/test_surface_device.py``); a run and its restart from a checkpoint take the same path.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import copies
+from .buffers import constant
+from .kernels import surface_mesh as ksm
+from .launches import launch
+from .surface import CONTACT_MIN_ANGLE
+from .walls import _wall_arrays
+
+__all__ = ["DeviceSurfaceMesh", "SurfaceUpdate"]
+
+HEADER = 8  #: leading entries of the packed download (n, flags, V, then unused)
+
+
+@dataclass
+class SurfaceUpdate:
+    """The surface mesh after one :meth:`DeviceSurfaceMesh.advance` (host arrays, SI units).
+
+    Attributes:
+        xs: ``(n, 2)`` node positions [m]. tags: ``(n,)`` int32 :class:`~warp_lsmps.surface.NodeTag`.
+        near: ``(n,)`` index of each node's nearest node of the moved, not yet remeshed mesh
+            (for the node fields), or None where remeshing kept the node count.
+        normals: ``(n, 2)`` outward unit normals. kappa: ``(n,)`` curvatures [1/m].
+        volume: the enclosed volume [m^3] (planar: area [m^2]) before the volume correction
+            (NaN where there was none).
+        nonfinite: a moved node had a non-finite coordinate (the caller stops the step).
+        zero_segment: the new mesh has a zero-length segment (curvature_normal's ValueError).
+    """
+
+    xs: np.ndarray
+    tags: np.ndarray
+    near: np.ndarray | None
+    normals: np.ndarray
+    kappa: np.ndarray
+    volume: float
+    nonfinite: bool
+    zero_segment: bool
+
+
+class DeviceSurfaceMesh:
+    """The surface mesh's kernels on one device, with their node arrays kept across steps.
+
+    Args:
+        device: the Warp device.
+        axisymmetric: (r, z) geometry (METHOD.md §2.3), else planar.
+        walls: every :class:`~warp_lsmps.walls.WallLine` of the case (free nodes are kept off them).
+        end_walls: the wall line each end of the polyline slides on (None for an end without one).
+        closure: ``(m, 2)`` corner points that close the liquid's polygon [m] (METHOD.md §4.5).
+        wall_margin: how far inside the wall lines free nodes are put back [m].
+    """
+
+    def __init__(self, device, *, axisymmetric: bool, walls, end_walls, closure, wall_margin: float):
+        self.device = wp.get_device(device)
+        self.axisymmetric = int(bool(axisymmetric))
+        self.walls = list(walls)
+        self.end_walls = list(end_walls)
+        self.wall_margin = float(wall_margin)
+        dev = self.device
+        closure = np.asarray(closure, dtype=np.float64).reshape(-1, 2)
+        self._closure = constant([tuple(p) for p in closure], wp.vec2d, dev) if len(closure) else constant([(0.0, 0.0)], wp.vec2d, dev)
+        self._n_closure = len(closure)
+        self._walls = _wall_arrays(self.walls, dev) if self.walls else [constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([0.0], wp.float64, dev)]
+        self._wn = [wp.vec2d(0.0, 0.0) if w is None else wp.vec2d(*map(float, w.normal)) for w in self.end_walls]
+        self._capacity = 0
+        self.host_fallbacks = 0  #: advances that needed more nodes than the capacity (the caller took the host path)
+
+    # ------------------------------------------------------------------ buffers
+
+    def _reserve(self, n: int) -> None:
+        """Node arrays of at least 2 n (and 64) nodes: a step's remeshing may add nodes."""
+        if 2 * n <= self._capacity and self._capacity:
+            return
+        c = max(64, 3 * n)
+        dev = self.device
+        v = lambda: wp.zeros(c, dtype=wp.vec2d, device=dev)  # noqa: E731
+        self._x, self._disp, self._nrm_in, self._moved, self._work, self._shift = v(), v(), v(), v(), v(), v()
+        self._normals = v()
+        self._tags = wp.zeros(c, dtype=wp.int32, device=dev)
+        self._near = wp.zeros(c, dtype=wp.int32, device=dev)
+        self._kappa = wp.zeros(c, dtype=wp.float64, device=dev)
+        self._header = wp.zeros(2, dtype=wp.int32, device=dev)
+        self._count, self._flags = self._header[0:1], self._header[1:2]
+        self._volume = wp.zeros(1, dtype=wp.float64, device=dev)
+        self._packed = wp.zeros(HEADER + 7 * c, dtype=wp.float64, device=dev)
+        self._capacity = c
+
+    def _unpacked(self) -> tuple:
+        """The one download: (n, flags, V, xs, normals, kappa, tags, near)."""
+        h = copies.download(self._packed)
+        c = self._capacity
+        n, flags = int(h[0]), int(h[1])
+        base = HEADER
+        xs = h[base : base + 2 * n].reshape(n, 2).copy()  # (arrays of their own, not views of one buffer)
+        normals = h[base + 2 * c : base + 2 * c + 2 * n].reshape(n, 2).copy()
+        kappa = h[base + 4 * c : base + 4 * c + n].copy()
+        tags = h[base + 5 * c : base + 5 * c + n].astype(np.int32)
+        near = h[base + 6 * c : base + 6 * c + n].astype(np.intp)
+        return n, flags, float(h[2]), xs, normals, kappa, tags, near
+
+    def _geometry_launches(self, x: wp.array) -> None:
+        dev = self.device
+        launch(ksm.surface_geometry, self._capacity, inputs=[x, self._tags, self._count, self.axisymmetric, self._wn[0], self._wn[1]], outputs=[self._normals, self._kappa, self._flags], device=dev)
+        launch(ksm.pack_surface, self._capacity, inputs=[self._count, self._flags, self._volume, x, self._normals, self._kappa, self._tags, self._near], outputs=[self._packed], device=dev)
+
+    # ------------------------------------------------------------------ public
+
+    def geometry(self, xs: np.ndarray, tags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(normals (n, 2), kappa (n,) [1/m])`` of the open polyline ``xs`` [m] (n >= 2), as
+        :func:`~warp_lsmps.surface.curvature_normal` with the end walls' normals; ValueError on
+        a zero-length segment."""
+        n = len(xs)
+        if n < 2:
+            raise ValueError(f"DeviceSurfaceMesh.geometry needs at least 2 nodes; got {n}")
+        self._reserve(n)
+        copies.put(self._header, np.array([n, 0], dtype=np.int32))
+        copies.put(self._x, xs)
+        copies.put(self._tags, tags)
+        self._geometry_launches(self._x)
+        _, flags, _, _, normals, kappa, _, _ = self._unpacked()
+        if flags & int(ksm.FLAG_ZERO_SEGMENT):
+            raise ValueError("surface mesh has a zero-length segment")
+        return normals, kappa
+
+    def advance(self, xs: np.ndarray, tags: np.ndarray, displacement: np.ndarray, normals: np.ndarray, *, strength: float, target: float, contact_extrapolation: bool, volume0: float | None) -> SurfaceUpdate | None:
+        """One step's move of the surface mesh (module doc), from nodes ``xs`` [m] with ``tags``,
+        their displacement ``(n, 2)`` [m] and the step's outward ``normals`` (the zigzag filter's).
+
+        Args:
+            strength: the zigzag filter's strength in [0, 1/16] (0: none).
+            target: the remeshing's spacing l0 [m] (split above 1.5 target, merge below 0.5).
+            contact_extrapolation: put CONTACT ends on the quadratic extrapolation of the surface.
+            volume0: the volume [m^3] (planar: area [m^2]) the volume correction restores, or None
+                for no correction.
+        Returns:
+            the :class:`SurfaceUpdate`, or None where remeshing needed more nodes than the kept
+            arrays hold (they are regrown for the next call; the caller takes the host path).
+        """
+        n = len(xs)
+        if n < 2:
+            raise ValueError(f"DeviceSurfaceMesh.advance needs at least 2 nodes; got {n}")
+        dev = self.device
+        self._reserve(n)
+        copies.put(self._header, np.array([n, 0], dtype=np.int32))
+        copies.put(self._x, xs)
+        copies.put(self._disp, displacement)
+        copies.put(self._nrm_in, normals)
+        copies.put(self._tags, tags)
+        launch(ksm.surface_moved, n, inputs=[self._x, self._disp, self._tags, self._nrm_in, n, wp.float64(strength), *self._walls, len(self.walls), wp.float64(self.wall_margin)], outputs=[self._moved], device=dev)
+        if contact_extrapolation and n >= 4:
+            ends = []
+            for w in self.end_walls:
+                if w is None:
+                    ends += [0, wp.vec2d(0.0, 0.0), wp.vec2d(0.0, 0.0), wp.vec2d(0.0, 0.0)]
+                else:
+                    ends += [1, wp.vec2d(*map(float, w.p0)), wp.vec2d(*map(float, w.tangent)), wp.vec2d(*map(float, w.normal))]
+            launch(ksm.contact_extrapolation, 1, inputs=[self._moved, self._tags, n, *ends, wp.float64(np.sin(CONTACT_MIN_ANGLE))], device=dev)
+        launch(ksm.check_finite, n, inputs=[self._moved], outputs=[self._flags], device=dev)
+        launch(ksm.redistributed, n, inputs=[self._moved, self._tags, n, wp.float64(0.5)], outputs=[self._work], device=dev)
+        launch(ksm.remeshed, 1, inputs=[self._work, self._tags, self._count, wp.float64(target)], outputs=[self._flags], device=dev)
+        launch(ksm.nearest_node, self._capacity, inputs=[self._work, self._count, self._moved, n], outputs=[self._near], device=dev)
+        correct = volume0 is not None
+        if correct:
+            tangents = []
+            for w in self.end_walls:
+                tangents += [0, wp.vec2d(0.0, 0.0)] if w is None else [1, wp.vec2d(*map(float, w.tangent))]
+            launch(ksm.volume_corrected, 1, inputs=[self._work, self._tags, self._count, self._closure, self._n_closure, wp.float64(volume0), self.axisymmetric, 1, *tangents, self._shift], outputs=[self._volume], device=dev)
+            if self.walls:
+                launch(ksm.clipped_nodes, self._capacity, inputs=[self._work, self._tags, self._count, *self._walls, wp.float64(self.wall_margin)], device=dev)
+        self._geometry_launches(self._work)
+        m, flags, volume, xs_new, normals_new, kappa, tags_new, near = self._unpacked()
+        if flags & int(ksm.FLAG_OVERFLOW):
+            self.host_fallbacks += 1
+            self._reserve(2 * self._capacity)
+            return None
+        return SurfaceUpdate(
+            xs=xs_new, tags=tags_new, near=None if m == n else near, normals=normals_new, kappa=kappa,
+            volume=volume if correct else float("nan"), nonfinite=bool(flags & int(ksm.FLAG_NONFINITE)),
+            zero_segment=bool(flags & int(ksm.FLAG_ZERO_SEGMENT)),
+        )  # fmt: skip
