@@ -800,10 +800,11 @@ class Simulation:
         return active, slip
 
     def _surface_geometry(self):
-        """Outward normals and curvatures of the surface nodes (METHOD.md §4.2): the device's
-        (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`), kept from the step's move of the mesh or
-        the last call while the nodes and tags are the same (the setup of a step and the reseed
-        before it see the same mesh). ValueError on a zero-length segment."""
+        """Outward normals and curvatures of the surface nodes (METHOD.md §4.2). With the surface
+        kernels (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`, the CPU device): kept from the
+        step's move of the mesh or the last call while the nodes and tags are the same (the setup of
+        a step and the reseed before it see the same mesh); otherwise (CUDA for now)
+        :func:`~warp_lsmps.surface.curvature_normal` at every call. ValueError on a zero-length segment."""
         if len(self.xs) == 0:  # closed domain
             return np.zeros((0, 2)), np.zeros(0)
         g = self._geometry
