@@ -159,6 +159,10 @@ def surface_geometry(
         if gn[2] > wp.float64(0.0):
             nxt = wp.vec2d(gn[0], gn[1])
     nrm = _circle_normal(prv, p, nxt)
+    if tags[i] == AXIS and (i == 0 or i == n - 1) and p[0] == wp.float64(0.0):
+        # the circle through a node on r = 0 and its neighbour's mirror image: e_z by symmetry,
+        # which the host's arithmetic gives exactly and an FMA contraction (CUDA) only to ~1e-19
+        nrm = wp.vec2d(wp.float64(0.0), wp.sign(nrm[1]))
     normals[i] = nrm
     kappa[i] = (g[0] * nrm[0] + g[1] * nrm[1]) / g[2]
 
@@ -217,7 +221,7 @@ def surface_moved(
     out: wp.array[wp.vec2d],
 ):
     """Node i moved by its filtered displacement, x_s + d_s - strength (n_s . D4 d_s) n_s at FREE
-    and AXIS nodes with a finite normal (``surface.filter_zigzag``; unfiltered for n < 5 or
+    and AXIS nodes (z only) with a finite normal (``surface.filter_zigzag``; unfiltered for n < 5 or
     strength 0), then a FREE node pushed ``margin`` inside the wall lines (``nwalls`` of them;
     ``Simulation._clip_to_walls``)."""
     i = wp.tid()
@@ -228,7 +232,10 @@ def surface_moved(
         if (tag == FREE or tag == AXIS) and wp.isfinite(nrm[0]) and wp.isfinite(nrm[1]):
             d4 = _extended(disp, tags, n, i - 2) - wp.float64(4.0) * _extended(disp, tags, n, i - 1) + wp.float64(6.0) * d - wp.float64(4.0) * _extended(disp, tags, n, i + 1) + _extended(disp, tags, n, i + 2)
             dn = d4[0] * nrm[0] + d4[1] * nrm[1]
-            d = d - (strength * dn) * nrm
+            corr = (strength * dn) * nrm
+            if tag == AXIS:  # stays on r = 0 whatever the normal's round-off (surface.filter_zigzag)
+                corr = wp.vec2d(wp.float64(0.0), corr[1])
+            d = d - corr
     x = xs[i] + d
     if nwalls > 0 and tags[i] == FREE:
         x = x + wall_push(x, p0, wnormal, tangent, length, margin)

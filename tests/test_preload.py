@@ -78,7 +78,7 @@ def test_a_simulation_preloads_on_its_device(monkeypatch):
     solver.Simulation(rotating_cylinder.make(l0=1e-2), device=DEVICE)  # (a coarse cloud: the constructor only)
     solver3d.Simulation3D(hydrostatic_3d.make(coarse=True), device=DEVICE)
     dev = str(wp.get_device(DEVICE))
-    planar = wdev.PLANAR_MODULES + (wdev.SURFACE_MESH_MODULES if wp.get_device(DEVICE).is_cpu else ())  # (the surface mesh's kernels: the CPU's)
+    planar = wdev.PLANAR_MODULES + wdev.SURFACE_MESH_MODULES
     assert calls == [(dev, (planar,)), (dev, (wdev.THREE_D_MODULES,))]
     assert "lsmps3d" in wdev.THREE_D_MODULES and "lsmps3d" not in wdev.PLANAR_MODULES  # (the 3D kernels: their own module)
 

@@ -188,9 +188,8 @@ def test_non_finite_moves_and_zero_segments_are_reported(device):
 
 
 def test_the_step_moves_the_mesh_with_the_kernels(monkeypatch):
-    """A rod-climbing step on the CPU device takes the kernels' path: the host functions of step 8
-    are not called, and the move's geometry serves the reseed and the next step's setup. (CUDA
-    keeps the host functions for now: Simulation.__init__ says why.)"""
+    """A rod-climbing step takes the kernels' path: the host functions of step 8 are not called,
+    and the move's geometry serves the reseed and the next step's setup."""
 
     def fail(*args, **kwargs):
         raise AssertionError("host surface function called")
@@ -209,3 +208,55 @@ def test_the_step_moves_the_mesh_with_the_kernels(monkeypatch):
     ref_n, ref_k = curvature_normal(sim.xs, sim.tags, axisymmetric=sim.axisymmetric, wall_normals=_wall_normals(sim.case))
     np.testing.assert_allclose(kh, ref_k, rtol=1e-13, atol=1e-13 * np.max(np.abs(ref_k)))
     np.testing.assert_allclose(nh, ref_n, rtol=0, atol=1e-13)
+
+
+def test_axis_nodes_keep_r_zero_whatever_their_normals_round_off(device):
+    """An AXIS node slides on r = 0 (METHOD.md §4.1): the zigzag filter changes only its z
+    displacement, on the host and in the kernel, even where its normal carries a round-off r
+    component (an FMA left 1e-19 there on CUDA, which put the node at r ~ 1e-27, where the 1 / r
+    terms are not 0, and the coarse rotating cylinder diverged). The kernels' geometry gives the
+    AXIS node's normal as e_z exactly (the circle through its neighbour's mirror image), as the
+    host's arithmetic does. Exact comparisons: r = 0 + 0 involves no rounding."""
+    case = CASES["rotating_cylinder"]()
+    tags = case.surface_tags
+    axis = int(np.nonzero(tags == NodeTag.AXIS)[0][0])
+    rng = np.random.default_rng(5)
+    xs = case.surface + rng.normal(0.0, 0.05 * case.l0, case.surface.shape)
+    xs[[0, -1]] = case.surface[[0, -1]]
+    normals, _ = curvature_normal(xs, tags, axisymmetric=True, wall_normals=_wall_normals(case))
+    assert normals[axis, 0] == 0.0  # (the host: exact cancellation)
+    normals[axis] = (1e-19, 1.0)  # what the CUDA geometry gave before
+    drs = rng.normal(0.0, 0.1, xs.shape) * case.l0
+    drs[axis, 0] = 0.0  # (the solver's displacement of an AXIS node)
+    filtered = filter_zigzag(drs, tags, normals, 1.0 / 16)
+    assert filtered[axis, 0] == 0.0 and filtered[axis, 1] != drs[axis, 1]  # (z is filtered)
+    mesh = _mesh(case, device)
+    got = mesh.advance(xs, tags, drs, normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=False, volume0=None)
+    assert got is not None and got.tags[axis] == NodeTag.AXIS
+    assert got.xs[axis, 0] == 0.0
+    assert got.normals[axis, 0] == 0.0 and abs(got.normals[axis, 1]) == 1.0
+    nrm, _ = mesh.geometry(xs, tags)
+    assert nrm[axis, 0] == 0.0 and abs(nrm[axis, 1]) == 1.0
+
+
+def test_the_cylinder_survives_an_axis_normal_off_by_round_off(monkeypatch):
+    """The coarse rotating cylinder with its AXIS node's normal given a +1e-19 r component in every
+    step's geometry (what CUDA's FMA made of it): before the filter kept the node on r = 0, the
+    second step's velocity reached 1e129 m/s (issue #6); now the node stays at r = 0 and the step
+    is the unperturbed one to round-off (the perturbation enters only products with 1e-19)."""
+    ref = Simulation(CASES["rotating_cylinder"](), device="cpu")
+    sim = Simulation(CASES["rotating_cylinder"](), device="cpu")
+    axis = int(np.nonzero(sim.tags == NodeTag.AXIS)[0][0])
+    geometry = sim._surface_geometry
+
+    def perturbed():
+        n, k = geometry()
+        n[axis, 0] += 1e-19
+        return n, k
+
+    monkeypatch.setattr(sim, "_surface_geometry", perturbed)
+    for _ in range(3):
+        ref.step()
+        sim.step()
+        assert sim.xs[axis, 0] == 0.0
+    np.testing.assert_allclose(sim.u, ref.u, rtol=0, atol=1e-12 * np.max(np.abs(ref.u)))

@@ -619,7 +619,7 @@ class Simulation:
         self.device = resolve_device(device)
         # the step's kernel modules compiled side by side on a cold cache, not one by one in the first
         # step (LLVM on the CPU: ~25 s on one core; NVRTC on an H100: 26.0 -> 9.8 s to the W-B 40th step; warp_lsmps.device)
-        preload_kernels(self.device, PLANAR_MODULES + (SURFACE_MESH_MODULES if self.device.is_cpu else ()))  # (the surface mesh's kernels: CPU only for now, below)
+        preload_kernels(self.device, PLANAR_MODULES + SURFACE_MESH_MODULES)
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
@@ -737,13 +737,11 @@ class Simulation:
         self._step_normals = None  #: outward surface normals of the current step's configuration
         self._swirl_traction = None  #: (tau . n)_theta at the surface nodes of the current step (Oldroyd-B)
         self._surface_plane_stress = None  #: in-plane block of tau at the surface nodes of the current step (Oldroyd-B)
-        # the surface mesh's geometry and per-step move as kernels (issue #6; kernels/surface_mesh.py):
-        # on the CPU device for now. On CUDA the kernels agree with the host functions (the tests run
-        # there too), but the coarse rotating cylinder stepped with them diverged in its third step on
-        # an H100 (max |u| 1e138; with the same kernels run and the host's results used, and with the
-        # host path's state perturbed by 1e-15, it did not): not understood yet, so CUDA keeps the
-        # host functions (docs/performance.md, seventeenth session)
-        self._surface_device = DeviceSurfaceMesh(self.device, axisymmetric=self.axisymmetric, walls=case.walls, end_walls=self._end_walls(), closure=case.closure, wall_margin=SURFACE_WALL_MARGIN * self.l0) if (len(self.xs) and self.device.is_cpu) else None
+        # the surface mesh's geometry and per-step move as kernels (issue #6; kernels/surface_mesh.py),
+        # on either device (their AXIS nodes' normals are e_z exactly, and the zigzag filter keeps an
+        # AXIS node on r = 0 whatever its normal's round-off: an FMA's 1e-19 there had made the coarse
+        # rotating cylinder diverge on CUDA, docs/performance.md, eighteenth session)
+        self._surface_device = DeviceSurfaceMesh(self.device, axisymmetric=self.axisymmetric, walls=case.walls, end_walls=self._end_walls(), closure=case.closure, wall_margin=SURFACE_WALL_MARGIN * self.l0) if len(self.xs) else None
         self._geometry = None  #: (xs, tags, normals, kappa, zero-length segment) of the last surface geometry (_surface_geometry)
 
     x = _carried("x", "particle positions (N, 2) [m]: (x, y) planar, (r, z) axisymmetric")
@@ -800,11 +798,11 @@ class Simulation:
         return active, slip
 
     def _surface_geometry(self):
-        """Outward normals and curvatures of the surface nodes (METHOD.md §4.2). With the surface
-        kernels (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`, the CPU device): kept from the
-        step's move of the mesh or the last call while the nodes and tags are the same (the setup of
-        a step and the reseed before it see the same mesh); otherwise (CUDA for now)
-        :func:`~warp_lsmps.surface.curvature_normal` at every call. ValueError on a zero-length segment."""
+        """Outward normals and curvatures of the surface nodes (METHOD.md §4.2), from the surface
+        kernels (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`): kept from the step's move of
+        the mesh or the last call while the nodes and tags are the same (the setup of a step and the
+        reseed before it see the same mesh); :func:`~warp_lsmps.surface.curvature_normal` for a
+        single node. ValueError on a zero-length segment."""
         if len(self.xs) == 0:  # closed domain
             return np.zeros((0, 2)), np.zeros(0)
         g = self._geometry

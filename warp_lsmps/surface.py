@@ -486,7 +486,7 @@ def filter_zigzag(displacement: np.ndarray, tags: np.ndarray, normals: np.ndarra
     """Fourth-difference (biharmonic) filter of the normal part of the surface nodes' displacement.
 
     d_s <- d_s - strength (n_s . D4 d_s) n_s at FREE and AXIS nodes, with D4 the fourth difference along the
-    node sequence. The response to a mode of wavenumber k (per node) is 1 - strength (2 - 2 cos k)^2:
+    node sequence (at AXIS nodes its z component only: they slide on r = 0). The response to a mode of wavenumber k (per node) is 1 - strength (2 - 2 cos k)^2:
     with strength = 1/16 the two-node zigzag is removed from every step's motion, smooth motions
     (and any displacement quadratic in the node index) pass unchanged, and a surface at rest stays
     at rest, so balanced states stay balanced. Beyond the ends the sequence is continued by mirror
@@ -512,9 +512,13 @@ def filter_zigzag(displacement: np.ndarray, tags: np.ndarray, normals: np.ndarra
     # the axis node and its neighbour grew under the Omega = 10 cylinder's surface otherwise
     free = ((tags == NodeTag.FREE) | (tags == NodeTag.AXIS)) & np.all(np.isfinite(normals), axis=1)
     dn = np.einsum("ni,ni->n", d4, np.nan_to_num(normals))
-    out = x.copy()
-    out[free] -= strength * dn[free, None] * normals[free]
-    return out
+    correction = np.zeros_like(x)
+    correction[free] = strength * dn[free, None] * normals[free]
+    # an AXIS node stays on r = 0 whatever its normal's round-off: a normal (1e-19, 1) moved it
+    # to r ~ 1e-27, where the 1 / r of the swirl and tangential-stress terms (0 only at r = 0)
+    # made the coarse rotating cylinder diverge in one step (issue #6, the CUDA geometry's FMA)
+    correction[tags == NodeTag.AXIS, 0] = 0.0
+    return x - correction
 
 
 def contact_on_extrapolation(nodes: np.ndarray, tags: np.ndarray, walls, min_angle: float = CONTACT_MIN_ANGLE) -> np.ndarray:
