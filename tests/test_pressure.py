@@ -212,3 +212,33 @@ def test_a_kept_matrix_grows_with_headroom_and_its_refill_allocates_nothing(monk
     assert snap is not None and snap.size >= 501 and snap.dtype == wp.int32
     reserve_offsets_snapshot(A, 400)  # fits: kept
     assert A._capacity_snapshot_if_any() is snap
+
+
+def test_bad_rows_counts_the_non_negative_diagonals():
+    """bad_rows (one kernel over the matrix's rows) counts the rows whose diagonal is >= 0
+    (METHOD.md §1.7) as warp.sparse's bsr_get_diag reads them: the healthy tank has none; with
+    three diagonals made positive, one made 0 and one row's diagonal entry moved off the diagonal
+    (a row without one reads 0), five. Exact counts."""
+    import warp as wp
+
+    pts, kind, nrm = tank(12, 10)
+    sys_ = build(pts, kind, nrm, "planar", "auto")
+    assert sys_.bad_rows() == 0
+    A = sys_.matrix
+    off, cols = A.offsets.numpy(), A.columns.numpy()
+    vals = A.values.numpy().copy()
+    cols = cols.copy()
+
+    def diag_slot(i):
+        row = np.arange(off[i], off[i + 1])
+        return row[cols[row] == i][0]
+
+    for i in (0, 7, 30):
+        vals[diag_slot(i)] = 1.0
+    vals[diag_slot(11)] = 0.0
+    cols[diag_slot(40)] = 41 if 41 not in cols[off[40] : off[41]] else 39  # (row 40 keeps no diagonal entry)
+    A.values.assign(wp.array(vals, dtype=wp.float64, device=A.values.device))
+    A.columns.assign(wp.array(cols, dtype=wp.int32, device=A.columns.device))
+    assert sys_.bad_rows() == 5 == int(np.sum(sys_.diagonal() >= 0.0))
+    out = wp.zeros(1, dtype=wp.int32, device=A.values.device)
+    assert sys_.bad_rows(out=out) is None and int(out.numpy()[0]) == 5

@@ -138,9 +138,9 @@ class PressureSystem:
         ``out``: a zeroed one-element int32 device array that takes the count instead (no copy to
         the host; None returned)."""
         counter = wp.zeros(1, dtype=wp.int32, device=self.device) if out is None else out
-        if self.n_unknowns:
-            diag = wps.bsr_get_diag(self.matrix, out=scratch.empty(self.n_unknowns, wp.float64, self.device))
-            launch(kp.count_nonnegative, self.n_unknowns, inputs=[diag], outputs=[counter], device=self.device)
+        if self.n_unknowns:  # (from the matrix's rows: warp.sparse.bsr_get_diag is a fresh launch, ~0.1 ms of the host a call)
+            A = self.matrix
+            launch(kp.count_nonnegative_diagonal, self.n_unknowns, inputs=[A.offsets, A.columns, A.values], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None, again: bool = False) -> tuple["np.ndarray | wp.array", SolveReport]:

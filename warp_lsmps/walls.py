@@ -121,14 +121,30 @@ def wall_nodes(walls: list[WallLine], l0: float) -> WallNodes:
     return WallNodes(np.vstack(xs), np.vstack(ns), np.vstack(vs), np.concatenate(sw), np.concatenate(ws), np.concatenate(ss))
 
 
+_WALL_ARRAYS: dict = {}  # (walls tuple, device name) -> _wall_arrays' list (the walls are frozen)
+
+
 def _wall_arrays(walls: list[WallLine], device) -> list:
     """The band kernels' wall arrays (p0, normal, tangent: ``vec2d``; length: ``float64``) on
     ``device``, uploaded once per wall geometry and device (:func:`warp_lsmps.buffers.constant`;
-    read-only in every kernel)."""
+    read-only in every kernel). Kept per tuple of walls and device: the lines are frozen, and
+    building the key of every array (tangents, lengths) cost ~0.5 ms of the L/20 dam break's
+    ~16 ms CPU step, called five times a step."""
     if len(walls) > 31:
         raise ValueError(f"at most 31 wall lines are supported by the band kernels; got {len(walls)}")
-    vec = lambda vs: constant([tuple(float(c) for c in v) for v in vs], wp.vec2d, device)  # noqa: E731
-    return [vec(w.p0 for w in walls), vec(w.normal for w in walls), vec(w.tangent for w in walls), constant([w.length for w in walls], wp.float64, device)]
+    try:
+        key = (tuple(walls), str(wp.get_device(device)))
+        got = _WALL_ARRAYS.get(key)
+    except TypeError:  # a wall with an unhashable field (numpy end points): not kept
+        key = got = None
+    if got is None:
+        vec = lambda vs: constant([tuple(float(c) for c in v) for v in vs], wp.vec2d, device)  # noqa: E731
+        got = [vec(w.p0 for w in walls), vec(w.normal for w in walls), vec(w.tangent for w in walls), constant([w.length for w in walls], wp.float64, device)]
+        if key is not None:
+            if len(_WALL_ARRAYS) >= 64:  # bounded: a long parameter sweep starts over
+                _WALL_ARRAYS.clear()
+            _WALL_ARRAYS[key] = got
+    return list(got)
 
 
 def wall_bands(points: np.ndarray, walls: list[WallLine], d_lo: float, d_hi: float, s_pad: float, device=None) -> np.ndarray:
