@@ -2,10 +2,9 @@
 
 :class:`DeviceSurfaceMesh` runs the kernels of ``kernels/surface_mesh.py``, which are the host
 functions of :mod:`warp_lsmps.surface` operation for operation, on one device. ``Simulation``
-uses it on the CPU device (a launch each replaces ~100 NumPy calls on arrays of a few hundred
-nodes: the L/20 dam break's setup and surface phases ~2 ms a step shorter); on CUDA it keeps the
-host functions for now (``Simulation.__init__`` says why), though the kernels and their tests run
-there as well:
+uses it on either device (a launch each replaces ~100 NumPy calls on arrays of a few hundred
+nodes: the L/20 dam break's setup and surface phases ~2 ms a step shorter on the CPU, the W-B
+step 1–2 ms on an H100; docs/performance.md, eighteenth session):
 
 * :meth:`DeviceSurfaceMesh.geometry`: outward normals and curvatures of the nodes (METHOD.md §4.2,
   :func:`~warp_lsmps.surface.curvature_normal`);
@@ -21,7 +20,9 @@ there as well:
 The node arrays are kept with a capacity (regrown with headroom when the surface grows, not in
 every step); a remesh that would need more nodes than that returns None and the caller takes the
 host functions for that step. The results agree with the host functions to round-off (the
-sums of the volume and the FMA contractions of a compiler may differ in the last bits;
+sums of the volume and the FMA contractions of a compiler may differ in the last bits; where
+the host's arithmetic is exact by symmetry, the kernels make it so: an AXIS end's normal on
+r = 0 is e_z, and the zigzag filter leaves an AXIS node's r alone;
 ``tests/test_surface_device.py``); a run and its restart from a checkpoint take the same path.
 """
 
