@@ -223,6 +223,46 @@ def _box_d2(p: wp.vec2d, lo: wp.vec2d, hi: wp.vec2d):
 
 
 @wp.kernel
+def polyline_segments(nodes: wp.array[wp.vec2d], m: int, closed: int, chunk: int, k: int, packed: wp.array[wp.vec2d]):
+    """The segment data of ``polyline_distance`` from the polyline's nodes on the device, in one
+    thread (``surface._segments`` and ``surface._chunk_boxes``, operation for operation): packed =
+    [start a (m) | tangent t = b - a (m) | outward unit normal (t_y, -t_x) / |t| (m) | (|t|^2, 0)
+    (m) | chunk lower corners (k) | upper corners (k)], the k boxes of ``chunk`` consecutive
+    segments widened by 1e-12 (max |corner coordinate| + max box extent)."""
+    n = nodes.shape[0]
+    for s in range(m):
+        a = nodes[s]
+        j = s + 1
+        if closed != 0 and j >= n:
+            j = 0
+        t = nodes[j] - a
+        l2 = t[0] * t[0] + t[1] * t[1]
+        r = wp.sqrt(l2)
+        packed[s] = a
+        packed[m + s] = t
+        packed[2 * m + s] = wp.vec2d(t[1] / r, -t[0] / r)
+        packed[3 * m + s] = wp.vec2d(l2, wp.float64(0.0))
+    big = wp.float64(0.0)
+    span = wp.float64(-1.0e300)
+    for c in range(k):
+        lo = wp.vec2d(wp.float64(1.0e300), wp.float64(1.0e300))
+        hi = wp.vec2d(wp.float64(-1.0e300), wp.float64(-1.0e300))
+        for s in range(c * chunk, wp.min((c + 1) * chunk, m)):
+            a = packed[s]
+            b = a + packed[m + s]
+            lo = wp.vec2d(wp.min(lo[0], wp.min(a[0], b[0])), wp.min(lo[1], wp.min(a[1], b[1])))
+            hi = wp.vec2d(wp.max(hi[0], wp.max(a[0], b[0])), wp.max(hi[1], wp.max(a[1], b[1])))
+        packed[4 * m + c] = lo
+        packed[4 * m + k + c] = hi
+        big = wp.max(big, wp.max(wp.max(wp.abs(lo[0]), wp.abs(lo[1])), wp.max(wp.abs(hi[0]), wp.abs(hi[1]))))
+        span = wp.max(span, wp.max(hi[0] - lo[0], hi[1] - lo[1]))
+    pad = wp.float64(1e-12) * (big + span)
+    for c in range(k):
+        packed[4 * m + c] = packed[4 * m + c] - wp.vec2d(pad, pad)
+        packed[4 * m + k + c] = packed[4 * m + k + c] + wp.vec2d(pad, pad)
+
+
+@wp.kernel
 def polyline_distance(
     points: wp.array[wp.vec2d],
     seg_a: wp.array[wp.vec2d],

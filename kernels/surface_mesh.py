@@ -205,6 +205,51 @@ def _extended(x: wp.array[wp.vec2d], tags: wp.array[wp.int32], n: int, j: int):
 
 
 @wp.kernel
+def surface_displacement(
+    fit: wp.array2d[wp.vec3d],
+    n: int,
+    dt: wp.float64,
+    moving: int,
+    tags: wp.array[wp.int32],
+    x: wp.array[wp.vec2d],
+    has0: int,
+    t0: wp.vec2d,
+    has1: int,
+    t1: wp.vec2d,
+    disp: wp.array[wp.vec2d],
+    moved: wp.array[wp.vec2d],
+    summary: wp.array[wp.float64],
+    slot: int,
+):
+    """Node i's displacement d_s = dt u~_s (seed eq. 10; 0 where ``moving`` is 0) from the fit's
+    values (``fit[c, i][0]``, c = a, b) with the ends' constraints of the solver's step 6: a
+    CONTACT end slides along its wall's tangent, (d . t) t (``has`` 0: no wall, unchanged), an
+    AXIS end keeps r, a PINNED end stays; ``moved`` = x_s + d_s (the moved surface of the
+    particles' keep-inside push); ``summary[slot]`` += 1 where d_s is not finite."""
+    i = wp.tid()
+    d = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
+    if moving != 0:
+        d = wp.vec2d(dt * fit[0, i][0], dt * fit[1, i][0])
+    if i == 0 or i == n - 1:
+        tag = tags[i]
+        has = has0
+        t = t0
+        if i == n - 1 and i != 0:
+            has = has1
+            t = t1
+        if tag == CONTACT and has != 0:
+            d = (d[0] * t[0] + d[1] * t[1]) * t
+        elif tag == AXIS:
+            d = wp.vec2d(wp.float64(0.0), d[1])
+        elif tag == PINNED:
+            d = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
+    if not (wp.isfinite(d[0]) and wp.isfinite(d[1])):
+        wp.atomic_add(summary, slot, wp.float64(1.0))
+    disp[i] = d
+    moved[i] = x[i] + d
+
+
+@wp.kernel
 def surface_moved(
     xs: wp.array[wp.vec2d],
     disp: wp.array[wp.vec2d],

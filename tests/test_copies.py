@@ -124,3 +124,21 @@ def test_download_is_numpy_of_the_range_without_a_new_warp_array(monkeypatch):
         copies.download(m, 1, 2)
     with pytest.raises(ValueError, match="contiguous"):
         copies.download(m[:, 1:3])
+
+
+def test_copy_to_pinned_copies_a_cuda_array_to_pinned_memory_and_refuses_anything_else():
+    """copy_to_pinned is the asynchronous report copy of the replayed solves and lagged sizes
+    (CUDA): it names what it was given where that is not a CUDA array into a pinned host one; on
+    a CUDA device, after the event it returns, the host array holds the values exactly."""
+    src = wp.array(np.arange(5.0), dtype=wp.float64, device=DEVICE)
+    host = wp.empty(5, dtype=wp.float64, device="cpu")
+    with pytest.raises(ValueError, match="copy_to_pinned copies a CUDA array into a pinned host array"):
+        copies.copy_to_pinned(host, src)
+    if not wp.get_device(DEVICE).is_cuda:
+        return
+    pinned = wp.empty(5, dtype=wp.float64, device="cpu", pinned=True)
+    copies.copy_to_pinned(pinned, src)
+    event = wp.Event(src.device)
+    wp.record_event(event)
+    wp.synchronize_event(event)
+    assert np.array_equal(pinned.numpy(), np.arange(5.0))

@@ -260,3 +260,47 @@ def test_the_cylinder_survives_an_axis_normal_off_by_round_off(monkeypatch):
         sim.step()
         assert sim.xs[axis, 0] == 0.0
     np.testing.assert_allclose(sim.u, ref.u, rtol=0, atol=1e-12 * np.max(np.abs(ref.u)))
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_staged_displacement_is_the_solver_host_one(name, device):
+    """DeviceSurfaceMesh.displacement (kernel ``surface_displacement``) from a surface fit's device
+    rows against Simulation._node_displacement on their host copy: dt u~ with a CONTACT end along
+    its wall, an AXIS end's r kept, and the moved nodes x + d, which advance_staged then moves as
+    advance does with that displacement from the host. Exact on the CPU but for the CONTACT
+    projection (d . t) t, whose dot NumPy may sum with an FMA: 1e-15 of |d|."""
+    import warp as wp
+
+    case = CASES[name]()
+    sim = Simulation(case, device=device)
+    rng = np.random.default_rng(23)
+    ns = len(case.surface)
+    fit_host = rng.normal(0.0, 0.01, (3, ns, 3))
+    fit = wp.array(fit_host, dtype=wp.vec3d, device=device)
+    dt = 2e-3
+    summary = wp.zeros(9, dtype=wp.float64, device=device)
+    mesh = _mesh(case, device)
+    mesh.stage(case.surface, case.surface_tags)
+    moved = mesh.displacement(fit, dt, moving=True, summary=summary, slot=7).numpy()
+    ref = sim._node_displacement(fit_host[:, :, 0].T.copy(), dt)
+    scale = np.max(np.abs(ref))
+    np.testing.assert_allclose(mesh._disp.numpy()[:ns], ref, rtol=0.0, atol=1e-15 * scale)
+    np.testing.assert_allclose(moved, case.surface + ref, rtol=0.0, atol=1e-15 * scale)
+    assert summary.numpy()[7] == 0.0
+    normals, _ = curvature_normal(case.surface, case.surface_tags, axisymmetric=sim.axisymmetric, wall_normals=_wall_normals(case))
+    got = mesh.advance_staged(normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=True, volume0=None)
+    want = _mesh(case, device).advance(case.surface, case.surface_tags, mesh._disp.numpy()[:ns], normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=True, volume0=None)
+    np.testing.assert_array_equal(got.xs, want.xs)
+    np.testing.assert_array_equal(got.tags, want.tags)
+    with pytest.raises(RuntimeError, match="no nodes staged"):
+        mesh.advance_staged(normals, strength=0.0, target=case.l0, contact_extrapolation=False, volume0=None)
+    # a non-finite fitted velocity is counted, one per node
+    fit_host[0, 3, 0] = np.nan
+    fit_host[1, 5, 0] = np.inf
+    mesh.stage(case.surface, case.surface_tags)
+    mesh.displacement(wp.array(fit_host, dtype=wp.vec3d, device=device), dt, moving=True, summary=summary, slot=7)
+    assert summary.numpy()[7] == 2.0
+    # an Eulerian displacement: none
+    mesh.stage(case.surface, case.surface_tags)
+    moved = mesh.displacement(fit, dt, moving=False, summary=summary, slot=8).numpy()
+    np.testing.assert_array_equal(moved, case.surface)

@@ -166,3 +166,33 @@ def test_signed_distance_kernel_reports_non_finite_points(device):
     pts = np.array([[0.3, 0.2], [np.nan, 0.2], [0.5, np.inf]])  # the first 0.3 on the gas side (liquid left of +x: above)
     dist, normal = signed_distance(pts, nodes, device=device)
     assert np.isclose(dist[0], 0.3) and np.all(np.isnan(dist[1:])) and np.all(np.isnan(normal[1:]))
+
+
+@pytest.mark.parametrize("kind", ["curved", "folded", "closed", "spiral"])
+def test_polyline_distance_from_device_nodes_is_the_host_nodes_one(kind, device):
+    """polyline_distance_device with the nodes on the device (their segment data made by the
+    kernel ``polyline_segments``, the moved surface of a step) against the same nodes from the
+    host (``surface._segments`` and ``_chunk_boxes`` in NumPy): the kernel repeats NumPy's
+    operations, so on the CPU distance, closest segment and segment normals are bit-for-bit the
+    same; on CUDA an FMA may move a segment's data by round-off (1e-12 of the unit box)."""
+    import warp as wp
+
+    from warp_lsmps.surface import polyline_distance_device
+
+    rng = np.random.default_rng(17)
+    if kind == "spiral":
+        th = np.linspace(0.0, 6 * np.pi, 2001)
+        nodes = np.column_stack([0.5 + 0.04 * th * np.cos(th), 0.5 + 0.04 * th * np.sin(th)])
+    else:
+        nodes = _polyline(rng, kind, 60)
+    closed = kind == "closed"
+    pts = wp.array(_points(rng, nodes, 400), dtype=wp.vec2d, device=device)
+    host = [a.numpy().copy() for a in polyline_distance_device(pts, nodes, closed=closed)]
+    dev = [a.numpy().copy() for a in polyline_distance_device(pts, wp.array(nodes, dtype=wp.vec2d, device=device), closed=closed)]
+    assert len(host[2]) == len(dev[2]) == len(nodes) - (0 if closed else 1)
+    if device.startswith("cuda"):
+        for a, b in ((host[0], dev[0]), (host[2], dev[2])):
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12)
+    else:
+        for a, b in zip(host, dev):
+            np.testing.assert_array_equal(a, b)

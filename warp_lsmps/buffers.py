@@ -18,7 +18,7 @@ import warp.sparse as wps
 
 from . import copies
 from .kernels import multigrid as km
-from .launches import launch
+from .launches import capture_open, launch
 
 __all__ = ["BufferPool", "LaggedSizes", "constant", "reserve_matrix", "reserve_offsets_snapshot"]
 
@@ -156,6 +156,11 @@ class LaggedSizes:
         self._clamped = [None] * self.SLOTS  # the capacity a slot was clamped to since the last check
         self._exact = [False] * self.SLOTS
         self.overflows = 0  #: checks that found an overflow (each cost the system a second assembly and solve)
+        # CUDA: ``need``'s copy to the host, enqueued after each clamp, and an event after it, so
+        # that overflowed() waits for the clamps only, not for work enqueued later (issue #6)
+        self._landing = wp.empty(self.SLOTS, dtype=wp.int32, device="cpu", pinned=True) if self.device.is_cuda else None
+        self._landed = wp.Event(self.device) if self.device.is_cuda else None
+        self._copied = False
 
     def exact(self, slot: int) -> bool:
         """Whether slot's next arrays are to be sized by an exact count (none known yet, or the
@@ -171,6 +176,10 @@ class LaggedSizes:
         """``clamp_offsets`` on the n + 1 scanned ``offsets`` of arrays of ``capacity`` slots."""
         launch(km.clamp_offsets, n + 1, inputs=[offsets, int(n), int(capacity), self.need, int(slot)], device=offsets.device)
         self._clamped[slot] = int(capacity)
+        self._copied = self._landing is not None and not capture_open()
+        if self._copied:
+            copies.copy_to_pinned(self._landing, self.need)
+            wp.record_event(self._landed)
 
     def overflowed(self) -> bool:
         """Whether a slot clamped since the last call needed more than its capacity (one download
@@ -179,7 +188,11 @@ class LaggedSizes:
         clamped = [(k, c) for k, c in enumerate(self._clamped) if c is not None]
         if not clamped:
             return False
-        need = copies.download(self.need)
+        if self._copied:  # (the copy after the last clamp)
+            wp.synchronize_event(self._landed)
+            need = self._landing.numpy().copy()
+        else:
+            need = copies.download(self.need)
         self._clamped = [None] * self.SLOTS
         over = False
         for k, c in clamped:

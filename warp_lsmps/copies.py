@@ -21,7 +21,7 @@ from warp._src.types import type_size_in_bytes
 
 from .launches import capture_open
 
-__all__ = ["copy", "put", "host_dtype", "to_host", "download"]
+__all__ = ["copy", "copy_to_pinned", "put", "host_dtype", "to_host", "download"]
 
 
 def _fast(*arrays) -> bool:
@@ -77,6 +77,19 @@ def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 
     es, count = _checked_bytes(dest, src, dest_offset, src_offset, count)
     if count:
         ctypes.memmove(dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es)
+
+
+def copy_to_pinned(dest: wp.array, src: wp.array) -> None:
+    """Enqueue ``dest[:] = src`` from a contiguous CUDA array to a pinned host array of the same
+    size on src's device's current stream, without waiting for it (the caller records an event
+    after it and waits for that before reading ``dest``)."""
+    if not (src.device.is_cuda and dest.device.is_cpu and dest.pinned):
+        raise ValueError(f"copy_to_pinned copies a CUDA array into a pinned host array; got {src.device} -> {dest.device} (pinned={dest.pinned})")
+    es, count = _checked_bytes(dest, src, 0, 0, 0)
+    if capture_open():
+        wp.copy(dest, src)
+    elif count:
+        _native_copy("wp_memcpy_d2h", src.device, dest.ptr, src.ptr, count * es)
 
 
 def host_dtype(dtype) -> np.dtype:

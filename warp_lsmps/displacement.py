@@ -35,7 +35,7 @@ def _walls(walls: list[WallLine], device) -> list:
 
 def device_displacement(
     search: NeighborSearch, x: wp.array, nf: int, ns: int, u0: wp.array, u1: wp.array, dt: float, *,
-    moving: bool, shift: bool, shift_walls: list, surface: np.ndarray, surface_moved: np.ndarray,
+    moving: bool, shift: bool, shift_walls: list, surface, surface_moved,
     walls: list, l0: float, re: float, inv_n0: float, shift_coeff: float, shift_d_min: float,
     shift_cap: float, surface_clearance: float, wall_clearance: float, axis_clearance: float,
     host: bool = True, periodic=None,
@@ -50,7 +50,8 @@ def device_displacement(
         u0, u1: the in-plane projected velocity u~ of the particles [m/s] (first nf entries).
         dt: time step [s]. moving: add dt u~ (Lagrangian, quasi-Lagrangian). shift: add the Fickian
             shift (quasi-Lagrangian, ALE) with ghosts across ``shift_walls`` (and the axis line).
-        surface, surface_moved: surface-node positions before and after the step's move [m].
+        surface, surface_moved: surface-node positions before and after the step's move [m]
+            (``(ns, 2)`` host arrays, or ``wp.array[wp.vec2d]`` on x's device).
         walls: every wall line (the clearance push).
         shift_coeff: A l0 [m]; shift_d_min: D_min [m^2]; shift_cap: |dr_shift| bound [m].
         surface_clearance, wall_clearance: distances [m] kept from the moved surface and the walls;

@@ -234,6 +234,7 @@ class ReplayedSolve:
         self._sell = self._own = self._graph = self._key = self._M = self._dinv = self._report = None
         self._state = self._state_key = self._ops = None
         self._loaded = False  #: a solve has run: every kernel of the loop is loaded (a capture may come first)
+        self._landing = self._landed = None  # the report's pinned host copy and the event after it (_attempt)
         self._n = -1
         self.captures = 0
         self.replays = 0
@@ -341,6 +342,23 @@ class ReplayedSolve:
         self._sell.matvec(self._x, self._b, self._r, -1.0, 1.0)  # the true residual of the scaled system
         wp.utils.array_inner(self._r, self._r, out=R[kk.R_RR : kk.R_RR + 1])
         launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
+        # the report's copy to the host, enqueued behind it on this stream, and an event after it:
+        # finish() waits for this solve only, not for work enqueued after it (the PPE behind the
+        # viscous solves, issue #6)
+        if not dev.is_cuda:
+            return
+        if self._landing is None:
+            self._landing = wp.empty(kk.REPORT_SLOTS, dtype=wp.float64, device="cpu", pinned=True)
+            self._landed = wp.Event(dev)
+        copies.copy_to_pinned(self._landing, R)
+        wp.record_event(self._landed)
+
+    def _read_report(self) -> np.ndarray:
+        """The last attempt's report (CUDA: :meth:`_attempt`'s copy, once this solve has run)."""
+        if not self._report.device.is_cuda:
+            return copies.download(self._report)
+        wp.synchronize_event(self._landed)
+        return self._landing.numpy().copy()
 
     def finish(self, started: "_Started") -> SolveReport | None:
         """The report of a :meth:`start`: the device's current stream first waits for a side
@@ -349,12 +367,11 @@ class ReplayedSolve:
         x, n, dev, capture, tol = started.x, started.n, started.device, started.capture, started.tol
         if started.side is not None:
             dev.stream.wait_stream(started.side)
-        R = self._report
         total = 0
         for attempt in range(1 + RESTARTS):
             if attempt:
                 self._attempt(x, n, dev, capture)
-            h = copies.download(R)  # the solve's one host sync
+            h = self._read_report()  # the solve's one host sync (for this solve only)
             bn, c = float(np.sqrt(h[kk.R_BB])), float(h[kk.R_SCALE])
             if not np.isfinite(bn):  # nothing was iterated on (c = 0); x is untouched
                 return SolveReport("warp", 0, float("nan"), False)

@@ -16,7 +16,7 @@ from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
 from .launches import launch
-from .linear_solvers import SolveReport, solve
+from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
 from .stencil import TypeAStencil
 from .validation import PRECONDITIONERS
@@ -143,7 +143,7 @@ class PressureSystem:
             launch(kp.count_nonnegative_diagonal, self.n_unknowns, inputs=[A.offsets, A.columns, A.values], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
-    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None, again: bool = False) -> tuple["np.ndarray | wp.array", SolveReport]:
+    def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None, again: bool = False, defer: bool = False) -> tuple:
         """Solve nabla^2 P = s with the boundary data; warm-started from the previous solution.
 
         Args:
@@ -165,6 +165,12 @@ class PressureSystem:
             again: this solve replaces this system's previous one (the same matrix, another
                 right-hand side): the kept hierarchy is told its iterations in place of that
                 solve's (``LaggedHierarchy.record(..., replaces=True)``).
+            defer: return ``(P on the device, DeferredPressure)`` without waiting for the solve
+                (CUDA: a replayed graph runs on the current stream, and P's scatter after it, while
+                the host goes on; issue #6); :meth:`DeferredPressure.finish` then gives the report
+                and tells whether P must be solved again (a restart that wrote P again, or a SELL-32
+                copy sized from earlier steps that was too small): the work that read P meanwhile
+                read the first result. On the CPU device the solve has run when this returns.
         Each of ``source_term``, ``dirichlet``, ``neumann`` and ``initial`` may be a host array or a
         ``wp.array(float64)`` on the system's device (no copy to the host; issue #6); none is written.
         Returns:
@@ -188,6 +194,15 @@ class PressureSystem:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
         jacobi_sizes = sizes if amg is None else None  # (a replayed Jacobi solve's own SELL-32 copy: sized likewise)
+        if defer:  # (the checks after the solve wait for it: DeferredPressure.finish makes them)
+            stream = self.device.stream if self.device.is_cuda else None
+            if stream is None:
+                pending = PendingSolve.done(solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes))
+            else:
+                pending = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes, defer=stream)
+            launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
+            self.pressure = dw
+            return dw, DeferredPressure(self, pending, sizes, amg, again)
         start_copy = scratch.clone(self.solution) if (sizes is not None and initial is None) else None  # the start, for a solve again (the solve overwrites it)
         report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
         if sizes is not None and sizes.overflowed():  # a SELL-32 copy sized from earlier steps was too small: again, sized exactly
@@ -218,3 +233,34 @@ class PressureSystem:
         if a.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},); got {a.shape}")
         return scratch.upload(a, wp.float64, self.device)
+
+
+class DeferredPressure:
+    """A :meth:`PressureSystem.solve` with ``defer`` in flight: :meth:`finish` waits for it."""
+
+    __slots__ = ("_system", "_pending", "_sizes", "_amg", "_again", "_done")
+
+    def __init__(self, system: PressureSystem, pending: PendingSolve, sizes, amg, again: bool):
+        self._system, self._pending, self._sizes, self._amg, self._again = system, pending, sizes, amg, again
+        self._done = None
+
+    def finish(self, record: bool = True) -> tuple[SolveReport, bool]:
+        """``(report, again)``: the solve's report, and whether P must be solved again (its run
+        restarted and wrote P again after the scatter, or a SELL-32 copy sized from earlier steps
+        overflowed: the caller solves again, waiting for the solve; the sizes are exact then).
+        The row-capacity check and (``record``, a solve that stands) the kept hierarchy's
+        iterations as :meth:`PressureSystem.solve` makes them. Once; later calls repeat it."""
+        if self._done is not None:
+            return self._done
+        sys_ = self._system
+        report = self._pending.result()
+        over = self._sizes is not None and self._sizes.overflowed()
+        if copies.download(sys_._overflow)[0]:
+            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
+        if over and self._amg is not None:  # (as solve() does: the hierarchy's copy sized exactly for a solve again)
+            self._amg.refresh(sys_.matrix, sizes=self._sizes)
+        again = bool(self._pending.moved or over)
+        if record and not again and sys_.multigrid is not None and self._amg is not None:
+            sys_.multigrid.record(report.iterations, replaces=self._again)
+        self._done = (report, again)
+        return self._done

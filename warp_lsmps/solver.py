@@ -92,6 +92,14 @@ SHIFT_D_MIN = 1.0e-3  #: D_min / l0^2
 SHIFT_CAP = 0.1  #: max |delta r| / l0
 WALL_CLEARANCE = 0.4  #: smallest particle distance to a wall line, in l0
 SURFACE_FILTER = 1.0 / 16  #: default zigzag filter strength without surface tension (removes the two-node mode)
+SUMMARY_HEAD = 10  #: scalars ahead of the surface pressures in a step's summary download (Simulation._step)
+
+
+class _PressureAgain(Exception):
+    """A deferred PPE (Simulation._step) whose pressure was written again after the rest of the
+    step had read it: :meth:`Simulation.step` takes the step again, waiting for the PPE."""
+
+
 SURFACE_WALL_MARGIN = 0.1  #: smallest distance of a free surface node to a wall line, in l0
 AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; METHOD.md §2.4 says l0/4, but at
 #: 0.3 l0 a particle and its own ghost 0.6 l0 apart drove a runaway mode in the oscillating drop
@@ -391,17 +399,18 @@ class _WidenedFit:
         if self.n:
             launch(kls.fit_values_into, self.n, inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, f, wp.float64(parity), int(offset)], outputs=[out], device=f.device)
 
-    def apply_rows(self, fields: wp.array, parities) -> np.ndarray:
+    def apply_rows(self, fields: wp.array, parities, host: bool = True):
         """[phi, d_a phi, d_b phi] at the query points of every row c of ``fields`` (an
         ``(m, n_real)`` device array, parity ``parities[c]``) as one ``(m, n, 3)`` host array: one
         launch over the fit's rows (:meth:`fit_rows`) and one copy back, where :meth:`apply` takes
-        two launches and a copy per field (issue #6). Shepard rows have zero gradient."""
+        two launches and a copy per field (issue #6). Shepard rows have zero gradient. ``host``
+        False: the ``(m, n)`` ``vec3d`` device array itself (no copy back)."""
         fr = self.fit_rows(self._sources)
         m = fields.shape[0]
         out = scratch.empty((m, self.n), wp.vec3d, fields.device)
         if self.n and m:
             launch(kls.fit_rows_apply, (m, self.n), inputs=[fr.offsets, fr.columns, fr.ghost, fr.weights, constant([float(p) for p in parities], wp.float64, fields.device), fields], outputs=[out], device=fields.device)
-        return copies.to_host(out).reshape(m, self.n, 3)
+        return copies.to_host(out).reshape(m, self.n, 3) if host else out
 
     def _fits_of(self, f, parity: float, g=None) -> tuple:
         """(the near fit's [phi, D phi] at every query point, the wide refit's at the retried rows
@@ -631,6 +640,8 @@ class Simulation:
         # On since it ran on CUDA (an H200, fifteenth session: the waiting run's state, 2496 W-B steps; docs/performance.md)
         self._late_checks = True
         self._defer_on_cpu = False  # the CPU device takes the deferred path too (its solves have run when they return; tests of the path's bookkeeping)
+        self._ppe_waits = False  # True: the PPE's report is read at its solve (a step taken again; tests), else at the step's summary
+        self.ppe_retakes = 0  #: steps taken again because their deferred PPE had to be solved again (a restart, or lagged sizes that were too small)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
@@ -797,6 +808,29 @@ class Simulation:
                 slip |= mine & (into_liquid < SLIP_BAND * self.l0)
         return active, slip
 
+    def _fitted_node_values(self, us_fit: wp.array) -> np.ndarray:
+        """``(ns, m)`` host copy of the fitted values at the surface nodes from the surface fit's
+        ``(m, ns)`` ``vec3d`` device rows (value, d_a, d_b per component)."""
+        m, ns = us_fit.shape
+        return copies.to_host(us_fit).reshape(m, ns, 3)[:, :, 0].T.copy()
+
+    def _node_displacement(self, us_tilde: np.ndarray, dt: float) -> np.ndarray:
+        """The surface nodes' displacement dt u~_s [m] (seed eq. 10; 0 with an Eulerian
+        displacement) with the ends' constraints: a CONTACT end slides along its wall, an AXIS
+        end keeps r, a PINNED end stays (the host form of the kernel ``surface_displacement``)."""
+        ns = len(us_tilde)
+        drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
+        for end in (0, -1) if ns else ():
+            tag = self.tags[end]
+            if tag == NodeTag.CONTACT:
+                t = self.case.walls[self.case.surface_walls[end]].tangent
+                drs[end] = np.dot(drs[end], t) * t
+            elif tag == NodeTag.AXIS:
+                drs[end, 0] = 0.0
+            elif tag == NodeTag.PINNED:
+                drs[end] = 0.0
+        return drs
+
     def _surface_geometry(self):
         """Outward normals and curvatures of the surface nodes (METHOD.md §4.2), from the surface
         kernels (:class:`~warp_lsmps.surface_device.DeviceSurfaceMesh`): kept from the step's move of
@@ -858,8 +892,17 @@ class Simulation:
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
         try:
-            with self._scratch.step(), launches.epoch():
-                diag = self._step()
+            try:
+                with self._scratch.step(), launches.epoch():
+                    diag = self._step()
+            except _PressureAgain:  # (nothing of the state was written: the step again, its PPE waited for)
+                self.ppe_retakes += 1
+                self._ppe_waits = True
+                try:
+                    with self._scratch.step(), launches.epoch():
+                        diag = self._step()
+                finally:
+                    self._ppe_waits = False
         except FloatingPointError as exc:
             end = getattr(self.case, "end", None)
             try:
@@ -1108,7 +1151,12 @@ class Simulation:
                 launch(kp.scaled_source, nf, inputs=[div_star, wp.float64(self.rho / dt)], outputs=[source], device=self.device)
             else:
                 source = self.rho / dt * div_star.numpy()[unknown[:nf]]
-            return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes, again=again)
+            return system.solve(source, dirichlet=dirichlet, neumann=neumann_w, initial=dirichlet, atol=atol, replay=self._replay("pressure"), host=False, sizes=ppe_sizes, again=again, defer=defer_ppe)
+
+        # the PPE's report is read at the step's summary (a DeferredPressure), so that on CUDA the host
+        # enqueues the projection, displacement, remap and checks while the solve runs (issue #6); a
+        # step taken again after a deferred PPE that had to be solved again waits for it here
+        defer_ppe = not self._ppe_waits
 
         failed = None  # the late path: a PPE that failed on a u* that its viscous solves then rewrote
         try:
@@ -1135,10 +1183,13 @@ class Simulation:
             if failed is not None and not moved:  # the PPE failed on the u* that stands
                 raise failed
             if moved:  # and the PPE solved again on that u* (as the step that waits for each solve);
-                # a failed first solve recorded nothing: this one is the system's first
-                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=failed is None)
+                # a failed first solve recorded nothing: this one is the system's first (a deferred
+                # first solve is finished unrecorded and discarded)
+                if failed is None and defer_ppe:
+                    report.finish(record=False)
+                p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=failed is None and not defer_ppe)
                 self._late["moves"] += 1
-        if not report.converged:
+        if not defer_ppe and not report.converged:
             raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
 
         self._clock.mark("ppe_solve")
@@ -1149,7 +1200,7 @@ class Simulation:
         u_tilde = [u_rows[c] for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
             launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
-        us_tilde = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps])[:, :, 0].T.copy()  # the surface nodes' fitted u~, one launch and one copy back
+        us_fit = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps], host=False)  # the surface nodes' fitted u~ (one launch; on the device)
 
         self._clock.mark("projection")
         # 6. displacement dr (seed eq. 10; §3.2, §4.4); the swirl never moves points
@@ -1157,16 +1208,26 @@ class Simulation:
         u_plane = np.column_stack([u_tilde[0].numpy()[:nf], u_tilde[1].numpy()[:nf]]) if (host_displacement or self.convection != "eulerian") else None
         moving = self.displacement in ("lagrangian", "quasi-lagrangian")
         shifting = self.displacement in ("quasi-lagrangian", "ale")
-        drs = dt * us_tilde[:, :2] if self.displacement != "eulerian" else np.zeros((ns, 2))
-        for end in (0, -1) if ns else ():
-            tag = self.tags[end]
-            if tag == NodeTag.CONTACT:
-                t = self.case.walls[self.case.surface_walls[end]].tangent
-                drs[end] = np.dot(drs[end], t) * t
-            elif tag == NodeTag.AXIS:
-                drs[end, 0] = 0.0
-            elif tag == NodeTag.PINNED:
-                drs[end] = 0.0
+        # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7), max |dr|^2
+        # (the reseed's deletion test on this step's lists), max |div u~| (Diagnostics.max_divergence),
+        # the non-finite surface-node displacements, the remapped polymer stress's smallest
+        # conformation eigenvalue and its finiteness flag, then the surface nodes' new pressure: one
+        # download (SUMMARY_HEAD scalars, then ns)
+        summary = scratch.zeros(SUMMARY_HEAD + ns, wp.float64, self.device)
+        # the surface nodes' displacement d_s (and the moved surface the particles stay inside) from
+        # the device fit, on the device (issue #6: no copy back before the step's summary), where the
+        # surface kernels move the mesh; else on the host from its copy
+        sd = self._surface_device
+        staged = sd is not None and ns >= 2 and not host_displacement
+        us_tilde = drs = None
+        if staged:
+            sd.stage(self.xs, self.tags)
+            surface_moved = sd.displacement(us_fit, dt, moving=self.displacement != "eulerian", summary=summary, slot=7)
+            surface_now = sd.nodes()
+        else:
+            us_tilde = self._fitted_node_values(us_fit)
+            drs = self._node_displacement(us_tilde, dt)
+            surface_now, surface_moved = self.xs, self.xs + drs
         # particles stay at least l0/2 inside the moved surface mesh (§4.7), off the walls and off
         # the axis; the remap absorbs these pushes like any other displacement (§3.2)
         if host_displacement:
@@ -1183,7 +1244,7 @@ class Simulation:
         else:  # the same on the device, from the step's device arrays (dr downloaded only for the material remap)
             dr, dr_w = device_displacement(
                 self._search, cloud.x, nf, ns, u_tilde[0], u_tilde[1], dt, moving=moving, shift=shifting,
-                shift_walls=self._shift_walls(active), surface=self.xs, surface_moved=self.xs + drs, walls=self.case.walls,
+                shift_walls=self._shift_walls(active), surface=surface_now, surface_moved=surface_moved, walls=self.case.walls,
                 l0=self.l0, re=self.re, inv_n0=self._inv_n0, shift_coeff=SHIFT_A * self.l0, shift_d_min=SHIFT_D_MIN * self.l0**2,
                 shift_cap=SHIFT_CAP * self.l0, surface_clearance=0.5 * self.l0, wall_clearance=WALL_CLEARANCE * self.l0,
                 axis_clearance=AXIS_CLEARANCE * self.l0 if axi else 0.0, host=self.convection != "eulerian", periodic=self.periodic,
@@ -1203,13 +1264,12 @@ class Simulation:
                 launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
         # the pressure follows the particles too (warm start of the next solve, Heun stage)
         p_moved = self._state.spare("p", nf, wp.float64)
-        tau_new, min_eig_new = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero) if self.polymer is not None else (None, None)
+        tau_new = None
+        if self.polymer is not None:
+            tau_new, tau_check = self._remap_stress(free, fit, tau_star, drw, nf, ne, npts, zero)
+            copies.copy(summary, tau_check, dest_offset=8, count=2)
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
-        # max |u_plane|^2, the non-finite counts of the new fields (guards, issue #7), max |dr|^2
-        # (the reseed's deletion test on this step's lists) and max |div u~|
-        # (Diagnostics.max_divergence), and the surface nodes' new pressure after them: one download
-        summary = scratch.zeros(7 + ns, wp.float64, self.device)
         if nf:
             launch(ki.plane_speed_check, min(nf, ki.REDUCE_THREADS), inputs=[new[0], new[1], nf, ki.REDUCE_THREADS], outputs=[summary], device=self.device)
             if axi:
@@ -1219,12 +1279,22 @@ class Simulation:
             launch(ki.displacement_check, min(nf, ki.REDUCE_THREADS), inputs=[dr_w, nf, ki.REDUCE_THREADS, summary, 4], device=self.device)
             launch(ki.max_abs, min(nf, ki.REDUCE_THREADS), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
         if ns:
-            copies.copy(summary, p_all, dest_offset=7, src_offset=nf, count=ns)
+            copies.copy(summary, p_all, dest_offset=SUMMARY_HEAD, src_offset=nf, count=ns)
+        if defer_ppe:  # the PPE's report now, after the host has enqueued the rest of the step (issue #6)
+            report, again = report.finish()
+            if again:  # P was written again after the work above read it: the step again, waiting for the PPE
+                raise _PressureAgain()
+            if not report.converged:
+                raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
         host = copies.download(summary)
-        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div = host[:7]
+        speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div, bad_drs, min_eig_new, tau_finite = host[:SUMMARY_HEAD]
         self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
-        p_surface_new = host[7:]
-        if bad_u or bad_w or bad_p or not all_finite(drs):
+        p_surface_new = host[SUMMARY_HEAD:]
+        if us_tilde is None:  # (after the summary's wait: the device is idle, a copy only)
+            us_tilde = self._fitted_node_values(us_fit)
+        if self.polymer is not None and tau_finite != np.inf:  # (the remap's check, _remap_stress)
+            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
+        if bad_u or bad_w or bad_p or (bad_drs if drs is None else not all_finite(drs)):
             raise FloatingPointError(f"step {self.steps}: non-finite velocity or pressure; the state of t = {self.time} s is kept")
         umax_new = float(np.sqrt(speed2))
         check_step(self, dt, umax_new, dr, bad_dr)  # guard (issue #7): finite displacement, Courant number max|u| dt / l0 <= max(1, 4 cfl)
@@ -1233,12 +1303,12 @@ class Simulation:
         # 8. move, redistribute the surface nodes (§4.6), record: on the device (one download; the
         # host functions where the kept node arrays are too small for a remeshing, once)
         moved_mesh = None
-        if self._surface_device is not None and ns >= 2:
-            moved_mesh = self._surface_device.advance(
-                self.xs, self.tags, drs, sn, strength=self.surface_filter, target=self.l0, contact_extrapolation=not self.contact_pressure,
-                volume0=self.volume0 if self.volume_correction else None,
-            )  # fmt: skip
+        if sd is not None and ns >= 2:
+            move = dict(strength=self.surface_filter, target=self.l0, contact_extrapolation=not self.contact_pressure, volume0=self.volume0 if self.volume_correction else None)
+            moved_mesh = sd.advance_staged(sn, **move) if staged else sd.advance(self.xs, self.tags, drs, sn, **move)
         if moved_mesh is None:
+            if drs is None:
+                drs = self._node_displacement(us_tilde, dt)
             xs_new = self._clip_to_walls(self.xs + filter_zigzag(drs, self.tags, sn, self.surface_filter))
             if not self.contact_pressure:  # out of the pressure stencils, a contact node's offset is neutral
                 xs_new = contact_on_extrapolation(xs_new, self.tags, self._end_walls())
@@ -1246,7 +1316,7 @@ class Simulation:
             raise FloatingPointError(f"step {self.steps}: non-finite surface-node positions; the state of t = {self.time} s is kept")
         min_eig = None
         if self.polymer is not None:
-            min_eig = min_eig_new  # of tau_new (_remap_stress: reduced with its check)
+            min_eig = float(min_eig_new)  # of tau_new (_remap_stress: reduced with its check, in the summary)
             self._state.set_array("tau", tau_new)
         # on the device (the host copy only when read); leaving a periodic box, re-entering it
         x_new = self._state.spare("x", nf, wp.vec3d)
@@ -2019,12 +2089,14 @@ class Simulation:
         return out
 
     def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> tuple:
-        """(tau^{k+1}, the smallest eigenvalue of its conformation tensor): the Taylor remap (seed
-        eqs. 11-12) of each component of tau* to r^{k+1}, with derivatives from the free stencil at
-        r^k (METHOD.md §3.1 step 7). The physical components need no basis rotation: points move
-        in (r, z) only. With the log-conformation form ``tau_star`` is psi*, remapped the same way
-        (the same parities: psi is an isotropic function of tau) and turned into tau^{k+1} =
-        (mu_p / lambda)(e^psi - I) (§6.3). A FloatingPointError where tau^{k+1} is not finite."""
+        """(tau^{k+1}, its check): the Taylor remap (seed eqs. 11-12) of each component of tau* to
+        r^{k+1}, with derivatives from the free stencil at r^k (METHOD.md §3.1 step 7). The physical
+        components need no basis rotation: points move in (r, z) only. With the log-conformation
+        form ``tau_star`` is psi*, remapped the same way (the same parities: psi is an isotropic
+        function of tau) and turned into tau^{k+1} = (mu_p / lambda)(e^psi - I) (§6.3). The check is
+        a two-element device array (``conformation_min_reduce``): the smallest eigenvalue of the
+        conformation tensor, and +inf where every particle's is finite; the step reads it with its
+        summary (a FloatingPointError where tau^{k+1} is not finite)."""
         T = self._stress_fields(tau_star, fit, nf, ne, npts)
         m = len(STRESS_COMPONENTS[self.case.geometry])
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=STRESS_PARITY[self.case.geometry], stacked=True)
@@ -2045,10 +2117,7 @@ class Simulation:
         # the check of the new stress and the smallest conformation eigenvalue (Diagnostics), one download:
         # the reduction flags a particle whose c = I + (lambda / mu_p) tau has a non-finite eigenvalue,
         # which a finite tau cannot give
-        m, flag = copies.download(self.polymer.conformation_min_reduce(tau, scratch.empty(2, wp.float64, self.device)))
-        if flag != np.inf:
-            raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
-        return tau, float(m)  # tau on the device: the next step starts from it
+        return tau, self.polymer.conformation_min_reduce(tau, scratch.empty(2, wp.float64, self.device))  # tau on the device: the next step starts from it
 
     def _divergence(self, vel, U, nf, zero, D=None) -> wp.array:
         """div u at the particles (seed eq. 7 source, METHOD.md §2.1), on the device.

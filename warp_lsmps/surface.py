@@ -298,28 +298,39 @@ def _chunk_boxes(a: np.ndarray, t: np.ndarray) -> tuple[int, np.ndarray, np.ndar
     return chunk, lo - pad, hi + pad
 
 
-def polyline_distance_device(points: wp.array, nodes: np.ndarray, *, closed: bool = False) -> tuple:
+def polyline_distance_device(points: wp.array, nodes, *, closed: bool = False) -> tuple:
     """:func:`signed_distance` of device points (``wp.array[wp.vec2d]``) in the kernel
     ``polyline_distance``, without a host round trip: ``(distance wp.array[float64], closest
     segment wp.array[int32], segment normals wp.array[vec2d])``, all on the points' device (the
     normal of point i is normals[closest[i]]; closest = -1 for a non-finite point). The closest
     segment is the exact one of all segments (the lowest index of equal squared distances), found
     through the bounding boxes of chunks of consecutive segments, on the CPU and CUDA alike.
-    Needs a polyline (at least 2 nodes)."""
+    ``nodes``: the polyline's ``(n, 2)`` nodes [m] on the host, or a ``wp.array[wp.vec2d]`` of them
+    on the points' device (the segment data are then made there, kernel ``polyline_segments``: no
+    host copy of the nodes; the same numbers). Needs a polyline (at least 2 nodes)."""
     device = points.device
     if len(nodes) < 2:
         raise ValueError("polyline_distance_device needs a surface polyline of at least 2 nodes")
-    a, t, length2, seg_n = _segments(nodes, closed)
     n = points.shape[0]
     dist = scratch.empty(n, wp.float64, device)  # a step's temporary inside a step (warp_lsmps.scratch)
     closest = scratch.empty(n, wp.int32, device)
+    if isinstance(nodes, wp.array):
+        m = nodes.shape[0] if closed else nodes.shape[0] - 1
+        chunk = max(8, int(np.sqrt(m)))
+        k = -(-m // chunk)
+        packed = scratch.empty(4 * m + 2 * k, wp.vec2d, device)
+        launch(kint.polyline_segments, 1, inputs=[nodes, m, int(closed), chunk, k], outputs=[packed], device=device)
+    else:
+        a, t, length2, seg_n = _segments(nodes, closed)
+        if not n:
+            return dist, closest, wp.array(np.ascontiguousarray(seg_n, dtype=np.float64), dtype=wp.vec2d, device=device)
+        chunk, lo, hi = _chunk_boxes(a, t)
+        # one upload (issue #6): the segments' starts, tangents, normals, (|t|^2, 0) and the chunk boxes
+        # stacked, handed to the kernel as views
+        m, k = len(a), len(lo)
+        packed = scratch.upload(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), wp.vec2d, device)
     if not n:
-        return dist, closest, wp.array(np.ascontiguousarray(seg_n, dtype=np.float64), dtype=wp.vec2d, device=device)
-    chunk, lo, hi = _chunk_boxes(a, t)
-    # one upload (issue #6): the segments' starts, tangents, normals, (|t|^2, 0) and the chunk boxes
-    # stacked, handed to the kernel as views
-    m, k = len(a), len(lo)
-    packed = scratch.upload(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), wp.vec2d, device)
+        return dist, closest, packed[2 * m : 3 * m]
     part = lambda i, size: packed[i : i + size]  # noqa: E731
     normals = part(2 * m, m)
     launch(

@@ -93,6 +93,7 @@ class DeviceSurfaceMesh:
         self._walls = _wall_arrays(self.walls, dev) if self.walls else [constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([0.0], wp.float64, dev)]
         self._wn = [wp.vec2d(0.0, 0.0) if w is None else wp.vec2d(*map(float, w.normal)) for w in self.end_walls]
         self._capacity = 0
+        self._staged = 0  #: node count of the last stage() not yet advanced (0: none)
         self.host_fallbacks = 0  #: advances that needed more nodes than the capacity (the caller took the host path)
 
     # ------------------------------------------------------------------ buffers
@@ -104,7 +105,7 @@ class DeviceSurfaceMesh:
         c = max(64, 3 * n)
         dev = self.device
         v = lambda: wp.zeros(c, dtype=wp.vec2d, device=dev)  # noqa: E731
-        self._x, self._disp, self._nrm_in, self._moved, self._work, self._shift = v(), v(), v(), v(), v(), v()
+        self._x, self._disp, self._nrm_in, self._moved, self._work, self._shift, self._target = v(), v(), v(), v(), v(), v(), v()
         self._normals = v()
         self._tags = wp.zeros(c, dtype=wp.int32, device=dev)
         self._near = wp.zeros(c, dtype=wp.int32, device=dev)
@@ -143,6 +144,7 @@ class DeviceSurfaceMesh:
         if n < 2:
             raise ValueError(f"DeviceSurfaceMesh.geometry needs at least 2 nodes; got {n}")
         self._reserve(n)
+        self._staged = 0  # (the staged nodes' arrays are overwritten)
         copies.put(self._header, np.array([n, 0], dtype=np.int32))
         copies.put(self._x, xs)
         copies.put(self._tags, tags)
@@ -169,13 +171,50 @@ class DeviceSurfaceMesh:
         n = len(xs)
         if n < 2:
             raise ValueError(f"DeviceSurfaceMesh.advance needs at least 2 nodes; got {n}")
-        dev = self.device
+        self.stage(xs, tags)
+        copies.put(self._disp, displacement)
+        return self.advance_staged(normals, strength=strength, target=target, contact_extrapolation=contact_extrapolation, volume0=volume0)
+
+    def stage(self, xs: np.ndarray, tags: np.ndarray) -> None:
+        """Upload the step's nodes ``xs`` [m] (n >= 2) and their ``tags`` for :meth:`displacement`
+        and :meth:`advance_staged` (the node count on the device, its flags cleared)."""
+        n = len(xs)
+        if n < 2:
+            raise ValueError(f"DeviceSurfaceMesh.stage needs at least 2 nodes; got {n}")
         self._reserve(n)
         copies.put(self._header, np.array([n, 0], dtype=np.int32))
         copies.put(self._x, xs)
-        copies.put(self._disp, displacement)
-        copies.put(self._nrm_in, normals)
         copies.put(self._tags, tags)
+        self._staged = n
+
+    def displacement(self, fit: wp.array, dt: float, *, moving: bool, summary: wp.array, slot: int) -> wp.array:
+        """The staged nodes' displacement d_s = dt u~_s (seed eq. 10; 0 where not ``moving``) with
+        the ends' constraints (CONTACT: along the wall, AXIS: r kept, PINNED: none), from the
+        surface fit's rows ``fit`` (``(m >= 2, n)`` ``vec3d``: value, d_a, d_b of u_a, u_b, ... at
+        each node), kept for :meth:`advance_staged`; returns the moved nodes x_s + d_s (a view of
+        the node count, on the device); ``summary[slot]`` += 1 per node whose d_s is not finite."""
+        n = self._staged
+        if not n:
+            raise RuntimeError("DeviceSurfaceMesh.displacement: no nodes staged (stage() first)")
+        ends = []
+        for w in self.end_walls:
+            ends += [0, wp.vec2d(0.0, 0.0)] if w is None else [1, wp.vec2d(*map(float, w.tangent))]
+        launch(ksm.surface_displacement, n, inputs=[fit, n, wp.float64(dt), int(bool(moving)), self._tags, self._x, *ends], outputs=[self._disp, self._target, summary, slot], device=self.device)
+        return self._target[:n]
+
+    def nodes(self) -> wp.array:
+        """The staged nodes (a view of the node count, on the device)."""
+        return self._x[: self._staged]
+
+    def advance_staged(self, normals: np.ndarray, *, strength: float, target: float, contact_extrapolation: bool, volume0: float | None) -> SurfaceUpdate | None:
+        """:meth:`advance` of the staged nodes (:meth:`stage`) by the kept displacement
+        (:meth:`displacement`, or the one :meth:`advance` uploaded)."""
+        n = self._staged
+        if not n:
+            raise RuntimeError("DeviceSurfaceMesh.advance_staged: no nodes staged (stage() first; geometry() overwrites them)")
+        self._staged = 0
+        dev = self.device
+        copies.put(self._nrm_in, normals)
         launch(ksm.surface_moved, n, inputs=[self._x, self._disp, self._tags, self._nrm_in, n, wp.float64(strength), *self._walls, len(self.walls), wp.float64(self.wall_margin)], outputs=[self._moved], device=dev)
         if contact_extrapolation and n >= 4:
             ends = []

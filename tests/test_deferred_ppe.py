@@ -1,0 +1,104 @@
+"""The PPE's report read at the step's summary (issue #6): Simulation._step starts the pressure
+solve, enqueues the projection, displacement, remap and checks, and only then reads the solve's
+report (DeferredPressure.finish; on CUDA the host's work runs beside the solve). These tests pin
+what that must not change, on the CPU device: a step whose deferred PPE has to be solved again is
+taken again (the step that waits for its PPE, to the solves' tolerance); a PPE that did not converge
+and a remapped polymer stress that is not finite still stop the step with the state kept."""
+
+import numpy as np
+import pytest
+
+import warp_lsmps.pressure as pressure_module
+from warp_lsmps.cases import dam_break, rod_climbing
+from warp_lsmps.solver import Simulation
+
+
+def _state(sim):
+    return [sim.x.copy(), sim.u.copy(), sim.p.copy(), sim.xs.copy(), sim.us.copy(), sim.ps.copy(), sim.time, sim.steps]
+
+
+def _same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def _close(a, b, rtol):
+    """The states' arrays within rtol of each array's largest entry; time and step count exact."""
+    *fa, ta, sa = a
+    *fb, tb, sb = b
+    return ta == tb and sa == sb and all(x.shape == y.shape and np.max(np.abs(x - y), initial=0.0) <= rtol * np.max(np.abs(y), initial=0.0) for x, y in zip(fa, fb))
+
+
+def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
+    """finish() telling 'again' (a restart wrote P after the step read it, or lagged sizes that
+    were too small) makes step() take the step again with the PPE waited for, and ppe_retakes
+    counts it. Until then the deferred run is the waiting one bit for bit (the same arithmetic);
+    the retaken step agrees with the reference to the solves' tolerance (VISCOUS_TOL 1e-8: the
+    first attempt's solves left the kept warm starts and multigrid ages one solve further on;
+    measured 5e-8 of max |u_theta|, 3e-10 of max |P|): rtol 1e-6."""
+    make = lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0)  # noqa: E731  (polymer, surface, walls)
+    ref, sim = Simulation(make(), device="cpu"), Simulation(make(), device="cpu")
+    ref._ppe_waits = True  # every PPE waited for at its solve
+    for _ in range(2):
+        ref.step()
+        sim.step()
+    assert _same(_state(sim), _state(ref))
+    finish = pressure_module.DeferredPressure.finish
+    calls = []
+
+    def again_once(self, record=True):
+        report, again = finish(self, record)
+        calls.append(1)
+        return (report, True) if len(calls) == 1 else (report, again)
+
+    monkeypatch.setattr(pressure_module.DeferredPressure, "finish", again_once)
+    ref.step()
+    sim.step()
+    assert sim.ppe_retakes == 1 and not sim._ppe_waits and len(calls) == 1  # (the retake waited: no DeferredPressure)
+    assert _close(_state(sim), _state(ref), 1e-6) and np.allclose(sim.tau, ref.tau, rtol=0.0, atol=1e-6 * np.max(np.abs(ref.tau)))
+    sim.step()
+    ref.step()
+    assert len(calls) == 2 and sim.ppe_retakes == 1  # deferred again
+    assert _close(_state(sim), _state(ref), 1e-6)
+
+
+@pytest.mark.parametrize("waits", [False, True])
+def test_a_ppe_that_did_not_converge_stops_the_step_with_the_state_kept(monkeypatch, waits):
+    """The message names the solve and its residual; nothing of the state moved, deferred or not."""
+    sim = Simulation(dam_break.make(l0=0.146 / 20), device="cpu")
+    sim._ppe_waits = waits
+    sim.step()
+    before = _state(sim)
+    solve = pressure_module.PressureSystem.solve
+
+    def unconverged(self, *args, **kwargs):
+        p, rep = solve(self, *args, **kwargs)
+        bad = pressure_module.SolveReport("scipy", 1, 0.5, False)
+        if isinstance(rep, pressure_module.DeferredPressure):
+            rep._done = (bad, False)
+            return p, rep
+        return p, bad
+
+    monkeypatch.setattr(pressure_module.PressureSystem, "solve", unconverged)
+    with pytest.raises(FloatingPointError, match=r"pressure solve did not converge \(relative residual 5\.000e-01\)"):
+        sim.step()
+    assert _same(_state(sim), before)
+
+
+def test_a_remapped_polymer_stress_that_is_not_finite_stops_the_step_with_the_state_kept(monkeypatch):
+    """The remap's check travels in the step's summary now; a non-finite one still raises before
+    anything of the state is written."""
+    sim = Simulation(rod_climbing.make(variant="W-B", coarse=True, omega=5.0), device="cpu")
+    sim.step()
+    before = _state(sim)
+    tau_before = sim.tau.copy()
+    remap = Simulation._remap_stress
+
+    def broken(self, *args):
+        tau, check = remap(self, *args)
+        check.fill_(-1.0)  # (the flag of a non-finite eigenvalue)
+        return tau, check
+
+    monkeypatch.setattr(Simulation, "_remap_stress", broken)
+    with pytest.raises(FloatingPointError, match="the remapped polymer stress is not finite"):
+        sim.step()
+    assert _same(_state(sim), before) and np.array_equal(sim.tau, tau_before)
