@@ -45,8 +45,8 @@ def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
     finish = pressure_module.DeferredPressure.finish
     calls = []
 
-    def again_once(self, record=True):
-        report, again = finish(self, record)
+    def again_once(self):
+        report, again = finish(self)
         calls.append(1)
         return (report, True) if len(calls) == 1 else (report, again)
 

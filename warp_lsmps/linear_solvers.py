@@ -428,6 +428,17 @@ class PendingSolve:
         return self._report
 
 
+    def abandon(self) -> None:
+        """Close a solve whose result is not wanted (it read inputs that were then rewritten): a
+        replayed one in flight is finished for its kept state's sake (its report read, no solve
+        from the same x where it turns out not replayable); ``result()`` is not to be called
+        after this."""
+        if self._report is None and self._replay is not None:
+            self._replay.finish(self._started)
+        self._replay = self._started = self._fallback = None
+        self._then = []
+
+
 class _Started:
     """A :meth:`ReplayedSolve.start` in flight (what :meth:`ReplayedSolve.finish` needs)."""
 

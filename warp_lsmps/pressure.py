@@ -244,12 +244,23 @@ class DeferredPressure:
         self._system, self._pending, self._sizes, self._amg, self._again = system, pending, sizes, amg, again
         self._done = None
 
-    def finish(self, record: bool = True) -> tuple[SolveReport, bool]:
+    def discard(self) -> None:
+        """Close this solve unread (the step solves P again from another source): its replay
+        finished, its lagged sizes checked (an overflow refreshes the hierarchy's copy, sized
+        exactly for that solve), nothing recorded. No report: it may have read garbage."""
+        if self._done is not None:
+            return
+        self._pending.abandon()
+        if self._sizes is not None and self._sizes.overflowed() and self._amg is not None:
+            self._amg.refresh(self._system.matrix, sizes=self._sizes)
+        self._done = (None, True)
+
+    def finish(self) -> tuple[SolveReport, bool]:
         """``(report, again)``: the solve's report, and whether P must be solved again (its run
         restarted and wrote P again after the scatter, or a SELL-32 copy sized from earlier steps
         overflowed: the caller solves again, waiting for the solve; the sizes are exact then).
-        The row-capacity check and (``record``, a solve that stands) the kept hierarchy's
-        iterations as :meth:`PressureSystem.solve` makes them. Once; later calls repeat it."""
+        The row-capacity check and (a solve that stands) the kept hierarchy's iterations as
+        :meth:`PressureSystem.solve` makes them. Once; later calls repeat it."""
         if self._done is not None:
             return self._done
         sys_ = self._system
@@ -260,7 +271,7 @@ class DeferredPressure:
         if over and self._amg is not None:  # (as solve() does: the hierarchy's copy sized exactly for a solve again)
             self._amg.refresh(sys_.matrix, sizes=self._sizes)
         again = bool(self._pending.moved or over)
-        if record and not again and sys_.multigrid is not None and self._amg is not None:
+        if not again and sys_.multigrid is not None and self._amg is not None:
             sys_.multigrid.record(report.iterations, replaces=self._again)
         self._done = (report, again)
         return self._done

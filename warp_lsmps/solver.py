@@ -1186,7 +1186,7 @@ class Simulation:
                 # a failed first solve recorded nothing: this one is the system's first (a deferred
                 # first solve is finished unrecorded and discarded)
                 if failed is None and defer_ppe:
-                    report.finish(record=False)
+                    report.discard()
                 p_all, report = pressure_solve(self._divergence(vel, u_star, nf, zero), again=failed is None and not defer_ppe)
                 self._late["moves"] += 1
         if not defer_ppe and not report.converged:
