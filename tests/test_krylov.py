@@ -255,13 +255,13 @@ def test_a_replayed_solve_syncs_the_host_once(ppe, monkeypatch):
 
     sys_, A, _, b, _ = ppe
     floor = DeviceFloor(_arr([1e-3]), 0.0, 1e-14)
-    numpy, download = wp.array.numpy, copies.download
+    numpy, download, to_pinned = wp.array.numpy, copies.download, copies.copy_to_pinned
     for multigrid in (True, False):
         lagged, replay = LaggedHierarchy(), ReplayedSolve()
         for k in range(3):
             amg = lagged.get(A, sys_.stencil.cloud.x, sys_.row_point, L0) if multigrid else None
             rhs, x = _arr(b), wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-            downloads = []  # the device arrays copied to the host: a.numpy() or copies.download(a) (its pinned landing buffer is the host's)
+            downloads = []  # the device arrays copied to the host: a.numpy(), copies.download(a) (its pinned landing buffer is the host's) or copy_to_pinned (the report's, read after its event)
 
             def counted_numpy(self):
                 if not self.device.is_cpu:
@@ -272,8 +272,13 @@ def test_a_replayed_solve_syncs_the_host_once(ppe, monkeypatch):
                 downloads.append(a.shape)
                 return download(a, *args, **kwargs)
 
+            def counted_pinned(dest, src):
+                downloads.append(src.shape)
+                return to_pinned(dest, src)
+
             monkeypatch.setattr(wp.array, "numpy", counted_numpy)
             monkeypatch.setattr(copies, "download", counted_download)
+            monkeypatch.setattr(copies, "copy_to_pinned", counted_pinned)
             rep = solve(A, rhs, x, tol=TOL, atol=floor, preconditioner=amg, replay=replay)
             monkeypatch.undo()
             assert rep.converged

@@ -15,7 +15,12 @@ step 1–2 ms on an H100; docs/performance.md, eighteenth session):
   and the split / merge remeshing (§4.6, :func:`~warp_lsmps.surface.redistribute`,
   :func:`~warp_lsmps.surface.remesh`), the volume correction (§4.5,
   :func:`~warp_lsmps.surface.correct_volume`, optional) and the new nodes' normals and
-  curvatures, with one download for all of it.
+  curvatures, with one download for all of it;
+* :meth:`DeviceSurfaceMesh.stage`, :meth:`~DeviceSurfaceMesh.displacement`,
+  :meth:`~DeviceSurfaceMesh.advance_staged`: the same move in the solver's order on CUDA's
+  critical path (issue #6): the step's nodes uploaded, their displacement dt u~ (seed eq. 10)
+  made from the surface fit's device rows with the ends' constraints (and the moved nodes that
+  the particles' keep-inside push reads), then the move by it, with no copy of u~ back between.
 
 The node arrays are kept with a capacity (regrown with headroom when the surface grows, not in
 every step); a remesh that would need more nodes than that returns None and the caller takes the
