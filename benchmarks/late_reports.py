@@ -1,14 +1,17 @@
-"""The viscous solves' reports read after the PPE's against before it (issue #6; CUDA).
+"""Solve reports read late against at once (issue #6; CUDA).
 
-``Simulation._late_checks`` (on by default since the fifteenth session): two W-B 6.25e-4 runs at Ω = 4 from
-the theory surface in one process on one GPU, one with the late reports and one without,
-stepped in alternating blocks (the same host, the same hour: only the flag differs). Prints one
-JSON line: the device, ms a step per block of each, the late run's counters (steps read late,
-steps whose PPE was solved again, the replayed solves' Krylov restarts, the lagged sizes'
-overflows) and the two states' largest relative difference per field (the runs must agree to
-the solves' round-off, ~1e-9; tests/test_viscosity.py).
+``--flag viscous`` (default): ``Simulation._late_checks`` (on by default since the fifteenth
+session), the viscous solves' reports read after the PPE's. ``--flag ppe``: the PPE's report
+read at the step's summary (default since the eighteenth session) against at its solve
+(``Simulation._ppe_waits``). Two W-B 6.25e-4 runs at Ω = 4 from the theory surface in one process
+on one GPU, one read late and one at once, stepped in alternating blocks (the same host, the
+same hour: only the flag differs). Prints one JSON line: the device, ms a step per block of
+each, the late run's counters (steps read late, steps whose PPE was solved again, steps taken
+again for a deferred PPE, the replayed solves' Krylov restarts, the lagged sizes' overflows) and
+the two states' largest relative difference per field (the runs must agree to the solves'
+round-off, ~1e-9; tests/test_viscosity.py, tests/test_deferred_ppe.py).
 
-Usage: python benchmarks/late_reports.py [--device cuda:0] [--rounds 3] [--block 60] [--l0 6.25e-4]
+Usage: python benchmarks/late_reports.py [--flag viscous|ppe] [--device cuda:0] [--rounds 3] [--block 60] [--l0 6.25e-4]
 """
 
 import argparse
@@ -36,13 +39,17 @@ def main(argv=None) -> int:
     ap.add_argument("--block", type=int, default=60, help="steps a block (>= 1)")
     ap.add_argument("--warmup", type=int, default=20, help="steps of each run before the blocks (>= 0)")
     ap.add_argument("--l0", type=float, default=6.25e-4, help="particle spacing [m]")
+    ap.add_argument("--flag", choices=("viscous", "ppe"), default="viscous", help="which reports are read late in the second run (module doc)")
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.block < 1 or args.warmup < 0:
         ap.error("--rounds and --block must be >= 1, --warmup >= 0")
     sims = {}
     for late in (False, True):
         sim = Simulation(rod_climbing.make(variant="W-B", l0=args.l0, omega=4.0, start="theory"), device=args.device)
-        sim._late_checks = late
+        if args.flag == "viscous":
+            sim._late_checks = late
+        else:  # (the viscous reports late in both)
+            sim._ppe_waits = not late
         for _ in range(args.warmup):
             sim.step()
         sims[late] = sim
@@ -62,9 +69,9 @@ def main(argv=None) -> int:
         other = np.asarray(b.field(key))
         diff[key] = float(np.max(np.abs(other - ref)) / max(float(np.max(np.abs(ref))), 1e-300)) if ref.shape == other.shape else "shapes differ"
     print(json.dumps({
-        "case": "rod_climbing_wb", "l0": args.l0, "omega": 4.0, "device": device_name(args.device), "particles": len(a.field("x")),
+        "case": "rod_climbing_wb", "flag": args.flag, "l0": args.l0, "omega": 4.0, "device": device_name(args.device), "particles": len(a.field("x")),
         "ms_per_step_waited": blocks[False], "ms_per_step_late": blocks[True],
-        "late": dict(b._late), "restarts": {str(k): r.restarts for k, r in b._replays.items()},
+        "late": dict(b._late), "ppe_retakes": b.ppe_retakes, "restarts": {str(k): r.restarts for k, r in b._replays.items()},
         "overflows": {str(k): z.overflows for k, z in b._sizes.items()}, "steps": b.steps, "rel_diff": diff,
     }))
     return 0
