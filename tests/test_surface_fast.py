@@ -119,6 +119,14 @@ def _segment_distances(pts, nodes, closed):
     return d, np.column_stack([t[:, 1], -t[:, 0]]) / np.linalg.norm(t, axis=1)[:, None]
 
 
+def _kernel_polyline(rng, kind):
+    """The polylines of the kernel tests: a spiral of 2000 segments, or one of _polyline's of 60 nodes."""
+    if kind == "spiral":
+        th = np.linspace(0.0, 6 * np.pi, 2001)
+        return np.column_stack([0.5 + 0.04 * th * np.cos(th), 0.5 + 0.04 * th * np.sin(th)])
+    return _polyline(rng, kind, 60)
+
+
 @pytest.mark.parametrize("kind", ["curved", "folded", "zigzag", "closed", "nonuniform", "spiral"])
 def test_signed_distance_kernel_is_the_exact_closest_segment(kind, device):
     """The Warp kernel ``polyline_distance`` (``device=``) prunes chunks of segments by their
@@ -132,11 +140,7 @@ def test_signed_distance_kernel_is_the_exact_closest_segment(kind, device):
     turns) is where a wrong prune would show: most chunks lie within a few box widths of each
     point."""
     rng = np.random.default_rng(11)
-    if kind == "spiral":
-        th = np.linspace(0.0, 6 * np.pi, 2001)
-        nodes = np.column_stack([0.5 + 0.04 * th * np.cos(th), 0.5 + 0.04 * th * np.sin(th)])
-    else:
-        nodes = _polyline(rng, kind, 60)
+    nodes = _kernel_polyline(rng, kind)
     closed = kind == "closed"
     pts = _points(rng, nodes, 400)
     dist, normal = signed_distance(pts, nodes, closed=closed, device=device)
@@ -180,11 +184,7 @@ def test_polyline_distance_from_device_nodes_is_the_host_nodes_one(kind, device)
     from warp_lsmps.surface import polyline_distance_device
 
     rng = np.random.default_rng(17)
-    if kind == "spiral":
-        th = np.linspace(0.0, 6 * np.pi, 2001)
-        nodes = np.column_stack([0.5 + 0.04 * th * np.cos(th), 0.5 + 0.04 * th * np.sin(th)])
-    else:
-        nodes = _polyline(rng, kind, 60)
+    nodes = _kernel_polyline(rng, kind)
     closed = kind == "closed"
     pts = wp.array(_points(rng, nodes, 400), dtype=wp.vec2d, device=device)
     host = [a.numpy().copy() for a in polyline_distance_device(pts, nodes, closed=closed)]

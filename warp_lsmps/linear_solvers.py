@@ -427,7 +427,6 @@ class PendingSolve:
             self._then = []
         return self._report
 
-
     def abandon(self) -> None:
         """Close a solve whose result is not wanted (it read inputs that were then rewritten): a
         replayed one in flight is finished for its kept state's sake (its report read, no solve

@@ -194,17 +194,17 @@ class PressureSystem:
                 self._amg = AggregationAMG(self.matrix, cloud.x, self.row_point, self.stencil.rs)
             amg = self._amg
         jacobi_sizes = sizes if amg is None else None  # (a replayed Jacobi solve's own SELL-32 copy: sized likewise)
+        krylov = dict(backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
         if defer:  # (the checks after the solve wait for it: DeferredPressure.finish makes them)
-            stream = self.device.stream if self.device.is_cuda else None
-            if stream is None:
-                pending = PendingSolve.done(solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes))
-            else:
-                pending = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes, defer=stream)
+            if self.device.is_cuda:
+                pending = solve(self.matrix, self.rhs, self.solution, defer=self.device.stream, **krylov)
+            else:  # (solved when it returns)
+                pending = PendingSolve.done(solve(self.matrix, self.rhs, self.solution, **krylov))
             launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
             self.pressure = dw
             return dw, DeferredPressure(self, pending, sizes, amg, again)
         start_copy = scratch.clone(self.solution) if (sizes is not None and initial is None) else None  # the start, for a solve again (the solve overwrites it)
-        report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
+        report = solve(self.matrix, self.rhs, self.solution, **krylov)
         if sizes is not None and sizes.overflowed():  # a SELL-32 copy sized from earlier steps was too small: again, sized exactly
             if amg is not None:
                 amg.refresh(self.matrix, sizes=sizes)
@@ -212,14 +212,18 @@ class PressureSystem:
                 launch(ki.gather_scalars, self.n_unknowns, inputs=[start, self.row_point], outputs=[self.solution], device=self.device)
             else:
                 copies.copy(self.solution, start_copy)
-            report = solve(self.matrix, self.rhs, self.solution, backend=self.backend, tol=self.tol, atol=atol, preconditioner=amg, replay=replay, sizes=jacobi_sizes)
-        if copies.download(self._overflow)[0]:  # (the GPU is idle after the solve's download: no wait)
-            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
+            report = solve(self.matrix, self.rhs, self.solution, **krylov)
+        self._check_row_capacity()  # (the GPU is idle after the solve's download: no wait)
         if self.multigrid is not None and amg is not None:
             self.multigrid.record(report.iterations, replaces=again)
         launch(kp.scatter_unknowns, self.n_unknowns, inputs=[self.row_point, self.solution, dw], device=self.device)
         self.pressure = dw  #: the returned P at every real point, on the device (for the step's kernels)
         return (dw.numpy() if host else dw), report
+
+    def _check_row_capacity(self) -> None:
+        """RuntimeError where the assembly's rows outgrew their capacity (one small download)."""
+        if copies.download(self._overflow)[0]:
+            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
 
     def _device_field(self, values, n: int, name: str, copy: bool = False) -> wp.array:
         """``values`` (host or device, None: zeros) as a float64 device array of length n."""
@@ -251,9 +255,16 @@ class DeferredPressure:
         if self._done is not None:
             return
         self._pending.abandon()
-        if self._sizes is not None and self._sizes.overflowed() and self._amg is not None:
-            self._amg.refresh(self._system.matrix, sizes=self._sizes)
+        self._overflowed()
         self._done = (None, True)
+
+    def _overflowed(self) -> bool:
+        """Whether a lagged SELL-32 copy was too small (then the hierarchy's copy is refreshed,
+        sized exactly, for a solve again: as :meth:`PressureSystem.solve` does)."""
+        over = self._sizes is not None and self._sizes.overflowed()
+        if over and self._amg is not None:
+            self._amg.refresh(self._system.matrix, sizes=self._sizes)
+        return over
 
     def finish(self) -> tuple[SolveReport, bool]:
         """``(report, again)``: the solve's report, and whether P must be solved again (its run
@@ -265,11 +276,8 @@ class DeferredPressure:
             return self._done
         sys_ = self._system
         report = self._pending.result()
-        over = self._sizes is not None and self._sizes.overflowed()
-        if copies.download(sys_._overflow)[0]:
-            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
-        if over and self._amg is not None:  # (as solve() does: the hierarchy's copy sized exactly for a solve again)
-            self._amg.refresh(sys_.matrix, sizes=self._sizes)
+        over = self._overflowed()
+        sys_._check_row_capacity()
         again = bool(self._pending.moved or over)
         if not again and sys_.multigrid is not None and self._amg is not None:
             sys_.multigrid.record(report.iterations, replaces=self._again)

@@ -2114,9 +2114,9 @@ class Simulation:
             launch(kst.symmetric_from_components, nf, inputs=[cols, constant(entry, wp.int32, self.device)], outputs=[tau], device=self.device)
         if log:  # the remapped psi -> tau (log-conformation), into the state's spare buffer
             tau = self.polymer.from_transported(tau, out=self._state.spare("tau", nf, wp.mat33d))
-        # the check of the new stress and the smallest conformation eigenvalue (Diagnostics), one download:
-        # the reduction flags a particle whose c = I + (lambda / mu_p) tau has a non-finite eigenvalue,
-        # which a finite tau cannot give
+        # the check of the new stress and the smallest conformation eigenvalue (Diagnostics), reduced on
+        # the device for the step's summary: the reduction flags a particle whose c = I + (lambda / mu_p) tau
+        # has a non-finite eigenvalue, which a finite tau cannot give
         return tau, self.polymer.conformation_min_reduce(tau, scratch.empty(2, wp.float64, self.device))  # tau on the device: the next step starts from it
 
     def _divergence(self, vel, U, nf, zero, D=None) -> wp.array:

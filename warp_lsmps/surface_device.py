@@ -97,6 +97,19 @@ class DeviceSurfaceMesh:
         self._n_closure = len(closure)
         self._walls = _wall_arrays(self.walls, dev) if self.walls else [constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([(0.0, 0.0)], wp.vec2d, dev), constant([0.0], wp.float64, dev)]
         self._wn = [wp.vec2d(0.0, 0.0) if w is None else wp.vec2d(*map(float, w.normal)) for w in self.end_walls]
+        # the end walls as kernel arguments, made once (the walls are fixed): (has, tangent) per end
+        # for the displacement and the volume correction, (has, p0, tangent, normal) for the contact
+        # extrapolation
+        zero = wp.vec2d(0.0, 0.0)
+        self._end_tangents, self._end_lines = [], []
+        for w in self.end_walls:
+            if w is None:
+                self._end_tangents += [0, zero]
+                self._end_lines += [0, zero, zero, zero]
+            else:
+                t = wp.vec2d(*map(float, w.tangent))
+                self._end_tangents += [1, t]
+                self._end_lines += [1, wp.vec2d(*map(float, w.p0)), t, wp.vec2d(*map(float, w.normal))]
         self._capacity = 0
         self._staged = 0  #: node count of the last stage() not yet advanced (0: none)
         self.host_fallbacks = 0  #: advances that needed more nodes than the capacity (the caller took the host path)
@@ -201,10 +214,7 @@ class DeviceSurfaceMesh:
         n = self._staged
         if not n:
             raise RuntimeError("DeviceSurfaceMesh.displacement: no nodes staged (stage() first)")
-        ends = []
-        for w in self.end_walls:
-            ends += [0, wp.vec2d(0.0, 0.0)] if w is None else [1, wp.vec2d(*map(float, w.tangent))]
-        launch(ksm.surface_displacement, n, inputs=[fit, n, wp.float64(dt), int(bool(moving)), self._tags, self._x, *ends], outputs=[self._disp, self._target, summary, slot], device=self.device)
+        launch(ksm.surface_displacement, n, inputs=[fit, n, wp.float64(dt), int(bool(moving)), self._tags, self._x, *self._end_tangents], outputs=[self._disp, self._target, summary, slot], device=self.device)
         return self._target[:n]
 
     def nodes(self) -> wp.array:
@@ -222,23 +232,14 @@ class DeviceSurfaceMesh:
         copies.put(self._nrm_in, normals)
         launch(ksm.surface_moved, n, inputs=[self._x, self._disp, self._tags, self._nrm_in, n, wp.float64(strength), *self._walls, len(self.walls), wp.float64(self.wall_margin)], outputs=[self._moved], device=dev)
         if contact_extrapolation and n >= 4:
-            ends = []
-            for w in self.end_walls:
-                if w is None:
-                    ends += [0, wp.vec2d(0.0, 0.0), wp.vec2d(0.0, 0.0), wp.vec2d(0.0, 0.0)]
-                else:
-                    ends += [1, wp.vec2d(*map(float, w.p0)), wp.vec2d(*map(float, w.tangent)), wp.vec2d(*map(float, w.normal))]
-            launch(ksm.contact_extrapolation, 1, inputs=[self._moved, self._tags, n, *ends, wp.float64(np.sin(CONTACT_MIN_ANGLE))], device=dev)
+            launch(ksm.contact_extrapolation, 1, inputs=[self._moved, self._tags, n, *self._end_lines, wp.float64(np.sin(CONTACT_MIN_ANGLE))], device=dev)
         launch(ksm.check_finite, n, inputs=[self._moved], outputs=[self._flags], device=dev)
         launch(ksm.redistributed, n, inputs=[self._moved, self._tags, n, wp.float64(0.5)], outputs=[self._work], device=dev)
         launch(ksm.remeshed, 1, inputs=[self._work, self._tags, self._count, wp.float64(target)], outputs=[self._flags], device=dev)
         launch(ksm.nearest_node, self._capacity, inputs=[self._work, self._count, self._moved, n], outputs=[self._near], device=dev)
         correct = volume0 is not None
         if correct:
-            tangents = []
-            for w in self.end_walls:
-                tangents += [0, wp.vec2d(0.0, 0.0)] if w is None else [1, wp.vec2d(*map(float, w.tangent))]
-            launch(ksm.volume_corrected, 1, inputs=[self._work, self._tags, self._count, self._closure, self._n_closure, wp.float64(volume0), self.axisymmetric, 1, *tangents, self._shift], outputs=[self._volume], device=dev)
+            launch(ksm.volume_corrected, 1, inputs=[self._work, self._tags, self._count, self._closure, self._n_closure, wp.float64(volume0), self.axisymmetric, 1, *self._end_tangents, self._shift], outputs=[self._volume], device=dev)
             if self.walls:
                 launch(ksm.clipped_nodes, self._capacity, inputs=[self._work, self._tags, self._count, *self._walls, wp.float64(self.wall_margin)], device=dev)
         self._geometry_launches(self._work)
