@@ -177,6 +177,50 @@ def test_a_query_build_in_a_later_step_does_not_take_the_earlier_steps_shifted_s
             _assert_same(got, _reference_lists(pts, qry, re, False))
 
 
+def test_a_builds_prefix_gives_grid_over_its_dimensions_without_a_download(monkeypatch):
+    """``build(..., prefix=m)`` reduces the bounds of the first m sources with the build's own
+    and brings them back in its one download; ``grid_over`` on that prefix in the same step then
+    takes the grid dimensions from them (issue #6: the displacement's shift grid waited for the
+    PPE there). They must be the dimensions ``grid_over`` computes itself (the prefix spans far
+    less than the whole cloud here, so the whole cloud's would differ); a later step, or
+    another length, computes them again; a prefix out of range is refused."""
+    from warp_lsmps import copies
+    from warp_lsmps.scratch import StepScratch
+
+    rng = np.random.default_rng(15)
+    re = 0.05
+    m = 600
+    pts = np.vstack([rng.uniform(0, 0.5, (m, 2)), rng.uniform(0, 3.0, (900, 2))])
+    src = _embed(pts)
+    fresh = NeighborSearch(re, 2, device=DEVICE)
+    want = fresh._checked_dims(fresh._device_bounds(src[:m]), m)
+    assert want != fresh._checked_dims(fresh._device_bounds(src), len(pts))  # (the test means something)
+    search = NeighborSearch(re, 2, device=DEVICE)
+    steps = StepScratch(DEVICE)
+    calls = []
+    plain = copies.download
+    monkeypatch.setattr(copies, "download", lambda *a, **k: calls.append(1) or plain(*a, **k))
+    for k in range(2):  # the first build (bounds first) and a build on the previous grid
+        with steps.step():
+            nl = search.build(src, n_queries=m, prefix=m)
+            _assert_same(nl, _reference_lists(pts, pts[:m], re, True))  # (the build's own lists unchanged)
+            before = len(calls)
+            grid = search.grid_over(src[:m])
+            assert len(calls) == before  # no download
+            assert search._grids and next(d for d, g in search._grids.items() if g is grid) == want
+            search.grid_over(src[: m - 1])  # another length: its own bounds, downloaded
+            assert len(calls) == before + 1
+    with steps.step():  # a later step without a prefix build: computed again
+        before = len(calls)
+        search.grid_over(src[:m])
+        assert len(calls) == before + 1
+    for bad in (0, len(pts) + 1):
+        with pytest.raises(ValueError, match=r"prefix must be a count in \[1, 1500\]"):
+            search.build(src, prefix=bad)
+    with pytest.raises(ValueError, match="prefix must be a count"):
+        search.build(src, _embed(pts[:5]), prefix=3)
+
+
 def test_grids_are_kept_by_their_dimensions():
     """Alternating builds over point sets of different extents (the step's cloud, the shift's
     grid_over) reuse one hash grid per extent instead of making a new one each time."""

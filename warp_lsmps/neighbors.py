@@ -104,6 +104,7 @@ class NeighborSearch:
         self._grids = {}  #: dims -> wp.HashGrid, the most recently used last
         self._build_dims = None  #: the grid dimensions of the last build(): the next one's guess
         self._kept = None  #: (sources, device bounds, shifted sources, grid, scratch generation) of the last build: a query build on the same sources in the same step reuses them
+        self._prefix_dims = None  #: (pointer, length, grid dimensions, scratch generation) of a build's ``prefix``: :meth:`grid_over` on that prefix takes them
 
     def _device_bounds(self, *point_sets: wp.array) -> wp.array:
         """:func:`device_bounds` on this search's device."""
@@ -128,11 +129,16 @@ class NeighborSearch:
         (e.g. the mirrored shifting ghosts, ``kernels.integrate.shift_gradient``). The grid is this
         search's own, reused by the next :meth:`build`."""
         self._kept = None  # the grid no longer holds the last build's sources
-        grid = self._grid_of(self._checked_dims(self._device_bounds(points), points.shape[0]))
+        known = self._prefix_dims
+        if known is not None and known[:2] == (points.ptr, points.shape[0]) and known[3] == scratch.generation():
+            dims = known[2]  # (that build's prefix in this step: its dimensions came with the build's download)
+        else:
+            dims = self._checked_dims(self._device_bounds(points), points.shape[0])
+        grid = self._grid_of(dims)
         grid.build(points, self.re)
         return grid
 
-    def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None) -> NeighborList:
+    def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None, prefix: int | None = None) -> NeighborList:
         """Neighbour lists of ``queries`` among ``sources``.
 
         Args:
@@ -140,6 +146,12 @@ class NeighborSearch:
             queries: ``wp.array[wp.vec3d]`` query positions [m]; ``None`` means the first
                 ``n_queries`` sources themselves, each excluded from its own list (type A).
             n_queries: with ``queries=None``, how many leading sources are queries (default all).
+            prefix: with ``queries=None``, a count m in [1, len(sources)]: the bounds of
+                ``sources[:m]`` are reduced too and come back in the build's one download, so
+                that a later :meth:`grid_over` on that prefix in the same time step (the
+                displacement's shift sources, issue #6) takes its grid dimensions without a
+                download, which would wait for all the work queued by then. The positions must
+                not change in between (the step's frozen cloud).
 
         A build with ``queries`` on the very ``sources`` array of the previous build in the same
         time step (:func:`warp_lsmps.scratch.generation`; e.g. a fit's query points among the
@@ -172,9 +184,17 @@ class NeighborSearch:
         # dimensions, the grid and the lists are built again, so that the lists (and their order)
         # are those of a grid sized from this build's own bounds, always (issue #6).
         bounds = self._device_bounds(sources) if exclude_self else self._device_bounds(sources, queries)
+        if prefix is not None:
+            if not exclude_self or not (1 <= int(prefix) <= n_src):
+                raise ValueError(f"prefix must be a count in [1, {n_src}] of a build without queries; got {prefix!r}")
+            prefix = int(prefix)
+            bounds = device_bounds(self.device, sources[:prefix], into=bounds)  # (its slots 7-12)
         guess = self._build_dims
+        self._prefix_dims = None
+        downloaded = None
         if guess is None:  # the first build: no dimensions to take, so the bounds first
-            dims = self._checked_dims(bounds, n_src)
+            downloaded = copies.download(bounds)
+            dims = self._checked_dims(bounds, n_src, downloaded=downloaded)
         s_x = scratch.empty(n_src, wp.vec3d, self.device)  # (kept with its sources, which are new every step)
         launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
         if exclude_self:
@@ -197,6 +217,9 @@ class NeighborSearch:
         # (double-buffered) state array of the same identity from taking this step's scratch
         self._kept = (sources, bounds, s_x, grid, scratch.generation())
         self._build_dims = dims
+        if prefix is not None:
+            host = corners if guess is not None else downloaded
+            self._prefix_dims = (sources.ptr, prefix, self._checked_dims(bounds, prefix, downloaded=host[7:13]), scratch.generation())
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 
     def _checked_dims(self, bounds: wp.array, n_src: int, downloaded: np.ndarray | None = None) -> tuple[int, int, int]:
@@ -264,15 +287,22 @@ def as_vec3d(x: np.ndarray, device) -> wp.array:
     return out
 
 
-def device_bounds(device, *point_sets: wp.array) -> wp.array:
+def device_bounds(device, *point_sets: wp.array, into: wp.array | None = None) -> wp.array:
     """The corners of the union of ``point_sets`` (non-empty ``wp.array[vec3d]`` on ``device``),
     reduced on the device into one array (``update_bounds``): ``[lower corner, upper corner]`` as
     six float64 [m] (a NaN coordinate makes its upper bound +inf), and a seventh slot for the size
-    of the lists built on them (:meth:`NeighborSearch._count`)."""
-    bounds = scratch.clone(constant([1.0e300] * 3 + [-1.0e300] * 3 + [0.0], wp.float64, device))
+    of the lists built on them (:meth:`NeighborSearch._count`); then six more slots, the corners
+    of a second reduction ``into`` them: with ``into`` (an array of this function) the point sets
+    are reduced into its slots 7-12 and ``into`` is returned (a build's prefix,
+    :meth:`NeighborSearch.build`)."""
+    if into is None:
+        bounds = scratch.clone(constant(([1.0e300] * 3 + [-1.0e300] * 3 + [0.0]) + [1.0e300] * 3 + [-1.0e300] * 3, wp.float64, device))
+        target = bounds
+    else:
+        bounds, target = into, into[7:13]
     for points in point_sets:
         n = points.shape[0]
-        launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, bounds], device=device)
+        launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, target], device=device)
     return bounds
 
 

@@ -944,7 +944,8 @@ class Simulation:
         else:
             cloud = make_planar_cloud(self._state.array("x"), rest, device=self.device, kinds=kind[nf:], normals=rest_normals)
         self._cloud_x = cloud.x
-        nl = self._search.build(cloud.x, n_queries=nf)
+        # (the bounds of the particles and surface nodes too: the displacement's shift grid over them, below)
+        nl = self._search.build(cloud.x, n_queries=nf, prefix=ne if nf else None)
         self._clock.mark("neighbours")
         # the stencils differ only in the roles of the boundary points: each one after the first
         # assembles only the rows that see a role differing from an earlier one's (TypeAStencil's
