@@ -2,8 +2,9 @@
 solve, enqueues the projection, displacement, remap and checks, and only then reads the solve's
 report (DeferredPressure.finish; on CUDA the host's work runs beside the solve). These tests pin
 what that must not change, on the CPU device: a step whose deferred PPE has to be solved again is
-taken again (the step that waits for its PPE, to the solves' tolerance); a PPE that did not converge
-and a remapped polymer stress that is not finite still stop the step with the state kept."""
+taken again (the step that waits for its PPE, bit for bit); a PPE that did not converge, a viscous
+solve whose report (read at the summary too) says it did not converge and a remapped polymer
+stress that is not finite still stop the step with the state kept."""
 
 import numpy as np
 import pytest
@@ -21,20 +22,13 @@ def _same(a, b):
     return all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
-def _close(a, b, rtol):
-    """The states' arrays within rtol of each array's largest entry; time and step count exact."""
-    *fa, ta, sa = a
-    *fb, tb, sb = b
-    return ta == tb and sa == sb and all(x.shape == y.shape and np.max(np.abs(x - y), initial=0.0) <= rtol * np.max(np.abs(y), initial=0.0) for x, y in zip(fa, fb))
-
-
 def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
     """finish() telling 'again' (a restart wrote P after the step read it, or lagged sizes that
     were too small) makes step() take the step again with the PPE waited for, and ppe_retakes
-    counts it. Until then the deferred run is the waiting one bit for bit (the same arithmetic);
-    the retaken step agrees with the reference to the solves' tolerance (VISCOUS_TOL 1e-8: the
-    first attempt's solves left the kept warm starts and multigrid ages one solve further on;
-    measured 5e-8 of max |u_theta|, 3e-10 of max |P|): rtol 1e-6."""
+    counts it. The deferred run is the waiting one bit for bit (the same arithmetic), the retaken
+    step included: it starts its viscous solves from the previous step's corrections, as the first
+    try did (Simulation._keep_viscous_correction alternates two arrays; before, the first try
+    overwrote the kept correction and the retake started from u^E: 5e-8 of max |u_theta| off)."""
     make = lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0)  # noqa: E731  (polymer, surface, walls)
     ref, sim = Simulation(make(), device="cpu"), Simulation(make(), device="cpu")
     ref._ppe_waits = True  # every PPE waited for at its solve
@@ -54,11 +48,11 @@ def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
     ref.step()
     sim.step()
     assert sim.ppe_retakes == 1 and not sim._ppe_waits and len(calls) == 1  # (the retake waited: no DeferredPressure)
-    assert _close(_state(sim), _state(ref), 1e-6) and np.allclose(sim.tau, ref.tau, rtol=0.0, atol=1e-6 * np.max(np.abs(ref.tau)))
+    assert _same(_state(sim), _state(ref)) and np.array_equal(sim.tau, ref.tau)
     sim.step()
     ref.step()
     assert len(calls) == 2 and sim.ppe_retakes == 1  # deferred again
-    assert _close(_state(sim), _state(ref), 1e-6)
+    assert _same(_state(sim), _state(ref)) and np.array_equal(sim.tau, ref.tau)
 
 
 @pytest.mark.parametrize("waits", [False, True])
@@ -102,3 +96,48 @@ def test_a_remapped_polymer_stress_that_is_not_finite_stops_the_step_with_the_st
     with pytest.raises(FloatingPointError, match="the remapped polymer stress is not finite"):
         sim.step()
     assert _same(_state(sim), before) and np.array_equal(sim.tau, tau_before)
+
+
+def test_a_viscous_report_read_at_the_summary_that_did_not_converge_stops_the_step_with_the_state_kept():
+    """With the PPE's report read at the step's summary, the late viscous reports are read there
+    too (CUDA's path, the CPU device standing in: ``_defer_on_cpu``). A solve whose report says
+    it did not converge must still stop the step with its FloatingPointError and nothing of the
+    state moved; the viscous corrections kept for the next step's initial guesses are those of
+    the state kept, so that the step taken then is the undisturbed run's bit for bit."""
+    make = lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0)  # noqa: E731
+    ref, sim = Simulation(make(), device="cpu"), Simulation(make(), device="cpu")
+    for s in (ref, sim):
+        s._defer_on_cpu = s._late_checks = True
+    plain = sim._implicit_viscosity
+    fail = [False]
+
+    def failing(*args, **kwargs):
+        d = plain(*args, **kwargs)
+        if fail[0] and kwargs.get("defer") is not None:
+            def finish():
+                d_finish()  # (the solve's own bookkeeping: its correction kept, as a real failure would)
+                order.append("failed")
+                raise FloatingPointError("implicit viscous solve of component 2 did not converge (relative residual 1.000e-02)")
+
+            d_finish = d.finish
+            d.finish = finish
+        return d
+
+    order = []
+    remap = sim._remap_stress
+    sim._remap_stress = lambda *args: order.append("remap") or remap(*args)
+    sim._implicit_viscosity = failing
+    for _ in range(2):
+        ref.step()
+        sim.step()
+    before, tau_before = _state(sim), sim.tau.copy()
+    fail[0] = True
+    order.clear()
+    with pytest.raises(FloatingPointError, match="implicit viscous solve of component 2 did not converge"):
+        sim.step()
+    assert order == ["remap", "failed"]  # (read at the summary: after the remap was enqueued)
+    assert _same(_state(sim), before) and np.array_equal(sim.tau, tau_before)
+    fail[0] = False
+    ref.step()
+    sim.step()
+    assert _same(_state(sim), _state(ref)) and np.array_equal(sim.tau, ref.tau)

@@ -455,7 +455,11 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
     forced here at one step) is put back into u* and the PPE solved again from the same start:
     the same u*, so the same state bit for bit, and one such step counted. Likewise where its
     first result was NaN until the report (CUDA's first steps: arrays sized from earlier steps,
-    too small) and the PPE failed on it (its floor max |u*| NaN): solved again, not raised."""
+    too small) and the PPE failed on it (its floor max |u*| NaN): solved again, not raised.
+    Since the viscous reports are read at the step's summary with the PPE's, a solve that says
+    it moved there makes the step be taken again (the PPE and the reports waited for): the state
+    is still the waiting run's bit for bit, because the step taken again starts its viscous
+    solves from the previous step's corrections, as the first try did."""
     if DEVICE != "cpu":
         pytest.skip("the CPU device standing in for CUDA's deferred solves")
 
@@ -492,9 +496,14 @@ def test_the_late_reports_bookkeeping_gives_the_waiting_run_on_the_cpu():
     waited, late, forced, cut, garbage = run(False), run(True), run(True, force_at=3), run(True, cut_at=3), run(True, garbage_at=3)
     assert waited._late == {"steps": 0, "moves": 0}
     assert late._late == {"steps": 6, "moves": 0}
-    assert forced._late == {"steps": 6, "moves": 1}
-    assert garbage._late == {"steps": 6, "moves": 1}  # the PPE failed on the NaN u* (its floor): solved again, not raised
-    assert cut._late == {"steps": 6, "moves": 1} and {k: z.overflows for k, z in cut._sizes.items()} == {"coupled": 1, 2: 1}
+    # with the PPE's report read at the step's summary (the default), so are the viscous ones: a
+    # solve that wrote u* again there makes the step be taken again, its PPE and its viscous
+    # reports waited for (Simulation.ppe_retakes); the forced solve writes it again in the retake
+    # too, the cut one's room has grown back by then
+    assert forced._late == {"steps": 6, "moves": 1} and forced.ppe_retakes == 1
+    assert garbage._late == {"steps": 6, "moves": 1} and garbage.ppe_retakes == 0  # the PPE failed on the NaN u* (its floor): solved again, not raised
+    assert cut._late == {"steps": 6, "moves": 0} and cut.ppe_retakes == 1 and {k: z.overflows for k, z in cut._sizes.items()} == {"coupled": 1, 2: 1}
+    assert waited.ppe_retakes == late.ppe_retakes == 0
     for key in ("x", "u", "w", "p", "tau", "xs"):
         a = np.asarray(getattr(waited, key))
         assert np.array_equal(np.asarray(getattr(late, key)), a), key

@@ -648,6 +648,7 @@ class Simulation:
         self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
+        self._viscous_spare = {}  #: per implicit viscous system: the array the next correction is written into (:meth:`_keep_viscous_correction`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
@@ -891,18 +892,24 @@ class Simulation:
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
+        kept = dict(self._viscous_kept)  # (their arrays alternate: the step's own writes leave these intact)
         try:
             try:
-                with self._scratch.step(), launches.epoch():
-                    diag = self._step()
-            except _PressureAgain:  # (nothing of the state was written: the step again, its PPE waited for)
-                self.ppe_retakes += 1
-                self._ppe_waits = True
                 try:
                     with self._scratch.step(), launches.epoch():
                         diag = self._step()
-                finally:
-                    self._ppe_waits = False
+                except _PressureAgain:  # (nothing of the state was written: the step again, its PPE waited for)
+                    self.ppe_retakes += 1
+                    self._ppe_waits = True
+                    self._viscous_kept = kept  # the viscous solves start from the previous step's corrections again
+                    try:
+                        with self._scratch.step(), launches.epoch():
+                            diag = self._step()
+                    finally:
+                        self._ppe_waits = False
+            except BaseException:
+                self._viscous_kept = kept  # the state is kept, and with it the corrections that go with it
+                raise
         except FloatingPointError as exc:
             end = getattr(self.case, "end", None)
             try:
@@ -1171,7 +1178,14 @@ class Simulation:
             # a solve that failed (NaN) tells its FloatingPointError below, as the step that waits
             # for each report before the PPE does
             failed = error
-        if late:  # the viscous solves' reports: no wait now (the PPE's report was one for all of them)
+        # with the PPE's report read at the summary, so are the viscous solves' (issue #6: their
+        # wait here held back the host's enqueueing of the rest of the step while they ran); a
+        # solve that then says it wrote u* again after the PPE read it makes the step be taken
+        # again, with both waited for here
+        late_at_summary = bool(late) and defer_ppe and failed is None
+
+        def late_reports() -> bool:  # the viscous solves' reports: whether one wrote its u* again
+            nonlocal viscous_iterations
             self._late["steps"] += 1
             moved = False
             for comps_k, d in late:
@@ -1181,6 +1195,10 @@ class Simulation:
                     for j, c in enumerate(comps_k):
                         put_back(c, u_k[j] if len(comps_k) > 1 else u_k)
                     moved = True
+            return moved
+
+        if late and not late_at_summary:  # no wait now: the PPE's report was one for all of them
+            moved = late_reports()
             if failed is not None and not moved:  # the PPE failed on the u* that stands
                 raise failed
             if moved:  # and the PPE solved again on that u* (as the step that waits for each solve);
@@ -1282,6 +1300,10 @@ class Simulation:
         if ns:
             copies.copy(summary, p_all, dest_offset=SUMMARY_HEAD, src_offset=nf, count=ns)
         if defer_ppe:  # the PPE's report now, after the host has enqueued the rest of the step (issue #6)
+            if late_at_summary and late_reports():  # a viscous u* written again after the PPE read it
+                self._late["steps"] -= 1  # (the step taken again counts)
+                report.discard()
+                raise _PressureAgain()
             report, again = report.finish()
             if again:  # P was written again after the work above read it: the step again, waiting for the PPE
                 raise _PressureAgain()
@@ -1759,10 +1781,15 @@ class Simulation:
         """Keep u* - u^E of this step's solve for the next step's initial guess (:meth:`_viscous_start`)."""
         n = u_explicit.shape[0]
         kept = self._viscous_kept.get(system)
-        # the previous step's correction is read (by _viscous_start) before this solve: its array takes this one's
-        delta = kept[2] if kept is not None and kept[2].shape[0] == n else wp.empty(n, dtype=wp.float64, device=self.device)
-        launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[delta], device=self.device)
-        self._viscous_kept[system] = (self._viscous_key(n), float(dt), delta)
+        # two arrays a system, in turn: the previous step's correction stays intact, for a step
+        # taken again (Simulation.step after a _PressureAgain) to start from it as the first try did
+        spare = self._viscous_spare.get(system)
+        if spare is None or spare.shape[0] != n or (kept is not None and spare is kept[2]):
+            spare = wp.empty(n, dtype=wp.float64, device=self.device)
+        launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[spare], device=self.device)
+        if kept is not None:
+            self._viscous_spare[system] = kept[2]
+        self._viscous_kept[system] = (self._viscous_key(n), float(dt), spare)
 
     def _viscous_atol(self, u_explicit, known) -> "float | DeviceFloor":
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
@@ -2584,7 +2611,7 @@ class Simulation:
         (:func:`warp_lsmps.checkpoint.save` calls it)."""
         self._ppe_multigrid = LaggedHierarchy()
         self._viscous_multigrid = {}
-        self._viscous_kept = {}
+        self._viscous_kept, self._viscous_spare = {}, {}
 
     def checkpoint(self, path: str) -> str:
         """Write a restart file of this run to ``path`` (HDF5, atomic; :func:`warp_lsmps.checkpoint.save`)."""
