@@ -228,6 +228,36 @@ def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64
     out[i] = wp.where(d[i] != wp.float64(0.0), wp.float64(1.0) / d[i], wp.float64(1.0))
 
 
+@wp.kernel
+def inverse_diagonal_of_rows(
+    offsets: wp.array(dtype=wp.int32),
+    row_counts: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    missing: wp.float64,
+    out: wp.array(dtype=wp.float64),
+):
+    """1 / A_ii of a scalar ``warp.sparse`` matrix from its rows, and ``missing`` where A_ii = 0 or
+    the row has no diagonal entry: ``warp.sparse.bsr_get_diag`` then :func:`jacobi_inverse`
+    (missing 1) or ``kernels.multigrid.safe_inverse`` (missing 0) in one launch that is replayed
+    (bsr_get_diag is a fresh ``wp.launch``, ~0.1 ms of the host a call; issue #6). A row's active
+    entries are ``offsets[i] : offsets[i] + row_counts[i]`` where the matrix has row counts (a
+    padded topology), else ``offsets[i] : offsets[i + 1]``; its columns are distinct (compressed)."""
+    i = wp.tid()
+    start = offsets[i]
+    end = offsets[i + 1]
+    if row_counts:
+        end = start + row_counts[i]
+    d = wp.float64(0.0)
+    for k in range(start, end):
+        if columns[k] == i:
+            d = values[k]
+            break
+    out[i] = missing
+    if d != wp.float64(0.0):
+        out[i] = wp.float64(1.0) / d
+
+
 # ---- the replayed solve's scalars on the device (warp_lsmps.linear_solvers.ReplayedSolve; issue #6:
 # one download a solve). Its report array R: ||b||^2, the scale c, iterations, ||c b - A c x||^2, atol.
 R_BB, R_SCALE, R_ITERS, R_RR, R_ATOL = 0, 1, 2, 3, 4

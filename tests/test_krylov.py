@@ -436,3 +436,34 @@ def test_a_replayed_solve_deferred_on_the_current_stream_is_the_waited_one(ppe):
     assert replays0 == replays1 >= 1 and side0 == side1 == 0
     for (i0, r0, x0), (i1, r1, x1) in zip(plain, late):
         assert (i0, r0) == (i1, r1) and np.array_equal(x0, x1)
+
+
+@pytest.mark.parametrize("missing", [1.0, 0.0])
+def test_the_inverse_diagonal_from_the_rows_is_bsr_get_diags_bit_for_bit(ppe, missing):
+    """linear_solvers.inverse_diagonal (one replayed kernel over the compressed rows) must give
+    ``1 / bsr_get_diag(A)`` exactly, with ``missing`` where a diagonal entry is 0 or absent (the
+    Jacobi preconditioner's 1, the multigrid smoother's 0): on the PPE matrix, and on a matrix with
+    a zero diagonal entry, a row without one and an empty row; and on a padded topology, reading
+    only each row's active entries (slack entries holding the column i must not count)."""
+    from warp_lsmps.linear_solvers import inverse_diagonal
+
+    _, A, S, _, _ = ppe
+    d = S.diagonal()
+    out = wp.empty(A.nrow, dtype=wp.float64, device=DEVICE)
+    got = inverse_diagonal(A, out, missing=missing).numpy()
+    assert np.array_equal(got, np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), missing))
+    # rows: 0 has a diagonal, 1 a zero one, 2 none (an off-diagonal entry), 3 none at all
+    rows, cols, vals = np.array([0, 0, 1, 2, 2]), np.array([0, 2, 1, 0, 3]), np.array([4.0, 1.0, 0.0, 2.0, 5.0])
+    B = wps.bsr_from_triplets(4, 4, wp.array(rows, dtype=wp.int32, device=DEVICE), wp.array(cols, dtype=wp.int32, device=DEVICE), wp.array(vals, dtype=wp.float64, device=DEVICE))
+    want = np.array([0.25, missing, missing, missing])
+    assert np.array_equal(inverse_diagonal(B, wp.empty(4, dtype=wp.float64, device=DEVICE), missing=missing).numpy(), want)
+    dB = wps.bsr_get_diag(B).numpy()  # (and bsr_get_diag agrees)
+    assert np.array_equal(np.where(dB != 0.0, 1.0 / np.where(dB != 0.0, dB, 1.0), missing), want)
+    # a padded topology: row capacity 3, the active counts 2, 1, 1, 0; slack entries hold column i
+    P = wps.bsr_zeros(4, 4, wp.float64, device=DEVICE)
+    offsets = wp.array([0, 3, 6, 9, 12], dtype=wp.int32, device=DEVICE)
+    P.offsets, P.nnz = offsets, 12
+    P.columns = wp.array([0, 2, 0, 1, 1, 1, 0, 2, 2, 3, 3, 3], dtype=wp.int32, device=DEVICE)
+    P.values = wp.array([4.0, 1.0, 9.0, 0.0, 9.0, 9.0, 2.0, 9.0, 9.0, 9.0, 9.0, 9.0], dtype=wp.float64, device=DEVICE)
+    P.row_counts = wp.array([2, 1, 1, 0], dtype=wp.int32, device=DEVICE)
+    assert np.array_equal(inverse_diagonal(P, wp.empty(4, dtype=wp.float64, device=DEVICE), missing=missing).numpy(), want)

@@ -600,8 +600,8 @@ def test_surface_entries_sized_too_small_are_seen_and_solved_again_as_the_exact_
         assert overflows == 1 and plain_sizes[name][1] == 0, name
         if name != "pressure":
             assert room[0] == plain_sizes[name][0][0] > 0  # counted exactly again, with the same headroom
-    if cuda:  # on CUDA the viscous reports are read after the PPE's: the cut solves wrote u* again, so the PPE was solved again
-        assert cut._late["moves"] == 1 and plain._late["moves"] == 0
+    if cuda:  # on CUDA the viscous reports are read at the step's summary: the cut solves wrote u* again, so the step was taken again
+        assert cut.ppe_retakes == 1 and cut._late["moves"] == 0 and plain.ppe_retakes == plain._late["moves"] == 0
     for key in ("x", "u", "w", "tau", "xs"):
         a, b = np.asarray(getattr(plain, key)), np.asarray(getattr(cut, key))
         if cuda:

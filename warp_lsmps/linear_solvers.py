@@ -98,6 +98,15 @@ def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
     return wpl.LinearOperator(A.shape, wp.float64, A.device, matvec)
 
 
+
+def inverse_diagonal(A: wps.BsrMatrix, out: wp.array, *, missing: float) -> wp.array:
+    """``out = 1 / diag(A)`` of a compressed scalar ``warp.sparse`` matrix, ``missing`` where a
+    diagonal entry is 0 or absent (1: the Jacobi preconditioner, as the SciPy path's; 0: the
+    multigrid smoother's), in one replayed launch (``kernels.krylov.inverse_diagonal_of_rows``)."""
+    if A.nrow:
+        launch(kk.inverse_diagonal_of_rows, A.nrow, inputs=[A.offsets, A.row_counts, A.columns, A.values, wp.float64(missing)], outputs=[out], device=A.device)
+    return out
+
 class SellMatrix:
     """A compact scalar ``warp.sparse`` matrix copied to SELL-32 (sliced ELLPACK: slices of 32 rows,
     each padded to its longest row and stored column-major, ``kernels/multigrid.py``). The 32
@@ -185,7 +194,7 @@ def _solve_fused(A: wps.BsrMatrix, b: wp.array, x: wp.array, *, bn: float, goal:
     if preconditioner is None:
         dinv = wp.empty(A.nrow, dtype=wp.float64, device=A.device)
         if A.nrow:
-            launch(kk.jacobi_inverse, A.nrow, inputs=[wps.bsr_get_diag(A)], outputs=[dinv], device=A.device)
+            inverse_diagonal(A, dinv, missing=1.0)
     solver = FusedBiCGSTAB(sell, dinv=dinv, M=preconditioner)
     r = wp.empty_like(b)
     total = 0
@@ -258,7 +267,7 @@ class ReplayedSolve:
             self._sell = self._own
             if not self._own.reused:
                 self._graph = None
-            launch(kk.jacobi_inverse, n, inputs=[wps.bsr_get_diag(A, out=scratch.empty(n, wp.float64, dev))], outputs=[self._dinv], device=dev)
+            inverse_diagonal(A, self._dinv, missing=1.0)
             key = (n, float(tol), int(maxiter), None, 0)
         else:  # the hierarchy's finest SELL copy, refreshed with A by its holder
             self._sell = M.fine_sell

@@ -44,7 +44,7 @@ from . import copies, scratch
 from .buffers import BufferPool, reserve_matrix
 from .kernels import multigrid as km
 from .launches import launch
-from .linear_solvers import SellMatrix, scipy_view
+from .linear_solvers import SellMatrix, inverse_diagonal, scipy_view
 
 __all__ = ["AggregationAMG", "LaggedHierarchy", "HierarchyStore", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 
@@ -280,8 +280,7 @@ def _inverse_diagonal(mat, host: bool, out: wp.array | None = None):
         return np.where(d != 0.0, 1.0 / np.where(d != 0.0, d, 1.0), 0.0)
     if out is None:
         out = wp.empty(mat.nrow, dtype=wp.float64, device=mat.device)
-    launch(km.safe_inverse, mat.nrow, inputs=[wps.bsr_get_diag(mat, out=scratch.empty(mat.nrow, wp.float64, mat.device))], outputs=[out], device=mat.device)
-    return out
+    return inverse_diagonal(mat, out, missing=0.0)
 
 
 class AggregationAMG:

@@ -641,6 +641,7 @@ class Simulation:
         self._late_checks = True
         self._defer_on_cpu = False  # the CPU device takes the deferred path too (its solves have run when they return; tests of the path's bookkeeping)
         self._ppe_waits = False  # True: the PPE's report is read at its solve (a step taken again; tests), else at the step's summary
+        self._viscous_at_summary = True  # with the PPE's report at the summary, the late viscous reports too (else right after the PPE's start; benchmarks/late_reports.py)
         self.ppe_retakes = 0  #: steps taken again because their deferred PPE had to be solved again (a restart, or lagged sizes that were too small)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
@@ -1182,7 +1183,7 @@ class Simulation:
         # wait here held back the host's enqueueing of the rest of the step while they ran); a
         # solve that then says it wrote u* again after the PPE read it makes the step be taken
         # again, with both waited for here
-        late_at_summary = bool(late) and defer_ppe and failed is None
+        late_at_summary = bool(late) and defer_ppe and failed is None and self._viscous_at_summary
 
         def late_reports() -> bool:  # the viscous solves' reports: whether one wrote its u* again
             nonlocal viscous_iterations
