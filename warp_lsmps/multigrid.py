@@ -62,7 +62,7 @@ GRID_LIMIT = 16  #: the dense cell grid of a level holds at most GRID_LIMIT n + 
 SWEEPS = 2  #: damped-Jacobi sweeps before and after the coarse correction
 JACOBI_WEIGHT = 2.0 / 3.0
 OVER_CORRECTION = 1.5  #: scale of the coarse correction (measured: 471 -> 21 iterations at 1.0, 7 at 1.5, 1e5 unknowns)
-REUSE_STEPS = 10  #: a kept hierarchy (LaggedHierarchy) is rebuilt after this many refreshes
+REUSE_STEPS = 30  #: a kept hierarchy (LaggedHierarchy) is rebuilt after this many refreshes (10 until the nineteenth session: docs/performance.md)
 REUSE_GROWTH = 0.5  #: ... or once a solve takes more than (1 + REUSE_GROWTH) times (and 2 more than) the first one's iterations
 FINE_HEADROOM = 1.25  #: spare entry slots of the finest SELL-32 copy, for the later matrices that refresh() takes
 
