@@ -229,6 +229,21 @@ def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64
 
 
 @wp.kernel
+def diagonal_mv(d: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64), z: wp.array(dtype=wp.float64), alpha: wp.float64, beta: wp.float64):
+    """z = alpha D x + beta y for D = diag(d): ``warp.optim.linear``'s diagonal operator
+    (``aslinearoperator`` of a 1-D array, its ``_diag_mv_kernel``) with its operations in its
+    order, compiled in this module: that one is a per-type module compiled at its first use, at
+    the first CUDA step (issue #6: the cold start)."""
+    i = wp.tid()
+    s = wp.float64(0.0)
+    if alpha != wp.float64(0.0):
+        s += alpha * (d[i] * x[i])
+    if beta != wp.float64(0.0):
+        s += beta * y[i]
+    z[i] = s
+
+
+@wp.kernel
 def inverse_diagonal_of_rows(
     offsets: wp.array(dtype=wp.int32),
     row_counts: wp.array(dtype=wp.int32),

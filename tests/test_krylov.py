@@ -467,3 +467,34 @@ def test_the_inverse_diagonal_from_the_rows_is_bsr_get_diags_bit_for_bit(ppe, mi
     P.values = wp.array([4.0, 1.0, 9.0, 0.0, 9.0, 9.0, 2.0, 9.0, 9.0, 9.0, 9.0, 9.0], dtype=wp.float64, device=DEVICE)
     P.row_counts = wp.array([2, 1, 1, 0], dtype=wp.int32, device=DEVICE)
     assert np.array_equal(inverse_diagonal(P, wp.empty(4, dtype=wp.float64, device=DEVICE), missing=missing).numpy(), want)
+
+
+def test_the_diagonal_operator_is_warps_bit_for_bit(ppe):
+    """linear_solvers.diagonal_operator (the replayed Jacobi solves' M, its product in this
+    project's kernel module) must be ``warp.optim.linear.aslinearoperator(d)``: the same z =
+    alpha D x + beta y for alpha or beta 0 and z aliasing y, and Warp's BiCGSTAB preconditioned
+    with either takes the same iterations to the same x, bit for bit."""
+    import warp.optim.linear as wpl
+
+    from warp_lsmps.linear_solvers import diagonal_operator
+
+    _, A, S, b, dinv = ppe
+    rng = np.random.default_rng(5)
+    d, x, y = _arr(dinv), _arr(rng.standard_normal(A.nrow)), rng.standard_normal(A.nrow)
+    ours, warps = diagonal_operator(d), wpl.aslinearoperator(d)
+    for alpha, beta in ((1.0, 0.0), (0.0, 1.0), (-0.7, 1.3), (2.0, 2.0)):
+        z1, z2 = _arr(np.zeros(A.nrow)), _arr(np.zeros(A.nrow))
+        ours.matvec(x, _arr(y), z1, alpha, beta)
+        warps.matvec(x, _arr(y), z2, alpha, beta)
+        assert np.array_equal(z1.numpy(), z2.numpy()), (alpha, beta)
+        y1, y2 = _arr(y), _arr(y)  # z aliasing y
+        ours.matvec(x, y1, y1, alpha, beta)
+        warps.matvec(x, y2, y2, alpha, beta)
+        assert np.array_equal(y1.numpy(), y2.numpy()), (alpha, beta)
+    A_op = wpl.aslinearoperator(A)
+    runs = []
+    for M in (ours, warps):
+        xs = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
+        iters = wpl.bicgstab(A_op, _arr(b), xs, tol=1e-6, maxiter=400, M=M, use_cuda_graph=False)[0]
+        runs.append((int(iters), xs.numpy()))
+    assert runs[0][0] == runs[1][0] > 0 and np.array_equal(runs[0][1], runs[1][1])

@@ -99,6 +99,18 @@ def csr_operator(A: wps.BsrMatrix) -> wpl.LinearOperator:
 
 
 
+def diagonal_operator(d: wp.array) -> "wpl.LinearOperator":
+    """``warp.optim.linear.aslinearoperator(d)`` (the diagonal matrix diag(d), float64) with its
+    product in this project's kernel module (``kernels.krylov.diagonal_mv``, the same operations):
+    Warp's is a per-type module that the first CUDA solve compiled then (issue #6: the cold start)."""
+    dev = d.device
+
+    def matvec(x, y, z, alpha, beta):
+        launch(kk.diagonal_mv, d.shape[0], inputs=[d, x, y, z, wp.float64(alpha), wp.float64(beta)], device=dev)
+
+    return wpl.LinearOperator(d.shape, d.dtype, dev, matvec=matvec)
+
+
 def inverse_diagonal(A: wps.BsrMatrix, out: wp.array, *, missing: float) -> wp.array:
     """``out = 1 / diag(A)`` of a compressed scalar ``warp.sparse`` matrix, ``missing`` where a
     diagonal entry is 0 or absent (1: the Jacobi preconditioner, as the SciPy path's; 0: the
@@ -315,7 +327,7 @@ class ReplayedSolve:
         launch(kk.scaled_by_report, n, inputs=[b, R], outputs=[self._b], device=dev)
         launch(kk.scaled_by_report, n, inputs=[x, R], outputs=[self._x], device=dev)
         if not warm:  # new operators (a first run is an ordinary solve: it loads every kernel it launches)
-            M = preconditioner.operator() if preconditioner is not None else wpl.aslinearoperator(self._dinv)
+            M = preconditioner.operator() if preconditioner is not None else diagonal_operator(self._dinv)
             A_op, key = self._sell.operator(), (n, float(tol), int(maxiter))
             if self._state is None or self._state_key != key:  # its work vectors: kept while the size is
                 self._state = wpl.BiCGSTAB(A_op, self._b, self._x, tol=tol, atol=1.0, maxiter=maxiter, M=M, check_every=0)
