@@ -262,6 +262,31 @@ def test_the_cylinder_survives_an_axis_normal_off_by_round_off(monkeypatch):
     np.testing.assert_allclose(sim.u, ref.u, rtol=0, atol=1e-12 * np.max(np.abs(ref.u)))
 
 
+def test_an_axis_node_off_r_zero_takes_the_axis_limits_by_its_tag():
+    """The surface terms with 1 / r (the swirl's Neumann gain and offset, the tangential-stress
+    data and matrices; Simulation._surface_inverse_r) take their r = 0 limits at a node tagged AXIS
+    whatever its r: an axis node put at r = 1e-27 m (where round-off put it on CUDA before the
+    filter kept it on the axis) made 1 / r = 1e27 there and the next step's velocity 4e99 m/s
+    (the Courant guard stopped the run); by the tag, the run stays the unperturbed one to within
+    the perturbation of the axis node's mirror ghost, 2e-3 of max |u| after four steps (so 1e-2,
+    against 1e99)."""
+    ref = Simulation(CASES["rotating_cylinder"](), device="cpu")
+    sim = Simulation(CASES["rotating_cylinder"](), device="cpu")
+    for _ in range(2):
+        ref.step()
+        sim.step()
+    axis = np.flatnonzero(sim.tags == NodeTag.AXIS)
+    xs = sim.xs.copy()
+    xs[axis, 0] = 1e-27
+    sim.xs = xs
+    for _ in range(4):
+        ref.step()
+        sim.step()
+    for key in ("u", "w"):
+        a, b = ref.field(key), sim.field(key)
+        assert np.all(np.isfinite(b)) and np.max(np.abs(b - a)) <= 1e-2 * np.max(np.abs(a)), key
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_staged_displacement_is_the_solver_host_one(name, device):
     """DeviceSurfaceMesh.displacement (kernel ``surface_displacement``) from a surface fit's device

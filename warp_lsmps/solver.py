@@ -1503,9 +1503,8 @@ class Simulation:
         dn_n = -np.einsum("sc,sc->s", d_t, t)
         g_phi = np.zeros(ns)
         if axi:
-            r = self.xs[:, 0]
-            inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
-            dn_n -= np.where(r > 0, fits[0][:, 0] * inv_r, grad[:, 0, 0])  # u_r / r -> d u_r / d r on the axis
+            _, inv_r, on_axis = self._surface_inverse_r()
+            dn_n -= np.where(on_axis, grad[:, 0, 0], fits[0][:, 0] * inv_r)  # u_r / r -> d u_r / d r on the axis
         d_n = dn_n[:, None] * n + dn_t[:, None] * t
         if axi:
             g_phi = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
@@ -1602,8 +1601,7 @@ class Simulation:
         s_off = np.zeros(ns)
         if self._surface_plane_stress is not None:
             s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
-        r = self.xs[:, 0]
-        inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0) if axi else np.zeros(ns)
+        r, inv_r, on_axis = self._surface_inverse_r() if axi else (self.xs[:, 0], np.zeros(ns), np.zeros(ns, dtype=bool))
         T = np.zeros((2, 2, ns, 3))
         for c in range(2):
             for k in range(2):
@@ -1612,7 +1610,7 @@ class Simulation:
                 T[c, k, :, 2] = -e * t[:, 1]
                 if axi and k == 0:  # u_r / r in the continuity part (d u_r / d r on an axis node)
                     T[c, k, :, 0] -= n[:, c] * inv_r
-                    T[c, k, :, 1] -= n[:, c] * (r <= 0)
+                    T[c, k, :, 1] -= n[:, c] * on_axis
         m0 = np.stack([t[:, 0] * s_off, t[:, 1] * s_off])
         Q, p0 = np.zeros((2, ns, 3)), np.zeros(ns)
         if axi:
@@ -1719,13 +1717,21 @@ class Simulation:
             out.append(a)
         return out[:2], out[2]
 
+    def _surface_inverse_r(self) -> tuple:
+        """(r, 1 / r, on_axis) of the surface nodes [m, 1/m]: 1 / r is 0 on the axis, where the
+        callers take the terms' limits. A node is on the axis where it is tagged AXIS or r <= 0:
+        by its tag, not by r alone, so that an axis node that round-off moved off r = 0 (1e-27 m:
+        the seventeenth session's CUDA divergence, 1 / r = 1e27) still takes the limits."""
+        r = self.xs[:, 0]
+        on_axis = (r <= 0.0) | (self.tags == NodeTag.AXIS)
+        return r, np.divide(1.0, r, out=np.zeros(len(r)), where=~on_axis), on_axis
+
     def _swirl_neumann_terms(self) -> tuple:
         """The surface nodes' swirl Neumann data as g_u = gain u_theta + offset_u and
         g_phi = offset_phi (:meth:`_swirl_neumann`): gain = n_r / r, offset_u = -(tau . n)_theta / mu,
         offset_phi = offset_u / r (0 where r = 0)."""
         ns = len(self.xs)
-        r = self.xs[:, 0]
-        inv_r = np.divide(1.0, r, out=np.zeros(ns), where=r > 0)
+        _, inv_r, _ = self._surface_inverse_r()
         traction = self._swirl_traction if self._swirl_traction is not None else np.zeros(ns)
         offset_u = -traction / max(self.mu_laplacian, 1e-300)
         return self._step_normals[:, 0] * inv_r, offset_u, offset_u * inv_r
