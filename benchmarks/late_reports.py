@@ -3,9 +3,9 @@
 ``--flag viscous`` (default): ``Simulation._late_checks`` (on by default since the fifteenth
 session), the viscous solves' reports read after the PPE's. ``--flag ppe``: the PPE's report
 read at the step's summary (default since the eighteenth session) against at its solve
-(``Simulation._ppe_waits``). ``--flag summary``: with the PPE's report at the summary, the late
-viscous reports read there too (default since the nineteenth session) against right after the
-PPE's start (``Simulation._viscous_at_summary``). Two W-B 6.25e-4 runs at Ω = 4 from the theory surface in one process
+(``Simulation._ppe_waits``), both with the viscous reports read right after the PPE's start (the
+eighteenth session's step; since the nineteenth they are read at the summary with the PPE's, which
+``benchmarks/step_variants.py`` measures). Two W-B 6.25e-4 runs at Ω = 4 from the theory surface in one process
 on one GPU, one read late and one at once, stepped in alternating blocks (the same host, the
 same hour: only the flag differs). Prints one JSON line: the device, ms a step per block of
 each, the late run's counters (steps read late, steps whose PPE was solved again, steps taken
@@ -13,7 +13,7 @@ again for a deferred PPE, the replayed solves' Krylov restarts, the lagged sizes
 the two states' largest relative difference per field (the runs must agree to the solves'
 round-off, ~1e-9; tests/test_viscosity.py, tests/test_deferred_ppe.py).
 
-Usage: python benchmarks/late_reports.py [--flag viscous|ppe|summary] [--device cuda:0] [--rounds 3] [--block 60] [--l0 6.25e-4]
+Usage: python benchmarks/late_reports.py [--flag viscous|ppe] [--device cuda:0] [--rounds 3] [--block 60] [--l0 6.25e-4]
 """
 
 import argparse
@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--block", type=int, default=60, help="steps a block (>= 1)")
     ap.add_argument("--warmup", type=int, default=20, help="steps of each run before the blocks (>= 0)")
     ap.add_argument("--l0", type=float, default=6.25e-4, help="particle spacing [m]")
-    ap.add_argument("--flag", choices=("viscous", "ppe", "summary"), default="viscous", help="which reports are read late in the second run (module doc)")
+    ap.add_argument("--flag", choices=("viscous", "ppe"), default="viscous", help="which reports are read late in the second run (module doc)")
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.block < 1 or args.warmup < 0:
         ap.error("--rounds and --block must be >= 1, --warmup >= 0")
@@ -50,11 +50,9 @@ def main(argv=None) -> int:
         sim = Simulation(rod_climbing.make(variant="W-B", l0=args.l0, omega=4.0, start="theory"), device=args.device)
         if args.flag == "viscous":
             sim._late_checks = late
-        elif args.flag == "ppe":  # (the viscous reports late in both)
+        else:  # (the viscous reports late in both, right after the PPE's start)
             sim._ppe_waits = not late
-            sim._viscous_at_summary = False  # (as the eighteenth session's late run)
-        else:  # (both the PPE's report at the summary)
-            sim._viscous_at_summary = late
+            sim._viscous_at_summary = False
         for _ in range(args.warmup):
             sim.step()
         sims[late] = sim

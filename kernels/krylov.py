@@ -222,13 +222,6 @@ def end_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter
 
 
 @wp.kernel
-def jacobi_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
-    """1 / d, and 1 where d = 0 (as the SciPy path's Jacobi preconditioner)."""
-    i = wp.tid()
-    out[i] = wp.where(d[i] != wp.float64(0.0), wp.float64(1.0) / d[i], wp.float64(1.0))
-
-
-@wp.kernel
 def diagonal_mv(d: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64), z: wp.array(dtype=wp.float64), alpha: wp.float64, beta: wp.float64):
     """z = alpha D x + beta y for D = diag(d): ``warp.optim.linear``'s diagonal operator
     (``aslinearoperator`` of a 1-D array, its ``_diag_mv_kernel``) with its operations in its
@@ -243,22 +236,12 @@ def diagonal_mv(d: wp.array(dtype=wp.float64), x: wp.array(dtype=wp.float64), y:
     z[i] = s
 
 
-@wp.kernel
-def inverse_diagonal_of_rows(
-    offsets: wp.array(dtype=wp.int32),
-    row_counts: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.float64),
-    missing: wp.float64,
-    out: wp.array(dtype=wp.float64),
-):
-    """1 / A_ii of a scalar ``warp.sparse`` matrix from its rows, and ``missing`` where A_ii = 0 or
-    the row has no diagonal entry: ``warp.sparse.bsr_get_diag`` then :func:`jacobi_inverse`
-    (missing 1) or ``kernels.multigrid.safe_inverse`` (missing 0) in one launch that is replayed
-    (bsr_get_diag is a fresh ``wp.launch``, ~0.1 ms of the host a call; issue #6). A row's active
-    entries are ``offsets[i] : offsets[i] + row_counts[i]`` where the matrix has row counts (a
-    padded topology), else ``offsets[i] : offsets[i + 1]``; its columns are distinct (compressed)."""
-    i = wp.tid()
+@wp.func
+def row_diagonal(offsets: wp.array(dtype=wp.int32), row_counts: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.float64), i: int) -> wp.float64:
+    """A_ii of a scalar ``warp.sparse`` matrix from row i's entries, 0 where the row has none (as
+    ``warp.sparse.bsr_get_diag`` reads it): the active entries ``offsets[i] : offsets[i] +
+    row_counts[i]`` where the matrix has row counts (a padded topology), else ``offsets[i] :
+    offsets[i + 1]``; the row's columns are distinct (compressed)."""
     start = offsets[i]
     end = offsets[i + 1]
     if row_counts:
@@ -268,6 +251,25 @@ def inverse_diagonal_of_rows(
         if columns[k] == i:
             d = values[k]
             break
+    return d
+
+
+@wp.kernel
+def inverse_diagonal_of_rows(
+    offsets: wp.array(dtype=wp.int32),
+    row_counts: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    missing: wp.float64,
+    out: wp.array(dtype=wp.float64),
+):
+    """1 / A_ii of a scalar ``warp.sparse`` matrix (:func:`row_diagonal`), and ``missing`` where
+    A_ii = 0 or the row has no diagonal entry: ``warp.sparse.bsr_get_diag`` and an inverse (missing
+    1: the Jacobi preconditioner, as the SciPy path's; 0: the multigrid smoother's, whose coarse
+    correction takes such a row) in one launch that is replayed (bsr_get_diag is a fresh
+    ``wp.launch``, ~0.1 ms of the host a call; issue #6)."""
+    i = wp.tid()
+    d = row_diagonal(offsets, row_counts, columns, values, i)
     out[i] = missing
     if d != wp.float64(0.0):
         out[i] = wp.float64(1.0) / d

@@ -93,15 +93,6 @@ def coarse_entries(rows: wp.array(dtype=wp.int32), columns: wp.array(dtype=wp.in
 
 
 @wp.kernel
-def safe_inverse(d: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
-    """1 / d, and 0 where d = 0 (such a row is left to the coarse correction)."""
-    i = wp.tid()
-    out[i] = wp.float64(0.0)
-    if d[i] != wp.float64(0.0):
-        out[i] = wp.float64(1.0) / d[i]
-
-
-@wp.kernel
 def jacobi_start(r: wp.array(dtype=wp.float64), dinv: wp.array(dtype=wp.float64), weight: wp.float64, x: wp.array(dtype=wp.float64)):
     """x = w D^-1 r (the first damped-Jacobi sweep from x = 0)."""
     i = wp.tid()

@@ -15,6 +15,7 @@ overflow (it cannot: at most one entry per neighbour) sets ``overflow[0]``.
 
 import warp as wp
 
+from .krylov import row_diagonal
 from .lsmps import ROLE_NEUMANN, ROLE_VALUE, vec5
 from .lsmps3d import vec9
 
@@ -148,14 +149,10 @@ def scaled_source(a: wp.array[wp.float64], c: wp.float64, out: wp.array[wp.float
 
 
 @wp.kernel
-def count_nonnegative_diagonal(offsets: wp.array[wp.int32], columns: wp.array[wp.int32], values: wp.array[wp.float64], out: wp.array[wp.int32]):
-    """out[0] += 1 per row i of a compressed scalar BSR matrix whose diagonal entry (0 where the
-    row has none, as ``warp.sparse.bsr_get_diag`` reads it) is >= 0 (a PPE row with a
-    non-negative diagonal, METHOD.md §1.7)."""
+def count_nonnegative_diagonal(offsets: wp.array[wp.int32], row_counts: wp.array[wp.int32], columns: wp.array[wp.int32], values: wp.array[wp.float64], out: wp.array[wp.int32]):
+    """out[0] += 1 per row i of a compressed scalar BSR matrix whose diagonal entry
+    (``krylov.row_diagonal``: 0 where the row has none, as ``warp.sparse.bsr_get_diag`` reads it)
+    is >= 0 (a PPE row with a non-negative diagonal, METHOD.md §1.7)."""
     i = wp.tid()
-    d = wp.float64(0.0)
-    for k in range(offsets[i], offsets[i + 1]):
-        if columns[k] == i:
-            d = values[k]
-    if d >= wp.float64(0.0):
+    if row_diagonal(offsets, row_counts, columns, values, i) >= wp.float64(0.0):
         wp.atomic_add(out, 0, 1)

@@ -200,7 +200,7 @@ def test_a_builds_prefix_gives_grid_over_its_dimensions_without_a_download(monke
     calls = []
     plain = copies.download
     monkeypatch.setattr(copies, "download", lambda *a, **k: calls.append(1) or plain(*a, **k))
-    for k in range(2):  # the first build (bounds first) and a build on the previous grid
+    for _ in range(2):  # the first build (bounds first) and a build on the previous grid
         with steps.step():
             nl = search.build(src, n_queries=m, prefix=m)
             _assert_same(nl, _reference_lists(pts, pts[:m], re, True))  # (the build's own lists unchanged)

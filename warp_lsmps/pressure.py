@@ -140,7 +140,7 @@ class PressureSystem:
         counter = wp.zeros(1, dtype=wp.int32, device=self.device) if out is None else out
         if self.n_unknowns:  # (from the matrix's rows: warp.sparse.bsr_get_diag is a fresh launch, ~0.1 ms of the host a call)
             A = self.matrix
-            launch(kp.count_nonnegative_diagonal, self.n_unknowns, inputs=[A.offsets, A.columns, A.values], outputs=[counter], device=self.device)
+            launch(kp.count_nonnegative_diagonal, self.n_unknowns, inputs=[A.offsets, A.row_counts, A.columns, A.values], outputs=[counter], device=self.device)
         return int(counter.numpy()[0]) if out is None else None
 
     def solve(self, source_term, dirichlet=None, neumann=None, initial=None, atol: float = 0.0, replay=None, host: bool = True, sizes=None, again: bool = False, defer: bool = False) -> tuple:

@@ -641,7 +641,7 @@ class Simulation:
         self._late_checks = True
         self._defer_on_cpu = False  # the CPU device takes the deferred path too (its solves have run when they return; tests of the path's bookkeeping)
         self._ppe_waits = False  # True: the PPE's report is read at its solve (a step taken again; tests), else at the step's summary
-        self._viscous_at_summary = True  # with the PPE's report at the summary, the late viscous reports too (else right after the PPE's start; benchmarks/late_reports.py)
+        self._viscous_at_summary = True  # with the PPE's report at the summary, the late viscous reports too (else right after the PPE's start; benchmarks/step_variants.py)
         self.ppe_retakes = 0  #: steps taken again because their deferred PPE had to be solved again (a restart, or lagged sizes that were too small)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
@@ -1601,7 +1601,7 @@ class Simulation:
         s_off = np.zeros(ns)
         if self._surface_plane_stress is not None:
             s_off = -np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
-        r, inv_r, on_axis = self._surface_inverse_r() if axi else (self.xs[:, 0], np.zeros(ns), np.zeros(ns, dtype=bool))
+        _, inv_r, on_axis = self._surface_inverse_r() if axi else (None, np.zeros(ns), np.zeros(ns, dtype=bool))
         T = np.zeros((2, 2, ns, 3))
         for c in range(2):
             for k in range(2):
