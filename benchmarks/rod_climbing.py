@@ -10,9 +10,13 @@ on a cold kernel cache the construction compiles the step's kernels) and the dev
 theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the state at
 every report, at the end and on SIGINT / SIGTERM (``--restart FILE --t-end T`` continues one run
 from it). ``--jobs N`` runs a sweep's runs N at a time, each in its own process on the same device,
-and closes with a ``"sweep": true`` line (wall time per run). ``--steady-tol X`` ends a run at the first
-report whose rod height moved by at most X times the theory's rod height since the previous one
-(``t_steady`` in the final line, None if --t-end came first): the time to steady state.
+and closes with a ``"sweep": true`` line (wall time per run). ``--steady-tol X`` ends a run once it is
+steady by METHOD.md §7.4's test, |dh/dt| < X h / lambda (X = 1e-3 there; h the annulus theory's rod
+height), held over every report interval of the last ``--steady-window`` seconds (default: the
+gap's viscous time rho (b - a)^2 / eta0, 1.6 s at W-B; ``cases.rod_climbing.steady_state``):
+``t_steady`` in the final line (None if --t-end came first) is the time to steady state. Before
+2026-12-25 (twentieth session) the test was one report interval alone (``--steady-window 0``),
+which the W-B runs pass at their turning points (docs/validation.md).
 """
 
 import argparse
@@ -51,13 +55,16 @@ def main() -> None:
     ap.add_argument("--surface-filter", type=float, default=None, help="Simulation(surface_filter=...) in [0, 1/16] (default: the solver's)")
     ap.add_argument("--tangential-stress", default="auto", choices=("auto", "on", "off"), help="Simulation(surface_tangential_stress=...): auto = the solver's default")
     ap.add_argument("--restart", default=None, help="continue the run saved in this checkpoint.h5 to --t-end (one run)")
-    ap.add_argument("--steady-tol", type=float, default=None, help="stop a run at the first report whose rod height moved by at most this fraction of the annulus theory's rod height since the previous report (time to steady state: the final line's t_steady and wall_s); default: run to --t-end")
+    ap.add_argument("--steady-tol", type=float, default=None, help="stop a run once |dh/dt| <= X h / lambda (METHOD.md §7.4: X = 1e-3; h the annulus theory's rod height; lambda, or eta0 / (rho g a) for a Newtonian liquid) over every report interval of the last --steady-window s (time to steady state: the final line's t_steady and wall_s); default: run to --t-end")
+    ap.add_argument("--steady-window", type=float, default=None, help="with --steady-tol: how long [s] the rate test must hold (default: the gap's viscous time rho (b - a)^2 / eta0, 1.6 s at W-B; 0: one report interval)")
     ap.add_argument("--jobs", type=int, default=1, help="run up to this many of the (lam, omega) runs at once, each in its own process on the same device (a sweep shares one GPU: each run leaves it idle while its host works); prints a closing sweep line with the wall time per run")
     args = ap.parse_args()
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1; got {args.jobs}")
     if args.steady_tol is not None and not args.steady_tol > 0:
-        ap.error(f"--steady-tol must be > 0 (a fraction of the theory's rod height); got {args.steady_tol}")
+        ap.error(f"--steady-tol must be > 0 (a fraction of the theory's rod height per lambda); got {args.steady_tol}")
+    if args.steady_window is not None and not (np.isfinite(args.steady_window) and args.steady_window >= 0):
+        ap.error(f"--steady-window must be a duration >= 0 s; got {args.steady_window}")
     runs = [(lam, omega) for lam in (args.lam if args.lam is not None else [None]) for omega in (args.omega if args.omega is not None else [None])]
     if args.jobs > 1 and len(runs) > 1:
         if args.restart:
@@ -103,7 +110,11 @@ def main() -> None:
                 return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s (--meridional-guard)" if speed > bound else None
 
         runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=guard)
-        last_height, t_steady = None, None  # --steady-tol: the rod height at the previous report
+        steady = None  # --steady-tol: METHOD.md §7.4's test over the window, from the starting state on
+        if args.steady_tol is not None:
+            rep0 = case.report(sim)
+            steady = rod_climbing.steady_state(p, rep0["rod_height_annulus"] or p["l0"], tol=args.steady_tol, window=args.steady_window)
+            steady.add(sim.time, rep0["rod_height"])
         with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
             try:
                 while sim.time < args.t_end - 1e-12 and stop.signal is None:
@@ -120,12 +131,8 @@ def main() -> None:
                         print(json.dumps({"progress": True, "wall_s": round(time.perf_counter() - t0, 1), "steps": sim.steps, **rep}), flush=True)
                         if ck_path:  # the last good state, written atomically
                             sim.checkpoint(ck_path)
-                        if args.steady_tol is not None:
-                            scale = abs(rep["rod_height_annulus"]) or case.params["l0"]
-                            if last_height is not None and abs(rep["rod_height"] - last_height) <= args.steady_tol * scale:
-                                t_steady = sim.time
-                                break
-                            last_height = rep["rod_height"]
+                        if steady is not None and steady.add(sim.time, rep["rod_height"]):
+                            break
             except FloatingPointError as exc:
                 status = f"diverged: {exc}"
         if stop.signal is not None:
@@ -134,7 +141,7 @@ def main() -> None:
         d = sim.diagnostics()
         print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
                           "wall_s": round(time.perf_counter() - t0, 1), "construct_s": construct_s, "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max,
-                              **({"steady_tol": args.steady_tol, "t_steady": t_steady} if args.steady_tol is not None else {}), **rep}), flush=True)  # fmt: skip
+                              **({"steady_tol": args.steady_tol, "steady_window": steady.window, "t_steady": steady.t_steady} if steady is not None else {}), **rep}), flush=True)  # fmt: skip
         if ck_path and not status.startswith("diverged"):
             sim.checkpoint(ck_path)
         if stop.signal is not None:

@@ -77,6 +77,9 @@ VARIANTS = {
     "W-B": dict(a=0.02, b=0.2, H0=0.1, mu_s=10.0, mu_p=10.0, lam=0.1, omega=3.0, l0=6.25e-4, coarse_l0=1.25e-3),
 }
 
+#: METHOD.md §7.4: the run is steady when |dh/dt| < STEADY_TOL h / lambda (:func:`steady_state`)
+STEADY_TOL = 1e-3
+
 #: the case's cut-back guard: a meridional speed above this fraction of Omega a is a failed step
 #: (healthy W-A / W-B runs stay below 0.01; the contact-corner bursts reach 0.1-3.5)
 MERIDIONAL_GUARD = 0.1
@@ -247,6 +250,34 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         volume_correction=True,
         guard=guard,
     )
+
+
+def steady_state(params: dict, rod_height: float, *, tol: float = STEADY_TOL, window: float | None = None):
+    """METHOD.md §7.4's steady-state test of the rod height as a
+    :class:`~warp_lsmps.steady.SteadyState`: |dh/dt| <= ``tol`` |``rod_height``| / T over every
+    report interval of the last ``window`` seconds.
+
+    Args:
+        params: the case's ``params`` (SI units).
+        rod_height: the height h [m] that sets the rate (the annulus theory's; it must not be 0).
+        tol: the fraction of h per T, finite, > 0; METHOD.md: 1e-3.
+        window: [s], finite, >= 0; default the gap's viscous time rho (b - a)^2 / eta0 (1.6 s at
+            W-B, 3.1 s at W-A), the slowest time scale of METHOD.md's list, so that a turning
+            point of h(t) is not taken for the steady state (warp_lsmps.steady).
+    T is the relaxation time lambda, or for a Newtonian liquid (lam = 0) the rod region's time
+    eta0 / (rho g a) (0.10 s at W-B, METHOD.md §7.4)."""
+    from warp_lsmps.steady import SteadyState
+
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a finite fraction > 0 of the rod height per time scale; got {tol!r}")
+    if not (np.isfinite(rod_height) and rod_height != 0):
+        raise ValueError(f"rod_height must be a finite, non-zero height [m]; got {rod_height!r}")
+    p = params
+    eta0 = p["mu_s"] + p["mu_p"]
+    t_scale = p["lam"] if p["lam"] > 0 else eta0 / (p["rho"] * p["g"] * p["a"])
+    if window is None:
+        window = p["rho"] * (p["b"] - p["a"]) ** 2 / eta0
+    return SteadyState(rate=tol * abs(rod_height) / t_scale, window=window)
 
 
 def surface_theory(x, params: dict) -> dict:

@@ -36,17 +36,23 @@ def test_jobs_below_one_is_refused_before_any_run():
     assert "--jobs must be >= 1" in out.stderr
 
 
-def test_steady_tol_ends_a_run_at_the_first_settled_report():
-    # any change is "settled" under a huge tolerance: the run ends at its second report, before --t-end;
-    # under a tiny one (the start-up is far from settled) it runs to --t-end with t_steady None
+def test_steady_tol_ends_a_run_once_the_rate_test_held_over_the_window():
+    # any change passes under a huge tolerance: with --steady-window 0 the run ends at its first
+    # report (the interval from the starting state passed), with a window of two report intervals
+    # at its second, before --t-end either way; under a tiny tolerance (the start-up is far from
+    # settled) it runs to --t-end with t_steady None
     common = ("--variant", "W-B", "--omega", "2", "--t-end", "0.012", "--report-every", "0.004", "--device", "cpu")
     lines = lambda out: [json.loads(s) for s in out.stdout.splitlines() if s.startswith("{")]  # noqa: E731
-    loose = lines(_run(*common, "--steady-tol", "1e9"))
-    final = [d for d in loose if d.get("case") == "rod_climbing"][0]
-    reports = [d for d in loose if d.get("progress")]
-    assert len(reports) == 2 and final["t_steady"] == reports[1]["t"] and final["t"] < 0.012 - 1e-9
-    strict = lines(_run(*common, "--steady-tol", "1e-12"))
+    for window, n_reports in (("0", 1), ("0.008", 2)):
+        out = lines(_run(*common, "--steady-tol", "1e9", "--steady-window", window))
+        final = [d for d in out if d.get("case") == "rod_climbing"][0]
+        reports = [d for d in out if d.get("progress")]
+        assert len(reports) == n_reports and final["t_steady"] == reports[-1]["t"] and final["t"] < 0.012 - 1e-9
+        assert final["steady_window"] == float(window)
+    strict = lines(_run(*common, "--steady-tol", "1e-12", "--steady-window", "0"))
     final = [d for d in strict if d.get("case") == "rod_climbing"][0]
     assert final["t_steady"] is None and final["t"] >= 0.012 - 1e-9
     bad = _run("--variant", "W-B", "--omega", "2", "--steady-tol", "0", timeout=120)
     assert bad.returncode != 0 and "--steady-tol must be > 0" in bad.stderr
+    bad = _run("--variant", "W-B", "--omega", "2", "--steady-tol", "1e-3", "--steady-window", "-1", timeout=120)
+    assert bad.returncode != 0 and "--steady-window must be a duration >= 0 s" in bad.stderr
