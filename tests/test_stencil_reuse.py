@@ -11,7 +11,7 @@ from warp_lsmps.cases import dam_break, droplet, poiseuille_startup, rotating_cy
 from warp_lsmps.cloud import PointKind, make_cloud
 from warp_lsmps.neighbors import NeighborSearch
 from warp_lsmps.solver import Simulation
-from warp_lsmps.stencil import Role, TypeAStencil
+from warp_lsmps.stencil import Role, Roles, TypeAStencil, TypeBStencil
 
 from conftest import DEVICE, jittered_lattice
 
@@ -74,6 +74,42 @@ def test_partial_build_equals_fresh_build(geometry, dim):
     assert TypeAStencil(cloud, other, re=re, rs=L0, role=roles[1], base=built).rows_assembled == n
 
 
+@pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
+def test_roles_listed_after_a_value_prefix_give_the_full_roles_stencil(geometry, dim):
+    """A stencil given Roles(k0, tail) (the solver's: the particles first, only the boundary
+    points' roles listed) is the stencil of the full role array bit for bit, the mirror ghosts of
+    the axisymmetric cloud taking their sources' roles, as a base and built on one."""
+    rng = np.random.default_rng(5)
+    pts = jittered_lattice(9 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    n = len(pts)
+    re = 3.1 * L0
+    cloud, nl = _random_cloud(rng, pts, geometry, re)
+    if geometry == "axisymmetric":
+        assert cloud.n_ghosts > 0
+    k0 = n // 2
+    full = rng.integers(0, 3, n).astype(np.int32)
+    full[:k0] = Role.VALUE
+    listed = TypeAStencil(cloud, nl, re=re, rs=L0, role=Roles(k0, full[k0:]))
+    _same(listed, TypeAStencil(cloud, nl, re=re, rs=L0, role=full))
+    _same(listed, TypeAStencil(cloud, nl, re=re, rs=L0, role=full, value_prefix=k0))
+    src = cloud.source.numpy()
+    assert np.array_equal(listed.role.numpy(), full[src])  # every point of the cloud, ghosts too
+    idx = rng.integers(0, cloud.n_total, 50)
+    assert np.array_equal(listed.roles_at(idx), full[src[idx]])
+    other = full.copy()
+    other[k0 + 1 :: 3] = Role.NEUMANN
+    on_base = TypeAStencil(cloud, nl, re=re, rs=L0, role=Roles(k0, other[k0:]), base=listed)
+    _same(on_base, TypeAStencil(cloud, nl, re=re, rs=L0, role=other))
+    assert 0 < on_base.rows_assembled < n
+    q = wp.array(np.hstack([pts[:7], np.zeros((7, 3 - dim))]) + 0.3 * L0, dtype=wp.vec3d, device=DEVICE)
+    qn = NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, q)
+    b = TypeBStencil(cloud, q, qn, re=re, rs=L0, role=Roles(k0, full[k0:]))
+    b_full = TypeBStencil(cloud, q, qn, re=re, rs=L0, role=full)
+    assert np.array_equal(b.alpha.numpy()[: qn.nnz], b_full.alpha.numpy()[: qn.nnz]) and np.array_equal(b.role.numpy(), b_full.role.numpy())
+    with pytest.raises(ValueError, match="^role: a prefix of"):
+        TypeAStencil(cloud, nl, re=re, rs=L0, role=Roles(k0, full[k0 + 1 :]))
+
+
 class _Checked(TypeAStencil):
     """A TypeAStencil that compares itself with a fresh build (no base, its own new arrays)."""
 
@@ -83,8 +119,10 @@ class _Checked(TypeAStencil):
 
     def __init__(self, cloud, neighbors, *, re, rs, role=None, base=None, buffers=None, value_prefix=0):
         super().__init__(cloud, neighbors, re=re, rs=rs, role=role, base=base, buffers=buffers, value_prefix=value_prefix)
-        # the fresh build scans and uploads every role: the solver's value_prefix promise is checked too
-        _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=role))
+        # the fresh build scans and uploads every role: the solver's value_prefix promise (and the
+        # prefix of its Roles) is checked too
+        full = role.full() if isinstance(role, Roles) else role
+        _same(self, TypeAStencil(cloud, neighbors, re=re, rs=rs, role=full))
         _Checked.checked += 1
         _Checked.pooled += buffers is not None
         if base is not None:

@@ -36,8 +36,8 @@ def _frozen_step_operators(sim):
     sim._cloud_x = cloud.x
     nl = sim._search.build(cloud.x, n_queries=nf)
     comps = range(3 if sim.axisymmetric else 2)
-    vel = [TypeAStencil(cloud, nl, re=sim.re, rs=sim.l0, role=sim._velocity_roles(kind, slip[active], nw, c, sim._swirl_slip[active])) for c in comps]
-    visc = [TypeAStencil(cloud, nl, re=sim.re, rs=sim.l0, role=sim._velocity_roles(kind, slip[active], nw, c, sim._swirl_slip[active], surface=True)) for c in comps]
+    vel = [TypeAStencil(cloud, nl, re=sim.re, rs=sim.l0, role=sim._velocity_roles(kind, nf, slip[active], nw, c, sim._swirl_slip[active])) for c in comps]
+    visc = [TypeAStencil(cloud, nl, re=sim.re, rs=sim.l0, role=sim._velocity_roles(kind, nf, slip[active], nw, c, sim._swirl_slip[active], surface=True)) for c in comps]
     return pts, vw, vel, visc, sim._surface_fit(cloud, kind)
 
 

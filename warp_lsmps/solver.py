@@ -52,7 +52,7 @@ from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
-from .stencil import Role, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
+from .stencil import Role, Roles, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
 from .surface import (
     NodeTag,
     contact_on_extrapolation,
@@ -281,7 +281,7 @@ class _WidenedFit:
             # (copies.download: no new host array on CUDA, where numpy() makes one a call)
             off = copies.download(nl.offsets)
             idx = copies.download(nl.indices, 0, int(off[-1]))
-            keep = st._role_host[idx] == Role.VALUE
+            keep = st.roles_at(idx) == Role.VALUE
             src_all = cloud.source_host if cloud.source_host is not None else copies.to_host(cloud.source)
             r = np.repeat(np.arange(len(off) - 1), np.diff(off))[keep]
             idx = idx[keep]
@@ -965,13 +965,13 @@ class Simulation:
             built.append(TypeAStencil(cloud, nl, re=self.re, rs=self.l0, role=role, base=built or None, buffers=self._buffers.scope(("stencil", len(built))), value_prefix=nf))
             return built[-1]
 
-        vel = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active])) for c in comps]
-        visc = [stencil(self._velocity_roles(kind, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
+        vel = [stencil(self._velocity_roles(kind, nf, slip, nw, c, self._swirl_slip[active])) for c in comps]
+        visc = [stencil(self._velocity_roles(kind, nf, slip, nw, c, self._swirl_slip[active], surface=True)) for c in comps]
         pres = stencil(self._pressure_roles(kind, nf))
         fit = self._surface_fit(cloud, kind)
         zero = scratch.zeros(npts, wp.float64, self.device)
         # the "free" flavour (walls excluded) for the hyperbolic stress (METHOD.md §1.5)
-        free = stencil(flavour_roles(kind, "free")) if self.polymer is not None else None
+        free = stencil(Roles(nf, flavour_roles(kind[nf:], "free"))) if self.polymer is not None else None
 
         self._clock.mark("lsmps")
         # 2. boundary data: P_s = n . (2 mu D + tau) . n + sigma kappa (§4.3, corrected seed eq. 5);
@@ -2244,8 +2244,9 @@ class Simulation:
         near = (d > 0) & (d < self.re) & (s > -self.re) & (s < wall.length + self.re)
         return points[near] + 2.0 * d[near, None] * n
 
-    def _velocity_roles(self, kind, slip, nw, c, swirl_slip=None, surface: bool = False) -> np.ndarray:
-        """Roles in the stencil of velocity component c.
+    def _velocity_roles(self, kind, nf: int, slip, nw, c, swirl_slip=None, surface: bool = False) -> Roles:
+        """Roles in the stencil of velocity component c (the nf particles carry values; the
+        boundary points' roles listed after them).
 
         Deviation from METHOD.md §1.5 (measured): surface nodes are *excluded* from the velocity
         stencils of the convection, the divergence and the remap, because letting them carry a
@@ -2261,8 +2262,9 @@ class Simulation:
         nodes the tangential component carries the Neumann row d u_t / d n = 0 (§5.3); on
         ``swirl_slip`` wall nodes (free-slip lids, §6.5(3)) the swirl carries d u_theta / d z = 0.
         """
-        role = np.full(len(kind), Role.VALUE, dtype=np.int32)  # flavour_roles(kind, "vel")
+        role = np.full(len(kind) - nf, Role.VALUE, dtype=np.int32)  # flavour_roles(kind, "vel") of the points after the particles
         surf, wall = self._kind_indices(kind)
+        surf, wall = surf - nf, wall - nf  # (the particles come first: every boundary point's index is >= nf)
         if not surface:
             role[surf] = Role.EXCLUDED
         if c < 2:  # in-plane components; the swirl (c = 2) is Dirichlet on every wall (§5.3) but swirl_slip lids
@@ -2274,7 +2276,7 @@ class Simulation:
                 role[wall[swirl_slip]] = Role.NEUMANN
             if surface:  # the swirl's stress-free condition at the surface (METHOD.md §4.3): see _swirl_neumann
                 role[surf] = Role.NEUMANN
-        return role
+        return Roles(nf, role)
 
     def _point_fields(self, fluids: list, walls: np.ndarray) -> wp.array:
         """:meth:`_point_field` of m fields without surface data as the rows of one ``(m, npts)``
@@ -2342,15 +2344,15 @@ class Simulation:
             out.append(d)
         return out
 
-    def _pressure_roles(self, kind, nf: int) -> np.ndarray:
+    def _pressure_roles(self, kind, nf: int) -> Roles:
         """Roles in the pressure stencil (METHOD.md §1.5, §1.7): wall nodes carry their Neumann
         data g_w, surface nodes their Dirichlet P_s, but for the contact nodes, which are left out
         unless ``contact_pressure`` (a measured deviation from §4.3; see ``Simulation``). Axis and
         pinned end nodes keep their P_s."""
-        role = flavour_roles(kind, "pres")
+        role = flavour_roles(kind[nf:], "pres")  # the particles carry values: only the boundary points listed
         if not self.contact_pressure:
-            role[nf + np.flatnonzero(self.tags == NodeTag.CONTACT)] = Role.EXCLUDED
-        return role
+            role[np.flatnonzero(self.tags == NodeTag.CONTACT)] = Role.EXCLUDED
+        return Roles(nf, role)
 
     def _pressure_unknowns(self, kind, ns) -> np.ndarray | None:
         """Points whose pressure the PPE solves for: the fluid particles.

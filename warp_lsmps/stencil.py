@@ -6,6 +6,8 @@ any field as a sparse product. ``TypeAStencil`` evaluates derivatives at the clo
 The ``role`` of each real point (value, Neumann, excluded) selects the stencil flavour (§1.5).
 """
 
+from typing import NamedTuple
+
 import numpy as np
 import warp as wp
 
@@ -18,7 +20,7 @@ from .kernels import lsmps3d as kls3
 from .launches import launch
 from .neighbors import NeighborList
 
-__all__ = ["Role", "TypeAStencil", "TypeBStencil", "derivative_names", "flavour_roles"]
+__all__ = ["Role", "Roles", "TypeAStencil", "TypeBStencil", "derivative_names", "flavour_roles"]
 
 
 class Role:
@@ -27,6 +29,19 @@ class Role:
     VALUE = 0  #: carries a value phi_j (ordinary or Dirichlet point)
     NEUMANN = 1  #: carries normal-derivative data g_b = n_b . grad phi
     EXCLUDED = 2  #: not part of the fit
+
+
+class Roles(NamedTuple):
+    """The roles of a cloud's real points whose first ``prefix`` carry :attr:`Role.VALUE` (the
+    solver's particles) and the rest ``tail``: a stencil flavour's roles without an array over
+    every point (issue #6: the W-B step builds eight flavours of 46 000 points)."""
+
+    prefix: int  #: the leading real points, all Role.VALUE
+    tail: np.ndarray  #: int32 roles of the real points prefix, prefix + 1, ...
+
+    def full(self) -> np.ndarray:
+        """The roles of every real point as one int32 array."""
+        return np.concatenate([np.zeros(self.prefix, dtype=np.int32), np.asarray(self.tail, dtype=np.int32)])
 
 
 def flavour_roles(kind: np.ndarray, flavour: str) -> np.ndarray:
@@ -59,25 +74,39 @@ def derivative_names(dim: int) -> tuple[str, ...]:
     return ("x", "y", "z", "xx", "xy", "xz", "yy", "yz", "zz")
 
 
-def _cloud_role_host(cloud: Cloud, role: np.ndarray | None) -> np.ndarray:
-    """The roles of the real points carried to every point of the cloud (ghosts take their source's)."""
+def _cloud_role_tail(cloud: Cloud, role, value_prefix: int) -> tuple[int, np.ndarray]:
+    """(k0, the roles of the cloud's points k0, k0 + 1, ... up to its ghosts' end): the first k0
+    real points carry Role.VALUE and are not listed; ghosts take their source's role. ``role``: a
+    :class:`Roles` (k0 its prefix), the roles of every real point (k0 = ``value_prefix``, the
+    caller's promise) or None (every point a value)."""
+    n, n_total = cloud.n_real, cloud.n_total
     if role is None:
-        return np.zeros(cloud.n_total, dtype=np.int32)
-    r = np.asarray(role, dtype=np.int32)
+        return n_total, np.zeros(0, dtype=np.int32)
+    if isinstance(role, Roles):
+        k0, tail = int(role.prefix), np.asarray(role.tail, dtype=np.int32)
+        if k0 < 0 or k0 + len(tail) != n:
+            raise ValueError(f"role: a prefix of {k0} and {len(tail)} listed roles for a cloud of {n} real points")
+    else:
+        r = np.asarray(role, dtype=np.int32)
+        k0 = int(min(max(value_prefix, 0), n))
+        tail = r[k0:n]
     if cloud.n_ghosts == 0:  # source is the identity
-        return r[: cloud.n_real].copy()
-    src = cloud.source_host if cloud.source_host is not None else cloud.source.numpy()
-    return np.ascontiguousarray(r[src], dtype=np.int32)
+        return k0, tail.copy()
+    src = cloud.source_host[n:] if cloud.source_host is not None else cloud.source.numpy()[n:]
+    ghosts = np.zeros(len(src), dtype=np.int32)
+    listed = src >= k0
+    ghosts[listed] = tail[src[listed] - k0]
+    return k0, np.concatenate([tail, ghosts])
 
 
-def _device_roles(role_host: np.ndarray, k0: int, device) -> wp.array:
-    """The roles on the device; the first k0 are Role.VALUE (== 0) by the caller's promise and
-    are set there, only the rest is uploaded."""
+def _device_roles(tail: np.ndarray, k0: int, n_total: int, device) -> wp.array:
+    """The roles of the cloud's n_total points on the device: the first k0 are Role.VALUE (== 0)
+    and are set there, only the ``tail`` after them is uploaded."""
     if not k0:
-        return scratch.upload(role_host, wp.int32, device)
-    out = scratch.zeros(len(role_host), wp.int32, device)
-    if len(role_host) > k0:
-        copies.put(out, role_host[k0:], k0)  # one copy from the host, no device temporary
+        return scratch.upload(tail, wp.int32, device)
+    out = scratch.zeros(n_total, wp.int32, device)
+    if len(tail):
+        copies.put(out, tail, k0)  # one copy from the host, no device temporary
     return out
 
 
@@ -97,6 +126,23 @@ def fallback_dict(counts) -> dict[str, int]:
 
 class _Stencil:
     device: wp.Device
+    _k0: int  #: the cloud's leading points, all Role.VALUE
+    _role_tail: np.ndarray  #: the roles of the cloud's points from _k0 on (ghosts included)
+
+    @property
+    def _role_host(self) -> np.ndarray:
+        """The role of every point of the cloud (ghosts: their source's), as one host array."""
+        out = np.zeros(self._k0 + len(self._role_tail), dtype=np.int32)
+        out[self._k0 :] = self._role_tail
+        return out
+
+    def roles_at(self, idx: np.ndarray) -> np.ndarray:
+        """The roles of the cloud's points ``idx`` (host indices)."""
+        idx = np.asarray(idx)
+        out = np.zeros(idx.shape, dtype=np.int32)
+        listed = idx >= self._k0
+        out[listed] = self._role_tail[idx[listed] - self._k0]
+        return out
 
     def _field(self, f) -> wp.array:
         if isinstance(f, wp.array):
@@ -133,7 +179,8 @@ class TypeAStencil(_Stencil):
         neighbors: CSR lists of the first ``neighbors.n_queries`` real points into the cloud, self
             excluded; those points are the stencil's evaluation points.
         re: influence radius [m]. rs: LS scale r_s [m].
-        role: :class:`Role` per real point (default: all values).
+        role: :class:`Role` per real point, or a :class:`Roles` (its prefix takes the place of
+            ``value_prefix``); default: all values.
         base: optional stencil, or sequence of stencils, on the same cloud and neighbour lists
             with the same ``re`` and ``rs``: the coefficients of every evaluation point none of
             whose neighbours has a role differing from the base's are copied from the base, and
@@ -160,11 +207,10 @@ class TypeAStencil(_Stencil):
             raise ValueError(f"neighbour lists cover {n} points but the cloud has {cloud.n_real} real points")
         self.n_eval = n
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
-        self._role_host = _cloud_role_host(cloud, role)
-        self._k0 = k0 = int(min(max(value_prefix, 0), len(self._role_host)))
+        self._k0, self._role_tail = k0, tail = _cloud_role_tail(cloud, role, value_prefix)
         #: the few points that are not plain values
-        self._special = k0 + np.flatnonzero(self._role_host[k0:] != Role.VALUE)
-        self.role = _device_roles(self._role_host, k0, self.device)
+        self._special = k0 + np.flatnonzero(tail != Role.VALUE)
+        self.role = _device_roles(tail, k0, cloud.n_total, self.device)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
         none = constant((), wp.int32, self.device)  # the kernels' "no mask": one empty array per device
         mask = None
@@ -218,7 +264,7 @@ class TypeAStencil(_Stencil):
         if len(differing[k]) == 0:
             return constant((), wp.int32, self.device), b
         nl = self.neighbors
-        differ = scratch.zeros(len(self._role_host), wp.int32, self.device)
+        differ = scratch.zeros(self.cloud.n_total, wp.int32, self.device)
         launch(kls.mark_indices, len(differing[k]), inputs=[scratch.upload(differing[k], wp.int32, self.device)], outputs=[differ], device=self.device)
         seen = scratch.empty(self.n_eval, wp.int32, self.device)
         if self.n_eval:
@@ -229,10 +275,9 @@ class TypeAStencil(_Stencil):
         """The points whose role differs from the base's: only points that are not plain values
         in one of the two can (a comparison of the few, not of every point)."""
         if self._k0 == base._k0:  # both promise values before k0: compare the rest directly
-            k0 = self._k0
-            return k0 + np.flatnonzero(self._role_host[k0:] != base._role_host[k0:])
+            return self._k0 + np.flatnonzero(self._role_tail != base._role_tail)
         idx = np.union1d(self._special, base._special)
-        return idx[self._role_host[idx] != base._role_host[idx]]
+        return idx[self.roles_at(idx) != base.roles_at(idx)]
 
     def apply(self, f, g=None, *, parity: float = 1.0, out: wp.array | None = None) -> wp.array:
         """[D phi] at every evaluation point: ``wp.array`` of vectors of width 5 (2D) or 9 (3D).
@@ -322,7 +367,8 @@ class TypeBStencil(_Stencil):
     Args:
         cloud: the source cloud. queries: ``wp.array[wp.vec3d]`` query positions [m].
         neighbors: CSR lists of the queries into the cloud (a coincident point included).
-        re, rs: influence radius and LS scale [m]. role: :class:`Role` per real point.
+        re, rs: influence radius and LS scale [m]. role: :class:`Role` per real point, or a
+            :class:`Roles`.
         order: 2 (p = 2 fit) or 1 (value and gradient only; second derivatives returned as 0).
         value_prefix: as :class:`TypeAStencil`'s (the first points' roles are not uploaded).
     """
@@ -334,9 +380,8 @@ class TypeBStencil(_Stencil):
         self.cloud, self.queries, self.neighbors = cloud, queries, neighbors
         vec_t, assemble, self._apply = _B[cloud.dim]
         nq = queries.shape[0]
-        self._role_host = _cloud_role_host(cloud, role)
-        k0 = len(self._role_host) if role is None else int(min(max(value_prefix, 0), len(self._role_host)))
-        self.role = _device_roles(self._role_host, k0, self.device)
+        self._k0, self._role_tail = k0, tail = _cloud_role_tail(cloud, role, value_prefix)
+        self.role = _device_roles(tail, k0, cloud.n_total, self.device)
         self.alpha = scratch.empty(max(neighbors.nnz, 1), vec_t, self.device)  # the step's (a fit lives for its step)
         self._flags = scratch.empty(nq, wp.int32, self.device)
         self._rows = scratch.empty(nq, wp.int32, self.device)
