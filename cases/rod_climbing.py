@@ -47,6 +47,12 @@ state from the other side: with the flat start, which rises to it, it brackets t
 (the fine W-B heights approach it with a time constant of ~1.2 s, docs/validation.md).
 ``start="rest"`` spins the liquid up from rest (u = 0, tau = 0), as in the paper.
 
+Steady state (METHOD.md §7.4): ``until_steady=True`` ends the run (``CaseSetup.end``: ``warp-lsmps
+run`` and ``Simulation.run`` stop there) once |dh/dt| < ``steady_tol`` h / lambda has held over
+every sample interval of the last ``steady_window`` (default the gap's viscous time
+rho (b - a)^2 / eta0), the rod height sampled every ``steady_every`` s (:func:`steady_state`;
+one sample interval alone passes wherever h(t) turns, as the fine W-B runs do: docs/validation.md).
+
 Polymer models (``model``; METHOD.md §6.4): Oldroyd-B (default), Giesekus (``alpha``: its
 second normal-stress difference Psi_2,0 = -alpha mu_p lam lowers the climbing constant to
 beta_hat = mu_p lam (1 - 2 alpha), and the theory above takes Psi_2 into account), linear or
@@ -105,12 +111,19 @@ PARAMETERS = {
     "bottom": ("free-slip", "-", "'free-slip' (u_z = 0, no shear: the viscometric flow of the theory, no corner singularity) or 'no-slip' (fixed bottom of METHOD.md §7.4, u_theta ramped at the rod)"),
     "corner_ramp": (2.0, "l0", "length of the bottom's u_theta ramp from Omega a to 0 next to the rod, in l0 (no-slip bottom)"),
     "t_end": (4.0, "s", "end time"),
+    "until_steady": (False, "-", "end the run once the rod height is steady by METHOD.md §7.4 (|dh/dt| < steady_tol h / lambda over every interval of the last steady_window; warp-lsmps run and Simulation.run stop there)"),
+    "steady_tol": (STEADY_TOL, "-", "the steady test's rate: a fraction of the annulus theory's rod height per lambda (per eta0 / (rho g a) for a Newtonian liquid); METHOD.md: 1e-3"),
+    "steady_window": (None, "s", "how long the rate test must hold (default: the gap's viscous time rho (b - a)^2 / eta0, 1.6 s at W-B; 0: one sample interval)"),
+    "steady_every": (0.1, "s", "simulated time between the rod-height samples of the steady test"),
 }
 
 
 @checked_parameters(PARAMETERS)
-def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, model="oldroyd-b", alpha=0.0, epsilon=0.0, log_conformation=False, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, coarse=False) -> CaseSetup:
-    """Rod-climbing case (SI units; see PARAMETERS). ``coarse=True`` takes the variant's coarse l0."""
+def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=None, lam=None, model="oldroyd-b", alpha=0.0, epsilon=0.0, log_conformation=False, rho=1000.0, g=9.81, sigma=0.05, l0=None, start="couette", bottom="free-slip", corner_ramp=2.0, t_end=4.0, until_steady=False, steady_tol=STEADY_TOL, steady_window=None, steady_every=0.1, coarse=False) -> CaseSetup:
+    """Rod-climbing case (SI units; see PARAMETERS). ``coarse=True`` takes the variant's coarse l0.
+    ``until_steady=True``: the case ends (``CaseSetup.end``) at the first rod-height sample at
+    which :func:`steady_state`'s test has held over its window; the test starts again after a
+    time-step cut-back and from a restart's state."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {tuple(VARIANTS)}; got {variant!r}")
     v = VARIANTS[variant]
@@ -138,6 +151,12 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         raise ValueError(f"corner_ramp must lie in [0.5, 20] (in l0); got {corner_ramp!r}")
     if start not in ("couette", "theory", "rest"):
         raise ValueError(f"start must be 'couette', 'theory' or 'rest'; got {start!r}")
+    if not (np.isfinite(steady_tol) and steady_tol > 0):
+        raise ValueError(f"steady_tol must be a finite fraction > 0 of the rod height per time scale; got {steady_tol!r}")
+    if steady_window is not None and not (np.isfinite(steady_window) and steady_window >= 0):
+        raise ValueError(f"steady_window must be a duration >= 0 s or None (the gap's viscous time); got {steady_window!r}")
+    if not (np.isfinite(steady_every) and steady_every > 0):
+        raise ValueError(f"steady_every must be a time interval > 0 s; got {steady_every!r}")
     gap = b - a
     if not l0 <= min(gap, H0) / 8:
         raise ValueError(f"l0 must lie in (0, min(b - a, H0)/8] = (0, {min(gap, H0) / 8:g}] m; got {l0!r}")
@@ -190,7 +209,8 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
     surface = np.column_stack([rs, H0 + h_nodes])
     tags = np.full(len(rs), NodeTag.FREE, dtype=np.int32)
     tags[0] = tags[-1] = NodeTag.CONTACT
-    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end)
+    params = dict(variant=variant, a=a, b=b, H0=H0, omega=omega, mu_s=mu_s, mu_p=mu_p, lam=lam, model=model, alpha=alpha, epsilon=epsilon, log_conformation=bool(log_conformation), rho=rho, g=g, sigma=sigma, l0=l0, start=start, bottom=bottom, corner_ramp=corner_ramp, t_end=t_end,
+                  until_steady=bool(until_steady), steady_tol=steady_tol, steady_window=steady_window, steady_every=steady_every)  # fmt: skip
 
     def report(sim) -> dict:
         """Rod and outer-wall heights h - H0 [m] from the contact nodes against the annulus theory
@@ -227,6 +247,23 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         speed = sim.max_plane_speed()  # (not sim.u: that hands out a writable copy, and the next step uploads u again)
         return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s ({MERIDIONAL_GUARD:g} Omega a, the rod contact-corner burst)" if speed > bound else None
 
+    steady = {"test": None, "next": None, "last": None}  # until_steady: the test and its samples so far
+
+    def end(sim) -> str | None:
+        """until_steady: why the run ends (steady by METHOD.md §7.4's test over its window), or
+        None; samples the rod height every ``steady_every`` s of simulated time."""
+        t = sim.time
+        if steady["test"] is None or (steady["last"] is not None and t < steady["last"]):  # the first call, or a cut-back went back
+            steady.update(test=steady_state(params, h_th[0] if h_th[0] != 0 else l0, tol=steady_tol, window=steady_window), next=t, last=None)
+        if t < steady["next"] * (1 - 1e-12):
+            return None
+        h = float(sim.xs[-1, 1] - H0)
+        steady.update(next=t + steady_every, last=t)
+        test = steady["test"]
+        if not test.add(t, h):
+            return None
+        return f"the rod height is steady at t = {t:.4g} s (h = {h * 1e3:.4g} mm): |dh/dt| <= {steady_tol:g} h / T over every sample interval of the last {test.window:.3g} s (METHOD.md §7.4)"
+
     return CaseSetup(
         name="rod_climbing",
         geometry="axisymmetric",
@@ -249,6 +286,7 @@ def make(*, variant="W-A", a=None, b=None, H0=None, omega=None, mu_s=None, mu_p=
         viscosity="implicit",
         volume_correction=True,
         guard=guard,
+        end=end if until_steady else None,
     )
 
 

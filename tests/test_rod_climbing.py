@@ -98,11 +98,46 @@ def test_theory_start_puts_the_couette_flow_under_the_theory_surface(model, extr
         (dict(corner_ramp=0.1), r"corner_ramp must lie in \[0.5, 20\]"),
         (dict(start="spin"), "start must be"),
         (dict(sigma=-1.0), "sigma must be >= 0"),
+        (dict(steady_tol=0.0), "steady_tol must be a finite fraction > 0"),
+        (dict(steady_window=-1.0), "steady_window must be a duration >= 0 s"),
+        (dict(steady_every=0.0), "steady_every must be a time interval > 0 s"),
     ],
 )
 def test_bad_parameters_are_refused_with_the_parameter_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         rod_climbing.make(**kwargs)
+
+
+def test_until_steady_ends_a_run_once_the_test_held_over_its_window():
+    """until_steady=True: Simulation.run stops at the first sample at which the rate test has
+    held over the whole window (any change passes a huge steady_tol: the window of 3 samples 4 ms
+    apart closes after 3 steps of the l0 = 5 mm W-A annulus); under a tiny steady_tol the run
+    goes on to its end, and the case without the option never ends early."""
+    case = rod_climbing.make(l0=0.005, lam=0.5, until_steady=True, steady_tol=1e9, steady_window=0.0115, steady_every=1e-9)
+    sim = Simulation(case, device=DEVICE)
+    sim.run(0.1)
+    assert sim.ended is not None and sim.ended.startswith("the rod height is steady at t")
+    assert 0.0115 <= sim.time < 0.0115 + 0.0045 and sim.steps == 3  # dt = 4 ms (the capillary bound at l0 = 5 mm)
+    strict = rod_climbing.make(l0=0.005, lam=0.5, until_steady=True, steady_tol=1e-12, steady_window=0.0, steady_every=1e-9)
+    sim = Simulation(strict, device=DEVICE)
+    sim.run(0.012)
+    assert sim.ended is None and sim.time >= 0.012 * (1 - 1e-12)
+    assert rod_climbing.make(l0=0.005).end is None
+
+
+def test_until_steady_restarts_its_test_after_a_cut_back():
+    """The case's end hook samples the rod height every steady_every s; a state earlier than its
+    last sample (a cut-back's) starts the test again, so that it never sees time run backwards."""
+    from types import SimpleNamespace
+
+    case = rod_climbing.make(l0=0.005, lam=0.5, until_steady=True, steady_tol=1e9, steady_window=0.2, steady_every=0.1)
+    H0 = case.params["H0"]
+    at = lambda t: SimpleNamespace(time=t, xs=np.array([[0.15, H0], [0.05, H0 + 1e-3]]))  # noqa: E731  (outer wall, rod)
+    assert case.end(at(0.0)) is None and case.end(at(0.05)) is None  # (between samples: not looked at)
+    assert case.end(at(0.1)) is None
+    assert case.end(at(0.2)).startswith("the rod height is steady at t = 0.2 s (h = 1 mm)")
+    assert case.end(at(0.1)) is None  # back in time: the window starts again at 0.1 s
+    assert case.end(at(0.2)) is None and case.end(at(0.3)).startswith("the rod height is steady at t = 0.3 s")
 
 
 def test_theory_signs_of_the_w_a_sweep():
