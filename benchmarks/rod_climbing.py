@@ -110,11 +110,13 @@ def main() -> None:
                 return f"meridional speed {speed:.3g} m/s above {bound:.3g} m/s (--meridional-guard)" if speed > bound else None
 
         runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=guard)
-        steady = None  # --steady-tol: METHOD.md §7.4's test over the window, from the starting state on
-        if args.steady_tol is not None:
+        def steady_from_here():  # --steady-tol: METHOD.md §7.4's test over the window, from the current state on
             rep0 = case.report(sim)
-            steady = rod_climbing.steady_state(p, rep0["rod_height_annulus"] or p["l0"], tol=args.steady_tol, window=args.steady_window)
-            steady.add(sim.time, rep0["rod_height"])
+            test = rod_climbing.steady_state(p, rep0["rod_height_annulus"] or p["l0"], tol=args.steady_tol, window=args.steady_window)
+            test.add(sim.time, rep0["rod_height"])
+            return test
+
+        steady = steady_from_here() if args.steady_tol is not None else None
         with deferred_signals(message="finishing the current step, then the checkpoint") as stop:
             try:
                 while sim.time < args.t_end - 1e-12 and stop.signal is None:
@@ -124,6 +126,8 @@ def main() -> None:
                         c = runner.history[-1]
                         print(json.dumps({"cutback": True, "failed_t": c.failed_time, "restored_t": c.restored_time, "dt_max": c.dt_max, "message": c.message[:200]}), flush=True)
                         nxt = (np.floor(sim.time / args.report_every + 1e-9) + 1) * args.report_every
+                        if steady is not None:  # back in time: the window starts again from the restored state
+                            steady = steady_from_here()
                         continue
                     if sim.time >= nxt - 1e-12:
                         nxt += args.report_every
