@@ -31,13 +31,15 @@ def _reports(f, t_end):
 def test_a_turning_point_passes_one_interval_but_not_a_window():
     # h = 1 + A exp(-t/tau) cos(w t): |dh/dt| <= A exp(-t/tau) (1/tau + w), the envelope; it
     # falls below the rate at t_env = tau ln(A (1/tau + w) / rate). Before that, the first
-    # turning point (t = pi / w... near it) passes one report interval
+    # turning point, dh/dt = 0 at t* = (pi - atan(1 / (w tau))) / w = 1.745 s, passes the report
+    # interval around it
     A, tau, w, rate = 0.05, 1.5, 2 * math.pi / 4.0, 2e-3
     series = _reports(lambda t: 1 + A * math.exp(-t / tau) * math.cos(w * t), 12.0)
     t_env = tau * math.log(A * (1 / tau + w) / rate)
     one = _first_steady(series, rate, 0.0)
     assert one is not None and one < t_env - 1.0  # fooled: a turning point long before the envelope
-    assert abs(one - math.pi / w) <= 2 * DT  # ... the first one, at t = pi / w = 2 s
+    t_turn = (math.pi - math.atan(1 / (w * tau))) / w
+    assert t_turn <= one <= t_turn + DT  # ... the interval that holds the first turning point (1.7-1.8 s)
     window = 1.6
     held = _first_steady(series, rate, window)
     # every interval after t_env passes, so the window test ends at most one window (and an
