@@ -37,6 +37,16 @@ def _random_cloud(rng, pts, geometry, re):
     return cloud, NeighborSearch(re, cloud.dim, device=DEVICE).build(cloud.x, n_queries=n)
 
 
+def _lattice_cloud(seed: int, m: int, geometry: str, dim: int):
+    """A jittered lattice of m per side in 2D (5 in 3D) as a :func:`_random_cloud` with
+    r_e = 3.1 l0: (rng, points, r_e, cloud, neighbour lists)."""
+    rng = np.random.default_rng(seed)
+    pts = jittered_lattice(m if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    re = 3.1 * L0
+    cloud, nl = _random_cloud(rng, pts, geometry, re)
+    return rng, pts, re, cloud, nl
+
+
 @pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
 def test_partial_build_equals_fresh_build(geometry, dim):
     rng = np.random.default_rng(1)
@@ -79,11 +89,8 @@ def test_roles_listed_after_a_value_prefix_give_the_full_roles_stencil(geometry,
     """A stencil given Roles(k0, tail) (the solver's: the particles first, only the boundary
     points' roles listed) is the stencil of the full role array bit for bit, the mirror ghosts of
     the axisymmetric cloud taking their sources' roles, as a base and built on one."""
-    rng = np.random.default_rng(5)
-    pts = jittered_lattice(9 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    rng, pts, re, cloud, nl = _lattice_cloud(5, 9, geometry, dim)
     n = len(pts)
-    re = 3.1 * L0
-    cloud, nl = _random_cloud(rng, pts, geometry, re)
     if geometry == "axisymmetric":
         assert cloud.n_ghosts > 0
     k0 = n // 2
@@ -170,11 +177,8 @@ def test_operators_neumann_stencil_equals_fresh_build():
 def test_apply_many_equals_separate_applies(geometry, dim):
     """TypeAStencil.apply_many (one launch for m fields) gives each field's apply bit for bit:
     value and Neumann roles, mirror ghosts with either parity (the axisymmetric cloud has them)."""
-    rng = np.random.default_rng(3)
-    pts = jittered_lattice(8 if dim == 2 else 5, L0, dim=dim, jitter=0.2, offset=0.05)
+    rng, pts, re, cloud, nl = _lattice_cloud(3, 8, geometry, dim)
     n = len(pts)
-    re = 3.1 * L0
-    cloud, nl = _random_cloud(rng, pts, geometry, re)
     if geometry == "axisymmetric":
         assert cloud.n_total > cloud.n_real  # the parities are exercised
     role = rng.integers(0, 3, n).astype(np.int32)
