@@ -72,6 +72,7 @@ import numpy as np
 
 from warp_lsmps.case import CaseSetup, Fluid, require_positive
 from warp_lsmps.rheology import polymer_model
+from warp_lsmps.steady import SteadyState
 from warp_lsmps.surface import NodeTag
 from warp_lsmps.theory import couette_velocity
 from warp_lsmps.validation import checked_parameters, require_particle_count
@@ -304,8 +305,6 @@ def steady_state(params: dict, rod_height: float, *, tol: float = STEADY_TOL, wi
             point of h(t) is not taken for the steady state (warp_lsmps.steady).
     T is the relaxation time lambda, or for a Newtonian liquid (lam = 0) the rod region's time
     eta0 / (rho g a) (0.10 s at W-B, METHOD.md §7.4)."""
-    from warp_lsmps.steady import SteadyState
-
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a finite fraction > 0 of the rod height per time scale; got {tol!r}")
     if not (np.isfinite(rod_height) and rod_height != 0):

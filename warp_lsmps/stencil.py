@@ -129,13 +129,6 @@ class _Stencil:
     _k0: int  #: the cloud's leading points, all Role.VALUE
     _role_tail: np.ndarray  #: the roles of the cloud's points from _k0 on (ghosts included)
 
-    @property
-    def _role_host(self) -> np.ndarray:
-        """The role of every point of the cloud (ghosts: their source's), as one host array."""
-        out = np.zeros(self._k0 + len(self._role_tail), dtype=np.int32)
-        out[self._k0 :] = self._role_tail
-        return out
-
     def roles_at(self, idx: np.ndarray) -> np.ndarray:
         """The roles of the cloud's points ``idx`` (host indices)."""
         idx = np.asarray(idx)
