@@ -15,6 +15,59 @@ from .lsmps import ROLE_EXCLUDED, ROLE_NEUMANN, ROLE_VALUE, axisymmetric_scalar_
 wp.set_module_options({"enable_backward": False})
 
 
+REDUCE_THREADS = 4096  #: threads of a strided reduction (max_abs, neighbors.update_bounds): ~11 values each at 46 000
+REDUCE_BLOCK = 256  #: a CUDA block (Warp's default block_dim): the strided reductions launch whole blocks
+
+
+def reduce_dim(n: int) -> int:
+    """Threads of a strided reduction over n values: min(n, REDUCE_THREADS) rounded up to whole
+    blocks (REDUCE_BLOCK; the block reductions below need every thread of a block; threads past n
+    add nothing), 0 for none."""
+    return min(-(-int(n) // REDUCE_BLOCK) * REDUCE_BLOCK, REDUCE_THREADS)
+
+
+@wp.func
+def block_max(v: wp.float64) -> wp.float64:
+    """The largest v over the threads of the block (wp.tile_max; every thread of the block must
+    call it; a CPU block is one thread). For a strided reduction's one atomic a block: float64
+    atomics are compare-and-swap loops on CUDA, which contend on one address (issue #6)."""
+    return wp.tile_max(wp.tile(v))[0]
+
+
+@wp.func
+def block_min(v: wp.float64) -> wp.float64:
+    """The smallest v over the threads of the block (as :func:`block_max`)."""
+    return wp.tile_min(wp.tile(v))[0]
+
+
+@wp.func
+def block_sum(v: wp.float64) -> wp.float64:
+    """The sum of v over the threads of the block (as :func:`block_max`; exact for whole numbers,
+    the counts it serves)."""
+    return wp.tile_sum(wp.tile(v))[0]
+
+
+@wp.func
+def block_leader(i: int) -> bool:
+    """Whether thread i (a 1-D launch's index) is its block's first."""
+    return i % wp.block_dim() == 0
+
+
+def one_block(device) -> int:
+    """Threads of a one-block launch (the single-block kernels: polyline_segments,
+    surface_mesh.volume_corrected): a CUDA block (REDUCE_BLOCK), or one thread on the CPU, whose
+    blocks are one thread."""
+    return REDUCE_BLOCK if wp.get_device(device).is_cuda else 1
+
+
+@wp.func
+def block_barrier():
+    """Every thread of the block waits here, and sees the block's writes made before it (a tile
+    reduction's __syncthreads; nothing on the CPU, whose blocks are one thread)."""
+    wp.tile_sum(wp.tile(wp.float64(0.0)))
+
+
+
 @wp.func
 def convective_rate(D: vec5, u0: wp.float64, u1: wp.float64):
     """(u . grad) phi in the plane (seed eq. 6)."""
@@ -225,12 +278,17 @@ def _box_d2(p: wp.vec2d, lo: wp.vec2d, hi: wp.vec2d):
 @wp.kernel
 def polyline_segments(nodes: wp.array[wp.vec2d], m: int, closed: int, chunk: int, k: int, packed: wp.array[wp.vec2d]):
     """The segment data of ``polyline_distance`` from the polyline's nodes on the device, in one
-    thread (``surface._segments`` and ``surface._chunk_boxes``, operation for operation): packed =
-    [start a (m) | tangent t = b - a (m) | outward unit normal (t_y, -t_x) / |t| (m) | (|t|^2, 0)
-    (m) | chunk lower corners (k) | upper corners (k)], the k boxes of ``chunk`` consecutive
-    segments widened by 1e-12 (max |corner coordinate| + max box extent)."""
+    block (launch :func:`one_block` threads; ``surface._segments`` and ``surface._chunk_boxes``,
+    operation for operation): packed = [start a (m) | tangent t = b - a (m) | outward unit normal
+    (t_y, -t_x) / |t| (m) | (|t|^2, 0) (m) | chunk lower corners (k) | upper corners (k)], the k
+    boxes of ``chunk`` consecutive segments widened by 1e-12 (max |corner coordinate| + max box
+    extent). The block's threads take the segments, then the chunks, in turn (a CPU block is one
+    thread: the order of the host loops); the maxima are exact in any order."""
+    lane = wp.tid()
+    bd = wp.block_dim()
     n = nodes.shape[0]
-    for s in range(m):
+    s = lane
+    while s < m:
         a = nodes[s]
         j = s + 1
         if closed != 0 and j >= n:
@@ -242,9 +300,12 @@ def polyline_segments(nodes: wp.array[wp.vec2d], m: int, closed: int, chunk: int
         packed[m + s] = t
         packed[2 * m + s] = wp.vec2d(t[1] / r, -t[0] / r)
         packed[3 * m + s] = wp.vec2d(l2, wp.float64(0.0))
+        s += bd
+    block_barrier()  # every segment written before the chunks read them
     big = wp.float64(0.0)
     span = wp.float64(-1.0e300)
-    for c in range(k):
+    c = lane
+    while c < k:
         lo = wp.vec2d(wp.float64(1.0e300), wp.float64(1.0e300))
         hi = wp.vec2d(wp.float64(-1.0e300), wp.float64(-1.0e300))
         for s in range(c * chunk, wp.min((c + 1) * chunk, m)):
@@ -256,10 +317,15 @@ def polyline_segments(nodes: wp.array[wp.vec2d], m: int, closed: int, chunk: int
         packed[4 * m + k + c] = hi
         big = wp.max(big, wp.max(wp.max(wp.abs(lo[0]), wp.abs(lo[1])), wp.max(wp.abs(hi[0]), wp.abs(hi[1]))))
         span = wp.max(span, wp.max(hi[0] - lo[0], hi[1] - lo[1]))
+        c += bd
+    big = block_max(big)
+    span = block_max(span)
     pad = wp.float64(1e-12) * (big + span)
-    for c in range(k):
+    c = lane
+    while c < k:  # (the thread that wrote chunk c)
         packed[4 * m + c] = packed[4 * m + c] - wp.vec2d(pad, pad)
         packed[4 * m + k + c] = packed[4 * m + k + c] + wp.vec2d(pad, pad)
+        c += bd
 
 
 @wp.kernel
@@ -449,28 +515,29 @@ def planar_divergence(Da: wp.array[vec5], Db: wp.array[vec5], out: wp.array[wp.f
     out[i] = Da[i][0] + Db[i][1]
 
 
-REDUCE_THREADS = 4096  #: threads of a strided reduction (max_abs, neighbors.update_bounds): ~11 values each at 46 000
-
-
 @wp.kernel
 def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
     """out[0] = max |a[:n]| (out initialised to 0; any NaN entry makes it NaN). Thread i takes
-    a[i], a[i + stride], ... and makes one compare-and-swap loop (launch min(n, stride) threads,
-    e.g. REDUCE_THREADS): a float64 atomic max is such a loop on CUDA, and one a value on a
-    single address took ~70 us at 46 000 values (H100, issue #6); max is exact in any order."""
+    a[i], a[i + stride], ... (launch :func:`reduce_dim` threads, stride REDUCE_THREADS), the block
+    takes the largest of its threads' and makes one compare-and-swap loop: a float64 atomic max
+    is such a loop on CUDA, and one a value on a single address took ~70 us at 46 000 values, one
+    a thread ~35 us with 4096 threads (H100, issue #6); max is exact in any order."""
     i = wp.tid()
     m = wp.float64(0.0)
-    nan = bool(False)
+    nan = wp.float64(0.0)
     j = i
     while j < n:
         v = wp.abs(a[j])
         if wp.isnan(v):
-            nan = True
+            nan = wp.float64(1.0)
         elif v > m:
             m = v
         j += stride
-    if nan:
+    m = block_max(m)
+    if block_max(nan) > wp.float64(0.0):
         m = wp.float64(wp.nan)
+    if not block_leader(i):
+        return
     # max with a NaN that stays (an atomic max passes a NaN over: a later thread's value would
     # replace it): compare-and-swap until out holds a NaN or a value >= m
     old = out[0]
@@ -488,7 +555,7 @@ def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float
 def plane_speed_check(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
     """out[0] = max (a^2 + b^2) over the finite entries of the first n (max |u_plane|^2, in
     numpy's order of operations: the same number), out[1] += 1 per point whose a or b is not
-    finite. Strided as :func:`max_abs` (launch min(n, stride) threads): one atomic a thread."""
+    finite. Strided as :func:`max_abs` (launch :func:`reduce_dim` threads): one atomic a block."""
     i = wp.tid()
     m = wp.float64(0.0)
     bad = wp.float64(0.0)
@@ -500,6 +567,10 @@ def plane_speed_check(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, 
         else:
             bad += wp.float64(1.0)
         j += stride
+    m = block_max(m)
+    bad = block_sum(bad)
+    if not block_leader(i):
+        return
     wp.atomic_max(out, 0, m)
     if bad > wp.float64(0.0):
         wp.atomic_add(out, 1, bad)
@@ -516,7 +587,7 @@ def count_nonfinite(a: wp.array[wp.float64], out: wp.array[wp.float64], slot: in
 @wp.kernel
 def displacement_check(a: wp.array[wp.vec3d], n: int, stride: int, out: wp.array[wp.float64], slot: int):
     """out[slot] += 1 per point of a[:n] with a non-finite coordinate; out[slot + 1] = max |a|^2
-    over the others (the largest displacement, squared). Strided as :func:`max_abs`."""
+    over the others (the largest displacement, squared). Strided as :func:`max_abs`: one atomic a block."""
     i = wp.tid()
     m = wp.float64(0.0)
     bad = wp.float64(0.0)
@@ -528,6 +599,10 @@ def displacement_check(a: wp.array[wp.vec3d], n: int, stride: int, out: wp.array
         else:
             bad += wp.float64(1.0)
         j += stride
+    m = block_max(m)
+    bad = block_sum(bad)
+    if not block_leader(i):
+        return
     wp.atomic_max(out, slot + 1, m)
     if bad > wp.float64(0.0):
         wp.atomic_add(out, slot, bad)

@@ -10,6 +10,8 @@ true distance ``|x_j - x_i| < r_e`` (strict, matching the LSMPS weight support).
 
 import warp as wp
 
+from .integrate import block_leader, block_max, block_min
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -22,10 +24,11 @@ def update_bounds(
 ):
     """Atomic min/max of the positions x[:n] into ``bounds[0:3]`` (lower) and ``bounds[3:6]``
     (upper) (order independent; several point sets may accumulate into one ``bounds``). Thread i
-    takes x[i], x[i + stride], ... and makes six atomics (launch min(n, stride) threads): float64
-    atomics are compare-and-swap loops on CUDA, and six a point on six addresses took ~60 us at
-    46 000 points (H100, issue #6). A NaN coordinate sets its upper bound to +inf: min and max
-    pass NaN over, and the callers' finiteness check of the bounds must see it."""
+    takes x[i], x[i + stride], ... and the block's first thread makes six atomics with the
+    block's bounds (launch ``integrate.reduce_dim(n)`` threads): float64 atomics are
+    compare-and-swap loops on CUDA, and six a point on six addresses took ~60 us at 46 000 points
+    (H100, issue #6). A NaN coordinate sets its upper bound to +inf: min and max pass NaN over,
+    and the callers' finiteness check of the bounds must see it."""
     i = wp.tid()
     lo = wp.vec3d(wp.float64(wp.inf), wp.float64(wp.inf), wp.float64(wp.inf))
     hi = wp.vec3d(wp.float64(-wp.inf), wp.float64(-wp.inf), wp.float64(-wp.inf))
@@ -40,6 +43,10 @@ def update_bounds(
                 lo[c] = wp.min(lo[c], v)
                 hi[c] = wp.max(hi[c], v)
         j += stride
+    lo = wp.vec3d(block_min(lo[0]), block_min(lo[1]), block_min(lo[2]))
+    hi = wp.vec3d(block_max(hi[0]), block_max(hi[1]), block_max(hi[2]))
+    if not block_leader(i):
+        return
     for c in range(3):
         if lo[c] < wp.float64(wp.inf):
             wp.atomic_min(bounds, c, lo[c])

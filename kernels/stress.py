@@ -46,6 +46,7 @@ the host reads it and raises) instead of being passed on silently.
 
 import warp as wp
 
+from .integrate import block_leader, block_max, block_min
 from .lsmps import vec5
 
 wp.set_module_options({"enable_backward": False})
@@ -424,22 +425,26 @@ def conformation_min_reduce(
     """``conformation_min_eigenvalue`` reduced on the device: out[0] = min over the first n
     particles (from +inf), out[1] = -1 if any is not finite (from +inf). A minimum is the same
     whatever the order of the atomics. Thread i takes tau[i], tau[i + stride], ... (launch
-    min(n, stride) threads): one atomic a thread, not one a particle (float64 atomics are
-    compare-and-swap loops on CUDA)."""
+    ``integrate.reduce_dim(n)`` threads): one atomic a block, not one a particle (float64
+    atomics are compare-and-swap loops on CUDA)."""
     i = wp.tid()
     m = wp.float64(wp.inf)
-    bad = bool(False)
+    bad = wp.float64(0.0)
     j = i
     while j < n:
         e = conformation_min(tau[j], lam_over_mu_p)
         if wp.isfinite(e):
             m = wp.min(m, e)
         else:
-            bad = True
+            bad = wp.float64(1.0)
         j += stride
+    m = block_min(m)
+    bad = block_max(bad)
+    if not block_leader(i):
+        return
     if m < wp.float64(wp.inf):
         wp.atomic_min(out, 0, m)
-    if bad:
+    if bad > wp.float64(0.0):
         wp.atomic_min(out, 1, wp.float64(-1.0))
 
 

@@ -17,7 +17,7 @@ Open polylines only (the solver has no closed ones): node 0 and node n-1 are the
 
 import warp as wp
 
-from .integrate import wall_push
+from .integrate import block_barrier, block_sum, wall_push
 
 wp.set_module_options({"enable_backward": False})
 
@@ -510,11 +510,14 @@ def nearest_node(nodes: wp.array[wp.vec2d], count: wp.array[wp.int32], old: wp.a
 
 
 @wp.func
-def _enclosed(x: wp.array[wp.vec2d], n: int, closure: wp.array[wp.vec2d], m: int, axisymmetric: int):
+def _enclosed(x: wp.array[wp.vec2d], n: int, closure: wp.array[wp.vec2d], m: int, axisymmetric: int, lane: int, bd: int):
     """Area (planar) or volume (axisymmetric) of the polygon of the n nodes and the closure
-    points (the first m of ``closure``; ``surface.enclosed_volume``, summed in order)."""
+    points (the first m of ``closure``; ``surface.enclosed_volume``), summed over the block's
+    threads (thread ``lane`` of ``bd`` takes edges lane, lane + bd, ...; a CPU block is one
+    thread: the host's order); every thread of the block gets the sum."""
     total = wp.float64(0.0)
-    for k in range(n + m):
+    k = lane
+    while k < n + m:
         a = wp.vec2d()
         b = wp.vec2d()
         if k < n:
@@ -533,6 +536,8 @@ def _enclosed(x: wp.array[wp.vec2d], n: int, closure: wp.array[wp.vec2d], m: int
             total += (a[0] + b[0]) * cross
         else:
             total += cross
+        k += bd
+    total = block_sum(total)
     if axisymmetric != 0:
         return PI / wp.float64(3.0) * total
     return wp.float64(0.5) * total
@@ -558,24 +563,34 @@ def volume_corrected(
     """volume[0]: the enclosed volume of the nodes; with ``correct``, the nodes then moved along
     their chord normals by (V0 - V) / A_free, twice (METHOD.md §4.5; ``surface.correct_volume``:
     CONTACT ends along their wall tangent, AXIS ends in z only, PINNED ends not at all; one
-    thread; ``shift_buf`` holds a pass's displacements)."""
+    block, launch ``integrate.one_block`` threads, whose threads take the nodes in turn and sum
+    the volume and area together; ``shift_buf`` holds a pass's displacements). Issue #6: one
+    thread took 0.36 ms of an H100 W-B step (289 nodes)."""
+    lane = wp.tid()
+    bd = wp.block_dim()
     n = count[0]
-    volume[0] = _enclosed(x, n, closure, n_closure, axisymmetric)
+    v0 = _enclosed(x, n, closure, n_closure, axisymmetric, lane, bd)
+    if lane == 0:
+        volume[0] = v0
     if correct == 0 or n < 2:
         return
     for _ in range(2):
-        vol = _enclosed(x, n, closure, n_closure, axisymmetric)
+        vol = _enclosed(x, n, closure, n_closure, axisymmetric, lane, bd)
         area = wp.float64(0.0)
-        for s in range(n - 1):
+        s = lane
+        while s < n - 1:
             seg = _seg(x, s)
             if axisymmetric != 0:
                 area += wp.float64(2.0) * PI * (wp.float64(0.5) * (x[s + 1][0] + x[s][0])) * seg
             else:
                 area += seg
+            s += bd
+        area = block_sum(area)
         if area <= wp.float64(0.0):
             return
         shift = (target - vol) / area
-        for k in range(n):
+        k = lane
+        while k < n:
             t = wp.vec2d()
             if k == 0:
                 t = x[1] - x[0]
@@ -604,8 +619,13 @@ def volume_corrected(
                 elif tag == PINNED:
                     d = wp.vec2d()
             shift_buf[k] = d
-        for k in range(n):
+            k += bd
+        block_barrier()  # every node's shift made from the unmoved nodes before any moves
+        k = lane
+        while k < n:
             x[k] = x[k] + shift_buf[k]
+            k += bd
+        block_barrier()  # the moved nodes seen by the next pass
 
 
 @wp.kernel

@@ -314,7 +314,7 @@ def test_close_pairs_from_the_lists_of_earlier_positions_equal_a_fresh_search(de
 @pytest.mark.parametrize("n", [1, 7, 4095, 4096, 4097, 9000])
 def test_the_strided_reductions_are_numpys_min_max_and_keep_a_nan(n):
     """The device bounds (kernels/neighbors.py::update_bounds) and max |a| (kernels/integrate.py::
-    max_abs) reduce REDUCE_THREADS strided slices, one atomic each: exactly numpy's min, max and
+    max_abs) reduce REDUCE_THREADS strided slices, one atomic a block: exactly numpy's min, max and
     max |a| (exact in any order) for sizes on both sides of the stride, two point sets accumulating
     into one bounds; a NaN coordinate makes its upper bound +inf, a NaN value makes max |a| NaN
     wherever it lies (an atomic max let a later thread's value replace it)."""
@@ -334,7 +334,7 @@ def test_the_strided_reductions_are_numpys_min_max_and_keep_a_nan(n):
     for vals in (a, np.where(np.arange(n) == n // 3, np.nan, a)):  # (a NaN before later finite values: an atomic max lost it)
         out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
         A = wp.array(vals, dtype=wp.float64, device=DEVICE)
-        launch(ki.max_abs, min(n, ki.REDUCE_THREADS), inputs=[A, n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
+        launch(ki.max_abs, ki.reduce_dim(n), inputs=[A, n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
         got = out.numpy()[0]
         assert (np.isnan(got) if np.isnan(vals).any() else got == np.max(np.abs(vals)))
 
@@ -354,7 +354,7 @@ def test_the_strided_step_checks_count_and_reduce_as_numpy(n):
     dr = rng.normal(size=(n, 3))
     dr[0, 2] = np.nan
     out = wp.zeros(7, dtype=wp.float64, device=DEVICE)
-    m = min(n, ki.REDUCE_THREADS)
+    m = ki.reduce_dim(n)  # whole blocks (threads past n add nothing)
     launch(ki.plane_speed_check, m, inputs=[wp.array(a, dtype=wp.float64, device=DEVICE), wp.array(b, dtype=wp.float64, device=DEVICE), n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
     launch(ki.displacement_check, m, inputs=[wp.array(dr, dtype=wp.vec3d, device=DEVICE), n, ki.REDUCE_THREADS, out, 4], device=DEVICE)
     h = out.numpy()

@@ -19,7 +19,7 @@ from . import copies, scratch
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
-from .kernels.integrate import REDUCE_THREADS
+from .kernels.integrate import REDUCE_THREADS, reduce_dim
 from .launches import launch
 
 __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
@@ -302,7 +302,7 @@ def device_bounds(device, *point_sets: wp.array, into: wp.array | None = None) -
         bounds, target = into, into[7:13]
     for points in point_sets:
         n = points.shape[0]
-        launch(kn.update_bounds, min(n, REDUCE_THREADS), inputs=[points, n, REDUCE_THREADS, target], device=device)
+        launch(kn.update_bounds, reduce_dim(n), inputs=[points, n, REDUCE_THREADS, target], device=device)
     return bounds
 
 

@@ -29,7 +29,7 @@ import warp as wp
 
 from . import copies, scratch
 from .kernels import stress as ks
-from .kernels.integrate import REDUCE_THREADS
+from .kernels.integrate import REDUCE_THREADS, reduce_dim
 from .launches import launch
 
 __all__ = [
@@ -242,7 +242,7 @@ class OldroydB:
         out.fill_(np.inf)
         if len(tau):
             n = len(tau)
-            launch(ks.conformation_min_reduce, min(n, REDUCE_THREADS), inputs=[tau, wp.float64(self.lam / self.mu_p), n, REDUCE_THREADS], outputs=[out], device=tau.device)
+            launch(ks.conformation_min_reduce, reduce_dim(n), inputs=[tau, wp.float64(self.lam / self.mu_p), n, REDUCE_THREADS], outputs=[out], device=tau.device)
         return out
 
     def conformation_min_eigenvalue(self, tau: wp.array, *, per_particle: bool = False):

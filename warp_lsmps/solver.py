@@ -1291,13 +1291,13 @@ class Simulation:
         launch(ki.taylor_remap, nf, inputs=[system.pressure, Dp_w, dr_w], outputs=[p_moved], device=self.device)
         div = self._divergence(vel, u_tilde, nf, zero, D=Dt)
         if nf:
-            launch(ki.plane_speed_check, min(nf, ki.REDUCE_THREADS), inputs=[new[0], new[1], nf, ki.REDUCE_THREADS], outputs=[summary], device=self.device)
+            launch(ki.plane_speed_check, ki.reduce_dim(nf), inputs=[new[0], new[1], nf, ki.REDUCE_THREADS], outputs=[summary], device=self.device)
             if axi:
                 launch(ki.count_nonfinite, nf, inputs=[new[2], summary, 2], device=self.device)
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
-            launch(ki.displacement_check, min(nf, ki.REDUCE_THREADS), inputs=[dr_w, nf, ki.REDUCE_THREADS, summary, 4], device=self.device)
-            launch(ki.max_abs, min(nf, ki.REDUCE_THREADS), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
+            launch(ki.displacement_check, ki.reduce_dim(nf), inputs=[dr_w, nf, ki.REDUCE_THREADS, summary, 4], device=self.device)
+            launch(ki.max_abs, ki.reduce_dim(nf), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
         if ns:
             copies.copy(summary, p_all, dest_offset=SUMMARY_HEAD, src_offset=nf, count=ns)
         if defer_ppe:  # the PPE's report now, after the host has enqueued the rest of the step (issue #6)
@@ -2190,7 +2190,7 @@ class Simulation:
         for b, m in arrays:
             m = b.shape[0] if m is None else int(m)
             if m > 0:
-                launch(ki.max_abs, min(m, ki.REDUCE_THREADS), inputs=[b, m, ki.REDUCE_THREADS], outputs=[out], device=self.device)
+                launch(ki.max_abs, ki.reduce_dim(m), inputs=[b, m, ki.REDUCE_THREADS], outputs=[out], device=self.device)
         return out
 
     def _reduced(self, u: wp.array) -> wp.array:

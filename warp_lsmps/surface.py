@@ -319,7 +319,7 @@ def polyline_distance_device(points: wp.array, nodes, *, closed: bool = False) -
         chunk = max(8, int(np.sqrt(m)))
         k = -(-m // chunk)
         packed = scratch.empty(4 * m + 2 * k, wp.vec2d, device)
-        launch(kint.polyline_segments, 1, inputs=[nodes, m, int(closed), chunk, k], outputs=[packed], device=device)
+        launch(kint.polyline_segments, kint.one_block(device), inputs=[nodes, m, int(closed), chunk, k], outputs=[packed], device=device)
     else:
         a, t, length2, seg_n = _segments(nodes, closed)
         if not n:

@@ -38,6 +38,7 @@ import warp as wp
 
 from . import copies
 from .buffers import constant
+from .kernels import integrate as kint
 from .kernels import surface_mesh as ksm
 from .launches import launch
 from .surface import CONTACT_MIN_ANGLE
@@ -239,7 +240,7 @@ class DeviceSurfaceMesh:
         launch(ksm.nearest_node, self._capacity, inputs=[self._work, self._count, self._moved, n], outputs=[self._near], device=dev)
         correct = volume0 is not None
         if correct:
-            launch(ksm.volume_corrected, 1, inputs=[self._work, self._tags, self._count, self._closure, self._n_closure, wp.float64(volume0), self.axisymmetric, 1, *self._end_tangents, self._shift], outputs=[self._volume], device=dev)
+            launch(ksm.volume_corrected, kint.one_block(dev), inputs=[self._work, self._tags, self._count, self._closure, self._n_closure, wp.float64(volume0), self.axisymmetric, 1, *self._end_tangents, self._shift], outputs=[self._volume], device=dev)
             if self.walls:
                 launch(ksm.clipped_nodes, self._capacity, inputs=[self._work, self._tags, self._count, *self._walls, wp.float64(self.wall_margin)], device=dev)
         self._geometry_launches(self._work)
