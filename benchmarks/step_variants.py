@@ -9,7 +9,10 @@ spread of a step's time is larger than the effects measured here). The variants 
 * ``age10``: the PPE's kept multigrid hierarchy rebuilt after 10 refreshes, as before the
   nineteenth session (``multigrid.REUSE_STEPS`` is 30 since);
 * ``pre19``: ``age10`` and the late viscous reports read right after the PPE's start, not at the
-  step's summary with the PPE's (``Simulation._viscous_at_summary``, the eighteenth session's step).
+  step's summary with the PPE's (``Simulation._viscous_at_summary``, the eighteenth session's step);
+* ``warpkrylov``, ``fusedviscous``, ``fusedall``: the replayed CUDA solves capture Warp's
+  BiCGSTAB everywhere, the fused one (``warp_lsmps.krylov``) for the implicit viscous solves, or
+  for the PPE too (``Simulation._replay_krylov``; the twenty-first session).
 
 Prints one JSON line: the device, ms a step per block and their median per variant, the PPE and
 viscous iterations a step, the PPE hierarchy's builds and the steps taken again.
@@ -38,6 +41,9 @@ VARIANTS = {
     "default": {},
     "age10": {"ppe_age": 10},
     "pre19": {"ppe_age": 10, "_viscous_at_summary": False},
+    "warpkrylov": {"_replay_krylov": {"pressure": "warp", "viscous": "warp"}},
+    "fusedviscous": {"_replay_krylov": {"pressure": "warp", "viscous": "fused"}},
+    "fusedall": {"_replay_krylov": {"pressure": "fused", "viscous": "fused"}},
 }
 
 
@@ -48,6 +54,8 @@ def make(variant: str, *, l0: float, omega: float, device: str) -> Simulation:
             sim._ppe_multigrid.max_age = value
         else:
             setattr(sim, key, value)
+            if key == "_replay_krylov":
+                sim._replays.clear()  # (made again, with that Krylov, at their next solve)
     return sim
 
 

@@ -2,10 +2,13 @@
 
 Every vector kernel runs G threads in a grid-stride loop (thread g takes rows g, g + G, ...), so
 that the 32 threads of a SELL-32 slice read consecutive addresses, and each kernel that ends in a
-dot product leaves one partial sum per thread: ``partial[g]`` (several products side by side,
-``partial[k * G + g]``). ``reduce_partials`` folds them to REDUCE_WIDTH sums, and the one-thread
-``*_scalars`` kernels add those up in a fixed order and update the solver's scalars on the device.
-No float atomics: the sums, and the iterates, are the same on every run.
+dot product sums its threads' shares over the thread block (``wp.tile_sum``: a block of
+``wp.block_dim()`` threads, 256 on CUDA, 1 on the CPU) and leaves one partial sum per block:
+``partial[k * NB + block]`` for the k-th product, NB = G / block_dim blocks. The ``*_scalars``
+kernels, launched as one block (:func:`one_block`), sum those NB partials the same way and
+update the solver's scalars on the device in thread 0. No float atomics: every sum has a fixed
+order for a given block size, so the sums, and the iterates, are the same on every run (they
+differ between the CPU and CUDA, whose block sizes differ).
 
 The scalars live in one array ``sc`` (indices below): rho = (r0, r), alpha, omega, beta, the
 recursive residual norm squared rr, the iteration count and the loop condition (as floats; the
@@ -18,7 +21,7 @@ from .multigrid import sell_accumulate
 
 wp.set_module_options({"enable_backward": False})
 
-REDUCE_WIDTH = wp.constant(256)  #: partial sums after the first fold
+BLOCK = 256  #: threads of a CUDA block (Warp's default block_dim): G is a multiple of it
 
 RHO = wp.constant(0)
 ALPHA = wp.constant(1)
@@ -26,6 +29,7 @@ OMEGA = wp.constant(2)
 BETA = wp.constant(3)
 RR = wp.constant(4)
 ITER = wp.constant(5)
+ATOL_SQ = wp.constant(6)  #: the loop's floor on ||r||^2: max(atol^2, tol^2 (b, b)) (start_scalars)
 N_SCALARS = 8
 
 
@@ -42,51 +46,65 @@ def start(
     r: wp.array(dtype=wp.float64), r0: wp.array(dtype=wp.float64), p: wp.array(dtype=wp.float64), v: wp.array(dtype=wp.float64),
     partial: wp.array(dtype=wp.float64),
 ):  # fmt: skip
-    """r = r0 = b - A x, p = v = 0; partial: (r, r)."""
+    """r = r0 = b - A x, p = v = 0; partials: (r, r), (b, b)."""
     g = wp.tid()
     acc = wp.float64(0.0)
+    bb = wp.float64(0.0)
     i = g
     while i < n:
-        ri = b[i] - sell_row(slice_offsets, columns, values, x, i)
+        bi = b[i]
+        ri = bi - sell_row(slice_offsets, columns, values, x, i)
         r[i] = ri
         r0[i] = ri
         p[i] = wp.float64(0.0)
         v[i] = wp.float64(0.0)
         acc += ri * ri
+        bb += bi * bi
         i += G
-    partial[g] = acc
-
-
-@wp.kernel
-def reduce_partials(partial: wp.array(dtype=wp.float64), G: int, products: int, folded: wp.array(dtype=wp.float64)):
-    """folded[k * REDUCE_WIDTH + j] = sum of partial[k * G + j + m REDUCE_WIDTH] over m."""
-    j, k = wp.tid()
-    acc = wp.float64(0.0)
-    m = j
-    while m < G:
-        acc += partial[k * G + m]
-        m += REDUCE_WIDTH
-    folded[k * REDUCE_WIDTH + j] = acc
+    block_partial(partial, 0, g, G, acc)
+    block_partial(partial, 1, g, G, bb)
 
 
 @wp.func
-def folded_sum(folded: wp.array(dtype=wp.float64), k: int):
+def block_partial(partial: wp.array(dtype=wp.float64), k: int, g: int, G: int, acc: wp.float64):
+    """partial[k * NB + g / block_dim] = the block's sum of acc (every thread of the block calls it)."""
+    bd = wp.block_dim()
+    s = wp.tile_sum(wp.tile(acc))
+    if g % bd == 0:
+        partial[k * (G / bd) + g / bd] = s[0]
+
+
+@wp.func
+def partials_sum(partial: wp.array(dtype=wp.float64), k: int, G: int, lane: int):
+    """The sum of the k-th product's NB block partials over one block (launched as :func:`one_block`)."""
+    bd = wp.block_dim()
+    nb = G / bd
     acc = wp.float64(0.0)
-    for j in range(REDUCE_WIDTH):
-        acc += folded[k * REDUCE_WIDTH + j]
-    return acc
+    j = lane
+    while j < nb:
+        acc += partial[k * nb + j]
+        j += bd
+    s = wp.tile_sum(wp.tile(acc))
+    return s[0]
 
 
 @wp.kernel
-def start_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
-    rr = folded_sum(folded, 0)
+def start_scalars(partial: wp.array(dtype=wp.float64), G: int, atol_sq: wp.float64, tol_sq: wp.float64, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
+    """The scalars at the start; the loop's floor max(atol^2, tol^2 (b, b)) into sc[ATOL_SQ]."""
+    lane = wp.tid()
+    rr = partials_sum(partial, 0, G, lane)
+    bb = partials_sum(partial, 1, G, lane)
+    if lane != 0:
+        return
+    floor = wp.max(atol_sq, tol_sq * bb)
+    sc[ATOL_SQ] = floor
     sc[RHO] = rr
     sc[ALPHA] = wp.float64(1.0)
     sc[OMEGA] = wp.float64(1.0)
     sc[BETA] = wp.float64(0.0)
     sc[RR] = rr
     sc[ITER] = wp.float64(0.0)
-    condition[0] = wp.where(rr > atol_sq and maxiter > 0, 1, 0)
+    condition[0] = wp.where(rr > floor and maxiter > 0, 1, 0)
 
 
 @wp.kernel
@@ -122,13 +140,16 @@ def product_dot(
         out[i] = o
         acc += w[i] * o
         i += G
-    partial[g] = acc
+    block_partial(partial, 0, g, G, acc)
 
 
 @wp.kernel
-def alpha_scalar(folded: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64)):
+def alpha_scalar(partial: wp.array(dtype=wp.float64), G: int, sc: wp.array(dtype=wp.float64)):
     """alpha = rho / (r0, v) (0 on a breakdown, (r0, v) = 0)."""
-    r0v = folded_sum(folded, 0)
+    lane = wp.tid()
+    r0v = partials_sum(partial, 0, G, lane)
+    if lane != 0:
+        return
     sc[ALPHA] = wp.where(r0v != wp.float64(0.0), sc[RHO] / r0v, wp.float64(0.0))
 
 
@@ -166,15 +187,18 @@ def product_dots(
         ts += ti * s[i]
         tt += ti * ti
         i += G
-    partial[g] = ts
-    partial[G + g] = tt
+    block_partial(partial, 0, g, G, ts)
+    block_partial(partial, 1, g, G, tt)
 
 
 @wp.kernel
-def omega_scalar(folded: wp.array(dtype=wp.float64), sc: wp.array(dtype=wp.float64)):
+def omega_scalar(partial: wp.array(dtype=wp.float64), G: int, sc: wp.array(dtype=wp.float64)):
     """omega = (t, s) / (t, t) (0 where t = 0: s is then 0 too, the step ends at x + alpha y)."""
-    ts = folded_sum(folded, 0)
-    tt = folded_sum(folded, 1)
+    lane = wp.tid()
+    ts = partials_sum(partial, 0, G, lane)
+    tt = partials_sum(partial, 1, G, lane)
+    if lane != 0:
+        return
     sc[OMEGA] = wp.where(tt > wp.float64(0.0), ts / tt, wp.float64(0.0))
 
 
@@ -198,16 +222,19 @@ def update(
         r0r += r0[i] * ri
         rr += ri * ri
         i += G
-    partial[g] = r0r
-    partial[G + g] = rr
+    block_partial(partial, 0, g, G, r0r)
+    block_partial(partial, 1, g, G, rr)
 
 
 @wp.kernel
-def end_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
+def end_scalars(partial: wp.array(dtype=wp.float64), G: int, maxiter: int, sc: wp.array(dtype=wp.float64), condition: wp.array(dtype=wp.int32)):
     """rho, beta = (rho_new / rho)(alpha / omega), the residual and the loop condition: go on while
-    ||r||^2 > atol^2, below maxiter, and without a breakdown (rho_new, omega or alpha = 0)."""
-    rho_new = folded_sum(folded, 0)
-    rr = folded_sum(folded, 1)
+    ||r||^2 > sc[ATOL_SQ], below maxiter, and without a breakdown (rho_new, omega or alpha = 0)."""
+    lane = wp.tid()
+    rho_new = partials_sum(partial, 0, G, lane)
+    rr = partials_sum(partial, 1, G, lane)
+    if lane != 0:
+        return
     rho = sc[RHO]
     alpha = sc[ALPHA]
     omega = sc[OMEGA]
@@ -217,7 +244,7 @@ def end_scalars(folded: wp.array(dtype=wp.float64), atol_sq: wp.float64, maxiter
     ok = rho != wp.float64(0.0) and omega != wp.float64(0.0) and rho_new != wp.float64(0.0) and alpha != wp.float64(0.0)
     sc[BETA] = wp.where(ok, (rho_new / rho) * (alpha / omega), wp.float64(0.0))
     sc[RHO] = rho_new
-    go = rr > atol_sq and it < wp.float64(maxiter) and ok and wp.isfinite(rr)
+    go = rr > sc[ATOL_SQ] and it < wp.float64(maxiter) and ok and wp.isfinite(rr)
     condition[0] = wp.where(go, 1, 0)
 
 
@@ -343,6 +370,12 @@ def unscaled_by_report(src: wp.array(dtype=wp.float64), R: wp.array(dtype=wp.flo
     c = R[R_SCALE]
     if c != wp.float64(0.0):
         dst[i] = (wp.float64(1.0) / c) * src[i]
+
+
+@wp.kernel
+def iterations_of_scalars(sc: wp.array(dtype=wp.float64), iters: wp.array(dtype=wp.int32)):
+    """iters[0] = the fused loop's iteration count (sc[ITER], a whole number)."""
+    iters[0] = int(sc[ITER])
 
 
 @wp.kernel

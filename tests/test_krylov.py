@@ -77,6 +77,26 @@ def test_maxiter_caps_the_loop_and_a_zero_residual_takes_no_iteration(ppe):
     assert it == 0 and np.array_equal(x.numpy(), exact)
 
 
+def test_the_relative_floor_taken_on_the_device_is_the_hosts_absolute_one(ppe):
+    """enqueue(tol=...) takes the floor tol ||b|| from (b, b) summed on the device (what a replayed
+    graph needs: its b changes from solve to solve): the same iterates as solve(atol=tol ||b||)
+    with ||b|| from the host (the two floors differ by round-off only, far from any iterate's
+    residual here), and the true residual within the floor."""
+    _, A, S, b, dinv = ppe
+    solver = FusedBiCGSTAB(SellMatrix(A), dinv=_arr(dinv))
+    x_abs, x_rel = (wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE) for _ in range(2))
+    it_abs, _ = solver.solve(_arr(b), x_abs, atol=TOL * np.linalg.norm(b), maxiter=10 * A.nrow)
+    solver.enqueue(_arr(b), x_rel, atol=0.0, tol=TOL, maxiter=10 * A.nrow)
+    it_rel = int(solver.sc.numpy()[kk.ITER])
+    assert it_rel == it_abs > 0 and np.array_equal(x_rel.numpy(), x_abs.numpy())
+    assert np.linalg.norm(b - S @ x_rel.numpy()) <= 1.01 * TOL * np.linalg.norm(b)
+
+
+def test_a_replayed_solve_names_its_krylov():
+    with pytest.raises(ValueError, match="krylov must be one of"):
+        ReplayedSolve(krylov="cg")
+
+
 def test_solve_with_the_fused_krylov_reaches_tol(ppe):
     _, A, S, b, _ = ppe
     x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
@@ -287,27 +307,29 @@ def test_a_replayed_solve_syncs_the_host_once(ppe, monkeypatch):
 
 
 @pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
-def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
+@pytest.mark.parametrize("krylov", ["warp", "fused"])
+def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe, krylov):
     """ReplayedSolve: the first solve of a system runs as an ordinary one, the second captures,
     the later ones of the same size replay the graph on the kept buffers, and each gives the
     unreplayed solve's x and iteration count bit for bit (power-of-two scaling is exact; the floor
-    here is below tol ||b||). A change of size captures again; a dominant floor atol is met."""
+    here is below tol ||b||), with Warp's BiCGSTAB and with the fused one (its floor tol ||c b||
+    taken on the device). A change of size captures again; a dominant floor atol is met."""
     _, A, S, b, _ = ppe
     rng = np.random.default_rng(3)
-    replay = ReplayedSolve()
+    replay = ReplayedSolve(krylov=krylov)
     systems = [(A, b)] + [(_perturbed(A, S, 1e-3 * k, k, drop=k - 1)[0], b * (1 + 0.01 * rng.standard_normal(A.nrow))) for k in (1, 2)]
     for k, (M, rhs) in enumerate(systems):
         x0 = rng.standard_normal(A.nrow) * 1e-3
         x_fresh, x_replay = _arr(x0), _arr(x0)
-        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14)
-        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, replay=replay)
+        fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, krylov=krylov)
+        kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, replay=replay, krylov=krylov)
         assert kept.converged and fresh.converged and kept.iterations == fresh.iterations
         assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
         assert (replay.captures, replay.replays) == (min(k, 1), max(k - 1, 0))
     # a floor above tol ||b||: met by the true residual
     floor = 1e-4 * np.linalg.norm(b)
     x = wp.zeros(A.nrow, dtype=wp.float64, device=DEVICE)
-    rep = solve(A, _arr(b), x, tol=TOL, atol=floor, replay=replay)
+    rep = solve(A, _arr(b), x, tol=TOL, atol=floor, replay=replay, krylov=krylov)
     true = np.linalg.norm(b - scipy_view_host(A) @ x.numpy())
     assert rep.converged and true <= 1.01 * floor and replay.replays == 2
     # another size: ordinary, then a new capture
@@ -316,29 +338,30 @@ def test_replayed_jacobi_solve_is_the_fresh_solve_bit_for_bit(ppe):
     H = wps.bsr_from_triplets(n, n, wp.array(Sh.row.astype(np.int32), device=DEVICE), wp.array(Sh.col.astype(np.int32), device=DEVICE), _arr(Sh.data), prune_numerical_zeros=False)
     for _ in range(2):
         x = wp.zeros(n, dtype=wp.float64, device=DEVICE)
-        rep = solve(H, _arr(b[:n]), x, tol=TOL, replay=replay)
+        rep = solve(H, _arr(b[:n]), x, tol=TOL, replay=replay, krylov=krylov)
         assert rep.converged
     assert replay.captures == 2
 
 
 def _fresh_and_replayed(M, rhs, amg, replay):
     """(ordinary solve, replayed solve) of M x = rhs from zero with the hierarchy ``amg``, their
-    x checked equal bit for bit."""
+    x checked equal bit for bit (the replay's own Krylov in both)."""
     x_fresh, x_replay = wp.zeros(M.nrow, dtype=wp.float64, device=DEVICE), wp.zeros(M.nrow, dtype=wp.float64, device=DEVICE)
-    fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg)
-    kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay)
+    fresh = solve(M, _arr(rhs), x_fresh, tol=TOL, atol=1e-14, preconditioner=amg, krylov=replay.krylov)
+    kept = solve(M, _arr(rhs), x_replay, tol=TOL, atol=1e-14, preconditioner=amg, replay=replay, krylov=replay.krylov)
     assert np.array_equal(x_replay.numpy(), x_fresh.numpy())
     return fresh, kept
 
 
 @pytest.mark.skipif(not DEVICE.startswith("cuda"), reason="the replay is a CUDA graph (a CUDA device with conditional nodes)")
-def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe):
+@pytest.mark.parametrize("krylov", ["warp", "fused"])
+def test_replayed_multigrid_solve_is_the_fresh_solve_bit_for_bit(ppe, krylov):
     """The PPE's path: a LaggedHierarchy hands out one hierarchy refreshed with each matrix, and
     the replayed multigrid-preconditioned solve equals the ordinary one on the same hierarchy bit
-    for bit, from its third solve on by graph replay."""
+    for bit, from its third solve on by graph replay (Warp's BiCGSTAB, and the fused one)."""
     sys_, A, S, b, _ = ppe
     rng = np.random.default_rng(4)
-    lagged, replay = LaggedHierarchy(), ReplayedSolve()
+    lagged, replay = LaggedHierarchy(), ReplayedSolve(krylov=krylov)
     for k in range(4):
         M = A if k == 0 else _perturbed(A, S, 1e-3 * k, 10 + k)[0]
         rhs = b * (1 + 0.01 * rng.standard_normal(A.nrow))

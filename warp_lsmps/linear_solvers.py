@@ -247,11 +247,18 @@ class ReplayedSolve:
     the floor is atol rounded down to a power of two (at most 2x stricter). Use one object per
     kind of system (its buffers are that system's); ``captures`` counts the captures,
     ``replays`` the replayed solves.
+
+    ``krylov``: the BiCGSTAB captured, ``"warp"`` (``warp.optim.linear``'s) or ``"fused"``
+    (:class:`warp_lsmps.krylov.FusedBiCGSTAB`, the same recurrences in 8 kernels an iteration with
+    Jacobi; the same stopping test on the scaled system, ||r|| <= max(1, tol ||c b||)).
     """
 
     HEADROOM = 1.25
 
-    def __init__(self):
+    def __init__(self, krylov: str = "warp"):
+        if krylov not in KRYLOV:
+            raise ValueError(f"krylov must be one of {KRYLOV}; got {krylov!r}")
+        self.krylov = krylov
         self._sell = self._own = self._graph = self._key = self._M = self._dinv = self._report = None
         self._state = self._state_key = self._ops = None
         self._loaded = False  #: a solve has run: every kernel of the loop is loaded (a capture may come first)
@@ -326,7 +333,16 @@ class ReplayedSolve:
         n = A.nrow
         launch(kk.scaled_by_report, n, inputs=[b, R], outputs=[self._b], device=dev)
         launch(kk.scaled_by_report, n, inputs=[x, R], outputs=[self._x], device=dev)
-        if not warm:  # new operators (a first run is an ordinary solve: it loads every kernel it launches)
+        if not warm and self.krylov == "fused":  # new operators into the kept solver (its work vectors kept while the size is)
+            key = (n, float(tol), int(maxiter))
+            dinv, M = (self._dinv, None) if preconditioner is None else (None, preconditioner)
+            if self._state is None or self._state_key != key:
+                self._state = _FusedState(self._sell, self._b, self._x, tol=tol, maxiter=maxiter, dinv=dinv, M=M)
+                self._state_key = key
+            else:
+                self._state.solver.operators(self._sell, dinv=dinv, M=M)
+            self._ops = (None, None)
+        elif not warm:  # new operators (a first run is an ordinary solve: it loads every kernel it launches)
             M = preconditioner.operator() if preconditioner is not None else diagonal_operator(self._dinv)
             A_op, key = self._sell.operator(), (n, float(tol), int(maxiter))
             if self._state is None or self._state_key != key:  # its work vectors: kept while the size is
@@ -408,6 +424,24 @@ class ReplayedSolve:
             self.replays += 1
         self.restarts += attempt
         return SolveReport("warp", total, res, bool(rn <= goal * 1.01), attempt)
+
+
+class _FusedState:
+    """:class:`warp_lsmps.krylov.FusedBiCGSTAB` behind ``warp.optim.linear.BiCGSTAB``'s call
+    (``state(A=..., M=...)[0]`` is the device iteration count) for :class:`ReplayedSolve`: on its
+    kept b and x, floor 1 and relative tol, the loop enqueued (captured into a replayed graph)."""
+
+    def __init__(self, sell: SellMatrix, b: wp.array, x: wp.array, *, tol: float, maxiter: int, dinv=None, M=None):
+        from .krylov import FusedBiCGSTAB  # krylov builds on SellMatrix: imported here, not at the top
+
+        self.solver = FusedBiCGSTAB(sell, dinv=dinv, M=M)
+        self.b, self.x, self.tol, self.maxiter = b, x, float(tol), int(maxiter)
+        self.iters = wp.zeros(1, dtype=wp.int32, device=sell.device)
+
+    def __call__(self, A=None, M=None) -> tuple:
+        self.solver.enqueue(self.b, self.x, atol=1.0, tol=self.tol, maxiter=self.maxiter)
+        launch(kk.iterations_of_scalars, 1, inputs=[self.solver.sc], outputs=[self.iters], device=self.solver.device)
+        return (self.iters,)
 
 
 class PendingSolve:
@@ -554,7 +588,7 @@ def _solve(A, b, x, *, backend, tol, maxiter, atol, preconditioner, krylov, repl
             maxiter = min(maxiter, DEVICE_MAXITER)
         amg = preconditioner is not None
         on_device = A.device.is_cuda and wp.is_conditional_graph_supported()
-        if replay is not None and on_device and krylov == "warp" and not (amg and preconditioner.host):
+        if replay is not None and on_device and krylov in ("warp", replay.krylov) and not (amg and preconditioner.host):  # (the replay's own Krylov)
             if defer is not None:
                 started = replay.start(A, b, x, tol=tol, atol=atol, maxiter=maxiter, preconditioner=preconditioner, stream=defer, sizes=sizes)
                 if started is not None:  # (if it turns out not replayable, the ordinary solve from the same x)

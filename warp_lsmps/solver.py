@@ -106,6 +106,9 @@ AXIS_CLEARANCE = 0.5  #: particles closer to the axis (in l0) are reflected; MET
 PARITY = (-1.0, 1.0, -1.0)  #: axis parity of (u_r, u_z, u_theta) (METHOD.md §2.4)
 PREDICTORS = ("euler", "heun")
 VISCOSITY_MODES = ("explicit", "implicit")
+#: the BiCGSTAB that the replayed CUDA solves capture, by kind of system ("warp": warp.optim.linear's,
+#: "fused": warp_lsmps.krylov's; linear_solvers.ReplayedSolve; docs/performance.md, twenty-first session)
+REPLAY_KRYLOV = {"pressure": "warp", "viscous": "fused"}
 PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off in the PPE residual
 #: the carried polymer-stress components (row, column) per geometry and their axis parities
 #: (METHOD.md §2.4: t_rr, t_tt, t_zz, t_rt even; t_rz, t_tz odd). Planar: the upper 2x2 block
@@ -632,6 +635,7 @@ class Simulation:
         self._buffers = BufferPool(self.device)  # the stencils' arrays, kept across steps (issue #6)
         self._scratch = StepScratch(self.device)  # the step's temporaries, reused by the next step (issue #6)
         self._replays = {}  # the implicit viscous and pressure solves' kept buffers and CUDA graphs, per system (issue #6)
+        self._replay_krylov = dict(REPLAY_KRYLOV)  # the BiCGSTAB each kind of replayed solve captures (benchmarks/step_variants.py)
         self._sizes = {}  # the implicit viscous systems' array sizes from earlier steps (LaggedSizes), per system (issue #6)
         self._side = None  # CUDA: the second stream that the coupled viscous solve's graph runs on (_side_stream)
         self._overlap = True  # CUDA: run the coupled viscous graph beside the swirl's solve (False: one stream; tests compare)
@@ -1832,7 +1836,10 @@ class Simulation:
         its buffers and captured graph serve every step (:class:`ReplayedSolve`)."""
         if not wp.get_device(self.device).is_cuda:
             return None
-        return self._replays.setdefault(system, ReplayedSolve())
+        replay = self._replays.get(system)
+        if replay is None:
+            replay = self._replays[system] = ReplayedSolve(krylov=self._replay_krylov["pressure" if system == "pressure" else "viscous"])
+        return replay
 
     def _kept_matrix(self, system) -> wps.BsrMatrix:
         """The matrix object of one linear system (``"pressure"``, ``"coupled"`` or a viscous
