@@ -49,7 +49,7 @@ innermost frames of the project): on CUDA each ``to_host`` is a synchronisation 
 the device, the list says where they come from.
 
 ``--timeline`` (CUDA) runs as many steps again under Warp's CUDA activity timing and adds the GPU's
-busy time per step (``gpu_busy_ms_per_step``, by kind and the top kernels) beside their wall time:
+busy time per step (``gpu_busy_ms_per_step``, by kind and the top 40 kernels) beside their wall time:
 where the GPU idles, the host sets the step time.
 
 ``--ratio CPU.jsonl CUDA.jsonl`` instead prints, per case in both files, the CPU/CUDA ratio of
@@ -277,7 +277,7 @@ def gpu_timeline(sim, steps: int) -> dict:
         by_kind[k] = by_kind.get(k, 0.0) + r.elapsed
         t, c = by_name.get(r.name, (0.0, 0))
         by_name[r.name] = (t + r.elapsed, c + 1)
-    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:15]
+    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:40]
     return {
         "timeline_steps": steps,
         "timeline_wall_ms_per_step": round(1e3 * wall / steps, 3),
