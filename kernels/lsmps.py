@@ -272,6 +272,25 @@ apply_type_a_2d = _make_apply(vec5, True)
 apply_type_b_2d = _make_apply(vec6, False)
 
 
+@wp.func
+def _many_datum(f: wp.array2d[wp.float64], g: wp.array2d[wp.float64], parity: wp.array[wp.float64], c: int, i: int, sj: int, mirror: bool, value: bool):
+    """Field c's datum of a pair in ``apply_many``: (f_j - f_i) for a value neighbour, g_j for a
+    Neumann one, a mirror ghost's with its parity (``apply``'s operations, in its order)."""
+    v = wp.float64(0.0)
+    if value:
+        v = f[c, sj]
+    else:
+        v = g[c, sj]
+    if mirror:
+        v = parity[c] * v
+    if value:
+        v = v - f[c, i]
+    return v
+
+
+MANY_CHUNK = 6  #: fields ``apply_many`` sums together in registers (a stress tensor's components)
+
+
 def _make_apply_many(vec_t, module=None):
     @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def apply_many(
@@ -288,30 +307,52 @@ def _make_apply_many(vec_t, module=None):
     ):
         """The type-A ``apply`` (seed eq. 25, §1.4) of m fields at once: row c of ``f`` / ``g`` is
         field c's values / Neumann data, ``parity[c]`` its mirror parity, row c of ``out`` its
-        derivatives. The point's coefficients are read once from memory for all m fields (they
-        stay in cache between the fields); per field the sums run in the same order as
-        ``apply``'s, so the results are bit-identical to m separate launches."""
+        derivatives. Up to MANY_CHUNK fields are summed together in registers over one pass of
+        the point's neighbours (its coefficients read once for them); per field the sums run in
+        the same order as ``apply``'s, so the results are bit-identical to m separate launches.
+        (Issue #6: summed into ``out`` in memory instead, the six stress components took 0.26 ms
+        a launch at 46 000 points on an H100.)"""
         i = wp.tid()
         m = f.shape[0]
-        for c in range(m):
-            out[c, i] = vec_t()
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            rj = role[j]
-            if rj == ROLE_VALUE or rj == ROLE_NEUMANN:
-                a = alpha[k]
-                sj = source[j]
-                for c in range(m):
-                    v = wp.float64(0.0)
-                    if rj == ROLE_VALUE:
-                        v = f[c, sj]
-                    else:
-                        v = g[c, sj]
-                    if j >= n_real:
-                        v = parity[c] * v
-                    if rj == ROLE_VALUE:
-                        v = v - f[c, i]
-                    out[c, i] = out[c, i] + a * v
+        c0 = int(0)
+        while c0 < m:
+            a0 = vec_t()
+            a1 = vec_t()
+            a2 = vec_t()
+            a3 = vec_t()
+            a4 = vec_t()
+            a5 = vec_t()
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                rj = role[j]
+                if rj == ROLE_VALUE or rj == ROLE_NEUMANN:
+                    a = alpha[k]
+                    sj = source[j]
+                    mirror = j >= n_real
+                    value = rj == ROLE_VALUE
+                    a0 = a0 + a * _many_datum(f, g, parity, c0, i, sj, mirror, value)
+                    if c0 + 1 < m:
+                        a1 = a1 + a * _many_datum(f, g, parity, c0 + 1, i, sj, mirror, value)
+                    if c0 + 2 < m:
+                        a2 = a2 + a * _many_datum(f, g, parity, c0 + 2, i, sj, mirror, value)
+                    if c0 + 3 < m:
+                        a3 = a3 + a * _many_datum(f, g, parity, c0 + 3, i, sj, mirror, value)
+                    if c0 + 4 < m:
+                        a4 = a4 + a * _many_datum(f, g, parity, c0 + 4, i, sj, mirror, value)
+                    if c0 + 5 < m:
+                        a5 = a5 + a * _many_datum(f, g, parity, c0 + 5, i, sj, mirror, value)
+            out[c0, i] = a0
+            if c0 + 1 < m:
+                out[c0 + 1, i] = a1
+            if c0 + 2 < m:
+                out[c0 + 2, i] = a2
+            if c0 + 3 < m:
+                out[c0 + 3, i] = a3
+            if c0 + 4 < m:
+                out[c0 + 4, i] = a4
+            if c0 + 5 < m:
+                out[c0 + 5, i] = a5
+            c0 += MANY_CHUNK
 
     return apply_many
 

@@ -176,16 +176,17 @@ def test_operators_neumann_stencil_equals_fresh_build():
 @pytest.mark.parametrize("geometry,dim", [("planar", 2), ("axisymmetric", 2), ("3d", 3)])
 def test_apply_many_equals_separate_applies(geometry, dim):
     """TypeAStencil.apply_many (one launch for m fields) gives each field's apply bit for bit:
-    value and Neumann roles, mirror ghosts with either parity (the axisymmetric cloud has them)."""
+    value and Neumann roles, mirror ghosts with either parity (the axisymmetric cloud has them),
+    and more fields than the kernel sums together in one pass (kernels/lsmps.py MANY_CHUNK = 6)."""
     rng, pts, re, cloud, nl = _lattice_cloud(3, 8, geometry, dim)
     n = len(pts)
     if geometry == "axisymmetric":
         assert cloud.n_total > cloud.n_real  # the parities are exercised
     role = rng.integers(0, 3, n).astype(np.int32)
     st = TypeAStencil(cloud, nl, re=re, rs=L0, role=role)
-    fields = [rng.standard_normal(n) for _ in range(4)]
-    gs = [rng.standard_normal(n), None, rng.standard_normal(n), None]
-    parities = [1.0, -1.0, -1.0, 1.0]
+    fields = [rng.standard_normal(n) for _ in range(8)]
+    gs = [rng.standard_normal(n), None, rng.standard_normal(n), None, None, rng.standard_normal(n), None, rng.standard_normal(n)]
+    parities = [1.0, -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0]
     many = st.apply_many(fields, gs, parities=parities)
     for f, g, p, d in zip(fields, gs, parities, many):
         assert np.array_equal(d.numpy(), st.apply(f, g, parity=p).numpy())
@@ -197,7 +198,7 @@ def test_apply_many_equals_separate_applies(geometry, dim):
     F = wp.array(np.stack(fields), dtype=wp.float64, device=DEVICE)
     G = wp.array(np.stack([f if g is None else g for f, g in zip(fields, gs)]), dtype=wp.float64, device=DEVICE)
     stacked = st.apply_many(F, G, parities=parities, stacked=True)
-    assert stacked.shape == (4, st.n_eval)
+    assert stacked.shape == (8, st.n_eval)
     for c, d in enumerate(many):
         assert np.array_equal(stacked[c].numpy(), d.numpy())
     assert np.array_equal(st.apply_many(F, parities=parities, stacked=True).numpy()[1], many[1].numpy())  # no data: g = f
