@@ -17,7 +17,7 @@ Open polylines only (the solver has no closed ones): node 0 and node n-1 are the
 
 import warp as wp
 
-from .integrate import block_barrier, block_sum, wall_push
+from .integrate import block_barrier, block_max, block_sum, wall_push
 
 wp.set_module_options({"enable_backward": False})
 
@@ -441,8 +441,29 @@ def _seg(pts: wp.array[wp.vec2d], s: int):
 def remeshed(pts: wp.array[wp.vec2d], tg: wp.array[wp.int32], count: wp.array[wp.int32], target: wp.float64, flags: wp.array[wp.int32]):
     """Split the first segment longer than 1.5 target at its arc midpoint, else merge the first
     shorter than 0.5 target by deleting an interior FREE node, until neither applies (METHOD.md
-    §4.6; ``surface.remesh``, in place, one thread; ``count[0]`` the node count, in and out)."""
+    §4.6; ``surface.remesh``, in place; ``count[0]`` the node count, in and out). One block
+    (launch ``integrate.one_block`` threads): its threads first look at the segments together
+    and, where none would split or merge (most steps), leave the nodes as they are; else its
+    first thread remeshes (issue #6: one thread's scan of 289 nodes took 0.1 ms of an H100
+    step, ahead of the surface mesh's download)."""
+    lane = wp.tid()
+    bd = wp.block_dim()
     n = count[0]
+    found = wp.float64(0.0)
+    s = lane
+    while s < n - 1:
+        seg = _seg(pts, s)
+        if seg > wp.float64(1.5) * target:
+            found = wp.float64(1.0)
+        elif n > 3 and seg < wp.float64(0.5) * target:
+            k = s
+            if tg[s + 1] == FREE and s + 1 < n - 1:
+                k = s + 1
+            if tg[k] == FREE and k != 0 and k != n - 1:
+                found = wp.float64(1.0)
+        s += bd
+    if block_max(found) == wp.float64(0.0) or lane != 0:
+        return
     cap = pts.shape[0]
     passes = 10 * n + 100
     for _ in range(passes):

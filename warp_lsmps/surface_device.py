@@ -236,7 +236,7 @@ class DeviceSurfaceMesh:
             launch(ksm.contact_extrapolation, 1, inputs=[self._moved, self._tags, n, *self._end_lines, wp.float64(np.sin(CONTACT_MIN_ANGLE))], device=dev)
         launch(ksm.check_finite, n, inputs=[self._moved], outputs=[self._flags], device=dev)
         launch(ksm.redistributed, n, inputs=[self._moved, self._tags, n, wp.float64(0.5)], outputs=[self._work], device=dev)
-        launch(ksm.remeshed, 1, inputs=[self._work, self._tags, self._count, wp.float64(target)], outputs=[self._flags], device=dev)
+        launch(ksm.remeshed, kint.one_block(dev), inputs=[self._work, self._tags, self._count, wp.float64(target)], outputs=[self._flags], device=dev)
         launch(ksm.nearest_node, self._capacity, inputs=[self._work, self._count, self._moved, n], outputs=[self._near], device=dev)
         correct = volume0 is not None
         if correct:
