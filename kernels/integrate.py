@@ -516,6 +516,14 @@ def planar_divergence(Da: wp.array[vec5], Db: wp.array[vec5], out: wp.array[wp.f
 
 
 @wp.kernel
+def extrapolated_start(u_explicit: wp.array[wp.float64], c1: wp.array[wp.float64], c2: wp.array[wp.float64], c3: wp.array[wp.float64], a1: wp.float64, a2: wp.float64, a3: wp.float64, out: wp.array[wp.float64]):
+    """out = u^E + a1 c1 + a2 c2 + a3 c3: an implicit viscous solve's initial guess from the kept
+    corrections of the last steps (``Simulation._viscous_start``; unused ones with a = 0)."""
+    i = wp.tid()
+    out[i] = u_explicit[i] + a1 * c1[i] + a2 * c2[i] + a3 * c3[i]
+
+
+@wp.kernel
 def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
     """out[0] = max |a[:n]| (out initialised to 0; any NaN entry makes it NaN). Thread i takes
     a[i], a[i + stride], ... (launch :func:`reduce_dim` threads, stride REDUCE_THREADS), the block

@@ -27,7 +27,7 @@ def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
     were too small) makes step() take the step again with the PPE waited for, and ppe_retakes
     counts it. The deferred run is the waiting one bit for bit (the same arithmetic), the retaken
     step included: it starts its viscous solves from the previous step's corrections, as the first
-    try did (Simulation._keep_viscous_correction alternates two arrays; before, the first try
+    try did (Simulation._keep_viscous_correction takes its arrays in turn, never a kept one; before, the first try
     overwrote the kept correction and the retake started from u^E: 5e-8 of max |u_theta| off)."""
     make = lambda: rod_climbing.make(variant="W-B", coarse=True, omega=5.0)  # noqa: E731  (polymer, surface, walls)
     ref, sim = Simulation(make(), device="cpu"), Simulation(make(), device="cpu")

@@ -120,12 +120,14 @@ def test_planar_n2_decay_rate_with_implicit_viscosity_and_the_coupled_tangential
     the pair carries the surface's viscous dissipation."""
     case = droplet.make(coarse=True, amplitude=0.05, geometry="planar")
     sim = Simulation(case, device=DEVICE, viscosity="implicit", surface_tangential_stress=True, surface_viscous_stress=True)
-    t, z = [], []
+    t, z, iterations = [], [], 0
     while sim.time < 1.2:
         sim.step()
+        iterations += sim.diagnostics().viscous_iterations
         t.append(sim.time)
         z.append(case.report(sim)["pole_deflection"])
-    assert sim.diagnostics().viscous_iterations > 0
+    # the implicit solves ran (a step may take none: the extrapolated start already meets the tolerance)
+    assert iterations > 0
     t, z = np.array(t), np.array(z) - np.mean(z)
     k = np.flatnonzero(np.diff(np.sign(z)) != 0)
     ext = [a + 1 + int(np.argmax(np.abs(z[a + 1 : b + 1]))) for a, b in zip(k[:-1], k[1:])]

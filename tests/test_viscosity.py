@@ -366,6 +366,65 @@ def test_kept_viscous_correction_cuts_iterations_not_accuracy():
         assert np.max(np.abs(x - y)) <= 1e-6 * np.max(np.abs(x)), key
 
 
+def test_the_viscous_start_extrapolates_a_quadratic_correction_exactly():
+    """Simulation._viscous_start extrapolates the kept corrections as a rate (correction / dt)
+    through their step times (Lagrange): a rate quadratic in time, kept from three consecutive
+    steps of unequal dt, gives u^E + dt r(t) at the current step exactly (to round-off), two steps
+    the linear extrapolation, one the correction scaled by dt / dt_prev; a step with other
+    particles (an insertion since) gives no start."""
+    import warp_lsmps.solver as solver_module
+
+    sim = Simulation(couette.make(coarse=True), device=DEVICE)  # (any simulation: the start alone is asked)
+    n = 50
+    rng = np.random.default_rng(11)
+    a, b, c = rng.standard_normal((3, n))
+    rate = lambda t: a + b * t + c * t * t  # noqa: E731
+    ue = rng.standard_normal(n)
+    sim.steps, sim.time = 10, 1.0
+    dts = [0.031, 0.027, 0.034]  # steps 7, 8, 9
+    times = [1.0 - sum(dts[k:]) for k in range(3)]
+    entries = []
+    for k, (dt_k, t_k) in enumerate(zip(dts, times)):
+        key = (7 + k, sim.inserted, sim.deleted, n)
+        entries.append((key, dt_k, t_k, wp.array(dt_k * rate(t_k), dtype=wp.float64, device=DEVICE)))
+    dt = 0.029
+    u_explicit = wp.array(ue, dtype=wp.float64, device=DEVICE)
+    assert solver_module.VISCOUS_HISTORY == 3
+    for m, want in ((3, ue + dt * rate(1.0)), (2, None), (1, ue + entries[-1][3].numpy() * dt / dts[-1])):
+        sim._viscous_kept = {"coupled": tuple(entries[-m:])}
+        got = sim._viscous_start("coupled", u_explicit, dt).numpy()
+        if m == 2:  # the line through the last two rates
+            (t1, r1), (t2, r2) = (times[1], rate(times[1])), (times[2], rate(times[2]))
+            want = ue + dt * (r2 + (r2 - r1) * (1.0 - t2) / (t2 - t1))
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.max(np.abs(want))), m
+    sim.inserted += 1  # other particles since: no start
+    sim._viscous_kept = {"coupled": tuple(entries)}
+    assert sim._viscous_start("coupled", u_explicit, dt) is None
+
+
+def test_the_extrapolated_viscous_start_cuts_iterations_not_accuracy(monkeypatch):
+    """The quadratic extrapolation of the last three corrections (VISCOUS_HISTORY = 3) against the
+    last correction alone (1): W-B coarse from the theory surface at Omega = 4, 24 steps, takes
+    fewer viscous iterations over steps 6-24 (measured 28 against 39 a step; over 80 steps 18.5
+    against 34.7) and ends in the same state to the solves' tolerance: both stop at
+    ||r|| <= 1e-8 ||b||, and the two runs' differences of that size accumulate over the steps;
+    bound 1e-6 of each field's largest value, 1e-5 for the in-plane velocity, 2e-4 m/s against a
+    swirl of 0.08 (measured after 24 steps: 2.5e-6 velocity, 4.4e-7 swirl, 3e-9 pressure)."""
+    import warp_lsmps.solver as solver_module
+
+    runs = {}
+    for history in (1, 3):
+        monkeypatch.setattr(solver_module, "VISCOUS_HISTORY", history)
+        sim = Simulation(rod_climbing.make(variant="W-B", coarse=True, omega=4.0, start="theory"), device=DEVICE)
+        its = [sim.step().viscous_iterations for _ in range(24)]
+        runs[history] = (sum(its[5:]), sim.state())
+    (one, a), (three, b) = runs[1], runs[3]
+    assert three < 0.85 * one, (three, one)  # measured 539 against 732 (the history fills over the first steps)
+    for key, bound in (("velocity", 1e-5), ("swirl", 1e-6), ("pressure", 1e-6), ("position", 1e-6)):
+        x, y = np.asarray(a[key]), np.asarray(b[key])
+        assert np.max(np.abs(x - y)) <= bound * np.max(np.abs(x)), key
+
+
 def test_kept_viscous_multigrid_is_refreshed_not_rebuilt_and_solves_the_same_system(monkeypatch):
     """With multigrid for the implicit viscous solves (the floor nu dt / l0^2 lowered to 0 so that
     W-B coarse, at 12.6, takes it), each system's hierarchy is built once and then refreshed with

@@ -109,6 +109,8 @@ VISCOSITY_MODES = ("explicit", "implicit")
 #: the BiCGSTAB that the replayed CUDA solves capture, by kind of system ("warp": warp.optim.linear's,
 #: "fused": warp_lsmps.krylov's; linear_solvers.ReplayedSolve; docs/performance.md, twenty-first session)
 REPLAY_KRYLOV = {"pressure": "warp", "viscous": "fused"}
+#: the implicit viscous solves' initial guess extrapolates the corrections of this many earlier steps (quadratic)
+VISCOUS_HISTORY = 3
 PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off in the PPE residual
 #: the carried polymer-stress components (row, column) per geometry and their axis parities
 #: (METHOD.md §2.4: t_rr, t_tt, t_zz, t_rt even; t_rz, t_tz odd). Planar: the upper 2x2 block
@@ -652,8 +654,8 @@ class Simulation:
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
         self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
-        self._viscous_kept = {}  #: per implicit viscous system: (key, dt, u* - u^E) of its last solve (:meth:`_viscous_start`)
-        self._viscous_spare = {}  #: per implicit viscous system: the array the next correction is written into (:meth:`_keep_viscous_correction`)
+        self._viscous_kept = {}  #: per implicit viscous system: ((key, dt, t, u* - u^E), ...) of its last VISCOUS_HISTORY solves, oldest first (:meth:`_viscous_start`)
+        self._viscous_spare = {}  #: per implicit viscous system: the arrays the corrections are written into, in turn (:meth:`_keep_viscous_correction`)
         self._kinds_seen = None  # (kind array, its surface indices, its wall indices): _kind_indices
         self._clock = PhaseClock(profile_phases, self.device)  #: wall time per phase of step() (profile_phases)
         if convection not in ("eulerian", "material"):
@@ -897,7 +899,7 @@ class Simulation:
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
         frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
-        kept = dict(self._viscous_kept)  # (their arrays alternate: the step's own writes leave these intact)
+        kept = dict(self._viscous_kept)  # (their arrays are taken in turn: the step's own writes leave these intact)
         try:
             try:
                 try:
@@ -1772,35 +1774,63 @@ class Simulation:
         return (self.steps, self.inserted, self.deleted, n)
 
     def _viscous_start(self, system, u_explicit: wp.array, dt: float) -> wp.array | None:
-        """Initial guess of an implicit viscous solve (issue #6): u^E plus the previous step's
-        correction u* - u^E of the same system scaled by dt / dt_prev (the correction is
-        nu dt L u*, smooth in time), where the previous step had the same particles; None (start
-        from u^E) otherwise. Only the iterations change: the solve still stops at VISCOUS_TOL."""
-        kept = self._viscous_kept.get(system)
+        """Initial guess of an implicit viscous solve (issue #6): u^E plus the correction u* - u^E
+        extrapolated in time from this system's last VISCOUS_HISTORY steps with the same
+        particles (as a rate, correction / dt, through their step times: the Lagrange polynomial,
+        so with equal steps 3 c1 - 3 c2 + c3 from the newest c1; the correction nu dt L u* is
+        smooth in time along the particles); with one such step its correction scaled by
+        dt / dt_prev. None (start from u^E) where the previous step had other particles. Only the
+        iterations change: the solve still stops at VISCOUS_TOL. (W-B coarse, Ω = 4, 80 steps:
+        34.7 Jacobi iterations a step from the previous correction, 24.9 from the linear
+        extrapolation, 18.5 from the quadratic one; docs/performance.md, twenty-first session.)"""
+        history = self._viscous_kept.get(system)
         n = u_explicit.shape[0]
-        if kept is None:
+        if not history:
             return None
-        key, dt_prev, delta = kept
-        steps, inserted, deleted, m = key
-        if (steps + 1, inserted, deleted, m) != self._viscous_key(n) or not (dt_prev > 0):
+        steps, inserted, deleted, _ = self._viscous_key(n)
+        chain = []  # the newest entries of consecutive steps ending at the previous one, same particles
+        for key, dt_k, t_k, c_k in reversed(history):
+            if key != (steps - 1 - len(chain), inserted, deleted, n) or not (dt_k > 0):
+                break
+            chain.append((dt_k, t_k, c_k))
+        if not chain:
             return None
+        t = float(self.time)
+        times = [t_k for _, t_k, _ in chain]
+        if len(set(times)) != len(times) or any(not (t_k < t) for t_k in times):
+            chain = chain[:1]  # (times that do not order the steps: the last correction alone)
+            times = times[:1]
+        coef = []
+        for i, (dt_k, t_k, _) in enumerate(chain):  # Lagrange weight of point i at t, on the rate c / dt_k
+            w = 1.0
+            for j, t_j in enumerate(times):
+                if j != i:
+                    w *= (t - t_j) / (t_k - t_j)
+            coef.append(w * dt / dt_k)
+        arrays = [c for _, _, c in chain]
+        while len(arrays) < 3:
+            arrays.append(arrays[0])
+            coef.append(0.0)
         x0 = scratch.empty(n, wp.float64, self.device)
-        launch(kmg.combine, n, inputs=[delta, u_explicit, wp.float64(dt / dt_prev), wp.float64(1.0)], outputs=[x0], device=self.device)
+        launch(ki.extrapolated_start, n, inputs=[u_explicit, *arrays[:3], *(wp.float64(a) for a in coef[:3])], outputs=[x0], device=self.device)
         return x0
 
     def _keep_viscous_correction(self, system, u_explicit: wp.array, u: wp.array, dt: float) -> None:
-        """Keep u* - u^E of this step's solve for the next step's initial guess (:meth:`_viscous_start`)."""
+        """Keep u* - u^E of this step's solve for the next steps' initial guesses (:meth:`_viscous_start`)."""
         n = u_explicit.shape[0]
-        kept = self._viscous_kept.get(system)
-        # two arrays a system, in turn: the previous step's correction stays intact, for a step
-        # taken again (Simulation.step after a _PressureAgain) to start from it as the first try did
-        spare = self._viscous_spare.get(system)
-        if spare is None or spare.shape[0] != n or (kept is not None and spare is kept[2]):
+        history = self._viscous_kept.get(system, ())
+        # the corrections' arrays in turn, never one of the kept ones: the previous steps'
+        # corrections stay intact for a step taken again (Simulation.step after a _PressureAgain)
+        # to start from them as the first try did
+        in_use = {id(e[3]) for e in history}
+        pool = [a for a in self._viscous_spare.get(system, []) if a.shape[0] == n or id(a) in in_use]
+        spare = next((a for a in pool if id(a) not in in_use and a.shape[0] == n), None)
+        if spare is None:
             spare = wp.empty(n, dtype=wp.float64, device=self.device)
+            pool.append(spare)
+        self._viscous_spare[system] = pool
         launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[spare], device=self.device)
-        if kept is not None:
-            self._viscous_spare[system] = kept[2]
-        self._viscous_kept[system] = (self._viscous_key(n), float(dt), spare)
+        self._viscous_kept[system] = (*history, (self._viscous_key(n), float(dt), float(self.time), spare))[-VISCOUS_HISTORY:]
 
     def _viscous_atol(self, u_explicit, known) -> "float | DeviceFloor":
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
