@@ -146,15 +146,15 @@ def main(argv=None) -> int:
         ap.error(f"--warmup must be >= 1; got {args.warmup}")
     if args.repeats < 1:
         ap.error(f"--repeats must be >= 1; got {args.repeats}")
-    dev = wp.get_device(args.device)
-    if not (dev.is_cuda and wp.is_conditional_graph_supported()):
-        ap.error(f"--device must be a CUDA device with conditional graph nodes (the replayed loop); got {args.device}")
     try:
         grids = [int(g) for g in args.grids.split(",") if g]
     except ValueError:
         ap.error(f"--grids must be comma-separated integers; got {args.grids!r}")
     if any(g < 256 or g % 256 for g in grids):
         ap.error(f"--grids must be multiples of 256; got {args.grids!r}")
+    dev = wp.get_device(args.device)
+    if not (dev.is_cuda and wp.is_conditional_graph_supported()):
+        ap.error(f"--device must be a CUDA device with conditional graph nodes (the replayed loop); got {args.device}")
     _, systems = grab_systems(args.case, args.device, args.warmup)
     name = device_name(args.device)
     for system in systems:

@@ -56,3 +56,14 @@ def test_steady_tol_ends_a_run_once_the_rate_test_held_over_the_window():
     assert bad.returncode != 0 and "--steady-tol must be > 0" in bad.stderr
     bad = _run("--variant", "W-B", "--omega", "2", "--steady-tol", "1e-3", "--steady-window", "-1", timeout=120)
     assert bad.returncode != 0 and "--steady-window must be a duration >= 0 s" in bad.stderr
+
+
+def test_krylov_replay_refuses_bad_input_and_the_cpu_before_any_run():
+    """benchmarks/krylov_replay.py times replayed CUDA graphs: the CPU device, a warm-up below one
+    step and grid widths that are not whole CUDA blocks are refused, naming the argument."""
+    script = os.path.join(os.path.dirname(SCRIPT), "krylov_replay.py")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    run = lambda *a: subprocess.run([sys.executable, script, *a], capture_output=True, text=True, timeout=120, env=env, cwd=os.path.dirname(script))  # noqa: E731
+    for args, message in ((("--device", "cpu"), "--device must be a CUDA device"), (("--warmup", "0"), "--warmup must be >= 1"), (("--grids", "300", "--device", "cpu"), "--grids must be multiples of 256")):
+        out = run(*args)
+        assert out.returncode != 0 and message in out.stderr, (args, out.stderr[-500:])
