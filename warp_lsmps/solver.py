@@ -109,7 +109,7 @@ VISCOSITY_MODES = ("explicit", "implicit")
 #: the BiCGSTAB that the replayed CUDA solves capture, by kind of system ("warp": warp.optim.linear's,
 #: "fused": warp_lsmps.krylov's; linear_solvers.ReplayedSolve; docs/performance.md, twenty-first session)
 REPLAY_KRYLOV = {"pressure": "warp", "viscous": "fused"}
-#: the implicit viscous solves' initial guess extrapolates the corrections of this many earlier steps (quadratic)
+#: the implicit viscous solves' initial guess extrapolates the corrections of this many earlier steps (quadratic; at least 1)
 VISCOUS_HISTORY = 3
 PPE_ROUNDOFF = 1e-12  #: a divergence of this times U / l0 counts as round-off in the PPE residual
 #: the carried polymer-stress components (row, column) per geometry and their axis parities
@@ -1830,7 +1830,7 @@ class Simulation:
             pool.append(spare)
         self._viscous_spare[system] = pool
         launch(kmg.combine, n, inputs=[u, u_explicit, wp.float64(1.0), wp.float64(-1.0)], outputs=[spare], device=self.device)
-        self._viscous_kept[system] = (*history, (self._viscous_key(n), float(dt), float(self.time), spare))[-VISCOUS_HISTORY:]
+        self._viscous_kept[system] = (*history, (self._viscous_key(n), float(dt), float(self.time), spare))[-max(int(VISCOUS_HISTORY), 1):]
 
     def _viscous_atol(self, u_explicit, known) -> "float | DeviceFloor":
         """Absolute residual floor of an implicit viscous solve [m/s]. Issue #7 (found by fuzzing the
