@@ -55,8 +55,8 @@ def block_leader(i: int) -> bool:
 
 def one_block(device) -> int:
     """Threads of a one-block launch (the single-block kernels: polyline_segments,
-    surface_mesh.volume_corrected): a CUDA block (REDUCE_BLOCK), or one thread on the CPU, whose
-    blocks are one thread."""
+    surface_mesh.volume_corrected and remeshed, the fused BiCGSTAB's scalar kernels): a CUDA block
+    (REDUCE_BLOCK), or one thread on the CPU, whose blocks are one thread."""
     return REDUCE_BLOCK if wp.get_device(device).is_cuda else 1
 
 

@@ -17,11 +17,12 @@ condition is copied to the int32 array ``condition`` that the conditional graph 
 
 import warp as wp
 
+from .integrate import REDUCE_BLOCK, block_leader, block_sum
 from .multigrid import sell_accumulate
 
 wp.set_module_options({"enable_backward": False})
 
-BLOCK = 256  #: threads of a CUDA block (Warp's default block_dim): G is a multiple of it
+BLOCK = REDUCE_BLOCK  #: threads of a CUDA block (Warp's default block_dim): G is a multiple of it
 
 RHO = wp.constant(0)
 ALPHA = wp.constant(1)
@@ -69,9 +70,9 @@ def start(
 def block_partial(partial: wp.array(dtype=wp.float64), k: int, g: int, G: int, acc: wp.float64):
     """partial[k * NB + g / block_dim] = the block's sum of acc (every thread of the block calls it)."""
     bd = wp.block_dim()
-    s = wp.tile_sum(wp.tile(acc))
-    if g % bd == 0:
-        partial[k * (G / bd) + g / bd] = s[0]
+    s = block_sum(acc)
+    if block_leader(g):
+        partial[k * (G / bd) + g / bd] = s
 
 
 @wp.func
@@ -84,8 +85,7 @@ def partials_sum(partial: wp.array(dtype=wp.float64), k: int, G: int, lane: int)
     while j < nb:
         acc += partial[k * nb + j]
         j += bd
-    s = wp.tile_sum(wp.tile(acc))
-    return s[0]
+    return block_sum(acc)
 
 
 @wp.kernel

@@ -30,6 +30,7 @@ multigrid iteration of the PPE; the same iterations. The replayed implicit visco
 import numpy as np
 import warp as wp
 
+from .kernels import integrate as kint
 from .kernels import krylov as kk
 from .launches import launch
 from .linear_solvers import SellMatrix
@@ -56,7 +57,7 @@ class FusedBiCGSTAB:
         self.n = n = A.nrow
         self.device = dev = A.device
         self.G = int(min(GRID, max(kk.BLOCK, -(-n // kk.BLOCK) * kk.BLOCK)))  # whole CUDA blocks (their tile sums)
-        self._one = kk.BLOCK if dev.is_cuda else 1  # threads of the scalar kernels: one block (CPU blocks are one thread)
+        self._one = kint.one_block(dev)  # threads of the scalar kernels: one block (CPU blocks are one thread)
         vec = lambda: wp.zeros(max(n, 1), dtype=wp.float64, device=dev)  # noqa: E731
         self.r, self.r0, self.p, self.v, self.y, self.s, self.z, self.t = (vec() for _ in range(8))
         self.partial = wp.zeros(2 * self.G, dtype=wp.float64, device=dev)  # (a block's partial per block: G / block_dim of them a product)
