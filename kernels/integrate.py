@@ -67,6 +67,54 @@ def block_barrier():
     wp.tile_sum(wp.tile(wp.float64(0.0)))
 
 
+@wp.kernel
+def prefix_blocks(src: wp.array[wp.int32], n: int, inclusive: int, out: wp.array[wp.int32], totals: wp.array[wp.int32]):
+    """First pass of an int32 prefix sum (``warp_lsmps.scan``; launched over whole blocks): out[i]
+    = the sum of src over i's block up to i (inclusive: with src[i]; exclusive: without), and
+    totals[b] = block b's sum (written by its last thread). In place (out = src) is allowed:
+    each thread reads its own entry before it writes it."""
+    i = wp.tid()
+    v = wp.int32(0)
+    if i < n:
+        v = src[i]
+    s = wp.untile(wp.tile_scan_inclusive(wp.tile(v)))  # (every thread of the block takes part)
+    bd = wp.block_dim()
+    if i < n:
+        if inclusive != 0:
+            out[i] = s
+        else:
+            out[i] = s - v
+    if i % bd == bd - 1:
+        totals[i / bd] = s
+
+
+@wp.kernel
+def prefix_totals(totals: wp.array[wp.int32], nb: int):
+    """Second pass, one block: totals[b] becomes the sum of the totals before b (an exclusive scan
+    in place, a block's width at a time with the carry of the chunks before)."""
+    lane = wp.tid()
+    bd = wp.block_dim()
+    carry = wp.int32(0)
+    for c in range((nb + bd - 1) / bd):
+        j = c * bd + lane
+        v = wp.int32(0)
+        if j < nb:
+            v = totals[j]
+        s = wp.untile(wp.tile_scan_inclusive(wp.tile(v)))
+        chunk = wp.tile_sum(wp.tile(v))[0]
+        if j < nb:
+            totals[j] = carry + s - v
+        carry = carry + chunk
+
+
+@wp.kernel
+def prefix_add(totals: wp.array[wp.int32], n: int, out: wp.array[wp.int32]):
+    """Third pass: out[i] += the sum of the blocks before i's (``prefix_totals``' result)."""
+    i = wp.tid()
+    if i < n:
+        out[i] = out[i] + totals[i / wp.block_dim()]
+
+
 
 @wp.func
 def convective_rate(D: vec5, u0: wp.float64, u1: wp.float64):

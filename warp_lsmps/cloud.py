@@ -19,6 +19,7 @@ from . import copies, scratch
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import as_vec3d
+from .scan import prefix_sum
 
 __all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "make_periodic_cloud", "periodic_images", "periodic_images_device", "wrap_periodic", "GEOMETRIES"]
 
@@ -218,7 +219,7 @@ def make_axisymmetric_cloud(fluid: wp.array, rest: np.ndarray, re: float, *, dev
     ng = 0
     if n:
         launch(kn.flag_mirror_ghosts, n, inputs=[real.x, wp.float64(re)], outputs=[flags], device=device)
-        wp.utils.array_scan(flags, slot[1:], inclusive=True)
+        prefix_sum(flags, slot[1:], inclusive=True)
         ng = int(copies.download(slot, n, 1)[0])
     if ng == 0:
         return real
@@ -253,7 +254,7 @@ def periodic_images_device(x: wp.array, source: wp.array, periodic, re: float, *
         flags = scratch.empty(2 * m, wp.int32, dev)
         slot = scratch.zeros(2 * m + 1, wp.int32, dev)  # slot[j]: images before flag j; slot[2 m]: all
         launch(kn.flag_periodic_images, m, inputs=[x, m, axis, wp.float64(lo), wp.float64(hi), wp.float64(re)], outputs=[flags], device=dev)
-        wp.utils.array_scan(flags, slot[1:], inclusive=True)
+        prefix_sum(flags, slot[1:], inclusive=True)
         k = int(copies.download(slot, 2 * m, 1)[0])
         if k == 0:
             continue

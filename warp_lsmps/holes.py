@@ -49,6 +49,7 @@ from .device import resolve_device
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import device_bounds, hash_grid_dims
+from .scan import prefix_sum
 
 __all__ = ["HoleSearch"]
 
@@ -158,7 +159,7 @@ class HoleSearch:
     def _compact(self, flags: wp.array) -> tuple[wp.array, int]:
         """Exclusive scan of the 0/1 ``flags`` (whose last entry is a 0 pad) and the number set."""
         offsets = scratch.empty(flags.shape[0], wp.int32, flags.device)
-        wp.utils.array_scan(flags, offsets, inclusive=False)
+        prefix_sum(flags, offsets, inclusive=False)
         return offsets, int(copies.download(offsets, offsets.shape[0] - 1, 1)[0])  # (no host array of its own on CUDA)
 
     def _probe_cells(self, cell_grid: wp.HashGrid, x: wp.array, c: float) -> wp.array:

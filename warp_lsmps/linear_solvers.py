@@ -20,10 +20,11 @@ import warp.optim.linear as wpl
 import warp.sparse as wps
 
 from . import copies, scratch
+from .buffers import constant
 from .kernels import krylov as kk
 from .kernels import multigrid as km
-from .buffers import constant
 from .launches import launch
+from .scan import prefix_sum
 
 __all__ = ["SolveReport", "PendingSolve", "solve", "BACKENDS", "scipy_view", "ReplayedSolve", "DeviceFloor"]
 
@@ -155,7 +156,7 @@ class SellMatrix:
             self.slice_offsets = wp.zeros(n_slices + 1, dtype=wp.int32, device=dev)
         if n_slices:
             launch(km.sell_slice_width, n_slices, inputs=[A.offsets, n], outputs=[width], device=dev)
-            wp.utils.array_scan(width[:n_slices], self.slice_offsets[1:], inclusive=True)
+            prefix_sum(width[:n_slices], self.slice_offsets[1:], inclusive=True)
         if lagged is not None and fits and reuse.columns.shape[0] >= 1 and not lagged.exact(lagged.SELL):
             lagged.clamp(self.slice_offsets, n_slices, lagged.SELL, reuse.columns.shape[0])
             self.padded_entries = None  #: stored slots, padding included (None: not waited for, ``lagged``)

@@ -37,7 +37,6 @@ import scipy.sparse.linalg as spla
 import warp as wp
 import warp.optim.linear as wpl
 import warp.sparse as wps
-
 from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
 
 from . import copies, scratch
@@ -45,6 +44,7 @@ from .buffers import BufferPool, reserve_matrix
 from .kernels import multigrid as km
 from .launches import launch
 from .linear_solvers import SellMatrix, inverse_diagonal, scipy_view
+from .scan import prefix_sum
 
 __all__ = ["AggregationAMG", "LaggedHierarchy", "HierarchyStore", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 
@@ -165,7 +165,7 @@ def aggregation_maps(x: wp.array, rows: wp.array, spacing: float, *, block: wp.a
         occupied = scratch.zeros(total, wp.int32, dev)
         launch(km.mark_cells, n, inputs=[cell, block, wp.vec3i(*dims.tolist())], outputs=[key, occupied], device=dev)
         first = scratch.empty(total, wp.int32, dev)
-        wp.utils.array_scan(occupied, first, inclusive=True)
+        prefix_sum(occupied, first, inclusive=True)
         nc = int(copies.download(first, total - 1, 1)[0])  # the one host sync of the level
         if nc > STALL * n:
             break

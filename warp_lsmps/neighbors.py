@@ -21,6 +21,7 @@ from .device import resolve_device
 from .kernels import neighbors as kn
 from .kernels.integrate import REDUCE_THREADS, reduce_dim
 from .launches import launch
+from .scan import prefix_sum
 
 __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
 
@@ -237,7 +238,7 @@ class NeighborSearch:
         seventh slot)."""
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), counts], device=self.device)
-        wp.utils.array_scan(counts, offsets, inclusive=False)
+        prefix_sum(counts, offsets, inclusive=False)
         if bounds is None:
             return int(copies.download(offsets, n_q, 1)[0]), None
         launch(kn.list_size_into_bounds, 1, inputs=[offsets, n_q, bounds], device=self.device)

@@ -50,6 +50,7 @@ from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, e
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
+from .scan import prefix_sum
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
 from .stencil import Role, Roles, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
@@ -390,7 +391,7 @@ class _WidenedFit:
         if self.n:
             counts = scratch.empty(self.n, wp.int32, dev)
             launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
-            wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+            prefix_sum(counts, offsets[1:], inclusive=True)
             launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
         return FitRows(offsets, ints[:size], ints[size:], weights, None if self.n else 0)
 
@@ -738,6 +739,9 @@ class Simulation:
         self.walls = wall_nodes(case.walls, case.l0)
         self.gauge_particle = None  #: particle whose pressure fixes the gauge of a closed domain (or None)
         self._swirl_slip = np.array([case.walls[w].swirl_slip for w in self.walls.wall], dtype=bool)
+        #: wall nodes of free-slip ("full") walls (:meth:`_active_walls`; a list over every node
+        #: each call cost ~0.2 ms of the W-B 6.25e-4 step's host time)
+        self._full_slip = np.array([w.slip == "full" for w in case.walls], dtype=bool)[self.walls.wall] if len(self.walls) else np.zeros(0, dtype=bool)
         self.time = 0.0
         self.steps = 0
         self.inserted = 0  #: particles inserted next to the surface so far (§4.7)
@@ -799,7 +803,7 @@ class Simulation:
         into the liquid domain at the first node and out of it at the last."""
         n = len(self.walls)
         active = np.ones(n, dtype=bool)
-        slip = np.array([self.case.walls[w].slip == "full" for w in self.walls.wall], dtype=bool)
+        slip = self._full_slip.copy()
         for end, w in zip((0, -1), self.case.surface_walls):
             if w is None or len(self.xs) < 2:
                 continue
@@ -2105,7 +2109,7 @@ class Simulation:
             force = self._stress_divergence(xp, sigma, self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf), host=False)
         else:
             force = self._stress_divergence(xp, tau, d_a, d_b, host=False)
-        fluid_only = np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32)
+        fluid_only = self._fluid_roles(kind)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
         wall_fit = _WidenedFit(self, cloud, xw, fluid_only)
@@ -2427,10 +2431,16 @@ class Simulation:
         pole a 2.5 l0 fit had 4 nearly coplanar rows and amplified noise 7e4-fold. With
         ``surface_fit="wide"`` every node is fitted over SURFACE_FIT_RE l0 (see ``Simulation``).
         """
+        return _WidenedFit(self, cloud, self.xs, self._fluid_roles(kind), wide=self.surface_fit == "wide", value_prefix=self._state.count())
+
+    def _fluid_roles(self, kind: np.ndarray) -> np.ndarray:
+        """The roles of the type-B fits from the fluid particles only (the surface and wall fits):
+        VALUE at FLUID points, EXCLUDED elsewhere; kept while the step's ``kind`` array is the same
+        object (the same point counts: the same roles; ~0.15 ms of host time a call at W-B 6.25e-4)."""
         kept = self._fit_roles
-        if kept is None or kept[0] is not kind:  # the same kind array (point counts): the same roles
+        if kept is None or kept[0] is not kind:
             kept = self._fit_roles = (kind, np.where(kind == PointKind.FLUID, Role.VALUE, Role.EXCLUDED).astype(np.int32))
-        return _WidenedFit(self, cloud, self.xs, kept[1], wide=self.surface_fit == "wide", value_prefix=self._state.count())
+        return kept[1]
 
     def _end_walls(self) -> list:
         """The WallLine each end of the surface polyline slides on (None for an end without one)."""

@@ -53,6 +53,7 @@ from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
+from .scan import prefix_sum
 from .stencil import Role, TypeAStencil
 from .validation import PRECONDITIONERS
 
@@ -398,7 +399,7 @@ def _surface_slots(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: f
         cloud, nl = stencil.cloud, stencil.neighbors
         counts = wp.empty(nf, dtype=wp.int32, device=dev)
         launch(ki.count_surface_slots, nf, inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, nf, ns], outputs=[counts], device=dev)
-        wp.utils.array_scan(counts, slot_offsets[1:], inclusive=True)
+        prefix_sum(counts, slot_offsets[1:], inclusive=True)
         total = int(slot_offsets[nf:].numpy()[0])
     size = max(total, 1)
     ints = wp.empty(2 * size, dtype=wp.int32, device=dev)  # node, kind: one allocation
@@ -537,7 +538,7 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device, sizes=
             inputs=[nl.offsets, nl.indices, st.role, cloud.source, cloud.x, nf, ns, _MODES[b.mode], wp.float64(b.re), fit.offsets, table, bases[c], m, c * nf],
             outputs=[counts], device=device,
         )  # fmt: skip
-    wp.utils.array_scan(counts, offsets[1:], inclusive=True)
+    prefix_sum(counts, offsets[1:], inclusive=True)
     if sizes is not None and not sizes.exact(sizes.SURFACE):  # arrays sized from earlier steps: no wait for the count
         nnz = sizes.room[sizes.SURFACE]
         sizes.clamp(offsets, n, sizes.SURFACE, nnz)
