@@ -69,7 +69,7 @@ def block_barrier():
 
 @wp.kernel
 def prefix_blocks(src: wp.array[wp.int32], n: int, inclusive: int, out: wp.array[wp.int32], totals: wp.array[wp.int32]):
-    """First pass of an int32 prefix sum (``warp_lsmps.scan``; launched over whole blocks): out[i]
+    """First pass of an int32 prefix sum (``warp_lsmps.sums``; launched over whole blocks): out[i]
     = the sum of src over i's block up to i (inclusive: with src[i]; exclusive: without), and
     totals[b] = block b's sum (written by its last thread). In place (out = src) is allowed:
     each thread reads its own entry before it writes it."""
@@ -105,6 +105,36 @@ def prefix_totals(totals: wp.array[wp.int32], nb: int):
         if j < nb:
             totals[j] = carry + s - v
         carry = carry + chunk
+
+
+@wp.kernel
+def inner_partials(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, G: int, partial: wp.array[wp.float64]):
+    """First pass of a float64 inner product (``warp_lsmps.sums``; G threads, whole blocks): each
+    thread's strided sum of a[i] b[i], then partial[block] = its block's sum (a fixed order:
+    the same bits every run, unlike float atomics on CUDA)."""
+    g = wp.tid()
+    acc = wp.float64(0.0)
+    i = g
+    while i < n:
+        acc += a[i] * b[i]
+        i += G
+    s = block_sum(acc)
+    if block_leader(g):
+        partial[g / wp.block_dim()] = s
+
+
+@wp.kernel
+def inner_total(partial: wp.array[wp.float64], nb: int, index: int, out: wp.array[wp.float64]):
+    """Second pass, one block: out[index] = the sum of the nb block partials (in a fixed order)."""
+    lane = wp.tid()
+    acc = wp.float64(0.0)
+    j = lane
+    while j < nb:
+        acc += partial[j]
+        j += wp.block_dim()
+    s = block_sum(acc)
+    if lane == 0:
+        out[index] = s
 
 
 @wp.kernel

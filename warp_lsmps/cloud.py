@@ -19,7 +19,7 @@ from . import copies, scratch
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import as_vec3d
-from .scan import prefix_sum
+from .sums import prefix_sum
 
 __all__ = ["PointKind", "Cloud", "make_cloud", "make_planar_cloud", "make_axisymmetric_cloud", "make_periodic_cloud", "periodic_images", "periodic_images_device", "wrap_periodic", "GEOMETRIES"]
 

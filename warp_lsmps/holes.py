@@ -49,7 +49,7 @@ from .device import resolve_device
 from .kernels import neighbors as kn
 from .launches import launch
 from .neighbors import device_bounds, hash_grid_dims
-from .scan import prefix_sum
+from .sums import prefix_sum
 
 __all__ = ["HoleSearch"]
 

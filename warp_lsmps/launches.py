@@ -36,8 +36,8 @@ from warp._src import context as _context
 
 __all__ = ["launch", "clear", "epoch", "capture_open"]
 
-_CACHE: dict = {}  # (kernel, device, id(code), line[, k]) -> _Recorded (which holds the code)
-_CALLS: dict = {}  # inside an epoch: (kernel, device, code, line) -> calls so far
+_CACHE: dict = {}  # (kernel, device, id(code), instruction offset[, k]) -> _Recorded (which holds the code)
+_CALLS: dict = {}  # inside an epoch: (kernel, device, id(code), instruction offset) -> calls so far
 _IN_EPOCH = [False]
 MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to this k; later ones share one
 #: None, or a callable ``timer(entry, *args)`` that the CPU replays on a kept struct call instead of
@@ -150,7 +150,10 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     args = [*inputs, *outputs]
     frame = sys._getframe(1)
     code = frame.f_code  # keyed by id: hashing a code object walks its constants (~4 us for Simulation._step)
-    key = (kernel, device if type(device) is str else device.alias, id(code), frame.f_lineno)
+    # the call site is the caller's instruction offset (f_lasti), not its line: f_lineno decodes
+    # the code's line table from the start, ~10 us at the end of a 1500-line function (a few us
+    # a launch in Simulation._step; twenty-second session)
+    key = (kernel, device if type(device) is str else device.alias, id(code), frame.f_lasti)
     if _IN_EPOCH[0]:
         k = _CALLS.get(key, 0)
         _CALLS[key] = k + 1

@@ -24,7 +24,7 @@ from .buffers import constant
 from .kernels import krylov as kk
 from .kernels import multigrid as km
 from .launches import launch
-from .scan import prefix_sum
+from .sums import inner_product, prefix_sum
 
 __all__ = ["SolveReport", "PendingSolve", "solve", "BACKENDS", "scipy_view", "ReplayedSolve", "DeviceFloor"]
 
@@ -325,7 +325,7 @@ class ReplayedSolve:
         dev = A.device
         warm, same = self._ready(A, tol, maxiter, preconditioner, sizes)
         R = self._report
-        wp.utils.array_inner(b, b, out=R[kk.R_BB : kk.R_BB + 1])
+        inner_product(b, b, R, kk.R_BB)  # (CUDA: recorded block sums, not CUB's allocating reduction)
         if isinstance(atol, DeviceFloor):
             top, floor, scale = atol.top, atol.floor, atol.scale
         else:
@@ -378,7 +378,7 @@ class ReplayedSolve:
             self._loaded = True
         launch(kk.report_iterations, 1, inputs=[self._iters], outputs=[R], device=dev)
         self._sell.matvec(self._x, self._b, self._r, -1.0, 1.0)  # the true residual of the scaled system
-        wp.utils.array_inner(self._r, self._r, out=R[kk.R_RR : kk.R_RR + 1])
+        inner_product(self._r, self._r, R, kk.R_RR)
         launch(kk.unscaled_by_report, n, inputs=[self._x, R], outputs=[x], device=dev)
         # the report's copy to the host, enqueued behind it on this stream, and an event after it:
         # finish() waits for this solve only, not for work enqueued after it (the PPE behind the

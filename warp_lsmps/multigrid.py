@@ -44,7 +44,7 @@ from .buffers import BufferPool, reserve_matrix
 from .kernels import multigrid as km
 from .launches import launch
 from .linear_solvers import SellMatrix, inverse_diagonal, scipy_view
-from .scan import prefix_sum
+from .sums import prefix_sum
 
 __all__ = ["AggregationAMG", "LaggedHierarchy", "HierarchyStore", "AGGREGATE_CELL", "AMG_MIN_UNKNOWNS", "COARSEST", "OVER_CORRECTION"]
 

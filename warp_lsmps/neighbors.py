@@ -21,7 +21,7 @@ from .device import resolve_device
 from .kernels import neighbors as kn
 from .kernels.integrate import REDUCE_THREADS, reduce_dim
 from .launches import launch
-from .scan import prefix_sum
+from .sums import prefix_sum
 
 __all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
 

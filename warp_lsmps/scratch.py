@@ -3,7 +3,7 @@
 A step makes ~100-200 temporary device arrays (derivatives, stage velocities, right-hand sides),
 each a fresh allocation (~10 us of Python on either device, allocator traffic on CUDA) whose new
 pointer also makes the step's recorded launches re-pack it (:mod:`warp_lsmps.launches`).
-:class:`StepScratch` hands them out instead: the n-th request of a step at a given line of code
+:class:`StepScratch` hands them out instead: the n-th request of a step at a given call site (a caller's code and instruction offset)
 gets the array that the same request got in the previous step (the same object where the shape
 is the same; a view of it where the request is not larger: a slice for a 1-D request, a view of
 the shape asked for a 2-D or 3-D one; a new 1-D buffer, with headroom, where it is).
@@ -98,7 +98,8 @@ class StepScratch:
 
     def get(self, site, shape: tuple, dtype, code=None) -> wp.array:
         """The array of this step's next request at ``site`` (any hashable; the helpers below pass
-        ``(id(code), line)`` of their caller with ``code``, which the slot holds: hashing a code
+        ``(id(code), f_lasti)`` of their caller with ``code``, which the slot holds (the instruction
+        offset, not ``f_lineno``, which decodes the line table on every access): hashing a code
         object walks its constants, ~4 us for ``Simulation._step``) (contents undefined)."""
         k = self._count.get(site, 0)
         self._count[site] = k + 1
@@ -147,7 +148,7 @@ def empty(shape, dtype, device) -> wp.array:
     if scratch is None or not _reusable(dtype):
         return wp.empty(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
-    return scratch.get((id(f.f_code), f.f_lineno), _shape(shape), dtype, f.f_code)
+    return scratch.get((id(f.f_code), f.f_lasti), _shape(shape), dtype, f.f_code)
 
 
 def zeros(shape, dtype, device) -> wp.array:
@@ -156,7 +157,7 @@ def zeros(shape, dtype, device) -> wp.array:
     if scratch is None or not _reusable(dtype):
         return wp.zeros(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
-    a = scratch.get((id(f.f_code), f.f_lineno), _shape(shape), dtype, f.f_code)
+    a = scratch.get((id(f.f_code), f.f_lasti), _shape(shape), dtype, f.f_code)
     a.zero_()
     return a
 
@@ -167,7 +168,7 @@ def clone(a: wp.array) -> wp.array:
     if scratch is None or not _reusable(a.dtype):
         return wp.clone(a)
     f = sys._getframe(1)
-    out = scratch.get((id(f.f_code), f.f_lineno), tuple(a.shape), a.dtype, f.f_code)
+    out = scratch.get((id(f.f_code), f.f_lasti), tuple(a.shape), a.dtype, f.f_code)
     copies.copy(out, a)
     return out
 
@@ -184,7 +185,7 @@ def upload(values, dtype, device) -> wp.array:
     inner = len(getattr(dtype, "_shape_", None) or ())  # 1 for a vector, 2 for a matrix
     shape = host.shape[: host.ndim - inner]
     f = sys._getframe(1)
-    out = scratch.get((id(f.f_code), f.f_lineno), shape, dtype, f.f_code)
+    out = scratch.get((id(f.f_code), f.f_lasti), shape, dtype, f.f_code)
     copies.put(out, host)
     return out
 

@@ -50,7 +50,7 @@ from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, e
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
-from .scan import prefix_sum
+from .sums import prefix_sum
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
 from .stencil import Role, Roles, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles

@@ -53,7 +53,7 @@ from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
-from .scan import prefix_sum
+from .sums import prefix_sum
 from .stencil import Role, TypeAStencil
 from .validation import PRECONDITIONERS
 

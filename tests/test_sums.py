@@ -1,15 +1,18 @@
-"""Prefix sums of int32 counts (warp_lsmps.scan; the block-scan kernels of kernels/integrate.py).
+"""Prefix sums of int32 counts and float64 inner products (warp_lsmps.sums; the block kernels of
+kernels/integrate.py).
 
-Integer sums are exact in any order, so the kernels must give np.cumsum's offsets to the last
-bit, on every length: below, at and across the block width (one thread on the CPU, 256 on
-CUDA: WARP_LSMPS_TEST_DEVICE=cuda:0 runs the blocks of 256 and the chunked second pass)."""
+Integer sums are exact in any order, so the scan kernels must give np.cumsum's offsets to the
+last bit, on every length: below, at and across the block width (one thread on the CPU, 256 on
+CUDA: WARP_LSMPS_TEST_DEVICE=cuda:0 runs the blocks of 256 and the chunked second pass). The
+inner product sums in another order than NumPy: within n eps sum|a b| of it (the bound of any
+summation order), and exact for whole numbers."""
 
 import numpy as np
 import pytest
 import warp as wp
 from conftest import DEVICE
 
-from warp_lsmps.scan import prefix_sum
+from warp_lsmps.sums import inner_product, prefix_sum
 
 LENGTHS = (1, 2, 255, 256, 257, 1000, 65536 + 3, 300_000)  # 300 000: 1172 blocks of 256, five chunks of the totals
 
@@ -66,3 +69,35 @@ def test_bad_input_is_named():
         prefix_sum(a, wp.zeros(9, dtype=wp.int32, device=DEVICE))
     with pytest.raises(ValueError, match="contiguous"):
         prefix_sum(wp.zeros(16, dtype=wp.int32, device=DEVICE)[::2], a)
+
+
+@pytest.mark.parametrize("n", (0, 1, 255, 257, 4096, 4097, 300_000))
+def test_inner_product_kernels(n):
+    rng = np.random.default_rng(n)
+    a, b = rng.standard_normal(n), rng.standard_normal(n)
+    out = wp.full(5, 7.0, dtype=wp.float64, device=DEVICE)
+    wa, wb = (wp.array(v, dtype=wp.float64, device=DEVICE) for v in (a, b))
+    inner_product(wa, wb, out, 3, kernels=True)
+    got = out.numpy()
+    bound = max(n, 1) * np.finfo(float).eps * float(np.sum(np.abs(a * b)))  # any summation order's error bound
+    assert abs(got[3] - float(np.dot(a, b))) <= bound
+    np.testing.assert_array_equal(got[[0, 1, 2, 4]], 7.0)  # only the slot asked for is written
+    ints = rng.integers(-1000, 1000, n).astype(np.float64)  # whole numbers: exact in any order
+    inner_product(wp.array(ints, dtype=wp.float64, device=DEVICE), wp.array(ints, dtype=wp.float64, device=DEVICE), out, 0, kernels=True)
+    assert out.numpy()[0] == float(np.dot(ints, ints))
+
+
+def test_inner_product_default_path_and_errors():
+    rng = np.random.default_rng(5)
+    a = wp.array(rng.standard_normal(1000), dtype=wp.float64, device=DEVICE)
+    out = wp.zeros(2, dtype=wp.float64, device=DEVICE)
+    inner_product(a, a, out, 0)
+    inner_product(a, a, out, 1, kernels=True)
+    v = out.numpy()
+    assert abs(v[0] - v[1]) <= 1000 * np.finfo(float).eps * v[0]
+    with pytest.raises(ValueError, match=r"index must be in \[0, 1\]"):
+        inner_product(a, a, out, 2)
+    with pytest.raises(TypeError, match="float64"):
+        inner_product(wp.zeros(4, dtype=wp.int32, device=DEVICE), wp.zeros(4, dtype=wp.int32, device=DEVICE), out)
+    with pytest.raises(ValueError, match="one length"):
+        inner_product(a, wp.zeros(3, dtype=wp.float64, device=DEVICE), out)
