@@ -6,7 +6,9 @@
 Each run prints progress lines (``"progress": true``) every ``--report-every`` s and a final line
 with the case report (rod and outer heights against the annulus theory and eq. (28)), the steps,
 the wall time of the stepping (``wall_s``) and of the construction before it (``construct_s``:
-on a cold kernel cache the construction compiles the step's kernels) and the device name; ``--out DIR`` also writes the final surface profile and its
+on a cold kernel cache the construction compiles the step's kernels), the device name and the
+host's speed (``host_cpu``, ``host_cores``, ``host_python_ms``: ``benchmarks/_host.py``'s reference
+loop; one run alone on a GPU is host-bound, so its time scales with it); ``--out DIR`` also writes the final surface profile and its
 theory as CSV (r [m], z - H0 [m], theory [m]) per run; ``--checkpoint-dir DIR`` the state at
 every report, at the end and on SIGINT / SIGTERM (``--restart FILE --t-end T`` continues one run
 from it). ``--jobs N`` runs a sweep's runs N at a time, each in its own process on the same device,
@@ -77,6 +79,9 @@ def main() -> None:
     from warp_lsmps.solver import Simulation
     from warp_lsmps.viscoelastic_theory import annulus_surface
 
+    from _host import host_record  # (this script's folder: benchmarks/_host.py)
+
+    host = host_record()  # the host's speed: one run alone is host-bound on a GPU (its final line)
     for lam, omega in runs:
         t_construct = time.perf_counter()  # (the construction compiles the kernels on a cold cache: construct_s)
         kw = dict(variant=args.variant, lam=lam, omega=omega, model=args.model, alpha=args.alpha, epsilon=args.epsilon, log_conformation=args.log_conformation, start=args.start, bottom=args.bottom, corner_ramp=args.corner_ramp, t_end=args.t_end)
@@ -143,7 +148,7 @@ def main() -> None:
             status = f"stopped by {stop.name}"
         rep = case.report(sim)
         d = sim.diagnostics()
-        print(json.dumps({"case": "rod_climbing", "device": device, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
+        print(json.dumps({"case": "rod_climbing", "device": device, **host, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
                           "wall_s": round(time.perf_counter() - t0, 1), "construct_s": construct_s, "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max,
                               **({"steady_tol": args.steady_tol, "steady_window": steady.window, "t_steady": steady.t_steady} if steady is not None else {}), **rep}), flush=True)  # fmt: skip
         if ck_path and not status.startswith("diverged"):

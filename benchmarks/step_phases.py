@@ -24,6 +24,9 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   wraps these three Warp entry points; results unchanged);
 * ``load_average``: the host's 1-minute load average after the case (the CPU timings of a shared
   machine are only as good as it is idle);
+* ``host_cpu``, ``host_cores``, ``host_python_ms``: the host and the time of a fixed pure-Python
+  loop on it (``benchmarks/_host.py``): a CUDA step of one run is host-bound, and two leases of
+  the same GPU have given one step 25 % apart;
 * ``ppe_ms_per_iteration``: ppe_solve time / iterations (an upper bound: it includes the
   right-hand-side kernel and the host copies of the solve), ``ppe_bytes_per_iteration``: the
   memory traffic of one Jacobi-preconditioned BiCGSTAB iteration, modelled as 2 SpMV
@@ -84,6 +87,11 @@ from warp_lsmps.cases import dam_break, rod_climbing, rotating_cylinder  # noqa:
 from warp_lsmps.phases import PhaseClock  # noqa: E402
 from warp_lsmps.pressure import PressureSystem  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _host import host_record  # noqa: E402  (benchmarks/_host.py)
+
+HOST = host_record()  #: the host's speed (a one-run step on CUDA is host-bound), in every line
 
 DAM_L = 0.146  #: dam_break.make's default L [m]
 
@@ -344,6 +352,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "case": name,
         "l0": case.l0,
         "device": dname,
+        **HOST,
         "particles": len(sim.x),
         "surface_nodes": len(sim.xs),
         "steps": n,

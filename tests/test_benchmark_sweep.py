@@ -25,6 +25,8 @@ def test_sweep_runs_each_omega_once_and_reports_the_wall_time_per_run():
     finals = [d for d in lines if d.get("case") == "rod_climbing"]
     assert sorted(d["params"]["omega"] for d in finals) == [2.0, 3.0]  # each omega once, in its own run
     assert all(d["status"] == "ok" and d["steps"] >= 1 for d in finals)
+    # the host's speed beside the timings (one run alone on a GPU is host-bound): a positive time
+    assert all(d["host_python_ms"] > 0 and d["host_cores"] >= 1 and "host_cpu" in d for d in finals)
     sweep = [d for d in lines if d.get("sweep")]
     assert len(sweep) == 1 and sweep[0]["runs"] == 2 and sweep[0]["failed_runs"] == 0
     assert abs(sweep[0]["wall_s_per_run"] - sweep[0]["wall_s"] / 2) <= 0.1  # rounding of the two figures
