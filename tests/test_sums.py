@@ -101,3 +101,32 @@ def test_inner_product_default_path_and_errors():
         inner_product(wp.zeros(4, dtype=wp.int32, device=DEVICE), wp.zeros(4, dtype=wp.int32, device=DEVICE), out)
     with pytest.raises(ValueError, match="one length"):
         inner_product(a, wp.zeros(3, dtype=wp.float64, device=DEVICE), out)
+
+
+def test_solver_steps_with_the_scan_kernels_are_the_host_scans_bit_for_bit(monkeypatch):
+    """Every prefix sum of the step (neighbour lists, ghosts, fit rows, surface slots, SELL slices)
+    through the block-scan kernels, as on CUDA, instead of Warp's host scan: integer offsets, so
+    the states must be the same to the last bit (the kernels' use at each call site: lengths,
+    offset views, inclusive and exclusive)."""
+    import warp_lsmps.sums as sums
+    from warp_lsmps.cases import dam_break, rod_climbing
+    from warp_lsmps.solver import Simulation
+
+    def run(kernels, make, steps):
+        monkeypatch.setattr(sums, "SCAN_KERNELS", True if kernels else None)
+        sim = Simulation(make(), device=DEVICE)
+        for _ in range(steps):
+            sim.step()
+        return [np.array(a, copy=True) for a in (sim.x, sim.u, sim.p, sim.xs)]
+
+    from warp_lsmps import launches
+    from warp_lsmps.kernels import integrate as ki
+
+    for make, steps in ((lambda: dam_break.make(l0=0.146 / 10), 4), (lambda: rod_climbing.make(variant="W-B", coarse=True, omega=3.0), 2)):
+        host = run(False, make, steps)
+        launches.clear()
+        kern = run(True, make, steps)
+        scans = [r for r in launches._CACHE.values() if r.cmd.kernel is ki.prefix_blocks]
+        assert len(scans) >= 5  # the step's scans went through the kernels (several call sites)
+        for a, b in zip(host, kern):
+            np.testing.assert_array_equal(a, b)

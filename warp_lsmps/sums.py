@@ -22,17 +22,25 @@ from .kernels import integrate as ki
 from .kernels.integrate import one_block, reduce_dim
 from .launches import launch
 
-__all__ = ["prefix_sum", "inner_product"]
+__all__ = ["prefix_sum", "inner_product", "SCAN_KERNELS", "INNER_KERNELS"]
+
+#: where a call leaves ``kernels`` None: the kernels on CUDA only (None), everywhere (True; the
+#: tests run the step's scans through them on the CPU) or nowhere (False)
+SCAN_KERNELS = None
+INNER_KERNELS = None  #: the same for :func:`inner_product`
 
 
-def _kernels(device, kernels) -> bool:
+def _kernels(device, kernels, default) -> bool:
+    if kernels is None:
+        kernels = default
     return device.is_cuda if kernels is None else bool(kernels)
 
 
 def prefix_sum(src: wp.array, out: wp.array, inclusive: bool = True, kernels: bool | None = None) -> None:
     """``out[i] = sum(src[:i + 1])`` (``inclusive``) or ``sum(src[:i])``, for 1-D contiguous int32
     arrays of one length on one device (``out`` may be ``src``). ``kernels``: the block-scan
-    kernels (None: on CUDA only; True also on the CPU, as the tests run them)."""
+    kernels (None: as SCAN_KERNELS, by default on CUDA only; True also on the CPU, as the tests
+    run them)."""
     if src.dtype != wp.int32 or out.dtype != wp.int32:
         raise TypeError(f"prefix_sum: src and out must be int32 arrays; got {src.dtype.__name__} and {out.dtype.__name__}")
     if src.shape != out.shape or src.ndim != 1:
@@ -45,7 +53,7 @@ def prefix_sum(src: wp.array, out: wp.array, inclusive: bool = True, kernels: bo
     if n == 0:
         return
     device = src.device
-    if not _kernels(device, kernels):
+    if not _kernels(device, kernels, SCAN_KERNELS):
         wp.utils.array_scan(src, out, inclusive=inclusive)
         return
     block = one_block(device)
@@ -58,7 +66,8 @@ def prefix_sum(src: wp.array, out: wp.array, inclusive: bool = True, kernels: bo
 
 def inner_product(a: wp.array, b: wp.array, out: wp.array, index: int = 0, kernels: bool | None = None) -> None:
     """``out[index] = sum(a * b)`` on the device, for 1-D contiguous float64 arrays of one length
-    and a float64 ``out`` on their device (nothing is read back). ``kernels`` as :func:`prefix_sum`."""
+    and a float64 ``out`` on their device (nothing is read back). ``kernels`` as :func:`prefix_sum`
+    (None: as INNER_KERNELS)."""
     if a.dtype != wp.float64 or b.dtype != wp.float64 or out.dtype != wp.float64:
         raise TypeError(f"inner_product: a, b and out must be float64 arrays; got {a.dtype.__name__}, {b.dtype.__name__} and {out.dtype.__name__}")
     if a.shape != b.shape or a.ndim != 1:
@@ -70,7 +79,7 @@ def inner_product(a: wp.array, b: wp.array, out: wp.array, index: int = 0, kerne
     if not (a.is_contiguous and b.is_contiguous):
         raise ValueError("inner_product: a and b must be contiguous")
     device = a.device
-    if not _kernels(device, kernels):
+    if not _kernels(device, kernels, INNER_KERNELS):
         wp.utils.array_inner(a, b, out=out[index : index + 1])
         return
     n = a.shape[0]
