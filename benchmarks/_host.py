@@ -14,7 +14,7 @@ import os
 import platform
 import time
 
-__all__ = ["host_record", "reference_loop_ms"]
+__all__ = ["host_record", "reference_loop_ms", "cpu_model"]
 
 REFERENCE_ITERATIONS = 200_000  #: of the reference loop (~20-40 ms on the machines of docs/performance.md)
 
@@ -44,12 +44,16 @@ def reference_loop_ms(iterations: int = REFERENCE_ITERATIONS, repeats: int = 3) 
     return 1e3 * best
 
 
-def host_record() -> dict:
-    """``{"host_cpu": model name, "host_cores": os.cpu_count(), "host_python_ms": reference_loop_ms()}``."""
-    model = platform.processor() or None
+def cpu_model() -> str | None:
+    """The host CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` where there is none)."""
     try:
         with open("/proc/cpuinfo") as f:
-            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
     except OSError:
-        pass
-    return {"host_cpu": model, "host_cores": os.cpu_count(), "host_python_ms": round(reference_loop_ms(), 2)}
+        model = None
+    return model or platform.processor() or None
+
+
+def host_record() -> dict:
+    """``{"host_cpu": model name, "host_cores": os.cpu_count(), "host_python_ms": reference_loop_ms()}``."""
+    return {"host_cpu": cpu_model(), "host_cores": os.cpu_count(), "host_python_ms": round(reference_loop_ms(), 2)}

@@ -66,7 +66,6 @@ import cProfile
 import json
 import math
 import os
-import platform
 import pstats
 import subprocess
 import sys
@@ -89,7 +88,7 @@ from warp_lsmps.pressure import PressureSystem  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _host import host_record  # noqa: E402  (benchmarks/_host.py)
+from _host import cpu_model, host_record  # noqa: E402  (benchmarks/_host.py)
 
 HOST = host_record()  #: the host's speed (a one-run step on CUDA is host-bound), in every line
 
@@ -252,11 +251,7 @@ def device_name(dev: str) -> str:
         except (OSError, subprocess.SubprocessError):
             extra = None
     else:
-        try:
-            with open("/proc/cpuinfo") as f:
-                extra = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
-        except OSError:
-            extra = platform.processor() or None
+        extra = cpu_model()
         extra = f"{extra}, {os.cpu_count()} logical cores" if extra else None
     return f"{name} ({extra})" if extra and extra != name else name
 

@@ -108,42 +108,60 @@ def prefix_totals(totals: wp.array[wp.int32], nb: int):
 
 
 @wp.kernel
-def inner_partials(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, G: int, partial: wp.array[wp.float64]):
-    """First pass of a float64 inner product (``warp_lsmps.sums``; G threads, whole blocks): each
-    thread's strided sum of a[i] b[i], then partial[block] = its block's sum (a fixed order:
-    the same bits every run, unlike float atomics on CUDA)."""
-    g = wp.tid()
-    acc = wp.float64(0.0)
-    i = g
-    while i < n:
-        acc += a[i] * b[i]
-        i += G
-    s = block_sum(acc)
-    if block_leader(g):
-        partial[g / wp.block_dim()] = s
-
-
-@wp.kernel
-def inner_total(partial: wp.array[wp.float64], nb: int, index: int, out: wp.array[wp.float64]):
-    """Second pass, one block: out[index] = the sum of the nb block partials (in a fixed order)."""
-    lane = wp.tid()
-    acc = wp.float64(0.0)
-    j = lane
-    while j < nb:
-        acc += partial[j]
-        j += wp.block_dim()
-    s = block_sum(acc)
-    if lane == 0:
-        out[index] = s
-
-
-@wp.kernel
 def prefix_add(totals: wp.array[wp.int32], n: int, out: wp.array[wp.int32]):
     """Third pass: out[i] += the sum of the blocks before i's (``prefix_totals``' result)."""
     i = wp.tid()
     if i < n:
         out[i] = out[i] + totals[i / wp.block_dim()]
 
+
+@wp.func
+def block_partial(partial: wp.array(dtype=wp.float64), k: int, g: int, G: int, acc: wp.float64):
+    """partial[k * NB + g / block_dim] = the block's sum of acc, NB = G / block_dim blocks of a
+    G-thread launch (every thread of the block calls it; the fused BiCGSTAB's dot products and
+    :func:`inner_partials`)."""
+    bd = wp.block_dim()
+    s = block_sum(acc)
+    if block_leader(g):
+        partial[k * (G / bd) + g / bd] = s
+
+
+@wp.func
+def partials_sum(partial: wp.array(dtype=wp.float64), k: int, G: int, lane: int):
+    """The sum of the k-th product's NB block partials (:func:`block_partial`) over one block
+    (launched as :func:`one_block`), in a fixed order."""
+    bd = wp.block_dim()
+    nb = G / bd
+    acc = wp.float64(0.0)
+    j = lane
+    while j < nb:
+        acc += partial[k * nb + j]
+        j += bd
+    return block_sum(acc)
+
+
+@wp.kernel
+def inner_partials(a: wp.array[wp.float64], b: wp.array[wp.float64], n: int, G: int, partial: wp.array[wp.float64]):
+    """First pass of a float64 inner product (``warp_lsmps.sums``; G threads, whole blocks): each
+    thread's strided sum of a[i] b[i], then one partial a block (a fixed order: the same bits
+    every run, unlike float atomics on CUDA)."""
+    g = wp.tid()
+    acc = wp.float64(0.0)
+    i = g
+    while i < n:
+        acc += a[i] * b[i]
+        i += G
+    block_partial(partial, 0, g, G, acc)
+
+
+@wp.kernel
+def inner_total(partial: wp.array[wp.float64], G: int, index: int, out: wp.array[wp.float64]):
+    """Second pass, one block: out[index] = the sum of the block partials of a G-thread
+    :func:`inner_partials`."""
+    lane = wp.tid()
+    s = partials_sum(partial, 0, G, lane)
+    if lane == 0:
+        out[index] = s
 
 
 @wp.func

@@ -17,7 +17,7 @@ condition is copied to the int32 array ``condition`` that the conditional graph 
 
 import warp as wp
 
-from .integrate import REDUCE_BLOCK, block_leader, block_sum
+from .integrate import REDUCE_BLOCK, block_partial, partials_sum
 from .multigrid import sell_accumulate
 
 wp.set_module_options({"enable_backward": False})
@@ -64,28 +64,6 @@ def start(
         i += G
     block_partial(partial, 0, g, G, acc)
     block_partial(partial, 1, g, G, bb)
-
-
-@wp.func
-def block_partial(partial: wp.array(dtype=wp.float64), k: int, g: int, G: int, acc: wp.float64):
-    """partial[k * NB + g / block_dim] = the block's sum of acc (every thread of the block calls it)."""
-    bd = wp.block_dim()
-    s = block_sum(acc)
-    if block_leader(g):
-        partial[k * (G / bd) + g / bd] = s
-
-
-@wp.func
-def partials_sum(partial: wp.array(dtype=wp.float64), k: int, G: int, lane: int):
-    """The sum of the k-th product's NB block partials over one block (launched as :func:`one_block`)."""
-    bd = wp.block_dim()
-    nb = G / bd
-    acc = wp.float64(0.0)
-    j = lane
-    while j < nb:
-        acc += partial[k * nb + j]
-        j += bd
-    return block_sum(acc)
 
 
 @wp.kernel

@@ -50,10 +50,10 @@ from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, e
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
-from .sums import prefix_sum
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
 from .stencil import Role, Roles, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
+from .sums import prefix_sum
 from .surface import (
     NodeTag,
     contact_on_extrapolation,
@@ -741,7 +741,7 @@ class Simulation:
         self._swirl_slip = np.array([case.walls[w].swirl_slip for w in self.walls.wall], dtype=bool)
         #: wall nodes of free-slip ("full") walls (:meth:`_active_walls`; a list over every node
         #: each call cost ~0.2 ms of the W-B 6.25e-4 step's host time)
-        self._full_slip = np.array([w.slip == "full" for w in case.walls], dtype=bool)[self.walls.wall] if len(self.walls) else np.zeros(0, dtype=bool)
+        self._full_slip = np.array([w.slip == "full" for w in case.walls], dtype=bool)[self.walls.wall]
         self.time = 0.0
         self.steps = 0
         self.inserted = 0  #: particles inserted next to the surface so far (§4.7)

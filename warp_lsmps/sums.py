@@ -85,7 +85,6 @@ def inner_product(a: wp.array, b: wp.array, out: wp.array, index: int = 0, kerne
     n = a.shape[0]
     block = one_block(device)
     threads = max(reduce_dim(n), block)  # whole blocks (one where n = 0: out[index] = 0)
-    nb = threads // block
-    partial = scratch.empty(nb, wp.float64, device)
+    partial = scratch.empty(threads // block, wp.float64, device)  # one a block
     launch(ki.inner_partials, threads, inputs=[a, b, n, threads], outputs=[partial], device=device)
-    launch(ki.inner_total, block, inputs=[partial, nb, int(index)], outputs=[out], device=device)
+    launch(ki.inner_total, block, inputs=[partial, threads, int(index)], outputs=[out], device=device)
