@@ -31,8 +31,8 @@ ROLE_VALUE = wp.constant(0)
 ROLE_NEUMANN = wp.constant(1)
 ROLE_EXCLUDED = wp.constant(2)
 
-mat55, vec5, inverse5 = make_moment_solver(5)
-mat66, vec6, inverse6 = make_moment_solver(6)
+mat55, vec5, inverse5 = make_moment_solver(5, 2)
+mat66, vec6, inverse6 = make_moment_solver(6, 3)
 
 
 @wp.func

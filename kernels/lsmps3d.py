@@ -15,8 +15,8 @@ from .lsmps import _make_apply, _make_apply_many, _make_assemble_type_a, _make_a
 
 wp.set_module_options({"enable_backward": False})
 
-mat99, vec9, inverse9 = make_moment_solver(9)
-mat1010, vec10, inverse10 = make_moment_solver(10)
+mat99, vec9, inverse9 = make_moment_solver(9, 3)
+mat1010, vec10, inverse10 = make_moment_solver(10, 4)
 
 
 @wp.func
