@@ -16,7 +16,7 @@ import math
 import warp as wp
 import warp.sparse as wps
 
-from . import copies
+from . import copies, views
 from .kernels import multigrid as km
 from .launches import capture_open, launch
 
@@ -68,7 +68,7 @@ class BufferPool:
             self.allocations += 1
         v = self._views.get(key)
         if v is None or v.shape[0] != n or v.ptr != a.ptr or v.dtype != dtype:
-            v = self._views[key] = a[:n]
+            v = self._views[key] = views.prefix(a, n)
         return v
 
     def scope(self, prefix) -> "BufferScope":

@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
-from . import copies, scratch
+from . import copies, scratch, views
 from .buffers import constant
 from .device import resolve_device
 from .kernels import neighbors as kn
@@ -189,7 +189,7 @@ class NeighborSearch:
             if not exclude_self or not (1 <= int(prefix) <= n_src):
                 raise ValueError(f"prefix must be a count in [1, {n_src}] of a build without queries; got {prefix!r}")
             prefix = int(prefix)
-            bounds = device_bounds(self.device, sources[:prefix], into=bounds)  # (its slots 7-12)
+            bounds = device_bounds(self.device, views.prefix(sources, prefix), into=bounds)  # (its slots 7-12)
         guess = self._build_dims
         self._prefix_dims = None
         downloaded = None
@@ -300,7 +300,7 @@ def device_bounds(device, *point_sets: wp.array, into: wp.array | None = None) -
         bounds = scratch.clone(constant(([1.0e300] * 3 + [-1.0e300] * 3 + [0.0]) + [1.0e300] * 3 + [-1.0e300] * 3, wp.float64, device))
         target = bounds
     else:
-        bounds, target = into, into[7:13]
+        bounds, target = into, views.part(into, 7, 6)
     for points in point_sets:
         n = points.shape[0]
         launch(kn.update_bounds, reduce_dim(n), inputs=[points, n, REDUCE_THREADS, target], device=device)

@@ -26,7 +26,7 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import copies
+from . import copies, views
 
 __all__ = ["StepScratch", "empty", "zeros", "clone", "upload", "renamed", "generation", "POISON"]
 
@@ -111,10 +111,10 @@ class StepScratch:
             a = slot.view
         elif slot is not None and slot.backing.dtype == dtype and slot.backing.shape[0] >= size:
             # a 1-D request: a slice of the backing; a 2-D or 3-D one: a view of its first elements
-            a = slot.view = slot.backing[:size] if len(shape) == 1 else wp.array(ptr=slot.backing.ptr, shape=shape, dtype=dtype, device=self.device)
+            a = slot.view = views.prefix(slot.backing, size) if len(shape) == 1 else views.shaped(slot.backing, shape)
         else:  # the backing is 1-D, with headroom (a request of another shape may take it next step)
             backing = wp.empty(int(size * HEADROOM) + 1, dtype=dtype, device=self.device)
-            a = backing[:size] if len(shape) == 1 else wp.array(ptr=backing.ptr, shape=shape, dtype=dtype, device=self.device)
+            a = views.prefix(backing, size) if len(shape) == 1 else views.shaped(backing, shape)
             self._slots[key] = _Slot(backing, a, code)
             self.allocations += 1
         if POISON:

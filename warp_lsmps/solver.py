@@ -30,7 +30,7 @@ import warp as wp
 import warp.sparse as wps
 from scipy.spatial import cKDTree
 
-from . import copies, heap, launches, scratch
+from . import copies, heap, launches, scratch, views
 from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_periodic_cloud, make_planar_cloud, periodic_images
@@ -1227,7 +1227,7 @@ class Simulation:
         Dp_w = pres.apply(system.pressure, neumann_w)
         u_rows = scratch.empty((len(comps), npts), wp.float64, self.device)
         walls_next = self._array(np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1}, one upload
-        u_tilde = [u_rows[c] for c in comps]
+        u_tilde = [views.row(u_rows, c) for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
             launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
         us_fit = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps], host=False)  # the surface nodes' fitted u~ (one launch; on the device)
@@ -1307,7 +1307,7 @@ class Simulation:
         launch(ki.count_nonfinite, ne, inputs=[system.pressure, summary, 3], device=self.device)
         if nf:
             launch(ki.displacement_check, ki.reduce_dim(nf), inputs=[dr_w, nf, ki.REDUCE_THREADS, summary, 4], device=self.device)
-            launch(ki.max_abs, ki.reduce_dim(nf), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[summary[6:7]], device=self.device)
+            launch(ki.max_abs, ki.reduce_dim(nf), inputs=[div, nf, ki.REDUCE_THREADS], outputs=[views.part(summary, 6, 1)], device=self.device)
         if ns:
             copies.copy(summary, p_all, dest_offset=SUMMARY_HEAD, src_offset=nf, count=ns)
         if defer_ppe:  # the PPE's report now, after the host has enqueued the rest of the step (issue #6)
@@ -1387,9 +1387,9 @@ class Simulation:
         self.steps += 1
         # the fallback counts, bad PPE rows and escaped particles: counted on the device, one download
         counts = scratch.zeros(5, wp.int32, self.device)
-        vel[0].fallback_counts(out=counts[0:3])
-        system.bad_rows(out=counts[3:4])
-        escaped_particles(self, out=counts[4:5])
+        vel[0].fallback_counts(out=views.part(counts, 0, 3))
+        system.bad_rows(out=views.part(counts, 3, 1))
+        escaped_particles(self, out=views.part(counts, 4, 1))
         counts = copies.download(counts)
         self._diag = Diagnostics(
             time=self.time, dt=dt, step=self.steps,
@@ -2329,9 +2329,9 @@ class Simulation:
         w = self._array(np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
         for c in range(m):
             if nf:
-                copies.copy(out[c], fluids[c], count=nf)
+                copies.copy(views.row(out, c), fluids[c], count=nf)
             if nw:
-                copies.copy(out[c], w, dest_offset=nf + ns, src_offset=c * nw, count=nw)
+                copies.copy(views.row(out, c), w, dest_offset=nf + ns, src_offset=c * nw, count=nw)
         return out
 
     def _point_field(self, fluid: wp.array, surface, walls: np.ndarray) -> wp.array:

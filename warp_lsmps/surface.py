@@ -14,7 +14,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
-from . import scratch
+from . import scratch, views
 from .kernels import integrate as kint
 from .launches import launch
 
@@ -330,8 +330,8 @@ def polyline_distance_device(points: wp.array, nodes, *, closed: bool = False) -
         m, k = len(a), len(lo)
         packed = scratch.upload(np.concatenate([a, t, seg_n, np.column_stack([length2, np.zeros(m)]), lo, hi]), wp.vec2d, device)
     if not n:
-        return dist, closest, packed[2 * m : 3 * m]
-    part = lambda i, size: packed[i : i + size]  # noqa: E731
+        return dist, closest, views.part(packed, 2 * m, m)
+    part = lambda i, size: views.part(packed, i, size)  # noqa: E731 (no __getitem__: warp_lsmps.views)
     normals = part(2 * m, m)
     launch(
         kint.polyline_distance, n,

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from . import copies
+from . import copies, views
 from .buffers import constant
 from .kernels import integrate as kint
 from .kernels import surface_mesh as ksm
@@ -216,11 +216,11 @@ class DeviceSurfaceMesh:
         if not n:
             raise RuntimeError("DeviceSurfaceMesh.displacement: no nodes staged (stage() first)")
         launch(ksm.surface_displacement, n, inputs=[fit, n, wp.float64(dt), int(bool(moving)), self._tags, self._x, *self._end_tangents], outputs=[self._disp, self._target, summary, slot], device=self.device)
-        return self._target[:n]
+        return views.prefix(self._target, n)
 
     def nodes(self) -> wp.array:
         """The staged nodes (a view of the node count, on the device)."""
-        return self._x[: self._staged]
+        return views.prefix(self._x, self._staged)
 
     def advance_staged(self, normals: np.ndarray, *, strength: float, target: float, contact_extrapolation: bool, volume0: float | None) -> SurfaceUpdate | None:
         """:meth:`advance` of the staged nodes (:meth:`stage`) by the kept displacement

@@ -53,8 +53,8 @@ from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
-from .sums import prefix_sum
 from .stencil import Role, TypeAStencil
+from .sums import prefix_sum
 from .validation import PRECONDITIONERS
 
 __all__ = [
