@@ -21,6 +21,7 @@ wp.config.log_level = wp.LOG_WARNING
 
 from warp_lsmps.cloud import make_cloud  # noqa: E402
 from warp_lsmps.kernels import lsmps as kls  # noqa: E402
+from warp_lsmps.kernels import lsmps3d as kls3  # noqa: E402
 from warp_lsmps.lsmps import DEFAULT_RE_FACTOR  # noqa: E402
 from warp_lsmps.neighbors import NeighborSearch  # noqa: E402
 from warp_lsmps.stencil import TypeAStencil  # noqa: E402
@@ -62,7 +63,7 @@ def run_case(device: str, geometry: str, n: int, repeat: int) -> dict:
     f = wp.array(np.sin(pts[:, 0] / (10 * l0)) + pts[:, 1] / l0, dtype=wp.float64, device=dev)
     D = wp.empty(cloud.n_real, dtype=st.vec_type, device=dev)
     lap = wp.empty(cloud.n_real, dtype=wp.float64, device=dev)
-    compose = {"planar": kls.planar_laplacian, "3d": kls.volume_laplacian, "axisymmetric": kls.axisymmetric_laplacian}[geometry]
+    compose = {"planar": kls.planar_laplacian, "3d": kls3.volume_laplacian, "axisymmetric": kls.axisymmetric_laplacian}[geometry]
     extra = [] if geometry != "axisymmetric" else [cloud.x]
 
     def laplacian():
