@@ -108,7 +108,9 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
         ``subset``, or over every point but only those with ``mask[i] != 0`` (the rows a stencil
         built from a base stencil recomputes, stencil.py); the others then take the base
         stencil's ``base_alpha``, ``base_flags``, ``base_rows`` where those are given (non-empty):
-        the copy of the base in the same launch (issue #6: three copies a derived stencil before)."""
+        the copy of the base in the same launch, on the CPU (three copies fewer a derived
+        stencil); on CUDA a row's slots copied by one thread are uncoalesced, and the caller
+        copies the base whole instead."""
         i = wp.tid()
         if subset.shape[0] > 0:
             i = subset[i]

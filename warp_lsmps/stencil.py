@@ -216,9 +216,13 @@ class TypeAStencil(_Stencil):
         elif mask.shape[0] == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
             self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
             self._assembled = launch_n = 0
-        else:  # the rows that see a differing role, found on the device (no copy to the host); the others the base's, in the same launch
+        else:  # the rows that see a differing role, found on the device (no copy to the host); the others the base's
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
-            copied = (src.alpha, src._flags, src._rows)
+            if self.device.is_cuda:  # copied whole first: a row's slots copied by its thread, in the launch, are uncoalesced there
+                for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
+                    copies.copy(dst, a)
+            else:  # in the same launch (three copies fewer a derived stencil; the same numbers)
+                copied = (src.alpha, src._flags, src._rows)
             self._assembled, launch_n = mask, n
         if launch_n:
             launch(

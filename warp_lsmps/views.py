@@ -16,11 +16,13 @@ plain contiguous one without a gradient, they fall back to Warp's construction (
 import math
 
 import warp as wp
+from warp._src import context as _context
 
 __all__ = ["part", "prefix", "row", "shaped"]
 
 _ARRAY = wp.array
 _new = _ARRAY.__new__
+_HOST, _PINNED = _context.MemoryKind.HOST, _context.MemoryKind.PINNED  # (what Warp's view of a CPU array records; None on CUDA)
 _VERIFIED: dict = {}  # device alias -> whether the direct views match Warp's on it
 
 
@@ -40,7 +42,7 @@ def _view(base, ptr: int, shape: tuple, ref):
         {
             "dtype": base.dtype, "ndim": nd, "size": size, "capacity": size * item, "shape": shape, "strides": strides,
             "ptr": ptr, "device": base.device, "pinned": base.pinned, "is_contiguous": True,
-            "deleter": None, "_memory_kind": base._memory_kind, "_grad": None, "_requires_grad": False, "_retain_grad": False,
+            "deleter": None, "_memory_kind": (_PINNED if base.pinned else _HOST) if base.device.is_cpu else None, "_grad": None, "_requires_grad": False, "_retain_grad": False,
             "_is_read": False, "_array_interface": None, "ctype": None, "is_transposed": False, "_storage_base_ptr": None,
             "_storage_nbytes": None, "_ref": ref,
         }
