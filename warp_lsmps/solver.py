@@ -30,7 +30,7 @@ import warp as wp
 import warp.sparse as wps
 from scipy.spatial import cKDTree
 
-from . import copies, heap, launches, scratch, views
+from . import blas, copies, heap, launches, scratch, views
 from .buffers import BufferPool, LaggedSizes, constant
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_periodic_cloud, make_planar_cloud, periodic_images
@@ -901,7 +901,15 @@ class Simulation:
     def step(self) -> Diagnostics:
         """Advance one time step (seed eqs. 6-12). The step's temporaries are scratch arrays kept
         for the next step (:mod:`warp_lsmps.scratch`; issue #6); after the first step the heap is
-        frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`)."""
+        frozen out of the garbage collector's full passes (:mod:`warp_lsmps.heap`). The host's
+        BLAS runs on one thread during the step (:mod:`warp_lsmps.blas`; the caller's setting
+        is restored after it)."""
+        with blas.single_thread():
+            return self._step_retaken()
+
+    def _step_retaken(self) -> Diagnostics:
+        """:meth:`step`: the step, taken again where its deferred PPE or a late viscous report
+        asks for it (``_PressureAgain``)."""
         self._clock.start()  # the phases partition the whole call (the scratch bookkeeping lands in "setup")
         kept = dict(self._viscous_kept)  # (their arrays are taken in turn: the step's own writes leave these intact)
         try:

@@ -26,6 +26,7 @@ import numpy as np
 import warp as wp
 from scipy.spatial import cKDTree
 
+from . import blas
 from .case3d import CaseSetup3D
 from .cloud import PointKind, make_cloud
 from .device import THREE_D_MODULES, preload_kernels, resolve_device
@@ -215,7 +216,12 @@ class Simulation3D:
     # ------------------------------------------------------------------ the step
 
     def step(self) -> Diagnostics3D:
-        """Advance one time step (seed eqs. 6-12)."""
+        """Advance one time step (seed eqs. 6-12), the host's BLAS on one thread (:mod:`warp_lsmps.blas`)."""
+        with blas.single_thread():
+            return self._step()
+
+    def _step(self) -> Diagnostics3D:
+        """:meth:`step`."""
         dt = self._dt()
         dev = self.device
         nf, nw = len(self.x), len(self.walls)
