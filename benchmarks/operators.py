@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 import warp as wp
+from _host import host_record
 
 wp.config.log_level = wp.LOG_WARNING
 
@@ -86,6 +87,7 @@ def run_case(device: str, geometry: str, n: int, repeat: int) -> dict:
         "warp": wp.__version__,
         "repeat": repeat,
         "fallbacks": st.fallback_counts(),
+        **host_record(),  # the host's model and pure-Python pace (benchmarks/_host.py)
     }
 
 

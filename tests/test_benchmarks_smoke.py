@@ -28,3 +28,4 @@ def test_operator_benchmark_runs_each_geometry_with_the_expected_neighbourhoods(
         bulk = (4.0 / 3.0 * math.pi * f**3 if d["geometry"] == "3d" else math.pi * f**2) - 1.0
         assert 0.6 * bulk < d["mean_neighbours"] < 1.02 * bulk, (d["geometry"], d["mean_neighbours"], bulk)
         assert d["fallbacks"]["isolated"] == 0
+        assert d["host_python_ms"] > 0 and d["host_cores"] >= 1  # the host's pace beside the timings

@@ -9,9 +9,13 @@ t = 0. Time and front are scaled as Martin & Moyce's: T = t sqrt(2 g / L), Z = x
 import json
 import os
 import platform
+import sys
 import time
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # benchmarks/, for _host.py
+from _host import cpu_model, reference_loop_ms  # noqa: E402
 
 L, RHO, MU, G = 0.146, 1000.0, 1.0e-3, 9.81
 
@@ -31,16 +35,6 @@ def martin_moyce(T: float) -> float:
     """Z of Martin-Moyce at T (linear interpolation; NaN before their first point T = 0.832)."""
     return float(np.interp(T, MARTIN_MOYCE[:, 0], MARTIN_MOYCE[:, 1])) if T >= MARTIN_MOYCE[0, 0] else float("nan")
 
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def single_thread_env() -> None:
@@ -82,6 +76,9 @@ def record(*, code: str, l0: float, fluid: int, total: int, steps: int, wall: fl
         **extra,
         "timing": timing,
         "device": cpu_model(), "threads": 1, "loadavg_1min": round(os.getloadavg()[0], 2),
+        # the host's pure-Python pace right after the run (benchmarks/_host.py): this machine's
+        # moved by ~30 % within minutes (docs/performance.md, twenty-third session)
+        "host_python_ms": round(reference_loop_ms(), 2),
         "python": platform.python_version(),
     }
     return out
