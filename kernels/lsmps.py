@@ -95,9 +95,6 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
         rs: wp.float64,
         subset: wp.array[wp.int32],
         mask: wp.array[wp.int32],
-        base_alpha: wp.array[vec_t],
-        base_flags: wp.array[wp.int32],
-        base_rows: wp.array[wp.int32],
         alpha: wp.array[vec_t],
         flags: wp.array[wp.int32],
         rows_out: wp.array[wp.int32],
@@ -106,21 +103,12 @@ def _make_assemble_type_a(mat_t, vec_t, basis, neumann_row, scale, inverse, k_fu
 
         Launched over every evaluation point (``subset`` empty), or over the points listed in
         ``subset``, or over every point but only those with ``mask[i] != 0`` (the rows a stencil
-        built from a base stencil recomputes, stencil.py); the others then take the base
-        stencil's ``base_alpha``, ``base_flags``, ``base_rows`` where those are given (non-empty):
-        the copy of the base in the same launch, on the CPU (three copies fewer a derived
-        stencil); on CUDA a row's slots copied by one thread are uncoalesced, and the caller
-        copies the base whole instead."""
+        built from a base stencil recomputes, stencil.py)."""
         i = wp.tid()
         if subset.shape[0] > 0:
             i = subset[i]
         elif mask.shape[0] > 0:
             if mask[i] == 0:
-                if base_flags.shape[0] > 0:
-                    for k in range(offsets[i], offsets[i + 1]):
-                        alpha[k] = base_alpha[k]
-                    flags[i] = base_flags[i]
-                    rows_out[i] = base_rows[i]
                 return
         xi = x[i]
         M = mat_t()

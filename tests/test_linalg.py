@@ -8,32 +8,27 @@ from warp_lsmps.kernels.linalg import FLAG_ISOLATED, FLAG_LINEAR, FLAG_REGULARIS
 
 from conftest import DEVICE
 
-MAT5, _, UNROLLED5 = make_moment_solver(5, 2, unroll=True)
-_, _, LOOPS5 = make_moment_solver(5, 2, unroll=False)
-MAT6, _, UNROLLED6 = make_moment_solver(6, 3, unroll=True)
-_, _, LOOPS6 = make_moment_solver(6, 3, unroll=False)
+def _invert_kernel(n: int, k_linear: int):
+    """(matrix type, kernel): the cascade of an n x n solver on every matrix, through its unrolled
+    routines (``unrolled`` != 0) or its run-time loops."""
+    mat_t, _, unrolled_inverse = make_moment_solver(n, k_linear, unroll=True)
+    _, _, loops_inverse = make_moment_solver(n, k_linear, unroll=False)
+
+    @wp.kernel
+    def invert(M: wp.array[mat_t], rows: wp.array[wp.int32], k_full: int, unrolled: int, out: wp.array[mat_t], flags: wp.array[wp.int32]):
+        i = wp.tid()
+        if unrolled != 0:
+            Minv, flag = unrolled_inverse(M[i], k_full, k_linear, rows[i], k_full + 1, 3)
+        else:
+            Minv, flag = loops_inverse(M[i], k_full, k_linear, rows[i], k_full + 1, 3)
+        out[i] = Minv
+        flags[i] = wp.int32(flag)
+
+    return mat_t, invert
 
 
-@wp.kernel
-def invert5(M: wp.array[MAT5], rows: wp.array[wp.int32], k_full: int, unrolled: int, out: wp.array[MAT5], flags: wp.array[wp.int32]):
-    i = wp.tid()
-    if unrolled != 0:
-        Minv, flag = UNROLLED5(M[i], k_full, 2, rows[i], k_full + 1, 3)
-    else:
-        Minv, flag = LOOPS5(M[i], k_full, 2, rows[i], k_full + 1, 3)
-    out[i] = Minv
-    flags[i] = wp.int32(flag)
-
-
-@wp.kernel
-def invert6(M: wp.array[MAT6], rows: wp.array[wp.int32], k_full: int, unrolled: int, out: wp.array[MAT6], flags: wp.array[wp.int32]):
-    i = wp.tid()
-    if unrolled != 0:
-        Minv, flag = UNROLLED6(M[i], k_full, 3, rows[i], k_full + 1, 3)
-    else:
-        Minv, flag = LOOPS6(M[i], k_full, 3, rows[i], k_full + 1, 3)
-    out[i] = Minv
-    flags[i] = wp.int32(flag)
+MAT5, invert5 = _invert_kernel(5, 2)
+MAT6, invert6 = _invert_kernel(6, 3)
 
 
 def _moments(n: int, rng) -> tuple[np.ndarray, np.ndarray]:

@@ -11,15 +11,19 @@ are loaded) to one thread for the extent of a ``with`` block and restores the ca
 after it (~12 us), so the caller's own NumPy work keeps its threads.
 """
 
+import functools
+
 from threadpoolctl import ThreadpoolController
 
 __all__ = ["single_thread"]
 
-_CONTROLLER: list = []  # the controller, made on first use (it scans the loaded libraries once, ~1 ms)
+
+@functools.cache
+def _controller() -> ThreadpoolController:
+    """The loaded libraries, scanned once (~1 ms), on first use."""
+    return ThreadpoolController()
 
 
 def single_thread():
     """A context manager: every loaded BLAS library on one thread inside it (module doc)."""
-    if not _CONTROLLER:
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+    return _controller().limit(limits=1, user_api="blas")

@@ -209,26 +209,22 @@ class TypeAStencil(_Stencil):
         mask = None
         if base is not None:
             mask, src = self._rows_to_assemble(base)
-        copied = (constant((), vec_t, self.device), none, none)  # no base rows to take
         if mask is None:
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
             mask, launch_n = none, n
         elif mask.shape[0] == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
             self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
             self._assembled = launch_n = 0
-        else:  # the rows that see a differing role, found on the device (no copy to the host); the others the base's
+        else:  # the rows that see a differing role, found on the device: no copy to the host
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
-            if self.device.is_cuda:  # copied whole first: a row's slots copied by its thread, in the launch, are uncoalesced there
-                for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
-                    copies.copy(dst, a)
-            else:  # in the same launch (three copies fewer a derived stencil; the same numbers)
-                copied = (src.alpha, src._flags, src._rows)
+            for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
+                copies.copy(dst, a)
             self._assembled, launch_n = mask, n
         if launch_n:
             launch(
                 assemble,
                 launch_n,
-                inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), none, mask, *copied],
+                inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), none, mask],
                 outputs=[self.alpha, self._flags, self._rows],
                 device=self.device,
             )
