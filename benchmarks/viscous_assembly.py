@@ -13,7 +13,9 @@ load falls on both alike): one with the device assembly of the backward-Euler vi
   the CPU, Warp BiCGSTAB on CUDA);
 * ``assembly``: the difference: matrices, right-hand sides, host products and copies;
 * ``assembly_kernels``: the part of ``assembly`` inside ``wp.launch``, ``bsr_zeros``,
-  ``bsr_compress`` and ``array_scan`` (device work; on the CPU device it runs on the host), and
+  ``bsr_from_triplets`` (the host reference's), ``PaddedRows.compress`` (the device rows' sort and
+  packing, ``warp_lsmps.padded``) and ``array_scan``
+  (device work; on the CPU device it runs on the host), and
   ``assembly_host`` = ``assembly`` - ``assembly_kernels``: what stays on the host on any device;
 * ``predictor``, ``step``: the step's predictor phase and the whole step
   (``Simulation(profile_phases=True)``);
@@ -39,6 +41,7 @@ wp.config.log_level = wp.LOG_WARNING
 
 import warp_lsmps.viscosity as viscosity_module  # noqa: E402
 from warp_lsmps.cases import rod_climbing  # noqa: E402
+from warp_lsmps.padded import PaddedRows  # noqa: E402
 from warp_lsmps.solver import Simulation  # noqa: E402
 
 CASES = {
@@ -83,7 +86,8 @@ def run(case: str, device: str, steps: int, warmup: int) -> list:
     wp.launch = timer.wrap(wp.launch, "assembly_kernels", inner=True)
     wp.utils.array_scan = timer.wrap(wp.utils.array_scan, "assembly_kernels", inner=True)
     wps.bsr_zeros = timer.wrap(wps.bsr_zeros, "assembly_kernels", inner=True)
-    wps.bsr_compress = timer.wrap(wps.bsr_compress, "assembly_kernels", inner=True)
+    wps.bsr_from_triplets = timer.wrap(wps.bsr_from_triplets, "assembly_kernels", inner=True)  # (the host reference's)
+    PaddedRows.compress = timer.wrap(PaddedRows.compress, "assembly_kernels", inner=True)
     for path in ("host", "device"):
         sim = Simulation(CASES[case](), device=device, profile_phases=True)
         sim._viscous_reference = path == "host"

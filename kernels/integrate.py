@@ -1111,7 +1111,7 @@ def assemble_viscous_rows(
     ``block + src``, walls (known values) into the right-hand side, surface nodes left to the host
     entries ``extra_*`` (already in L_h's units) and ``extra_rhs``. Written unsorted, one slot per
     neighbour (a ghost lands on its source's column, a row's own ghost on the diagonal):
-    ``bsr_compress`` coalesces them afterwards."""
+    ``compress_rows`` (warp_lsmps.padded) coalesces them afterwards."""
     i = wp.tid()
     row = block + i
     r = x[i][0]
@@ -1238,7 +1238,7 @@ def fill_surface_coupling(
     W rhs[kind, s] to the constant part ``extra_rhs``. The tables lie in ``table`` from ``base``:
     blocks (4 m, nonzero: coupled), parity (4 m), rhs (4 ns), coef (4 m ns 3); ``parity`` is the
     row component's own (its stencil's ghosts). Written in neighbour order, one entry per
-    (slot, block, fit pair): ``bsr_compress`` coalesces them with the stencil's. A row writes no
+    (slot, block, fit pair): ``compress_rows`` coalesces them with the stencil's. A row writes no
     entry at or past ``extra_offsets[row + 1]`` (offsets clamped to a capacity sized from an
     earlier step: the caller sees the overflow and assembles again)."""
     i = wp.tid()

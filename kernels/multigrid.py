@@ -5,6 +5,10 @@ side h; each occupied cell is one unknown of level 1, whose cell coordinates hal
 aggregates of level 2, and so on. Everything is integer arithmetic on cell coordinates after the
 first binning, so the hierarchy is the same on every run and device (no float atomics: the only
 atomics are min / max of the bounding box, which do not depend on the order).
+
+The module also holds the sparse-row kernels of the linear solvers (warp_lsmps.linear_solvers,
+warp_lsmps.padded): the SELL-32 layout, offsets clamped to lagged sizes, and padded rows sorted,
+coalesced and compacted into a CSR matrix.
 """
 
 import warp as wp
@@ -203,6 +207,75 @@ def clamp_offsets(offsets: wp.array(dtype=wp.int32), n: int, capacity: int, need
         need[slot] = v
     if v > capacity:
         offsets[i] = capacity
+
+
+@wp.kernel
+def compress_rows(
+    offsets: wp.array(dtype=wp.int32),
+    row_counts: wp.array(dtype=wp.int32),
+    n: int,
+    ncol: int,
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+):
+    """Padded row ``row`` (``row_counts[row]`` entries from ``offsets[row]``) sorted by column
+    and coalesced in place: a stable insertion sort on the columns as unsigned integers (a
+    negative column sorts last), then, left to right, each run of one column summed into its
+    first slot, up to the first column outside [0, ncol). This is ``warp.sparse.bsr_compress``'s
+    per-row pass (``bsr_compress_inplace_row``, warp/native/sparse_util.h, Warp 1.19) step for
+    step, so the sums are the same bit for bit. ``counts[row]`` = the row's entries after it;
+    thread 0 also writes counts[n] = 0, the slot that an exclusive scan of the n + 1 counts
+    turns into the compact matrix's nnz (:mod:`warp_lsmps.padded`)."""
+    row = wp.tid()
+    if row == 0:
+        counts[n] = 0
+    beg = offsets[row]
+    end = beg + row_counts[row]
+    for k in range(beg + 1, end):
+        c = columns[k]
+        v = values[k]
+        s = k
+        while s > beg and wp.uint32(c) < wp.uint32(columns[s - 1]):
+            columns[s] = columns[s - 1]
+            values[s] = values[s - 1]
+            s -= 1
+        columns[s] = c
+        values[s] = v
+    write = beg
+    read = beg
+    while read < end:
+        c = columns[read]
+        if wp.uint32(c) >= wp.uint32(ncol):
+            break
+        v = values[read]
+        read += 1
+        while read < end and columns[read] == c:
+            v = v + values[read]
+            read += 1
+        columns[write] = c
+        values[write] = v
+        write += 1
+    counts[row] = write - beg
+
+
+@wp.kernel
+def compact_rows(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    compact: wp.array(dtype=wp.int32),
+    out_columns: wp.array(dtype=wp.int32),
+    out_values: wp.array(dtype=wp.float64),
+):
+    """Row ``row``'s compressed entries (:func:`compress_rows`) from its padded slots at
+    ``offsets[row]`` to its compact slots ``compact[row] : compact[row + 1]``."""
+    row = wp.tid()
+    src = offsets[row]
+    dst = compact[row]
+    for k in range(compact[row + 1] - dst):
+        out_columns[dst + k] = columns[src + k]
+        out_values[dst + k] = values[src + k]
 
 
 @wp.kernel

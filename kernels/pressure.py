@@ -9,7 +9,7 @@ With a_ij = s_lap . alpha_ij and b_ib = s_lap . beta_ib, where s_lap selects the
 Mirror ghosts carry the (even) pressure of their source, so their coefficient is added onto the
 source's column; a row's own ghost lands on its diagonal. Rows are written straight into a padded
 CSR matrix (each row's capacity its point's neighbour count plus one, from the matrix's padded
-offsets; diagonal first, duplicates coalesced afterwards by ``bsr_compress``); a row that would
+offsets; diagonal first, duplicates coalesced afterwards by ``compress_rows``, warp_lsmps.padded); a row that would
 overflow (it cannot: at most one entry per neighbour) sets ``overflow[0]``.
 """
 

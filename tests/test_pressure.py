@@ -190,7 +190,7 @@ def test_a_kept_matrix_grows_with_headroom_and_its_refill_allocates_nothing(monk
     from warp_lsmps.buffers import reserve_matrix, reserve_offsets_snapshot
 
     A = wps.bsr_zeros(0, 0, wp.float64, device=DEVICE)
-    A.row_counts = wp.empty(400, dtype=wp.int32, device=DEVICE)  # (Simulation._kept_matrix keeps it)
+    A.row_counts = wp.empty(400, dtype=wp.int32, device=DEVICE)  # (a padded refill then reuses it)
     count = [0]
     init_new = warp_types.array._init_new
 

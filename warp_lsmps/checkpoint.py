@@ -93,7 +93,7 @@ DERIVED_ATTRIBUTES = frozenset(
         "damping", "l0", "re", "surface_filter", "surface_fit", "periodic", "rho", "mu", "sigma", "polymer",
         "both_sides_diffusion", "mu_laplacian", "gravity", "walls", "gauge_particle", "_swirl_slip", "_full_slip", "_search",
         "_fit_re", "_fit_search", "_holes", "_moved_lists", "_pair_search", "_disc_search", "_inv_n0", "_diag", "_cloud_x", "viscosity", "volume_correction", "surface_viscous_stress", "surface_tangential_stress", "contact_pressure", "_step_normals", "_swirl_traction", "_surface_plane_stress", "_clock", "_buffers", "_replays", "_sizes", "_side", "_overlap", "_late_checks", "_late", "_defer_on_cpu", "_ppe_multigrid", "_kinds_seen", "_surface_device", "_geometry", "_ppe_waits", "_viscous_at_summary", "_replay_krylov", "ppe_retakes",
-        "_kept_speed", "_matrices", "_row_counts", "_fit_roles", "_viscous_kept", "_viscous_spare", "_viscous_multigrid", "_scratch",  # (kept solver state: dropped at a checkpoint, see save)
+        "_kept_speed", "_matrices", "_fit_roles", "_viscous_kept", "_viscous_spare", "_viscous_multigrid", "_scratch",  # (kept solver state: dropped at a checkpoint, see save)
         "_state",  # holds x, u, w, p (saved under those names, STATE_ATTRIBUTES), and their device forms
     }
 )  # fmt: skip

@@ -11,13 +11,13 @@ import warp as wp
 import warp.sparse as wps
 
 from . import copies, scratch
-from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .kernels import neighbors as kn
 from .kernels import pressure as kp
 from .launches import launch
 from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
+from .padded import PaddedRows
 from .stencil import TypeAStencil
 from .validation import PRECONDITIONERS
 
@@ -50,13 +50,13 @@ class PressureSystem:
         multigrid: a :class:`warp_lsmps.multigrid.LaggedHierarchy` kept by the caller across
             time steps, whose hierarchy serves the solves (refreshed with this matrix) instead of
             one built for this system.
-        storage: a float64 ``warp.sparse`` matrix on the same device (e.g. the previous step's
-            ``matrix``, or an empty one the first time) whose arrays take this system's matrix
-            where they fit (``bsr_set_zero``; issue #6: no new matrix arrays every step); it is
-            overwritten and becomes ``matrix``.
+        storage: a :class:`warp_lsmps.padded.PaddedRows` on the same device, kept by the caller
+            across time steps: its padded arrays take this system's rows and its matrix becomes
+            ``matrix``, their arrays kept where they fit (issue #6: no new matrix arrays every
+            step); None: fresh ones.
     """
 
-    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None, storage: wps.BsrMatrix | None = None):
+    def __init__(self, stencil: TypeAStencil, unknown, *, axisymmetric: bool = False, backend: str = "auto", tol: float = 1e-8, preconditioner: str = "auto", multigrid: LaggedHierarchy | None = None, storage: PaddedRows | None = None):
         if preconditioner not in PRECONDITIONERS:
             raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}; got {preconditioner!r}")
         self.stencil = stencil
@@ -105,29 +105,25 @@ class PressureSystem:
         st, nl = self.stencil, self.stencil.neighbors
         return [self.row_point, self.unknown_index, nl.offsets, nl.indices, st.role, st.cloud.source, st.alpha, st.cloud.x, self.geometry]
 
-    def _assemble(self, storage: wps.BsrMatrix | None = None) -> wps.BsrMatrix:
+    def _assemble(self, storage: PaddedRows | None = None) -> wps.BsrMatrix:
         n = self.n_unknowns
         slots = self.stencil.neighbors.nnz + n  # at least the rows' capacities' sum
-        if storage is not None and storage.device == self.device and storage.scalar_type == wp.float64 and storage.block_shape == (1, 1):
-            A = storage
-            reserve_matrix(A, n, slots)  # its arrays kept, with headroom, where they fit
-            wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)
-        else:
-            A = wps.bsr_zeros(n, n, wp.float64, device=self.device, topology="padded", row_capacity=self.row_capacity, nnz_capacity=slots)
+        if storage is not None and storage.device != self.device:
+            raise ValueError(f"storage is on {storage.device}; the system on {self.device}")
+        rows = storage if storage is not None else PaddedRows(self.device)
+        offsets, row_counts, columns, values = rows.open(n, self.row_capacity, slots)  # (kept arrays, with headroom)
         # read with the solve's own download (solve); it cannot be set (capacity = neighbours + 1)
         self._overflow = scratch.zeros(1, wp.int32, self.device)
         if n:
             launch(
                 self._assemble_kernel,
                 n,
-                inputs=[*self._inputs(), A.offsets],
-                outputs=[A.row_counts, A.columns, A.values, self._overflow],
+                inputs=[*self._inputs(), offsets],
+                outputs=[row_counts, columns, values, self._overflow],
                 device=self.device,
             )
-        # A.nnz is bsr_set_zero's nnz_capacity, an upper bound of the rows' capacities (the compression
-        # takes an upper bound): no nnz_sync here, which was a wait for the device every assembly (issue #6)
-        wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
-        return A
+        # sorted, coalesced and packed on the device; A.nnz is slots, an upper bound: no wait here
+        return rows.compress()
 
     def diagonal(self) -> np.ndarray:
         """Matrix diagonal per unknown; rows with a non-negative diagonal mean a degraded cloud (§1.7)."""

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import warp as wp
-import warp.sparse as wps
 from scipy.spatial import cKDTree
 
 from . import blas, copies, heap, launches, scratch, views
@@ -46,6 +45,7 @@ from .kernels import stress as kst
 from .launches import launch
 from .linear_solvers import DeviceFloor, ReplayedSolve
 from .multigrid import LaggedHierarchy
+from .padded import PaddedRows
 from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
 from .pressure import PressureSystem
@@ -652,8 +652,7 @@ class Simulation:
         self.ppe_retakes = 0  #: steps taken again because their deferred PPE had to be solved again (a restart, or lagged sizes that were too small)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
-        self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the matrix object its steps refill (_kept_matrix)
-        self._row_counts = {}  #: per linear system: the padded assembly's row-count array (_kept_matrix)
+        self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the padded rows and matrix its steps refill (_kept_matrix)
         self._viscous_multigrid = {}  #: per implicit viscous system: its LaggedHierarchy (:meth:`_viscous_hierarchy`)
         self._viscous_kept = {}  #: per implicit viscous system: ((key, dt, t, u* - u^E), ...) of its last VISCOUS_HISTORY solves, oldest first (:meth:`_viscous_start`)
         self._viscous_spare = {}  #: per implicit viscous system: the arrays the corrections are written into, in turn (:meth:`_keep_viscous_correction`)
@@ -1883,22 +1882,15 @@ class Simulation:
             replay = self._replays[system] = ReplayedSolve(krylov=self._replay_krylov["pressure" if system == "pressure" else "viscous"])
         return replay
 
-    def _kept_matrix(self, system) -> wps.BsrMatrix:
-        """The matrix object of one linear system (``"pressure"``, ``"coupled"`` or a viscous
-        component), refilled by each step's assembly of that system where its arrays fit (the
-        ``storage`` of :class:`warp_lsmps.pressure.PressureSystem` and
+    def _kept_matrix(self, system) -> PaddedRows:
+        """The padded rows and the matrix of one linear system (``"pressure"``, ``"coupled"`` or a
+        viscous component), refilled by each step's assembly of that system where their arrays
+        fit (the ``storage`` of :class:`warp_lsmps.pressure.PressureSystem` and
         :func:`warp_lsmps.viscosity.viscous_system`; issue #6)."""
-        A = self._matrices.get(system)
-        if A is None:
-            A = self._matrices[system] = wps.bsr_zeros(0, 0, wp.float64, device=self.device)
-        if A.row_counts is None:  # compact since its last compression, where Warp drops the row counts:
-            # the system's kept array takes them again (bsr_set_zero's padded topology would allocate)
-            need = int(max(A.nrow, 1) * scratch.HEADROOM) + 1
-            counts = self._row_counts.get(system)
-            if counts is None or counts.shape[0] < need:
-                counts = self._row_counts[system] = wp.empty(need, dtype=wp.int32, device=self.device)
-            A.row_counts = counts
-        return A
+        rows = self._matrices.get(system)
+        if rows is None:
+            rows = self._matrices[system] = PaddedRows(self.device)
+        return rows
 
     def _lagged_sizes(self, system) -> LaggedSizes:
         """The sizes of one linear system's device-built arrays (an implicit viscous system's

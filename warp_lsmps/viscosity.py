@@ -22,7 +22,8 @@ step bounded by an explicit boundary term.
 Assembly (issue #6): the bulk of each row has the stencil's own pattern, and one kernel
 (``kernels/integrate.py``: ``assemble_viscous_rows``) writes the rows of (1 - nu dt L_h) straight
 into a padded CSR matrix on the device, from the stencil's coefficients in place, with the wall
-terms K u_known in the right-hand side; ``bsr_compress`` sorts and coalesces the rows. The surface
+terms K u_known in the right-hand side; :class:`warp_lsmps.padded.PaddedRows` sorts and coalesces the
+rows (Warp's ``bsr_compress`` algorithm, in the project's kernels). The surface
 nodes' elimination (A_fs B, the regularised rows' reduced fit, the tangential-stress coupling, the
 swirl's stress-free data) touches only the few hundred rows whose stencil sees a surface node:
 ``count_surface_coupling`` and ``fill_surface_coupling`` find those slots in the stencil's rows and
@@ -48,11 +49,11 @@ import warp as wp
 import warp.sparse as wps
 
 from . import copies, scratch
-from .buffers import reserve_matrix
 from .kernels import integrate as ki
 from .launches import launch
 from .linear_solvers import PendingSolve, SolveReport, solve
 from .multigrid import AMG_MIN_UNKNOWNS, AggregationAMG, LaggedHierarchy
+from .padded import PaddedRows
 from .stencil import Role, TypeAStencil
 from .sums import prefix_sum
 from .validation import PRECONDITIONERS
@@ -430,11 +431,12 @@ def _host_surface_rows(slots: SurfaceSlots, ns: int) -> SurfaceRows:
     return SurfaceRows(rows, part(ki.SURFACE_SLOT_VALUE), part(ki.SURFACE_SLOT_REDUCED), part(ki.SURFACE_SLOT_NEUMANN), part(ki.SURFACE_SLOT_NEUMANN_PHI))
 
 
-def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, storage: wps.BsrMatrix | None = None, sizes=None) -> tuple:
+def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: np.ndarray, known: list, *, nu_dt: float, device, storage: PaddedRows | None = None, sizes=None) -> tuple:
     """(1 - nu dt L) u* = u^E + nu dt (K u_known + extra) on the device for m components solved
     together (METHOD.md §3.4, §4.3): block row c is component c's :class:`ViscousRows`, whose stencil
     part ``assemble_viscous_rows`` writes straight into a padded CSR matrix; the surface entries
-    join the rows they touch as extra entries, and ``bsr_compress`` sorts and coalesces every row.
+    join the rows they touch as extra entries, and :class:`warp_lsmps.padded.PaddedRows` sorts and
+    coalesces every row (``bsr_compress``'s algorithm) into a compact matrix.
 
     Args:
         blocks: m :class:`ViscousRows` on the same neighbour lists (one per component).
@@ -449,14 +451,14 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
         u_explicit: ``(m nf,)`` u^E stacked [m/s].
         known: m arrays of the components' values at every real point (walls: u_w^{k+1}) [m/s].
         nu_dt: nu dt [m^2] (> 0).
-        storage: a float64 ``warp.sparse`` matrix on ``device`` (e.g. this kind of system's matrix
-            of the previous step) that becomes the matrix, its arrays kept where they fit
-            (``bsr_set_zero``; issue #6: no new matrix arrays every step).
+        storage: this kind of system's :class:`warp_lsmps.padded.PaddedRows` on ``device``, kept
+            across steps: its padded arrays and its matrix are refilled, their arrays kept where
+            they fit (issue #6: no new matrix arrays every step); None: fresh ones.
         sizes: this kind of system's :class:`warp_lsmps.buffers.LaggedSizes` (a
             :class:`DeviceSurface` only): the surface entries sized from earlier steps, not
             waited for; the caller checks ``sizes.overflowed()`` once the matrix was used.
     Returns:
-        (matrix: compact ``warp.sparse`` CSR, rows sorted and unique (``storage`` where given);
+        (matrix: compact ``warp.sparse`` CSR, rows sorted and unique (``storage.matrix`` where given);
         right-hand side: ``wp.array``).
     """
     m = len(blocks)
@@ -480,25 +482,19 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
     for c, b in enumerate(blocks):
         launch(ki.viscous_row_capacity, nf, inputs=[b.stencil.neighbors.offsets, e_off, c * nf], outputs=[capacity], device=device)
     nnz_capacity = sum(b.stencil.neighbors.nnz + nf for b in blocks) + extra_nnz
-    if storage is not None:
-        A = storage
-        reserve_matrix(A, n, nnz_capacity)  # its arrays kept, with headroom, where they fit
-        wps.bsr_set_zero(A, n, n, topology="padded", row_capacity=capacity, nnz_capacity=nnz_capacity)
-    else:
-        A = wps.bsr_zeros(n, n, wp.float64, device=device, row_capacity=capacity, nnz_capacity=nnz_capacity)
+    rows = storage if storage is not None else PaddedRows(device)
+    row_start, row_counts, columns, values = rows.open(n, capacity, nnz_capacity)  # (kept arrays, with headroom)
     rhs = scratch.empty(n, wp.float64, device)
     for c, b in enumerate(blocks):
         st, cloud = b.stencil, b.stencil.cloud
         launch(
             ki.assemble_viscous_rows, nf,
             inputs=[st.neighbors.offsets, st.neighbors.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re), wp.float64(nu_dt), c * nf,
-                    known_w[c], ue, e_rhs, e_off, e_col, e_val, A.offsets],
-            outputs=[A.row_counts, A.columns, A.values, rhs], device=device,
+                    known_w[c], ue, e_rhs, e_off, e_col, e_val, row_start],
+            outputs=[row_counts, columns, values, rhs], device=device,
         )  # fmt: skip
-    # A.nnz is bsr_set_zero's nnz_capacity, an upper bound of the rows' capacities (the compression
-    # takes an upper bound): no nnz_sync here, which was a wait for the device every assembly (issue #6)
-    wps.bsr_compress(A, prune_numerical_zeros=False, inplace=True, topology="compact")
-    return A, rhs
+    # sorted, coalesced and packed on the device; A.nnz is nnz_capacity, an upper bound: no wait here
+    return rows.compress(), rhs
 
 
 def _device_surface_entries(blocks: list, surface: DeviceSurface, device, sizes=None) -> tuple:
