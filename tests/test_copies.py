@@ -142,3 +142,34 @@ def test_copy_to_pinned_copies_a_cuda_array_to_pinned_memory_and_refuses_anythin
     wp.record_event(event)
     wp.synchronize_event(event)
     assert np.array_equal(pinned.numpy(), np.arange(5.0))
+
+
+@pytest.mark.parametrize("dtype", [wp.float64, wp.int32, wp.vec3d, wp.mat33d])
+def test_zero_clears_exactly_the_array_or_view(dtype):
+    """copies.zero: a whole array, a view at an offset (its neighbours keep their values), a
+    strided view (Warp's zero_ path) and an empty one; the contents are zero_'s."""
+    rng = np.random.default_rng(1)
+    inner = tuple(getattr(dtype, "_shape_", None) or ())
+    host = (rng.standard_normal((40, *inner)) * 100 + 1).astype(copies.host_dtype(dtype))
+    for part in (slice(0, 40), slice(7, 19), slice(39, 40), slice(3, 30, 4), slice(5, 5)):
+        a = wp.array(host, dtype=dtype, device=DEVICE)
+        copies.zero(a[part])
+        want = host.copy()
+        want[part] = 0
+        assert np.array_equal(a.numpy(), want), part
+
+
+def test_scratch_zeros_are_zero_after_a_step_wrote_them():
+    """scratch.zeros hands the same slot back next step, zeroed again (through copies.zero)."""
+    sc = scratch.StepScratch(DEVICE)
+
+    def take():
+        return scratch.zeros(25, wp.float64, DEVICE)
+
+    with sc.step():
+        z = take()
+        assert not z.numpy().any()
+        z.fill_(3.0)
+    with sc.step():
+        z2 = take()
+        assert z2.ptr == z.ptr and not z2.numpy().any()

@@ -208,3 +208,41 @@ def test_a_site_is_keyed_by_its_code_objects_identity_which_its_record_keeps_ali
         gc.collect()
     assert all(r() is not None for r in made)  # the records hold the dropped functions' code
     assert made[0]() == made[1]() and made[0]() is not made[1]()
+
+
+def test_the_same_array_object_is_not_repacked_and_a_new_one_is_compared(monkeypatch):
+    """The replay skips an argument that is the very array object it packed last (a wp.array's
+    pointer, shape, strides and dtype are fixed when it is made), compares a new object's
+    signature (a new view of the same elements: nothing to re-pack) and re-packs one that
+    differs; the results are the formula's every time (exact: small integers)."""
+    from warp._src.context import Launch
+
+    X = wp.array(np.arange(16.0), dtype=wp.float64, device=DEVICE)
+    O = wp.zeros(16, dtype=wp.float64, device=DEVICE)
+    packed = []
+    set_param = Launch.set_param_at_index
+
+    def counted(self, index, value):
+        packed.append(index)
+        return set_param(self, index, value)
+
+    monkeypatch.setattr(Launch, "set_param_at_index", counted)
+
+    def site(x, out, n):
+        launch(_axpy, n, inputs=[x, 2, 1], outputs=[out], device=DEVICE)
+
+    site(X, O, 16)  # recorded
+    packed.clear()
+    site(X, O, 16)  # the same objects: nothing re-packed
+    assert packed == []
+    site(X[0:16], O[0:16], 16)  # new views of the same elements: same signatures, nothing re-packed
+    assert packed == []
+    site(X[0:16], O, 16)  # a new view, then the recorded object again: still nothing
+    assert packed == []
+    site(X[8:16], O[0:8], 8)  # other pointers and shapes: both re-packed
+    assert sorted(packed) == [0, 3]
+    assert np.array_equal(O.numpy()[:8], 2 * np.arange(8.0, 16.0) + 1)
+    packed.clear()
+    Y = wp.array(np.arange(16.0) * 3, dtype=wp.float64, device=DEVICE)
+    site(Y, O, 16)
+    assert sorted(packed) == [0, 3] and np.array_equal(O.numpy(), 6 * np.arange(16.0) + 1)

@@ -21,7 +21,7 @@ from warp._src.types import type_size_in_bytes
 
 from .launches import capture_open
 
-__all__ = ["copy", "copy_to_pinned", "put", "host_dtype", "to_host", "download"]
+__all__ = ["copy", "copy_to_pinned", "put", "zero", "host_dtype", "to_host", "download"]
 
 
 def _fast(*arrays) -> bool:
@@ -77,6 +77,29 @@ def copy(dest: wp.array, src: wp.array, dest_offset: int = 0, src_offset: int = 
     es, count = _checked_bytes(dest, src, dest_offset, src_offset, count)
     if count:
         ctypes.memmove(dest.ptr + dest_offset * es, src.ptr + src_offset * es, count * es)
+
+
+_CURRENT_STREAM = ctypes.c_void_p(0xFFFFFFFFFFFFFFFF)  # Warp's sentinel: the context's current stream
+
+
+def zero(a: wp.array) -> None:
+    """``a.zero_()``. A contiguous array outside a graph capture (nor an APIC recording) gets
+    Warp's native memset itself: ``memset`` on the CPU device, ``wp_memset_device`` on the
+    CUDA device's current stream (what ``zero_`` calls through ``Device.memset``). That saves
+    ~5 us of Python a call (a W-B step zeroes ~60 scratch arrays, issue #6). Elsewhere it is
+    ``a.zero_()``."""
+    if a.size == 0 or not a.is_contiguous or capture_open():
+        a.zero_()
+        return
+    nbytes = a.size * type_size_in_bytes(a.dtype)
+    device = a.device
+    if device.is_cpu:
+        ctypes.memset(a.ptr, 0, nbytes)
+    else:
+        rt = _context.runtime
+        if not rt.core.wp_memset_device(device.context, a.ptr, 0, nbytes, _CURRENT_STREAM):
+            raise RuntimeError(f"Warp memset error: {rt.get_error_string()}")
+    a._is_read = False  # (as zero_'s mark_init)
 
 
 def copy_to_pinned(dest: wp.array, src: wp.array) -> None:

@@ -9,9 +9,13 @@ re-packing only the arguments that changed and resizing only when the launch dim
 changed: ~5 us plus ~0.5 us per argument to compare.
 
 An argument is unchanged when it would pack to the same C value: an array with the same data
-pointer, shape, strides and dtype (whichever Python object holds it, so no reference to an
-array is kept and nothing outlives its owner), a Python or Warp scalar of the same type and
-value. Anything else (vectors, structs) is re-packed every time. A launch while the device's
+pointer, shape, strides and dtype (whichever Python object holds it), a Python or Warp scalar of
+the same type and value. Anything else (vectors, structs) is re-packed every time. A record
+keeps the last array object of each argument: a ``wp.array``'s pointer, shape, strides and
+dtype are fixed when it is made, so the same object again is unchanged without reading them
+(~0.25 us an array argument; most of a step's arrays are the same scratch and pool views step
+after step). That reference keeps the array, and a view's parent, alive until the site's next
+launch with another one. A launch while the device's
 stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
 The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
 
@@ -48,10 +52,11 @@ _ARRAY = wp.array  # (a module global: the replay's loop tests every argument's 
 
 
 class _Recorded:
-    __slots__ = ("cmd", "dim", "sigs", "cuda", "struct", "fields", "code", "direct")
+    __slots__ = ("cmd", "dim", "sigs", "objs", "cuda", "struct", "fields", "code", "direct")
 
-    def __init__(self, cmd, dim, sigs, code):
+    def __init__(self, cmd, dim, sigs, code, objs):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
+        self.objs = objs  #: per argument, the last ``wp.array`` object packed (module doc), else None
         self.code = code  #: the call site's code object, held so that its id (in the key) is not reused
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
         self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct); False: none applies
@@ -170,12 +175,12 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
             cmd.launch()
             return
         cmd.fwd_args = cmd.adj_args = None  # hold no array (the packed pointers are all it needs)
-        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args], code)
+        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args], code, [a if type(a) is _ARRAY else None for a in args])
         cmd.launch()
         return
     if (dim == 0) if type(dim) is int else (_size(dim) == 0):
         return
-    cmd, sigs = rec.cmd, rec.sigs
+    cmd, sigs, objs = rec.cmd, rec.sigs, rec.objs
     if dim != rec.dim:
         cmd.set_dim(dim)
         rec.dim = dim
@@ -183,8 +188,13 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     i = 0
     for a in args:
         if type(a) is _ARRAY:  # the common case inline: _signature's array branch
+            if a is objs[i]:  # the very array packed last: unchanged (module doc)
+                i += 1
+                continue
+            objs[i] = a
             s = (a.ptr, a.shape, a.strides, a.dtype)
         else:
+            objs[i] = None
             s = _signature(a)
         if s is _ALWAYS or s != sigs[i]:
             cmd.set_param_at_index(i, a)

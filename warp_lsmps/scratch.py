@@ -159,7 +159,7 @@ def zeros(shape, dtype, device) -> wp.array:
         return wp.zeros(shape, dtype=dtype, device=device)
     f = sys._getframe(1)
     a = scratch.get((id(f.f_code), f.f_lasti), _shape(shape), dtype, f.f_code)
-    a.zero_()
+    copies.zero(a)
     return a
 
 
