@@ -259,6 +259,77 @@ def compress_rows(
     counts[row] = write - beg
 
 
+LANES = 32  #: threads per row of the rank-based compression (one CUDA warp reads a row's entries together)
+
+
+@wp.func
+def valid_column(c: wp.int32, ncol: int) -> bool:
+    """Whether a padded entry's column is kept by the compression (Warp's: 0 <= c < ncol)."""
+    return wp.uint32(c) < wp.uint32(ncol)
+
+
+@wp.kernel
+def rank_leaders(offsets: wp.array(dtype=wp.int32), row_counts: wp.array(dtype=wp.int32), ncol: int, columns: wp.array(dtype=wp.int32), lead: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+    """The rank-based form of :func:`compress_rows` for many threads (CUDA), launched over (rows,
+    LANES), lane t taking a row's entries t, t + LANES, ...: ``lead[k]`` = 1 where entry k has a
+    valid column that no earlier entry of its row has (the first of its column, which the
+    stable sort would keep in front and sum the others into), and counts[row] += 1 for each
+    (integer atomics: the same counts in any order; counts zeroed by the caller)."""
+    row, lane = wp.tid()
+    beg = offsets[row]
+    cnt = row_counts[row]
+    k = lane
+    while k < cnt:
+        c = columns[beg + k]
+        first = int(0)
+        if valid_column(c, ncol):
+            first = int(1)
+            j = int(0)
+            while j < k and first == 1:
+                if columns[beg + j] == c:
+                    first = int(0)
+                j += 1
+        lead[beg + k] = first
+        if first == 1:
+            wp.atomic_add(counts, row, 1)
+        k += LANES
+
+
+@wp.kernel
+def rank_gather(
+    offsets: wp.array(dtype=wp.int32),
+    row_counts: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    lead: wp.array(dtype=wp.int32),
+    compact: wp.array(dtype=wp.int32),
+    out_columns: wp.array(dtype=wp.int32),
+    out_values: wp.array(dtype=wp.float64),
+):
+    """Each first entry of a column (:func:`rank_leaders`) writes its column and the sum of its
+    column's entries, taken in their padded order (``v_k + v_j2 + v_j3 ...``: the order in which
+    the stable insertion sort leaves them and :func:`compress_rows` sums them, so the same bits),
+    to compact slot compact[row] + (the number of first entries of smaller columns)."""
+    row, lane = wp.tid()
+    beg = offsets[row]
+    cnt = row_counts[row]
+    k = lane
+    while k < cnt:
+        if lead[beg + k] == 1:
+            c = columns[beg + k]
+            v = values[beg + k]
+            d = int(0)
+            for j in range(cnt):
+                cj = columns[beg + j]
+                if lead[beg + j] == 1 and wp.uint32(cj) < wp.uint32(c):
+                    d += 1
+                if j > k and cj == c:
+                    v = v + values[beg + j]
+            out_columns[compact[row] + d] = c
+            out_values[compact[row] + d] = v
+        k += LANES
+
+
 @wp.kernel
 def compact_rows(
     offsets: wp.array(dtype=wp.int32),

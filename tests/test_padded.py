@@ -67,10 +67,11 @@ def _host(A):
     return A.offsets.numpy()[: A.nrow + 1], A.columns.numpy()[:m], A.values.numpy()[:m]
 
 
+@pytest.mark.parametrize("rank", [False, True])
 @pytest.mark.parametrize("n", [1, 2, 17, 500, 3000])
-def test_compress_is_scipys_sum_of_duplicates_exactly_for_whole_numbers(n):
-    capacity, counts, offsets, columns, values, nnz = _rows(n, seed=n, whole=True)
-    A = _compressed(PaddedRows(DEVICE), n, capacity, counts, columns, values, nnz)
+def test_compress_is_scipys_sum_of_duplicates_exactly_for_whole_numbers(n, rank):
+    capacity, counts, offsets, columns, values, nnz = _rows(n, seed=n, whole=True, max_count=70 if n == 500 else 30)  # (70: rows longer than the rank kernels' 32 lanes)
+    A = _compressed(PaddedRows(DEVICE, rank=rank), n, capacity, counts, columns, values, nnz)
     assert A.nrow == A.ncol == n and A.row_counts is None and A.nnz == nnz  # (an upper bound, as after bsr_compress)
     off, col, val = _host(A)
     # expected: each row's entries up to its first negative column after sorting, that is, its
@@ -92,11 +93,24 @@ def test_compress_is_scipys_sum_of_duplicates_exactly_for_whole_numbers(n):
 
 
 @pytest.mark.skipif(not DEVICE.startswith("cpu"), reason="Warp's CUDA compression coalesces rows of more than 16 entries in shared memory, in another order")
+@pytest.mark.parametrize("rank", [False, True])
 @pytest.mark.parametrize("n", [3, 400, 5000])
-def test_compress_is_warps_bsr_compress_bit_for_bit(n):
+def test_compress_is_warps_bsr_compress_bit_for_bit(n, rank):
     capacity, counts, offsets, columns, values, nnz = _rows(n, seed=100 + n, max_count=40)
-    A = _compressed(PaddedRows(DEVICE), n, capacity, counts, columns, values, nnz)
+    A = _compressed(PaddedRows(DEVICE, rank=rank), n, capacity, counts, columns, values, nnz)
     B = _warp_compressed(n, counts, offsets, columns, values, nnz)
+    for a, b in zip(_host(A), _host(B), strict=True):
+        np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+@pytest.mark.parametrize("n", [5, 700, 4000])
+def test_the_rank_kernels_give_the_sorts_matrix_bit_for_bit(n):
+    """On any device: the rank-based kernels (CUDA's default) and the per-row insertion sort (the
+    CPU's) make the same matrix to the last bit from the same random floats, rows longer than
+    the 32 lanes included: both sum a column's entries in their padded order."""
+    capacity, counts, offsets, columns, values, nnz = _rows(n, seed=7 + n, max_count=90)
+    A = _compressed(PaddedRows(DEVICE, rank=True), n, capacity, counts, columns, values, nnz)
+    B = _compressed(PaddedRows(DEVICE, rank=False), n, capacity, counts, columns, values, nnz)
     for a, b in zip(_host(A), _host(B), strict=True):
         np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
 
@@ -105,7 +119,7 @@ def test_kept_rows_refill_without_allocating_within_headroom_and_regrow_beyond()
     """issue #6: a system of the same size, or a little larger (within the headroom), refills the
     kept padded arrays and the same matrix arrays (no new array); a larger one regrows them once.
     Each matrix is its own refill's, not a mix with an earlier, larger one's."""
-    rows = PaddedRows(DEVICE, headroom=1.25)
+    rows = PaddedRows(DEVICE, headroom=1.25, rank=True)  # (the rank kernels also keep a "lead" array)
     kept = None
     for k, n in enumerate((400, 420, 430, 400, 900, 300)):  # nnz ~6.5 a row: 430 rows stay within 1.25 x 400's
         capacity, counts, offsets, columns, values, nnz = _rows(n, seed=k, whole=True, max_count=10)

@@ -222,3 +222,45 @@ def test_buffer_pool_reuses_and_regrows_with_headroom():
     assert pool.scope("s").get("k", 5, wp.float64).ptr != pool.get("k", 5, wp.int32).ptr
     with pytest.raises(ValueError, match="headroom must be >= 1"):
         BufferPool(DEVICE, headroom=0.9)
+
+
+def test_stable_length_bounds_and_steps():
+    """buffers.stable_length: never below n (nor below 1), at most 1/16 above it, a multiple of
+    its step 2**(bit_length - 5), monotone; so a pair count that drifts within one step keeps one
+    length, and a stencil's coefficient array keeps its shape (and is not packed again at the
+    replays of the kernels that read it) while its lists' pair count drifts."""
+    from warp_lsmps.buffers import stable_length
+
+    last = 0
+    for n in list(range(0, 5000)) + [15_720, 15_730, 900_000, 2**31 - 1]:
+        s = stable_length(n)
+        m = max(n, 1)
+        step = 1 << max(m.bit_length() - 5, 0)
+        assert m <= s <= m + m // 16 + 1 and s % step == 0 and s >= last, n
+        last = s
+    assert stable_length(15_720) == stable_length(15_800) == 15_872  # one step of 512
+
+
+def test_stencil_coefficients_keep_their_array_while_the_pair_count_drifts():
+    """Two builds of a kept stencil on lists whose pair counts differ but share a step of
+    stable_length (a lattice, then the same lattice less a corner point) get the very same
+    coefficient view (pointer, length, object): nothing to re-pack at the next replay of its
+    kernels. The coefficients are each build's own: a fresh build's on the first nnz pairs."""
+    from warp_lsmps.buffers import stable_length
+
+    pool = BufferPool(DEVICE)
+    re = 3.1 * L0
+    ns = NeighborSearch(re, 2, device=DEVICE)
+    pts = jittered_lattice(14, L0, jitter=0.2, offset=0.05)
+    got = []
+    for p in (pts, pts[:-1]):
+        cloud = make_cloud(p, "planar", re, device=DEVICE, kinds=np.full(len(p), PointKind.FLUID))
+        nl = ns.build(cloud.x, n_queries=len(p))
+        st = TypeAStencil(cloud, nl, re=re, rs=L0, buffers=pool.scope("s"))
+        fresh = TypeAStencil(cloud, nl, re=re, rs=L0)
+        assert np.array_equal(st.alpha.numpy()[: nl.nnz], fresh.alpha.numpy()[: nl.nnz])
+        assert st.alpha.shape[0] == stable_length(nl.nnz) and nl.indices.shape[0] == stable_length(nl.nnz)
+        got.append((st.alpha, nl.nnz))
+    (a, n0), (b, n1) = got
+    assert n1 < n0 and stable_length(n0) == stable_length(n1)  # (the data's premise)
+    assert b is a

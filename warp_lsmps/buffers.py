@@ -20,9 +20,22 @@ from . import copies, views
 from .kernels import multigrid as km
 from .launches import capture_open, launch
 
-__all__ = ["BufferPool", "LaggedSizes", "constant", "reserve_matrix", "reserve_offsets_snapshot"]
+__all__ = ["BufferPool", "LaggedSizes", "constant", "reserve_matrix", "reserve_offsets_snapshot", "stable_length"]
 
 _CONSTANTS: dict = {}  # (device, dtype, values) -> a small read-only device array (constant)
+
+
+def stable_length(n: int) -> int:
+    """n (>= 1) rounded up to a multiple of 2**(bit_length(n) - 5): at most 1/16 more (~3 % on
+    average). For arrays of one entry per neighbour pair, which kernels read only through
+    offsets (neighbour indices, LSMPS coefficients, matrix entries): their length then changes
+    only when the pair count crosses a step of that ladder, not every time step. A kernel
+    argument of unchanged length and pointer is not packed again at its replay
+    (:mod:`warp_lsmps.launches`; at L/20 these arrays were a third of the ~190 arguments re-packed
+    a step, issue #6). The entries past the count are never written or read."""
+    n = max(int(n), 1)
+    step = 1 << max(n.bit_length() - 5, 0)
+    return -(-n // step) * step
 
 
 def constant(values, dtype, device) -> wp.array:

@@ -16,7 +16,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from . import copies, scratch, views
-from .buffers import constant
+from .buffers import constant, stable_length
 from .device import resolve_device
 from .kernels import neighbors as kn
 from .kernels.integrate import REDUCE_THREADS, reduce_dim
@@ -247,7 +247,7 @@ class NeighborSearch:
 
     def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int) -> NeighborList:
         """The lists counted by :meth:`_count`."""
-        indices = scratch.empty(max(nnz, 1), wp.int32, self.device)
+        indices = scratch.empty(stable_length(nnz), wp.int32, self.device)  # (length >= nnz: a stable kernel argument)
         launch(
             kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), offsets, indices], device=self.device
         )

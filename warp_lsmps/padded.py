@@ -14,17 +14,20 @@ py-spy profile of W-B at l0 = 6.25e-4 on an H200 put them at 5.3 % of the host's
 three systems of a step (docs/performance.md, twenty-fourth session). :class:`PaddedRows` keeps
 one system's padded arrays and its matrix across time steps. It opens the rows in one scan,
 :func:`warp_lsmps.sums.prefix_sum`. It compresses them in two replayed launches around a second
-scan: ``compress_rows`` (``kernels/multigrid.py``) is Warp's own per-row pass, step for step, so
-the entries are the same bit for bit (``tests/test_padded.py``), and ``compact_rows`` packs the
-rows. Nothing is allocated while a system stays within the arrays' headroom, and nothing is
-downloaded.
+scan. On the CPU ``compress_rows`` (``kernels/multigrid.py``) is Warp's own per-row pass, step
+for step (a stable insertion sort, then each column's entries summed left to right), so the
+entries are the same bit for bit (``tests/test_padded.py``), and ``compact_rows`` packs the rows.
+On CUDA a row's entries are ranked by LANES threads (``rank_leaders``, ``rank_gather``): the
+first entry of each column sums its column's entries in their padded order, the order the sort
+leaves them in, and writes the sum straight to its compact slot; the same bits again. Nothing is
+allocated while a system stays within the arrays' headroom, and nothing is downloaded.
 """
 
 import warp as wp
 import warp.sparse as wps
 
-from . import views
-from .buffers import reserve_matrix
+from . import copies, views
+from .buffers import reserve_matrix, stable_length
 from .kernels import multigrid as km
 from .launches import launch
 from .sums import prefix_sum
@@ -44,13 +47,20 @@ class PaddedRows:
         device: the Warp device of the arrays.
         headroom: capacity factor >= 1 of a regrown array (1.25: the system may grow by 25 % of
             its rows or entries before the next regrowth).
+        rank: compress with the rank-based kernels (``rank_leaders``, ``rank_gather``: LANES
+            threads a row) instead of one thread a row (``compress_rows``, ``compact_rows``);
+            None: on CUDA only. The two give the same matrix bit for bit; on CUDA one thread
+            sorting a row of ~25 entries in place took 0.66 ms of GPU per W-B system on an H100
+            (Warp's shared-memory sort 0.2 ms), on the CPU the rank-based form does ~4 times the
+            work of the sort.
     """
 
-    def __init__(self, device, headroom: float = 1.25):
+    def __init__(self, device, headroom: float = 1.25, rank: bool | None = None):
         if not headroom >= 1.0:
             raise ValueError(f"headroom must be >= 1 (capacity factor); got {headroom!r}")
         self.device = wp.get_device(device)
         self.headroom = float(headroom)
+        self.rank = self.device.is_cuda if rank is None else bool(rank)  #: the rank-based kernels (see Args)
         self.matrix = wps.bsr_zeros(0, 0, wp.float64, device=self.device)  #: the compact matrix of the last compress()
         self.allocations = 0  #: arrays allocated so far (first use, or regrowth)
         self._arrays = {}  # name -> the kept array
@@ -82,7 +92,8 @@ class PaddedRows:
         offsets = self._array("offsets", n + 1, wp.int32, zero=True)
         if n:
             prefix_sum(views.prefix(capacity, n) if capacity.shape[0] != n else capacity, views.part(offsets, 1, n), inclusive=True)
-        self._open = (n, nnz_capacity, offsets, self._array("row_counts", max(n, 1), wp.int32), self._array("columns", max(nnz_capacity, 1), wp.int32), self._array("values", max(nnz_capacity, 1), wp.float64))
+        slots = stable_length(nnz_capacity)  # (>= nnz_capacity: a stable kernel argument)
+        self._open = (n, nnz_capacity, offsets, self._array("row_counts", max(n, 1), wp.int32), self._array("columns", slots, wp.int32), self._array("values", slots, wp.float64))
         return self._open[2:]
 
     def compress(self) -> wps.BsrMatrix:
@@ -98,7 +109,14 @@ class PaddedRows:
         A = self.matrix
         reserve_matrix(A, n, nnz_capacity, self.headroom)
         out_offsets = views.prefix(A.offsets, n + 1)
-        if n:
+        if n and self.rank:
+            counts = self._array("counts", n + 1, wp.int32)
+            copies.zero(counts)  # (rank_leaders adds to them; counts[n] stays 0: out_offsets[n] is the nnz)
+            lead = self._array("lead", columns.shape[0], wp.int32)
+            launch(km.rank_leaders, (n, km.LANES), inputs=[offsets, row_counts, n, columns], outputs=[lead, counts], device=self.device)
+            prefix_sum(counts, out_offsets, inclusive=False)
+            launch(km.rank_gather, (n, km.LANES), inputs=[offsets, row_counts, columns, values, lead, out_offsets], outputs=[A.columns, A.values], device=self.device)
+        elif n:
             counts = self._array("counts", n + 1, wp.int32)
             launch(km.compress_rows, n, inputs=[offsets, row_counts, n, n, columns, values], outputs=[counts], device=self.device)
             prefix_sum(counts, out_offsets, inclusive=False)  # (counts[n] = 0: out_offsets[n] is the nnz)

@@ -30,7 +30,7 @@ import warp as wp
 from scipy.spatial import cKDTree
 
 from . import blas, copies, heap, launches, scratch, views
-from .buffers import BufferPool, LaggedSizes, constant
+from .buffers import BufferPool, LaggedSizes, constant, stable_length
 from .case import CASE_DISPLACEMENTS, CaseSetup
 from .cloud import PointKind, make_axisymmetric_cloud, make_periodic_cloud, make_planar_cloud, periodic_images
 from .device import PLANAR_MODULES, SURFACE_MESH_MODULES, preload_kernels, resolve_device
@@ -371,11 +371,11 @@ class _WidenedFit:
             dev = self.near.device
             i32 = lambda a: scratch.upload(a, wp.int32, dev)  # noqa: E731
             nnz = len(col)
-            size = max(nnz, 1)  # (no empty slices of the packed array)
+            size = stable_length(nnz)  # (no empty slices of the packed array; stable kernel arguments, buffers.stable_length)
             pad = lambda a: np.concatenate([a, np.zeros(size - nnz, dtype=a.dtype)])  # noqa: E731
             ints = i32(np.concatenate([offsets, pad(col), pad(ghost)]))  # one upload for the three index arrays
             a = self.n + 1
-            self._fit_rows = (nf, FitRows(ints[:a], ints[a : a + size], ints[a + size :], scratch.upload(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), wp.vec3d, dev), nnz))
+            self._fit_rows = (nf, FitRows(views.part(ints, 0, a), views.part(ints, a, size), views.part(ints, a + size, size), scratch.upload(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), wp.vec3d, dev), nnz))
         return self._fit_rows[1]
 
     def _device_fit_rows(self, nf: int) -> FitRows:
@@ -385,15 +385,16 @@ class _WidenedFit:
         st = self.near
         nl, cloud, dev = st.neighbors, st.cloud, st.device
         offsets = scratch.zeros(self.n + 1, wp.int32, dev)  # the fit's (it lives for its step)
-        size = max(nl.nnz, 1)
+        size = stable_length(nl.nnz)  # (>= the pairs: stable kernel arguments, buffers.stable_length)
         ints = scratch.empty(2 * size, wp.int32, dev)  # columns, ghost flags: one array
+        columns, ghost = views.part(ints, 0, size), views.part(ints, size, size)
         weights = scratch.empty(size, wp.vec3d, dev)
         if self.n:
             counts = scratch.empty(self.n, wp.int32, dev)
             launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
-            prefix_sum(counts, offsets[1:], inclusive=True)
-            launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[ints[:size], ints[size:], weights], device=dev)
-        return FitRows(offsets, ints[:size], ints[size:], weights, None if self.n else 0)
+            prefix_sum(counts, views.part(offsets, 1, self.n), inclusive=True)
+            launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[columns, ghost, weights], device=dev)
+        return FitRows(offsets, columns, ghost, weights, None if self.n else 0)
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
         """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the

@@ -12,7 +12,7 @@ import numpy as np
 import warp as wp
 
 from . import copies, scratch
-from .buffers import constant
+from .buffers import constant, stable_length
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
 from .kernels import lsmps as kls
@@ -239,9 +239,10 @@ class TypeAStencil(_Stencil):
     def _arrays(self, buffers, nnz: int, n: int, vec_t):
         """Coefficients (one vector per neighbour pair), flags and row counts: fresh, or views
         of the scope's kept arrays."""
+        size = stable_length(nnz)  # (>= nnz: the kernels read the pairs through the lists' offsets)
         if buffers is None:
-            return (wp.empty(max(nnz, 1), dtype=vec_t, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device))
-        return buffers.get("alpha", max(nnz, 1), vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
+            return (wp.empty(size, dtype=vec_t, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device))
+        return buffers.get("alpha", size, vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
 
     def _rows_to_assemble(self, base):
         """The evaluation points that see a role differing from the base's, as a device mask over
@@ -375,7 +376,7 @@ class TypeBStencil(_Stencil):
         nq = queries.shape[0]
         self._k0, self._role_tail = k0, tail = _cloud_role_tail(cloud, role, value_prefix)
         self.role = _device_roles(tail, k0, cloud.n_total, self.device)
-        self.alpha = scratch.empty(max(neighbors.nnz, 1), vec_t, self.device)  # the step's (a fit lives for its step)
+        self.alpha = scratch.empty(stable_length(neighbors.nnz), vec_t, self.device)  # the step's (a fit lives for its step); length >= nnz
         self._flags = scratch.empty(nq, wp.int32, self.device)
         self._rows = scratch.empty(nq, wp.int32, self.device)
         self.vec_type = vec_t  #: Warp vector type of one coefficient / derivative vector
