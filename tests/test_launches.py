@@ -246,3 +246,25 @@ def test_the_same_array_object_is_not_repacked_and_a_new_one_is_compared(monkeyp
     Y = wp.array(np.arange(16.0) * 3, dtype=wp.float64, device=DEVICE)
     site(Y, O, 16)
     assert sorted(packed) == [0, 3] and np.array_equal(O.numpy(), 6 * np.arange(16.0) + 1)
+
+
+def test_a_record_keeps_no_array_alive():
+    """The replay's memory of the last array of each argument is a weak reference: an array
+    dropped by its owner after its launch is freed (a record outlives its simulation)."""
+    import gc
+    import weakref
+
+    def site(x, out):
+        launch(_axpy, 8, inputs=[x, 1.0, 0], outputs=[out], device=DEVICE)
+
+    O = wp.zeros(8, dtype=wp.float64, device=DEVICE)
+    X = wp.array(np.arange(8.0), dtype=wp.float64, device=DEVICE)
+    site(X, O)
+    site(X, O)  # replayed: the record has seen X
+    gone = weakref.ref(X)
+    del X
+    gc.collect()
+    assert gone() is None
+    Y = wp.array(np.arange(8.0) + 1, dtype=wp.float64, device=DEVICE)  # (may reuse X's memory: compared by signature)
+    site(Y, O)
+    assert np.array_equal(O.numpy(), np.arange(8.0) + 1)

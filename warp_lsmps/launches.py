@@ -11,11 +11,11 @@ changed: ~5 us plus ~0.5 us per argument to compare.
 An argument is unchanged when it would pack to the same C value: an array with the same data
 pointer, shape, strides and dtype (whichever Python object holds it), a Python or Warp scalar of
 the same type and value. Anything else (vectors, structs) is re-packed every time. A record
-keeps the last array object of each argument: a ``wp.array``'s pointer, shape, strides and
-dtype are fixed when it is made, so the same object again is unchanged without reading them
-(~0.25 us an array argument; most of a step's arrays are the same scratch and pool views step
-after step). That reference keeps the array, and a view's parent, alive until the site's next
-launch with another one. A launch while the device's
+keeps a weak reference to the last array object of each argument: a ``wp.array``'s pointer,
+shape, strides and dtype are fixed when it is made, so the same object again is unchanged
+without reading them (~0.15 us less an array argument; most of a step's arrays are the same
+scratch and pool views step after step). A weak reference keeps nothing alive: a record
+outlives its simulation, and no array of that simulation stays allocated through it. A launch while the device's
 stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
 The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
 
@@ -34,6 +34,7 @@ writes only the re-packed fields into it, and the replay calls the kernel's entr
 import contextlib
 import ctypes
 import sys
+import weakref
 
 import warp as wp
 from warp._src import context as _context
@@ -49,6 +50,7 @@ MAX_CALLS = 32  #: the k-th call of a site in an epoch has its own record up to 
 CPU_REPLAY_TIMER = None
 _ALWAYS = object()  # the signature of an argument that is re-packed on every launch
 _ARRAY = wp.array  # (a module global: the replay's loop tests every argument's type against it)
+_weak = weakref.ref
 
 
 class _Recorded:
@@ -56,7 +58,7 @@ class _Recorded:
 
     def __init__(self, cmd, dim, sigs, code, objs):
         self.cmd, self.dim, self.sigs = cmd, dim, sigs
-        self.objs = objs  #: per argument, the last ``wp.array`` object packed (module doc), else None
+        self.objs = objs  #: per argument, a weak reference to the last ``wp.array`` packed (module doc), else None
         self.code = code  #: the call site's code object, held so that its id (in the key) is not reused
         self.cuda = cmd.device.is_cuda  #: a CUDA launch (checked for a capture in progress)
         self.struct = self.fields = None  #: the CPU kernel's argument struct, kept (see _cpu_struct); False: none applies
@@ -175,7 +177,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
             cmd.launch()
             return
         cmd.fwd_args = cmd.adj_args = None  # hold no array (the packed pointers are all it needs)
-        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args], code, [a if type(a) is _ARRAY else None for a in args])
+        _CACHE[key] = _Recorded(cmd, dim, [_signature(a) for a in args], code, [_weak(a) if type(a) is _ARRAY else None for a in args])
         cmd.launch()
         return
     if (dim == 0) if type(dim) is int else (_size(dim) == 0):
@@ -188,10 +190,11 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None):
     i = 0
     for a in args:
         if type(a) is _ARRAY:  # the common case inline: _signature's array branch
-            if a is objs[i]:  # the very array packed last: unchanged (module doc)
+            w = objs[i]
+            if w is not None and w() is a:  # the very array packed last: unchanged (module doc)
                 i += 1
                 continue
-            objs[i] = a
+            objs[i] = _weak(a)
             s = (a.ptr, a.shape, a.strides, a.dtype)
         else:
             objs[i] = None

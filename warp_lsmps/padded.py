@@ -49,10 +49,11 @@ class PaddedRows:
             its rows or entries before the next regrowth).
         rank: compress with the rank-based kernels (``rank_leaders``, ``rank_gather``: LANES
             threads a row) instead of one thread a row (``compress_rows``, ``compact_rows``);
-            None: on CUDA only. The two give the same matrix bit for bit; on CUDA one thread
+            None: on CUDA only. The two give the same matrix bit for bit. On CUDA one thread
             sorting a row of ~25 entries in place took 0.66 ms of GPU per W-B system on an H100
-            (Warp's shared-memory sort 0.2 ms), on the CPU the rank-based form does ~4 times the
-            work of the sort.
+            (Warp's shared-memory sort 0.2 ms, the ranks 0.19 ms on an H200); on one CPU core the
+            ranks take 5.5 times the sort's time (64 against 11.7 ms for W-B coarse's coupled
+            matrix, 23 040 rows, 547 000 entries: each entry scans its row).
     """
 
     def __init__(self, device, headroom: float = 1.25, rank: bool | None = None):
@@ -98,7 +99,8 @@ class PaddedRows:
 
     def compress(self) -> wps.BsrMatrix:
         """The rows of the last :meth:`open`, sorted by column and coalesced (``compress_rows``,
-        Warp's algorithm: the same entries, bit for bit, as ``bsr_compress``), packed into
+        Warp's algorithm, or the ranks of :attr:`rank`: the same entries, bit for bit, as
+        ``bsr_compress`` on the CPU), packed into
         :attr:`matrix` (compact CSR, ``row_counts`` None; its ``nnz`` is the opened
         ``nnz_capacity``, an upper bound, as after ``bsr_compress``: ``nnz_sync()`` gives the
         count). No download."""
