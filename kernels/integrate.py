@@ -89,6 +89,31 @@ def prefix_blocks(src: wp.array[wp.int32], n: int, inclusive: int, out: wp.array
 
 
 @wp.kernel
+def prefix_one_block(src: wp.array[wp.int32], n: int, inclusive: int, out: wp.array[wp.int32]):
+    """An int32 prefix sum in one launch of one block (``warp_lsmps.sums``, short arrays): lane t
+    sums its contiguous chunk of ceil(n / block_dim) entries, the block scans those sums, and the
+    lane writes its chunk's prefix from its chunk's start. In place (out = src) is allowed: each
+    lane reads an entry before it writes it, and the chunks are disjoint."""
+    lane = wp.tid()
+    bd = wp.block_dim()
+    chunk = (n + bd - 1) / bd
+    lo = lane * chunk
+    hi = wp.min(lo + chunk, n)
+    s = wp.int32(0)
+    for i in range(lo, hi):
+        s += src[i]
+    run = wp.untile(wp.tile_scan_inclusive(wp.tile(s))) - s  # (every lane of the block takes part)
+    for i in range(lo, hi):
+        v = src[i]
+        if inclusive != 0:
+            run += v
+            out[i] = run
+        else:
+            out[i] = run
+            run += v
+
+
+@wp.kernel
 def prefix_totals(totals: wp.array[wp.int32], nb: int):
     """Second pass, one block: totals[b] becomes the sum of the totals before b (an exclusive scan
     in place, a block's width at a time with the carry of the chunks before)."""

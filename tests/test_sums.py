@@ -126,7 +126,24 @@ def test_solver_steps_with_the_scan_kernels_are_the_host_scans_bit_for_bit(monke
         host = run(False, make, steps)
         launches.clear()
         kern = run(True, make, steps)
-        scans = [r for r in launches._CACHE.values() if r.cmd.kernel is ki.prefix_blocks]
+        scans = [r for r in launches._CACHE.values() if r.cmd.kernel in (ki.prefix_blocks, ki.prefix_one_block)]
         assert len(scans) >= 5  # the step's scans went through the kernels (several call sites)
         for a, b in zip(host, kern):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("n", [1, 255, 257, 5000, 131_072, 131_073])
+def test_one_launch_and_three_pass_scans_agree(n, monkeypatch):
+    """Up to ONE_LAUNCH_MAX entries the kernels scan in one block (prefix_one_block), beyond it in
+    three passes; both give np.cumsum's offsets, each forced onto the same lengths (the limit
+    set to 0 and to n), in place too."""
+    import warp_lsmps.sums as sums
+
+    a = _counts(n, seed=5)
+    want = {True: np.cumsum(a), False: np.cumsum(a) - a}
+    for limit in (0, n):
+        monkeypatch.setattr(sums, "ONE_LAUNCH_MAX", limit)
+        for inclusive in (True, False):
+            buf = wp.array(a, dtype=wp.int32, device=DEVICE)
+            prefix_sum(buf, buf, inclusive=inclusive, kernels=True)
+            np.testing.assert_array_equal(buf.numpy(), want[inclusive], err_msg=f"limit {limit}")

@@ -7,7 +7,8 @@ reduction: each call sizes and allocates CUB's temporary storage and makes two C
 host, the inner products 1.4 %; py-spy, twenty-second session; issue #6), and an allocation
 inside the step loop. :func:`prefix_sum` and :func:`inner_product` run recorded launches of
 ``kernels/integrate.py`` there instead (a block scan with ``wp.tile_scan_inclusive`` in three
-passes; block sums in two), their block totals a scratch array of the step. On the CPU they keep
+passes, or for up to ONE_LAUNCH_MAX entries one block in one launch; block sums in two), their
+block totals a scratch array of the step. On the CPU they keep
 Warp's host loops (cheaper than the launches, and the CPU results bit for bit those of earlier
 versions), unless ``kernels=True``.
 
@@ -22,12 +23,18 @@ from .kernels import integrate as ki
 from .kernels.integrate import one_block, reduce_dim
 from .launches import launch
 
-__all__ = ["prefix_sum", "inner_product", "SCAN_KERNELS", "INNER_KERNELS"]
+__all__ = ["prefix_sum", "inner_product", "SCAN_KERNELS", "INNER_KERNELS", "ONE_LAUNCH_MAX"]
 
 #: where a call leaves ``kernels`` None: the kernels on CUDA only (None), everywhere (True; the
 #: tests run the step's scans through them on the CPU) or nowhere (False)
 SCAN_KERNELS = None
 INNER_KERNELS = None  #: the same for :func:`inner_product`
+#: the longest array that :func:`prefix_sum`'s kernels scan in one launch of one block
+#: (``prefix_one_block``: each of its 256 CUDA lanes walks ceil(n / 256) entries, here at most 32);
+#: longer ones take the three passes. On an H200 at W-B 6.25e-4: 8.3 of the step's 18.5 scans
+#: in one launch, 14 us of GPU each, two launches fewer each; with the limit at 2**17 (all 18.5)
+#: one block took 58 us a scan, 1.08 ms of GPU a step against 0.42 ms in three passes
+ONE_LAUNCH_MAX = 1 << 13
 
 
 def _kernels(device, kernels, default) -> bool:
@@ -57,6 +64,9 @@ def prefix_sum(src: wp.array, out: wp.array, inclusive: bool = True, kernels: bo
         wp.utils.array_scan(src, out, inclusive=inclusive)
         return
     block = one_block(device)
+    if n <= ONE_LAUNCH_MAX:  # one block walks the array: one launch instead of three
+        launch(ki.prefix_one_block, block, inputs=[src, n, 1 if inclusive else 0], outputs=[out], device=device)
+        return
     nb = -(-n // block)
     totals = scratch.empty(nb, wp.int32, device)
     launch(ki.prefix_blocks, nb * block, inputs=[src, n, 1 if inclusive else 0], outputs=[out, totals], device=device)
