@@ -21,7 +21,10 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   ``to_host_per_step`` (``array.numpy()`` calls) per phase, and ``to_device_MB_per_step`` /
   ``to_host_MB_per_step`` (the bytes of those copies; on the CPU device they are host copies, the
   same count as on CUDA): what moving the step onto the device has to bring down (the benchmark
-  wraps these three Warp entry points; results unchanged);
+  wraps these three Warp entry points; results unchanged); ``repacked_arguments_per_step``: the
+  kernel arguments that the replays packed again (``warp.Launch.set_param_at_index`` calls,
+  :mod:`warp_lsmps.launches`), a count of host work that, unlike the timings, does not move
+  with the host's pace;
 * ``load_average``: the host's 1-minute load average after the case (the CPU timings of a shared
   machine are only as good as it is idle);
 * ``host_cpu``, ``host_cores``, ``host_python_ms``: the host and the time of a fixed pure-Python
@@ -111,7 +114,7 @@ class _Counters:
     """Launches (and the time inside them), host-to-device arrays and device-to-host copies since
     the last phase mark; :class:`_CountingClock` files them under the phase that ends."""
 
-    launch_s, launches, to_device, to_host, device_bytes, host_bytes = 0.0, 0, 0, 0, 0, 0
+    launch_s, launches, to_device, to_host, device_bytes, host_bytes, repacks = 0.0, 0, 0, 0, 0, 0, 0
     sites = None  #: with --sites: {("to_host" | "to_device", call site): count} while counting
     _nested = False  # inside a counted launch (wp.launch with record_cmd replays its Launch)
     _in_put = False  # inside copies.put (counted there: on CUDA it uploads without a host wp.array)
@@ -135,6 +138,13 @@ class _Counters:
         import warp._src.types as types
 
         launch, replay, init, numpy = context.launch, context.Launch.launch, types.array.__init__, types.array.numpy
+        set_param = context.Launch.set_param_at_index
+
+        def counted_set_param(self, *args, **kwargs):  # a replay's re-packed argument (warp_lsmps.launches)
+            cls.repacks += 1
+            return set_param(self, *args, **kwargs)
+
+        context.Launch.set_param_at_index = counted_set_param
 
         def timed(run):
             def counted(*args, **kwargs):
@@ -208,8 +218,8 @@ class _Counters:
 
     @classmethod
     def take(cls) -> tuple:
-        out = (cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes)
-        cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes = 0.0, 0, 0, 0, 0, 0
+        out = (cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes, cls.repacks)
+        cls.launch_s, cls.launches, cls.to_device, cls.to_host, cls.device_bytes, cls.host_bytes, cls.repacks = 0.0, 0, 0, 0, 0, 0, 0
         return out
 
 
@@ -226,7 +236,7 @@ class _CountingClock(PhaseClock):
 
     def mark(self, name: str) -> None:
         super().mark(name)
-        c = self.counts.setdefault(name, [0.0, 0, 0, 0, 0, 0])
+        c = self.counts.setdefault(name, [0.0, 0, 0, 0, 0, 0, 0])
         for i, v in enumerate(_Counters.take()):
             c[i] += v
 
@@ -363,6 +373,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "to_host_per_step": {k: c[3] / n for k, c in counts.items()},
         "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in counts.items()},
         "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in counts.items()},
+        "repacked_arguments_per_step": round(sum(c[6] for c in counts.values()) / n, 2),
         "ppe_iterations": iters,
         "ppe_unknowns": unknowns,
         "ppe_nnz": nnz,

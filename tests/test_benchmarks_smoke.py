@@ -29,3 +29,20 @@ def test_operator_benchmark_runs_each_geometry_with_the_expected_neighbourhoods(
         assert 0.6 * bulk < d["mean_neighbours"] < 1.02 * bulk, (d["geometry"], d["mean_neighbours"], bulk)
         assert d["fallbacks"]["isolated"] == 0
         assert d["host_python_ms"] > 0 and d["host_cores"] >= 1  # the host's pace beside the timings
+
+
+def test_step_phases_runs_and_counts_its_host_work():
+    """benchmarks/step_phases.py on the smallest case: phases that sum to no more than the step,
+    launches counted per phase, and the re-packed arguments of the replays (a count of host work
+    that does not move with the host's pace): some every step (dt changes), but fewer than the
+    launches' arguments (most replays re-pack nothing)."""
+    script = os.path.join(os.path.dirname(SCRIPT), "step_phases.py")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, script, "--device", "cpu", "--cases", "rotating_cylinder_coarse", "--steps", "3", "--warmup", "2"], capture_output=True, text=True, timeout=600, env=env, cwd=os.path.dirname(SCRIPT))
+    assert out.returncode == 0, out.stderr[-2000:]
+    d = json.loads(out.stdout.splitlines()[-1])
+    assert d["case"] == "rotating_cylinder_coarse" and d["steps"] == 3
+    assert 0 < d["phases_sum_ms_per_step"] <= 1e3 * d["s_per_step"] * 1.001
+    launches = sum(d["launches_per_step"].values())
+    assert launches > 20
+    assert 1 <= d["repacked_arguments_per_step"] < 4 * launches
