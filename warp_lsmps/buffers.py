@@ -31,8 +31,8 @@ def stable_length(n: int) -> int:
     offsets (neighbour indices, LSMPS coefficients, matrix entries): their length then changes
     only when the pair count crosses a step of that ladder, not every time step. A kernel
     argument of unchanged length and pointer is not packed again at its replay
-    (:mod:`warp_lsmps.launches`; at L/20 these arrays were a third of the ~190 arguments re-packed
-    a step, issue #6). The entries past the count are never written or read."""
+    (:mod:`warp_lsmps.launches`; at L/20 these arrays were a third of the 183 arguments re-packed
+    a step, 116 with this, issue #6). The entries past the count are never used (a whole-array copy carries them along)."""
     n = max(int(n), 1)
     step = 1 << max(n.bit_length() - 5, 0)
     return -(-n // step) * step
