@@ -15,8 +15,9 @@ keeps a weak reference to the last array object of each argument: a ``wp.array``
 shape, strides and dtype are fixed when it is made, so the same object again is unchanged
 without reading them (~0.15 us less an array argument; most of a step's arrays are the same
 scratch and pool views step after step). A weak reference keeps nothing alive: a record
-outlives its simulation, and no array of that simulation stays allocated through it. A launch while the device's
-stream is being captured into a CUDA graph, or a first launch, goes through ``wp.launch``.
+outlives its simulation, and no array of that simulation stays allocated through it. A launch
+while the device's stream is being captured into a CUDA graph, or a first launch, goes through
+``wp.launch``.
 The kernels run exactly as ``wp.launch`` runs them: same code, same arguments, same order.
 
 Inside an :func:`epoch` (a time step) the k-th call of a call site has a record of its own: a site
