@@ -105,12 +105,14 @@ class BufferScope:
 
 
 def reserve_matrix(A, nrow: int, nnz: int, headroom: float = 1.25) -> None:
-    """Grow a kept ``warp.sparse`` matrix's arrays, with headroom, so that the padded refill that
-    follows (``bsr_set_zero(A, nrow, nrow, topology="padded", ..., nnz_capacity=nnz)``) allocates
-    nothing while the system stays within them (issue #6). Warp regrows them to the exact size
-    asked: ``offsets`` (nrow + 1) and ``columns`` / ``values`` (nnz) whenever a step needs one
-    more, and on CUDA the snapshot of the padded offsets it keeps for graph replays
-    (``_offsets_capacity``, nrow + 1: one new array a step while a cloud grew by a particle).
+    """Grow a kept ``warp.sparse`` matrix's arrays, with headroom, so that the refill that follows
+    allocates nothing while the system stays within them (issue #6): the compacted rows of
+    :meth:`warp_lsmps.padded.PaddedRows.compress`, a multigrid level's ``bsr_set_zero`` and
+    ``bsr_set_from_triplets``, or a padded ``bsr_set_zero(A, nrow, nrow, topology="padded", ...,
+    nnz_capacity=nnz)``. Warp regrows them to the exact size asked: ``offsets`` (nrow + 1) and
+    ``columns`` / ``values`` (nnz) whenever a step needs one more, and for a padded refill on
+    CUDA the snapshot of the padded offsets it keeps for graph replays (``_offsets_capacity``,
+    nrow + 1: one new array a step while a cloud grew by a particle), which is grown here too.
     Contents are not kept (the refill overwrites them)."""
     dev = A.offsets.device
     if A.offsets.size < nrow + 1:
