@@ -209,6 +209,15 @@ def clamp_offsets(offsets: wp.array(dtype=wp.int32), n: int, capacity: int, need
         offsets[i] = capacity
 
 
+LANES = 32  #: threads per row of the rank-based compression (one CUDA warp reads a row's entries together)
+
+
+@wp.func
+def valid_column(c: wp.int32, ncol: int) -> bool:
+    """Whether a padded entry's column is kept by the compression (Warp's: 0 <= c < ncol)."""
+    return wp.uint32(c) < wp.uint32(ncol)
+
+
 @wp.kernel
 def compress_rows(
     offsets: wp.array(dtype=wp.int32),
@@ -246,7 +255,7 @@ def compress_rows(
     read = beg
     while read < end:
         c = columns[read]
-        if wp.uint32(c) >= wp.uint32(ncol):
+        if not valid_column(c, ncol):
             break
         v = values[read]
         read += 1
@@ -257,15 +266,6 @@ def compress_rows(
         values[write] = v
         write += 1
     counts[row] = write - beg
-
-
-LANES = 32  #: threads per row of the rank-based compression (one CUDA warp reads a row's entries together)
-
-
-@wp.func
-def valid_column(c: wp.int32, ncol: int) -> bool:
-    """Whether a padded entry's column is kept by the compression (Warp's: 0 <= c < ncol)."""
-    return wp.uint32(c) < wp.uint32(ncol)
 
 
 @wp.kernel

@@ -45,4 +45,4 @@ def test_step_phases_runs_and_counts_its_host_work():
     assert 0 < d["phases_sum_ms_per_step"] <= 1e3 * d["s_per_step"] * 1.001
     launches = sum(d["launches_per_step"].values())
     assert launches > 20
-    assert 1 <= d["repacked_arguments_per_step"] < 4 * launches
+    assert 1 <= d["repacked_arguments_per_step"] < 4 * launches  # (the step's kernels take ~10 arguments each: re-packing all would be > 4 a launch)

@@ -27,7 +27,7 @@ import warp as wp
 import warp.sparse as wps
 
 from . import copies, views
-from .buffers import reserve_matrix, stable_length
+from .buffers import BufferPool, reserve_matrix, stable_length
 from .kernels import multigrid as km
 from .launches import launch
 from .sums import prefix_sum
@@ -63,19 +63,13 @@ class PaddedRows:
         self.headroom = float(headroom)
         self.rank = self.device.is_cuda if rank is None else bool(rank)  #: the rank-based kernels (see Args)
         self.matrix = wps.bsr_zeros(0, 0, wp.float64, device=self.device)  #: the compact matrix of the last compress()
-        self.allocations = 0  #: arrays allocated so far (first use, or regrowth)
-        self._arrays = {}  # name -> the kept array
+        self._pool = BufferPool(self.device, self.headroom)  # the padded arrays, by name
         self._open = None  # (n, nnz capacity, offsets, row counts, columns, values) of the rows opened last
 
-    def _array(self, name: str, n: int, dtype, zero: bool = False) -> wp.array:
-        """The first n elements of the kept array ``name``, regrown with headroom where it is too
-        small (``zero``: a regrown array starts zeroed)."""
-        a = self._arrays.get(name)
-        if a is None or a.shape[0] < n:
-            size = int(n * self.headroom) + 1
-            a = self._arrays[name] = (wp.zeros if zero else wp.empty)(size, dtype=dtype, device=self.device)
-            self.allocations += 1
-        return views.prefix(a, n)
+    @property
+    def allocations(self) -> int:
+        """Padded arrays allocated so far (first use, or regrowth; the matrix's own not counted)."""
+        return self._pool.allocations
 
     def open(self, n: int, capacity: wp.array, nnz_capacity: int) -> tuple:
         """The padded arrays of n rows: ``(offsets, row_counts, columns, values)``. Row i owns the
@@ -89,12 +83,13 @@ class PaddedRows:
             raise ValueError(f"n and nnz_capacity must be counts >= 0; got {n} and {nnz_capacity}")
         if capacity.dtype != wp.int32 or capacity.ndim != 1 or capacity.shape[0] < n:
             raise ValueError(f"capacity must be a 1-D int32 array of at least {n} row capacities; got {capacity.dtype.__name__} of shape {capacity.shape}")
-        # offsets[0] is 0 from the allocation: the scans write offsets[1:] only
-        offsets = self._array("offsets", n + 1, wp.int32, zero=True)
+        offsets = self._pool.get("offsets", n + 1, wp.int32)
+        copies.zero(views.prefix(offsets, 1))  # (the scan writes offsets[1:])
         if n:
             prefix_sum(views.prefix(capacity, n) if capacity.shape[0] != n else capacity, views.part(offsets, 1, n), inclusive=True)
         slots = stable_length(nnz_capacity)  # (>= nnz_capacity: a stable kernel argument)
-        self._open = (n, nnz_capacity, offsets, self._array("row_counts", max(n, 1), wp.int32), self._array("columns", slots, wp.int32), self._array("values", slots, wp.float64))
+        get = self._pool.get
+        self._open = (n, nnz_capacity, offsets, get("row_counts", max(n, 1), wp.int32), get("columns", slots, wp.int32), get("values", slots, wp.float64))
         return self._open[2:]
 
     def compress(self) -> wps.BsrMatrix:
@@ -112,14 +107,14 @@ class PaddedRows:
         reserve_matrix(A, n, nnz_capacity, self.headroom)
         out_offsets = views.prefix(A.offsets, n + 1)
         if n and self.rank:
-            counts = self._array("counts", n + 1, wp.int32)
+            counts = self._pool.get("counts", n + 1, wp.int32)
             copies.zero(counts)  # (rank_leaders adds to them; counts[n] stays 0: out_offsets[n] is the nnz)
-            lead = self._array("lead", columns.shape[0], wp.int32)
+            lead = self._pool.get("lead", columns.shape[0], wp.int32)
             launch(km.rank_leaders, (n, km.LANES), inputs=[offsets, row_counts, n, columns], outputs=[lead, counts], device=self.device)
             prefix_sum(counts, out_offsets, inclusive=False)
             launch(km.rank_gather, (n, km.LANES), inputs=[offsets, row_counts, columns, values, lead, out_offsets], outputs=[A.columns, A.values], device=self.device)
         elif n:
-            counts = self._array("counts", n + 1, wp.int32)
+            counts = self._pool.get("counts", n + 1, wp.int32)
             launch(km.compress_rows, n, inputs=[offsets, row_counts, n, n, columns, values], outputs=[counts], device=self.device)
             prefix_sum(counts, out_offsets, inclusive=False)  # (counts[n] = 0: out_offsets[n] is the nnz)
             launch(km.compact_rows, n, inputs=[offsets, columns, values, out_offsets], outputs=[A.columns, A.values], device=self.device)
@@ -133,4 +128,4 @@ class PaddedRows:
     @property
     def nbytes(self) -> int:
         """Bytes held by the padded arrays (the matrix's own not counted)."""
-        return sum(a.capacity for a in self._arrays.values())
+        return self._pool.nbytes

@@ -5,9 +5,9 @@ each a fresh allocation (~10 us of Python on either device, allocator traffic on
 pointer also makes the step's recorded launches re-pack it (:mod:`warp_lsmps.launches`).
 :class:`StepScratch` hands them out instead: the n-th request of a step at a given call site (a
 caller's code and instruction offset) gets the array that the same request got in the previous
-step (the same object where the shape
-is the same; a view of it where the request is not larger: a slice for a 1-D request, a view of
-the shape asked for a 2-D or 3-D one; a new 1-D buffer, with headroom, where it is).
+step (the same object where the shape is the same; a view of it where the request is not
+larger: a slice for a 1-D request, a view of the shape asked for a 2-D or 3-D one; a new 1-D
+buffer, with headroom, where it is).
 
 Ownership rule: an array handed out during a step is the step's only, and dead when the next
 step starts: nothing that outlives the step (the particles' state, kept solver data, anything
