@@ -455,41 +455,116 @@ def rows_seeing(
     seen[i] = s
 
 
-@wp.kernel
-def fit_lebesgue(offsets: wp.array[wp.int32], alpha: wp.array[vec6], out: wp.array2d[wp.float64]):
-    """out[0, q] = sum_j |alpha_qj[0]| over query q's pairs (in neighbour order), the Lebesgue
-    constant of its type-B value fit (METHOD.md §1.6; the solver retries a fit wider above
-    FIT_MAX_LEBESGUE), and out[1, q] = the number of pairs."""
-    q = wp.tid()
+@wp.func
+def fit_ill_conditioned(offsets: wp.array[wp.int32], alpha: wp.array[vec6], q: int, max_lebesgue: wp.float64):
+    """Whether query q's type-B value fit is ill conditioned (METHOD.md §1.6): its Lebesgue
+    constant sum_j |alpha_qj[0]| (summed in neighbour order) exceeds ``max_lebesgue``, or the fit
+    is isolated (no pairs, or a sum below 0.5: a value fit that reproduces constants has a sum
+    >= 1). A NaN sum is not ill conditioned here (the step's finiteness guards report it)."""
     acc = wp.float64(0.0)
     for k in range(offsets[q], offsets[q + 1]):
         acc += wp.abs(alpha[k][0])
-    out[0, q] = acc
-    out[1, q] = wp.float64(offsets[q + 1] - offsets[q])
+    return offsets[q + 1] == offsets[q] or acc < wp.float64(0.5) or acc > max_lebesgue
+
+
+@wp.kernel
+def fit_choice(
+    near_offsets: wp.array[wp.int32],
+    near_alpha: wp.array[vec6],
+    wide_offsets: wp.array[wp.int32],
+    wide_alpha: wp.array[vec6],
+    has_wide: int,
+    max_lebesgue: wp.float64,
+    choice: wp.array[wp.int32],
+):
+    """choice[q]: which fit gives query q its value and gradient (METHOD.md §1.3, §1.6): 0 the
+    near fit; where it is ill conditioned (``fit_ill_conditioned``), 1 the wide refit (``has_wide``
+    != 0: the wide stencil over every query), else 2 a Shepard average (``fit_rows_count``)."""
+    q = wp.tid()
+    c = int(0)
+    if fit_ill_conditioned(near_offsets, near_alpha, q, max_lebesgue):
+        c = 2
+        if has_wide != 0:
+            if not fit_ill_conditioned(wide_offsets, wide_alpha, q, max_lebesgue):
+                c = 1
+    choice[q] = wp.int32(c)
+
+
+@wp.func
+def shepard_candidate(j: int, x: wp.array[wp.vec3d], role: wp.array[wp.int32], at: wp.vec3d, n_real: int, radius: wp.float64):
+    """The weight (1 - d / R)^2 of point j in the Shepard average at ``at`` over R = ``radius``
+    (METHOD.md §1.6, §4.7): a real point carrying values within R, else -1 (not a candidate)."""
+    w = wp.float64(-1.0)
+    if j < n_real and role[j] == ROLE_VALUE:
+        d = wp.length(x[j] - at)
+        if d <= radius:
+            s = wp.float64(1.0) - d / radius
+            w = s * s
+    return w
 
 
 @wp.kernel
 def fit_rows_count(
-    offsets: wp.array[wp.int32],
-    indices: wp.array[wp.int32],
-    role: wp.array[wp.int32],
+    choice: wp.array[wp.int32],
+    near_offsets: wp.array[wp.int32],
+    near_indices: wp.array[wp.int32],
+    near_role: wp.array[wp.int32],
+    wide_offsets: wp.array[wp.int32],
+    wide_indices: wp.array[wp.int32],
+    wide_role: wp.array[wp.int32],
     source: wp.array[wp.int32],
+    x: wp.array[wp.vec3d],
+    queries: wp.array[wp.vec3d],
+    n_real: int,
     nf: int,
+    radius: wp.float64,
     counts: wp.array[wp.int32],
+    nearest: wp.array[wp.int32],
 ):
-    """Pairs of query q's type-B fit on the particles' values (role value, source below nf): the
-    rows of ``warp_lsmps.viscosity.FitRows`` built on the device (``fit_rows_fill``)."""
+    """Entries of query q's row in ``warp_lsmps.viscosity.FitRows`` (the fit's weights on the
+    particles' values, columns below nf): the value pairs (role value) of the near fit
+    (choice 0) or of the wide one (1, ``fit_choice``), or for a Shepard row (2) the real points
+    carrying values within ``radius`` in the wide list (the near one where it is the wide one);
+    where there are none, the nearest such point of the cloud (a search over every point: the
+    row of an isolated query, rare), whose index lands in ``nearest[q]`` (-1 otherwise)."""
     q = wp.tid()
+    c = choice[q]
     n = int(0)
-    for k in range(offsets[q], offsets[q + 1]):
-        j = indices[k]
-        if role[j] == ROLE_VALUE and source[j] < nf:
-            n += 1
+    near_j = int(-1)
+    if c == 0:
+        for k in range(near_offsets[q], near_offsets[q + 1]):
+            j = near_indices[k]
+            if near_role[j] == ROLE_VALUE and source[j] < nf:
+                n += 1
+    elif c == 1:
+        for k in range(wide_offsets[q], wide_offsets[q + 1]):
+            j = wide_indices[k]
+            if wide_role[j] == ROLE_VALUE and source[j] < nf:
+                n += 1
+    else:
+        found = int(0)
+        for k in range(wide_offsets[q], wide_offsets[q + 1]):
+            j = wide_indices[k]
+            if shepard_candidate(j, x, wide_role, queries[q], n_real, radius) >= wp.float64(0.0):
+                found = 1
+                if j < nf:
+                    n += 1
+        if found == 0:
+            best = wp.float64(0.0)
+            for j in range(n_real):
+                if wide_role[j] == ROLE_VALUE:
+                    d = wp.length(x[j] - queries[q])
+                    if near_j < 0 or d < best:
+                        best = d
+                        near_j = j
+            if near_j >= 0 and near_j < nf:
+                n = 1
     counts[q] = wp.int32(n)
+    nearest[q] = wp.int32(near_j)
 
 
-@wp.kernel
-def fit_rows_fill(
+@wp.func
+def fill_value_pairs(
     offsets: wp.array[wp.int32],
     indices: wp.array[wp.int32],
     role: wp.array[wp.int32],
@@ -497,15 +572,15 @@ def fit_rows_fill(
     alpha: wp.array[vec6],
     n_real: int,
     nf: int,
-    row_offsets: wp.array[wp.int32],
+    q: int,
+    e: int,
     columns: wp.array[wp.int32],
     ghost: wp.array[wp.int32],
     weights: wp.array[wp.vec3d],
 ):
-    """Query q's pairs (``fit_rows_count``) in neighbour order: the particle, the mirror-ghost
-    flag and the (value, d_a, d_b) weights of the linear type-B fit (METHOD.md §1.3)."""
-    q = wp.tid()
-    e = int(row_offsets[q])
+    """Query q's value pairs of one stencil (``fit_rows_count``) from slot e on, in neighbour
+    order: the particle, the mirror-ghost flag, the (value, d_a, d_b) weights of the linear
+    type-B fit (METHOD.md §1.3)."""
     for k in range(offsets[q], offsets[q + 1]):
         j = indices[k]
         if role[j] == ROLE_VALUE and source[j] < nf:
@@ -517,6 +592,63 @@ def fit_rows_fill(
             a = alpha[k]
             weights[e] = wp.vec3d(a[0], a[1], a[2])
             e += 1
+    return e
+
+
+@wp.kernel
+def fit_rows_fill(
+    choice: wp.array[wp.int32],
+    near_offsets: wp.array[wp.int32],
+    near_indices: wp.array[wp.int32],
+    near_role: wp.array[wp.int32],
+    near_alpha: wp.array[vec6],
+    wide_offsets: wp.array[wp.int32],
+    wide_indices: wp.array[wp.int32],
+    wide_role: wp.array[wp.int32],
+    wide_alpha: wp.array[vec6],
+    source: wp.array[wp.int32],
+    x: wp.array[wp.vec3d],
+    queries: wp.array[wp.vec3d],
+    n_real: int,
+    nf: int,
+    radius: wp.float64,
+    nearest: wp.array[wp.int32],
+    row_offsets: wp.array[wp.int32],
+    columns: wp.array[wp.int32],
+    ghost: wp.array[wp.int32],
+    weights: wp.array[wp.vec3d],
+):
+    """Query q's row as ``fit_rows_count`` counted it: the chosen stencil's value pairs, or the
+    Shepard weights (1 - d / R)^2 / sum (METHOD.md §1.6; the sum over every candidate in list
+    order, the entries below nf kept) with zero gradient, or the nearest point with weight 1."""
+    q = wp.tid()
+    c = choice[q]
+    e = int(row_offsets[q])
+    if c == 0:
+        fill_value_pairs(near_offsets, near_indices, near_role, source, near_alpha, n_real, nf, q, e, columns, ghost, weights)
+    elif c == 1:
+        fill_value_pairs(wide_offsets, wide_indices, wide_role, source, wide_alpha, n_real, nf, q, e, columns, ghost, weights)
+    else:
+        j0 = nearest[q]
+        if j0 >= 0:
+            if j0 < nf:
+                columns[e] = j0
+                ghost[e] = 0
+                weights[e] = wp.vec3d(wp.float64(1.0), wp.float64(0.0), wp.float64(0.0))
+        else:
+            total = wp.float64(0.0)
+            for k in range(wide_offsets[q], wide_offsets[q + 1]):
+                w = shepard_candidate(wide_indices[k], x, wide_role, queries[q], n_real, radius)
+                if w >= wp.float64(0.0):
+                    total += w
+            for k in range(wide_offsets[q], wide_offsets[q + 1]):
+                j = wide_indices[k]
+                w = shepard_candidate(j, x, wide_role, queries[q], n_real, radius)
+                if w >= wp.float64(0.0) and j < nf:
+                    columns[e] = j
+                    ghost[e] = 0
+                    weights[e] = wp.vec3d(w / total, wp.float64(0.0), wp.float64(0.0))
+                    e += 1
 
 
 @wp.func

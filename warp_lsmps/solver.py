@@ -203,54 +203,66 @@ class _WidenedFit:
     exceeds FIT_MAX_LEBESGUE (METHOD.md §1.3, §1.6). Where the wide fit is ill conditioned too (a
     contact node in a thin liquid wedge at a wall can have 2-4 particles within 3.5 l0), the value
     is a Shepard average of the particles within the wide radius (weights (1 - r/r_e)^2, or the
-    nearest particle) with zero gradient: an isolated fit would return a zero velocity and stop the node."""
+    nearest particle) with zero gradient: an isolated fit would return a zero velocity and stop the node.
+
+    The choice is made on the device (issue #6: no copy back, so no host wait for the fits): the
+    wide stencil is built over every query (``wide`` False: the near one over r_e beside it;
+    ``wide`` True: it is the only one), ``kernels.lsmps.fit_choice`` picks each query's fit and
+    :meth:`fit_rows` lays the chosen rows out, Shepard rows included. The host forms (``retry``,
+    ``shepard``, :meth:`value_matrix`, :meth:`apply`) copy the choice back when first asked for."""
 
     def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0):
         dev = sim.device
         self.n = len(at)
         self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
-        q = scratch.upload(np.column_stack([at, np.zeros(self.n)]), wp.vec3d, dev)  # the fit lives for the step
-        self.wide = None
-        self.shepard = None  #: (indices, weights) per Shepard fallback row, or None
-        self.shepard_rows = None  #: rows of ``retry`` that use the Shepard fallback
+        self._cloud, self._at, self._role, self._radius = cloud, at, role, sim._fit_re
+        self._queries = q = scratch.upload(np.column_stack([at, np.zeros(self.n)]), wp.vec3d, dev)  # the fit lives for the step
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._fit_rows = None  #: (nf, FitRows) of :meth:`fit_rows`
         self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
+        self._host = None  #: (retry, shepard_rows, shepard) once copied back (:meth:`_host_choice`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
             self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
-            self.retry = np.zeros(0, dtype=np.int64)
-            bad = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
-            if bad.size:
-                self.retry = bad
-                self._shepard_weights(cloud, at[bad], role, sim._fit_re)
-                self.shepard_rows = np.arange(bad.size)
-            return
-        self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
-        self.retry = np.flatnonzero(self._lebesgue(self.near) > FIT_MAX_LEBESGUE)
-        if self.retry.size:
-            qw = scratch.upload(np.column_stack([at[self.retry], np.zeros(self.retry.size)]), wp.vec3d, dev)
-            self.wide = TypeBStencil(cloud, qw, sim._fit_search.build(cloud.x, qw), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
-            bad = np.flatnonzero(self._lebesgue(self.wide) > FIT_MAX_LEBESGUE)
-            if bad.size:
-                self._shepard_weights(cloud, at[self.retry[bad]], role, sim._fit_re)
-                self.shepard_rows = bad
+            self.wide = None
+        else:
+            self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.wide = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+        self.choice = scratch.empty(max(self.n, 1), wp.int32, dev)  #: per query: 0 near fit, 1 wide refit, 2 Shepard (``kernels.lsmps.fit_choice``)
+        if self.n:
+            w = self.wide if self.wide is not None else self.near
+            launch(kls.fit_choice, self.n, inputs=[self.near.neighbors.offsets, self.near.alpha, w.neighbors.offsets, w.alpha, int(self.wide is not None), wp.float64(FIT_MAX_LEBESGUE)], outputs=[self.choice], device=dev)
+
+    def _host_choice(self) -> tuple:
+        """(retry, shepard_rows, shepard): the queries not given the near fit, the positions in
+        ``retry`` of the Shepard rows (None if none) and their (indices, weights) by the host's own
+        search (``_shepard_weights``, the reference of the device's rows), from one copy of the
+        device's choice."""
+        if self._host is None:
+            choice = copies.to_host(self.choice)[: self.n]
+            retry = np.flatnonzero(choice != 0)
+            rows = np.flatnonzero(choice[retry] == 2)
+            shepard = self._shepard_weights(self._cloud, self._at[retry[rows]], self._role, self._radius) if rows.size else None
+            self._host = (retry, rows if rows.size else None, shepard)
+        return self._host
+
+    @property
+    def retry(self) -> np.ndarray:
+        """Indices of the queries refitted wider or given a Shepard average (host copy)."""
+        return self._host_choice()[0]
+
+    @property
+    def shepard_rows(self):
+        """Positions in :attr:`retry` of the Shepard rows, or None (host copy)."""
+        return self._host_choice()[1]
+
+    @property
+    def shepard(self):
+        """(indices, weights) per Shepard row (the host's search), or None."""
+        return self._host_choice()[2]
 
     @staticmethod
-    def _lebesgue(st) -> np.ndarray:
-        """sum_j |alpha_qj[0]| per query point; inf where the fit is isolated (no neighbours or
-        all-zero weights: a value fit that reproduces constants has sum_j |alpha_qj[0]| >= 1)."""
-        nl = st.neighbors
-        n = nl.n_queries
-        out = scratch.zeros((2, max(n, 1)), wp.float64, st.device)  # the sums and the pair counts: one copy back
-        if n:
-            launch(kls.fit_lebesgue, n, inputs=[nl.offsets, st.alpha], outputs=[out], device=st.device)
-        host = copies.download(out)[:, :n]
-        leb, counts = host[0].copy(), host[1]
-        leb[(counts == 0) | (leb < 0.5)] = np.inf
-        return leb
-
-    def _shepard_weights(self, cloud, at, role, radius):
+    def _shepard_weights(cloud, at, role, radius) -> list:
         n_real = cloud.n_real
         x = cloud.x.numpy()[:n_real, :2]
         ok = np.ones(n_real, dtype=bool) if role is None else np.asarray(role)[:n_real] == Role.VALUE
@@ -265,7 +277,7 @@ class _WidenedFit:
                 rows.append((src[idx], w / w.sum()))
             else:
                 rows.append((src[[tree.query(a)[1]]], np.ones(1)))
-        self.shepard = rows
+        return rows
 
     def value_matrix(self, parity: float, nf: int, column: int = 0) -> sp.csr_matrix:
         """``(n, nf)`` weights of the fitted value (``column`` 0) or of its derivative d_a, d_b
@@ -312,9 +324,9 @@ class _WidenedFit:
             if self.wide is None:  # the near stencil is the wide one already
                 r, c, v = rows_of(self.near, base)
                 m = ~keep_near[r]
-            else:
-                r, c, v = rows_of(self.wide, self.retry)
-                m = np.ones(len(r), dtype=bool)
+            else:  # (the wide stencil fits every query: its retried rows)
+                r, c, v = rows_of(self.wide, base)
+                m = ~keep_near[r]
             if self.shepard is not None:
                 m &= ~np.isin(r, self.retry[self.shepard_rows])
                 if column == 0:
@@ -328,73 +340,31 @@ class _WidenedFit:
         """The fit as :class:`warp_lsmps.viscosity.FitRows` on the device: row q's particles j and
         their weights (value, d_a, d_b), the pairs of :meth:`value_matrix` for all three columns at
         once (ghost pairs flagged, their parity left to the user; Shepard rows with zero gradient
-        weights). Built and uploaded once per fit (issue #6: the implicit viscosity's surface
-        entries are assembled from it on the device)."""
+        weights). Built on the device once per fit and ``nf`` (``kernels.lsmps.fit_rows_count``,
+        a scan, ``fit_rows_fill``, from the device's choice of fit per query), sized from the
+        neighbour counts: nothing is copied back (issue #6: the implicit viscosity's surface
+        entries, :meth:`values_into` and :meth:`apply_rows` read it on the device)."""
         if self._fit_rows is None or self._fit_rows[0] != nf:
-            if not self.retry.size:  # near fits only: built on the device, no copy back
-                self._fit_rows = (nf, self._device_fit_rows(nf))
-                return self._fit_rows[1]
-            parts = []  # (row, particle, ghost, weights (k, 3))
-
-            def pairs(st, which, keep):
-                r, _, src, ghost, alpha = self._host_pairs(st)
-                m = keep(r)
-                parts.append((which[r[m]], src[m], ghost[m], alpha[m, :3]))
-
-            base = np.arange(self.n)
-            near_rows = np.ones(self.n, dtype=bool)
-            near_rows[self.retry] = False
-            pairs(self.near, base, lambda r: near_rows[r])
-            if self.retry.size:
-                shepard = np.zeros(self.retry.size, dtype=bool)
-                if self.shepard is not None:
-                    shepard[self.shepard_rows] = True
-                if self.wide is None:  # the near stencil is the wide one already
-                    retried = np.zeros(self.n, dtype=bool)
-                    retried[self.retry[~shepard]] = True
-                    pairs(self.near, base, lambda r: retried[r])
-                else:
-                    pairs(self.wide, self.retry, lambda r: ~shepard[r])
-                if self.shepard is not None:
-                    for row, (idx, w) in zip(self.shepard_rows, self.shepard):
-                        wts = np.zeros((len(idx), 3))
-                        wts[:, 0] = w
-                        parts.append((np.full(len(idx), self.retry[row]), np.asarray(idx), np.zeros(len(idx), dtype=bool), wts))
-            row = np.concatenate([p[0] for p in parts])
-            col = np.concatenate([p[1] for p in parts])
-            ghost = np.concatenate([p[2] for p in parts])
-            wts = np.concatenate([p[3] for p in parts])
-            m = col < nf
-            order = np.argsort(row[m], kind="stable")
-            row, col, ghost, wts = row[m][order], col[m][order], ghost[m][order], wts[m][order]
-            offsets = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=self.n))])
-            dev = self.near.device
-            i32 = lambda a: scratch.upload(a, wp.int32, dev)  # noqa: E731
-            nnz = len(col)
-            size = stable_length(nnz)  # (no empty slices of the packed array; stable kernel arguments, buffers.stable_length)
-            pad = lambda a: np.concatenate([a, np.zeros(size - nnz, dtype=a.dtype)])  # noqa: E731
-            ints = i32(np.concatenate([offsets, pad(col), pad(ghost)]))  # one upload for the three index arrays
-            a = self.n + 1
-            self._fit_rows = (nf, FitRows(views.part(ints, 0, a), views.part(ints, a, size), views.part(ints, a + size, size), scratch.upload(np.vstack([wts.reshape(-1, 3), np.zeros((size - nnz, 3))]), wp.vec3d, dev), nnz))
+            near = self.near
+            wide = self.wide if self.wide is not None else near  # (the Shepard rows' candidates: the wide list)
+            cloud, dev = near.cloud, near.device
+            offsets = scratch.zeros(self.n + 1, wp.int32, dev)  # the fit's (it lives for its step)
+            # a row's entries: a stencil's value pairs, at most its list; a Shepard row's, at most the wide list's (or 1)
+            bound = near.neighbors.nnz + (wide.neighbors.nnz if wide is not near else 0) + self.n
+            size = stable_length(bound)  # (>= the pairs: stable kernel arguments, buffers.stable_length)
+            ints = scratch.empty(2 * size, wp.int32, dev)  # columns, ghost flags: one array
+            columns, ghost = views.part(ints, 0, size), views.part(ints, size, size)
+            weights = scratch.empty(size, wp.vec3d, dev)
+            if self.n:
+                counts = scratch.empty(self.n, wp.int32, dev)
+                nearest = scratch.empty(self.n, wp.int32, dev)
+                nn, wn = near.neighbors, wide.neighbors
+                radius = wp.float64(self._radius)
+                launch(kls.fit_rows_count, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, wn.offsets, wn.indices, wide.role, cloud.source, cloud.x, self._queries, cloud.n_real, nf, radius], outputs=[counts, nearest], device=dev)
+                prefix_sum(counts, views.part(offsets, 1, self.n), inclusive=True)
+                launch(kls.fit_rows_fill, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, near.alpha, wn.offsets, wn.indices, wide.role, wide.alpha, cloud.source, cloud.x, self._queries, cloud.n_real, nf, radius, nearest, offsets], outputs=[columns, ghost, weights], device=dev)
+            self._fit_rows = (nf, FitRows(offsets, columns, ghost, weights, None if self.n else 0))
         return self._fit_rows[1]
-
-    def _device_fit_rows(self, nf: int) -> FitRows:
-        """:meth:`fit_rows` of a fit without retried rows, on the device (``fit_rows_count``, a
-        scan, ``fit_rows_fill``): the near stencil's value pairs as they are, sized by its
-        neighbour count (no integer copied back)."""
-        st = self.near
-        nl, cloud, dev = st.neighbors, st.cloud, st.device
-        offsets = scratch.zeros(self.n + 1, wp.int32, dev)  # the fit's (it lives for its step)
-        size = stable_length(nl.nnz)  # (>= the pairs: stable kernel arguments, buffers.stable_length)
-        ints = scratch.empty(2 * size, wp.int32, dev)  # columns, ghost flags: one array
-        columns, ghost = views.part(ints, 0, size), views.part(ints, size, size)
-        weights = scratch.empty(size, wp.vec3d, dev)
-        if self.n:
-            counts = scratch.empty(self.n, wp.int32, dev)
-            launch(kls.fit_rows_count, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, nf], outputs=[counts], device=dev)
-            prefix_sum(counts, views.part(offsets, 1, self.n), inclusive=True)
-            launch(kls.fit_rows_fill, self.n, inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.n_real, nf, offsets], outputs=[columns, ghost, weights], device=dev)
-        return FitRows(offsets, columns, ghost, weights, None if self.n else 0)
 
     def values_into(self, f: wp.array, out: wp.array, offset: int, *, parity: float = 1.0):
         """out[offset + q] = the fitted value of f at query point q (``apply(f)[:, 0]``), on the
@@ -430,7 +400,7 @@ class _WidenedFit:
         if hit is not None and hit[0] is f:
             return hit[1], hit[2]
         near = self.near.apply(f, g, parity=parity)
-        wide = self.wide.apply(f, g, parity=parity) if (self.wide is not None and self.retry.size) else None
+        wide = self.wide.apply(f, g, parity=parity) if (self.wide is not None and self.retry.size) else None  # (at every query: apply takes the retried ones)
         if key is not None:
             self._applied_to[key] = (f, near, wide)  # f held: its id stays its own
         return near, wide
@@ -440,7 +410,7 @@ class _WidenedFit:
         near, wide = self._fits_of(f, parity, g)
         out = copies.download(near).reshape(self.n, self.near.vec_type._length_)
         if self.retry.size:  # the wide refit (none when ``near`` is wide already), then the Shepard rows
-            part = out[self.retry] if wide is None else copies.download(wide).reshape(self.retry.size, -1)
+            part = out[self.retry] if wide is None else copies.download(wide).reshape(self.n, -1)[self.retry]
             if self.shepard is not None:
                 fv = copies.to_host(f) if isinstance(f, wp.array) else np.asarray(f)
                 for row, (idx, w) in zip(self.shepard_rows, self.shepard):
