@@ -62,6 +62,20 @@ def list_size_into_bounds(offsets: wp.array[wp.int32], n: int, bounds: wp.array[
 
 
 @wp.kernel
+def clamp_lists(offsets: wp.array[wp.int32], n: int, capacity: int, record: wp.array[wp.float64], at: int):
+    """Lists counted into arrays sized before the count was known (issue #6: no host wait for
+    it): ``record[at] = offsets[n]`` (the pairs needed, exact in float64; more than ``capacity``:
+    the lists are incomplete, the caller builds again), then every offset clamped to ``capacity``
+    (they stay non-decreasing, so every reader stays inside the arrays)."""
+    i = wp.tid()
+    v = offsets[i]
+    if i == n:
+        record[at] = wp.float64(v)
+    if v > capacity:
+        offsets[i] = capacity
+
+
+@wp.kernel
 def shift_points_by_bounds(
     x: wp.array[wp.vec3d],
     bounds: wp.array[wp.float64],

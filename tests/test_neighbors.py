@@ -363,3 +363,73 @@ def test_the_strided_step_checks_count_and_reduce_as_numpy(n):
     # the maxima to an ulp or two (CUDA may fuse a * a + b * b into one fma), the counts exactly
     assert np.isclose(h[0], np.max(a[ok] * a[ok] + b[ok] * b[ok]), rtol=1e-15, atol=0) and h[1] == np.count_nonzero(~ok)
     assert h[4] == np.count_nonzero(~fin) and np.isclose(h[5], np.max(np.einsum("ij,ij->i", dr[fin], dr[fin])), rtol=1e-15, atol=0)
+
+
+def test_lagged_builds_take_earlier_sizes_and_grids_without_a_download(monkeypatch):
+    """A slot of :class:`LaggedLists` is counted exactly once, then built with the room and the
+    grid dimensions of the build before it and nothing downloaded (issue #6: four host waits a
+    W-B step). Its lists must be an exact search's entry for entry, for a cloud on the same grid,
+    one that grew past it (Warp's grid wraps, and a query with at least three cells an axis
+    visits the same cells in the same order) and one that shrank; the query build on the kept
+    grid too. ``check`` reads the records in one download and finds no overflow."""
+    from warp_lsmps import copies
+    from warp_lsmps.neighbors import LaggedLists
+    from warp_lsmps.scratch import StepScratch
+
+    rng = np.random.default_rng(21)
+    re = 0.05
+    lists = LaggedLists(DEVICE)
+    search = NeighborSearch(re, 2, device=DEVICE)
+    exact = NeighborSearch(re, 2, device=DEVICE)  # the same builds counted exactly (each on a grid of its own bounds)
+    steps = StepScratch(DEVICE)
+    base = rng.uniform(0.0, 1.0, (1500, 2))
+    qry = _embed(rng.uniform(0.0, 1.0, (60, 2)))
+    calls = []
+    plain = copies.download
+    monkeypatch.setattr(copies, "download", lambda *a, **k: calls.append(1) or plain(*a, **k))
+    for k, scale in enumerate((1.0, 1.0, 1.05, 1.0)):  # exact, on the same grid, grown, shrunk (pairs within the headroom)
+        pts = _embed(base * scale)
+        with steps.step():
+            before = len(calls)
+            nl = search.build(pts, lagged=(lists, "cloud"))
+            nq = search.build(pts, qry, lagged=(lists, "fit"))
+            assert (len(calls) == before) == (k > 0)  # only the first build downloads
+            assert nl.lagged == (k > 0) and nq.lagged == (k > 0)
+            want_nl = exact.build(pts)
+            for got, want in ((nl, want_nl), (nq, exact.build(pts, qry))):
+                n = int(got.offsets.numpy()[-1])
+                assert n == want.nnz <= got.nnz  # (a lagged build's nnz: the room)
+                np.testing.assert_array_equal(got.offsets.numpy(), want.offsets.numpy())
+                np.testing.assert_array_equal(got.indices.numpy()[:n], want.indices.numpy()[: want.nnz])
+            before = len(calls)
+            assert not lists.check()
+            assert len(calls) == before + (k > 0)  # one download for both records
+    assert lists.overflows == 0
+
+
+def test_a_lagged_list_that_outgrew_its_room_is_clamped_and_reported():
+    """A lagged build whose lists need more pairs than its room keeps its offsets inside the
+    room (non-decreasing, the last one the room), and ``check`` reports the overflow and sizes
+    the slot from the count it recorded; after ``reset`` the slot is counted exactly again."""
+    from warp_lsmps.neighbors import LaggedLists
+
+    rng = np.random.default_rng(22)
+    re = 0.05
+    lists = LaggedLists(DEVICE)
+    search = NeighborSearch(re, 2, device=DEVICE)
+    sparse = rng.uniform(0.0, 1.0, (400, 2))
+    dense = rng.uniform(0.0, 1.0, (1600, 2))
+    first = search.build(_embed(sparse), lagged=(lists, "cloud"))
+    room = lists._known["cloud"][0]
+    assert first.nnz < room < 4 * first.nnz  # (the count with its headroom)
+    nl = search.build(_embed(dense), lagged=(lists, "cloud"))
+    off = nl.offsets.numpy()
+    assert nl.lagged and nl.nnz == room and off[-1] == room and np.all(np.diff(off) >= 0)
+    need = NeighborSearch(re, 2, device=DEVICE).build(_embed(dense)).nnz
+    assert need > room
+    assert lists.check() and lists.overflows == 1
+    assert lists._known["cloud"][0] >= need  # the next room holds them
+    lists.reset()
+    assert not search.build(_embed(dense), lagged=(lists, "cloud")).lagged
+    with pytest.raises(ValueError, match="headroom must be >= 1"):
+        LaggedLists(DEVICE, headroom=0.5)

@@ -23,7 +23,7 @@ from .kernels.integrate import REDUCE_THREADS, reduce_dim
 from .launches import launch
 from .sums import prefix_sum
 
-__all__ = ["NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
+__all__ = ["LaggedLists", "NeighborList", "NeighborSearch", "close_pair_drops", "close_pairs_in_lists", "device_bounds", "empty_discs", "grid_queries"]
 
 #: Upper bound on hash cells per source point: keeps the per-build memset of the grid small.
 _CELLS_PER_POINT = 4
@@ -52,12 +52,16 @@ class NeighborList:
     Attributes:
         offsets: ``wp.array[int32]`` of length ``n_queries + 1``.
         indices: ``wp.array[int32]`` of length >= ``nnz``; source indices, grouped per query.
-        nnz: number of (query, source) pairs.
+        nnz: number of (query, source) pairs; for a lagged build (``lagged``) an upper bound of
+            them, the room the lists were given (the count is ``offsets[n_queries]`` on the
+            device, checked by :meth:`LaggedLists.check`). Arrays sized by it hold every pair.
+        lagged: whether the build took its size from earlier steps (:class:`LaggedLists`).
     """
 
     offsets: wp.array
     indices: wp.array
     nnz: int
+    lagged: bool = False
 
     @property
     def n_queries(self) -> int:
@@ -82,6 +86,96 @@ class NeighborList:
         off = self.offsets.numpy()
         idx = self.indices.numpy()[: self.nnz]
         return [idx[off[q] : off[q + 1]] for q in range(self.n_queries)]
+
+
+class LaggedLists:
+    """List sizes and grid dimensions of a step's neighbour builds taken from the previous step's,
+    not waited for (issue #6: each build's count and bounds cost a host wait for the device every
+    step, four at W-B; with them gone the step is enqueued from its cloud to its first surface
+    data without one).
+
+    A build names a slot (:meth:`NeighborSearch.build`'s ``lagged``). Once the slot has an exact
+    build, later ones get ``room`` pairs (the last count times ``headroom``, on the
+    :func:`~warp_lsmps.buffers.stable_length` ladder) and a grid of the dimensions of the last
+    step's bounds: Warp's hash grid wraps, so a cloud that outgrew them still gets its whole
+    lists, and a query with at least three cells an axis visits the same cells in the same
+    order, so the lists are the exact build's entry for entry (measured: the dam break and W-B
+    runs bit for bit, ``tests/test_lagged_lists.py``). ``kernels.neighbors.clamp_lists``
+    keeps the lists inside their arrays and records the count, the bounds beside it. The caller
+    calls :meth:`check` where it waits for the device anyway, after the lists were read and
+    before anything built from them leaves the step: it reads the records back (one copy, no
+    wait) and says whether a slot overflowed; the caller then takes the step again with
+    :attr:`exact` set, every build counted as before.
+
+    Args:
+        device: the Warp device of the builds.
+        headroom: factor >= 1 of spare pairs over the last count.
+    """
+
+    STRIDE = 16  #: float64 slots of one build's record: its bounds (13, the count in slot 6)
+
+    def __init__(self, device, headroom: float = 1.25):
+        if not (headroom >= 1.0):
+            raise ValueError(f"headroom must be >= 1; got {headroom!r}")
+        self.device, self.headroom = resolve_device(device), float(headroom)
+        self.exact = False  #: every build of the step in progress counted exactly (a step taken again after an overflow)
+        self.overflows = 0  #: checks that found an overflow (each cost the step a second pass)
+        self._known = {}  #: slot name -> (room, grid dims or None, prefix dims or None) for its next build
+        self._pending = []  #: (name, capacity, search, n_src, prefix) of the lagged builds since the last check, in record order
+        self._record = wp.zeros(4 * self.STRIDE, dtype=wp.float64, device=self.device)  #: one record per pending build
+
+    def known(self, name: str, own_grid: bool):
+        """(room, dims, prefix dims) for slot ``name``'s build, or None where it is to be counted
+        exactly (none known, :attr:`exact`, or a build on its own grid without known dimensions)."""
+        k = self._known.get(name)
+        if self.exact or k is None or (own_grid and k[1] is None):
+            return None
+        return k
+
+    def counted(self, name: str, nnz: int, dims=None, prefix_dims=None) -> None:
+        """An exact build of slot ``name``: its next one gets ``nnz`` times the headroom."""
+        self._known[name] = (stable_length(max(int(math.ceil(int(nnz) * self.headroom)), 1)), dims, prefix_dims)
+
+    def recorded(self, name: str, offsets: wp.array, n_q: int, capacity: int, search, n_src: int, bounds: wp.array | None, prefix: int | None) -> None:
+        """Enqueue a lagged build's record (its ``bounds`` where it built its own grid) and the
+        clamp of its ``offsets`` to ``capacity``."""
+        at = len(self._pending) * self.STRIDE
+        if at + self.STRIDE > self._record.shape[0]:  # (more builds between two checks than before: rare)
+            grown = wp.zeros(2 * self._record.shape[0], dtype=wp.float64, device=self.device)
+            copies.copy(grown, self._record, count=self._record.shape[0])
+            self._record = grown
+        if bounds is not None:
+            copies.copy(self._record, bounds, dest_offset=at, count=bounds.shape[0])
+        launch(kn.clamp_lists, n_q + 1, inputs=[offsets, int(n_q), int(capacity), self._record, at + 6], device=self.device)
+        self._pending.append((name, int(capacity), search if bounds is not None else None, n_src, prefix))
+
+    def check(self) -> bool:
+        """Whether a lagged build since the last check needed more pairs than its room (then the
+        caller builds again: the lists are incomplete). Reads the records back (one download; call
+        it where the device has done the builds' work, e.g. after a download that waited for
+        later work) and takes the next builds' room and dimensions from them."""
+        if not self._pending:
+            return False
+        rec = copies.download(self._record, 0, len(self._pending) * self.STRIDE)
+        over = False
+        for i, (name, capacity, search, n_src, prefix) in enumerate(self._pending):
+            r = rec[i * self.STRIDE : (i + 1) * self.STRIDE]
+            need = int(r[6])
+            _, dims, prefix_dims = self._known[name]
+            if search is not None:  # its own grid: the dimensions of this step's bounds for the next
+                dims = search._checked_dims(None, n_src, downloaded=r)
+                if prefix is not None:
+                    prefix_dims = search._checked_dims(None, prefix, downloaded=r[7:13])
+            self._known[name] = (stable_length(max(int(math.ceil(need * self.headroom)), 1)), dims, prefix_dims)
+            over |= need > capacity
+        self._pending = []
+        self.overflows += over
+        return over
+
+    def reset(self) -> None:
+        """Forget every size and dimension (the next builds are counted exactly): a checkpoint's
+        restart starts that way, and the running simulation goes on as it does."""
+        self._known, self._pending = {}, []
 
 
 class NeighborSearch:
@@ -139,7 +233,7 @@ class NeighborSearch:
         grid.build(points, self.re)
         return grid
 
-    def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None, prefix: int | None = None) -> NeighborList:
+    def build(self, sources: wp.array, queries: wp.array | None = None, *, n_queries: int | None = None, prefix: int | None = None, lagged: tuple | None = None) -> NeighborList:
         """Neighbour lists of ``queries`` among ``sources``.
 
         Args:
@@ -153,6 +247,10 @@ class NeighborSearch:
                 displacement's shift sources, issue #6) takes its grid dimensions without a
                 download, which would wait for all the work queued by then. The positions must
                 not change in between (the step's frozen cloud).
+            lagged: ``(LaggedLists, slot name)``: once the slot has been counted, the lists get
+                its room and grid dimensions from earlier steps and nothing is downloaded
+                (:class:`LaggedLists`; the caller checks it before the lists' results leave the
+                step); else counted exactly as without it, and the slot takes the count.
 
         A build with ``queries`` on the very ``sources`` array of the previous build in the same
         time step (:func:`warp_lsmps.scratch.generation`; e.g. a fit's query points among the
@@ -174,11 +272,20 @@ class NeighborSearch:
 
         kept = self._kept
         re = wp.float64(self.re)
+        lists, slot = lagged if lagged is not None else (None, None)
         if not exclude_self and kept is not None and kept[0] is sources and kept[3] is self._grid and kept[4] == scratch.generation():
             _, bounds, s_x, grid, _ = kept
             d_x = scratch.empty(n_q, wp.vec3d, self.device)
             launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
-            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, self._count(grid, s_x, d_x, n_q, exclude_self, offsets)[0])
+            known = lists.known(slot, own_grid=False) if lists is not None else None
+            if known is not None:  # sized from earlier steps: no download
+                self._count(grid, s_x, d_x, n_q, exclude_self, offsets, download=False)
+                lists.recorded(slot, offsets, n_q, known[0], self, n_src, None, None)
+                return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, known[0], lagged=True)
+            nnz = self._count(grid, s_x, d_x, n_q, exclude_self, offsets)[0]
+            if lists is not None:
+                lists.counted(slot, nnz)
+            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
         # the bounds stay on the device: the points are shifted by them there, and the grid takes
         # the previous build's dimensions. They are downloaded after the list size, when nothing
         # is queued (one wait for the device a build instead of two); where they ask for other
@@ -190,8 +297,26 @@ class NeighborSearch:
                 raise ValueError(f"prefix must be a count in [1, {n_src}] of a build without queries; got {prefix!r}")
             prefix = int(prefix)
             bounds = device_bounds(self.device, views.prefix(sources, prefix), into=bounds)  # (its slots 7-12)
-        guess = self._build_dims
         self._prefix_dims = None
+        known = lists.known(slot, own_grid=True) if lists is not None else None
+        if known is not None:  # sized from earlier steps, on a grid of the last step's dimensions: no download
+            room, dims, prefix_dims = known
+            s_x = scratch.empty(n_src, wp.vec3d, self.device)
+            launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
+            if exclude_self:
+                d_x = s_x
+            else:
+                d_x = scratch.empty(n_q, wp.vec3d, self.device)
+                launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
+            grid = self._grid_of(dims)
+            grid.build(s_x, self.re)
+            self._count(grid, s_x, d_x, n_q, exclude_self, offsets, download=False)
+            lists.recorded(slot, offsets, n_q, room, self, n_src, bounds, prefix)
+            self._kept = (sources, bounds, s_x, grid, scratch.generation())
+            if prefix is not None and prefix_dims is not None:
+                self._prefix_dims = (sources.ptr, prefix, prefix_dims, scratch.generation())
+            return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, room, lagged=True)
+        guess = self._build_dims
         downloaded = None
         if guess is None:  # the first build: no dimensions to take, so the bounds first
             downloaded = copies.download(bounds)
@@ -221,6 +346,8 @@ class NeighborSearch:
         if prefix is not None:
             host = corners if guess is not None else downloaded
             self._prefix_dims = (sources.ptr, prefix, self._checked_dims(bounds, prefix, downloaded=host[7:13]), scratch.generation())
+        if lists is not None:
+            lists.counted(slot, nnz, dims, self._prefix_dims[2] if prefix is not None else None)
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 
     def _checked_dims(self, bounds: wp.array, n_src: int, downloaded: np.ndarray | None = None) -> tuple[int, int, int]:
@@ -231,27 +358,30 @@ class NeighborSearch:
             raise ValueError("point coordinates must be finite")
         return hash_grid_dims(hi - lo + 2.0 * self.re, self.re, n_src, self.dim)
 
-    def _count(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, bounds: wp.array | None = None) -> tuple:
+    def _count(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, bounds: wp.array | None = None, download: bool = True) -> tuple:
         """(the list size of the queries ``d_x`` among the sources ``s_x`` (both shifted) on
         ``grid``, and the host copy of ``bounds`` or None): count -> exclusive scan into
         ``offsets``, and one download (of the size alone, or of ``bounds`` with the size in its
-        seventh slot)."""
+        seventh slot); ``download`` False: the scan only, (None, None)."""
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), counts], device=self.device)
         prefix_sum(counts, offsets, inclusive=False)
+        if not download:
+            return None, None
         if bounds is None:
             return int(copies.download(offsets, n_q, 1)[0]), None
         launch(kn.list_size_into_bounds, 1, inputs=[offsets, n_q, bounds], device=self.device)
         host = copies.download(bounds)
         return int(host[6]), host
 
-    def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int) -> NeighborList:
-        """The lists counted by :meth:`_count`."""
+    def _fill(self, grid, s_x, d_x, n_q: int, exclude_self: bool, offsets: wp.array, nnz: int, lagged: bool = False) -> NeighborList:
+        """The lists counted by :meth:`_count` (``nnz``: their size, or with ``lagged`` the room
+        their clamped offsets keep them in)."""
         indices = scratch.empty(stable_length(nnz), wp.int32, self.device)  # (length >= nnz: a stable kernel argument)
         launch(
             kn.fill_neighbors, n_q, inputs=[grid.id, s_x, d_x, wp.float64(self.re), int(exclude_self), offsets, indices], device=self.device
         )
-        return NeighborList(offsets, indices, nnz)
+        return NeighborList(offsets, indices, nnz, lagged)
 
 
 def _corners(bounds: wp.array) -> tuple[np.ndarray, np.ndarray]:

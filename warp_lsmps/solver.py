@@ -46,7 +46,7 @@ from .launches import launch
 from .linear_solvers import DeviceFloor, ReplayedSolve
 from .multigrid import LaggedHierarchy
 from .padded import PaddedRows
-from .neighbors import NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
+from .neighbors import LaggedLists, NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
 from .pressure import PressureSystem
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
@@ -99,6 +99,11 @@ SUMMARY_HEAD = 10  #: scalars ahead of the surface pressures in a step's summary
 class _PressureAgain(Exception):
     """A deferred PPE (Simulation._step) whose pressure was written again after the rest of the
     step had read it: :meth:`Simulation.step` takes the step again, waiting for the PPE."""
+
+
+class _ListsAgain(Exception):
+    """Neighbour lists sized from earlier steps (:class:`warp_lsmps.neighbors.LaggedLists`) that
+    needed more room: :meth:`Simulation.step` takes the step again, every list counted exactly."""
 
 
 SURFACE_WALL_MARGIN = 0.1  #: smallest distance of a free surface node to a wall line, in l0
@@ -211,8 +216,9 @@ class _WidenedFit:
     :meth:`fit_rows` lays the chosen rows out, Shepard rows included. The host forms (``retry``,
     ``shepard``, :meth:`value_matrix`, :meth:`apply`) copy the choice back when first asked for."""
 
-    def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0):
+    def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0, lists: str | None = None):
         dev = sim.device
+        lagged = (lambda slot: sim._lagged(slot)) if lists is not None else (lambda slot: None)  # noqa: E731
         self.n = len(at)
         self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
         self._cloud, self._at, self._role, self._radius = cloud, at, role, sim._fit_re
@@ -223,11 +229,11 @@ class _WidenedFit:
         self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
         self._host = None  #: (retry, shepard_rows, shepard) once copied back (:meth:`_host_choice`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
-            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(lists)), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
             self.wide = None
         else:
-            self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
-            self.wide = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q, lagged=lagged(lists)), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.wide = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(f"{lists}_wide")), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
         self.choice = scratch.empty(max(self.n, 1), wp.int32, dev)  #: per query: 0 near fit, 1 wide refit, 2 Shepard (``kernels.lsmps.fit_choice``)
         if self.n:
             w = self.wide if self.wide is not None else self.near
@@ -621,6 +627,10 @@ class Simulation:
         self._ppe_waits = False  # True: the PPE's report is read at its solve (a step taken again; tests), else at the step's summary
         self._viscous_at_summary = True  # with the PPE's report at the summary, the late viscous reports too (else right after the PPE's start; benchmarks/step_variants.py)
         self.ppe_retakes = 0  #: steps taken again because their deferred PPE had to be solved again (a restart, or lagged sizes that were too small)
+        # CUDA: the step's neighbour lists of the cloud and of the surface and wall fits sized from
+        # earlier steps, no download (None: counted exactly, the CPU's default; tests set one)
+        self._lists = LaggedLists(self.device) if self.device.is_cuda else None
+        self.list_retakes = 0  #: steps taken again because a lagged neighbour list needed more room (_ListsAgain)
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the padded rows and matrix its steps refill (_kept_matrix)
@@ -885,15 +895,13 @@ class Simulation:
         try:
             try:
                 try:
-                    with self._scratch.step(), launches.epoch():
-                        diag = self._step()
+                    diag = self._step_or_lists_again(kept)
                 except _PressureAgain:  # (nothing of the state was written: the step again, its PPE waited for)
                     self.ppe_retakes += 1
                     self._ppe_waits = True
                     self._viscous_kept = kept  # the viscous solves start from the previous step's corrections again
                     try:
-                        with self._scratch.step(), launches.epoch():
-                            diag = self._step()
+                        diag = self._step_or_lists_again(kept)
                     finally:
                         self._ppe_waits = False
             except BaseException:
@@ -910,6 +918,33 @@ class Simulation:
             raise
         heap.settle(self)  # after the first step: the long-lived heap out of the collector's full passes
         return diag
+
+    def _step_or_lists_again(self, kept: dict) -> Diagnostics:
+        """:meth:`_step`, taken again with every neighbour list counted exactly where a lagged one
+        needed more room (``_ListsAgain``; nothing of the state was written)."""
+        try:
+            with self._scratch.step(), launches.epoch():
+                return self._step()
+        except _ListsAgain:
+            self.list_retakes += 1
+            self._viscous_kept = dict(kept)  # the viscous solves start from the previous step's corrections again
+            self._lists.exact = True
+            try:
+                with self._scratch.step(), launches.epoch():
+                    return self._step()
+            finally:
+                self._lists.exact = False
+
+    def _lagged(self, slot: str):
+        """``NeighborSearch.build``'s ``lagged`` argument for the step's list ``slot``, or None
+        (lists counted exactly)."""
+        return None if self._lists is None else (self._lists, slot)
+
+    def _check_lists(self) -> None:
+        """Where the host has just waited for the device: whether the step's lagged neighbour
+        lists fitted their room (``_ListsAgain`` if not: the step again, counted exactly)."""
+        if self._lists is not None and self._lists.check():
+            raise _ListsAgain()
 
     def _step(self) -> Diagnostics:
         check_state(self)  # guard (issue #7): the carried fields are finite
@@ -941,7 +976,7 @@ class Simulation:
             cloud = make_planar_cloud(self._state.array("x"), rest, device=self.device, kinds=kind[nf:], normals=rest_normals)
         self._cloud_x = cloud.x
         # (the bounds of the particles and surface nodes too: the displacement's shift grid over them, below)
-        nl = self._search.build(cloud.x, n_queries=nf, prefix=ne if nf else None)
+        nl = self._search.build(cloud.x, n_queries=nf, prefix=ne if nf else None, lagged=self._lagged("cloud"))
         self._clock.mark("neighbours")
         # the stencils differ only in the roles of the boundary points: each one after the first
         # assembles only the rows that see a role differing from an earlier one's (TypeAStencil's
@@ -967,6 +1002,7 @@ class Simulation:
         U_rows = self._point_fields([self._state.array("u")[c] if c < 2 else self._state.array("w") for c in comps], vw[:, : len(comps)])
         U = [U_rows[c] for c in comps]
         Ds = fit.apply_rows(U_rows[:2], [PARITY[c] if axi else 1.0 for c in range(2)])  # value, d_a, d_b of u_a, u_b at the surface nodes
+        self._check_lists()  # (the copy back has waited for the lists' work: the cloud's and the surface fit's)
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = (2.0 * self.mu * nDn if self.surface_viscous_stress else 0.0) + self.sigma * kappa
         wall_accel = np.zeros((nwall, 2))
@@ -2083,11 +2119,12 @@ class Simulation:
         fluid_only = self._fluid_roles(kind)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
-        wall_fit = _WidenedFit(self, cloud, xw, fluid_only)
+        wall_fit = _WidenedFit(self, cloud, xw, fluid_only, lists="wall_fit")
         if isinstance(T, wp.array):  # the stacked components: one launch, one copy back
             W = list(wall_fit.apply_rows(T, parity))
         else:
             W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(m)]
+        self._check_lists()  # (the copy back has waited for the wall fit's lists)
         nwall = len(xw)
         sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
         wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
@@ -2402,7 +2439,7 @@ class Simulation:
         pole a 2.5 l0 fit had 4 nearly coplanar rows and amplified noise 7e4-fold. With
         ``surface_fit="wide"`` every node is fitted over SURFACE_FIT_RE l0 (see ``Simulation``).
         """
-        return _WidenedFit(self, cloud, self.xs, self._fluid_roles(kind), wide=self.surface_fit == "wide", value_prefix=self._state.count())
+        return _WidenedFit(self, cloud, self.xs, self._fluid_roles(kind), wide=self.surface_fit == "wide", value_prefix=self._state.count(), lists="surface_fit")
 
     def _fluid_roles(self, kind: np.ndarray) -> np.ndarray:
         """The roles of the type-B fits from the fluid particles only (the surface and wall fits):
@@ -2633,12 +2670,14 @@ class Simulation:
         return self._h(name).copy()
 
     def forget_kept_solvers(self):
-        """Drop the PPE and implicit viscous multigrid hierarchies and the viscous solves' corrections kept
-        across steps (the next step starts afresh), as a restart from a checkpoint does
+        """Drop the PPE and implicit viscous multigrid hierarchies, the viscous solves' corrections and
+        the lagged neighbour lists' sizes kept across steps (the next step starts afresh), as a restart from a checkpoint does
         (:func:`warp_lsmps.checkpoint.save` calls it)."""
         self._ppe_multigrid = LaggedHierarchy()
         self._viscous_multigrid = {}
         self._viscous_kept, self._viscous_spare = {}, {}
+        if self._lists is not None:  # (the lists' sizes and grids: the restart counts its first ones exactly)
+            self._lists.reset()
 
     def checkpoint(self, path: str) -> str:
         """Write a restart file of this run to ``path`` (HDF5, atomic; :func:`warp_lsmps.checkpoint.save`)."""
