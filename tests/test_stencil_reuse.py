@@ -19,7 +19,7 @@ L0 = 0.1
 
 
 def _same(a: TypeAStencil, b: TypeAStencil):
-    nnz = a.neighbors.nnz
+    nnz = int(a.neighbors.offsets.numpy()[-1])  # (the pairs: a lagged list's nnz is its room, CUDA)
     assert np.array_equal(a.alpha.numpy()[:nnz], b.alpha.numpy()[:nnz])
     assert np.array_equal(a.flags, b.flags) and np.array_equal(a.rows, b.rows)
     assert np.array_equal(a.role.numpy(), b.role.numpy())
