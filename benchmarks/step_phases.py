@@ -24,7 +24,9 @@ the device is synchronised at each phase boundary, so CUDA time lands in its pha
   wraps these three Warp entry points; results unchanged); ``repacked_arguments_per_step``: the
   kernel arguments that the replays packed again (``warp.Launch.set_param_at_index`` calls,
   :mod:`warp_lsmps.launches`), a count of host work that, unlike the timings, does not move
-  with the host's pace;
+  with the host's pace; ``step_retakes``: the steps of the run taken again ("ppe": a deferred
+  PPE solved again, "lists": a neighbour list sized from earlier steps that needed more room;
+  each costs a step's work);
 * ``load_average``: the host's 1-minute load average after the case (the CPU timings of a shared
   machine are only as good as it is idle);
 * ``host_cpu``, ``host_cores``, ``host_python_ms``: the host and the time of a fixed pure-Python
@@ -374,6 +376,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in counts.items()},
         "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in counts.items()},
         "repacked_arguments_per_step": round(sum(c[6] for c in counts.values()) / n, 2),
+        "step_retakes": {"ppe": sim.ppe_retakes, "lists": sim.list_retakes},  # (over the whole run, warm-up included)
         "ppe_iterations": iters,
         "ppe_unknowns": unknowns,
         "ppe_nnz": nnz,
