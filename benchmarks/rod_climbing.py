@@ -149,7 +149,7 @@ def main() -> None:
         rep = case.report(sim)
         d = sim.diagnostics()
         print(json.dumps({"case": "rod_climbing", "device": device, **host, "status": status, "particles": len(sim.x), "steps": sim.steps, "dt": d.dt,
-                          "wall_s": round(time.perf_counter() - t0, 1), "construct_s": construct_s, "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max, "step_retakes": {"ppe": sim.ppe_retakes, "lists": sim.list_retakes},
+                          "wall_s": round(time.perf_counter() - t0, 1), "construct_s": construct_s, "params": case.params, "cutbacks": len(runner.history), "dt_max": sim.dt_max, "step_retakes": {"ppe": sim.ppe_retakes, "lists": getattr(sim, "list_retakes", None)},
                               **({"steady_tol": args.steady_tol, "steady_window": steady.window, "t_steady": steady.t_steady} if steady is not None else {}), **rep}), flush=True)  # fmt: skip
         if ck_path and not status.startswith("diverged"):
             sim.checkpoint(ck_path)

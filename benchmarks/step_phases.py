@@ -376,7 +376,7 @@ def run_case(name: str, dev: str, steps: int, warmup: int, max_seconds, precondi
         "to_device_MB_per_step": {k: round(c[4] / n / 1e6, 3) for k, c in counts.items()},
         "to_host_MB_per_step": {k: round(c[5] / n / 1e6, 3) for k, c in counts.items()},
         "repacked_arguments_per_step": round(sum(c[6] for c in counts.values()) / n, 2),
-        "step_retakes": {"ppe": sim.ppe_retakes, "lists": sim.list_retakes},  # (over the whole run, warm-up included)
+        "step_retakes": {"ppe": sim.ppe_retakes, "lists": getattr(sim, "list_retakes", None)},  # (over the whole run, warm-up included)
         "ppe_iterations": iters,
         "ppe_unknowns": unknowns,
         "ppe_nnz": nnz,

@@ -109,12 +109,16 @@ class LaggedLists:
 
     Args:
         device: the Warp device of the builds.
-        headroom: factor >= 1 of spare pairs over the last count.
+        headroom: factor >= 1 of spare pairs over the last count. The default, 1.125, is below
+            the kept arrays' regrowth factor (:class:`~warp_lsmps.buffers.BufferPool`, 1.25), so
+            that the arrays sized by the first exact count hold the rooms after it (with the
+            ladder's <= 6 %, at most 1.2 times the count) and are not made again; the lists' size
+            moves by well under 1 % a step (W-B, the dam break).
     """
 
     STRIDE = 16  #: float64 slots of one build's record: its bounds (13, the count in slot 6)
 
-    def __init__(self, device, headroom: float = 1.25):
+    def __init__(self, device, headroom: float = 1.125):
         if not (headroom >= 1.0):
             raise ValueError(f"headroom must be >= 1; got {headroom!r}")
         self.device, self.headroom = resolve_device(device), float(headroom)
