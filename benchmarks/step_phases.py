@@ -204,19 +204,37 @@ class _Counters:
         copies.put = counted_put
         download = copies.download
 
-        def counted_download(a, *args, **kwargs):  # one download, of the bytes it returns
+        def counted_download(a, *args, **kwargs):  # one download, of the bytes it returns (inside download_many: counted there)
+            outer = cls._in_download
+            if not outer:
+                cls.to_host += 1
+                if cls.sites is not None:
+                    cls._site("to_host")
+            cls._in_download = True
+            try:
+                out = download(a, *args, **kwargs)
+            finally:
+                cls._in_download = outer
+            if not outer:
+                cls.host_bytes += int(out.nbytes)
+            return out
+
+        copies.download = counted_download
+        download_many = copies.download_many
+
+        def counted_download_many(arrays):  # one download (one wait for the device), of the bytes it returns
             cls.to_host += 1
             if cls.sites is not None:
                 cls._site("to_host")
             cls._in_download = True
             try:
-                out = download(a, *args, **kwargs)
+                out = download_many(arrays)
             finally:
                 cls._in_download = False
-            cls.host_bytes += int(out.nbytes)
+            cls.host_bytes += sum(int(h.nbytes) for h in out)
             return out
 
-        copies.download = counted_download
+        copies.download_many = counted_download_many
 
     @classmethod
     def take(cls) -> tuple:

@@ -539,6 +539,20 @@ def symmetric_from_derivatives(D: wp.array2d(dtype=vec5), entry: wp.array(dtype=
 
 
 @wp.kernel
+def symmetric_from_fit_rows(W: wp.array2d(dtype=wp.vec3d), entry: wp.array(dtype=wp.int32), d: int, out: wp.array(dtype=wp.mat33d)):
+    """out[i] = the symmetric 3x3 matrix whose entry e (row-major) is part d (0 value, 1 d_a,
+    2 d_b) of the fit of carried component entry[e] at point i (W[c, i], from a type-B fit's
+    ``apply_rows`` of the components), 0 where entry[e] < 0."""
+    i = wp.tid()
+    m = wp.mat33d()
+    for e in range(9):
+        c = entry[e]
+        if c >= 0:
+            m[e / 3, e % 3] = W[c, i][d]
+    out[i] = m
+
+
+@wp.kernel
 def symmetric_from_components(C: wp.array2d(dtype=wp.float64), entry: wp.array(dtype=wp.int32), out: wp.array(dtype=wp.mat33d)):
     """out[i] = the symmetric 3x3 matrix whose entry e (row-major) is carried component entry[e]
     (C[c, i]), 0 where entry[e] < 0."""

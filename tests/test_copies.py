@@ -173,3 +173,31 @@ def test_scratch_zeros_are_zero_after_a_step_wrote_them():
     with sc.step():
         z2 = take()
         assert z2.ptr == z.ptr and not z2.numpy().any()
+
+
+def test_download_many_is_each_arrays_numpy_with_one_wait(monkeypatch):
+    """``download_many`` must give each array's ``numpy()`` (scalars, vectors, a 2-D array of
+    vectors, an empty one), the caller's own copies, and on CUDA synchronize the stream once;
+    a non-contiguous array is refused."""
+    rng = np.random.default_rng(3)
+    arrays = [
+        wp.array(rng.normal(size=7), dtype=wp.float64, device=DEVICE),
+        wp.array(rng.normal(size=(5, 3)), dtype=wp.vec3d, device=DEVICE),
+        wp.array(rng.normal(size=(2, 4, 3)), dtype=wp.vec3d, device=DEVICE),
+        wp.array(rng.integers(0, 9, 3), dtype=wp.int32, device=DEVICE),
+        wp.zeros(0, dtype=wp.float64, device=DEVICE),
+    ]
+    waits = []
+    sync = wp.synchronize_stream
+    monkeypatch.setattr(wp, "synchronize_stream", lambda *a, **k: waits.append(1) or sync(*a, **k))
+    got = copies.download_many(arrays)
+    monkeypatch.undo()
+    for a, h in zip(arrays, got):
+        assert h.shape == a.numpy().shape and h.dtype == a.numpy().dtype and np.array_equal(h, a.numpy())
+    if wp.get_device(DEVICE).is_cuda:
+        assert len(waits) == 1
+    got[0][:] = 0.0  # the caller's own
+    assert not np.all(arrays[0].numpy() == 0.0)
+    assert copies.download_many([]) == []
+    with pytest.raises(ValueError, match="contiguous"):
+        copies.download_many([wp.array(rng.normal(size=(4, 4)), dtype=wp.float64, device=DEVICE)[:, 1]])

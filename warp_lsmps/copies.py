@@ -21,7 +21,7 @@ from warp._src.types import type_size_in_bytes
 
 from .launches import capture_open
 
-__all__ = ["copy", "copy_to_pinned", "put", "zero", "host_dtype", "to_host", "download"]
+__all__ = ["copy", "copy_to_pinned", "put", "zero", "host_dtype", "to_host", "download", "download_many"]
 
 
 def _fast(*arrays) -> bool:
@@ -189,3 +189,45 @@ def download(a: wp.array, start: int = 0, count: int | None = None) -> np.ndarra
         wp.synchronize_stream(a.device.stream)
     h = buf.numpy()[:count].copy()
     return h if a.ndim == 1 else h.reshape(tuple(a.shape) + h.shape[1:])
+
+
+_MANY_ALIGN = 16  #: byte alignment of each array in download_many's staging buffer
+
+
+def download_many(arrays) -> list:
+    """``[download(a) for a in arrays]`` with one wait for the device instead of one each (issue
+    #6: the step's surface data, the polymer's surface stresses and wall force come back
+    together): on CUDA each array's bytes are copied into one pinned staging buffer kept per
+    device, then the stream is synchronized once. Contiguous arrays of one device; on the CPU
+    device, and for an empty list, the same as the loop."""
+    arrays = list(arrays)
+    if not arrays:
+        return []
+    for a in arrays:
+        if not a.is_contiguous:
+            raise ValueError(f"download_many takes contiguous arrays; got strides {a.strides} for shape {a.shape}")
+    dev = arrays[0].device
+    if any(a.device != dev for a in arrays):
+        raise ValueError(f"download_many takes arrays of one device; got {sorted({str(a.device) for a in arrays})}")
+    if dev.is_cpu or not all(_cuda_plain(a) for a in arrays):
+        return [download(a) for a in arrays]
+    spans, at = [], 0
+    for a in arrays:
+        nbytes = a.size * type_size_in_bytes(a.dtype)
+        spans.append((at, nbytes))
+        at += -(-nbytes // _MANY_ALIGN) * _MANY_ALIGN
+    key = (dev.alias, "bytes")
+    buf = _STAGING.get(key)
+    if buf is None or buf.shape[0] < at:
+        buf = _STAGING[key] = wp.empty(max(int(at * 1.5), 256), dtype=wp.uint8, device="cpu", pinned=True)
+    for a, (off, nbytes) in zip(arrays, spans):
+        if nbytes:
+            _native_copy("wp_memcpy_d2h", dev, buf.ptr + off, a.ptr, nbytes)
+    wp.synchronize_stream(dev.stream)
+    raw = buf.numpy()
+    out = []
+    for a, (off, nbytes) in zip(arrays, spans):
+        tail = tuple(getattr(a.dtype, "_shape_", None) or ())
+        h = raw[off : off + nbytes].view(host_dtype(a.dtype)).copy()
+        out.append(h.reshape(tuple(a.shape) + tail))
+    return out

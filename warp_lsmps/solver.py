@@ -1001,20 +1001,26 @@ class Simulation:
         #    g_w = n_w . [rho (g - a_w) + div tau] (§5.2)
         U_rows = self._point_fields([self._state.array("u")[c] if c < 2 else self._state.array("w") for c in comps], vw[:, : len(comps)])
         U = [U_rows[c] for c in comps]
-        Ds = fit.apply_rows(U_rows[:2], [PARITY[c] if axi else 1.0 for c in range(2)])  # value, d_a, d_b of u_a, u_b at the surface nodes
-        self._check_lists()  # (the copy back has waited for the lists' work: the cloud's and the surface fit's)
+        Ds = fit.apply_rows(U_rows[:2], [PARITY[c] if axi else 1.0 for c in range(2)], host=False)  # value, d_a, d_b of u_a, u_b at the surface nodes
+        D_u = poly = None
+        if self.polymer is not None:
+            self._clock.mark("boundary_data")
+            D_u = self._velocity_derivatives(vel, U, zero)  # shared by the stress rate and the predictor's convection
+            poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u=D_u)
+        # one wait for the device: the surface data and the polymer's surface stresses and wall force
+        host = copies.download_many([Ds, *(poly["pending"] if poly is not None else ())])
+        self._check_lists()  # (that copy back has waited for the lists' work: the cloud's, the surface and wall fits')
+        Ds = host[0]
+        if poly is not None:
+            poly.update(poly.pop("finish")(*host[1:]))
+            self._clock.mark("polymer")
         nDn = Ds[0][:, 1] * sn[:, 0] ** 2 + (Ds[0][:, 2] + Ds[1][:, 1]) * sn[:, 0] * sn[:, 1] + Ds[1][:, 2] * sn[:, 1] ** 2
         p_surface = (2.0 * self.mu * nDn if self.surface_viscous_stress else 0.0) + self.sigma * kappa
         wall_accel = np.zeros((nwall, 2))
         if axi:
             wall_accel[:, 0] = -vw[:, 2] ** 2 / xw[:, 0]  # a_w = -(u_theta^2 / r) e_r for rotating walls
         wall_star = self.gravity - wall_accel  # the acceleration u*_w carries (§3.1 step 4)
-        D_u = None
-        if self.polymer is not None:
-            self._clock.mark("boundary_data")
-            D_u = self._velocity_derivatives(vel, U, zero)  # shared by the stress rate and the predictor's convection
-            poly = self._polymer_forces(cloud, kind, free, fit, vel, U, xw, nf, ns, zero, D_u=D_u)
-            self._clock.mark("polymer")
+        if poly is not None:
             p_surface += np.einsum("ni,nij,nj->n", sn, poly["surface_stress"], sn)
             self._surface_plane_stress = poly["surface_stress"]
             if axi:  # (tau . n)_theta at the surface nodes, for the swirl's stress-free condition
@@ -2094,19 +2100,16 @@ class Simulation:
         D = free.apply_many(T, self._zero_rows(T, m, zero), parities=parity, stacked=True)
         d_a, d_b = self._stress_derivatives(D, 0, nf), self._stress_derivatives(D, 1, nf)
         plane = (0, 2) if self.axisymmetric else (0, 1)
+        pending = []  # the device arrays the step downloads with its surface data (one wait for all): the surface rows, the wall force
+        at_surface = None
         if isinstance(T, wp.array):  # only the surface nodes' entries copied back (no new array; T is a contiguous scratch array)
             T_flat = T.flatten()  # (a view; Warp refuses a non-contiguous T)
-            if ns:  # gathered on the device, a row each, then one download (one wait for the device, not m)
-                rows = scratch.empty(m * ns, wp.float64, self.device)
-                for c in range(m):
-                    copies.copy(rows, T_flat, dest_offset=c * ns, src_offset=c * T.shape[1] + nf, count=ns)
-                at_surface = list(copies.download(rows).reshape(m, ns))
-            else:
-                at_surface = [np.zeros(0)] * m
+            rows = scratch.empty(max(m * ns, 1), wp.float64, self.device)  # gathered on the device, a row each
+            for c in range(m if ns else 0):
+                copies.copy(rows, T_flat, dest_offset=c * ns, src_offset=c * T.shape[1] + nf, count=ns)
+            pending.append(rows)
         else:
             at_surface = [t[nf:ne] for t in T]
-        surface_full = self._stress_matrices(at_surface, ns)
-        surface = surface_full[:, plane][:, :, plane]
         xp = self._state.array("x")  # the particles' positions (x, y, 0) on the device
         if self.both_sides_diffusion:
             Lh = L.numpy()
@@ -2120,21 +2123,36 @@ class Simulation:
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
         wall_fit = _WidenedFit(self, cloud, xw, fluid_only, lists="wall_fit")
-        if isinstance(T, wp.array):  # the stacked components: one launch, one copy back
-            W = list(wall_fit.apply_rows(T, parity))
+        nwall = len(xw)
+        wall = None
+        if isinstance(T, wp.array):  # the stacked components: one launch, the wall's div tau on the device
+            W = wall_fit.apply_rows(T, parity, host=False)
+            entry = constant(_SYMMETRIC_ENTRY[self.case.geometry], wp.int32, self.device)
+            sigma_w = [scratch.empty(max(nwall, 1), wp.mat33d, self.device) for _ in range(3)]  # value, d_a, d_b
+            for d in range(3 if nwall else 0):
+                launch(kst.symmetric_from_fit_rows, nwall, inputs=[W, entry, d], outputs=[sigma_w[d]], device=self.device)
+            pending.append(self._stress_divergence(xw, *(views.prefix(a, nwall) for a in sigma_w), host=False) if nwall else scratch.zeros(1, wp.vec3d, self.device))
         else:
             W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(m)]
-        self._check_lists()  # (the copy back has waited for the wall fit's lists)
-        nwall = len(xw)
-        sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
-        wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
+            sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
+            wall = self._stress_divergence(xw, sigma_w, self._stress_matrices([w[:, 1] for w in W], nwall), self._stress_matrices([w[:, 2] for w in W], nwall))
+
+        def finish(*host) -> dict:  # the host parts from the downloads of ``pending``
+            k = 0
+            cols = at_surface
+            if cols is None:
+                cols, k = list(host[0][: m * ns].reshape(m, ns)), 1
+            w = wall if wall is not None else host[k][:nwall]
+            full = self._stress_matrices(cols, ns)
+            return {"surface_stress": full[:, plane][:, :, plane], "surface_full": full, "wall_force": w[:, :2]}
+
         x = self._transported(tau)  # the carried field at k (tau, or psi once per step)
         x_d_a, x_d_b = d_a, d_b  # its derivatives, for its Eulerian convection
         if self.polymer.transported != "stress" and self.convection == "eulerian":
             X = self._stress_fields(x, fit, nf, ne, npts)
             DX = free.apply_many(X, self._zero_rows(X, m, zero), parities=parity, stacked=True)
             x_d_a, x_d_b = self._stress_derivatives(DX, 0, nf), self._stress_derivatives(DX, 1, nf)
-        return {"force": force, "surface_stress": surface, "surface_full": surface_full, "wall_force": wall[:, :2], "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
+        return {"force": force, "pending": pending, "finish": finish, "d_a": d_a, "d_b": d_b, "x": x, "x_d_a": x_d_a, "x_d_b": x_d_b, "L": L}
 
     def _transported(self, tau: wp.array) -> wp.array:
         """The field the polymer model carries, from tau (``wp.array(mat33d)``): tau itself, or
