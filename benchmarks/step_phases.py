@@ -220,7 +220,9 @@ class _Counters:
             return out
 
         copies.download = counted_download
-        download_many = copies.download_many
+        download_many = getattr(copies, "download_many", None)  # (older code, for A/B runs against it: none)
+        if download_many is None:
+            return
 
         def counted_download_many(arrays):  # one download (one wait for the device), of the bytes it returns
             cls.to_host += 1
