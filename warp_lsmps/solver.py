@@ -1522,7 +1522,7 @@ class Simulation:
         if not (ns and self.surface_tangential_stress):
             return None
         axi = self.axisymmetric
-        fits = [fit.apply(U[c], parity=PARITY[c] if axi else 1.0) for c in range(2)]
+        fits = self._fit_in_plane(fit, U)
         grad = np.stack([fits[0][:, 1:3], fits[1][:, 1:3]], axis=1)  # grad[s, c, d] = d u_c / d x_d
         n = self._step_normals
         t = np.column_stack([-n[:, 1], n[:, 0]])
@@ -1539,6 +1539,17 @@ class Simulation:
         if axi:
             g_phi = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
         return d_n, g_phi
+
+    def _fit_in_plane(self, fit, U) -> np.ndarray:
+        """(value, d_a, d_b) of the in-plane components U[0], U[1] (device arrays over the step's
+        real points) at the fit's query points, with their axis parities: ``(2, n, 3)`` on the host,
+        from one launch over the fit's rows and one download (:meth:`_WidenedFit.apply_rows`; the
+        same sums as the fit's own apply, but for a Shepard row's order)."""
+        n = min(U[0].shape[0], U[1].shape[0])
+        rows = scratch.empty((2, n), wp.float64, self.device)
+        for c in range(2):
+            copies.copy(views.row(rows, c), U[c], count=n)
+        return fit.apply_rows(rows, [PARITY[c] if self.axisymmetric else 1.0 for c in range(2)])
 
     def _tangential_matrices(self, fit, nf: int) -> tuple:
         """:meth:`_tangential_neumann` as a linear map of the particles' in-plane velocities:
