@@ -2096,7 +2096,11 @@ class Simulation:
           fit of the particles' values there (one-sided; walls carry no stress data), for g_w;
         * ``d_a``, ``d_b``: the derivatives of tau at the particles (for the Eulerian convection),
           ``wp.mat33d`` arrays on the device;
-        * ``L``: the velocity gradient of u^k at the particles (for the stress rate).
+        * ``L``: the velocity gradient of u^k at the particles (for the stress rate);
+        * ``pending``, ``finish``: the device arrays behind ``surface_stress``, ``surface_full``
+          (the whole tau there, for the swirl's traction) and ``wall_force``, and the function that
+          makes those three entries from their host copies (``finish(*copies.download_many(
+          pending))``): the step downloads them with its surface data, one wait for all.
 
         With ``both_sides_diffusion`` the two forces are those of sigma = tau - 2 mu_p D_h instead
         (the mu_p nabla^2 u part is in the viscous term); P_s keeps tau.
