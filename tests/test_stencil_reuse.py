@@ -264,3 +264,36 @@ def test_stencil_coefficients_keep_their_array_while_the_pair_count_drifts():
     (a, n0), (b, n1) = got
     assert n1 < n0 and stable_length(n0) == stable_length(n1)  # (the data's premise)
     assert b is a
+
+
+def test_kept_arrays_are_written_only_when_their_content_changes():
+    """``BufferScope.kept`` hands back the kept array and calls its fill only where the content
+    it is told differs from what was last written there, or the array was made again; the
+    solver's stencils keep their roles that way: from the second step on no role is uploaded."""
+    pool = BufferPool(DEVICE)
+    scope = pool.scope(("stencil", 0))
+    calls = []
+
+    def fill(values):
+        return lambda a: calls.append(1) or a.assign(wp.array(values, dtype=wp.int32, device=DEVICE))
+
+    a = scope.kept("role", 4, wp.int32, np.array([1, 2, 3, 4]), fill([1, 2, 3, 4]))
+    b = scope.kept("role", 4, wp.int32, np.array([1, 2, 3, 4]), fill([9, 9, 9, 9]))
+    assert len(calls) == 1 and b.ptr == a.ptr and b.numpy().tolist() == [1, 2, 3, 4]  # the same content: not written
+    c = scope.kept("role", 4, wp.int32, np.array([1, 2, 3, 5]), fill([1, 2, 3, 5]))
+    assert len(calls) == 2 and c.numpy().tolist() == [1, 2, 3, 5]
+    d = scope.kept("role", 400, wp.int32, np.array([1, 2, 3, 5]), fill(np.arange(400)))  # regrown: written again
+    assert len(calls) == 3 and d.numpy()[399] == 399
+    sim = Simulation(dam_break.make(coarse=True), device=DEVICE)
+    sim.step()
+    from warp_lsmps import copies
+
+    puts = []
+    put = copies.put
+    copies.put = lambda *a, **k: puts.append(a[0].ptr) or put(*a, **k)
+    try:
+        sim.step()
+    finally:
+        copies.put = put
+    kept = {v.ptr for k, v in sim._buffers._views.items() if k[1] == "role"}
+    assert kept and not kept & set(puts)  # no upload into a kept role array

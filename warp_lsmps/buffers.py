@@ -13,6 +13,7 @@ The solver asks for each stencil's key once per step, and no stencil outlives it
 
 import math
 
+import numpy as np
 import warp as wp
 import warp.sparse as wps
 
@@ -67,6 +68,7 @@ class BufferPool:
         self.headroom = float(headroom)
         self._arrays: dict = {}
         self._views: dict = {}  # key -> the last view handed out (the same object for the same n: no slice)
+        self.memo: dict = {}  #: key -> what its consumer last wrote into the array (``kept``)
         self.allocations = 0  #: arrays allocated so far (first use of a key, or regrowth)
 
     def get(self, key, n: int, dtype) -> wp.array:
@@ -102,6 +104,20 @@ class BufferScope:
 
     def get(self, name, n: int, dtype) -> wp.array:
         return self.pool.get((self.prefix, name), n, dtype)
+
+    def kept(self, name, n: int, dtype, content: np.ndarray, fill) -> wp.array:
+        """The kept array ``name`` of ``n`` elements holding what the host array ``content`` says
+        it holds (``fill(array)`` writes it): written only where ``content`` differs from what was
+        last written into the same array (issue #6: a stencil's roles are the same from step to
+        step, and their upload was one of the step's copies from the host)."""
+        content = np.asarray(content)
+        a = self.get(name, n, dtype)
+        key = (self.prefix, name)
+        last = self.pool.memo.get(key)
+        if last is None or last[0] != (a.ptr, a.shape[0]) or last[1].shape != content.shape or not np.array_equal(last[1], content):
+            fill(a)
+            self.pool.memo[key] = ((a.ptr, a.shape[0]), content.copy())
+        return a
 
 
 def reserve_matrix(A, nrow: int, nnz: int, headroom: float = 1.25) -> None:

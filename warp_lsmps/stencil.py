@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 import warp as wp
 
-from . import copies, scratch
+from . import copies, scratch, views
 from .buffers import constant, stable_length
 from .cloud import Cloud, PointKind
 from .kernels import linalg as kl
@@ -99,9 +99,18 @@ def _cloud_role_tail(cloud: Cloud, role, value_prefix: int) -> tuple[int, np.nda
     return k0, np.concatenate([tail, ghosts])
 
 
-def _device_roles(tail: np.ndarray, k0: int, n_total: int, device) -> wp.array:
+def _device_roles(tail: np.ndarray, k0: int, n_total: int, device, buffers=None) -> wp.array:
     """The roles of the cloud's n_total points on the device: the first k0 are Role.VALUE (== 0)
-    and are set there, only the ``tail`` after them is uploaded."""
+    and are set there, only the ``tail`` after them is uploaded. With ``buffers`` (a stencil's
+    kept arrays) in the array kept there, written only where the roles differ from the ones it
+    holds (the same flavour's roles, step after step: no copy)."""
+    if buffers is not None and k0:
+        def fill(out):
+            copies.zero(views.prefix(out, k0))
+            if len(tail):
+                copies.put(out, tail, k0)
+
+        return buffers.kept("role", n_total, wp.int32, np.concatenate([[k0, n_total], tail]), fill)
     if not k0:
         return scratch.upload(tail, wp.int32, device)
     out = scratch.zeros(n_total, wp.int32, device)
@@ -203,12 +212,12 @@ class TypeAStencil(_Stencil):
         self._k0, self._role_tail = k0, tail = _cloud_role_tail(cloud, role, value_prefix)
         #: the few points that are not plain values
         self._special = k0 + np.flatnonzero(tail != Role.VALUE)
-        self.role = _device_roles(tail, k0, cloud.n_total, self.device)
+        self.role = _device_roles(tail, k0, cloud.n_total, self.device, buffers)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
         none = constant((), wp.int32, self.device)  # the kernels' "no mask": one empty array per device
         mask = None
         if base is not None:
-            mask, src = self._rows_to_assemble(base)
+            mask, src = self._rows_to_assemble(base, buffers)
         if mask is None:
             self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
             mask, launch_n = none, n
@@ -244,10 +253,12 @@ class TypeAStencil(_Stencil):
             return (wp.empty(size, dtype=vec_t, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device))
         return buffers.get("alpha", size, vec_t), buffers.get("flags", n, wp.int32), buffers.get("rows", n, wp.int32)
 
-    def _rows_to_assemble(self, base):
+    def _rows_to_assemble(self, base, buffers=None):
         """The evaluation points that see a role differing from the base's, as a device mask over
         them (empty: none differ), and that base (of several, the one whose roles differ at the
-        fewest points); ``(None, None)`` where no base fits (other cloud, neighbour lists, re or rs)."""
+        fewest points); ``(None, None)`` where no base fits (other cloud, neighbour lists, re or rs).
+        With ``buffers`` the marks of the differing points are kept there, made again only where
+        those points change (step after step they do not: no copy from the host)."""
         bases = [base] if isinstance(base, TypeAStencil) else list(base)
         fits = [b for b in bases if b.cloud is self.cloud and b.neighbors is self.neighbors and (b.re, b.rs) == (self.re, self.rs)]
         if not fits:
@@ -258,8 +269,17 @@ class TypeAStencil(_Stencil):
         if len(differing[k]) == 0:
             return constant((), wp.int32, self.device), b
         nl = self.neighbors
-        differ = scratch.zeros(self.cloud.n_total, wp.int32, self.device)
-        launch(kls.mark_indices, len(differing[k]), inputs=[scratch.upload(differing[k], wp.int32, self.device)], outputs=[differ], device=self.device)
+        n_total, points = self.cloud.n_total, differing[k]
+
+        def mark(differ):
+            copies.zero(differ)
+            launch(kls.mark_indices, len(points), inputs=[scratch.upload(points, wp.int32, self.device)], outputs=[differ], device=self.device)
+
+        if buffers is not None:
+            differ = buffers.kept("differ", n_total, wp.int32, np.concatenate([[n_total], points]), mark)
+        else:
+            differ = scratch.empty(n_total, wp.int32, self.device)
+            mark(differ)
         seen = scratch.empty(self.n_eval, wp.int32, self.device)
         if self.n_eval:
             launch(kls.rows_seeing, self.n_eval, inputs=[nl.offsets, nl.indices, differ], outputs=[seen], device=self.device)
