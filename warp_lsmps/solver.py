@@ -219,6 +219,7 @@ class _WidenedFit:
     def __init__(self, sim, cloud, at: np.ndarray, role, wide: bool = False, value_prefix: int = 0, lists: str | None = None):
         dev = sim.device
         lagged = (lambda slot: sim._lagged(slot)) if lists is not None else (lambda slot: None)  # noqa: E731
+        kept = (lambda slot: sim._buffers.scope(("fit", slot))) if lists is not None else (lambda slot: None)  # noqa: E731  (the step's fits keep their roles)
         self.n = len(at)
         self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
         self._cloud, self._at, self._role, self._radius = cloud, at, role, sim._fit_re
@@ -229,11 +230,11 @@ class _WidenedFit:
         self._applied_to = {}  #: (id(f), parity) -> (f, near, wide): the fits of one device field, computed once (:meth:`_fits_of`)
         self._host = None  #: (retry, shepard_rows, shepard) once copied back (:meth:`_host_choice`)
         if wide:  # every query fitted over the wide radius; ill-conditioned ones fall back to Shepard
-            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(lists)), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.near = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(lists)), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix, buffers=kept(lists))
             self.wide = None
         else:
-            self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q, lagged=lagged(lists)), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
-            self.wide = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(f"{lists}_wide")), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix)
+            self.near = TypeBStencil(cloud, q, sim._search.build(cloud.x, q, lagged=lagged(lists)), re=sim.re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix, buffers=kept(lists))
+            self.wide = TypeBStencil(cloud, q, sim._fit_search.build(cloud.x, q, lagged=lagged(f"{lists}_wide")), re=sim._fit_re, rs=sim.l0, role=role, order=1, value_prefix=value_prefix, buffers=kept(f"{lists}_wide"))
         self.choice = scratch.empty(max(self.n, 1), wp.int32, dev)  #: per query: 0 near fit, 1 wide refit, 2 Shepard (``kernels.lsmps.fit_choice``)
         if self.n:
             w = self.wide if self.wide is not None else self.near
@@ -2137,7 +2138,7 @@ class Simulation:
         fluid_only = self._fluid_roles(kind)
         # linear and one-sided (a p = 2 fit over 3.5 l0 was measured no better: coarse Couette
         # meridional speed 0.53 % instead of 0.59 % of Omega a, pressure error 23 % instead of 14 %)
-        wall_fit = _WidenedFit(self, cloud, xw, fluid_only, lists="wall_fit")
+        wall_fit = _WidenedFit(self, cloud, xw, fluid_only, value_prefix=nf, lists="wall_fit")  # (the particles carry values: only the other points' roles are uploaded)
         nwall = len(xw)
         wall = None
         if isinstance(T, wp.array):  # the stacked components: one launch, the wall's div tau on the device

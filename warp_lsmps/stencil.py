@@ -385,9 +385,11 @@ class TypeBStencil(_Stencil):
             :class:`Roles`.
         order: 2 (p = 2 fit) or 1 (value and gradient only; second derivatives returned as 0).
         value_prefix: as :class:`TypeAStencil`'s (the first points' roles are not uploaded).
+        buffers: optional kept arrays (a :class:`~warp_lsmps.buffers.BufferScope`) for the roles,
+            written only where they change from one build to the next.
     """
 
-    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None, order: int = 2, value_prefix: int = 0):
+    def __init__(self, cloud: Cloud, queries: wp.array, neighbors: NeighborList, *, re: float, rs: float, role=None, order: int = 2, value_prefix: int = 0, buffers=None):
         if order not in (1, 2):
             raise ValueError(f"order must be 1 (value and gradient) or 2 (p = 2); got {order!r}")
         self.device = cloud.x.device
@@ -395,7 +397,7 @@ class TypeBStencil(_Stencil):
         vec_t, assemble, self._apply = _B[cloud.dim]
         nq = queries.shape[0]
         self._k0, self._role_tail = k0, tail = _cloud_role_tail(cloud, role, value_prefix)
-        self.role = _device_roles(tail, k0, cloud.n_total, self.device)
+        self.role = _device_roles(tail, k0, cloud.n_total, self.device, buffers)
         self.alpha = scratch.empty(stable_length(neighbors.nnz), vec_t, self.device)  # the step's (a fit lives for its step); length >= nnz
         self._flags = scratch.empty(nq, wp.int32, self.device)
         self._rows = scratch.empty(nq, wp.int32, self.device)
