@@ -1067,7 +1067,7 @@ class Simulation:
         late = []  # CUDA: (components, _Deferred) of the viscous solves whose reports are read after the PPE's
         if implicit and not self._viscous_reference:  # on the device (issue #6): the same algebra as the host path below
             # (1 - dt nu L_h) u* = u^E - dt grad P^k / rho, then u* += dt grad P^k / rho (METHOD.md §3.4, as below)
-            known_w = [self._point_field(zero[:nf], None, vw[:, c]) for c in comps]
+            known_w = [self._wall_values(c, nf, ns, vw[:, c]) for c in comps]
             coef = dt / self.rho
             lagged = lambda c: Dp_k is not None and c < 2  # noqa: E731
 
@@ -2389,6 +2389,20 @@ class Simulation:
         if nw:
             copies.put(out, walls, nf + ns)
         return out
+
+    def _wall_values(self, c: int, nf: int, ns: int, walls: np.ndarray) -> wp.array:
+        """:meth:`_point_field` of zeros at the particles and surface nodes and ``walls`` at the
+        wall nodes (component c's known wall velocities), in an array kept across steps and
+        written only where its values change (the walls' velocities are the same step after step:
+        no copy from the host). Read-only for its users."""
+        npts = nf + ns + len(walls)
+
+        def fill(a):
+            copies.zero(a)
+            if len(walls):
+                copies.put(a, walls, nf + ns)
+
+        return self._buffers.scope(("wall_values", c)).kept("values", npts, wp.float64, np.concatenate([[nf, ns], walls]), fill)
 
     def _point_kinds(self, nf: int, ns: int, nwall: int) -> np.ndarray:
         """The :class:`PointKind` of the step's real points: nf particles, ns surface nodes, nwall
