@@ -1318,3 +1318,48 @@ def wrapped_points(x: wp.array[wp.vec3d], axis: int, lo: wp.float64, hi: wp.floa
         a = lo
     p[axis] = a
     x[i] = p
+
+
+@wp.kernel
+def tangential_neumann_data(
+    fits: wp.array2d(dtype=wp.vec3d),
+    geo: wp.array2d(dtype=wp.float64),
+    axisymmetric: int,
+    nf: int,
+    g_a: wp.array[wp.float64],
+    g_b: wp.array[wp.float64],
+    g_phi: wp.array[wp.float64],
+):
+    """The tangential stress balance's Neumann data at surface node s (METHOD.md §4.3), written at
+    point nf + s: d_n u = dn_n n + dn_t t with t = (-n_b, n_a), d_t u_c = t . grad u_c and
+
+        dn_t = -n . d_t u - offset,     dn_n = -t . d_t u - u_r / r  (d u_r / d r on the axis),
+
+    from the fits (value, d_a, d_b) of u_a, u_b at the node (``fits[c, s]``) and the node's row
+    ``geo[s] = (n_a, n_b, 1 / r, on axis, offset = t . tau . n / mu)``; with ``axisymmetric``
+    also g_phi = d_n u_r / r - u_r n_r / r^2. The host form is ``Simulation._tangential_neumann``
+    (the same operations in the same order)."""
+    s = wp.tid()
+    n0 = geo[s, 0]
+    n1 = geo[s, 1]
+    t0 = -n1
+    t1 = n0
+    fa = fits[0, s]
+    fb = fits[1, s]
+    dt_a = fa[1] * t0 + fa[2] * t1
+    dt_b = fb[1] * t0 + fb[2] * t1
+    dn_t = -(dt_a * n0 + dt_b * n1)
+    dn_t = dn_t - geo[s, 4]
+    dn_n = -(dt_a * t0 + dt_b * t1)
+    inv_r = geo[s, 2]
+    if axisymmetric != 0:
+        if geo[s, 3] != wp.float64(0.0):
+            dn_n = dn_n - fa[1]
+        else:
+            dn_n = dn_n - fa[0] * inv_r
+    d0 = dn_n * n0 + dn_t * t0
+    d1 = dn_n * n1 + dn_t * t1
+    g_a[nf + s] = d0
+    g_b[nf + s] = d1
+    if axisymmetric != 0:
+        g_phi[nf + s] = d0 * inv_r - fa[0] * n0 * (inv_r * inv_r)

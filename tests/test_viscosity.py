@@ -89,6 +89,36 @@ def test_implicit_operator_is_the_explicit_viscous_term(make):
         assert np.max(np.abs(got - expected)) <= 1e-10 * np.max(np.abs(expected)), c
 
 
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: rotating_cylinder.make(l0=0.0125, omega=5.0),  # axisymmetric: an axis node, g_phi
+        lambda: dam_break.make(coarse=True),  # planar
+        lambda: couette.make(coarse=True, lam=0.3),  # polymer stress in the tangential balance (no surface: zeros)
+    ],
+    ids=["rotating_cylinder", "dam_break", "couette_oldroyd_b"],
+)
+def test_device_tangential_data_is_the_host_form(make):
+    """The tangential stress balance's Neumann data made on the device (``_tangential_neumann_device``)
+    must be the host form (``_tangential_neumann`` scattered by ``_scatter_surface``) bit for bit on
+    the CPU device (the same operations in the same order): d_n u at the surface nodes and g_phi,
+    zero at every other point, for a random particle velocity."""
+    sim = Simulation(make(), device=DEVICE)
+    for _ in range(2):
+        sim.step()
+    nf, ns = len(sim.x), len(sim.xs)
+    pts, vw, vel, visc, fit = _frozen_step_operators(sim)
+    rng = np.random.default_rng(4)
+    U = [sim._array(np.concatenate([rng.normal(size=nf), np.zeros(ns), vw[:, c]])) for c in range(2)]
+    zero = sim._array(np.zeros(len(pts)))
+    host_t, host_phi = sim._scatter_surface(sim._tangential_neumann(fit, U), nf, len(pts), zero)
+    dev_t, dev_phi = sim._tangential_neumann_device(fit, U, nf, zero)
+    for h, d in zip([*host_t, host_phi], [*dev_t, dev_phi]):
+        assert np.array_equal(h.numpy(), d.numpy())
+    if ns:
+        assert np.any(dev_t[0].numpy()[nf : nf + ns] != 0.0)
+
+
 TANGENTIAL_CASES = pytest.mark.parametrize(
     "make",
     [

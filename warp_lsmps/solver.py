@@ -632,6 +632,7 @@ class Simulation:
         # earlier steps, no download (None: counted exactly, the CPU's default; tests set one)
         self._lists = LaggedLists(self.device) if self.device.is_cuda else None
         self.list_retakes = 0  #: steps taken again because a lagged neighbour list needed more room (_ListsAgain)
+        self._tangential_rows = None  # (step, normals, surface stress, device rows) of _tangential_geometry: once a step
         self._late = {"steps": 0, "moves": 0}  #: steps that read the viscous reports after the PPE's; of them, those whose PPE was solved again (a late solve wrote u* again)
         self._ppe_multigrid = LaggedHierarchy()  # the PPE's multigrid hierarchy, kept across steps (issue #6)
         self._matrices = {}  #: per linear system (the PPE, the implicit viscous ones): the padded rows and matrix its steps refill (_kept_matrix)
@@ -1459,11 +1460,11 @@ class Simulation:
             V, phi = D, [D[0], D[-1]]
         elif not self.axisymmetric:
             Us = self._with_surface_velocity(fit, U, nf, ne)
-            g_t, _ = self._scatter_surface(self._tangential_neumann(fit, U), nf, zero.shape[0], zero)
+            g_t, _ = self._tangential_neumann_device(fit, U, nf, zero)
             V = [visc[c].apply(Us[c], g_t[c]) for c in range(2)]
         else:
             Us = self._with_surface_velocity(fit, U, nf, ne)
-            g_t, g_t_phi = self._scatter_surface(self._tangential_neumann(fit, U), nf, zero.shape[0], zero)
+            g_t, g_t_phi = self._tangential_neumann_device(fit, U, nf, zero)
             g_u, g_phi = self._swirl_neumann(Us[2][nf:ne].numpy(), nf, zero.shape[0])
             reduced = self._with_surface_velocity(fit, [self._reduced(U[c]) for c in (0, 2)], nf, ne, parity=(1.0, 1.0))
             # u_c and the reduced field phi = u_c / r (even) of c = r, theta on the same stencil, one launch each
@@ -1540,6 +1541,47 @@ class Simulation:
         if axi:
             g_phi = d_n[:, 0] * inv_r - fits[0][:, 0] * n[:, 0] * inv_r**2
         return d_n, g_phi
+
+    def _tangential_neumann_device(self, fit, U, nf: int, zero) -> tuple:
+        """:meth:`_tangential_neumann` on the device, scattered as :meth:`_scatter_surface` scatters
+        it (([g_a, g_b], g_phi) over the step's real points, zero elsewhere; ``zero`` for all three
+        without surface nodes or with the balance off): the fits of u_a, u_b in one launch over the
+        fit's rows (:meth:`_WidenedFit.apply_rows`), then ``kernels.integrate.tangential_neumann_data``
+        with the nodes' normals, 1 / r and polymer offset, uploaded once a step. Nothing is copied
+        back (issue #6: two downloads and six uploads of a Heun step)."""
+        ns = len(self.xs)
+        if not (ns and self.surface_tangential_stress):
+            return [zero, zero], zero
+        n = min(U[0].shape[0], U[1].shape[0])
+        rows = scratch.empty((2, n), wp.float64, self.device)
+        for c in range(2):
+            copies.copy(views.row(rows, c), U[c], count=n)
+        fits = fit.apply_rows(rows, [PARITY[c] if self.axisymmetric else 1.0 for c in range(2)], host=False)
+        geo = self._tangential_geometry(ns)
+        npts = zero.shape[0]
+        out = [scratch.zeros(npts, wp.float64, self.device) for _ in range(3)]
+        launch(ki.tangential_neumann_data, ns, inputs=[fits, geo, int(self.axisymmetric), int(nf)], outputs=out, device=self.device)
+        return out[:2], out[2]
+
+    def _tangential_geometry(self, ns: int) -> wp.array:
+        """The surface nodes' rows (n_a, n_b, 1 / r, on axis, t . tau . n / mu) of
+        ``kernels.integrate.tangential_neumann_data``, uploaded once a step (both Heun stages read
+        them): the step's normals, :meth:`_surface_inverse_r` and the polymer's surface stress."""
+        kept = self._tangential_rows
+        if kept is not None and kept[0] == scratch.generation() and kept[1] is self._step_normals and kept[2] is self._surface_plane_stress:
+            return kept[3]
+        n = self._step_normals
+        geo = np.zeros((ns, 5))
+        geo[:, :2] = n
+        if self.axisymmetric:
+            _, inv_r, on_axis = self._surface_inverse_r()
+            geo[:, 2], geo[:, 3] = inv_r, on_axis
+        if self._surface_plane_stress is not None:
+            t = np.column_stack([-n[:, 1], n[:, 0]])
+            geo[:, 4] = np.einsum("si,sij,sj->s", t, self._surface_plane_stress, n) / max(self.mu_laplacian, 1e-300)
+        out = scratch.upload(geo.ravel(), wp.float64, self.device).reshape((ns, 5))
+        self._tangential_rows = (scratch.generation(), self._step_normals, self._surface_plane_stress, out)
+        return out
 
     def _fit_in_plane(self, fit, U) -> np.ndarray:
         """(value, d_a, d_b) of the in-plane components U[0], U[1] (device arrays over the step's
