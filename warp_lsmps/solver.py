@@ -223,7 +223,9 @@ class _WidenedFit:
         self.n = len(at)
         self._sources = value_prefix if value_prefix else cloud.n_real  #: the fit's value points lie below this index (the particles)
         self._cloud, self._at, self._role, self._radius = cloud, at, role, sim._fit_re
-        self._queries = q = scratch.upload(np.column_stack([at, np.zeros(self.n)]), wp.vec3d, dev)  # the fit lives for the step
+        at3 = np.column_stack([at, np.zeros(self.n)])
+        # (the fit lives for the step; the step's fits keep their query points: the wall nodes' stay)
+        self._queries = q = sim._kept_upload(("fit_queries", lists), at3, wp.vec3d) if lists is not None and self.n else scratch.upload(at3, wp.vec3d, dev)
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._fit_rows = None  #: (nf, FitRows) of :meth:`fit_rows`
@@ -1248,7 +1250,7 @@ class Simulation:
         # 5. projection u~ = u* - (dt/rho) grad P in the plane (seed eq. 8); walls carry u_w^{k+1}
         Dp_w = pres.apply(system.pressure, neumann_w)
         u_rows = scratch.empty((len(comps), npts), wp.float64, self.device)
-        walls_next = self._array(np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1}, one upload
+        walls_next = self._kept_upload("wall_velocities", np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1} (the same step after step: kept)
         u_tilde = [views.row(u_rows, c) for c in comps]
         for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
             launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
@@ -2189,7 +2191,8 @@ class Simulation:
             sigma_w = [scratch.empty(max(nwall, 1), wp.mat33d, self.device) for _ in range(3)]  # value, d_a, d_b
             for d in range(3 if nwall else 0):
                 launch(kst.symmetric_from_fit_rows, nwall, inputs=[W, entry, d], outputs=[sigma_w[d]], device=self.device)
-            pending.append(self._stress_divergence(xw, *(views.prefix(a, nwall) for a in sigma_w), host=False) if nwall else scratch.zeros(1, wp.vec3d, self.device))
+            xw_dev = self._kept_upload("wall_points", np.column_stack([xw, np.zeros(nwall)]), wp.vec3d) if nwall else None
+            pending.append(self._stress_divergence(xw_dev, *(views.prefix(a, nwall) for a in sigma_w), host=False) if nwall else scratch.zeros(1, wp.vec3d, self.device))
         else:
             W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(m)]
             sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
@@ -2410,7 +2413,7 @@ class Simulation:
         m, nw, ns = len(fluids), len(walls), len(self.xs)
         nf = fluids[0].shape[0] if m else 0
         out = scratch.zeros((m, nf + ns + nw), wp.float64, self.device)
-        w = self._array(np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
+        w = self._kept_upload("wall_velocities", np.ascontiguousarray(np.asarray(walls, dtype=np.float64).T).ravel()) if nw else None
         for c in range(m):
             if nf:
                 copies.copy(views.row(out, c), fluids[c], count=nf)
@@ -2431,6 +2434,14 @@ class Simulation:
         if nw:
             copies.put(out, walls, nf + ns)
         return out
+
+    def _kept_upload(self, name, values: np.ndarray, dtype=wp.float64) -> wp.array:
+        """Host ``values`` (``(n,)``, or ``(n, k)`` for a k-vector dtype) as a device array kept
+        across steps under ``name`` and copied from the host only where they changed (the walls'
+        velocities and positions are the same step after step). Read-only for its users."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        n = values.shape[0] if getattr(dtype, "_length_", None) else values.size
+        return self._buffers.scope(("upload", name)).kept("values", n, dtype, values.ravel(), lambda a: copies.put(a, values))
 
     def _wall_values(self, c: int, nf: int, ns: int, walls: np.ndarray) -> wp.array:
         """:meth:`_point_field` of zeros at the particles and surface nodes and ``walls`` at the
