@@ -329,3 +329,36 @@ def test_staged_displacement_is_the_solver_host_one(name, device):
     mesh.stage(case.surface, case.surface_tags)
     moved = mesh.displacement(fit, dt, moving=False, summary=summary, slot=8).numpy()
     np.testing.assert_array_equal(moved, case.surface)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_a_mesh_staged_as_the_last_advance_left_it_is_not_uploaded(name, device, monkeypatch):
+    """The mesh an advance leaves on the device stays there: staging those very nodes, tags and
+    normals again copies them on the device instead of from the host, and the next advance is the
+    same as from a fresh mesh object that uploads them (bit for bit); other nodes are uploaded."""
+    from warp_lsmps import copies
+
+    case = CASES[name]()
+    rng = np.random.default_rng(5)
+    axi = case.geometry == "axisymmetric"
+    tags = case.surface_tags
+    xs = case.surface.copy()
+    normals, _ = curvature_normal(xs, tags, axisymmetric=axi, wall_normals=_wall_normals(case))
+    mesh = _mesh(case, device)
+    first = mesh.advance(xs, tags, rng.normal(0.0, 0.1, xs.shape) * case.l0, normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=True, volume0=None)
+    drs = rng.normal(0.0, 0.1, first.xs.shape) * case.l0
+    puts = []
+    put = copies.put
+    monkeypatch.setattr(copies, "put", lambda dest, values, offset=0: puts.append(dest.ptr) or put(dest, values, offset))
+    got = mesh.advance(first.xs, first.tags, drs, first.normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=True, volume0=None)
+    monkeypatch.undo()
+    assert not {mesh._x.ptr, mesh._tags.ptr, mesh._nrm_in.ptr} & set(puts)  # not from the host
+    fresh = _mesh(case, device).advance(first.xs, first.tags, drs, first.normals, strength=1.0 / 16, target=case.l0, contact_extrapolation=True, volume0=None)
+    for a, b in ((got.xs, fresh.xs), (got.tags, fresh.tags), (got.normals, fresh.normals), (got.kappa, fresh.kappa)):
+        assert np.array_equal(a, b)
+    moved = got.xs + 1e-3 * case.l0  # other nodes: uploaded
+    puts.clear()
+    monkeypatch.setattr(copies, "put", lambda dest, values, offset=0: puts.append(dest.ptr) or put(dest, values, offset))
+    mesh.stage(moved, got.tags)
+    monkeypatch.undo()
+    assert mesh._x.ptr in puts

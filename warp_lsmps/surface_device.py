@@ -113,6 +113,10 @@ class DeviceSurfaceMesh:
                 self._end_lines += [1, wp.vec2d(*map(float, w.p0)), t, wp.vec2d(*map(float, w.normal))]
         self._capacity = 0
         self._staged = 0  #: node count of the last stage() not yet advanced (0: none)
+        #: host copies (xs, tags, normals) of the mesh the last advance left on the device (in
+        #: _work, _tags, _normals), or None: the next stage() and advance_staged() copy those on
+        #: the device instead of uploading the same values (issue #6)
+        self._resident = None
         self.host_fallbacks = 0  #: advances that needed more nodes than the capacity (the caller took the host path)
 
     # ------------------------------------------------------------------ buffers
@@ -123,6 +127,7 @@ class DeviceSurfaceMesh:
             return
         c = max(64, 3 * n)
         dev = self.device
+        self._resident = None
         v = lambda: wp.zeros(c, dtype=wp.vec2d, device=dev)  # noqa: E731
         self._x, self._disp, self._nrm_in, self._moved, self._work, self._shift, self._target = v(), v(), v(), v(), v(), v(), v()
         self._normals = v()
@@ -164,6 +169,7 @@ class DeviceSurfaceMesh:
             raise ValueError(f"DeviceSurfaceMesh.geometry needs at least 2 nodes; got {n}")
         self._reserve(n)
         self._staged = 0  # (the staged nodes' arrays are overwritten)
+        self._resident = None
         copies.put(self._header, np.array([n, 0], dtype=np.int32))
         copies.put(self._x, xs)
         copies.put(self._tags, tags)
@@ -202,8 +208,14 @@ class DeviceSurfaceMesh:
             raise ValueError(f"DeviceSurfaceMesh.stage needs at least 2 nodes; got {n}")
         self._reserve(n)
         copies.put(self._header, np.array([n, 0], dtype=np.int32))
-        copies.put(self._x, xs)
-        copies.put(self._tags, tags)
+        kept = self._resident
+        if kept is not None and np.array_equal(kept[0], xs) and np.array_equal(kept[1], tags):  # the last advance's mesh: on the device already
+            copies.copy(self._x, self._work, count=n)  # (the tags are in _tags)
+            self._resident = (None, None, kept[2])
+        else:
+            copies.put(self._x, xs)
+            copies.put(self._tags, tags)
+            self._resident = None
         self._staged = n
 
     def displacement(self, fit: wp.array, dt: float, *, moving: bool, summary: wp.array, slot: int) -> wp.array:
@@ -230,7 +242,12 @@ class DeviceSurfaceMesh:
             raise RuntimeError("DeviceSurfaceMesh.advance_staged: no nodes staged (stage() first; geometry() overwrites them)")
         self._staged = 0
         dev = self.device
-        copies.put(self._nrm_in, normals)
+        kept = self._resident
+        if kept is not None and np.array_equal(kept[2], normals):  # the last advance's normals: on the device already
+            copies.copy(self._nrm_in, self._normals, count=n)
+        else:
+            copies.put(self._nrm_in, normals)
+        self._resident = None
         launch(ksm.surface_moved, n, inputs=[self._x, self._disp, self._tags, self._nrm_in, n, wp.float64(strength), *self._walls, len(self.walls), wp.float64(self.wall_margin)], outputs=[self._moved], device=dev)
         if contact_extrapolation and n >= 4:
             launch(ksm.contact_extrapolation, 1, inputs=[self._moved, self._tags, n, *self._end_lines, wp.float64(np.sin(CONTACT_MIN_ANGLE))], device=dev)
@@ -245,6 +262,7 @@ class DeviceSurfaceMesh:
                 launch(ksm.clipped_nodes, self._capacity, inputs=[self._work, self._tags, self._count, *self._walls, wp.float64(self.wall_margin)], device=dev)
         self._geometry_launches(self._work)
         m, flags, volume, xs_new, normals_new, kappa, tags_new, near = self._unpacked()
+        self._resident = (xs_new.copy(), tags_new.copy(), normals_new.copy()) if not flags & int(ksm.FLAG_OVERFLOW) else None
         if flags & int(ksm.FLAG_OVERFLOW):
             self.host_fallbacks += 1
             self._reserve(2 * self._capacity)
