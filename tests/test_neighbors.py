@@ -433,3 +433,28 @@ def test_a_lagged_list_that_outgrew_its_room_is_clamped_and_reported():
     assert not search.build(_embed(dense), lagged=(lists, "cloud")).lagged
     with pytest.raises(ValueError, match="headroom must be >= 1"):
         LaggedLists(DEVICE, headroom=0.5)
+
+
+def test_counts_are_the_lists_sizes_with_one_download(monkeypatch):
+    """``NeighborSearch.counts`` must give each query's list size of a build (no lists made), also
+    for a cloud that outgrew the dimensions its search kept (the grid wraps); on CUDA with one
+    wait for the device once the dimensions are known (the counts and the bounds together)."""
+    rng = np.random.default_rng(23)
+    re = 0.05
+    search = NeighborSearch(re, 2, device=DEVICE)
+    qry = rng.uniform(0.0, 1.0, (80, 2))
+    waits = []
+    sync = wp.synchronize_stream
+    for k, scale in enumerate((1.0, 1.0, 2.0)):  # the first call, on the kept dimensions, on a cloud twice as wide
+        pts = rng.uniform(0.0, scale, (1200, 2))
+        src, q = _embed(pts), _embed(qry)
+        waits.clear()
+        monkeypatch.setattr(wp, "synchronize_stream", lambda *a, **kw: waits.append(1) or sync(*a, **kw))
+        got = search.counts(src, q)
+        monkeypatch.undo()
+        if k and wp.get_device(DEVICE).is_cuda:
+            assert len(waits) == 1
+        want = np.diff(NeighborSearch(re, 2, device=DEVICE).build(src, q).offsets.numpy())
+        assert np.array_equal(got, want)
+        assert np.array_equal(got, [len(r) for r in _reference_lists(pts, qry, re, False)])
+    assert search.counts(src, _embed(np.zeros((0, 2)))).shape == (0,)

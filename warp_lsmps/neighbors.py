@@ -354,6 +354,33 @@ class NeighborSearch:
             lists.counted(slot, nnz, dims, self._prefix_dims[2] if prefix is not None else None)
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 
+    def counts(self, sources: wp.array, queries: wp.array) -> np.ndarray:
+        """The number of ``sources`` within r_e of each query (host int32 array), without the lists:
+        one download of the counts and the bounds together (issue #6: an empty-disc query needs no
+        lists; a build waits twice). The grid takes the dimensions of this search's last bounds
+        (Warp's grid wraps: the counts do not depend on them) and the bounds downloaded here size
+        the next one."""
+        n_src, n_q = sources.shape[0], queries.shape[0]
+        if n_q == 0 or n_src == 0:
+            return np.zeros(n_q, dtype=np.int32)
+        re = wp.float64(self.re)
+        bounds = self._device_bounds(sources, queries)
+        dims = self._build_dims
+        if dims is None:
+            dims = self._checked_dims(bounds, n_src)
+        s_x = scratch.empty(n_src, wp.vec3d, self.device)
+        d_x = scratch.empty(n_q, wp.vec3d, self.device)
+        launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
+        launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
+        grid = self._grid_of(dims)
+        grid.build(s_x, self.re)
+        self._kept = None  # (the grid holds these sources now)
+        counts = scratch.zeros(n_q + 1, wp.int32, self.device)
+        launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, 0, counts], device=self.device)
+        host_counts, host_bounds = copies.download_many([counts, bounds])
+        self._build_dims = self._checked_dims(bounds, n_src, downloaded=host_bounds)
+        return host_counts[:n_q]
+
     def _checked_dims(self, bounds: wp.array, n_src: int, downloaded: np.ndarray | None = None) -> tuple[int, int, int]:
         """The grid dimensions for the ``bounds`` of ``n_src`` sources (downloaded here, or the
         host copy ``downloaded`` of them); a ValueError where a coordinate is not finite."""
@@ -512,5 +539,4 @@ def empty_discs(x: np.ndarray, at: np.ndarray, radius: float, device=None, *, me
         dist, _ = cKDTree(x).query(at)
         return dist > radius
     queries = scratch.upload(np.column_stack([np.asarray(at, dtype=np.float64)[:, :2], np.zeros(len(at))]) if np.shape(at)[1] == 2 else at, wp.vec3d, device)
-    nl = _search_for(search, radius, x, device).build(as_vec3d(x, device) if x_device is None else x_device, queries)
-    return np.diff(copies.download(nl.offsets)) == 0
+    return _search_for(search, radius, x, device).counts(as_vec3d(x, device) if x_device is None else x_device, queries) == 0
