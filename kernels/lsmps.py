@@ -503,6 +503,18 @@ def shepard_candidate(j: int, x: wp.array[wp.vec3d], role: wp.array[wp.int32], a
     return w
 
 
+@wp.func
+def count_value_pairs(offsets: wp.array[wp.int32], indices: wp.array[wp.int32], role: wp.array[wp.int32], source: wp.array[wp.int32], nf: int, q: int):
+    """Query q's value pairs of one stencil (role value, source below nf): the entries
+    ``fill_value_pairs`` writes."""
+    n = int(0)
+    for k in range(offsets[q], offsets[q + 1]):
+        j = indices[k]
+        if role[j] == ROLE_VALUE and source[j] < nf:
+            n += 1
+    return n
+
+
 @wp.kernel
 def fit_rows_count(
     choice: wp.array[wp.int32],
@@ -532,15 +544,9 @@ def fit_rows_count(
     n = int(0)
     near_j = int(-1)
     if c == 0:
-        for k in range(near_offsets[q], near_offsets[q + 1]):
-            j = near_indices[k]
-            if near_role[j] == ROLE_VALUE and source[j] < nf:
-                n += 1
+        n = count_value_pairs(near_offsets, near_indices, near_role, source, nf, q)
     elif c == 1:
-        for k in range(wide_offsets[q], wide_offsets[q + 1]):
-            j = wide_indices[k]
-            if wide_role[j] == ROLE_VALUE and source[j] < nf:
-                n += 1
+        n = count_value_pairs(wide_offsets, wide_indices, wide_role, source, nf, q)
     else:
         found = int(0)
         for k in range(wide_offsets[q], wide_offsets[q + 1]):

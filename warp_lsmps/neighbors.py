@@ -305,15 +305,7 @@ class NeighborSearch:
         known = lists.known(slot, own_grid=True) if lists is not None else None
         if known is not None:  # sized from earlier steps, on a grid of the last step's dimensions: no download
             room, dims, prefix_dims = known
-            s_x = scratch.empty(n_src, wp.vec3d, self.device)
-            launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
-            if exclude_self:
-                d_x = s_x
-            else:
-                d_x = scratch.empty(n_q, wp.vec3d, self.device)
-                launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
-            grid = self._grid_of(dims)
-            grid.build(s_x, self.re)
+            s_x, d_x, grid = self._shifted_grid(sources, None if exclude_self else queries, bounds, dims)
             self._count(grid, s_x, d_x, n_q, exclude_self, offsets, download=False)
             lists.recorded(slot, offsets, n_q, room, self, n_src, bounds, prefix)
             self._kept = (sources, bounds, s_x, grid, scratch.generation())
@@ -325,15 +317,7 @@ class NeighborSearch:
         if guess is None:  # the first build: no dimensions to take, so the bounds first
             downloaded = copies.download(bounds)
             dims = self._checked_dims(bounds, n_src, downloaded=downloaded)
-        s_x = scratch.empty(n_src, wp.vec3d, self.device)  # (kept with its sources, which are new every step)
-        launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
-        if exclude_self:
-            d_x = s_x
-        else:
-            d_x = scratch.empty(n_q, wp.vec3d, self.device)
-            launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
-        grid = self._grid_of(guess if guess is not None else dims)
-        grid.build(s_x, self.re)
+        s_x, d_x, grid = self._shifted_grid(sources, None if exclude_self else queries, bounds, guess if guess is not None else dims)  # (s_x kept with its sources, which are new every step)
         self._kept = None
         # the list size and, with a guessed grid, the bounds: one download
         nnz, corners = self._count(grid, s_x, d_x, n_q, exclude_self, offsets, bounds=bounds if guess is not None else None)
@@ -354,6 +338,21 @@ class NeighborSearch:
             lists.counted(slot, nnz, dims, self._prefix_dims[2] if prefix is not None else None)
         return self._fill(grid, s_x, d_x, n_q, exclude_self, offsets, nnz)
 
+    def _shifted_grid(self, sources: wp.array, queries: wp.array | None, bounds: wp.array, dims) -> tuple:
+        """(shifted sources, shifted queries (the sources where ``queries`` is None), this search's
+        grid of ``dims`` built over the shifted sources): the points moved by the device ``bounds``
+        so that the grid's cells start at the cloud's corner (``shift_points_by_bounds``)."""
+        re = wp.float64(self.re)
+        s_x = scratch.empty(sources.shape[0], wp.vec3d, self.device)
+        launch(kn.shift_points_by_bounds, sources.shape[0], inputs=[sources, bounds, re, s_x], device=self.device)
+        d_x = s_x
+        if queries is not None:
+            d_x = scratch.empty(queries.shape[0], wp.vec3d, self.device)
+            launch(kn.shift_points_by_bounds, queries.shape[0], inputs=[queries, bounds, re, d_x], device=self.device)
+        grid = self._grid_of(dims)
+        grid.build(s_x, self.re)
+        return s_x, d_x, grid
+
     def counts(self, sources: wp.array, queries: wp.array) -> np.ndarray:
         """The number of ``sources`` within r_e of each query (host int32 array), without the lists:
         one download of the counts and the bounds together (issue #6: an empty-disc query needs no
@@ -368,12 +367,7 @@ class NeighborSearch:
         dims = self._build_dims
         if dims is None:
             dims = self._checked_dims(bounds, n_src)
-        s_x = scratch.empty(n_src, wp.vec3d, self.device)
-        d_x = scratch.empty(n_q, wp.vec3d, self.device)
-        launch(kn.shift_points_by_bounds, n_src, inputs=[sources, bounds, re, s_x], device=self.device)
-        launch(kn.shift_points_by_bounds, n_q, inputs=[queries, bounds, re, d_x], device=self.device)
-        grid = self._grid_of(dims)
-        grid.build(s_x, self.re)
+        s_x, d_x, grid = self._shifted_grid(sources, queries, bounds, dims)
         self._kept = None  # (the grid holds these sources now)
         counts = scratch.zeros(n_q + 1, wp.int32, self.device)
         launch(kn.count_neighbors, n_q, inputs=[grid.id, s_x, d_x, re, 0, counts], device=self.device)

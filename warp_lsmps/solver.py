@@ -225,7 +225,7 @@ class _WidenedFit:
         self._cloud, self._at, self._role, self._radius = cloud, at, role, sim._fit_re
         at3 = np.column_stack([at, np.zeros(self.n)])
         # (the fit lives for the step; the step's fits keep their query points: the wall nodes' stay)
-        self._queries = q = sim._kept_upload(("fit_queries", lists), at3, wp.vec3d) if lists is not None and self.n else scratch.upload(at3, wp.vec3d, dev)
+        self.queries = q = sim._kept_upload(("fit_queries", lists), at3, wp.vec3d) if lists is not None and self.n else scratch.upload(at3, wp.vec3d, dev)  #: the query points (a, b, 0) [m] on the device
         self._value_matrices = {}  #: value_matrix per (parity, nf)
         self._pairs = {}  #: host copies of a fit stencil's pairs (:meth:`_host_pairs`)
         self._fit_rows = None  #: (nf, FitRows) of :meth:`fit_rows`
@@ -369,9 +369,9 @@ class _WidenedFit:
                 nearest = scratch.empty(self.n, wp.int32, dev)
                 nn, wn = near.neighbors, wide.neighbors
                 radius = wp.float64(self._radius)
-                launch(kls.fit_rows_count, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, wn.offsets, wn.indices, wide.role, cloud.source, cloud.x, self._queries, cloud.n_real, nf, radius], outputs=[counts, nearest], device=dev)
+                launch(kls.fit_rows_count, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, wn.offsets, wn.indices, wide.role, cloud.source, cloud.x, self.queries, cloud.n_real, nf, radius], outputs=[counts, nearest], device=dev)
                 prefix_sum(counts, views.part(offsets, 1, self.n), inclusive=True)
-                launch(kls.fit_rows_fill, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, near.alpha, wn.offsets, wn.indices, wide.role, wide.alpha, cloud.source, cloud.x, self._queries, cloud.n_real, nf, radius, nearest, offsets], outputs=[columns, ghost, weights], device=dev)
+                launch(kls.fit_rows_fill, self.n, inputs=[self.choice, nn.offsets, nn.indices, near.role, near.alpha, wn.offsets, wn.indices, wide.role, wide.alpha, cloud.source, cloud.x, self.queries, cloud.n_real, nf, radius, nearest, offsets], outputs=[columns, ghost, weights], device=dev)
             self._fit_rows = (nf, FitRows(offsets, columns, ghost, weights, None if self.n else 0))
         return self._fit_rows[1]
 
@@ -1521,7 +1521,9 @@ class Simulation:
         carried the fitted velocity as Dirichlet data, which imposes no stress condition at all
         (the droplet was under-damped by 62 %). Returns (d_n u (ns, 2), g_phi (ns,)) on the host,
         g_phi the normal derivative of u_r / r (axisymmetric; 0 on an axis node), or None without
-        surface nodes or with the balance off."""
+        surface nodes or with the balance off. The step makes them on the device
+        (:meth:`_tangential_neumann_device`); this host form is its reference and the implicit
+        operators' (tests)."""
         ns = len(self.xs)
         if not (ns and self.surface_tangential_stress):
             return None
@@ -1554,11 +1556,7 @@ class Simulation:
         ns = len(self.xs)
         if not (ns and self.surface_tangential_stress):
             return [zero, zero], zero
-        n = min(U[0].shape[0], U[1].shape[0])
-        rows = scratch.empty((2, n), wp.float64, self.device)
-        for c in range(2):
-            copies.copy(views.row(rows, c), U[c], count=n)
-        fits = fit.apply_rows(rows, [PARITY[c] if self.axisymmetric else 1.0 for c in range(2)], host=False)
+        fits = self._fit_in_plane(fit, U, host=False)
         geo = self._tangential_geometry(ns)
         npts = zero.shape[0]
         out = [scratch.zeros(npts, wp.float64, self.device) for _ in range(3)]
@@ -1585,16 +1583,17 @@ class Simulation:
         self._tangential_rows = (scratch.generation(), self._step_normals, self._surface_plane_stress, out)
         return out
 
-    def _fit_in_plane(self, fit, U) -> np.ndarray:
+    def _fit_in_plane(self, fit, U, host: bool = True):
         """(value, d_a, d_b) of the in-plane components U[0], U[1] (device arrays over the step's
         real points) at the fit's query points, with their axis parities: ``(2, n, 3)`` on the host,
         from one launch over the fit's rows and one download (:meth:`_WidenedFit.apply_rows`; the
-        same sums as the fit's own apply, but for a Shepard row's order)."""
+        same sums as the fit's own apply, but for a Shepard row's order); ``host`` False: the
+        ``(2, n)`` ``vec3d`` device array, no download."""
         n = min(U[0].shape[0], U[1].shape[0])
         rows = scratch.empty((2, n), wp.float64, self.device)
         for c in range(2):
             copies.copy(views.row(rows, c), U[c], count=n)
-        return fit.apply_rows(rows, [PARITY[c] if self.axisymmetric else 1.0 for c in range(2)])
+        return fit.apply_rows(rows, [PARITY[c] if self.axisymmetric else 1.0 for c in range(2)], host=host)
 
     def _tangential_matrices(self, fit, nf: int) -> tuple:
         """:meth:`_tangential_neumann` as a linear map of the particles' in-plane velocities:
@@ -1790,7 +1789,8 @@ class Simulation:
 
     def _scatter_surface(self, data, nf: int, npts: int, zero) -> tuple:
         """``_tangential_neumann``'s surface-node data as device arrays over the step's real points
-        (zero elsewhere): ([g_a, g_b], g_phi); ``zero`` for all three where ``data`` is None."""
+        (zero elsewhere): ([g_a, g_b], g_phi); ``zero`` for all three where ``data`` is None. The
+        host reference of :meth:`_tangential_neumann_device` (tests)."""
         if data is None:
             return [zero, zero], zero
         d_n, g_phi = data
@@ -2191,8 +2191,8 @@ class Simulation:
             sigma_w = [scratch.empty(max(nwall, 1), wp.mat33d, self.device) for _ in range(3)]  # value, d_a, d_b
             for d in range(3 if nwall else 0):
                 launch(kst.symmetric_from_fit_rows, nwall, inputs=[W, entry, d], outputs=[sigma_w[d]], device=self.device)
-            xw_dev = self._kept_upload("wall_points", np.column_stack([xw, np.zeros(nwall)]), wp.vec3d) if nwall else None
-            pending.append(self._stress_divergence(xw_dev, *(views.prefix(a, nwall) for a in sigma_w), host=False) if nwall else scratch.zeros(1, wp.vec3d, self.device))
+            # (at the wall fit's query points: the wall nodes as (a, b, 0) on the device)
+            pending.append(self._stress_divergence(wall_fit.queries, *(views.prefix(a, nwall) for a in sigma_w), host=False) if nwall else scratch.zeros(1, wp.vec3d, self.device))
         else:
             W = [wall_fit.apply(T[k], parity=parity[k]) for k in range(m)]
             sigma_w = self._stress_matrices([w[:, 0] for w in W], nwall)
