@@ -207,16 +207,20 @@ def test_planar_taylor_green_decays_as_the_linear_oldroyd_b_mode():
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_non_finite_stress_raises_and_keeps_the_state(bad):
     """A non-finite stress component (as a blow-up would leave it) stops the step with a
-    FloatingPointError naming the stress update, before the pressure solve, and the state of the
-    last good step is kept (never a silent NaN). The count is of the particles whose rate is non-
-    finite: the bad one and, through div tau and L, its neighbours (19 here)."""
+    FloatingPointError naming the stress update, and the state of the last good step is kept
+    (never a silent NaN). The count is of the particles whose rate is non-finite: the bad one and,
+    through div tau and L, its neighbours (19 here). The count is read with the step's summary,
+    not at once (issue #6), so here the viscous solve's NaN tolerance fails first (a ValueError);
+    the stress update is then named as the first cause, chained to it."""
     case = couette.make(coarse=True, lam=LAM, start="exact")
     sim = Simulation(case, device=DEVICE, displacement="eulerian")
     sim.step()
     sim.tau[7, 0, 1] = sim.tau[7, 1, 0] = bad
     t, w = sim.time, sim.w.copy()
-    with pytest.raises(FloatingPointError, match=r"Oldroyd-B stress update: [0-9]+ particle"):
+    with pytest.raises(FloatingPointError, match=r"Oldroyd-B stress update: [0-9]+ particle") as err:
         sim.step()
+    if DEVICE == "cpu":  # (the host tests the tolerance; on CUDA the solve reports it at the summary)
+        assert isinstance(err.value.__cause__, ValueError)  # the later symptom it caused
     assert sim.time == t and np.array_equal(sim.w, w)
 
 

@@ -475,7 +475,12 @@ def _checked_launch(kernel, like: wp.array, inputs: list, out, nonfinite, what: 
 
 def raise_if_nonfinite(nonfinite: wp.array, what: str) -> None:
     """Raise FloatingPointError if the device counter ``nonfinite[0]`` of a stress kernel is non-zero."""
-    n = int(copies.download(nonfinite)[0])
+    raise_if_counted(int(copies.download(nonfinite)[0]), what)
+
+
+def raise_if_counted(n: int, what: str) -> None:
+    """:func:`raise_if_nonfinite` on a count already on the host (``n`` particles whose stress
+    came out non-finite)."""
     if n:
         raise FloatingPointError(f"{what}: {n} particle(s) produced a non-finite stress (check dt against time_step_limit, and the velocity gradient)")
 

@@ -49,7 +49,7 @@ from .padded import PaddedRows
 from .neighbors import LaggedLists, NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
 from .pressure import PressureSystem
-from .rheology import GEOMETRIES, explicit_stress_update, raise_if_nonfinite
+from .rheology import GEOMETRIES, explicit_stress_update, raise_if_counted
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
 from .stencil import Role, Roles, TypeAStencil, TypeBStencil, fallback_dict, flavour_roles
@@ -736,6 +736,7 @@ class Simulation:
         self._holes = HoleSearch(device=self.device)  # interior holes (§4.7); keeps its hash grids
         # the deletion / insertion proximity queries (§4.7; used on CUDA), reused so that their hash grids are kept
         self._moved_lists = None  #: (the step's neighbour lists, max |dr| [m]) for _reseed's deletion test, set by each step
+        self._deferred_checks = []  #: the step's checks read with its summary: (device counter, what) (_defer_check)
         self._pair_search = NeighborSearch(0.5 * self.l0, 2, device=self.device)
         self._disc_search = NeighborSearch(1.0 * self.l0, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
@@ -908,8 +909,10 @@ class Simulation:
                         diag = self._step_or_lists_again(kept)
                     finally:
                         self._ppe_waits = False
-            except BaseException:
+            except BaseException as exc:
                 self._viscous_kept = kept  # the state is kept, and with it the corrections that go with it
+                if isinstance(exc, Exception):  # a non-finite stress counted earlier in the step is the first cause
+                    self._raise_deferred_checks(exc)  # (e.g. a solve's atol from a NaN force: a ValueError)
                 raise
         except FloatingPointError as exc:
             end = getattr(self.case, "end", None)
@@ -939,6 +942,32 @@ class Simulation:
             finally:
                 self._lists.exact = False
 
+    def _defer_check(self, nonfinite: wp.array, what: str) -> None:
+        """A device counter of particles whose stress came out non-finite, read with the step's
+        summary instead of at once (issue #6: no wait for the device in the middle of the step);
+        :func:`~warp_lsmps.rheology.raise_if_counted`'s FloatingPointError names ``what``."""
+        self._deferred_checks.append((nonfinite, what))
+
+    def _raise_deferred_checks(self, cause=None, counts=None) -> None:
+        """Raise the first of the step's deferred checks that counted a non-finite stress (``counts``:
+        their counts, downloaded with the summary; None: downloaded now, after ``cause``, an error
+        raised later in the step, which is then chained to it: the stress is the earlier cause)."""
+        checks, self._deferred_checks = self._deferred_checks, []
+        if not checks:
+            return
+        if counts is None:
+            try:
+                counts = copies.download_many([c for c, _ in checks])
+            except Exception:  # (the device cannot say: the error raised stands)
+                return
+        for (_, what), n in zip(checks, counts):
+            try:
+                raise_if_counted(int(np.asarray(n).reshape(-1)[0]), what)
+            except FloatingPointError as exc:
+                if cause is None:
+                    raise
+                raise exc from cause
+
     def _lagged(self, slot: str):
         """``NeighborSearch.build``'s ``lagged`` argument for the step's list ``slot``, or None
         (lists counted exactly)."""
@@ -952,6 +981,7 @@ class Simulation:
 
     def _step(self) -> Diagnostics:
         check_state(self)  # guard (issue #7): the carried fields are finite
+        self._deferred_checks = []  # (counter, what) read with the summary (_defer_check)
         dt = self._dt()
         axi = self.axisymmetric
         nf, ns = self._state.count(), len(self.xs)
@@ -1344,7 +1374,8 @@ class Simulation:
                 raise _PressureAgain()
             if not report.converged:
                 raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
-        host = copies.download(summary)
+        host, *counts = copies.download_many([summary, *(c for c, _ in self._deferred_checks)])  # one wait, the deferred checks' counters with it
+        self._raise_deferred_checks(counts=counts)
         speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div, bad_drs, min_eig_new, tau_finite = host[:SUMMARY_HEAD]
         self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
         p_surface_new = host[SUMMARY_HEAD:]
@@ -2238,7 +2269,8 @@ class Simulation:
         level: tau*, or psi* = psi^k + dt (its rate) for the log-conformation form (§6.3), which
         :meth:`_remap_stress` remaps and turns into tau^{k+1}.
 
-        Raises FloatingPointError if any component comes out non-finite."""
+        A component that comes out non-finite raises FloatingPointError at the step's summary
+        (or with the first error the step raises after it: :meth:`_defer_check`)."""
         dev = self.device
         L = poly["L"]
         x = poly["x"]
@@ -2248,7 +2280,7 @@ class Simulation:
             mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
             launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
         out = explicit_stress_update(x, rate, dt, out=scratch.empty(x.shape[0], wp.mat33d, dev), nonfinite=nonfinite)  # tau* (or psi*): the step's, remapped into the state
-        raise_if_nonfinite(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")
+        self._defer_check(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")  # read with the summary
         return out
 
     def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> tuple:
