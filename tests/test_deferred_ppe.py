@@ -39,8 +39,8 @@ def test_a_deferred_ppe_solved_again_retakes_the_step(monkeypatch):
     finish = pressure_module.DeferredPressure.finish
     calls = []
 
-    def again_once(self):
-        report, again = finish(self)
+    def again_once(self, **kw):
+        report, again = finish(self, **kw)
         calls.append(1)
         return (report, True) if len(calls) == 1 else (report, again)
 
@@ -141,3 +141,25 @@ def test_a_viscous_report_read_at_the_summary_that_did_not_converge_stops_the_st
     ref.step()
     sim.step()
     assert _same(_state(sim), _state(ref)) and np.array_equal(sim.tau, ref.tau)
+
+
+def test_a_row_overflow_read_with_the_summary_stops_the_step(monkeypatch):
+    """The PPE assembly's row-overflow flag is read with the step's summary (one download for
+    both, issue #6), not by a download of its own, and still stops the step with its
+    RuntimeError, the state of the last step kept."""
+    sim = Simulation(dam_break.make(coarse=True), device="cpu")
+    sim.step()
+    assemble = pressure_module.PressureSystem._assemble
+
+    def overflowing(self, *a, **k):
+        out = assemble(self, *a, **k)
+        self._overflow.fill_(1)  # as a row past its capacity would leave it
+        return out
+
+    monkeypatch.setattr(pressure_module.PressureSystem, "_check_row_capacity", lambda self: pytest.fail("the row check downloaded on its own"))
+    sim.step()  # (a deferred PPE: its row check waits for the summary)
+    monkeypatch.setattr(pressure_module.PressureSystem, "_assemble", overflowing)
+    before = _state(sim)
+    with pytest.raises(RuntimeError, match="pressure matrix row capacity overflow"):
+        sim.step()
+    assert _same(_state(sim), before)

@@ -218,8 +218,13 @@ class PressureSystem:
 
     def _check_row_capacity(self) -> None:
         """RuntimeError where the assembly's rows outgrew their capacity (one small download)."""
-        if copies.download(self._overflow)[0]:
-            raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
+        raise_row_overflow(int(copies.download(self._overflow)[0]))
+
+    @property
+    def row_overflow(self) -> wp.array:
+        """The assembly's one-element overflow flag on the device, for a caller that reads it with
+        its own download (:func:`raise_row_overflow`; ``DeferredPressure.finish(check_rows=False)``)."""
+        return self._overflow
 
     def _device_field(self, values, n: int, name: str, copy: bool = False) -> wp.array:
         """``values`` (host or device, None: zeros) as a float64 device array of length n."""
@@ -233,6 +238,13 @@ class PressureSystem:
         if a.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},); got {a.shape}")
         return scratch.upload(a, wp.float64, self.device)
+
+
+def raise_row_overflow(flag: int) -> None:
+    """RuntimeError for a set row-overflow flag of the PPE assembly (an internal error: the rows'
+    capacity comes from the neighbour counts)."""
+    if flag:
+        raise RuntimeError("pressure matrix row capacity overflow (internal error: capacity from neighbour counts)")
 
 
 class DeferredPressure:
@@ -262,18 +274,20 @@ class DeferredPressure:
             self._amg.refresh(self._system.matrix, sizes=self._sizes)
         return over
 
-    def finish(self) -> tuple[SolveReport, bool]:
+    def finish(self, check_rows: bool = True) -> tuple[SolveReport, bool]:
         """``(report, again)``: the solve's report, and whether P must be solved again (its run
         restarted and wrote P again after the scatter, or a SELL-32 copy sized from earlier steps
         overflowed: the caller solves again, waiting for the solve; the sizes are exact then).
-        The row-capacity check and (a solve that stands) the kept hierarchy's iterations as
+        The row-capacity check (``check_rows``; False: the caller reads ``row_overflow`` with its
+        own download) and (a solve that stands) the kept hierarchy's iterations as
         :meth:`PressureSystem.solve` makes them. Once; later calls repeat it."""
         if self._done is not None:
             return self._done
         sys_ = self._system
         report = self._pending.result()
         over = self._overflowed()
-        sys_._check_row_capacity()
+        if check_rows:
+            sys_._check_row_capacity()
         again = bool(self._pending.moved or over)
         if not again and sys_.multigrid is not None and self._amg is not None:
             sys_.multigrid.record(report.iterations, replaces=self._again)

@@ -48,7 +48,7 @@ from .multigrid import LaggedHierarchy
 from .padded import PaddedRows
 from .neighbors import LaggedLists, NeighborSearch, close_pair_drops, close_pairs_in_lists, empty_discs, grid_queries
 from .phases import PhaseClock
-from .pressure import PressureSystem
+from .pressure import PressureSystem, raise_row_overflow
 from .rheology import GEOMETRIES, explicit_stress_update, raise_if_counted
 from .scratch import StepScratch
 from .state import CARRIED_FIELDS, ParticleState
@@ -942,16 +942,17 @@ class Simulation:
             finally:
                 self._lists.exact = False
 
-    def _defer_check(self, nonfinite: wp.array, what: str) -> None:
-        """A device counter of particles whose stress came out non-finite, read with the step's
-        summary instead of at once (issue #6: no wait for the device in the middle of the step);
-        :func:`~warp_lsmps.rheology.raise_if_counted`'s FloatingPointError names ``what``."""
-        self._deferred_checks.append((nonfinite, what))
+    def _defer_check(self, counter: wp.array, check) -> None:
+        """A one-element device counter read with the step's summary instead of at once (issue #6:
+        no wait for the device in the middle of the step): ``check(count)`` raises where the count
+        says the step went wrong (a non-finite stress, :func:`~warp_lsmps.rheology.raise_if_counted`;
+        the PPE's row overflow, :func:`~warp_lsmps.pressure.raise_row_overflow`)."""
+        self._deferred_checks.append((counter, check))
 
     def _raise_deferred_checks(self, cause=None, counts=None) -> None:
-        """Raise the first of the step's deferred checks that counted a non-finite stress (``counts``:
-        their counts, downloaded with the summary; None: downloaded now, after ``cause``, an error
-        raised later in the step, which is then chained to it: the stress is the earlier cause)."""
+        """Raise the first of the step's deferred checks that fails (``counts``: their counts,
+        downloaded with the summary; None: downloaded now, after ``cause``, an error raised later
+        in the step, which is then chained to it: the check's is the earlier cause)."""
         checks, self._deferred_checks = self._deferred_checks, []
         if not checks:
             return
@@ -960,10 +961,10 @@ class Simulation:
                 counts = copies.download_many([c for c, _ in checks])
             except Exception:  # (the device cannot say: the error raised stands)
                 return
-        for (_, what), n in zip(checks, counts):
+        for (_, check), n in zip(checks, counts):
             try:
-                raise_if_counted(int(np.asarray(n).reshape(-1)[0]), what)
-            except FloatingPointError as exc:
+                check(int(np.asarray(n).reshape(-1)[0]))
+            except (FloatingPointError, RuntimeError) as exc:
                 if cause is None:
                     raise
                 raise exc from cause
@@ -1369,7 +1370,8 @@ class Simulation:
                 self._late["steps"] -= 1  # (the step taken again counts)
                 report.discard()
                 raise _PressureAgain()
-            report, again = report.finish()
+            report, again = report.finish(check_rows=False)
+            self._defer_check(system.row_overflow, raise_row_overflow)  # (read with the summary, below)
             if again:  # P was written again after the work above read it: the step again, waiting for the PPE
                 raise _PressureAgain()
             if not report.converged:
@@ -2280,7 +2282,8 @@ class Simulation:
             mat = lambda a: a if isinstance(a, wp.array) else wp.array(np.ascontiguousarray(a), dtype=wp.mat33d, device=dev)  # noqa: E731
             launch(kst.subtract_meridional_convection, nf, inputs=[U[0], U[1], mat(poly["x_d_a"]), mat(poly["x_d_b"])], outputs=[rate], device=dev)
         out = explicit_stress_update(x, rate, dt, out=scratch.empty(x.shape[0], wp.mat33d, dev), nonfinite=nonfinite)  # tau* (or psi*): the step's, remapped into the state
-        self._defer_check(nonfinite, f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update")  # read with the summary
+        what = f"step {self.steps} (t = {self.time} s): {getattr(self.polymer, '_NAME', 'polymer')} stress update"
+        self._defer_check(nonfinite, lambda n: raise_if_counted(n, what))  # read with the summary
         return out
 
     def _remap_stress(self, free, fit, tau_star, drw, nf, ne, npts, zero) -> tuple:
