@@ -163,3 +163,21 @@ def test_a_row_overflow_read_with_the_summary_stops_the_step(monkeypatch):
     with pytest.raises(RuntimeError, match="pressure matrix row capacity overflow"):
         sim.step()
     assert _same(_state(sim), before)
+
+
+def test_the_diagnostic_counts_are_read_when_asked():
+    """A step's fallback, bad-row and escaped counts stay on the device until read (issue #6: no
+    wait at the step's end): reading one fills them in, and the next step fills in the last
+    one's before it overwrites the counts; either way the values are those read at once."""
+    a, b = Simulation(dam_break.make(coarse=True), device="cpu"), Simulation(dam_break.make(coarse=True), device="cpu")
+    a.step()
+    da = a.diagnostics()
+    at_once = (da.fallbacks, da.bad_pressure_rows, da.escaped)
+    assert object.__getattribute__(da, "_pending") is None
+    b.step()
+    db = b.diagnostics()
+    assert object.__getattribute__(db, "_pending") is not None  # not read yet
+    b.step()  # (reads db's counts before writing its own)
+    assert object.__getattribute__(db, "_pending") is None
+    assert (db.fallbacks, db.bad_pressure_rows, db.escaped) == at_once
+    assert set(at_once[0]) == {"regularised", "linear", "isolated"}

@@ -284,15 +284,23 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
 
         runner = CutbackRunner(sim, cutbacks=args.cutbacks, guard=getattr(case, "guard", None))
 
-    def on_step(s):
-        nonlocal frames_printed, escaped_reported
-        out(s)
-        progress(s)
-        escaped = getattr(s.diagnostics(), "escaped", 0)
+    last = [None]  # the step before's diagnostics: its escaped count is read without a wait (issue #6)
+
+    def warn_escaped(d):
+        nonlocal escaped_reported
+        escaped = getattr(d, "escaped", 0)
         if escaped > escaped_reported:  # each new high, once (Diagnostics.escaped; warp_lsmps.guards)
             escaped_reported = escaped
             progress.clear()
-            print(f"warning: step {s.steps} (t = {s.time:g} s): {escaped} particles outside the fluid domain (behind a wall or far outside the liquid)", file=sys.stderr)
+            print(f"warning: step {d.step} (t = {d.time:g} s): {escaped} particles outside the fluid domain (behind a wall or far outside the liquid)", file=sys.stderr)
+
+    def on_step(s):
+        nonlocal frames_printed
+        out(s)
+        progress(s)
+        if last[0] is not None:
+            warn_escaped(last[0])
+        last[0] = s.diagnostics()
         if out.frames > frames_printed:
             frames_printed = out.frames
             progress.clear()
@@ -335,6 +343,8 @@ def _run_loop(sim, case, folder, t_end, every, args, resume) -> int:
             progress.close()
             out.close(complete=False, failure=f"{type(exc).__name__}: {exc}", final_frame=False)
             raise
+        if last[0] is not None:  # (the last step's count)
+            warn_escaped(last[0])
         if stop.signal is not None and sim.time < t_end * (1 - 1e-12):
             progress.close()
             out.close(complete=False)  # a frame and the checkpoint of the state after the last whole step

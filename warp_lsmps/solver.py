@@ -22,7 +22,7 @@ explicit or, with ``viscosity="implicit"``, backward Euler after the explicit pr
 Between kernels the step still passes through host numpy arrays (issue #6 moves it on device).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -451,6 +451,26 @@ class Diagnostics:
     volume_corrected: float = 0.0
     #: particles outside the fluid domain after the step (behind a wall line or far outside the liquid; warp_lsmps.guards)
     escaped: int = 0
+    #: on CUDA, the device's counts of ``fallbacks``, ``bad_pressure_rows`` and ``escaped`` until
+    #: one of them is read (a callable giving the five counts; issue #6: no wait for them at the
+    #: step's end): reading any of the three fills them in. The solver fills them in too, at the
+    #: latest before the next step writes its own counts.
+    _pending: object = field(default=None, repr=False, compare=False)
+
+    def __getattribute__(self, name):
+        if name in _LATE_DIAGNOSTICS:
+            pending = object.__getattribute__(self, "_pending")
+            if pending is not None:
+                object.__setattr__(self, "_pending", None)
+                self._fill_counts(pending())
+        return object.__getattribute__(self, name)
+
+    def _fill_counts(self, counts) -> None:
+        """The five device counts: fallback bits (3), bad PPE rows, escaped particles."""
+        self.fallbacks, self.bad_pressure_rows, self.escaped = fallback_dict(counts[0:3]), int(counts[3]), int(counts[4])
+
+
+_LATE_DIAGNOSTICS = frozenset(("fallbacks", "bad_pressure_rows", "escaped"))
 
 
 def _carried(name: str, doc: str) -> property:
@@ -737,6 +757,7 @@ class Simulation:
         # the deletion / insertion proximity queries (§4.7; used on CUDA), reused so that their hash grids are kept
         self._moved_lists = None  #: (the step's neighbour lists, max |dr| [m]) for _reseed's deletion test, set by each step
         self._deferred_checks = []  #: the step's checks read with its summary: (device counter, what) (_defer_check)
+        self._diag_landing = None  #: the diagnostic counts' kept arrays (_diagnostic_counts)
         self._pair_search = NeighborSearch(0.5 * self.l0, 2, device=self.device)
         self._disc_search = NeighborSearch(1.0 * self.l0, 2, device=self.device)
         self._inv_n0 = 1.0 / lattice_number_density(re_factor)
@@ -1442,23 +1463,48 @@ class Simulation:
         self._clock.mark("surface_mesh")
         self.time += dt
         self.steps += 1
-        # the fallback counts, bad PPE rows and escaped particles: counted on the device, one download
-        counts = scratch.zeros(5, wp.int32, self.device)
+        # the fallback counts, bad PPE rows and escaped particles: counted on the device; on CUDA
+        # read when asked for (Diagnostics._pending), on the CPU at once
+        counts, pending = self._diagnostic_counts()
         vel[0].fallback_counts(out=views.part(counts, 0, 3))
         system.bad_rows(out=views.part(counts, 3, 1))
         escaped_particles(self, out=views.part(counts, 4, 1))
-        counts = copies.download(counts)
         self._diag = Diagnostics(
             time=self.time, dt=dt, step=self.steps,
             volume_error=(self.volume() - self.volume0) / self.volume0,
             max_divergence=float(max_div),
             ppe_iterations=report.iterations, ppe_residual=report.residual,
-            fallbacks=fallback_dict(counts[0:3]), bad_pressure_rows=int(counts[3]),
             min_conformation_eigenvalue=min_eig, viscous_iterations=viscous_iterations, volume_corrected=volume_corrected,
-            escaped=int(counts[4]),
         )  # fmt: skip
+        self._diag._pending = pending()
         self._clock.mark("diagnostics")
         return self._diag
+
+    def _diagnostic_counts(self):
+        """``(counts, enqueue)``: the step's five diagnostic counts, a kept zeroed int32 device array,
+        and a callable that (after the kernels that count) returns their reader: on CUDA it first
+        enqueues their copy to a kept pinned buffer and an event behind it (the reader waits for
+        that copy only; issue #6: no wait at the step's end), on the CPU the reader copies them.
+        The last step's diagnostics read their counts first: the arrays are this step's from here."""
+        self._diag.escaped  # noqa: B018  (the last step's counts, read before they are overwritten)
+        if self._diag_landing is None:
+            cuda = self.device.is_cuda
+            self._diag_landing = (
+                wp.zeros(5, dtype=wp.int32, device=self.device),
+                wp.empty(5, dtype=wp.int32, device="cpu", pinned=True) if cuda else None,
+                wp.Event(self.device) if cuda else None,
+            )
+        counts, landing, event = self._diag_landing
+        copies.zero(counts)
+
+        def enqueue():
+            if landing is None:
+                return lambda: counts.numpy().copy()
+            copies.copy_to_pinned(landing, counts)
+            wp.record_event(event)
+            return lambda: (wp.synchronize_event(event), landing.numpy().copy())[1]
+
+        return counts, enqueue
 
     def phase_times(self) -> dict:
         """``{"steps": n, "seconds": {phase: total wall time [s]}}`` over the steps since the

@@ -63,6 +63,8 @@ def diagnostics_row(diag) -> dict:
     """Numeric columns of a Diagnostics dataclass; nested dicts flattened (``fallbacks_linear``), None as NaN."""
     row = {}
     for k, v in dataclasses.asdict(diag).items():
+        if k.startswith("_"):  # (not a column: e.g. Diagnostics._pending)
+            continue
         if isinstance(v, dict):
             row.update({f"{k}_{kk}": vv for kk, vv in v.items()})
         else:
@@ -119,7 +121,7 @@ class Hdf5Writer:
     def drop_after(self, t: float):
         """Remove the frames and diagnostics rows (written or pending) later than simulated time
         ``t`` [s]: a time-step cut-back took the run back to ``t`` (:mod:`warp_lsmps.cutback`)."""
-        self._pending = [r for r in self._pending if not r.get("time", -np.inf) > t * (1 + 1e-12)]
+        self._pending = [d for d in self._pending if not d.time > t * (1 + 1e-12)]
         self._truncate_after(t)
 
     @property
@@ -128,8 +130,9 @@ class Hdf5Writer:
             return len(f["frames"])
 
     def record_step(self, diag):
-        """Keep one step's diagnostics for the next frame write."""
-        self._pending.append(diagnostics_row(diag))
+        """Keep one step's diagnostics for the next frame write (the object: its device counts are
+        read when the frame is written, not at each step; ``Diagnostics._pending``)."""
+        self._pending.append(diag)
 
     def write_frame(self, fields: dict, report: dict | None = None, failure: str | None = None) -> str:
         """Append one frame (the dict of :func:`~warp_lsmps.output.fields.frame_fields`) and the
@@ -152,7 +155,7 @@ class Hdf5Writer:
         return name
 
     def _append_diagnostics(self, d):
-        rows, self._pending = self._pending, []
+        rows, self._pending = [diagnostics_row(x) for x in self._pending], []
         if not rows:
             return
         n0 = len(d["time"]) if "time" in d else 0
