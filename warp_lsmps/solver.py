@@ -826,11 +826,12 @@ class Simulation:
                 slip |= mine & (into_liquid < SLIP_BAND * self.l0)
         return active, slip
 
-    def _fitted_node_values(self, us_fit: wp.array) -> np.ndarray:
+    def _fitted_node_values(self, us_fit: wp.array, host: np.ndarray | None = None) -> np.ndarray:
         """``(ns, m)`` host copy of the fitted values at the surface nodes from the surface fit's
-        ``(m, ns)`` ``vec3d`` device rows (value, d_a, d_b per component)."""
+        ``(m, ns)`` ``vec3d`` device rows (value, d_a, d_b per component); ``host``: those rows already
+        downloaded (with the step's summary)."""
         m, ns = us_fit.shape
-        return copies.to_host(us_fit).reshape(m, ns, 3)[:, :, 0].T.copy()
+        return (copies.to_host(us_fit) if host is None else host).reshape(m, ns, 3)[:, :, 0].T.copy()
 
     def _node_displacement(self, us_tilde: np.ndarray, dt: float) -> np.ndarray:
         """The surface nodes' displacement dt u~_s [m] (seed eq. 10; 0 with an Eulerian
@@ -1397,13 +1398,16 @@ class Simulation:
                 raise _PressureAgain()
             if not report.converged:
                 raise FloatingPointError(f"step {self.steps}: pressure solve did not converge (relative residual {report.residual:.3e})")
-        host, *counts = copies.download_many([summary, *(c for c, _ in self._deferred_checks)])  # one wait, the deferred checks' counters with it
+        # one wait: the summary, the deferred checks' counters and (where the host moves the
+        # surface mesh) the surface nodes' fitted u~ with it
+        nodes = [us_fit] if us_tilde is None else []
+        host, *counts = copies.download_many([summary, *nodes, *(c for c, _ in self._deferred_checks)])
+        if nodes:
+            us_tilde = self._fitted_node_values(us_fit, host=counts.pop(0))
         self._raise_deferred_checks(counts=counts)
         speed2, bad_u, bad_w, bad_p, bad_dr, max_dr2, max_div, bad_drs, min_eig_new, tau_finite = host[:SUMMARY_HEAD]
         self._moved_lists = (nl, float(np.sqrt(max_dr2)))  # the lists of r^k and how far r^{k+1} is from it (_reseed)
         p_surface_new = host[SUMMARY_HEAD:]
-        if us_tilde is None:  # (after the summary's wait: the device is idle, a copy only)
-            us_tilde = self._fitted_node_values(us_fit)
         if self.polymer is not None and tau_finite != np.inf:  # (the remap's check, _remap_stress)
             raise FloatingPointError(f"step {self.steps} (t = {self.time} s): the remapped polymer stress is not finite; the state of t = {self.time} s is kept")
         if bad_u or bad_w or bad_p or (bad_drs if drs is None else not all_finite(drs)):
