@@ -217,6 +217,23 @@ def taylor_remap(
 
 
 @wp.kernel
+def taylor_remaps(
+    p0: wp.array[wp.float64], p1: wp.array[wp.float64], p2: wp.array[wp.float64],
+    d0: wp.array[vec5], d1: wp.array[vec5], d2: wp.array[vec5],
+    dr: wp.array[wp.vec3d], m: int,
+    out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
+):  # fmt: skip
+    """``taylor_remap`` (seed eq. 11) of m = 2 or 3 fields at once (the third not read nor
+    written for m = 2)."""
+    i = wp.tid()
+    dri = dr[i]
+    out0[i] = p0[i] + taylor_increment(d0[i], dri)
+    out1[i] = p1[i] + taylor_increment(d1[i], dri)
+    if m > 2:
+        out2[i] = p2[i] + taylor_increment(d2[i], dri)
+
+
+@wp.kernel
 def taylor_remap_rows(
     phi: wp.array2d[wp.float64],
     D: wp.array2d[vec5],
@@ -370,6 +387,87 @@ def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[
     """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
     i = wp.tid()
     out[i] = u[i] + wp.float64(0.5) * dt * (a1[i] + a2[i])
+
+
+# The velocity components' updates in one launch each (issue #6: one launch per component cost the
+# host ~15 launches a W-B step): m = 2 (planar, or the meridional components) or 3 (with the swirl);
+# the third component's arrays are not read nor written for m = 2 (pass any, e.g. the first's).
+# Each element is the single-component kernel's arithmetic, bit for bit.
+
+
+@wp.kernel
+def euler_predictor(
+    u0: wp.array[wp.float64], u1: wp.array[wp.float64], u2: wp.array[wp.float64],
+    a0: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64],
+    dt: wp.float64, nf: int, m: int,
+    out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
+):  # fmt: skip
+    """u* = u + dt a at the particles (i < nf; ``euler_update``, seed eq. 6) and u at the other
+    points (the boundary points' values), for every component at once."""
+    i = wp.tid()
+    if i < nf:
+        out0[i] = u0[i] + dt * a0[i]
+        out1[i] = u1[i] + dt * a1[i]
+        if m > 2:
+            out2[i] = u2[i] + dt * a2[i]
+    else:
+        out0[i] = u0[i]
+        out1[i] = u1[i]
+        if m > 2:
+            out2[i] = u2[i]
+
+
+@wp.kernel
+def heun_predictor(
+    u0: wp.array[wp.float64], u1: wp.array[wp.float64], u2: wp.array[wp.float64],
+    a0: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64],
+    b0: wp.array[wp.float64], b1: wp.array[wp.float64], b2: wp.array[wp.float64],
+    dt: wp.float64, m: int,
+    out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
+):  # fmt: skip
+    """``heun_update`` (u + dt (a + b) / 2, METHOD.md §3.4) of every component at once."""
+    i = wp.tid()
+    half = wp.float64(0.5)
+    out0[i] = u0[i] + half * dt * (a0[i] + b0[i])
+    out1[i] = u1[i] + half * dt * (a1[i] + b1[i])
+    if m > 2:
+        out2[i] = u2[i] + half * dt * (a2[i] + b2[i])
+
+
+@wp.kernel
+def pressure_stages(
+    u0: wp.array[wp.float64], u1: wp.array[wp.float64], u2: wp.array[wp.float64],
+    grad_p: wp.array[vec5], coef: wp.float64, nf: int, m: int,
+    out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
+):  # fmt: skip
+    """Heun's intermediate stage of every component at once: ``pressure_stage`` (u - coef d_c P)
+    of the in-plane components at the particles (i < nf), u itself at the other points and for
+    the swirl (no in-plane gradient)."""
+    i = wp.tid()
+    if i < nf:
+        g = grad_p[i]
+        out0[i] = u0[i] - coef * g[0]
+        out1[i] = u1[i] - coef * g[1]
+    else:
+        out0[i] = u0[i]
+        out1[i] = u1[i]
+    if m > 2:
+        out2[i] = u2[i]
+
+
+@wp.kernel
+def add_force_quotients(
+    a0: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64],
+    f: wp.array[wp.vec3d], d: wp.float64, m: int,
+    out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
+):  # fmt: skip
+    """``add_component_quotient`` (a_c + f_c / d) of every component c at once."""
+    i = wp.tid()
+    fi = f[i]
+    out0[i] = a0[i] + fi[0] / d
+    out1[i] = a1[i] + fi[1] / d
+    if m > 2:
+        out2[i] = a2[i] + fi[2] / d
 
 
 # ---------------------------------------------------------------- displacement: distance to the surface mesh (METHOD.md §4.7)
@@ -627,6 +725,35 @@ def projected_velocity(u_star: wp.array[wp.float64], grad_p: wp.array[vec5], c: 
         out[i] = u_star[i]
     else:
         out[i] = wall[i - ne]
+
+
+@wp.kernel
+def projected_velocities(
+    s0: wp.array[wp.float64], s1: wp.array[wp.float64], s2: wp.array[wp.float64],
+    grad_p: wp.array[vec5], coef: wp.float64, nf: int, ne: int, wall: wp.array[wp.float64], nwall: int, m: int,
+    out: wp.array2d[wp.float64],
+):  # fmt: skip
+    """``projected_velocity`` of every component at once into row c of ``out``: u~_c = u*_c -
+    coef d_c P at the particles for the in-plane components (c < 2; the swirl, c = 2, has no
+    in-plane gradient), u*_c at the surface nodes, and the walls' u_w^{k+1} (``wall[c nwall + i - ne]``)."""
+    i = wp.tid()
+    if i < nf:
+        g = grad_p[i]
+        out[0, i] = s0[i] - coef * g[0]
+        out[1, i] = s1[i] - coef * g[1]
+        if m > 2:
+            out[2, i] = s2[i]
+    elif i < ne:
+        out[0, i] = s0[i]
+        out[1, i] = s1[i]
+        if m > 2:
+            out[2, i] = s2[i]
+    else:
+        k = i - ne
+        out[0, i] = wall[k]
+        out[1, i] = wall[nwall + k]
+        if m > 2:
+            out[2, i] = wall[2 * nwall + k]
 
 
 @wp.kernel

@@ -429,6 +429,14 @@ class _WidenedFit:
         return out
 
 
+def _three(arrays) -> list:
+    """The 2 or 3 per-component arrays of a velocity field as the 3 array arguments of the
+    integrate kernels that update every component in one launch (``m`` tells them how many are
+    real; a missing third is the first, neither read nor written)."""
+    a = list(arrays)
+    return a + [a[0]] * (3 - len(a))
+
+
 @dataclass
 class Diagnostics:
     """Scalar diagnostics of the last step (SI)."""
@@ -1097,9 +1105,9 @@ class Simulation:
         if self.polymer is not None:
             A1 = self._add_polymer_force(A1, poly["force"])
             tau_star = self._stress_predictor(U, poly, nf, dt)
-        u_star = [scratch.clone(U[c]) for c in comps]
-        for c in comps:
-            launch(ki.euler_update, nf, inputs=[U[c], A1[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+        u_star = [scratch.empty(U[c].shape[0], wp.float64, self.device) for c in comps]
+        if npts:  # u + dt A at the particles, u at the boundary points: every component in one launch
+            launch(ki.euler_predictor, npts, inputs=[*_three(U), *_three(A1), wp.float64(dt), nf, len(comps)], outputs=_three(u_star), device=self.device)
         # P^k at the particles, P_s at the surface nodes; g_w at the wall nodes (on the device)
         dirichlet = self._point_field(self._state.array("p"), p_surface, np.zeros(nwall))
         neumann_w = self._point_field(zero[:nf], None, g_w)  # the predictor's, the PPE's and the projection's
@@ -1110,14 +1118,14 @@ class Simulation:
         if self.predictor == "heun" and self._pressure_known:
             # the intermediate stage carries the last pressure gradient, so that a balanced state
             # (e.g. rigid rotation) stays balanced: u1 = u + dt (F(u) - grad P^k / rho)
-            stage = [scratch.clone(a) for a in u_star]
-            for c in range(2):
-                launch(ki.pressure_stage, nf, inputs=[u_star[c], Dp_k, c, wp.float64(dt / self.rho)], outputs=[stage[c]], device=self.device)
+            stage = [scratch.empty(a.shape[0], wp.float64, self.device) for a in u_star]
+            if npts:  # every component in one launch
+                launch(ki.pressure_stages, npts, inputs=[*_three(u_star), Dp_k, wp.float64(dt / self.rho), nf, len(comps)], outputs=_three(stage), device=self.device)
             A2 = self._acceleration(vel, visc, fit, stage, nf, zero, viscous=explicit_viscosity)
             if self.polymer is not None:  # tau stays at tau^k in both stages: its update is explicit Euler (§6.1)
                 A2 = self._add_polymer_force(A2, poly["force"])
-            for c in comps:
-                launch(ki.heun_update, nf, inputs=[U[c], A1[c], A2[c], wp.float64(dt)], outputs=[u_star[c]], device=self.device)
+            if nf:
+                launch(ki.heun_predictor, nf, inputs=[*_three(U), *_three(A1), *_three(A2), wp.float64(dt), len(comps)], outputs=_three(u_star), device=self.device)
         viscous_iterations = 0
         system = None  # the PPE's matrix (step 4)
         late = []  # CUDA: (components, _Deferred) of the viscous solves whose reports are read after the PPE's
@@ -1305,8 +1313,8 @@ class Simulation:
         u_rows = scratch.empty((len(comps), npts), wp.float64, self.device)
         walls_next = self._kept_upload("wall_velocities", np.ascontiguousarray(vw[:, : len(comps)].T).ravel())  # u_w^{k+1} (the same step after step: kept)
         u_tilde = [views.row(u_rows, c) for c in comps]
-        for c in comps:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls
-            launch(ki.projected_velocity, npts, inputs=[u_star[c], Dp_w, c if c < 2 else -1, wp.float64(dt / self.rho), nf, ne, walls_next[c * nwall : (c + 1) * nwall] if nwall else walls_next], outputs=[u_tilde[c]], device=self.device)
+        if npts:  # on the device: u* - (dt / rho) grad P at the particles, u_w^{k+1} at the walls; every component in one launch
+            launch(ki.projected_velocities, npts, inputs=[*_three(u_star), Dp_w, wp.float64(dt / self.rho), nf, ne, walls_next, nwall, len(comps)], outputs=[u_rows], device=self.device)
         us_fit = fit.apply_rows(u_rows, [PARITY[c] if axi else 1.0 for c in comps], host=False)  # the surface nodes' fitted u~ (one launch; on the device)
 
         self._clock.mark("projection")
@@ -1363,9 +1371,9 @@ class Simulation:
         Dt = [vel[c].apply(u_tilde[c], zero, parity=PARITY[c] if axi else 1.0) for c in comps]
         new = []  # the new velocity stays on the device: the next step starts from it (issue #6)
         for c in comps:  # into the state's spare buffers (double buffering: no allocation; the current state stays intact)
-            out = self._state.spare("u", nf, wp.float64, c) if c < 2 else self._state.spare("w", nf, wp.float64)
-            launch(ki.taylor_remap, nf, inputs=[u_tilde[c], Dt[c], drw], outputs=[out], device=self.device)
-            new.append(out)
+            new.append(self._state.spare("u", nf, wp.float64, c) if c < 2 else self._state.spare("w", nf, wp.float64))
+        if nf:  # every component in one launch
+            launch(ki.taylor_remaps, nf, inputs=[*_three(u_tilde), *_three(Dt), drw, len(comps)], outputs=_three(new), device=self.device)
         if self.damping is not None and self.time < self.damping[1]:
             for c in range(2):  # METHOD.md §8 (b): damp u_r, u_z only
                 launch(ki.divide_by, nf, inputs=[new[c], wp.float64(1.0 + self.damping[0] * dt)], device=self.device)
@@ -2309,8 +2317,9 @@ class Simulation:
         """A_c + (div tau)_c / rho at the particles (METHOD.md §2.2); ``force`` the (nf,) vec3d
         device array of :meth:`_polymer_forces`."""
         out = [scratch.empty(a.shape, a.dtype, self.device) for a in A]
-        for c, a in enumerate(A):
-            launch(ki.add_component_quotient, a.shape[0], inputs=[a, force, c, wp.float64(self.rho)], outputs=[out[c]], device=self.device)
+        n = A[0].shape[0]
+        if n:  # every component in one launch (A's arrays are of one length)
+            launch(ki.add_force_quotients, n, inputs=[*_three(A), force, wp.float64(self.rho), len(A)], outputs=_three(out), device=self.device)
         return out
 
     def _stress_predictor(self, U, poly, nf, dt) -> np.ndarray:
