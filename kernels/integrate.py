@@ -804,6 +804,48 @@ def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float
         old = prev
 
 
+@wp.func
+def _strided_max(a: wp.array[wp.float64], n: int, i: int, stride: int, m: wp.float64, nan: wp.float64):
+    """``max_abs``'s per-thread pass over a[i], a[i + stride], ... below n: (largest |a|, NaN seen)."""
+    j = i
+    while j < n:
+        v = wp.abs(a[j])
+        if wp.isnan(v):
+            nan = wp.float64(1.0)
+        elif v > m:
+            m = v
+        j += stride
+    return wp.vec2d(m, nan)
+
+
+@wp.kernel
+def max_abs_many(
+    a0: wp.array[wp.float64], n0: int, a1: wp.array[wp.float64], n1: int,
+    a2: wp.array[wp.float64], n2: int, a3: wp.array[wp.float64], n3: int,
+    stride: int, out: wp.array[wp.float64],
+):  # fmt: skip
+    """``max_abs`` over up to four arrays at once (an unused one: n = 0): out[0] = the largest
+    |a_k[:n_k]| over all of them, NaN if any entry is NaN (launch :func:`reduce_dim` of the
+    largest n; max is exact in any order, so the same value as one ``max_abs`` per array)."""
+    i = wp.tid()
+    r = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
+    r = _strided_max(a0, n0, i, stride, r[0], r[1])
+    r = _strided_max(a1, n1, i, stride, r[0], r[1])
+    r = _strided_max(a2, n2, i, stride, r[0], r[1])
+    r = _strided_max(a3, n3, i, stride, r[0], r[1])
+    m = block_max(r[0])
+    if block_max(r[1]) > wp.float64(0.0):
+        m = wp.float64(wp.nan)
+    if not block_leader(i):
+        return
+    old = out[0]  # (as max_abs: a NaN that stays)
+    while not wp.isnan(old) and (wp.isnan(m) or m > old):
+        prev = wp.atomic_cas(out, 0, old, m)
+        if prev == old:
+            break
+        old = prev
+
+
 # ---------------------------------------------------------------- the carried state on the device (issue #6)
 
 

@@ -337,6 +337,17 @@ def test_the_strided_reductions_are_numpys_min_max_and_keep_a_nan(n):
         launch(ki.max_abs, ki.reduce_dim(n), inputs=[A, n, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
         got = out.numpy()[0]
         assert (np.isnan(got) if np.isnan(vals).any() else got == np.max(np.abs(vals)))
+    # max_abs_many: four arrays of other lengths (one of them none: n = 0) in one launch
+    parts = [rng.normal(size=k) * s for k, s in ((n, 1.0), (max(n // 3, 1), 3.0), (0, 1.0), (n + 5, 0.5))]
+    for bad in (None, 3):  # (3: a NaN in the fourth array)
+        if bad is not None:
+            parts[bad][len(parts[bad]) // 2] = np.nan
+        arrs = [wp.array(v if len(v) else np.zeros(1), dtype=wp.float64, device=DEVICE) for v in parts]
+        out = wp.zeros(1, dtype=wp.float64, device=DEVICE)
+        args = [x for A, v in zip(arrs, parts) for x in (A, len(v))]
+        launch(ki.max_abs_many, ki.reduce_dim(max(len(v) for v in parts)), inputs=[*args, ki.REDUCE_THREADS], outputs=[out], device=DEVICE)
+        got, every = out.numpy()[0], np.concatenate(parts)
+        assert (np.isnan(got) if bad is not None else got == np.max(np.abs(every)))
 
 
 @pytest.mark.parametrize("n", [3, 4096, 5000])

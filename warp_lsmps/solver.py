@@ -2408,11 +2408,14 @@ class Simulation:
         maximum over all of them (``n`` None: each whole), in the same element (issue #6: no
         host sync; a :class:`~warp_lsmps.linear_solvers.DeviceFloor` reads it)."""
         arrays = [(a, n)] if isinstance(a, wp.array) else [(b, n) for b in a]
+        arrays = [(b, b.shape[0] if m is None else int(m)) for b, m in arrays]
+        arrays = [(b, m) for b, m in arrays if m > 0]
         out = scratch.zeros(1, wp.float64, self.device)
-        for b, m in arrays:
-            m = b.shape[0] if m is None else int(m)
-            if m > 0:
-                launch(ki.max_abs, ki.reduce_dim(m), inputs=[b, m, ki.REDUCE_THREADS], outputs=[out], device=self.device)
+        for k in range(0, len(arrays), 4):  # up to four arrays a launch (max_abs_many)
+            part = arrays[k : k + 4]
+            args = [x for b, m in part for x in (b, m)]
+            args += [part[0][0], 0] * (4 - len(part))
+            launch(ki.max_abs_many, ki.reduce_dim(max(m for _, m in part)), inputs=[*args, ki.REDUCE_THREADS], outputs=[out], device=self.device)
         return out
 
     def _reduced(self, u: wp.array) -> wp.array:
