@@ -102,7 +102,10 @@ def test_device_tangential_data_is_the_host_form(make):
     """The tangential stress balance's Neumann data made on the device (``_tangential_neumann_device``)
     must be the host form (``_tangential_neumann`` scattered by ``_scatter_surface``) bit for bit on
     the CPU device (the same operations in the same order): d_n u at the surface nodes and g_phi,
-    zero at every other point, for a random particle velocity."""
+    zero at every other point, for a random particle velocity. On CUDA the kernel's products and
+    sums contract into fused multiply-adds, NumPy's do not: the same sums of ~30 terms to round-off
+    (1e-12 of the largest value; measured on an H200, the twenty-sixth session, where bit for bit
+    failed)."""
     sim = Simulation(make(), device=DEVICE)
     for _ in range(2):
         sim.step()
@@ -114,7 +117,13 @@ def test_device_tangential_data_is_the_host_form(make):
     host_t, host_phi = sim._scatter_surface(sim._tangential_neumann(fit, U), nf, len(pts), zero)
     dev_t, dev_phi = sim._tangential_neumann_device(fit, U, nf, zero)
     for h, d in zip([*host_t, host_phi], [*dev_t, dev_phi]):
-        assert np.array_equal(h.numpy(), d.numpy())
+        h, d = h.numpy(), d.numpy()
+        if DEVICE == "cpu":
+            assert np.array_equal(h, d)
+        else:
+            outside = np.ones(len(d), dtype=bool)
+            outside[nf : nf + ns] = False  # (zero off the surface nodes, exactly)
+            assert not np.any(d[outside]) and np.max(np.abs(h - d)) <= 1e-12 * max(np.max(np.abs(h)), 1e-300)
     if ns:
         assert np.any(dev_t[0].numpy()[nf : nf + ns] != 0.0)
 
