@@ -10,7 +10,7 @@ into a padded CSR matrix from the ``visc`` stencils (METHOD.md §3.4; ``warp_lsm
 
 import warp as wp
 
-from .lsmps import ROLE_EXCLUDED, ROLE_NEUMANN, ROLE_VALUE, axisymmetric_scalar_laplacian, regularised_vector_laplacian, vec5
+from .lsmps import ROLE_EXCLUDED, ROLE_NEUMANN, ROLE_VALUE, axisymmetric_scalar_laplacian, owns_row, regularised_vector_laplacian, vec5
 
 wp.set_module_options({"enable_backward": False})
 
@@ -1228,6 +1228,8 @@ def fill_surface_slots(
     role: wp.array[wp.int32],
     source: wp.array[wp.int32],
     alpha: wp.array[vec5],
+    own: wp.array[vec5],
+    own_rows: wp.array[wp.int32],
     x: wp.array[wp.vec3d],
     n_real: int,
     nf: int,
@@ -1247,12 +1249,16 @@ def fill_surface_slots(
     r = x[i][0]
     reg = regularised_row(r, mode, re)
     m = int(slot_offsets[i])
+    mine = owns_row(own_rows, i)  # the row's coefficients: the stencil's own or its base's (kernels/lsmps.py)
     for k in range(offsets[i], offsets[i + 1]):
         j = indices[k]
         if is_surface_slot(j, source, role, nf, ns):
+            ak = alpha[k]
+            if mine:
+                ak = own[k]
             slot_node[m] = wp.int32(source[j] - nf)
             slot_kind[m] = wp.int32(surface_slot_kind(j, role, reg))
-            slot_weight[m] = surface_slot_weight(alpha[k], j, r, reg, n_real, mode, parity)
+            slot_weight[m] = surface_slot_weight(ak, j, r, reg, n_real, mode, parity)
             m += 1
 
 
@@ -1277,6 +1283,8 @@ def assemble_viscous_rows(
     role: wp.array[wp.int32],
     source: wp.array[wp.int32],
     alpha: wp.array[vec5],
+    own: wp.array[vec5],
+    own_rows: wp.array[wp.int32],
     x: wp.array[wp.vec3d],
     n_real: int,
     nf: int,
@@ -1315,19 +1323,23 @@ def assemble_viscous_rows(
     diag = wp.float64(0.0)
     known_part = wp.float64(0.0)
     zero = wp.float64(0.0)
+    mine = owns_row(own_rows, i)  # the row's coefficients: the stencil's own or its base's (kernels/lsmps.py)
     for k in range(offsets[i], offsets[i + 1]):
         j = indices[k]
         if role[j] == ROLE_VALUE:
             s = source[j]
             c = zero
+            ak = alpha[k]
+            if mine:
+                ak = own[k]
             if reg:
-                w_reg = regularised_viscous_weight(alpha[k], r)
+                w_reg = regularised_viscous_weight(ak, r)
                 diag -= w_reg / r
                 r_s = x[s][0]
                 if r_s > zero:
                     c = w_reg * (wp.float64(1.0) / r_s)
             else:
-                w = viscous_weight(alpha[k], r, mode)
+                w = viscous_weight(ak, r, mode)
                 diag -= w
                 par = wp.float64(1.0)
                 if j >= n_real:
@@ -1401,6 +1413,8 @@ def fill_surface_coupling(
     role: wp.array[wp.int32],
     source: wp.array[wp.int32],
     alpha: wp.array[vec5],
+    own: wp.array[vec5],
+    own_rows: wp.array[wp.int32],
     x: wp.array[wp.vec3d],
     n_real: int,
     nf: int,
@@ -1445,12 +1459,16 @@ def fill_surface_coupling(
     p_base = base + 4 * m
     r_base = p_base + 4 * m
     c_base = r_base + 4 * ns
+    mine = owns_row(own_rows, i)  # the row's coefficients: the stencil's own or its base's (kernels/lsmps.py)
     for q in range(offsets[i], offsets[i + 1]):
         j = indices[q]
         if is_surface_slot(j, source, role, nf, ns):
             s = source[j] - nf
             kind = surface_slot_kind(j, role, reg)
-            w = surface_slot_weight(alpha[q], j, r, reg, n_real, mode, parity)
+            aq = alpha[q]
+            if mine:
+                aq = own[q]
+            w = surface_slot_weight(aq, j, r, reg, n_real, mode, parity)
             constant += w * table[r_base + kind * ns + s]
             for k in range(m):
                 if coupling_blocks(table, base, m, kind, k):

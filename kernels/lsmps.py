@@ -227,6 +227,17 @@ def source_value(
     return v
 
 
+@wp.func
+def owns_row(own_rows: wp.array[wp.int32], i: int):
+    """Whether evaluation point i of a stencil built on a base takes its coefficients from the
+    stencil's own array (``own_rows[i] != 0``) rather than the base's; an empty ``own_rows``: no
+    row does (``TypeAStencil``, warp_lsmps/stencil.py)."""
+    if own_rows.shape[0] > 0:
+        if own_rows[i] != 0:
+            return True
+    return False
+
+
 def _make_apply(vec_t, centred: bool, module=None):
     @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def apply(
@@ -237,32 +248,48 @@ def _make_apply(vec_t, centred: bool, module=None):
         n_real: int,
         parity: wp.float64,
         alpha: wp.array[vec_t],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
         f: wp.array[wp.float64],
         g: wp.array[wp.float64],
         out: wp.array[vec_t],
     ):
         """[D phi]_i = sum_j alpha_ij (phi_j - phi_i) + sum_b beta_ib g_b (seed eq. 25, §1.4).
 
+        The coefficients of row i are ``alpha``'s, or ``own``'s where ``own_rows`` marks the row
+        (``owns_row``: a stencil built on a base keeps only the rows it assembled itself).
         One unconditional accumulation per pair, of alpha_ij times the pair's datum (0 for an
         excluded neighbour, whose alpha_ij the assembly sets to 0): the same sums bit for bit
         (adding a signed zero to an accumulator that starts at +0 leaves it unchanged), and 2x
         faster on the CPU device than accumulating inside the role branches, where the
         generated code carries the whole vector through each branch (measured 8.2 against 4.2 ns
-        a pair at 3300 points)."""
+        a pair at 3300 points). The loop is written out for each array, so that a pair's
+        coefficient is read without a branch."""
         i = wp.tid()
         fi = wp.float64(0.0)
         if wp.static(centred):
             fi = f[i]
         acc = vec_t()
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            rj = role[j]
-            v = wp.float64(0.0)
-            if rj == ROLE_VALUE:
-                v = source_value(j, f, source, n_real, parity) - fi
-            elif rj == ROLE_NEUMANN:
-                v = source_value(j, g, source, n_real, parity)
-            acc = acc + alpha[k] * v
+        if owns_row(own_rows, i):
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                rj = role[j]
+                v = wp.float64(0.0)
+                if rj == ROLE_VALUE:
+                    v = source_value(j, f, source, n_real, parity) - fi
+                elif rj == ROLE_NEUMANN:
+                    v = source_value(j, g, source, n_real, parity)
+                acc = acc + own[k] * v
+        else:
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                rj = role[j]
+                v = wp.float64(0.0)
+                if rj == ROLE_VALUE:
+                    v = source_value(j, f, source, n_real, parity) - fi
+                elif rj == ROLE_NEUMANN:
+                    v = source_value(j, g, source, n_real, parity)
+                acc = acc + alpha[k] * v
         out[i] = acc
 
     return apply
@@ -301,6 +328,8 @@ def _make_apply_many(vec_t, module=None):
         n_real: int,
         parity: wp.array[wp.float64],
         alpha: wp.array[vec_t],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
         f: wp.array2d[wp.float64],
         g: wp.array2d[wp.float64],
         out: wp.array2d[vec_t],
@@ -311,9 +340,11 @@ def _make_apply_many(vec_t, module=None):
         the point's neighbours (its coefficients read once for them); per field the sums run in
         the same order as ``apply``'s, so the results are bit-identical to m separate launches.
         (Issue #6: summed into ``out`` in memory instead, the six stress components took 0.26 ms
-        a launch at 46 000 points on an H100.)"""
+        a launch at 46 000 points on an H100.) Row i's coefficients are ``alpha``'s or ``own``'s
+        (``owns_row``), as in ``apply``."""
         i = wp.tid()
         m = f.shape[0]
+        mine = owns_row(own_rows, i)
         c0 = int(0)
         while c0 < m:
             a0 = vec_t()
@@ -327,6 +358,8 @@ def _make_apply_many(vec_t, module=None):
                 rj = role[j]
                 if rj == ROLE_VALUE or rj == ROLE_NEUMANN:
                     a = alpha[k]
+                    if mine:
+                        a = own[k]
                     sj = source[j]
                     mirror = j >= n_real
                     value = rj == ROLE_VALUE
@@ -358,6 +391,69 @@ def _make_apply_many(vec_t, module=None):
 
 
 apply_many_type_a_2d = _make_apply_many(vec5)
+
+
+def _make_inherit_rows(vec_t, module=None):
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
+    def inherit_rows(
+        offsets: wp.array[wp.int32],
+        assembled: wp.array[wp.int32],
+        base_own: wp.array[vec_t],
+        base_own_rows: wp.array[wp.int32],
+        base_flags: wp.array[wp.int32],
+        base_rows: wp.array[wp.int32],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
+        flags: wp.array[wp.int32],
+        rows_out: wp.array[wp.int32],
+    ):
+        """What a stencil built on a base takes from it, at evaluation point i (warp_lsmps/stencil.py,
+        ``TypeAStencil(base=...)``): a row it assembles itself (``assembled[i] != 0``) is its own;
+        any other row has the base's flags and row count, and the base's coefficients: read from
+        the base's shared array, or, where the base holds the row in its own array, copied into
+        this stencil's (``own_rows`` marks both kinds of own row). Instead of a copy of the base's
+        whole coefficient array (issue #6), only those few rows are copied."""
+        i = wp.tid()
+        if assembled[i] != 0:
+            own_rows[i] = 1
+            return
+        flags[i] = base_flags[i]
+        rows_out[i] = base_rows[i]
+        if owns_row(base_own_rows, i):
+            own_rows[i] = 1
+            for k in range(offsets[i], offsets[i + 1]):
+                own[k] = base_own[k]
+        else:
+            own_rows[i] = 0
+
+    return inherit_rows
+
+
+def _make_coefficients_into(vec_t, module=None):
+    @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
+    def coefficients_into(
+        offsets: wp.array[wp.int32],
+        alpha: wp.array[vec_t],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
+        out: wp.array[vec_t],
+    ):
+        """Every pair's coefficient of a stencil in one array: row i's from ``alpha`` or, where
+        ``own_rows`` marks it (``owns_row``), from ``own`` (a stencil built on a base, for a
+        reader that wants them as one array: ``TypeAStencil.alpha``)."""
+        i = wp.tid()
+        if owns_row(own_rows, i):
+            for k in range(offsets[i], offsets[i + 1]):
+                out[k] = own[k]
+        else:
+            for k in range(offsets[i], offsets[i + 1]):
+                out[k] = alpha[k]
+
+    return coefficients_into
+
+
+inherit_rows_2d = _make_inherit_rows(vec5)
+coefficients_into_2d = _make_coefficients_into(vec5)
 
 
 # ----------------------------------------------------------------------------- compositions

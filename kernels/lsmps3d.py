@@ -11,7 +11,7 @@ launches them, would compile them with the 2D kernels (issue #6: on a cold kerne
 import warp as wp
 
 from .linalg import make_moment_solver
-from .lsmps import _make_apply, _make_apply_many, _make_assemble_type_a, _make_assemble_type_b
+from .lsmps import _make_apply, _make_apply_many, _make_assemble_type_a, _make_assemble_type_b, _make_coefficients_into, _make_inherit_rows
 
 wp.set_module_options({"enable_backward": False})
 
@@ -62,6 +62,8 @@ assemble_type_b_3d = _make_assemble_type_b(mat1010, vec10, basis_3d, neumann_row
 apply_type_a_3d = _make_apply(vec9, True, module=__name__)
 apply_type_b_3d = _make_apply(vec10, False, module=__name__)
 apply_many_type_a_3d = _make_apply_many(vec9, module=__name__)
+inherit_rows_3d = _make_inherit_rows(vec9, module=__name__)
+coefficients_into_3d = _make_coefficients_into(vec9, module=__name__)
 
 
 @wp.kernel

@@ -16,7 +16,7 @@ overflow (it cannot: at most one entry per neighbour) sets ``overflow[0]``.
 import warp as wp
 
 from .krylov import row_diagonal
-from .lsmps import ROLE_NEUMANN, ROLE_VALUE, vec5
+from .lsmps import ROLE_NEUMANN, ROLE_VALUE, owns_row, vec5
 from .lsmps3d import vec9
 
 wp.set_module_options({"enable_backward": False})
@@ -50,6 +50,8 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         role: wp.array[wp.int32],
         source: wp.array[wp.int32],
         alpha: wp.array[vec_t],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
         x: wp.array[wp.vec3d],
         geometry: int,
         row_offsets: wp.array[wp.int32],
@@ -66,10 +68,14 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         capacity = row_offsets[row + 1] - base
         n = int(1)
         diag = wp.float64(0.0)
+        mine = owns_row(own_rows, i)  # the row's coefficients: the stencil's own or its base's (kernels/lsmps.py)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             if role[j] == ROLE_VALUE:
-                a = laplacian_weight(alpha[k], r, geometry)
+                ak = alpha[k]
+                if mine:
+                    ak = own[k]
+                a = laplacian_weight(ak, r, geometry)
                 diag -= a
                 col = unknown_index[source[j]]
                 if col >= 0:
@@ -92,6 +98,8 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         role: wp.array[wp.int32],
         source: wp.array[wp.int32],
         alpha: wp.array[vec_t],
+        own: wp.array[vec_t],
+        own_rows: wp.array[wp.int32],
         x: wp.array[wp.vec3d],
         geometry: int,
         source_term: wp.array[wp.float64],
@@ -104,15 +112,19 @@ def _make_pressure_kernels(vec_t, laplacian_weight):
         i = row_point[row]
         r = x[i][0]
         acc = source_term[row]
+        mine = owns_row(own_rows, i)
         for k in range(offsets[i], offsets[i + 1]):
             j = indices[k]
             s = source[j]
             rj = role[j]
+            ak = alpha[k]
+            if mine:
+                ak = own[k]
             if rj == ROLE_VALUE:
                 if unknown_index[s] < 0:
-                    acc -= laplacian_weight(alpha[k], r, geometry) * dirichlet[s]
+                    acc -= laplacian_weight(ak, r, geometry) * dirichlet[s]
             elif rj == ROLE_NEUMANN:
-                acc -= laplacian_weight(alpha[k], r, geometry) * neumann[s]
+                acc -= laplacian_weight(ak, r, geometry) * neumann[s]
         rhs[row] = acc
 
     return assemble_rows, boundary_rhs

@@ -103,7 +103,7 @@ class PressureSystem:
 
     def _inputs(self):
         st, nl = self.stencil, self.stencil.neighbors
-        return [self.row_point, self.unknown_index, nl.offsets, nl.indices, st.role, st.cloud.source, st.alpha, st.cloud.x, self.geometry]
+        return [self.row_point, self.unknown_index, nl.offsets, nl.indices, st.role, st.cloud.source, *st.coefficients, st.cloud.x, self.geometry]
 
     def _assemble(self, storage: PaddedRows | None = None) -> wps.BsrMatrix:
         n = self.n_unknowns

@@ -64,6 +64,7 @@ def flavour_roles(kind: np.ndarray, flavour: str) -> np.ndarray:
 
 _A = {2: (kls.vec5, kls.assemble_type_a_2d, kls.apply_type_a_2d), 3: (kls3.vec9, kls3.assemble_type_a_3d, kls3.apply_type_a_3d)}
 _A_MANY = {2: kls.apply_many_type_a_2d, 3: kls3.apply_many_type_a_3d}
+_A_ROWS = {2: (kls.inherit_rows_2d, kls.coefficients_into_2d), 3: (kls3.inherit_rows_3d, kls3.coefficients_into_3d)}
 _B = {2: (kls.vec6, kls.assemble_type_b_2d, kls.apply_type_b_2d), 3: (kls3.vec10, kls3.assemble_type_b_3d, kls3.apply_type_b_3d)}
 
 
@@ -215,28 +216,60 @@ class TypeAStencil(_Stencil):
         self.role = _device_roles(tail, k0, cloud.n_total, self.device, buffers)
         self._assembled = n  # evaluation points assembled, or the device mask of them (rows_assembled)
         none = constant((), wp.int32, self.device)  # the kernels' "no mask": one empty array per device
+        self._whole = None  # the coefficients as one array, made when asked for (alpha)
+        self._shares = None  # the stencil whose coefficient arrays this one shares (no row differs)
         mask = None
         if base is not None:
             mask, src = self._rows_to_assemble(base, buffers)
         if mask is None:
-            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
-            mask, launch_n = none, n
+            self._alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
+            self.own, self.own_rows = constant((), vec_t, self.device), none
+            mask, launch_n, target = none, n, self._alpha
         elif mask.shape[0] == 0:  # the same roles where they matter: the base's arrays (read-only, as every stencil's)
-            self.alpha, self._flags, self._rows = src.alpha, src._flags, src._rows
+            self._alpha, self.own, self.own_rows, self._flags, self._rows = src._alpha, src.own, src.own_rows, src._flags, src._rows
+            self._shares = src._shares or src
             self._assembled = launch_n = 0
-        else:  # the rows that see a differing role, found on the device: no copy to the host
-            self.alpha, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
-            for dst, a in zip((self.alpha, self._flags, self._rows), (src.alpha, src._flags, src._rows)):
-                copies.copy(dst, a)
-            self._assembled, launch_n = mask, n
+        else:
+            # the rows that see a differing role, found on the device: assembled into this stencil's
+            # own array; every other row reads the base's coefficients where they lie (the base's
+            # shared array, or its own rows, copied: inherit_rows), with no copy of the whole array
+            self._alpha = src._alpha
+            self.own, self._flags, self._rows = self._arrays(buffers, neighbors.nnz, n, vec_t)
+            self.own_rows = buffers.get("own_rows", n, wp.int32) if buffers is not None else scratch.empty(n, wp.int32, self.device)
+            launch(_A_ROWS[cloud.dim][0], n, inputs=[neighbors.offsets, mask, src.own, src.own_rows, src._flags, src._rows], outputs=[self.own, self.own_rows, self._flags, self._rows], device=self.device)
+            self._assembled, launch_n, target = mask, n, self.own
         if launch_n:
             launch(
                 assemble,
                 launch_n,
                 inputs=[cloud.x, neighbors.offsets, neighbors.indices, self.role, cloud.normal, wp.float64(re), wp.float64(rs), none, mask],
-                outputs=[self.alpha, self._flags, self._rows],
+                outputs=[target, self._flags, self._rows],
                 device=self.device,
             )
+
+    @property
+    def coefficients(self) -> tuple:
+        """``(alpha, own, own_rows)``, the coefficient arguments of the kernels that read a type-A
+        stencil (``kernels/lsmps.py`` ``owns_row``): row i's coefficients lie in ``own`` where
+        ``own_rows[i] != 0``, else in ``alpha`` (a base's array, shared). A stencil built without
+        a base has all its rows in ``alpha`` (``own`` and ``own_rows`` empty)."""
+        return self._alpha, self.own, self.own_rows
+
+    @property
+    def alpha(self) -> wp.array:
+        """Every neighbour pair's coefficient vector as one array (aligned with the neighbour
+        lists; its length is the kept array's, >= nnz). A stencil built on a base gathers them
+        from its own rows and the base's the first time this is asked (one launch); the solver's
+        kernels read :attr:`coefficients` instead."""
+        if self._shares is not None:
+            return self._shares.alpha
+        if self.own_rows.shape[0] == 0:
+            return self._alpha
+        if self._whole is None:
+            self._whole = wp.empty(self._alpha.shape[0], dtype=self.vec_type, device=self.device)
+            if self.n_eval:
+                launch(_A_ROWS[self.cloud.dim][1], self.n_eval, inputs=[self.neighbors.offsets, *self.coefficients], outputs=[self._whole], device=self.device)
+        return self._whole
 
     @property
     def rows_assembled(self) -> int:
@@ -310,7 +343,7 @@ class TypeAStencil(_Stencil):
         launch(
             self._apply,
             n,
-            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), *self.coefficients, fw, gw],
             outputs=[out],
             device=self.device,
         )
@@ -369,7 +402,7 @@ class TypeAStencil(_Stencil):
         launch(
             _A_MANY[self.cloud.dim],
             self.n_eval,
-            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, constant(parities, wp.float64, self.device), self.alpha, F, G],
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, constant(parities, wp.float64, self.device), *self.coefficients, F, G],
             outputs=[out],
             device=self.device,
         )
@@ -423,7 +456,7 @@ class TypeBStencil(_Stencil):
         launch(
             self._apply,
             nq,
-            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, fw, gw],
+            inputs=[nl.offsets, nl.indices, self.role, self.cloud.source, self.cloud.n_real, wp.float64(parity), self.alpha, constant((), self.vec_type, self.device), constant((), wp.int32, self.device), fw, gw],
             outputs=[out],
             device=self.device,
         )

@@ -408,7 +408,7 @@ def _surface_slots(stencil: TypeAStencil, nf: int, ns: int, mode: str, parity: f
     if total:
         launch(
             ki.fill_surface_slots, nf,
-            inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, stencil.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
+            inputs=[nl.offsets, nl.indices, stencil.role, cloud.source, *stencil.coefficients, cloud.x, cloud.n_real, nf, ns, _MODES[mode], wp.float64(parity), wp.float64(re), slot_offsets],
             outputs=[ints[:size], ints[size:], weights], device=dev,
         )  # fmt: skip
     return SurfaceSlots(slot_offsets, ints[:size], ints[size:], weights, total)
@@ -489,7 +489,7 @@ def viscous_system(blocks: list, surface, surface_rhs: list | None, u_explicit: 
         st, cloud = b.stencil, b.stencil.cloud
         launch(
             ki.assemble_viscous_rows, nf,
-            inputs=[st.neighbors.offsets, st.neighbors.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re), wp.float64(nu_dt), c * nf,
+            inputs=[st.neighbors.offsets, st.neighbors.indices, st.role, cloud.source, *st.coefficients, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re), wp.float64(nu_dt), c * nf,
                     known_w[c], ue, e_rhs, e_off, e_col, e_val, row_start],
             outputs=[row_counts, columns, values, rhs], device=device,
         )  # fmt: skip
@@ -549,7 +549,7 @@ def _device_surface_entries(blocks: list, surface: DeviceSurface, device, sizes=
         nl = st.neighbors
         launch(
             ki.fill_surface_coupling, nf,
-            inputs=[nl.offsets, nl.indices, st.role, cloud.source, st.alpha, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re),
+            inputs=[nl.offsets, nl.indices, st.role, cloud.source, *st.coefficients, cloud.x, cloud.n_real, nf, ns, _MODES[b.mode], wp.float64(b.parity), wp.float64(b.re),
                     fit.offsets, fit.columns, fit.ghost, fit.weights, table, bases[c], m, c * nf, offsets],
             outputs=[columns, values, rhs], device=device,
         )  # fmt: skip
