@@ -459,8 +459,8 @@ class Diagnostics:
     volume_corrected: float = 0.0
     #: particles outside the fluid domain after the step (behind a wall line or far outside the liquid; warp_lsmps.guards)
     escaped: int = 0
-    #: on CUDA, the device's counts of ``fallbacks``, ``bad_pressure_rows`` and ``escaped`` until
-    #: one of them is read (a callable giving the five counts; issue #6: no wait for them at the
+    #: the device's counts of ``fallbacks``, ``bad_pressure_rows`` and ``escaped`` until one of
+    #: them is read (a callable giving the five counts; issue #6: on CUDA no wait for them at the
     #: step's end): reading any of the three fills them in. The solver fills them in too, at the
     #: latest before the next step writes its own counts.
     _pending: object = field(default=None, repr=False, compare=False)
@@ -764,7 +764,7 @@ class Simulation:
         self._holes = HoleSearch(device=self.device)  # interior holes (§4.7); keeps its hash grids
         # the deletion / insertion proximity queries (§4.7; used on CUDA), reused so that their hash grids are kept
         self._moved_lists = None  #: (the step's neighbour lists, max |dr| [m]) for _reseed's deletion test, set by each step
-        self._deferred_checks = []  #: the step's checks read with its summary: (device counter, what) (_defer_check)
+        self._deferred_checks = []  #: the step's checks read with its summary: (device counter, check) (_defer_check)
         self._diag_landing = None  #: the diagnostic counts' kept arrays (_diagnostic_counts)
         self._pair_search = NeighborSearch(0.5 * self.l0, 2, device=self.device)
         self._disc_search = NeighborSearch(1.0 * self.l0, 2, device=self.device)
@@ -1012,7 +1012,7 @@ class Simulation:
 
     def _step(self) -> Diagnostics:
         check_state(self)  # guard (issue #7): the carried fields are finite
-        self._deferred_checks = []  # (counter, what) read with the summary (_defer_check)
+        self._deferred_checks = []  # (counter, check) read with the summary (_defer_check)
         dt = self._dt()
         axi = self.axisymmetric
         nf, ns = self._state.count(), len(self.xs)
@@ -1475,8 +1475,8 @@ class Simulation:
         self._clock.mark("surface_mesh")
         self.time += dt
         self.steps += 1
-        # the fallback counts, bad PPE rows and escaped particles: counted on the device; on CUDA
-        # read when asked for (Diagnostics._pending), on the CPU at once
+        # the fallback counts, bad PPE rows and escaped particles: counted on the device, read when
+        # asked for (Diagnostics._pending; at the latest by the next step)
         counts, pending = self._diagnostic_counts()
         vel[0].fallback_counts(out=views.part(counts, 0, 3))
         system.bad_rows(out=views.part(counts, 3, 1))

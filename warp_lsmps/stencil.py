@@ -186,11 +186,12 @@ class TypeAStencil(_Stencil):
             ``value_prefix``); default: all values.
         base: optional stencil, or sequence of stencils, on the same cloud and neighbour lists
             with the same ``re`` and ``rs``: the coefficients of every evaluation point none of
-            whose neighbours has a role differing from the base's are copied from the base, and
-            only the other rows are assembled (from the base whose roles differ at the fewest
-            points). A row depends only on its neighbours' positions, normals and roles, so the
-            result is identical to a fresh build, fallback flags included. Where no row differs,
-            the stencil shares the base's coefficient arrays (no stencil writes its ``alpha``
+            whose neighbours has a role differing from the base's are the base's (read where
+            they lie: :attr:`coefficients`), and only the other rows are assembled, into this
+            stencil's own array (from the base whose roles differ at the fewest points). A row
+            depends only on its neighbours' positions, normals and roles, so the result is
+            identical to a fresh build, fallback flags included. Where no row differs, the
+            stencil shares the base's coefficient arrays (no stencil writes its coefficients
             after construction).
         buffers: optional :class:`~warp_lsmps.buffers.BufferScope` whose arrays (kept from an
             earlier time step) take the coefficients, flags and row counts instead of fresh
