@@ -140,6 +140,25 @@ def prefix_add(totals: wp.array[wp.int32], n: int, out: wp.array[wp.int32]):
         out[i] = out[i] + totals[i / wp.block_dim()]
 
 
+@wp.kernel
+def prefix_add_carry(totals: wp.array[wp.int32], n: int, out: wp.array[wp.int32]):
+    """Second and last pass for a scan of few blocks (``warp_lsmps.sums``, TWO_PASS_MAX_BLOCKS):
+    each block sums the totals of the blocks before it itself (its threads a strided share each,
+    then the block's sum) and adds that to its entries: ``prefix_totals`` and ``prefix_add`` in
+    one launch (integer sums: the same offsets)."""
+    i = wp.tid()
+    bd = wp.block_dim()
+    b = i / bd
+    s = wp.int32(0)
+    j = i % bd
+    while j < b:
+        s += totals[j]
+        j += bd
+    carry = wp.tile_sum(wp.tile(s))[0]  # (every thread of the block takes part)
+    if i < n:
+        out[i] = out[i] + carry
+
+
 @wp.func
 def block_partial(partial: wp.array(dtype=wp.float64), k: int, g: int, G: int, acc: wp.float64):
     """partial[k * NB + g / block_dim] = the block's sum of acc, NB = G / block_dim blocks of a

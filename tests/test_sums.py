@@ -33,6 +33,28 @@ def test_kernels_match_cumsum(n, inclusive):
     np.testing.assert_array_equal(src.numpy(), a)  # the counts are left as they were
 
 
+@pytest.mark.parametrize("passes", [2, 3])
+@pytest.mark.parametrize("n", (1, 2, 255, 256, 257, 500))
+def test_the_two_and_three_pass_scans_match_cumsum(n, passes, monkeypatch):
+    """Every length through the multi-block passes (no one-block launch), with the totals' pass
+    and the carry in one launch (``prefix_add_carry``: each block sums the totals before it) or
+    in two (``prefix_totals``, ``prefix_add``): np.cumsum's offsets either way, in place too. (On
+    the CPU a block is one thread: n blocks.)"""
+    import warp_lsmps.sums as sums
+
+    monkeypatch.setattr(sums, "ONE_LAUNCH_MAX", 0)
+    monkeypatch.setattr(sums, "TWO_PASS_MAX_BLOCKS", 512 if passes == 2 else 0)
+    a = _counts(n, seed=3)
+    for inclusive in (True, False):
+        expected = np.cumsum(a) if inclusive else np.cumsum(a) - a
+        out = wp.full(n, -7, dtype=wp.int32, device=DEVICE)
+        prefix_sum(wp.array(a, dtype=wp.int32, device=DEVICE), out, inclusive=inclusive, kernels=True)
+        np.testing.assert_array_equal(out.numpy(), expected)
+        buf = wp.array(a, dtype=wp.int32, device=DEVICE)
+        prefix_sum(buf, buf, inclusive=inclusive, kernels=True)
+        np.testing.assert_array_equal(buf.numpy(), expected)
+
+
 @pytest.mark.parametrize("inclusive", [True, False])
 def test_in_place_and_offset_views(inclusive):
     """out may be src, and a slice such as offsets[1:] (the CSR offsets' form at the call sites)."""

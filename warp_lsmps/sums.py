@@ -7,7 +7,8 @@ reduction: each call sizes and allocates CUB's temporary storage and makes two C
 host, the inner products 1.4 %; py-spy, twenty-second session; issue #6), and an allocation
 inside the step loop. :func:`prefix_sum` and :func:`inner_product` run recorded launches of
 ``kernels/integrate.py`` there instead (a block scan with ``wp.tile_scan_inclusive`` in three
-passes, or for up to ONE_LAUNCH_MAX entries one block in one launch; block sums in two), their
+passes, in two for up to TWO_PASS_MAX_BLOCKS blocks, or for up to ONE_LAUNCH_MAX entries one block
+in one launch; block sums in two), their
 block totals a scratch array of the step. On the CPU they keep
 Warp's host loops (cheaper than the launches, and the CPU results bit for bit those of earlier
 versions), unless ``kernels=True``.
@@ -35,6 +36,10 @@ INNER_KERNELS = None  #: the same for :func:`inner_product`
 #: in one launch, 14 us of GPU each, two launches fewer each; with the limit at 2**17 (all 18.5)
 #: one block took 58 us a scan, 1.08 ms of GPU a step against 0.42 ms in three passes
 ONE_LAUNCH_MAX = 1 << 13
+#: up to this many blocks (2**17 entries on CUDA) the second and third passes are one launch
+#: (``prefix_add_carry``: each block sums the totals before it itself, at most 511 of them), one
+#: launch fewer a scan (issue #6: most of a W-B step's scans are of ~5e4 - 1e5 entries)
+TWO_PASS_MAX_BLOCKS = 512
 
 
 def _kernels(device, kernels, default) -> bool:
@@ -70,6 +75,9 @@ def prefix_sum(src: wp.array, out: wp.array, inclusive: bool = True, kernels: bo
     nb = -(-n // block)
     totals = scratch.empty(nb, wp.int32, device)
     launch(ki.prefix_blocks, nb * block, inputs=[src, n, 1 if inclusive else 0], outputs=[out, totals], device=device)
+    if nb <= TWO_PASS_MAX_BLOCKS:
+        launch(ki.prefix_add_carry, nb * block, inputs=[totals, n], outputs=[out], device=device)
+        return
     launch(ki.prefix_totals, block, inputs=[totals, nb], device=device)
     launch(ki.prefix_add, nb * block, inputs=[totals, n], outputs=[out], device=device)
 
