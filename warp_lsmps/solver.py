@@ -434,6 +434,8 @@ def _three(arrays) -> list:
     integrate kernels that update every component in one launch (``m`` tells them how many are
     real; a missing third is the first, neither read nor written)."""
     a = list(arrays)
+    if not 2 <= len(a) <= 3:
+        raise ValueError(f"a velocity field has 2 or 3 components; got {len(a)}")
     return a + [a[0]] * (3 - len(a))
 
 
@@ -2318,7 +2320,9 @@ class Simulation:
         device array of :meth:`_polymer_forces`."""
         out = [scratch.empty(a.shape, a.dtype, self.device) for a in A]
         n = A[0].shape[0]
-        if n:  # every component in one launch (A's arrays are of one length)
+        if any(a.shape[0] != n for a in A) or force.shape[0] < n:
+            raise ValueError(f"_add_polymer_force: accelerations of lengths {[a.shape[0] for a in A]} and a force of {force.shape[0]} (one length expected)")
+        if n:  # every component in one launch
             launch(ki.add_force_quotients, n, inputs=[*_three(A), force, wp.float64(self.rho), len(A)], outputs=_three(out), device=self.device)
         return out
 
