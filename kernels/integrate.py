@@ -393,21 +393,6 @@ def add_quotient(a: wp.array[wp.float64], f: wp.array[wp.float64], d: wp.float64
     out[i] = a[i] + f[i] / d
 
 
-@wp.kernel
-def add_component_quotient(a: wp.array[wp.float64], f: wp.array[wp.vec3d], c: int, d: wp.float64, out: wp.array[wp.float64]):
-    """out = a + f_c / d: :func:`add_quotient` with component c of a vector field (the polymer
-    force div tau (a, b, theta) / rho added to acceleration c on the device)."""
-    i = wp.tid()
-    out[i] = a[i] + f[i][c] / d
-
-
-@wp.kernel
-def heun_update(u: wp.array[wp.float64], a1: wp.array[wp.float64], a2: wp.array[wp.float64], dt: wp.float64, out: wp.array[wp.float64]):
-    """out = u + dt (a1 + a2) / 2 (Heun / RK2 predictor, METHOD.md §3.4)."""
-    i = wp.tid()
-    out[i] = u[i] + wp.float64(0.5) * dt * (a1[i] + a2[i])
-
-
 # The velocity components' updates in one launch each (issue #6: one launch per component cost the
 # host ~15 launches a W-B step): m = 2 (planar, or the meridional components) or 3 (with the swirl);
 # the third component's arrays are not read nor written for m = 2 (pass any, e.g. the first's).
@@ -444,7 +429,7 @@ def heun_predictor(
     dt: wp.float64, m: int,
     out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
 ):  # fmt: skip
-    """``heun_update`` (u + dt (a + b) / 2, METHOD.md §3.4) of every component at once."""
+    """u + dt (a + b) / 2 (the Heun / RK2 predictor, METHOD.md §3.4) of every component at once."""
     i = wp.tid()
     half = wp.float64(0.5)
     out0[i] = u0[i] + half * dt * (a0[i] + b0[i])
@@ -480,7 +465,8 @@ def add_force_quotients(
     f: wp.array[wp.vec3d], d: wp.float64, m: int,
     out0: wp.array[wp.float64], out1: wp.array[wp.float64], out2: wp.array[wp.float64],
 ):  # fmt: skip
-    """``add_component_quotient`` (a_c + f_c / d) of every component c at once."""
+    """a_c + f_c / d of every component c at once (the polymer force div tau (a, b, theta) / rho
+    added to the accelerations on the device)."""
     i = wp.tid()
     fi = f[i]
     out0[i] = a0[i] + fi[0] / d
@@ -731,28 +717,12 @@ def wall_clearance_push(
 
 
 @wp.kernel
-def projected_velocity(u_star: wp.array[wp.float64], grad_p: wp.array[vec5], c: int, coef: wp.float64, nf: int, ne: int, wall: wp.array[wp.float64], out: wp.array[wp.float64]):
-    """u~ = u* - coef d_c P at the particles (coef = dt / rho; c = -1: the swirl, no in-plane
-    gradient), u* at the surface nodes, and the walls' prescribed u_w^{k+1} (wall[i - ne])."""
-    i = wp.tid()
-    if i < nf:
-        v = u_star[i]
-        if c >= 0:
-            v = v - coef * grad_p[i][c]
-        out[i] = v
-    elif i < ne:
-        out[i] = u_star[i]
-    else:
-        out[i] = wall[i - ne]
-
-
-@wp.kernel
 def projected_velocities(
     s0: wp.array[wp.float64], s1: wp.array[wp.float64], s2: wp.array[wp.float64],
     grad_p: wp.array[vec5], coef: wp.float64, nf: int, ne: int, wall: wp.array[wp.float64], nwall: int, m: int,
     out: wp.array2d[wp.float64],
 ):  # fmt: skip
-    """``projected_velocity`` of every component at once into row c of ``out``: u~_c = u*_c -
+    """The projection (seed eq. 8) of every component at once into row c of ``out``: u~_c = u*_c -
     coef d_c P at the particles for the in-plane components (c < 2; the swirl, c = 2, has no
     in-plane gradient), u*_c at the surface nodes, and the walls' u_w^{k+1} (``wall[c nwall + i - ne]``)."""
     i = wp.tid()
@@ -790,42 +760,10 @@ def extrapolated_start(u_explicit: wp.array[wp.float64], c1: wp.array[wp.float64
     out[i] = u_explicit[i] + a1 * c1[i] + a2 * c2[i] + a3 * c3[i]
 
 
-@wp.kernel
-def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
-    """out[0] = max |a[:n]| (out initialised to 0; any NaN entry makes it NaN). Thread i takes
-    a[i], a[i + stride], ... (launch :func:`reduce_dim` threads, stride REDUCE_THREADS), the block
-    takes the largest of its threads' and makes one compare-and-swap loop: a float64 atomic max
-    is such a loop on CUDA, and one a value on a single address took ~70 us at 46 000 values, one
-    a thread ~35 us with 4096 threads (H100, issue #6); max is exact in any order."""
-    i = wp.tid()
-    m = wp.float64(0.0)
-    nan = wp.float64(0.0)
-    j = i
-    while j < n:
-        v = wp.abs(a[j])
-        if wp.isnan(v):
-            nan = wp.float64(1.0)
-        elif v > m:
-            m = v
-        j += stride
-    m = block_max(m)
-    if block_max(nan) > wp.float64(0.0):
-        m = wp.float64(wp.nan)
-    if not block_leader(i):
-        return
-    # max with a NaN that stays (an atomic max passes a NaN over: a later thread's value would
-    # replace it): compare-and-swap until out holds a NaN or a value >= m
-    old = out[0]
-    while not wp.isnan(old) and (wp.isnan(m) or m > old):
-        prev = wp.atomic_cas(out, 0, old, m)
-        if prev == old:
-            break
-        old = prev
-
-
 @wp.func
 def _strided_max(a: wp.array[wp.float64], n: int, i: int, stride: int, m: wp.float64, nan: wp.float64):
-    """``max_abs``'s per-thread pass over a[i], a[i + stride], ... below n: (largest |a|, NaN seen)."""
+    """A thread's pass over a[i], a[i + stride], ... below n, from (m, nan): (the largest |a|,
+    1 where a NaN was seen) (``max_abs``)."""
     j = i
     while j < n:
         v = wp.abs(a[j])
@@ -835,6 +773,36 @@ def _strided_max(a: wp.array[wp.float64], n: int, i: int, stride: int, m: wp.flo
             m = v
         j += stride
     return wp.vec2d(m, nan)
+
+
+@wp.func
+def _block_max_into(out: wp.array[wp.float64], r: wp.vec2d, i: int):
+    """The block's largest of its threads' (largest |a|, NaN seen) into out[0], NaN if any thread
+    saw one (every thread of the block calls it): the block's leader makes one compare-and-swap
+    loop, which keeps a NaN (an atomic max passes a NaN over: a later thread's value would
+    replace it), until out holds a NaN or a value >= the block's."""
+    m = block_max(r[0])
+    if block_max(r[1]) > wp.float64(0.0):
+        m = wp.float64(wp.nan)
+    if not block_leader(i):
+        return
+    old = out[0]
+    while not wp.isnan(old) and (wp.isnan(m) or m > old):
+        prev = wp.atomic_cas(out, 0, old, m)
+        if prev == old:
+            break
+        old = prev
+
+
+@wp.kernel
+def max_abs(a: wp.array[wp.float64], n: int, stride: int, out: wp.array[wp.float64]):
+    """out[0] = max |a[:n]| (out initialised to 0; any NaN entry makes it NaN). Thread i takes
+    a[i], a[i + stride], ... (launch :func:`reduce_dim` threads, stride REDUCE_THREADS), the block
+    takes the largest of its threads' and makes one compare-and-swap loop: a float64 atomic max
+    is such a loop on CUDA, and one a value on a single address took ~70 us at 46 000 values, one
+    a thread ~35 us with 4096 threads (H100, issue #6); max is exact in any order."""
+    i = wp.tid()
+    _block_max_into(out, _strided_max(a, n, i, stride, wp.float64(0.0), wp.float64(0.0)), i)
 
 
 @wp.kernel
@@ -847,22 +815,11 @@ def max_abs_many(
     |a_k[:n_k]| over all of them, NaN if any entry is NaN (launch :func:`reduce_dim` of the
     largest n; max is exact in any order, so the same value as one ``max_abs`` per array)."""
     i = wp.tid()
-    r = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
-    r = _strided_max(a0, n0, i, stride, r[0], r[1])
+    r = _strided_max(a0, n0, i, stride, wp.float64(0.0), wp.float64(0.0))
     r = _strided_max(a1, n1, i, stride, r[0], r[1])
     r = _strided_max(a2, n2, i, stride, r[0], r[1])
     r = _strided_max(a3, n3, i, stride, r[0], r[1])
-    m = block_max(r[0])
-    if block_max(r[1]) > wp.float64(0.0):
-        m = wp.float64(wp.nan)
-    if not block_leader(i):
-        return
-    old = out[0]  # (as max_abs: a NaN that stays)
-    while not wp.isnan(old) and (wp.isnan(m) or m > old):
-        prev = wp.atomic_cas(out, 0, old, m)
-        if prev == old:
-            break
-        old = prev
+    _block_max_into(out, r, i)
 
 
 # ---------------------------------------------------------------- the carried state on the device (issue #6)

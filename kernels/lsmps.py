@@ -21,6 +21,8 @@ Mirror ghosts (axisymmetric, METHOD.md §2.4) are ordinary sources whose value i
 ``parity * phi[source]``.
 """
 
+from typing import Any
+
 import warp as wp
 
 from .linalg import make_moment_solver
@@ -238,6 +240,26 @@ def owns_row(own_rows: wp.array[wp.int32], i: int):
     return False
 
 
+@wp.func
+def apply_row(
+    offsets: wp.array[wp.int32], indices: wp.array[wp.int32], role: wp.array[wp.int32], source: wp.array[wp.int32],
+    n_real: int, parity: wp.float64, coeff: wp.array(dtype=Any), f: wp.array[wp.float64], g: wp.array[wp.float64],
+    fi: wp.float64, i: int, acc: Any,
+):  # fmt: skip
+    """acc + sum_j coeff_ij (phi_j - fi) + sum_b coeff_ib g_b over row i's pairs (``apply``'s
+    sum; fi = phi_i for type A, 0 for type B), the row's coefficients in ``coeff``."""
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        rj = role[j]
+        v = wp.float64(0.0)
+        if rj == ROLE_VALUE:
+            v = source_value(j, f, source, n_real, parity) - fi
+        elif rj == ROLE_NEUMANN:
+            v = source_value(j, g, source, n_real, parity)
+        acc = acc + coeff[k] * v
+    return acc
+
+
 def _make_apply(vec_t, centred: bool, module=None):
     @wp.kernel(module=module)  # (None: this module; kernels/lsmps3d.py passes its own)
     def apply(
@@ -263,33 +285,17 @@ def _make_apply(vec_t, centred: bool, module=None):
         (adding a signed zero to an accumulator that starts at +0 leaves it unchanged), and 2x
         faster on the CPU device than accumulating inside the role branches, where the
         generated code carries the whole vector through each branch (measured 8.2 against 4.2 ns
-        a pair at 3300 points). The loop is written out for each array, so that a pair's
-        coefficient is read without a branch."""
+        a pair at 3300 points). The row's array is chosen once (``apply_row`` on it), so that a
+        pair's coefficient is read without a branch."""
         i = wp.tid()
         fi = wp.float64(0.0)
         if wp.static(centred):
             fi = f[i]
         acc = vec_t()
         if owns_row(own_rows, i):
-            for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
-                rj = role[j]
-                v = wp.float64(0.0)
-                if rj == ROLE_VALUE:
-                    v = source_value(j, f, source, n_real, parity) - fi
-                elif rj == ROLE_NEUMANN:
-                    v = source_value(j, g, source, n_real, parity)
-                acc = acc + own[k] * v
+            acc = apply_row(offsets, indices, role, source, n_real, parity, own, f, g, fi, i, acc)
         else:
-            for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
-                rj = role[j]
-                v = wp.float64(0.0)
-                if rj == ROLE_VALUE:
-                    v = source_value(j, f, source, n_real, parity) - fi
-                elif rj == ROLE_NEUMANN:
-                    v = source_value(j, g, source, n_real, parity)
-                acc = acc + alpha[k] * v
+            acc = apply_row(offsets, indices, role, source, n_real, parity, alpha, f, g, fi, i, acc)
         out[i] = acc
 
     return apply
